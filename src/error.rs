@@ -1,0 +1,137 @@
+//! The library's one error type.
+//!
+//! Every bad input gets a variant that names what was wrong; nothing in the
+//! library panics on user data. The HTTP layer maps variants to status codes
+//! through [`Error::class`].
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong in lensfit's library.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    // --- input files and bytes -------------------------------------------------------------
+    /// Reading a file failed.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file that could not be read.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// A file or byte buffer could not be parsed in the format it claims.
+    #[error("cannot parse {format}: {message}")]
+    Parse {
+        /// The format being parsed (`OBJ`, `glTF`, `PLY`, `JSON`, …).
+        format: &'static str,
+        /// What the parser said.
+        message: String,
+    },
+    /// The format could not be recognised from the extension or the bytes.
+    #[error("unsupported format: {0}")]
+    UnsupportedFormat(String),
+
+    // --- mesh validation ---------------------------------------------------------------------
+    /// The mesh has no vertices.
+    #[error("mesh is empty: it has no vertices")]
+    EmptyMesh,
+    /// The mesh has vertices but no triangles (or none that survive validation).
+    #[error("mesh has no triangles{0}")]
+    NoTriangles(&'static str),
+    /// A vertex coordinate is NaN or infinite.
+    #[error("vertex {index} has a non-finite coordinate ({value})")]
+    NonFiniteVertex {
+        /// Index of the offending vertex.
+        index: usize,
+        /// The non-finite value found.
+        value: f64,
+    },
+    /// A triangle refers to a vertex that does not exist.
+    #[error("triangle {triangle} refers to vertex {index}, but the mesh has {count} vertices")]
+    IndexOutOfRange {
+        /// Index of the offending triangle.
+        triangle: usize,
+        /// The vertex index it names.
+        index: u64,
+        /// How many vertices the mesh has.
+        count: usize,
+    },
+    /// The mesh is larger than a configured limit.
+    #[error("mesh too large: {what} is {got}, the limit is {limit}")]
+    TooLarge {
+        /// What was counted (`triangles`, `vertices`, `pixels`, …).
+        what: &'static str,
+        /// The count found.
+        got: u64,
+        /// The configured limit.
+        limit: u64,
+    },
+
+    // --- fitting ---------------------------------------------------------------------------------
+    /// The geometry is valid but cannot be approximated as a lens
+    /// (coplanar, collinear, identical points, no thickness, …).
+    #[error("cannot fit a lens: {0}")]
+    Unfittable(String),
+    /// An iterative solver stopped before converging.
+    #[error("{solver} did not converge in {iterations} iterations")]
+    NoConvergence {
+        /// Which solver.
+        solver: &'static str,
+        /// Iterations spent.
+        iterations: usize,
+    },
+
+    // --- parameters ------------------------------------------------------------------------------
+    /// A parameter is out of its valid range.
+    #[error("invalid {name}: {message}")]
+    InvalidParameter {
+        /// The parameter's name as the user spells it (`ior`, `tolerance`, …).
+        name: &'static str,
+        /// What is wrong with it.
+        message: String,
+    },
+}
+
+/// Coarse classes of [`Error`], for mapping to exit codes and HTTP status codes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ErrorClass {
+    /// The request could not be read or parsed (HTTP 400).
+    Malformed,
+    /// The request is too large (HTTP 413).
+    TooLarge,
+    /// The format is not one lensfit reads (HTTP 415).
+    Unsupported,
+    /// The request is well formed but cannot be served (HTTP 422).
+    Unprocessable,
+    /// Something failed on the server's side (HTTP 500).
+    Internal,
+}
+
+impl Error {
+    /// The class of this error.
+    pub fn class(&self) -> ErrorClass {
+        match self {
+            Error::Io { .. } => ErrorClass::Internal,
+            Error::Parse { .. }
+            | Error::InvalidParameter { .. }
+            | Error::NonFiniteVertex { .. }
+            | Error::IndexOutOfRange { .. } => ErrorClass::Malformed,
+            Error::UnsupportedFormat(_) => ErrorClass::Unsupported,
+            Error::TooLarge { .. } => ErrorClass::TooLarge,
+            Error::EmptyMesh
+            | Error::NoTriangles(_)
+            | Error::Unfittable(_)
+            | Error::NoConvergence { .. } => ErrorClass::Unprocessable,
+        }
+    }
+
+    /// Shorthand for [`Error::InvalidParameter`].
+    pub fn invalid(name: &'static str, message: impl Into<String>) -> Self {
+        Error::InvalidParameter {
+            name,
+            message: message.into(),
+        }
+    }
+}
+
+/// The library's result type.
+pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,0 +1,42 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+/// The shared reference folder (`../shared` beside the repository, or `$LENSFIT_SHARED`).
+///
+/// Returns `None` (and the caller skips) on a developer machine without it; under
+/// `CI=true` a missing folder fails the test loudly instead of skipping.
+pub fn shared() -> Option<PathBuf> {
+    let dir = std::env::var_os("LENSFIT_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared"));
+    if dir.join("DESIGN.md").is_file() {
+        return Some(dir);
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true" || v == "1") {
+        panic!(
+            "the shared reference folder is missing at {} (CI=true: refusing to skip)",
+            dir.display()
+        );
+    }
+    eprintln!("skipping: no shared reference folder at {}", dir.display());
+    None
+}
+
+/// The path of a file in the shared folder, or `None` to skip (see [`shared`]).
+pub fn shared_file(rel: &str) -> Option<PathBuf> {
+    shared().map(|d| d.join(rel))
+}
+
+/// Path of a file under the repository's `fixtures/`.
+pub fn fixture(rel: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures")
+        .join(rel)
+}
+
+/// The built `lensfit` binary.
+pub fn lensfit_bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_lensfit"))
+}

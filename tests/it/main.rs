@@ -1,0 +1,3 @@
+//! lensfit's one integration-test binary (one binary links once).
+
+mod common;
