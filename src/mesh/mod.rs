@@ -10,6 +10,9 @@
 //! the renderer also reads [`Mesh::normals`].
 
 pub mod obj;
+pub mod stats;
+
+pub use stats::MeshStats;
 
 use std::path::Path;
 

@@ -54,7 +54,11 @@ pub fn load_bytes(bytes: &[u8]) -> Result<Mesh> {
             }
             normals.extend(per_vertex);
         } else if m.normals.len() == m.positions.len() {
-            normals.extend(m.normals.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])));
+            normals.extend(
+                m.normals
+                    .chunks_exact(3)
+                    .map(|c| Vec3::new(c[0], c[1], c[2])),
+            );
         } else {
             normals_complete = false;
         }
