@@ -15,7 +15,11 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Trace rays through thick lenses: JSON lines on stdin, one JSON line per input
+    /// line on stdout (see DESIGN.md, `lensfit trace`).
+    Trace,
+}
 
 fn main() -> ExitCode {
     init_tracing();
@@ -30,7 +34,24 @@ fn main() -> ExitCode {
 
 fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
-    match cli.command {}
+    match cli.command {
+        Command::Trace => trace(),
+    }
+}
+
+fn trace() -> Result<ExitCode> {
+    use std::io::{BufReader, BufWriter, ErrorKind};
+    let input = BufReader::with_capacity(1 << 20, std::io::stdin().lock());
+    let output = BufWriter::with_capacity(1 << 20, std::io::stdout().lock());
+    match lensfit::api::trace::stream(input, output) {
+        Ok(summary) => {
+            tracing::info!(lines = summary.lines, errors = summary.errors, "trace done");
+            Ok(ExitCode::SUCCESS)
+        }
+        // The reader of our output went away (`| head`): not an error of ours.
+        Err(e) if e.kind() == ErrorKind::BrokenPipe => Ok(ExitCode::SUCCESS),
+        Err(e) => Err(anyhow::Error::new(e).context("trace: reading stdin or writing stdout")),
+    }
 }
 
 /// Logs go to stderr through `tracing`; `RUST_LOG` (e.g. `info`, `lensfit=debug`) filters them.

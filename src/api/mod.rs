@@ -1,1 +1,7 @@
-//! (module under construction)
+//! The serde types of lensfit's JSON contracts, shared by CLI and HTTP.
+//!
+//! Each submodule holds the wire types of one contract (as DESIGN.md states them),
+//! their validation into the library's plain math types, and the conversion back;
+//! nothing below `api` sees serde.
+
+pub mod trace;

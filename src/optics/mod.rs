@@ -5,6 +5,27 @@
 //! Curvatures follow the standard sign: `rho = 1/R`, `R > 0` when the centre of
 //! curvature lies downstream (`+z`) of the vertex; a biconvex lens has
 //! `rho1 > 0 > rho2`; flat is `rho = 0`.
+//!
+//! What lives here (Sec. 4–6 of the paper):
+//! - [`snell`]: exact vector refraction and reflection `s' = s + Γo` without
+//!   cancellation, total internal reflection as a value, dielectric Fresnel reflectance;
+//! - [`paraxial`]: the 2×2 transfer of eq. 6–8, its composition, determinant, focal
+//!   lengths and cardinal planes, and eq. 5's exit direction;
+//! - [`trace`]: exact and paraxial rays through a [`ThickLens`], with statuses
+//!   `Ok`/`Tir`/`Miss` instead of NaNs;
+//! - [`mirror`]: the mirrors `M_u`, Goldstein's z-x-z Euler angles, Procedure 1 and its
+//!   composition over several lenses.
+//!
+//! Contact points: `fit` builds a [`ThickLens`] from each fitted lens and reports its
+//! [`paraxial::Transfer`]; `render` calls [`snell::refract`], [`trace::trace_exact_from`]
+//! and [`trace::trace_paraxial_from`]; `api::trace` serves [`trace`] to the CLI.
+
+pub mod mirror;
+pub mod paraxial;
+pub mod snell;
+pub mod trace;
+
+use crate::error::{Error, Result};
 
 /// A thick spherical lens in air, in its own frame (see the module docs).
 ///
@@ -12,6 +33,7 @@
 /// use lensfit::optics::ThickLens;
 /// let l = ThickLens { rho1: 1.0, rho2: -1.0, thickness: 0.2, ior: 1.5, aperture: None };
 /// assert!(l.rho1 > 0.0 && l.rho2 < 0.0);
+/// assert!(l.validate().is_ok());
 /// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ThickLens {
@@ -26,4 +48,63 @@ pub struct ThickLens {
     /// Semi-aperture: the largest distance from the axis a ray may cross a cap at,
     /// or `None` for no limit beyond the spheres themselves.
     pub aperture: Option<f64>,
+}
+
+impl ThickLens {
+    /// Check that every parameter is usable: finite curvatures, a finite thickness
+    /// `≥ 0`, a finite index `> 0`, and a finite aperture `> 0` when one is given.
+    /// The error names the offending field.
+    ///
+    /// ```
+    /// use lensfit::optics::ThickLens;
+    /// let bad = ThickLens { rho1: 1.0, rho2: -1.0, thickness: -0.2, ior: 1.5, aperture: None };
+    /// assert!(bad.validate().unwrap_err().to_string().contains("thickness"));
+    /// ```
+    pub fn validate(&self) -> Result<()> {
+        if !self.rho1.is_finite() {
+            return Err(Error::invalid("rho1", format!("must be finite, got {}", self.rho1)));
+        }
+        if !self.rho2.is_finite() {
+            return Err(Error::invalid("rho2", format!("must be finite, got {}", self.rho2)));
+        }
+        if !(self.thickness.is_finite() && self.thickness >= 0.0) {
+            return Err(Error::invalid(
+                "thickness",
+                format!("must be finite and >= 0, got {}", self.thickness),
+            ));
+        }
+        if !(self.ior.is_finite() && self.ior > 0.0) {
+            return Err(Error::invalid(
+                "ior",
+                format!("must be finite and > 0, got {}", self.ior),
+            ));
+        }
+        if let Some(a) = self.aperture
+            && !(a.is_finite() && a > 0.0)
+        {
+            return Err(Error::invalid(
+                "aperture",
+                format!("must be finite and > 0 (or null for none), got {a}"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The same lens seen by light travelling toward `−z`, in the frame `z' = d − z`:
+    /// surface 2 becomes the front, and both curvatures change sign.
+    ///
+    /// ```
+    /// use lensfit::optics::ThickLens;
+    /// let l = ThickLens { rho1: 1.0, rho2: -0.5, thickness: 0.2, ior: 1.5, aperture: None };
+    /// let r = l.reversed();
+    /// assert_eq!((r.rho1, r.rho2), (0.5, -1.0));
+    /// assert_eq!(r.reversed(), l);
+    /// ```
+    pub fn reversed(&self) -> ThickLens {
+        ThickLens {
+            rho1: -self.rho2,
+            rho2: -self.rho1,
+            ..*self
+        }
+    }
 }
