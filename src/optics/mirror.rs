@@ -117,7 +117,9 @@ pub fn to_euler_zxz(m: &Mat3) -> (f64, f64, f64) {
         // φ − ψ
         (a12 + a21).atan2(a11 - a22)
     };
-    let (phi, psi) = if s_row == 0.0 {
+    // At or within rounding of gimbal lock (sin θ ≤ 2ε, e.g. θ = π in f64) the third
+    // row carries no angle: answer the canonical ψ = 0.
+    let (phi, psi) = if s_row <= 2.0 * f64::EPSILON {
         (combo, 0.0)
     } else {
         let phi = a31.atan2(-a32);
@@ -375,15 +377,12 @@ mod tests {
                 }
                 // The root on the vertex's side of the centre.
                 let cand = [-b - disc.sqrt(), -b + disc.sqrt()];
-                let hit = cand
-                    .iter()
-                    .map(|t| p + d * *t)
-                    .min_by(|x, y| {
-                        (x - vertex)
-                            .norm()
-                            .partial_cmp(&(y - vertex).norm())
-                            .unwrap_or(std::cmp::Ordering::Equal)
-                    })?;
+                let hit = cand.iter().map(|t| p + d * *t).min_by(|x, y| {
+                    (x - vertex)
+                        .norm()
+                        .partial_cmp(&(y - vertex).norm())
+                        .unwrap_or(std::cmp::Ordering::Equal)
+                })?;
                 (hit, (hit - centre) / r.abs())
             };
             d = match refract(&d, &normal, n1, n2) {
@@ -429,14 +428,15 @@ mod tests {
             prop_assume!(x * x + y * y + z * z > 1e-6);
             let u = unit(Vec3::new(x, y, z));
             let m = mirror(&u);
-            prop_assert!(max_abs(&(m * m - Mat3::identity())) < 1e-15);
-            prop_assert!((m.determinant() + 1.0).abs() < 1e-15);
+            // Each entry of M carries ~2ε, |u|² = 1 ± 2ε; M² sums three such products.
+            prop_assert!(max_abs(&(m * m - Mat3::identity())) < 16.0 * f64::EPSILON);
+            prop_assert!((m.determinant() + 1.0).abs() < 8.0 * f64::EPSILON);
             prop_assert!(max_abs(&(m - m.transpose())) == 0.0);
-            prop_assert!((m * u + u).norm() < 1e-15);
+            prop_assert!((m * u + u).norm() < 8.0 * f64::EPSILON);
             let v = Vec3::from(v);
             let in_plane = v - u * u.dot(&v);
-            prop_assert!((m * in_plane - in_plane).norm() < 1e-15);
-            prop_assert!(max_abs(&(try_mirror(&(u * 7.0)).unwrap() - m)) < 1e-15);
+            prop_assert!((m * in_plane - in_plane).norm() < 8.0 * f64::EPSILON);
+            prop_assert!(max_abs(&(try_mirror(&(u * 7.0)).unwrap() - m)) < 8.0 * f64::EPSILON);
         }
 
         #[test]

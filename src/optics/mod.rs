@@ -62,10 +62,16 @@ impl ThickLens {
     /// ```
     pub fn validate(&self) -> Result<()> {
         if !self.rho1.is_finite() {
-            return Err(Error::invalid("rho1", format!("must be finite, got {}", self.rho1)));
+            return Err(Error::invalid(
+                "rho1",
+                format!("must be finite, got {}", self.rho1),
+            ));
         }
         if !self.rho2.is_finite() {
-            return Err(Error::invalid("rho2", format!("must be finite, got {}", self.rho2)));
+            return Err(Error::invalid(
+                "rho2",
+                format!("must be finite, got {}", self.rho2),
+            ));
         }
         if !(self.thickness.is_finite() && self.thickness >= 0.0) {
             return Err(Error::invalid(
@@ -88,6 +94,51 @@ impl ThickLens {
             ));
         }
         Ok(())
+    }
+
+    /// The radius of the lens's rim, ignoring the aperture: the distance from the axis
+    /// at which the two caps meet, or, when they do not meet on the vertex halves of
+    /// their spheres, the smaller hemisphere radius `min(1/|ρ1|, 1/|ρ2|)`; `+∞` for two
+    /// flat faces. (Concentric or coincident spheres, as in a ball lens, count as not
+    /// meeting.)
+    ///
+    /// ```
+    /// use lensfit::optics::ThickLens;
+    /// // Symmetric biconvex R = ±1, d = 0.2: the caps meet at √(1 − 0.9²) = 0.43589.
+    /// let l = ThickLens { rho1: 1.0, rho2: -1.0, thickness: 0.2, ior: 1.5, aperture: None };
+    /// assert!((l.rim_radius() - 0.19f64.sqrt()).abs() < 1e-15);
+    /// ```
+    pub fn rim_radius(&self) -> f64 {
+        let (c1, c2, d) = (self.rho1, self.rho2, self.thickness);
+        let hemi = |c: f64| {
+            if c == 0.0 {
+                f64::INFINITY
+            } else {
+                1.0 / c.abs()
+            }
+        };
+        let limit = hemi(c1).min(hemi(c2));
+        // The spheres c1(r² + z²) = 2z and c2(r² + (z − d)²) = 2(z − d) meet on the plane
+        // z = c1 d (2 + c2 d) / (2 c1 (1 + c2 d) − 2 c2).
+        let den_terms = (2.0 * c1 * (1.0 + c2 * d)).abs() + (2.0 * c2).abs();
+        let den = 2.0 * c1 * (1.0 + c2 * d) - 2.0 * c2;
+        if !(den.abs() > 1e-12 * den_terms) {
+            return limit;
+        }
+        let z = c1 * d * (2.0 + c2 * d) / den;
+        // r² from the more curved sphere's equation (the other may be flat).
+        let r2 = if c1.abs() >= c2.abs() {
+            z * (2.0 - c1 * z) / c1
+        } else {
+            let w = z - d;
+            w * (2.0 - c2 * w) / c2
+        };
+        let on_caps = 1.0 - c1 * z >= 0.0 && 1.0 - c2 * (z - d) >= 0.0;
+        if r2 >= 0.0 && r2.is_finite() && on_caps {
+            r2.sqrt().min(limit)
+        } else {
+            limit
+        }
     }
 
     /// The same lens seen by light travelling toward `−z`, in the frame `z' = d − z`:

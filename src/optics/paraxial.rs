@@ -362,7 +362,7 @@ mod tests {
         assert_eq!(exit_zeta(&s, 1.0, 2), Some((0.75f64).sqrt()));
         assert_eq!(exit_zeta(&Vec2::new(0.6, 0.8), 1.0, 0), None);
         let d = exit_direction(&s, 0).unwrap();
-        assert!((d.norm() - 1.0).abs() < 1e-16);
+        assert!((d.norm() - 1.0).abs() < 2.0 * f64::EPSILON);
     }
 
     fn element() -> impl Strategy<Value = Transfer> {
@@ -378,11 +378,15 @@ mod tests {
     proptest! {
         #[test]
         fn determinant_of_any_composition_is_one(elems in proptest::collection::vec(element(), 1..8)) {
-            // Each element has det 1 exactly in exact arithmetic; the product's rounding
-            // error is bounded by the magnitude of the terms of αδ and βγ.
+            // Each element has det 1 in exact arithmetic. In f64 the product carries a
+            // rounding error of order n·ε·Π‖Mᵢ‖ (intermediate entries may be far larger
+            // than the final ones), so det − 1 is bounded by n·ε·Π‖Mᵢ‖² up to a small
+            // constant (8 here), with ‖·‖ the Frobenius norm.
             let m = elems.iter().fold(Transfer::IDENTITY, |acc, e| acc.then(e));
-            let scale = (m.alpha * m.delta).abs() + (m.beta * m.gamma).abs();
-            prop_assert!((m.det() - 1.0).abs() <= 1e-13 * scale.max(1.0), "det {} scale {}", m.det(), scale);
+            let frob2 = |t: &Transfer| t.alpha * t.alpha + t.beta * t.beta + t.gamma * t.gamma + t.delta * t.delta;
+            let scale: f64 = elems.iter().map(frob2).product();
+            let bound = 8.0 * elems.len() as f64 * f64::EPSILON * scale;
+            prop_assert!((m.det() - 1.0).abs() <= bound, "det {} bound {}", m.det(), bound);
         }
 
         #[test]

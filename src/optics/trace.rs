@@ -122,9 +122,11 @@ pub enum Surface {
 /// Why a ray missed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Miss {
-    /// The line does not meet the sphere of this surface (or, after an internal
-    /// reflection, meets no point of its cap ahead of the ray).
+    /// The line does not meet the sphere of this surface.
     Sphere(Surface),
+    /// After an internal reflection the ray meets neither cap ahead of it: it leaves
+    /// through the rim between them.
+    Rim,
     /// The hit on this surface lies farther from the axis than the aperture.
     Aperture(Surface),
     /// The surface-2 hit lies behind the surface-1 hit along the ray.
@@ -139,7 +141,9 @@ pub enum Miss {
 pub struct TraceOptions {
     /// How many total internal reflections to follow inside the glass before giving
     /// up with [`Status::Tir`] (0: the first one ends the trace, as the CLI does).
-    /// Bounces alternate between the two surfaces.
+    /// After a reflection the ray goes on to whichever cap it meets first (its own
+    /// sphere again, or the other one), each cap being the vertex half of its sphere
+    /// within [`ThickLens::rim_radius`]; a ray that meets neither leaves by the rim.
     pub max_internal_reflections: u32,
     /// Trace as sequential optical-design software does: carry on through a negative
     /// path inside the glass instead of answering [`Miss::NegativePath`].
@@ -231,32 +235,23 @@ pub fn trace_exact(lens: &ThickLens, ray: &Ray, opts: &TraceOptions) -> TraceRes
         }
     };
 
-    let mut p = p1;
-    let mut target = Surface::Back;
-    let mut path = 0.0;
+    // Surface 2, sequentially: from the foot of the perpendicular from vertex 2.
+    let Some(t) = foot_root(lens.rho2, lens.thickness, &p1, &u) else {
+        return passthrough(lens, ray, p1, Miss::Sphere(Surface::Back));
+    };
+    if t < 0.0 && !opts.virtual_surfaces {
+        return passthrough(lens, ray, p1, Miss::NegativePath);
+    }
+    let mut q = p1 + u * t;
+    let mut at = Surface::Back;
+    let mut path = t;
     let mut reflections = 0u32;
+    let mut rim = f64::NAN; // computed on the first internal reflection
     loop {
-        let (c, v) = match target {
-            Surface::Front => (lens.rho1, 0.0),
-            Surface::Back => (lens.rho2, lens.thickness),
-        };
-        let sequential = reflections == 0;
-        let hit = if sequential {
-            foot_root(c, v, &p, &u)
-        } else {
-            cap_root(c, v, &p, &u)
-        };
-        let Some(t) = hit else {
-            return passthrough(lens, ray, p1, Miss::Sphere(target));
-        };
-        if sequential && t < 0.0 && !opts.virtual_surfaces {
-            return passthrough(lens, ray, p1, Miss::NegativePath);
-        }
-        let q = p + u * t;
         if outside(lens, &q) {
-            return passthrough(lens, ray, p1, Miss::Aperture(target));
+            return passthrough(lens, ray, p1, Miss::Aperture(at));
         }
-        path += t;
+        let (c, v) = surface(lens, at);
         let n = normal(c, v, &q);
         match snell(&(u * lens.ior), &n, lens.ior, 1.0) {
             Snell::Refracted { s, .. } => {
@@ -268,7 +263,7 @@ pub fn trace_exact(lens: &ThickLens, ray: &Ray, opts: &TraceOptions) -> TraceRes
                     direction: dir,
                     entry_point: p1,
                     exit_point: q,
-                    exit_surface: target,
+                    exit_surface: at,
                     path,
                     reflections,
                 };
@@ -283,18 +278,22 @@ pub fn trace_exact(lens: &ThickLens, ray: &Ray, opts: &TraceOptions) -> TraceRes
                         direction: reflected,
                         entry_point: p1,
                         exit_point: q,
-                        exit_surface: target,
+                        exit_surface: at,
                         path,
                         reflections,
                     };
                 }
                 reflections += 1;
                 u = reflected;
-                p = q;
-                target = match target {
-                    Surface::Front => Surface::Back,
-                    Surface::Back => Surface::Front,
+                if rim.is_nan() {
+                    rim = lens.rim_radius() * (1.0 + 4.0 * f64::EPSILON);
+                }
+                let Some((t, next)) = next_internal_hit(lens, rim, &q, &u, at) else {
+                    return passthrough(lens, ray, p1, Miss::Rim);
                 };
+                q += u * t;
+                path += t;
+                at = next;
             }
         }
     }
@@ -306,6 +305,9 @@ pub fn trace_exact(lens: &ThickLens, ray: &Ray, opts: &TraceOptions) -> TraceRes
 /// (surface 2 first), traced through the [`ThickLens::reversed`] lens and mapped back,
 /// so that `height` then lies on the plane `z = 0` of the last vertex it meets, and
 /// surfaces in the result keep this lens's names. `dir.z = 0` is a [`Miss::Parallel`].
+/// The ray is first carried along `dir` to the vertex plane it meets first, which costs
+/// `ε·|Δz/dir.z|` of absolute precision for a far origin or a ray nearly parallel to
+/// the planes.
 pub fn trace_exact_from(
     lens: &ThickLens,
     origin: &Vec3,
@@ -485,6 +487,48 @@ fn continuous_root(c: f64, b: f64, cc: f64, disc: f64) -> Option<f64> {
     t.is_finite().then_some(t)
 }
 
+fn surface(lens: &ThickLens, s: Surface) -> (f64, f64) {
+    match s {
+        Surface::Front => (lens.rho1, 0.0),
+        Surface::Back => (lens.rho2, lens.thickness),
+    }
+}
+
+/// After an internal reflection at `p` on surface `from`, the nearest point ahead on
+/// either cap: the second intersection with `from`'s own sphere, `t = 2 (n·u)/ρ` with
+/// `n` the vertex-form normal at `p` (exact, no self-hit at `t ≈ 0` to filter), or the
+/// hit on the other cap ([`cap_root`]). Hits must lie on the vertex half of their sphere
+/// and within `rim` of the axis ([`ThickLens::rim_radius`]).
+fn next_internal_hit(
+    lens: &ThickLens,
+    rim: f64,
+    p: &Vec3,
+    u: &Vec3,
+    from: Surface,
+) -> Option<(f64, Surface)> {
+    let within = |t: f64| (p.x + t * u.x).hypot(p.y + t * u.y) <= rim;
+    let (c, v) = surface(lens, from);
+    let mut best: Option<(f64, Surface)> = None;
+    if c != 0.0 {
+        let q = Vec3::new(p.x, p.y, p.z - v);
+        let b = u.z - c * q.dot(u);
+        let t = 2.0 * b / c;
+        let z = q.z + t * u.z;
+        if t > 0.0 && t.is_finite() && 1.0 - c * z > 0.0 && within(t) {
+            best = Some((t, from));
+        }
+    }
+    let to = other(from);
+    let (c2, v2) = surface(lens, to);
+    if let Some(t) = cap_root(c2, v2, p, u)
+        && within(t)
+        && best.is_none_or(|(b, _)| t < b)
+    {
+        best = Some((t, to));
+    }
+    best
+}
+
 /// The foot of the perpendicular from the vertex `(0, 0, v)` onto the line `p + s u`:
 /// returns `s` and `q = foot − vertex`.
 #[inline]
@@ -582,7 +626,6 @@ fn passthrough(lens: &ThickLens, ray: &Ray, entry_point: Vec3, why: Miss) -> Tra
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::optics::paraxial::exit_zeta;
     use proptest::prelude::*;
 
     fn lens(rho1: f64, rho2: f64, thickness: f64, ior: f64) -> ThickLens {
@@ -626,11 +669,7 @@ mod tests {
         // A ray through a ball lens is symmetric about the plane through the centre
         // perpendicular to the chord: the exit angle equals the entry angle reflected.
         let l = lens(1.0, -1.0, 2.0, 1.5);
-        let r = trace_exact(
-            &l,
-            &ray(0.0, 0.5, Vec3::z()),
-            &TraceOptions::default(),
-        );
+        let r = trace_exact(&l, &ray(0.0, 0.5, Vec3::z()), &TraceOptions::default());
         assert_eq!(r.status, Status::Ok);
         // Total deviation 2(θi − θt) with sin θi = 0.5, sin θt = 1/3.
         let dev = 2.0 * (0.5f64.asin() - (1.0f64 / 3.0).asin());
@@ -655,40 +694,58 @@ mod tests {
     fn aperture_and_sphere_misses() {
         let mut l = lens(1.0, -1.0, 0.2, 1.5);
         let r = trace_exact(&l, &ray(0.0, 1.2, Vec3::z()), &TraceOptions::default());
-        assert_eq!((r.status, r.miss), (Status::Miss, Some(Miss::Sphere(Surface::Front))));
+        assert_eq!(
+            (r.status, r.miss),
+            (Status::Miss, Some(Miss::Sphere(Surface::Front)))
+        );
         // The miss continues the input ray.
         assert_eq!(r.direction, Vec3::z());
         assert_eq!(r.height, Vec2::new(0.0, 1.2));
         l.aperture = Some(0.1);
         let r = trace_exact(&l, &ray(0.0, 0.2, Vec3::z()), &TraceOptions::default());
-        assert_eq!((r.status, r.miss), (Status::Miss, Some(Miss::Aperture(Surface::Front))));
+        assert_eq!(
+            (r.status, r.miss),
+            (Status::Miss, Some(Miss::Aperture(Surface::Front)))
+        );
     }
 
     #[test]
-    fn internal_reflections_follow_the_parity_rule() {
-        // A hemisphere (flat front, R2 = −1) at h = 0.9: incidence on the curved back is
-        // asin(0.9) > asin(1/1.5), so the ray is reflected. Followed, it comes back to
-        // the flat front, whose incidence is again beyond critical … the exit direction's
-        // z sign must follow eq. 5's parity: + after an even, − after an odd count.
+    fn internal_reflection_meets_its_own_sphere_again() {
+        // A hemisphere (flat front, R2 = −1, centre at the origin) at h = 0.9: the
+        // incidence on the curved back is asin(0.9) > asin(1/1.5), so the ray is
+        // reflected, and the reflected ray runs along a chord of the same sphere
+        // (t = −2 P·u), meeting it again at the same incidence: TIR again.
         let l = lens(0.0, -1.0, 1.0, 1.5);
         let r0 = trace_exact(&l, &ray(0.0, 0.9, Vec3::z()), &TraceOptions::default());
-        assert_eq!(r0.status, Status::Tir);
-        for max in 1..6 {
-            let opts = TraceOptions {
-                max_internal_reflections: max,
-                ..TraceOptions::default()
-            };
-            let r = trace_exact(&l, &ray(0.0, 0.9, Vec3::z()), &opts);
-            if r.status == Status::Ok {
-                let sign = exit_zeta(&Vec2::new(0.0, 0.0), 1.0, r.reflections).unwrap();
-                assert!(r.direction.z * sign > 0.0, "{r:?}");
-                let expect = if r.reflections % 2 == 0 { Surface::Back } else { Surface::Front };
-                assert_eq!(r.exit_surface, expect);
-                assert!((r.direction.norm() - 1.0).abs() < 1e-15);
-                return;
-            }
-        }
-        panic!("the ray never left the hemisphere");
+        assert_eq!((r0.status, r0.reflections), (Status::Tir, 0));
+        let p1 = Vec3::new(0.0, 0.9, (1.0f64 - 0.81).sqrt());
+        assert!((r0.exit_point - p1).norm() < 1e-15);
+        let u = Vec3::z() - p1 * (2.0 * p1.z);
+        assert!((r0.direction - u).norm() < 1e-15);
+        let opts = TraceOptions {
+            max_internal_reflections: 1,
+            ..TraceOptions::default()
+        };
+        let r1 = trace_exact(&l, &ray(0.0, 0.9, Vec3::z()), &opts);
+        assert_eq!(
+            (r1.status, r1.reflections, r1.exit_surface),
+            (Status::Tir, 1, Surface::Back)
+        );
+        let p2 = p1 + u * (-2.0 * p1.dot(&u));
+        assert!(
+            (r1.exit_point - p2).norm() < 1e-15,
+            "{:?} vs {p2:?}",
+            r1.exit_point
+        );
+        assert!((r1.path - (r0.path + (p2 - p1).norm())).abs() < 1e-15);
+        // Followed far enough, it leaves (through a cap or the rim), never a NaN.
+        let opts = TraceOptions {
+            max_internal_reflections: 20,
+            ..TraceOptions::default()
+        };
+        let r = trace_exact(&l, &ray(0.0, 0.9, Vec3::z()), &opts);
+        assert_ne!(r.status, Status::Tir);
+        assert!(r.direction.iter().all(|v| v.is_finite()));
     }
 
     #[test]
@@ -787,6 +844,50 @@ mod tests {
             let rh = h1 / h2;
             prop_assert!((7.6..8.4).contains(&ra), "direction error ratio {} ({} → {})", ra, a1, a2);
             prop_assert!((7.6..8.4).contains(&rh), "height error ratio {} ({} → {})", rh, h1, h2);
+        }
+    }
+
+    proptest! {
+        // Most random rays leave without a bounce; draw enough to keep 64 that bounce.
+        #![proptest_config(ProptestConfig { cases: 64, max_global_rejects: 1 << 16, ..ProptestConfig::default() })]
+        #[test]
+        fn reversibility_through_internal_reflections(
+            r1 in -2.0f64..2.0, r2 in -2.0f64..2.0, d in 0.05f64..3.0, n in 1.8f64..3.0,
+            fx in -0.9f64..0.9, fy in -0.9f64..0.9, ax in -0.5f64..0.5, ay in -0.5f64..0.5,
+        ) {
+            // Time reversal holds bounce by bounce: a ray that left after k ≥ 1 internal
+            // reflections, sent back from its exit point, retraces the same k bounces.
+            let l = lens(r1, r2, d, n);
+            let radius = 1.0 / r1.abs().max(r2.abs()).max(1.0);
+            let rin = ray(fx * radius, fy * radius, unit_dir(ax, ay));
+            let opts = TraceOptions { max_internal_reflections: 6, ..TraceOptions::default() };
+            let fwd = trace_exact(&l, &rin, &opts);
+            prop_assume!(fwd.status == Status::Ok && fwd.reflections > 0);
+            // The reversed ray must enter the surface the forward one left by, travelling
+            // toward that surface's side, for a sequential trace to represent it (a ray
+            // that leaves the front still travelling +z, possible at a steep meniscus
+            // rim, would come back in through the front travelling −z).
+            prop_assume!((fwd.exit_surface == Surface::Back) == (fwd.direction.z > 0.0));
+            // And the sequential hits (continuous with the vertex planes) must lie on the
+            // caps, the vertex halves of the spheres, which bounces are confined to.
+            let first = trace_exact(&l, &rin, &TraceOptions::default());
+            prop_assume!(1.0 - r1 * first.entry_point.z > 0.0);
+            prop_assume!(1.0 - r2 * (first.exit_point.z - d) > 0.0);
+            // Within the rim, where the caps are the lens's real boundary.
+            let rim = l.rim_radius();
+            prop_assume!(first.entry_point.xy().norm() < rim && first.exit_point.xy().norm() < rim);
+            // Away from grazing exit, where the inverse refraction amplifies rounding by
+            // 1/cos θt (the forward exit here is at cos θt > 1e-2).
+            let (c, v) = surface(&l, fwd.exit_surface);
+            prop_assume!(normal(c, v, &fwd.exit_point).dot(&fwd.direction).abs() > 1e-2);
+            // And not nearly parallel to the vertex planes: trace_exact_from carries the
+            // reversed ray to a vertex plane first, a lever arm of |Δz|/|dz|.
+            prop_assume!(fwd.direction.z.abs() > 0.1);
+            let back = trace_exact_from(&l, &fwd.exit_point, &(-fwd.direction), &opts);
+            prop_assert_eq!(back.status, Status::Ok);
+            prop_assert_eq!(back.reflections, fwd.reflections);
+            prop_assert!((back.direction + rin.direction).norm() < 1e-9, "{:?} vs {:?}", back.direction, rin.direction);
+            prop_assert!((back.exit_point - fwd.entry_point).norm() < 1e-9);
         }
     }
 }
