@@ -122,7 +122,7 @@ impl ThickLens {
         // z = c1 d (2 + c2 d) / (2 c1 (1 + c2 d) − 2 c2).
         let den_terms = (2.0 * c1 * (1.0 + c2 * d)).abs() + (2.0 * c2).abs();
         let den = 2.0 * c1 * (1.0 + c2 * d) - 2.0 * c2;
-        if !(den.abs() > 1e-12 * den_terms) {
+        if den.is_nan() || den.abs() <= 1e-12 * den_terms {
             return limit;
         }
         let z = c1 * d * (2.0 + c2 * d) / den;

@@ -271,7 +271,7 @@ impl ThickLens {
 #[inline]
 pub fn exit_zeta(s_out: &Vec2, nu: f64, reflections: u32) -> Option<f64> {
     let m = s_out.norm();
-    if !(m < nu) {
+    if m.is_nan() || m >= nu {
         return None;
     }
     let z = ((nu - m) * (nu + m)).sqrt();

@@ -279,7 +279,7 @@ mod tests {
     proptest! {
         #[test]
         fn refraction_obeys_snell(
-            theta in 0.0f64..1.5, phi in 0.0f64..6.283, n1 in 1.0f64..3.0, n2 in 1.0f64..3.0,
+            theta in 0.0f64..1.5, phi in 0.0f64..std::f64::consts::TAU, n1 in 1.0f64..3.0, n2 in 1.0f64..3.0,
             nx in -1.0f64..1.0, ny in -1.0f64..1.0,
         ) {
             let n = unit(Vec3::new(nx, ny, 1.0));

@@ -71,7 +71,7 @@ impl Ray {
                 ),
             ));
         }
-        if !(direction.z > 0.0) {
+        if direction.z <= 0.0 {
             return Err(Error::invalid(
                 "ray.direction",
                 format!(
@@ -470,7 +470,7 @@ fn outside(lens: &ThickLens, p: &Vec3) -> bool {
 /// cancel. `None` when the line misses the sphere.
 #[inline]
 fn continuous_root(c: f64, b: f64, cc: f64, disc: f64) -> Option<f64> {
-    if !(disc >= 0.0) {
+    if disc.is_nan() || disc < 0.0 {
         return None;
     }
     let sq = disc.sqrt();
@@ -559,7 +559,7 @@ fn cap_root(c: f64, v: f64, p: &Vec3, u: &Vec3) -> Option<f64> {
     let b = u.z - c * q.dot(u);
     let cc = c * q.norm_squared() - 2.0 * q.z;
     let disc = b * b - c * cc;
-    if !(disc >= 0.0) {
+    if disc.is_nan() || disc < 0.0 {
         return None;
     }
     let sq = disc.sqrt();
@@ -578,11 +578,12 @@ fn cap_root(c: f64, v: f64, p: &Vec3, u: &Vec3) -> Option<f64> {
     let mut best: Option<f64> = None;
     for t in roots {
         let total = s + t;
-        if !(total > 0.0) || !total.is_finite() {
+        if total <= 0.0 || !total.is_finite() {
             continue;
         }
         let z = q.z + t * u.z; // relative to the vertex
-        if c != 0.0 && !(1.0 - c * z > 0.0) {
+        let nz = 1.0 - c * z;
+        if c != 0.0 && (nz.is_nan() || nz <= 0.0) {
             continue;
         }
         if best.is_none_or(|b| total < b) {
