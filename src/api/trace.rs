@@ -173,6 +173,18 @@ pub fn answer(line: &[u8]) -> Result<TraceReply> {
     let req = parse_line(line)?;
     let (lens, ray, model) = req.validate()?;
     let r = trace(&lens, &ray, model, &TraceOptions::default());
+    let finite = r
+        .height
+        .iter()
+        .chain(r.direction.iter())
+        .all(|v| v.is_finite());
+    if !finite {
+        // Only reachable for inputs near the limits of f64 (heights ~1e300).
+        return Err(Error::invalid(
+            "ray",
+            "the answer overflows f64: height or curvature too large to trace",
+        ));
+    }
     Ok(TraceReply::from(&r))
 }
 
@@ -346,11 +358,26 @@ mod tests {
                 "number out of range",
             ),
             (GOOD.replace(r#""rho1":1,"#, ""), "missing field `rho1`"),
+            (
+                GOOD.replace("[0,0.1]", "[0,1e10]")
+                    .replace(r#""rho1":1"#, r#""rho1":1e300"#),
+                "overflows",
+            ),
         ];
         for (line, needle) in cases {
             let e = answer(line.as_bytes()).unwrap_err().to_string();
             assert!(e.contains(needle), "{line}: {e}");
         }
+    }
+
+    #[test]
+    fn model_defaults_to_exact_and_extra_top_level_fields_pass() {
+        let line = GOOD.replace(r#","model":"paraxial""#, r#","id":17"#);
+        let exact = answer(line.as_bytes()).unwrap();
+        let explicit = answer(GOOD.replace("paraxial", "exact").as_bytes()).unwrap();
+        assert_eq!(exact, explicit);
+        let paraxial = answer(GOOD.as_bytes()).unwrap();
+        assert_ne!(exact, paraxial);
     }
 
     #[test]
