@@ -29,6 +29,16 @@ pub enum Error {
     /// The format could not be recognised from the extension or the bytes.
     #[error("unsupported format: {0}")]
     UnsupportedFormat(String),
+    /// An image (an environment map face, an equirectangular map) could not be
+    /// decoded, or its shape does not fit its use (non-square or mismatched cube
+    /// faces, zero size).
+    #[error("{what}: {message}")]
+    Image {
+        /// Which image (`face px`, `equirect`, …).
+        what: String,
+        /// What is wrong with it.
+        message: String,
+    },
 
     // --- mesh validation ---------------------------------------------------------------------
     /// The mesh has no vertices.
@@ -112,6 +122,7 @@ impl Error {
         match self {
             Error::Io { .. } => ErrorClass::Internal,
             Error::Parse { .. }
+            | Error::Image { .. }
             | Error::InvalidParameter { .. }
             | Error::NonFiniteVertex { .. }
             | Error::IndexOutOfRange { .. } => ErrorClass::Malformed,

@@ -1,0 +1,769 @@
+//! Cube maps: six square faces with a mip chain, each level stored with a one-texel
+//! border filled from the neighbouring faces so that a bilinear look-up never needs
+//! to know about seams.
+
+use glam::Vec3;
+
+use super::{FaceImage, Limits, axis_of, grid, mirror, sanitize, unit_normal};
+use crate::error::{Error, Result};
+
+/// A cube face, in the OpenGL order `px nx py ny pz nz`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Face {
+    /// +X.
+    Px = 0,
+    /// −X.
+    Nx = 1,
+    /// +Y.
+    Py = 2,
+    /// −Y.
+    Ny = 3,
+    /// +Z.
+    Pz = 4,
+    /// −Z.
+    Nz = 5,
+}
+
+impl Face {
+    /// All faces in order.
+    pub const ALL: [Face; 6] = [Face::Px, Face::Nx, Face::Py, Face::Ny, Face::Pz, Face::Nz];
+
+    /// The face's position in [`Face::ALL`].
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    /// The face at a position in [`Face::ALL`].
+    pub fn from_index(index: usize) -> Option<Face> {
+        Face::ALL.get(index).copied()
+    }
+
+    /// The face's file-name stem: `px`, `nx`, `py`, `ny`, `pz` or `nz`.
+    pub fn name(self) -> &'static str {
+        ["px", "nx", "py", "ny", "pz", "nz"][self.index()]
+    }
+
+    /// The major axis (0 = x, 1 = y, 2 = z).
+    pub fn axis(self) -> usize {
+        self.index() / 2
+    }
+
+    /// Whether the face looks down the positive half of its axis.
+    pub fn is_positive(self) -> bool {
+        self.index() % 2 == 0
+    }
+}
+
+/// The face a direction falls on and the face coordinates `(s, t)` in `[0, 1]²`
+/// (`s` the column from the left, `t` the row from the top), by the OpenGL table.
+///
+/// Ties between faces go to x before y before z. Returns `None` for a zero or
+/// non-finite direction.
+///
+/// ```
+/// use lensfit::envmap::{face_coords, Face};
+/// use glam::Vec3;
+/// // +X: (sc, tc, ma) = (−z, −y, x).
+/// let (face, s, t) = face_coords(Vec3::new(2.0, -1.0, 0.5)).unwrap();
+/// assert_eq!(face, Face::Px);
+/// assert_eq!((s, t), ((-0.25 + 1.0) / 2.0, (0.5 + 1.0) / 2.0));
+/// ```
+pub fn face_coords(dir: Vec3) -> Option<(Face, f32, f32)> {
+    if !dir.is_finite() || dir == Vec3::ZERO {
+        return None;
+    }
+    let (f, a, b) = project(dir);
+    Some((Face::from_index(f)?, (a + 1.0) * 0.5, (b + 1.0) * 0.5))
+}
+
+/// The point of face `face` at face coordinates `(s, t)`: a direction (not unit) whose
+/// major component is ±1. The inverse of [`face_coords`].
+pub fn face_direction(face: Face, s: f32, t: f32) -> Vec3 {
+    plane_point(face.index(), 2.0 * s - 1.0, 2.0 * t - 1.0)
+}
+
+/// `(face, sc/|ma|, tc/|ma|)` of a direction. A zero or NaN direction gives NaN
+/// coordinates, which the samplers clamp to a valid texel.
+#[inline(always)]
+fn project(d: Vec3) -> (usize, f32, f32) {
+    let (ax, ay, az) = (d.x.abs(), d.y.abs(), d.z.abs());
+    if ax >= ay && ax >= az {
+        let inv = 1.0 / ax;
+        if d.x > 0.0 {
+            (0, -d.z * inv, -d.y * inv)
+        } else {
+            (1, d.z * inv, -d.y * inv)
+        }
+    } else if ay >= az {
+        let inv = 1.0 / ay;
+        if d.y > 0.0 {
+            (2, d.x * inv, d.z * inv)
+        } else {
+            (3, d.x * inv, -d.z * inv)
+        }
+    } else {
+        let inv = 1.0 / az;
+        if d.z > 0.0 {
+            (4, d.x * inv, -d.y * inv)
+        } else {
+            (5, -d.x * inv, -d.y * inv)
+        }
+    }
+}
+
+/// `(sc/|ma|, tc/|ma|)` of a direction on a given face (whether or not it is the major one).
+fn project_on(face: usize, d: Vec3) -> (f32, f32) {
+    let (sc, tc, ma) = match face {
+        0 => (-d.z, -d.y, d.x),
+        1 => (d.z, -d.y, d.x),
+        2 => (d.x, d.z, d.y),
+        3 => (d.x, -d.z, d.y),
+        4 => (d.x, -d.y, d.z),
+        _ => (-d.x, -d.y, d.z),
+    };
+    (sc / ma.abs(), tc / ma.abs())
+}
+
+/// The point `(sc, tc) = (a, b)` on the plane `|ma| = 1` of a face.
+#[inline]
+fn plane_point(face: usize, a: f32, b: f32) -> Vec3 {
+    match face {
+        0 => Vec3::new(1.0, -b, -a),
+        1 => Vec3::new(-1.0, -b, a),
+        2 => Vec3::new(a, 1.0, b),
+        3 => Vec3::new(a, -1.0, -b),
+        4 => Vec3::new(a, -b, 1.0),
+        _ => Vec3::new(-a, -b, -1.0),
+    }
+}
+
+/// Face-plane coordinate (`2s − 1`) of the centre of texel `i` of `n`.
+#[inline]
+fn centre(i: usize, n: usize) -> f32 {
+    (2.0 * i as f32 + 1.0) / n as f32 - 1.0
+}
+
+/// One mip level: six `n×n` faces, each stored `(n+2)×(n+2)` with its border.
+#[derive(Clone, Debug)]
+struct Level {
+    n: usize,
+    texels: Vec<Vec3>,
+}
+
+impl Level {
+    /// A level from six interior faces (`6·n·n` texels, face-major, row-major), borders filled.
+    fn from_interior(n: usize, interior: &[Vec3]) -> Level {
+        let s = n + 2;
+        let mut texels = vec![Vec3::ZERO; 6 * s * s];
+        for f in 0..6 {
+            for j in 0..n {
+                let src = &interior[(f * n + j) * n..(f * n + j + 1) * n];
+                let dst = (f * s + j + 1) * s + 1;
+                texels[dst..dst + n].copy_from_slice(src);
+            }
+        }
+        let mut level = Level { n, texels };
+        level.fill_borders();
+        level
+    }
+
+    #[inline(always)]
+    fn index(&self, face: usize, x: usize, y: usize) -> usize {
+        let s = self.n + 2;
+        (face * s + y) * s + x
+    }
+
+    /// Interior texel `(i, j)`, `i, j < n`.
+    #[inline]
+    fn interior(&self, face: usize, i: usize, j: usize) -> Vec3 {
+        self.texels[self.index(face, i + 1, j + 1)]
+    }
+
+    /// The interior texels of all faces, face-major, row-major.
+    fn interior_texels(&self) -> Vec<Vec3> {
+        let n = self.n;
+        let mut out = Vec::with_capacity(6 * n * n);
+        for f in 0..6 {
+            for j in 0..n {
+                let start = self.index(f, 1, j + 1);
+                out.extend_from_slice(&self.texels[start..start + n]);
+            }
+        }
+        out
+    }
+
+    /// Bilinear look-up at face-plane coordinates `(a, b)` using the borders: continuous
+    /// across seams. Any input, NaN included, lands on valid texels.
+    #[inline(always)]
+    fn bilinear(&self, face: usize, a: f32, b: f32) -> Vec3 {
+        let n = self.n as f32;
+        // Padded texel coordinates: interior texel i has its centre at i + 1.5.
+        // `max` maps NaN to 0.
+        let x = ((a + 1.0) * (0.5 * n) + 0.5).max(0.0).min(n + 1.0);
+        let y = ((b + 1.0) * (0.5 * n) + 0.5).max(0.0).min(n + 1.0);
+        let x0 = (x as usize).min(self.n);
+        let y0 = (y as usize).min(self.n);
+        let fx = x - x0 as f32;
+        let fy = y - y0 as f32;
+        let s = self.n + 2;
+        let base = (face * s + y0) * s + x0;
+        // x0, y0 ≤ n, so base + s + 1 stays within this face's (n+2)² block.
+        let t = &self.texels;
+        let top = t[base].lerp(t[base + 1], fx);
+        let bottom = t[base + s].lerp(t[base + s + 1], fx);
+        top.lerp(bottom, fy)
+    }
+
+    /// Bilinear look-up within one face's interior, clamping at its edges (used to fill
+    /// the borders, which it never reads).
+    fn bilinear_interior(&self, face: usize, a: f32, b: f32) -> Vec3 {
+        let n = self.n;
+        let hi = (n - 1) as f32;
+        let x = ((a + 1.0) * 0.5 * n as f32 - 0.5).max(0.0).min(hi);
+        let y = ((b + 1.0) * 0.5 * n as f32 - 0.5).max(0.0).min(hi);
+        let x0 = (x as usize).min(n.saturating_sub(2));
+        let y0 = (y as usize).min(n.saturating_sub(2));
+        let x1 = (x0 + 1).min(n - 1);
+        let y1 = (y0 + 1).min(n - 1);
+        let fx = x - x0 as f32;
+        let fy = y - y0 as f32;
+        let top = self
+            .interior(face, x0, y0)
+            .lerp(self.interior(face, x1, y0), fx);
+        let bottom = self
+            .interior(face, x0, y1)
+            .lerp(self.interior(face, x1, y1), fx);
+        top.lerp(bottom, fy)
+    }
+
+    /// Fills each face's one-texel border from its neighbours: an edge texel takes the
+    /// value of the neighbouring face at the direction through its (virtual) centre on the
+    /// extended face plane; a corner texel the mean of the three face texels that meet
+    /// at that cube corner.
+    fn fill_borders(&mut self) {
+        let n = self.n;
+        let nf = n as f32;
+        // Padded coordinate p ↦ face-plane coordinate of its centre: 2(p − 0.5)/n − 1.
+        let plane = |p: usize| (2.0 * p as f32 - 1.0) / nf - 1.0;
+        for f in 0..6 {
+            for k in 1..=n {
+                for (x, y) in [(k, 0), (k, n + 1), (0, k), (n + 1, k)] {
+                    let d = plane_point(f, plane(x), plane(y));
+                    let (g, a, b) = project(d);
+                    let v = self.bilinear_interior(g, a, b);
+                    let idx = self.index(f, x, y);
+                    self.texels[idx] = v;
+                }
+            }
+            for (x, y) in [(0, 0), (n + 1, 0), (0, n + 1), (n + 1, n + 1)] {
+                let a = if x == 0 { -1.0 } else { 1.0 };
+                let b = if y == 0 { -1.0 } else { 1.0 };
+                let c = plane_point(f, a, b);
+                let mut sum = Vec3::ZERO;
+                for axis in 0..3 {
+                    let g = 2 * axis + usize::from(c[axis] < 0.0);
+                    let (ga, gb) = project_on(g, c);
+                    let i = if ga < 0.0 { 0 } else { n - 1 };
+                    let j = if gb < 0.0 { 0 } else { n - 1 };
+                    sum += self.interior(g, i, j);
+                }
+                let idx = self.index(f, x, y);
+                self.texels[idx] = sum / 3.0;
+            }
+        }
+    }
+
+    /// The next coarser level (`max(1, n/2)` per side), by area averaging in face-plane
+    /// coordinates (exact 2×2 means for even sizes).
+    fn downsampled(&self) -> Level {
+        let n = self.n;
+        let m = (n / 2).max(1);
+        let weights = area_weights(n, m);
+        let mut interior = Vec::with_capacity(6 * m * m);
+        let mut rows = vec![[0.0f64; 3]; m * n]; // (output column, input row)
+        for f in 0..6 {
+            for j in 0..n {
+                for (k, w) in weights.iter().enumerate() {
+                    let mut acc = [0.0f64; 3];
+                    for &(i, wi) in w {
+                        let t = self.interior(f, i, j);
+                        acc[0] += wi * f64::from(t.x);
+                        acc[1] += wi * f64::from(t.y);
+                        acc[2] += wi * f64::from(t.z);
+                    }
+                    rows[k * n + j] = acc;
+                }
+            }
+            for w in &weights {
+                for k in 0..m {
+                    let mut acc = [0.0f64; 3];
+                    for &(j, wj) in w {
+                        let r = rows[k * n + j];
+                        acc[0] += wj * r[0];
+                        acc[1] += wj * r[1];
+                        acc[2] += wj * r[2];
+                    }
+                    interior.push(Vec3::new(acc[0] as f32, acc[1] as f32, acc[2] as f32));
+                }
+            }
+        }
+        Level::from_interior(m, &interior)
+    }
+}
+
+/// Box-filter weights from `n` cells to `m ≤ n` cells covering the same interval: for each
+/// output cell, the input cells it overlaps and the overlap as a fraction of its width.
+fn area_weights(n: usize, m: usize) -> Vec<Vec<(usize, f64)>> {
+    let r = n as f64 / m as f64;
+    (0..m)
+        .map(|k| {
+            let lo = k as f64 * r;
+            let hi = (k + 1) as f64 * r;
+            let first = lo.floor() as usize;
+            let last = (hi.ceil() as usize).min(n);
+            (first..last)
+                .filter_map(|i| {
+                    let overlap = hi.min(i as f64 + 1.0) - lo.max(i as f64);
+                    (overlap > 1e-12).then_some((i, overlap / r))
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// A cube map: six square faces (`px nx py ny pz nz`, OpenGL table) of linear RGB, with
+/// a mip chain down to 1×1 per face.
+///
+/// ```
+/// use lensfit::envmap::CubeMap;
+/// use glam::Vec3;
+/// let map = CubeMap::grid(64).unwrap();
+/// assert_eq!(map.resolution(), 64);
+/// assert_eq!(map.levels(), 7); // 64, 32, …, 1
+/// let c = map.sample(Vec3::new(0.3, -0.2, 1.0));
+/// assert!(c.is_finite());
+/// ```
+#[derive(Clone, Debug)]
+pub struct CubeMap {
+    /// Level 0.
+    base: Level,
+    /// Levels 1.. (each `max(1, n/2)` of the previous), down to 1×1.
+    mips: Vec<Level>,
+}
+
+impl Default for CubeMap {
+    /// The procedural [`CubeMap::grid`] at 256×256 per face.
+    fn default() -> Self {
+        CubeMap::build(256, grid::grid_faces(256))
+    }
+}
+
+impl CubeMap {
+    /// A cube map from six faces in the order `px nx py ny pz nz` (linear RGB), with the
+    /// default [`Limits`].
+    ///
+    /// Errors: [`Error::Image`] when a face is not square or the faces differ in size
+    /// (the message names the face), [`Error::TooLarge`] above the limit.
+    pub fn from_faces(faces: [FaceImage; 6]) -> Result<CubeMap> {
+        CubeMap::from_faces_with(faces, &Limits::default())
+    }
+
+    /// [`CubeMap::from_faces`] with explicit limits.
+    pub fn from_faces_with(faces: [FaceImage; 6], limits: &Limits) -> Result<CubeMap> {
+        let n = check_faces(
+            faces
+                .iter()
+                .map(|f| (f.width(), f.height()))
+                .collect::<Vec<_>>()
+                .as_slice(),
+            limits,
+        )?;
+        let mut interior = Vec::with_capacity(6 * n * n);
+        for face in faces {
+            interior.extend(face.into_texels());
+        }
+        Ok(CubeMap::build(n, interior))
+    }
+
+    /// A cube map of `resolution`² texels per face whose texel `(i, j)` of each face is
+    /// `f` of the unit direction through its centre (point sampling).
+    ///
+    /// Errors: [`Error::InvalidParameter`] for a resolution of 0 or above the default
+    /// [`Limits::max_face_size`].
+    ///
+    /// ```
+    /// use lensfit::envmap::CubeMap;
+    /// use glam::Vec3;
+    /// let sky = CubeMap::from_fn(32, |d| Vec3::new(0.2, 0.4, 1.0) * d.y.max(0.0)).unwrap();
+    /// assert!(sky.sample(Vec3::Y).z > 0.99);
+    /// assert_eq!(sky.sample(-Vec3::Y), Vec3::ZERO);
+    /// ```
+    pub fn from_fn(resolution: usize, f: impl Fn(Vec3) -> Vec3) -> Result<CubeMap> {
+        let n = check_resolution(resolution)?;
+        let mut interior = Vec::with_capacity(6 * n * n);
+        for face in 0..6 {
+            for j in 0..n {
+                for i in 0..n {
+                    let d = plane_point(face, centre(i, n), centre(j, n)).normalize();
+                    interior.push(sanitize(f(d)));
+                }
+            }
+        }
+        Ok(CubeMap::build(n, interior))
+    }
+
+    /// The procedural default environment: each face its own colour with an 8×8 grid of
+    /// alternating light and dark cells and white lines, an upright letter "F" near its
+    /// top-left corner (asymmetric, so any flip or rotation of a face shows) and, along the
+    /// bottom, one white dot per face index (`px` 1 … `nz` 6). Anti-aliased (4×4
+    /// supersampled per texel up to 1024², 2×2 above).
+    ///
+    /// Errors: as [`CubeMap::from_fn`].
+    pub fn grid(resolution: usize) -> Result<CubeMap> {
+        let n = check_resolution(resolution)?;
+        Ok(CubeMap::build(n, grid::grid_faces(n)))
+    }
+
+    fn build(n: usize, interior: Vec<Vec3>) -> CubeMap {
+        let base = Level::from_interior(n, &interior);
+        let mut mips: Vec<Level> = Vec::new();
+        loop {
+            let prev = mips.last().unwrap_or(&base);
+            if prev.n <= 1 {
+                break;
+            }
+            let next = prev.downsampled();
+            mips.push(next);
+        }
+        CubeMap { base, mips }
+    }
+
+    /// Texels per face side at level 0.
+    pub fn resolution(&self) -> usize {
+        self.base.n
+    }
+
+    /// Number of mip levels, level 0 included.
+    pub fn levels(&self) -> usize {
+        1 + self.mips.len()
+    }
+
+    /// Texels per face side at `level`, or `None` past the last level.
+    pub fn level_resolution(&self, level: usize) -> Option<usize> {
+        self.level(level).map(|l| l.n)
+    }
+
+    fn level(&self, level: usize) -> Option<&Level> {
+        match level {
+            0 => Some(&self.base),
+            k => self.mips.get(k - 1),
+        }
+    }
+
+    fn coarsest(&self) -> &Level {
+        self.mips.last().unwrap_or(&self.base)
+    }
+
+    /// Texel `(i, j)` (column, row) of `face` at level 0, or `None` out of range.
+    pub fn texel(&self, face: Face, i: usize, j: usize) -> Option<Vec3> {
+        self.level_texel(0, face, i, j)
+    }
+
+    /// Texel `(i, j)` of `face` at mip `level`, or `None` out of range.
+    pub fn level_texel(&self, level: usize, face: Face, i: usize, j: usize) -> Option<Vec3> {
+        let l = self.level(level)?;
+        (i < l.n && j < l.n).then(|| l.interior(face.index(), i, j))
+    }
+
+    /// One face of level 0 as an image (e.g. to write it as a PNG).
+    pub fn face_image(&self, face: Face) -> FaceImage {
+        let n = self.base.n;
+        let mut texels = Vec::with_capacity(n * n);
+        for j in 0..n {
+            let start = self.base.index(face.index(), 1, j + 1);
+            texels.extend_from_slice(&self.base.texels[start..start + n]);
+        }
+        FaceImage {
+            width: n,
+            height: n,
+            texels,
+        }
+    }
+
+    /// Bilinear look-up at level 0, continuous across seams and corners. Any `dir` is
+    /// accepted: its length does not matter, and a zero or non-finite direction returns
+    /// some texel's value (never NaN). Allocation-free.
+    #[inline]
+    pub fn sample(&self, dir: Vec3) -> Vec3 {
+        let (f, a, b) = project(dir);
+        self.base.bilinear(f, a, b)
+    }
+
+    /// Trilinear look-up at a fractional mip level `lod` (0 = finest; clamped to the
+    /// available levels).
+    #[inline]
+    pub fn sample_level(&self, dir: Vec3, lod: f32) -> Vec3 {
+        let (f, a, b) = project(dir);
+        self.trilinear(f, a, b, lod)
+    }
+
+    /// Prefiltered look-up over a cone of half-angle `half_angle` radians about `dir`.
+    ///
+    /// The mip level is chosen so that one texel spans the cone's diameter, from the
+    /// local texel size (a texel at face coordinates `(a, b)` subtends about
+    /// `(2/N)/(1 + a² + b²)^{3/4}` radians); adjacent levels are blended (trilinear).
+    /// A cone no wider than a texel gives [`CubeMap::sample`]; one wider than a face
+    /// gives the 1×1 level, i.e. the face means, blended bilinearly across faces.
+    #[inline]
+    pub fn sample_cone(&self, dir: Vec3, half_angle: f32) -> Vec3 {
+        let (f, a, b) = project(dir);
+        if !(half_angle > 0.0) {
+            return self.base.bilinear(f, a, b);
+        }
+        let r2 = 1.0 + a * a + b * b;
+        let footprint = half_angle * self.base.n as f32 * r2.powf(0.75);
+        self.trilinear(f, a, b, footprint.log2())
+    }
+
+    #[inline]
+    fn trilinear(&self, f: usize, a: f32, b: f32, lod: f32) -> Vec3 {
+        // NaN fails the comparison and samples level 0.
+        if !(lod > 0.0) {
+            return self.base.bilinear(f, a, b);
+        }
+        let top = self.mips.len() as f32;
+        if lod >= top {
+            return self.coarsest().bilinear(f, a, b);
+        }
+        let l0 = lod as usize; // floor, lod > 0
+        let frac = lod - l0 as f32;
+        let (Some(fine), Some(coarse)) = (self.level(l0), self.level(l0 + 1)) else {
+            return self.coarsest().bilinear(f, a, b);
+        };
+        fine.bilinear(f, a, b).lerp(coarse.bilinear(f, a, b), frac)
+    }
+
+    /// This map resampled to `resolution`² texels per face, e.g. the 50, 100, 200 and 400
+    /// of the paper's Fig. 4 ([`super::FIG4_RESOLUTIONS`]).
+    ///
+    /// Each new texel is the mean of `k×k` bilinear samples spread over its area, with
+    /// `k = ⌈N_old / N_new⌉` (1 when enlarging, at most 16): an area average when
+    /// shrinking, so the smaller maps do not alias.
+    ///
+    /// Errors: as [`CubeMap::from_fn`].
+    pub fn resampled(&self, resolution: usize) -> Result<CubeMap> {
+        let m = check_resolution(resolution)?;
+        let k = self.base.n.div_ceil(m).clamp(1, 16);
+        let inv = 1.0 / (k * k) as f32;
+        Ok(CubeMap::from_area_fn(m, |f, a0, a1, b0, b1| {
+            let mut acc = Vec3::ZERO;
+            for q in 0..k {
+                let b = b0 + (b1 - b0) * (q as f32 + 0.5) / k as f32;
+                for p in 0..k {
+                    let a = a0 + (a1 - a0) * (p as f32 + 0.5) / k as f32;
+                    acc += self.base.bilinear(f, a, b);
+                }
+            }
+            acc * inv
+        }))
+    }
+
+    /// A map of `n`² texels per face (`n ≥ 1`) whose texel covering the face-plane
+    /// rectangle `[a0, a1] × [b0, b1]` of face `f` is `texel(f, a0, a1, b0, b1)`.
+    pub(super) fn from_area_fn(
+        n: usize,
+        texel: impl Fn(usize, f32, f32, f32, f32) -> Vec3,
+    ) -> CubeMap {
+        let edge = |i: usize| 2.0 * i as f32 / n as f32 - 1.0;
+        let mut interior = Vec::with_capacity(6 * n * n);
+        for f in 0..6 {
+            for j in 0..n {
+                for i in 0..n {
+                    interior.push(sanitize(texel(
+                        f,
+                        edge(i),
+                        edge(i + 1),
+                        edge(j),
+                        edge(j + 1),
+                    )));
+                }
+            }
+        }
+        CubeMap::build(n, interior)
+    }
+
+    /// The (non-unit) direction through face-plane point `(a, b)` = `(2s − 1, 2t − 1)` of
+    /// face index `f`.
+    pub(super) fn plane_direction(f: usize, a: f32, b: f32) -> Vec3 {
+        plane_point(f, a, b)
+    }
+
+    /// The fractional mip level [`CubeMap::sample_cone`] uses for this cone (≤ 0: level 0).
+    pub(super) fn cone_lod(&self, dir: Vec3, half_angle: f32) -> f32 {
+        let (_, a, b) = project(dir);
+        let r2 = 1.0 + a * a + b * b;
+        (half_angle * self.base.n as f32 * r2.powf(0.75)).log2()
+    }
+
+    /// The pre-inverted map `E'(d) = E(M_u d)`, `M_u = I − 2uuᵀ` (Sec. 6 of the paper), so
+    /// that a refraction `s' = M_u s'_r` can be looked up as `E'(s'_r)`.
+    ///
+    /// For `u = ±x, ±y, ±z` this is exact: a permutation and flip of faces, texel for
+    /// texel, at every mip level (for `±y`, `py` and `ny` swap and every face is flipped
+    /// vertically). For any other `u` each level-0 texel is resampled from this map with
+    /// a prefiltered look-up sized to the texel, and the mips are rebuilt. `u` need not be
+    /// unit length.
+    ///
+    /// Errors: [`Error::InvalidParameter`] for a zero or non-finite `u`.
+    pub fn inverted(&self, u: Vec3) -> Result<CubeMap> {
+        let u = unit_normal(u)?;
+        if let Some(axis) = axis_of(u) {
+            let permute = |level: &Level| {
+                let n = level.n;
+                let mut interior = Vec::with_capacity(6 * n * n);
+                for f in 0..6 {
+                    for j in 0..n {
+                        for i in 0..n {
+                            let mut d = plane_point(f, centre(i, n), centre(j, n));
+                            d[axis] = -d[axis];
+                            let (g, a, b) = project(d);
+                            // (a, b) is a texel centre of face g, exactly or within an ulp.
+                            let gi = (((a + 1.0) * 0.5 * n as f32) as usize).min(n - 1);
+                            let gj = (((b + 1.0) * 0.5 * n as f32) as usize).min(n - 1);
+                            interior.push(level.interior(g, gi, gj));
+                        }
+                    }
+                }
+                Level::from_interior(n, &interior)
+            };
+            return Ok(CubeMap {
+                base: permute(&self.base),
+                mips: self.mips.iter().map(permute).collect(),
+            });
+        }
+        let n = self.base.n;
+        let mut interior = Vec::with_capacity(6 * n * n);
+        for f in 0..6 {
+            for j in 0..n {
+                for i in 0..n {
+                    let (a, b) = (centre(i, n), centre(j, n));
+                    let d = plane_point(f, a, b);
+                    // Half the angular size of this texel (see `sample_cone`).
+                    let half = (1.0 / n as f32) / (1.0 + a * a + b * b).powf(0.75);
+                    interior.push(self.sample_cone(mirror(d, u), half));
+                }
+            }
+        }
+        Ok(CubeMap::build(n, interior))
+    }
+
+    /// All level-0 texels, face-major (`px nx py ny pz nz`), row-major within a face.
+    pub fn texels(&self) -> Vec<Vec3> {
+        self.base.interior_texels()
+    }
+}
+
+fn check_resolution(resolution: usize) -> Result<usize> {
+    let max = Limits::default().max_face_size as usize;
+    if resolution == 0 || resolution > max {
+        return Err(Error::invalid(
+            "resolution",
+            format!("a cube face must be 1 to {max} texels wide, got {resolution}"),
+        ));
+    }
+    Ok(resolution)
+}
+
+/// Checks six face sizes: square, equal, within the limit. Returns the side.
+pub(super) fn check_faces(sizes: &[(usize, usize)], limits: &Limits) -> Result<usize> {
+    let Some(&(n, _)) = sizes.first() else {
+        return Err(Error::invalid("faces", "a cube map needs six faces"));
+    };
+    if sizes.len() != 6 {
+        return Err(Error::invalid(
+            "faces",
+            format!("a cube map needs six faces, got {}", sizes.len()),
+        ));
+    }
+    for (face, &(w, h)) in Face::ALL.iter().zip(sizes) {
+        let what = format!("face {}", face.name());
+        if w == 0 || h == 0 {
+            return Err(Error::Image {
+                what,
+                message: format!("has zero size ({w}×{h})"),
+            });
+        }
+        if w != h {
+            return Err(Error::Image {
+                what,
+                message: format!("is {w}×{h}; cube faces must be square"),
+            });
+        }
+        if w > limits.max_face_size as usize {
+            return Err(Error::TooLarge {
+                what: "cube face side",
+                got: w as u64,
+                limit: u64::from(limits.max_face_size),
+            });
+        }
+        if w != n {
+            return Err(Error::Image {
+                what,
+                message: format!(
+                    "is {w}×{w} but face px is {n}×{n}; all faces must be the same size"
+                ),
+            });
+        }
+    }
+    Ok(n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn area_weights_partition_unity() {
+        for n in 1..40 {
+            let m = (n / 2).max(1);
+            let w = area_weights(n, m);
+            assert_eq!(w.len(), m);
+            for cell in &w {
+                let sum: f64 = cell.iter().map(|&(_, x)| x).sum();
+                assert!((sum - 1.0).abs() < 1e-12, "n={n}: {sum}");
+            }
+            // Every input cell is used with total weight m/n·... i.e. the mean is preserved.
+            let mut per_input = vec![0.0; n];
+            for cell in &w {
+                for &(i, x) in cell {
+                    per_input[i] += x;
+                }
+            }
+            for p in per_input {
+                assert!((p - m as f64 / n as f64).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn plane_point_inverts_project() {
+        for f in 0..6 {
+            for (a, b) in [(-0.9, 0.3), (0.0, 0.0), (0.7, -0.99), (0.999, 0.999)] {
+                let (g, a2, b2) = project(plane_point(f, a, b));
+                assert_eq!(g, f);
+                assert_eq!((a2, b2), (a, b));
+                assert_eq!(project_on(f, plane_point(f, a, b)), (a, b));
+            }
+        }
+    }
+
+    #[test]
+    fn one_texel_faces_work() {
+        let m = CubeMap::from_fn(1, |d| d.abs()).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(m.levels(), 1);
+        // At a face centre the face's one texel; elsewhere a blend with the neighbours.
+        assert_eq!(m.sample(Vec3::X), Vec3::X);
+        let v = m.sample(Vec3::new(1.0, 0.2, 0.1));
+        assert!(v.x > 0.8 && v.y > 0.0 && v.z > 0.0 && (v.element_sum() - 1.0).abs() < 1e-6, "{v}");
+    }
+}

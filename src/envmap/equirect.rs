@@ -1,0 +1,290 @@
+//! Equirectangular (latitude–longitude) environment maps.
+
+use std::f32::consts::{PI, TAU};
+use std::sync::OnceLock;
+
+use glam::Vec3;
+
+use super::{CubeMap, Limits, LinearImage, axis_of, mirror, sanitize, unit_normal};
+use crate::error::{Error, Result};
+
+/// A latitude–longitude map in the reference renderer's convention: direction
+/// `(x, y, z)` ↦ `u = atan2(x, −z)/2π` (wrapped to `[0, 1)`), `v = acos(y)/π`; column `i`
+/// at `u = (i + 0.5)/W`, row `j` at `v = j/(H − 1)` (rows 0 and `H − 1` on the poles).
+///
+/// [`Equirect::sample`] interpolates the image bilinearly (wrapping in `u`). Prefiltered
+/// look-ups ([`Equirect::sample_cone`]) go through a mip-mapped cube map resampled from
+/// the image on first use (a lat–long image's texels shrink towards the poles, so its own
+/// mips would blur unevenly); [`Equirect::prefilter`] builds it ahead of time.
+///
+/// ```
+/// use lensfit::envmap::Equirect;
+/// use glam::Vec3;
+/// let e = Equirect::from_fn(64, 33, |d| Vec3::splat(0.5 + 0.5 * d.y)).unwrap();
+/// assert!((e.sample(Vec3::Y).x - 1.0).abs() < 1e-6); // row 0 lies on the pole
+/// assert!((Equirect::direction(0.0, 0.5) - Vec3::NEG_Z).length() < 1e-6); // u = 0 looks down −z
+/// ```
+#[derive(Clone, Debug)]
+pub struct Equirect {
+    width: usize,
+    height: usize,
+    texels: Vec<Vec3>,
+    prefiltered: OnceLock<CubeMap>,
+}
+
+impl Equirect {
+    /// An equirectangular map from a linear image, with the default [`Limits`].
+    ///
+    /// Errors: [`Error::Image`] for a height below 2 (the rows span pole to pole),
+    /// [`Error::TooLarge`] above the limits.
+    pub fn new(image: LinearImage) -> Result<Equirect> {
+        Equirect::new_with(image, &Limits::default())
+    }
+
+    /// [`Equirect::new`] with explicit limits.
+    pub fn new_with(image: LinearImage, limits: &Limits) -> Result<Equirect> {
+        check_size(image.width(), image.height(), limits)?;
+        Ok(Equirect {
+            width: image.width(),
+            height: image.height(),
+            texels: image.into_texels(),
+            prefiltered: OnceLock::new(),
+        })
+    }
+
+    /// A `width×height` map whose texel is `f` of the unit direction through its centre.
+    ///
+    /// Errors: as [`Equirect::new`], and [`Error::Image`] for a zero width.
+    pub fn from_fn(width: usize, height: usize, f: impl Fn(Vec3) -> Vec3) -> Result<Equirect> {
+        check_size(width, height, &Limits::default())?;
+        let image = LinearImage::from_fn(width, height, |i, j| {
+            f(Equirect::direction(
+                (i as f32 + 0.5) / width as f32,
+                j as f32 / (height - 1) as f32,
+            ))
+        })?;
+        Equirect::new(image)
+    }
+
+    /// Width in texels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Height in texels.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// Texel `(column, row)`, or `None` out of range.
+    pub fn texel(&self, column: usize, row: usize) -> Option<Vec3> {
+        if column >= self.width || row >= self.height {
+            return None;
+        }
+        self.texels.get(row * self.width + column).copied()
+    }
+
+    /// The unit direction at map coordinates `(u, v)`.
+    pub fn direction(u: f32, v: f32) -> Vec3 {
+        let (sin_p, cos_p) = (TAU * u).sin_cos();
+        let (sin_t, cos_t) = (PI * v).sin_cos();
+        Vec3::new(sin_t * sin_p, cos_t, -sin_t * cos_p)
+    }
+
+    /// The map coordinates `(u, v)` of a direction (any length), or `None` for a zero or
+    /// non-finite one.
+    pub fn coords(dir: Vec3) -> Option<(f32, f32)> {
+        let len = dir.length();
+        if !(len > 0.0) || !len.is_finite() {
+            return None;
+        }
+        Some(uv(dir / len))
+    }
+
+    /// Bilinear look-up (wrapping in `u`, clamped at the poles). Any `dir` is accepted:
+    /// its length does not matter, and a zero or non-finite direction returns some texel's
+    /// value (never NaN). Allocation-free.
+    #[inline]
+    pub fn sample(&self, dir: Vec3) -> Vec3 {
+        let (u, v) = uv(dir / dir.length());
+        let (w, h) = (self.width, self.height);
+        let cx = u * w as f32 - 0.5;
+        let fl = cx.floor();
+        // `max` maps NaN to 0.
+        let fx = (cx - fl).max(0.0).min(1.0);
+        let x0 = (fl as i64).rem_euclid(w as i64) as usize;
+        let x1 = if x0 + 1 >= w { 0 } else { x0 + 1 };
+        let cy = (v * (h - 1) as f32).max(0.0).min((h - 1) as f32);
+        let y0 = (cy as usize).min(h - 2);
+        let fy = cy - y0 as f32;
+        let r0 = y0 * w;
+        let r1 = r0 + w;
+        // x0, x1 < w and y0 + 1 < h, so every index is in range.
+        let t = &self.texels;
+        let top = t[r0 + x0].lerp(t[r0 + x1], fx);
+        let bottom = t[r1 + x0].lerp(t[r1 + x1], fx);
+        top.lerp(bottom, fy)
+    }
+
+    /// Prefiltered look-up over a cone of half-angle `half_angle` radians about `dir`.
+    ///
+    /// Cones up to about half an image texel use [`Equirect::sample`]; wider ones the
+    /// prefiltered cube map's trilinear look-up ([`CubeMap::sample_cone`]), blended over
+    /// one octave so the transition is smooth. The first call builds the cube map (see
+    /// [`Equirect::prefilter`]).
+    #[inline]
+    pub fn sample_cone(&self, dir: Vec3, half_angle: f32) -> Vec3 {
+        if !(half_angle > 0.0) {
+            return self.sample(dir);
+        }
+        let cube = self.prefilter();
+        let lod = cube.cone_lod(dir, half_angle);
+        if !(lod > -1.0) {
+            self.sample(dir)
+        } else if lod < 0.0 {
+            self.sample(dir).lerp(cube.sample(dir), lod + 1.0)
+        } else {
+            cube.sample_level(dir, lod)
+        }
+    }
+
+    /// The mip-mapped cube map behind [`Equirect::sample_cone`], built on first use: the
+    /// next power of two at or above `(H − 1)/2` texels per face (a level-0 texel spans
+    /// about 1.3 image rows), each texel the mean of 2×2 image samples (4×4 on the polar
+    /// faces, where the image's columns crowd together).
+    pub fn prefilter(&self) -> &CubeMap {
+        self.prefiltered.get_or_init(|| {
+            let n = ((self.height - 1) / 2).max(1).next_power_of_two();
+            self.cube(n, 2, 4)
+        })
+    }
+
+    /// This map resampled onto a cube map of `resolution`² texels per face, each texel the
+    /// mean of `k×k` bilinear image samples over its area (`k` enough for two samples per
+    /// image row, doubled on the polar faces; at most 16).
+    ///
+    /// Errors: [`Error::InvalidParameter`] for a resolution of 0 or above the default
+    /// [`Limits::max_face_size`].
+    pub fn to_cube(&self, resolution: usize) -> Result<CubeMap> {
+        let max = Limits::default().max_face_size as usize;
+        if resolution == 0 || resolution > max {
+            return Err(Error::invalid(
+                "resolution",
+                format!("a cube face must be 1 to {max} texels wide, got {resolution}"),
+            ));
+        }
+        // A face-centre cube texel spans 2/n rad, an image row π/(H − 1).
+        let rows_per_texel = 2.0 * (self.height - 1) as f32 / (PI * resolution as f32);
+        let k = ((2.0 * rows_per_texel).ceil() as usize).clamp(1, 8);
+        Ok(self.cube(resolution, k, 2 * k))
+    }
+
+    fn cube(&self, n: usize, k_side: usize, k_polar: usize) -> CubeMap {
+        CubeMap::from_area_fn(n, |face, a0, a1, b0, b1| {
+            let k = if face == 2 || face == 3 {
+                k_polar
+            } else {
+                k_side
+            };
+            let mut acc = Vec3::ZERO;
+            for q in 0..k {
+                let b = b0 + (b1 - b0) * (q as f32 + 0.5) / k as f32;
+                for p in 0..k {
+                    let a = a0 + (a1 - a0) * (p as f32 + 0.5) / k as f32;
+                    acc += self.sample(CubeMap::plane_direction(face, a, b));
+                }
+            }
+            acc / (k * k) as f32
+        })
+    }
+
+    /// The pre-inverted map `E'(d) = E(M_u d)`, `M_u = I − 2uuᵀ` (see
+    /// [`CubeMap::inverted`]).
+    ///
+    /// Exact (a permutation of texels) for `u = ±y` (rows reversed), `u = ±x` (columns
+    /// reversed) and `u = ±z` with an even width (columns shifted by half a turn and
+    /// reversed); resampled bilinearly at each texel centre otherwise.
+    ///
+    /// Errors: [`Error::InvalidParameter`] for a zero or non-finite `u`.
+    pub fn inverted(&self, u: Vec3) -> Result<Equirect> {
+        let u = unit_normal(u)?;
+        let (w, h) = (self.width, self.height);
+        let source: Option<Box<dyn Fn(usize, usize) -> (usize, usize)>> = match axis_of(u) {
+            Some(0) => Some(Box::new(move |i, j| (w - 1 - i, j))),
+            Some(1) => Some(Box::new(move |i, j| (i, h - 1 - j))),
+            Some(2) if w % 2 == 0 => Some(Box::new(move |i, j| ((w + w / 2 - 1 - i) % w, j))),
+            _ => None,
+        };
+        let texels = match source {
+            Some(src) => {
+                let mut out = Vec::with_capacity(w * h);
+                for j in 0..h {
+                    for i in 0..w {
+                        let (si, sj) = src(i, j);
+                        out.push(self.texels[sj * w + si]);
+                    }
+                }
+                out
+            }
+            None => {
+                let mut out = Vec::with_capacity(w * h);
+                for j in 0..h {
+                    for i in 0..w {
+                        let d = Equirect::direction(
+                            (i as f32 + 0.5) / w as f32,
+                            j as f32 / (h - 1) as f32,
+                        );
+                        out.push(sanitize(self.sample(mirror(d, u))));
+                    }
+                }
+                out
+            }
+        };
+        Ok(Equirect {
+            width: w,
+            height: h,
+            texels,
+            prefiltered: OnceLock::new(),
+        })
+    }
+}
+
+/// `(u, v)` of a unit direction; NaN components give NaN `u` and `v = 1`.
+#[inline(always)]
+fn uv(d: Vec3) -> (f32, f32) {
+    let mut u = d.x.atan2(-d.z) * (1.0 / TAU);
+    if u < 0.0 {
+        u += 1.0;
+    }
+    if u >= 1.0 {
+        u = 0.0;
+    }
+    let v = d.y.max(-1.0).min(1.0).acos() * (1.0 / PI);
+    (u, v)
+}
+
+fn check_size(width: usize, height: usize, limits: &Limits) -> Result<()> {
+    if width == 0 || height < 2 {
+        return Err(Error::Image {
+            what: "equirect".into(),
+            message: format!(
+                "is {width}×{height}; an equirectangular map needs a width of 1 or more and a height of 2 or more"
+            ),
+        });
+    }
+    if width > limits.max_equirect_width as usize {
+        return Err(Error::TooLarge {
+            what: "equirect width",
+            got: width as u64,
+            limit: u64::from(limits.max_equirect_width),
+        });
+    }
+    if height > limits.max_equirect_height as usize {
+        return Err(Error::TooLarge {
+            what: "equirect height",
+            got: height as u64,
+            limit: u64::from(limits.max_equirect_height),
+        });
+    }
+    Ok(())
+}
