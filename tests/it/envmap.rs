@@ -230,36 +230,70 @@ fn smooth_map_is_reproduced_everywhere_including_seams_and_corners() {
     eprintln!(
         "smooth map N=32: max error {interior:.2e} over the sphere, {seams:.2e} on seams/corners"
     );
-    assert!(interior < 1.5e-3, "interior error {interior}");
-    assert!(seams < 2.5e-3, "seam error {seams}");
+    assert!(interior < 1e-3, "interior error {interior}");
+    assert!(seams < 1.5e-3, "seam error {seams}");
 }
 
-#[test]
-fn both_sides_of_every_seam_agree() {
-    // Two directions 2e-4 rad apart on either side of an edge: the map's gradient is at most
-    // ~0.5 per radian, so their samples differ by ≤ 1e-4 plus interpolation noise.
-    let map = CubeMap::from_fn(16, smooth).unwrap_or_else(|e| panic!("{e}"));
-    let mut worst = 0.0f32;
+/// Largest jump between two directions `offset` apart on either side of every cube edge,
+/// split into (points more than one texel from a corner, points within one texel).
+fn seam_jumps(map: &CubeMap, offset: f32) -> (f32, f32) {
+    let n = map.resolution() as f32;
+    let (mut edge, mut corner) = (0.0f32, 0.0f32);
     for axis in 0..3 {
         for (sa, sb) in [(1.0f32, 1.0f32), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
-            for k in 0..=200 {
-                let t = -0.999 + 1.998 * k as f32 / 200.0;
+            for k in 0..=400 {
+                let t = -0.9995 + 1.999 * k as f32 / 400.0;
                 let mut p = [0.0f32; 3];
                 let mut q = [0.0f32; 3];
                 p[axis] = t;
                 q[axis] = t;
-                p[(axis + 1) % 3] = sa * 1.0001;
+                p[(axis + 1) % 3] = sa * (1.0 + offset);
                 p[(axis + 2) % 3] = sb;
                 q[(axis + 1) % 3] = sa;
-                q[(axis + 2) % 3] = sb * 1.0001;
+                q[(axis + 2) % 3] = sb * (1.0 + offset);
                 let (p, q) = (Vec3::from_array(p), Vec3::from_array(q));
                 assert_ne!(face_coords(p).map(|c| c.0), face_coords(q).map(|c| c.0));
-                worst = worst.max(max_abs(map.sample(p), map.sample(q)));
+                let jump = max_abs(map.sample(p), map.sample(q));
+                if t.abs() < 1.0 - 2.0 / n {
+                    edge = edge.max(jump);
+                } else {
+                    corner = corner.max(jump);
+                }
             }
         }
     }
-    eprintln!("largest jump across a seam: {worst:.2e}");
-    assert!(worst < 5e-4, "jump across a seam: {worst}");
+    (edge, corner)
+}
+
+#[test]
+fn both_sides_of_every_seam_agree() {
+    // Directions 1e-5 rad apart straddling an edge. Along the edges the jump is the
+    // difference of two bilinear interpolations, second order in the texel pitch: it must
+    // fall ~4× when N doubles. A seam that clamps instead of reading the neighbour jumps by
+    // |∇f|·h/2 ≈ 0.4/N (0.025 at N = 16) and halves. Within a texel of a cube corner, where
+    // three faces meet and no per-face bilinear scheme is continuous, the jump is first order
+    // with a small constant (measured ≈ 0.034/N).
+    let j16 = seam_jumps(
+        &CubeMap::from_fn(16, smooth).unwrap_or_else(|e| panic!("{e}")),
+        1e-5,
+    );
+    let j32 = seam_jumps(
+        &CubeMap::from_fn(32, smooth).unwrap_or_else(|e| panic!("{e}")),
+        1e-5,
+    );
+    eprintln!(
+        "seam jumps (edges, corners): N=16 {:.2e} {:.2e}, N=32 {:.2e} {:.2e}",
+        j16.0, j16.1, j32.0, j32.1
+    );
+    assert!(j16.0 < 5e-4 && j32.0 < 1.5e-4, "edge jumps {j16:?} {j32:?}");
+    assert!(
+        j16.0 > 3.0 * j32.0,
+        "edge jumps must converge at second order: {j16:?} {j32:?}"
+    );
+    assert!(
+        j16.1 < 0.05 / 16.0 && j32.1 < 0.05 / 32.0,
+        "corner jumps {j16:?} {j32:?}"
+    );
 }
 
 // --- shared reference: faces vs equirect ---------------------------------------------------
@@ -517,23 +551,30 @@ fn inversion_about_a_generic_plane_holds_within_interpolation_error() {
         // Against the function itself: E'(d) = f(M_u d).
         worst_exact = worst_exact.max(max_abs(inv.sample(d), smooth(mirror(d, u))));
     }
-    // Two bilinear interpolations of N = 64 (≈ 2e-4 each) plus the texel-sized prefilter
-    // of the resampling (≲ 1e-3 for this gradient).
+    // Two bilinear interpolations at N = 64, each ≈ h²/8·|f''| ≈ 1e-4 (h = 2/64).
     eprintln!(
         "generic inversion: |E'(Md) − E(d)| ≤ {worst:.2e}, |E'(d) − f(Md)| ≤ {worst_exact:.2e}"
     );
-    assert!(worst < 2e-3, "{worst}");
-    assert!(worst_exact < 2e-3, "{worst_exact}");
+    assert!(worst < 5e-4, "{worst}");
+    assert!(worst_exact < 5e-4, "{worst_exact}");
 
-    // On the sharp grid, the mean error stays small (resampling blurs edges by ≲ 1 texel).
-    let grid = CubeMap::grid(128).unwrap_or_else(|e| panic!("{e}"));
+    // On the sharp grid, resampling blurs edges by about a texel. Yardstick: the same map
+    // looked up through a rotation of half a texel (1/N rad), which moves every edge by
+    // half a texel without any resampling; the inversion must do better than that.
+    let n = 128;
+    let grid = CubeMap::grid(n).unwrap_or_else(|e| panic!("{e}"));
     let ginv = grid.inverted(u).unwrap_or_else(|e| panic!("{e}"));
     let dirs = sphere_points(20_000);
     let a: Vec<Vec3> = dirs.iter().map(|&d| ginv.sample(mirror(d, u))).collect();
     let b: Vec<Vec3> = dirs.iter().map(|&d| grid.sample(d)).collect();
+    let rot = glam::Quat::from_axis_angle(Vec3::new(1.0, 2.0, 3.0).normalize(), 1.0 / n as f32);
+    let r: Vec<Vec3> = dirs.iter().map(|&d| grid.sample(rot * d)).collect();
     let (psnr, mae) = srgb_psnr_mae(&a, &b);
-    eprintln!("generic inversion of grid(128): PSNR {psnr:.2} dB, MAE {mae:.4}");
-    assert!(mae < 0.02 && psnr > 25.0, "PSNR {psnr}, MAE {mae}");
+    let (psnr_rot, mae_rot) = srgb_psnr_mae(&r, &b);
+    eprintln!(
+        "generic inversion of grid(128): PSNR {psnr:.2} dB, MAE {mae:.4}; half-texel rotation: {psnr_rot:.2} dB, {mae_rot:.4}"
+    );
+    assert!(mae < mae_rot && psnr > psnr_rot, "PSNR {psnr}, MAE {mae}");
 }
 
 #[test]
@@ -575,10 +616,12 @@ fn environment_dispatches_and_inverts_both_kinds() {
         assert!(max_abs(eq.sample(d), f) < 1e-3, "{d}");
         assert!(max_abs(ci.sample(d), smooth(mirror(d, u))) < 1e-3);
         assert!(max_abs(ei.sample(d), smooth(mirror(d, u))) < 1e-3);
-        for half in [0.01, 0.1] {
-            // A smooth map barely changes under prefiltering.
-            assert!(max_abs(cube.sample_cone(d, half), f) < 5e-3);
-            assert!(max_abs(eq.sample_cone(d, half), f) < 5e-3, "{d} {half}");
+        // A smooth map barely changes under prefiltering: the cone mean differs from the
+        // centre value by ~θ²|∇²f|/4, plus the coarse level's interpolation error
+        // (measured: ≤ 1.2e-4 at 0.01 rad and ≤ 0.012 at 0.1 rad on the cube).
+        for (half, tol) in [(0.01, 2e-3), (0.1, 0.025)] {
+            assert!(max_abs(cube.sample_cone(d, half), f) < tol, "{d} {half}");
+            assert!(max_abs(eq.sample_cone(d, half), f) < tol, "{d} {half}");
         }
     }
     assert!(matches!(
@@ -599,15 +642,19 @@ fn equirect_follows_the_reference_convention() {
         (Vec3::X, 0.25, 0.5),
         (Vec3::Z, 0.5, 0.5),
         (Vec3::NEG_X, 0.75, 0.5),
-        (Vec3::Y, 0.0, 0.0),
+        // atan2(1, 1)/2π, acos(1/√3)/π
+        (Vec3::new(1.0, 1.0, -1.0), 0.125, 0.304_086_72),
     ];
     for (d, u, v) in cases {
         let (gu, gv) = Equirect::coords(d).unwrap_or_else(|| panic!("{d}"));
         assert!(
             (gu - u).abs() < 1e-6 && (gv - v).abs() < 1e-6,
-            "{d}: ({gu}, {gv})"
+            "{d}: ({gu}, {gv}), want ({u}, {v})"
         );
     }
+    // At the poles only v is defined.
+    assert_eq!(Equirect::coords(Vec3::Y).map(|c| c.1), Some(0.0));
+    assert_eq!(Equirect::coords(Vec3::NEG_Y).map(|c| c.1), Some(1.0));
     // Column i holds u = (i + 0.5)/W, row j holds v = j/(H − 1): a map whose texels hold
     // their own indices returns them at those directions.
     let (w, h) = (16usize, 9usize);
@@ -717,7 +764,7 @@ fn jpeg_and_hdr_faces_load() {
     .write_to(&mut Cursor::new(&mut jpeg), image::ImageFormat::Jpeg)
     .unwrap_or_else(|e| panic!("{e}"));
     // HDR: linear values above 1 are kept (RGBE keeps ~8 bits of mantissa: ≤ 1% error).
-    let hdr_px = [image::Rgb([4.0f32, 0.5, 0.01]); 16 * 16];
+    let hdr_px = [image::Rgb([4.0f32, 0.5, 0.25]); 16 * 16];
     let mut hdr = Vec::new();
     image::codecs::hdr::HdrEncoder::new(&mut hdr)
         .encode(&hdr_px, 16, 16)
@@ -737,9 +784,10 @@ fn jpeg_and_hdr_faces_load() {
     );
     for face in [Face::Nx, Face::Py, Face::Pz] {
         let h = map.texel(face, 3, 5).unwrap_or(Vec3::NAN);
-        let want = Vec3::new(4.0, 0.5, 0.01);
+        // RGBE shares one exponent: each channel is exact to 1/256 of the largest one.
+        let want = Vec3::new(4.0, 0.5, 0.25);
         assert!(
-            ((h - want) / want).abs().max_element() < 0.01,
+            (h - want).abs().max_element() <= 4.0 / 256.0,
             "{face:?}: {h}"
         );
     }
