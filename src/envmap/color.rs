@@ -106,9 +106,9 @@ pub fn linear_to_srgb8_exact(l: f32) -> u8 {
 /// ```
 #[inline]
 pub fn linear_to_srgb8(l: f32) -> u8 {
-    // NaN fails the comparison and ends here; below 2^MIN_EXP every value encodes to
+    // NaN ends here; below 2^MIN_EXP every value encodes to
     // code 0 (the first threshold, decode(0.5/255) ≈ 1.52e-4, lies above it).
-    if !(l >= MIN_BUCKETED) {
+    if l.is_nan() || l < MIN_BUCKETED {
         return 0;
     }
     if l >= 1.0 {

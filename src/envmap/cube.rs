@@ -4,7 +4,7 @@
 
 use glam::Vec3;
 
-use super::{FaceImage, Limits, axis_of, grid, mirror, sanitize, unit_normal};
+use super::{FaceImage, Limits, axis_of, clamp_nan_low, grid, mirror, sanitize, unit_normal};
 use crate::error::{Error, Result};
 
 /// A cube face, in the OpenGL order `px nx py ny pz nz`.
@@ -197,10 +197,9 @@ impl Level {
     #[inline(always)]
     fn bilinear(&self, face: usize, a: f32, b: f32) -> Vec3 {
         let n = self.n as f32;
-        // Padded texel coordinates: interior texel i has its centre at i + 1.5.
-        // `max` maps NaN to 0.
-        let x = ((a + 1.0) * (0.5 * n) + 0.5).max(0.0).min(n + 1.0);
-        let y = ((b + 1.0) * (0.5 * n) + 0.5).max(0.0).min(n + 1.0);
+        // Padded texel coordinates: interior texel i has its centre at i + 1.5. NaN → 0.
+        let x = clamp_nan_low((a + 1.0) * (0.5 * n) + 0.5, 0.0, n + 1.0);
+        let y = clamp_nan_low((b + 1.0) * (0.5 * n) + 0.5, 0.0, n + 1.0);
         let x0 = (x as usize).min(self.n);
         let y0 = (y as usize).min(self.n);
         let fx = x - x0 as f32;
@@ -219,8 +218,8 @@ impl Level {
     fn bilinear_interior(&self, face: usize, a: f32, b: f32) -> Vec3 {
         let n = self.n;
         let hi = (n - 1) as f32;
-        let x = ((a + 1.0) * 0.5 * n as f32 - 0.5).max(0.0).min(hi);
-        let y = ((b + 1.0) * 0.5 * n as f32 - 0.5).max(0.0).min(hi);
+        let x = clamp_nan_low((a + 1.0) * 0.5 * n as f32 - 0.5, 0.0, hi);
+        let y = clamp_nan_low((b + 1.0) * 0.5 * n as f32 - 0.5, 0.0, hi);
         let x0 = (x as usize).min(n.saturating_sub(2));
         let y0 = (y as usize).min(n.saturating_sub(2));
         let x1 = (x0 + 1).min(n - 1);
@@ -519,7 +518,7 @@ impl CubeMap {
     #[inline]
     pub fn sample_cone(&self, dir: Vec3, half_angle: f32) -> Vec3 {
         let (f, a, b) = project(dir);
-        if !(half_angle > 0.0) {
+        if half_angle.is_nan() || half_angle <= 0.0 {
             return self.base.bilinear(f, a, b);
         }
         let r2 = 1.0 + a * a + b * b;
@@ -529,8 +528,7 @@ impl CubeMap {
 
     #[inline]
     fn trilinear(&self, f: usize, a: f32, b: f32, lod: f32) -> Vec3 {
-        // NaN fails the comparison and samples level 0.
-        if !(lod > 0.0) {
+        if lod.is_nan() || lod <= 0.0 {
             return self.base.bilinear(f, a, b);
         }
         let top = self.mips.len() as f32;

@@ -5,7 +5,7 @@ use std::sync::OnceLock;
 
 use glam::Vec3;
 
-use super::{CubeMap, Limits, LinearImage, axis_of, mirror, sanitize, unit_normal};
+use super::{CubeMap, Limits, LinearImage, axis_of, clamp_nan_low, mirror, sanitize, unit_normal};
 use crate::error::{Error, Result};
 
 /// A latitude–longitude map in the reference renderer's convention: direction
@@ -95,7 +95,7 @@ impl Equirect {
     /// non-finite one.
     pub fn coords(dir: Vec3) -> Option<(f32, f32)> {
         let len = dir.length();
-        if !(len > 0.0) || !len.is_finite() {
+        if len.is_nan() || len <= 0.0 || len.is_infinite() {
             return None;
         }
         Some(uv(dir / len))
@@ -110,11 +110,11 @@ impl Equirect {
         let (w, h) = (self.width, self.height);
         let cx = u * w as f32 - 0.5;
         let fl = cx.floor();
-        // `max` maps NaN to 0.
-        let fx = (cx - fl).max(0.0).min(1.0);
+        let fx = clamp_nan_low(cx - fl, 0.0, 1.0); // NaN → 0
+
         let x0 = (fl as i64).rem_euclid(w as i64) as usize;
         let x1 = if x0 + 1 >= w { 0 } else { x0 + 1 };
-        let cy = (v * (h - 1) as f32).max(0.0).min((h - 1) as f32);
+        let cy = clamp_nan_low(v * (h - 1) as f32, 0.0, (h - 1) as f32);
         let y0 = (cy as usize).min(h - 2);
         let fy = cy - y0 as f32;
         let r0 = y0 * w;
@@ -134,12 +134,12 @@ impl Equirect {
     /// [`Equirect::prefilter`]).
     #[inline]
     pub fn sample_cone(&self, dir: Vec3, half_angle: f32) -> Vec3 {
-        if !(half_angle > 0.0) {
+        if half_angle.is_nan() || half_angle <= 0.0 {
             return self.sample(dir);
         }
         let cube = self.prefilter();
         let lod = cube.cone_lod(dir, half_angle);
-        if !(lod > -1.0) {
+        if lod.is_nan() || lod <= -1.0 {
             self.sample(dir)
         } else if lod < 0.0 {
             self.sample(dir).lerp(cube.sample(dir), lod + 1.0)
@@ -209,37 +209,31 @@ impl Equirect {
     pub fn inverted(&self, u: Vec3) -> Result<Equirect> {
         let u = unit_normal(u)?;
         let (w, h) = (self.width, self.height);
-        let source: Option<Box<dyn Fn(usize, usize) -> (usize, usize)>> = match axis_of(u) {
-            Some(0) => Some(Box::new(move |i, j| (w - 1 - i, j))),
-            Some(1) => Some(Box::new(move |i, j| (i, h - 1 - j))),
-            Some(2) if w % 2 == 0 => Some(Box::new(move |i, j| ((w + w / 2 - 1 - i) % w, j))),
-            _ => None,
+        let exact_axis = match axis_of(u) {
+            Some(2) if w % 2 == 1 => None,
+            other => other,
         };
-        let texels = match source {
-            Some(src) => {
-                let mut out = Vec::with_capacity(w * h);
-                for j in 0..h {
-                    for i in 0..w {
-                        let (si, sj) = src(i, j);
-                        out.push(self.texels[sj * w + si]);
-                    }
-                }
-                out
-            }
-            None => {
-                let mut out = Vec::with_capacity(w * h);
-                for j in 0..h {
-                    for i in 0..w {
+        let mut texels = Vec::with_capacity(w * h);
+        for j in 0..h {
+            for i in 0..w {
+                let texel = match exact_axis {
+                    // x ↦ −x: u ↦ 1 − u, column i ↦ W − 1 − i.
+                    Some(0) => self.texels[j * w + (w - 1 - i)],
+                    // y ↦ −y: v ↦ 1 − v, row j ↦ H − 1 − j.
+                    Some(1) => self.texels[(h - 1 - j) * w + i],
+                    // z ↦ −z: u ↦ 1/2 − u, column i ↦ W/2 − 1 − i (mod W), W even.
+                    Some(_) => self.texels[j * w + (w + w / 2 - 1 - i) % w],
+                    None => {
                         let d = Equirect::direction(
                             (i as f32 + 0.5) / w as f32,
                             j as f32 / (h - 1) as f32,
                         );
-                        out.push(sanitize(self.sample(mirror(d, u))));
+                        sanitize(self.sample(mirror(d, u)))
                     }
-                }
-                out
+                };
+                texels.push(texel);
             }
-        };
+        }
         Ok(Equirect {
             width: w,
             height: h,
@@ -259,7 +253,7 @@ fn uv(d: Vec3) -> (f32, f32) {
     if u >= 1.0 {
         u = 0.0;
     }
-    let v = d.y.max(-1.0).min(1.0).acos() * (1.0 / PI);
+    let v = clamp_nan_low(d.y, -1.0, 1.0).acos() * (1.0 / PI);
     (u, v)
 }
 

@@ -97,7 +97,8 @@ mod tests {
         let at = |i: usize, j: usize| {
             in_f_glyph((i as f32 + 0.5) / n as f32, (j as f32 + 0.5) / n as f32)
         };
-        let transforms: [fn(usize, usize, usize) -> (usize, usize); 7] = [
+        type Transform = fn(usize, usize, usize) -> (usize, usize);
+        let transforms: [Transform; 7] = [
             |i, j, n| (n - 1 - i, j),
             |i, j, n| (i, n - 1 - j),
             |i, j, n| (n - 1 - i, n - 1 - j),

@@ -231,12 +231,19 @@ fn checked_area(width: usize, height: usize) -> Result<usize> {
 /// [`MAX_RADIANCE`] (including `+∞`) → [`MAX_RADIANCE`].
 #[inline]
 pub(crate) fn sanitize(v: Vec3) -> Vec3 {
-    // `max` returns the non-NaN operand, so NaN becomes 0 here.
     Vec3::new(
-        v.x.max(0.0).min(MAX_RADIANCE),
-        v.y.max(0.0).min(MAX_RADIANCE),
-        v.z.max(0.0).min(MAX_RADIANCE),
+        clamp_nan_low(v.x, 0.0, MAX_RADIANCE),
+        clamp_nan_low(v.y, 0.0, MAX_RADIANCE),
+        clamp_nan_low(v.z, 0.0, MAX_RADIANCE),
     )
+}
+
+/// `x` clamped to `[lo, hi]`, with NaN mapped to `lo` (unlike `f32::clamp`, which keeps
+/// NaN): what turns any input into a valid texel coordinate. Needs `lo ≤ hi`.
+#[inline(always)]
+#[allow(clippy::manual_clamp)] // `f32::max` returns the non-NaN operand; `clamp` would keep NaN.
+pub(crate) fn clamp_nan_low(x: f32, lo: f32, hi: f32) -> f32 {
+    x.max(lo).min(hi)
 }
 
 /// The mirror `M_u d = d − 2(u·d)u` for a unit `u`.
