@@ -1,8 +1,10 @@
 //! Environment-map look-ups per second (the renderer's hot path), the fast sRGB encoder,
 //! and the cost of building resampled / pre-inverted maps.
 //!
-//! Run with `cargo bench --bench envmap`. Each look-up bench walks 1M directions spread
-//! over the sphere in a scrambled order, so the numbers include cache misses.
+//! Run with `cargo bench --bench envmap`. The `*_sample` benches walk 1M directions spread
+//! over the sphere in a scrambled order (the worst case: nearly every look-up misses the
+//! cache); `*_raster` ones walk a 1024×1024 camera raster with a 120° field of view across
+//! three faces, in scanline order, as the renderer does.
 
 use divan::Bencher;
 use divan::counter::ItemsCount;
@@ -35,6 +37,25 @@ fn directions(n: usize) -> Vec<Vec3> {
         .collect()
 }
 
+/// The pixel-centre directions of a 1024×1024 pinhole camera looking at (1, 1, 1) with a
+/// 120° field of view, row by row.
+fn raster() -> Vec<Vec3> {
+    let n = 1024;
+    let forward = Vec3::ONE.normalize();
+    let right = forward.cross(Vec3::Y).normalize();
+    let up = right.cross(forward);
+    let half = (60f32).to_radians().tan();
+    let mut out = Vec::with_capacity(n * n);
+    for j in 0..n {
+        for i in 0..n {
+            let x = (2.0 * (i as f32 + 0.5) / n as f32 - 1.0) * half;
+            let y = (1.0 - 2.0 * (j as f32 + 0.5) / n as f32) * half;
+            out.push((forward + x * right + y * up).normalize());
+        }
+    }
+    out
+}
+
 fn cube() -> Environment {
     Environment::Cube(CubeMap::grid(256).unwrap_or_default())
 }
@@ -59,6 +80,30 @@ fn cube_sample(bencher: Bencher) {
     let (env, dirs) = (cube(), directions(LOOKUPS));
     bencher
         .counter(ItemsCount::new(LOOKUPS))
+        .bench_local(|| sum_samples(&env, divan::black_box(&dirs)));
+}
+
+#[divan::bench]
+fn cube_sample_raster(bencher: Bencher) {
+    let (env, dirs) = (cube(), raster());
+    bencher
+        .counter(ItemsCount::new(dirs.len()))
+        .bench_local(|| sum_samples(&env, divan::black_box(&dirs)));
+}
+
+#[divan::bench]
+fn cube_sample_cone_raster(bencher: Bencher) {
+    let (env, dirs) = (cube(), raster());
+    bencher
+        .counter(ItemsCount::new(dirs.len()))
+        .bench_local(|| sum_cones(&env, divan::black_box(&dirs), 0.01));
+}
+
+#[divan::bench]
+fn equirect_sample_raster(bencher: Bencher) {
+    let (env, dirs) = (equirect(), raster());
+    bencher
+        .counter(ItemsCount::new(dirs.len()))
         .bench_local(|| sum_samples(&env, divan::black_box(&dirs)));
 }
 

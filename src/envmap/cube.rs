@@ -4,7 +4,9 @@
 
 use glam::Vec3;
 
-use super::{FaceImage, Limits, axis_of, clamp_nan_low, grid, mirror, sanitize, unit_normal};
+use super::{
+    FaceImage, Limits, axis_of, clamp_nan_low, fastmath, grid, mirror, sanitize, unit_normal,
+};
 use crate::error::{Error, Result};
 
 /// A cube face, in the OpenGL order `px nx py ny pz nz`.
@@ -207,9 +209,10 @@ impl Level {
         let s = self.n + 2;
         let base = (face * s + y0) * s + x0;
         // x0, y0 ≤ n, so base + s + 1 stays within this face's (n+2)² block.
-        let t = &self.texels;
-        let top = t[base].lerp(t[base + 1], fx);
-        let bottom = t[base + s].lerp(t[base + s + 1], fx);
+        let top = &self.texels[base..base + 2];
+        let bottom = &self.texels[base + s..base + s + 2];
+        let top = top[0].lerp(top[1], fx);
+        let bottom = bottom[0].lerp(bottom[1], fx);
         top.lerp(bottom, fy)
     }
 
@@ -521,9 +524,8 @@ impl CubeMap {
         if half_angle.is_nan() || half_angle <= 0.0 {
             return self.base.bilinear(f, a, b);
         }
-        let r2 = 1.0 + a * a + b * b;
-        let footprint = half_angle * self.base.n as f32 * r2.powf(0.75);
-        self.trilinear(f, a, b, footprint.log2())
+        let lod = self.lod(half_angle, a, b);
+        self.trilinear(f, a, b, lod)
     }
 
     #[inline]
@@ -601,8 +603,15 @@ impl CubeMap {
     /// The fractional mip level [`CubeMap::sample_cone`] uses for this cone (≤ 0: level 0).
     pub(super) fn cone_lod(&self, dir: Vec3, half_angle: f32) -> f32 {
         let (_, a, b) = project(dir);
-        let r2 = 1.0 + a * a + b * b;
-        (half_angle * self.base.n as f32 * r2.powf(0.75)).log2()
+        self.lod(half_angle, a, b)
+    }
+
+    /// `log2(half_angle · N · (1 + a² + b²)^{3/4})`: the cone's diameter in level-0 texels
+    /// at face-plane point `(a, b)`.
+    #[inline(always)]
+    fn lod(&self, half_angle: f32, a: f32, b: f32) -> f32 {
+        let r = (1.0 + a * a + b * b).sqrt();
+        fastmath::log2(half_angle * self.base.n as f32 * r * r.sqrt())
     }
 
     /// The pre-inverted map `E'(d) = E(M_u d)`, `M_u = I − 2uuᵀ` (Sec. 6 of the paper), so

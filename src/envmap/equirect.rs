@@ -5,7 +5,9 @@ use std::sync::OnceLock;
 
 use glam::Vec3;
 
-use super::{CubeMap, Limits, LinearImage, axis_of, clamp_nan_low, mirror, sanitize, unit_normal};
+use super::{
+    CubeMap, Limits, LinearImage, axis_of, clamp_nan_low, fastmath, mirror, sanitize, unit_normal,
+};
 use crate::error::{Error, Result};
 
 /// A latitude–longitude map in the reference renderer's convention: direction
@@ -92,13 +94,15 @@ impl Equirect {
     }
 
     /// The map coordinates `(u, v)` of a direction (any length), or `None` for a zero or
-    /// non-finite one.
+    /// non-finite one. On the poles `u` is 0.
     pub fn coords(dir: Vec3) -> Option<(f32, f32)> {
         let len = dir.length();
         if len.is_nan() || len <= 0.0 || len.is_infinite() {
             return None;
         }
-        Some(uv(dir / len))
+        let (u, v) = uv(dir);
+        // On the poles u is undefined (NaN from atan2(0, 0)); call it 0.
+        Some((if u.is_nan() { 0.0 } else { u }, v))
     }
 
     /// Bilinear look-up (wrapping in `u`, clamped at the poles). Any `dir` is accepted:
@@ -106,7 +110,7 @@ impl Equirect {
     /// value (never NaN). Allocation-free.
     #[inline]
     pub fn sample(&self, dir: Vec3) -> Vec3 {
-        let (u, v) = uv(dir / dir.length());
+        let (u, v) = uv(dir);
         let (w, h) = (self.width, self.height);
         let cx = u * w as f32 - 0.5;
         let fl = cx.floor();
@@ -128,7 +132,7 @@ impl Equirect {
 
     /// Prefiltered look-up over a cone of half-angle `half_angle` radians about `dir`.
     ///
-    /// Cones up to about half an image texel use [`Equirect::sample`]; wider ones the
+    /// Cones up to about a third of an image row use [`Equirect::sample`]; wider ones the
     /// prefiltered cube map's trilinear look-up ([`CubeMap::sample_cone`]), blended over
     /// one octave so the transition is smooth. The first call builds the cube map (see
     /// [`Equirect::prefilter`]).
@@ -243,17 +247,20 @@ impl Equirect {
     }
 }
 
-/// `(u, v)` of a unit direction; NaN components give NaN `u` and `v = 1`.
+/// `(u, v)` of a direction of any length; a zero or NaN direction gives NaN `u` (and
+/// any `v`), which the sampler maps to a valid texel.
 #[inline(always)]
-fn uv(d: Vec3) -> (f32, f32) {
-    let mut u = d.x.atan2(-d.z) * (1.0 / TAU);
+fn uv(dir: Vec3) -> (f32, f32) {
+    // Scale so the largest component is 1: no overflow or underflow in the hypotenuse.
+    let d = dir / dir.abs().max_element();
+    let mut u = fastmath::atan2(d.x, -d.z) * (1.0 / TAU);
     if u < 0.0 {
         u += 1.0;
     }
     if u >= 1.0 {
         u = 0.0;
     }
-    let v = clamp_nan_low(d.y, -1.0, 1.0).acos() * (1.0 / PI);
+    let v = fastmath::atan2((d.x * d.x + d.z * d.z).sqrt(), d.y) * (1.0 / PI);
     (u, v)
 }
 

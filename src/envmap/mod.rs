@@ -32,6 +32,7 @@
 pub mod color;
 mod cube;
 mod equirect;
+mod fastmath;
 mod grid;
 mod load;
 
@@ -308,7 +309,8 @@ impl Default for Environment {
 
 impl Environment {
     /// Bilinear look-up at the finest level: the linear RGB radiance arriving from
-    /// direction `dir` (any length; zero or non-finite gives black).
+    /// direction `dir` (any length; a zero or non-finite direction gives some texel's
+    /// value, never NaN). Allocation-free.
     #[inline]
     pub fn sample(&self, dir: Vec3) -> Vec3 {
         match self {
@@ -325,6 +327,15 @@ impl Environment {
         match self {
             Environment::Cube(c) => c.sample_cone(dir, half_angle),
             Environment::Equirect(e) => e.sample_cone(dir, half_angle),
+        }
+    }
+
+    /// Builds whatever [`Environment::sample_cone`] builds on first use (an equirect's
+    /// prefiltered cube map), so that the first look-ups of a parallel render do not wait
+    /// on it. A no-op for cube maps.
+    pub fn prepare(&self) {
+        if let Environment::Equirect(e) = self {
+            e.prefilter();
         }
     }
 

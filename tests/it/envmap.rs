@@ -1017,3 +1017,22 @@ proptest! {
         });
     }
 }
+
+#[test]
+fn equirect_resamples_onto_a_cube() {
+    let e = Equirect::from_fn(256, 129, smooth).unwrap_or_else(|e| panic!("{e}"));
+    let cube = e.to_cube(48).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(cube.resolution(), 48);
+    let worst = sphere_points(5000)
+        .into_iter()
+        .map(|d| max_abs(cube.sample(d), smooth(d)))
+        .fold(0.0, f32::max);
+    // Bilinear on both maps plus the texel box average: ≈ 1e-3 at N = 48.
+    eprintln!("equirect 256×129 → cube 48: max error {worst:.2e}");
+    assert!(worst < 2e-3, "{worst}");
+    assert!(matches!(e.to_cube(0), Err(Error::InvalidParameter { .. })));
+    // Environment::prepare builds the prefiltered cube ahead of the first cone look-up.
+    let env = Environment::Equirect(e);
+    env.prepare();
+    assert!(max_abs(env.sample_cone(Vec3::Z, 0.05), smooth(Vec3::Z)) < 5e-3);
+}
