@@ -2,7 +2,7 @@
 //! border filled from the neighbouring faces so that a bilinear look-up never needs
 //! to know about seams.
 
-use glam::Vec3;
+use glam::{Vec3, Vec3A};
 
 use super::{
     FaceImage, Limits, axis_of, clamp_nan_low, fastmath, grid, mirror, sanitize, unit_normal,
@@ -64,7 +64,7 @@ impl Face {
 ///
 /// ```
 /// use lensfit::envmap::{face_coords, Face};
-/// use glam::Vec3;
+/// use glam::{Vec3, Vec3A};
 /// // +X: (sc, tc, ma) = (−z, −y, x).
 /// let (face, s, t) = face_coords(Vec3::new(2.0, -1.0, 0.5)).unwrap();
 /// assert_eq!(face, Face::Px);
@@ -145,23 +145,26 @@ fn centre(i: usize, n: usize) -> f32 {
     (2.0 * i as f32 + 1.0) / n as f32 - 1.0
 }
 
-/// One mip level: six `n×n` faces, each stored `(n+2)×(n+2)` with its border.
+/// One mip level: six `n×n` faces, each stored `(n+2)×(n+2)` with its border, as
+/// 16-byte-aligned texels so a bilinear look-up is four aligned loads and SIMD lerps.
 #[derive(Clone, Debug)]
 struct Level {
     n: usize,
-    texels: Vec<Vec3>,
+    texels: Vec<Vec3A>,
 }
 
 impl Level {
     /// A level from six interior faces (`6·n·n` texels, face-major, row-major), borders filled.
     fn from_interior(n: usize, interior: &[Vec3]) -> Level {
         let s = n + 2;
-        let mut texels = vec![Vec3::ZERO; 6 * s * s];
+        let mut texels = vec![Vec3A::ZERO; 6 * s * s];
         for f in 0..6 {
             for j in 0..n {
                 let src = &interior[(f * n + j) * n..(f * n + j + 1) * n];
                 let dst = (f * s + j + 1) * s + 1;
-                texels[dst..dst + n].copy_from_slice(src);
+                for (d, &v) in texels[dst..dst + n].iter_mut().zip(src) {
+                    *d = v.into();
+                }
             }
         }
         let mut level = Level { n, texels };
@@ -178,7 +181,7 @@ impl Level {
     /// Interior texel `(i, j)`, `i, j < n`.
     #[inline]
     fn interior(&self, face: usize, i: usize, j: usize) -> Vec3 {
-        self.texels[self.index(face, i + 1, j + 1)]
+        self.texels[self.index(face, i + 1, j + 1)].into()
     }
 
     /// The interior texels of all faces, face-major, row-major.
@@ -188,7 +191,7 @@ impl Level {
         for f in 0..6 {
             for j in 0..n {
                 let start = self.index(f, 1, j + 1);
-                out.extend_from_slice(&self.texels[start..start + n]);
+                out.extend(self.texels[start..start + n].iter().map(|&t| Vec3::from(t)));
             }
         }
         out
@@ -213,7 +216,7 @@ impl Level {
         let bottom = &self.texels[base + s..base + s + 2];
         let top = top[0].lerp(top[1], fx);
         let bottom = bottom[0].lerp(bottom[1], fx);
-        top.lerp(bottom, fy)
+        top.lerp(bottom, fy).into()
     }
 
     /// Bilinear look-up within one face's interior, clamping at its edges (used to fill
@@ -254,7 +257,7 @@ impl Level {
                     let (g, a, b) = project(d);
                     let v = self.bilinear_interior(g, a, b);
                     let idx = self.index(f, x, y);
-                    self.texels[idx] = v;
+                    self.texels[idx] = v.into();
                 }
             }
             for (x, y) in [(0, 0), (n + 1, 0), (0, n + 1), (n + 1, n + 1)] {
@@ -272,7 +275,7 @@ impl Level {
                     sum += self.bilinear_interior(g, ga, gb);
                 }
                 let idx = self.index(f, x, y);
-                self.texels[idx] = sum * 0.5;
+                self.texels[idx] = (sum * 0.5).into();
             }
         }
     }
@@ -340,7 +343,7 @@ fn area_weights(n: usize, m: usize) -> Vec<Vec<(usize, f64)>> {
 ///
 /// ```
 /// use lensfit::envmap::CubeMap;
-/// use glam::Vec3;
+/// use glam::{Vec3, Vec3A};
 /// let map = CubeMap::grid(64).unwrap();
 /// assert_eq!(map.resolution(), 64);
 /// assert_eq!(map.levels(), 7); // 64, 32, …, 1
@@ -397,7 +400,7 @@ impl CubeMap {
     ///
     /// ```
     /// use lensfit::envmap::CubeMap;
-    /// use glam::Vec3;
+    /// use glam::{Vec3, Vec3A};
     /// let sky = CubeMap::from_fn(32, |d| Vec3::new(0.2, 0.4, 1.0) * d.y.max(0.0)).unwrap();
     /// assert!(sky.sample(Vec3::Y).z > 0.99);
     /// assert_eq!(sky.sample(-Vec3::Y), Vec3::ZERO);
@@ -485,7 +488,11 @@ impl CubeMap {
         let mut texels = Vec::with_capacity(n * n);
         for j in 0..n {
             let start = self.base.index(face.index(), 1, j + 1);
-            texels.extend_from_slice(&self.base.texels[start..start + n]);
+            texels.extend(
+                self.base.texels[start..start + n]
+                    .iter()
+                    .map(|&t| Vec3::from(t)),
+            );
         }
         FaceImage {
             width: n,

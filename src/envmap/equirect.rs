@@ -112,11 +112,13 @@ impl Equirect {
     pub fn sample(&self, dir: Vec3) -> Vec3 {
         let (u, v) = uv(dir);
         let (w, h) = (self.width, self.height);
-        let cx = u * w as f32 - 0.5;
-        let fl = cx.floor();
-        let fx = clamp_nan_low(cx - fl, 0.0, 1.0); // NaN → 0
-
-        let x0 = (fl as i64).rem_euclid(w as i64) as usize;
+        // Column coordinate plus one, ≥ 0.5 for u ∈ [0, 1): truncation is floor (and
+        // `f32::floor` would be a libm call on baseline x86-64). NaN casts to 0.
+        let cx1 = u * w as f32 + 0.5;
+        let i1 = cx1 as usize;
+        let fx = clamp_nan_low(cx1 - i1 as f32, 0.0, 1.0); // NaN → 0
+        // i1 = 0 is column −1, which wraps to the last one.
+        let x0 = if i1 == 0 { w - 1 } else { (i1 - 1).min(w - 1) };
         let x1 = if x0 + 1 >= w { 0 } else { x0 + 1 };
         let cy = clamp_nan_low(v * (h - 1) as f32, 0.0, (h - 1) as f32);
         let y0 = (cy as usize).min(h - 2);
