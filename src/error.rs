@@ -29,6 +29,10 @@ pub enum Error {
     /// The format could not be recognised from the extension or the bytes.
     #[error("unsupported format: {0}")]
     UnsupportedFormat(String),
+    /// A file refers to another file lensfit may not read: an external glTF buffer in
+    /// bytes given without a folder (uploads), or a URI that leaves the file's folder.
+    #[error("external reference refused: {0}")]
+    ExternalReference(String),
 
     // --- mesh validation ---------------------------------------------------------------------
     /// The mesh has no vertices.
@@ -119,6 +123,7 @@ impl Error {
             Error::TooLarge { .. } => ErrorClass::TooLarge,
             Error::EmptyMesh
             | Error::NoTriangles(_)
+            | Error::ExternalReference(_)
             | Error::Unfittable(_)
             | Error::NoConvergence { .. } => ErrorClass::Unprocessable,
         }

@@ -1,26 +1,55 @@
-//! Triangle meshes: the validated [`Mesh`] every later stage takes, and the loaders.
+//! Triangle meshes: the validated [`Mesh`] every later stage takes, the loaders, and
+//! the mesh utilities later stages need.
 //!
-//! Owns: parsing OBJ ([`obj`]), glTF 2.0 and PLY into `f64` positions and `u32`
-//! triangles; validation (non-finite coordinates, out-of-range indices, empty
-//! meshes and meshes without triangles are typed errors; zero-area triangles are
-//! counted and dropped); statistics. Loaders take bytes; [`load_path`] is the only
-//! place that touches the file system.
+//! Owns: parsing OBJ ([`obj`]), glTF 2.0 and GLB ([`gltf`]) and PLY ([`ply`]) into
+//! `f64` positions and `u32` triangles; validation (non-finite coordinates,
+//! out-of-range indices, empty meshes and meshes without triangles are typed errors;
+//! zero-area triangles are counted and dropped); statistics ([`stats`]); shading
+//! normals for the renderer ([`normals`]); topology (welding by position, connected
+//! components, face adjacency: [`topology`]); rigid motions, scaling and merging
+//! ([`Mesh::transformed`], [`Mesh::merge`]); and writing OBJ ([`write_obj`]).
+//!
+//! Loaders take bytes and never touch the file system; [`load_path`] is the only
+//! place that reads files (the mesh file itself and, for `.gltf`, its side-car
+//! buffers). Every loader checks [`LoadLimits`] from the counts a file declares
+//! before it allocates for them.
 //!
 //! Contact points: [`crate::fit`] reads [`Mesh::positions`] and [`Mesh::triangles`];
-//! the renderer also reads [`Mesh::normals`].
+//! the renderer reads [`normals::shading_normals`]; the lens-domain decomposition
+//! reads [`topology::adjacency`] and [`topology::components`]; the HTTP layer calls
+//! [`Format::detect`] and [`load_bytes_with`] with its [`LoadLimits`].
 
+pub mod gltf;
+pub mod normals;
 pub mod obj;
+mod ops;
+pub mod ply;
 pub mod stats;
+pub mod topology;
 
+pub use normals::{NormalMode, NormalOptions, NormalWeighting, shading_normals};
+pub use obj::write_obj;
 pub use stats::MeshStats;
+pub use topology::{
+    Adjacency, adjacency, components, triangle_areas, triangle_normals, weld_by_position,
+};
 
 use std::path::Path;
+
+use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::math::Vec3;
 
+/// Below this many items validation runs on one thread (splitting costs more than it saves).
+pub(crate) const PAR_MIN_LEN: usize = 16 * 1024;
+
 /// A validated triangle mesh: finite `f64` positions, in-range `u32` triangles,
 /// no zero-area triangles.
+///
+/// Positions are kept as the file wrote them, including positions no triangle uses
+/// (the Stanford bunny's OBJ has 1,113 of those); [`Mesh::stats`] and
+/// [`Mesh::bounds`] look only at the positions triangles use.
 ///
 /// ```
 /// use lensfit::mesh::Mesh;
@@ -36,7 +65,11 @@ use crate::math::Vec3;
 pub struct Mesh {
     positions: Vec<Vec3>,
     triangles: Vec<[u32; 3]>,
+    /// Per-vertex unit normals from the file. At most one of `normals` and
+    /// `corner_normals` is set.
     normals: Option<Vec<Vec3>>,
+    /// Per-corner unit normals from the file, aligned with `triangles`.
+    corner_normals: Option<Vec<[Vec3; 3]>>,
     ior: Option<f64>,
     dropped_degenerate: usize,
 }
@@ -44,66 +77,150 @@ pub struct Mesh {
 impl Mesh {
     /// Validates positions and triangles into a mesh.
     ///
-    /// Errors: [`Error::EmptyMesh`] without vertices, [`Error::NonFiniteVertex`],
-    /// [`Error::IndexOutOfRange`], [`Error::NoTriangles`] when no triangle is given
-    /// or none has a non-zero area. Zero-area triangles (repeated indices or exactly
-    /// collinear corners) are dropped and counted in [`Mesh::dropped_degenerate`].
+    /// Errors: [`Error::EmptyMesh`] without vertices, [`Error::NonFiniteVertex`] (the
+    /// first offending vertex), [`Error::IndexOutOfRange`] (the first offending
+    /// triangle), [`Error::NoTriangles`] when no triangle is given or none has a
+    /// non-zero area. Zero-area triangles (repeated indices, or corners collinear to
+    /// the last bit) are dropped and counted in [`Mesh::dropped_degenerate`].
+    /// Linear time, parallel on large meshes.
     pub fn new(positions: Vec<Vec3>, triangles: Vec<[u32; 3]>) -> Result<Mesh> {
+        Mesh::build(positions, triangles, None)
+    }
+
+    /// Like [`Mesh::new`], with the file's per-corner normals (`corner_normals[t][k]` is
+    /// the normal at corner `k` of triangle `t`). They follow the triangles through
+    /// validation. A set whose length differs from `triangles` is an
+    /// [`Error::InvalidParameter`]; a set holding a non-finite or zero normal is ignored.
+    pub fn with_corner_normals(
+        positions: Vec<Vec3>,
+        triangles: Vec<[u32; 3]>,
+        corner_normals: Vec<[Vec3; 3]>,
+    ) -> Result<Mesh> {
+        if corner_normals.len() != triangles.len() {
+            return Err(Error::invalid(
+                "corner_normals",
+                format!(
+                    "{} corner-normal triples for {} triangles",
+                    corner_normals.len(),
+                    triangles.len()
+                ),
+            ));
+        }
+        Mesh::build(positions, triangles, Some(corner_normals))
+    }
+
+    fn build(
+        positions: Vec<Vec3>,
+        triangles: Vec<[u32; 3]>,
+        corner_normals: Option<Vec<[Vec3; 3]>>,
+    ) -> Result<Mesh> {
         if positions.is_empty() {
             return Err(Error::EmptyMesh);
         }
-        for (index, p) in positions.iter().enumerate() {
-            if let Some(&value) = p.iter().find(|c| !c.is_finite()) {
-                return Err(Error::NonFiniteVertex { index, value });
-            }
+        if u32::try_from(positions.len()).is_err() {
+            return Err(Error::TooLarge {
+                what: "vertices",
+                got: positions.len() as u64,
+                limit: u64::from(u32::MAX),
+            });
+        }
+        if let Some(index) = positions
+            .par_iter()
+            .with_min_len(PAR_MIN_LEN)
+            .position_first(|p| !p.iter().all(|c| c.is_finite()))
+        {
+            let value = positions[index]
+                .iter()
+                .copied()
+                .find(|c| !c.is_finite())
+                .unwrap_or(f64::NAN);
+            return Err(Error::NonFiniteVertex { index, value });
         }
         if triangles.is_empty() {
             return Err(Error::NoTriangles(""));
         }
         let count = positions.len();
-        let mut kept = Vec::with_capacity(triangles.len());
-        let mut dropped = 0usize;
-        for (t, tri) in triangles.iter().enumerate() {
-            for &i in tri {
-                if i as usize >= count {
-                    return Err(Error::IndexOutOfRange {
-                        triangle: t,
-                        index: u64::from(i),
-                        count,
-                    });
-                }
-            }
-            if is_degenerate(&positions, *tri) {
-                dropped += 1;
-            } else {
-                kept.push(*tri);
-            }
+        if let Some(triangle) = triangles
+            .par_iter()
+            .with_min_len(PAR_MIN_LEN)
+            .position_first(|t| t.iter().any(|&i| i as usize >= count))
+        {
+            let index = triangles[triangle]
+                .iter()
+                .copied()
+                .find(|&i| i as usize >= count)
+                .unwrap_or(u32::MAX);
+            return Err(Error::IndexOutOfRange {
+                triangle,
+                index: u64::from(index),
+                count,
+            });
         }
-        if kept.is_empty() {
+        let degenerate: Vec<bool> = triangles
+            .par_iter()
+            .with_min_len(PAR_MIN_LEN)
+            .map(|&t| is_degenerate(&positions, t))
+            .collect();
+        let dropped = degenerate.iter().filter(|&&d| d).count();
+        if dropped == triangles.len() {
             return Err(Error::NoTriangles(" with a non-zero area"));
         }
+        let (triangles, corner_normals) = if dropped == 0 {
+            (triangles, corner_normals)
+        } else {
+            fn keep<T>(v: Vec<T>, degenerate: &[bool]) -> Vec<T> {
+                v.into_iter()
+                    .zip(degenerate)
+                    .filter(|(_, d)| !**d)
+                    .map(|(x, _)| x)
+                    .collect()
+            }
+            (
+                keep(triangles, &degenerate),
+                corner_normals.map(|c| keep(c, &degenerate)),
+            )
+        };
+        let corner_normals = corner_normals.and_then(|c| {
+            let ok = c.par_iter().with_min_len(PAR_MIN_LEN).all(|corners| {
+                corners
+                    .iter()
+                    .all(|n| n.iter().all(|x| x.is_finite()) && n.norm_squared() > 0.0)
+            });
+            ok.then(|| {
+                c.into_par_iter()
+                    .map(|corners| corners.map(|n| n.normalize()))
+                    .collect()
+            })
+        });
         Ok(Mesh {
             positions,
-            triangles: kept,
+            triangles,
             normals: None,
+            corner_normals,
             ior: None,
             dropped_degenerate: dropped,
         })
     }
 
-    /// Attaches per-vertex shading normals (one per position, as read from a file).
-    /// Normals that are not finite or have zero length make the whole set be ignored,
-    /// since a partial set cannot be trusted.
+    /// Attaches per-vertex shading normals (one per position, as read from a file),
+    /// replacing any per-corner ones. A set of the wrong length, or holding a normal
+    /// that is not finite or has zero length, is ignored as a whole, since a partial
+    /// set cannot be trusted.
     pub fn with_normals(mut self, normals: Vec<Vec3>) -> Mesh {
         let ok = normals.len() == self.positions.len()
             && normals
-                .iter()
+                .par_iter()
+                .with_min_len(PAR_MIN_LEN)
                 .all(|n| n.iter().all(|c| c.is_finite()) && n.norm_squared() > 0.0);
-        self.normals = ok.then(|| normals.into_iter().map(|n| n.normalize()).collect());
+        if ok {
+            self.normals = Some(normals.into_par_iter().map(|n| n.normalize()).collect());
+            self.corner_normals = None;
+        }
         self
     }
 
-    /// Sets the default index of refraction read from the file's material.
+    /// Sets the default index of refraction read from the file's material
+    /// (values that are not finite and positive are ignored).
     pub fn with_ior(mut self, ior: Option<f64>) -> Mesh {
         self.ior = ior.filter(|v| v.is_finite() && *v > 0.0);
         self
@@ -119,9 +236,17 @@ impl Mesh {
         &self.triangles
     }
 
-    /// Per-vertex normals from the file, if it had a complete, usable set.
+    /// Per-vertex unit normals from the file, if it had a complete, usable set
+    /// given per vertex (PLY `nx ny nz`, glTF `NORMAL`, OBJ `vn` named consistently per vertex).
     pub fn normals(&self) -> Option<&[Vec3]> {
         self.normals.as_deref()
+    }
+
+    /// Per-corner unit normals from the file (`[t][k]`: corner `k` of triangle `t`),
+    /// when the file gave a vertex different normals at different corners (OBJ `vn`
+    /// at a hard edge). Never set together with [`Mesh::normals`].
+    pub fn corner_normals(&self) -> Option<&[[Vec3; 3]]> {
+        self.corner_normals.as_deref()
     }
 
     /// The index of refraction named by the file's material (`KHR_materials_ior`), if any.
@@ -149,7 +274,8 @@ impl Mesh {
 }
 
 /// A triangle is degenerate when two indices coincide or its corners are collinear to
-/// the last bit (`|e1 × e2|` vanishes relative to `|e1|·|e2|`).
+/// the last bit: `|e1 × e2|` does not exceed `ε·|e1|·|e2|`. Written so that a NaN or
+/// an overflow (corners near `f64::MAX`) also counts as degenerate.
 fn is_degenerate(positions: &[Vec3], [a, b, c]: [u32; 3]) -> bool {
     if a == b || b == c || a == c {
         return true;
@@ -161,46 +287,281 @@ fn is_degenerate(positions: &[Vec3], [a, b, c]: [u32; 3]) -> bool {
     );
     let (e1, e2) = (pb - pa, pc - pa);
     let cross = e1.cross(&e2).norm();
-    cross <= f64::EPSILON * e1.norm() * e2.norm()
+    !(cross > f64::EPSILON * e1.norm() * e2.norm())
+}
+
+/// Caps on what a loader accepts, checked against the counts a file declares before
+/// buffers are allocated for them (then again against what was read). The CLI uses
+/// [`LoadLimits::UNLIMITED`] (the default); the HTTP layer sets its own. Exceeding a
+/// limit is [`Error::TooLarge`].
+///
+/// Whatever the limits, a mesh never has more than `u32::MAX` vertices.
+///
+/// ```
+/// use lensfit::mesh::{load_bytes_with, Format, LoadLimits};
+/// let limits = LoadLimits { max_vertices: 2, ..LoadLimits::UNLIMITED };
+/// let err = load_bytes_with(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", Format::Obj, &limits);
+/// assert!(matches!(err, Err(lensfit::Error::TooLarge { what: "vertices", .. })));
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LoadLimits {
+    /// The most vertices a mesh may have.
+    pub max_vertices: usize,
+    /// The most triangles a mesh may have (after n-gons and strips are triangulated).
+    pub max_triangles: usize,
+}
+
+impl LoadLimits {
+    /// No limits beyond the `u32` index range.
+    pub const UNLIMITED: LoadLimits = LoadLimits {
+        max_vertices: usize::MAX,
+        max_triangles: usize::MAX,
+    };
+
+    /// `Err(TooLarge)` when `n` vertices exceed the limit or the `u32` index range.
+    pub fn check_vertices(&self, n: u64) -> Result<()> {
+        let limit = (self.max_vertices as u64).min(u64::from(u32::MAX));
+        if n > limit {
+            return Err(Error::TooLarge {
+                what: "vertices",
+                got: n,
+                limit,
+            });
+        }
+        Ok(())
+    }
+
+    /// `Err(TooLarge)` when `n` triangles exceed the limit.
+    pub fn check_triangles(&self, n: u64) -> Result<()> {
+        let limit = self.max_triangles as u64;
+        if n > limit {
+            return Err(Error::TooLarge {
+                what: "triangles",
+                got: n,
+                limit,
+            });
+        }
+        Ok(())
+    }
+}
+
+impl Default for LoadLimits {
+    fn default() -> Self {
+        LoadLimits::UNLIMITED
+    }
 }
 
 /// A mesh file format lensfit reads.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Format {
     /// Wavefront OBJ text.
     Obj,
+    /// glTF 2.0 JSON (`.gltf`), buffers as data URIs or side-car files.
+    Gltf,
+    /// Binary glTF 2.0 (`.glb`).
+    Glb,
+    /// Stanford PLY, ASCII or binary.
+    Ply,
 }
 
+/// How many leading bytes [`Format::sniff`] inspects to decide whether text is OBJ.
+const SNIFF_WINDOW: usize = 64 * 1024;
+
 impl Format {
-    /// The format named by a file extension (case-insensitive), if lensfit reads it.
+    /// The format's usual name, as error messages spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Format::Obj => "OBJ",
+            Format::Gltf => "glTF",
+            Format::Glb => "GLB",
+            Format::Ply => "PLY",
+        }
+    }
+
+    /// The format named by a file extension (case-insensitive, without the dot), if lensfit reads it.
+    ///
+    /// ```
+    /// use lensfit::mesh::Format;
+    /// assert_eq!(Format::from_extension("GLB"), Some(Format::Glb));
+    /// assert_eq!(Format::from_extension("stl"), None);
+    /// ```
     pub fn from_extension(ext: &str) -> Option<Format> {
         match ext.to_ascii_lowercase().as_str() {
             "obj" => Some(Format::Obj),
+            "gltf" => Some(Format::Gltf),
+            "glb" => Some(Format::Glb),
+            "ply" => Some(Format::Ply),
             _ => None,
         }
     }
-}
 
-/// Parses a mesh from bytes in the given format. Never touches the file system:
-/// OBJ material libraries and external glTF buffers are refused or ignored.
-pub fn load_bytes(bytes: &[u8], format: Format) -> Result<Mesh> {
-    match format {
-        Format::Obj => obj::load_bytes(bytes),
+    /// The format the bytes themselves announce: the GLB magic `glTF`, the PLY magic
+    /// `ply` + newline, a JSON object (`{`, after an optional BOM and whitespace) for
+    /// glTF, and OBJ when the text looks like OBJ (no NUL byte, and the first line
+    /// that is neither blank nor a comment starts with an OBJ keyword, or the first
+    /// 64 KiB are all comments). `None` for anything else, including no bytes at all.
+    ///
+    /// ```
+    /// use lensfit::mesh::Format;
+    /// assert_eq!(Format::sniff(b"glTF\x02\0\0\0"), Some(Format::Glb));
+    /// assert_eq!(Format::sniff(b"ply\nformat ascii 1.0\n"), Some(Format::Ply));
+    /// assert_eq!(Format::sniff(b" {\"asset\":{}}"), Some(Format::Gltf));
+    /// assert_eq!(Format::sniff(b"# cube\nv 0 0 0\n"), Some(Format::Obj));
+    /// assert_eq!(Format::sniff(b"\x89PNG\r\n"), None);
+    /// ```
+    pub fn sniff(bytes: &[u8]) -> Option<Format> {
+        if bytes.starts_with(b"glTF") {
+            return Some(Format::Glb);
+        }
+        if bytes.starts_with(b"ply\n") || bytes.starts_with(b"ply\r\n") {
+            return Some(Format::Ply);
+        }
+        let text = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+        let head = &text[..text.len().min(SNIFF_WINDOW)];
+        match head.iter().find(|b| !b.is_ascii_whitespace()) {
+            None => return None,
+            Some(b'{') => return Some(Format::Gltf),
+            Some(_) => {}
+        }
+        if head.contains(&0) {
+            return None;
+        }
+        let truncated = text.len() > head.len();
+        let mut lines = head.split(|&b| b == b'\n').peekable();
+        while let Some(line) = lines.next() {
+            let is_last = lines.peek().is_none();
+            let line = line.trim_ascii();
+            if line.is_empty() || line.starts_with(b"#") {
+                continue;
+            }
+            // A line cut by the window's end may be a keyword's prefix: give up on it.
+            if is_last && truncated {
+                break;
+            }
+            let keyword = line
+                .split(|b| b.is_ascii_whitespace())
+                .next()
+                .unwrap_or_default();
+            return obj::is_obj_keyword(keyword).then_some(Format::Obj);
+        }
+        Some(Format::Obj)
+    }
+
+    /// The format a MIME type (`Content-Type`, parameters ignored) names:
+    /// `model/obj` and `text/plain` → OBJ, `model/gltf+json` (or `application/json`)
+    /// → glTF, `model/gltf-binary` → GLB, `model/ply` / `application/ply` → PLY.
+    /// `None` for `application/octet-stream`, which names no format (the bytes must
+    /// be sniffed), and for types lensfit does not read: [`Format::detect`] tells the two apart.
+    ///
+    /// ```
+    /// use lensfit::mesh::Format;
+    /// assert_eq!(Format::from_mime("model/gltf-binary"), Some(Format::Glb));
+    /// assert_eq!(Format::from_mime("Text/Plain; charset=utf-8"), Some(Format::Obj));
+    /// assert_eq!(Format::from_mime("application/octet-stream"), None);
+    /// ```
+    pub fn from_mime(mime: &str) -> Option<Format> {
+        match mime_essence(mime).as_str() {
+            "model/obj" | "text/plain" => Some(Format::Obj),
+            "model/gltf+json" | "application/json" => Some(Format::Gltf),
+            "model/gltf-binary" => Some(Format::Glb),
+            "model/ply" | "application/ply" => Some(Format::Ply),
+            _ => None,
+        }
+    }
+
+    /// The format of an upload: the one its content type names, or, for
+    /// `application/octet-stream` or no content type at all, the one
+    /// [`Format::sniff`] finds. Errors with [`Error::UnsupportedFormat`] for any other
+    /// content type, or when sniffing finds nothing.
+    ///
+    /// ```
+    /// use lensfit::mesh::Format;
+    /// let glb = b"glTF\x02\0\0\0";
+    /// assert_eq!(Format::detect(Some("application/octet-stream"), glb).unwrap(), Format::Glb);
+    /// assert_eq!(Format::detect(None, b"v 0 0 0\n").unwrap(), Format::Obj);
+    /// assert!(Format::detect(Some("image/png"), glb).is_err());
+    /// ```
+    pub fn detect(content_type: Option<&str>, bytes: &[u8]) -> Result<Format> {
+        if let Some(ct) = content_type {
+            if let Some(format) = Format::from_mime(ct) {
+                return Ok(format);
+            }
+            if mime_essence(ct) != "application/octet-stream" {
+                return Err(Error::UnsupportedFormat(format!(
+                    "content type {:?} is not a mesh format lensfit reads \
+                     (model/obj, text/plain, model/gltf+json, model/gltf-binary, model/ply, \
+                     application/octet-stream)",
+                    ct.trim()
+                )));
+            }
+        }
+        Format::sniff(bytes).ok_or_else(|| {
+            Error::UnsupportedFormat(
+                "the bytes are neither OBJ text, glTF JSON, GLB nor PLY".to_string(),
+            )
+        })
     }
 }
 
-/// Loads a mesh file, choosing the format by extension.
+fn mime_essence(mime: &str) -> String {
+    mime.split(';')
+        .next()
+        .unwrap_or_default()
+        .trim()
+        .to_ascii_lowercase()
+}
+
+/// Parses a mesh from bytes in the given format, with no limits beyond the `u32`
+/// index range. See [`load_bytes_with`].
+pub fn load_bytes(bytes: &[u8], format: Format) -> Result<Mesh> {
+    load_bytes_with(bytes, format, &LoadLimits::UNLIMITED)
+}
+
+/// Parses a mesh from bytes in the given format under `limits`.
+///
+/// Never touches the file system: OBJ material libraries are ignored, and glTF
+/// buffers must be embedded (GLB `BIN` chunk or `data:` URI); an external buffer
+/// URI is [`Error::ExternalReference`]. Images are never decoded. [`Format::Gltf`]
+/// and [`Format::Glb`] both accept either container (the bytes tell which).
+pub fn load_bytes_with(bytes: &[u8], format: Format, limits: &LoadLimits) -> Result<Mesh> {
+    match format {
+        Format::Obj => obj::load_bytes(bytes, limits),
+        Format::Gltf | Format::Glb => gltf::load_bytes(bytes, limits),
+        Format::Ply => ply::load_bytes(bytes, limits),
+    }
+}
+
+/// Loads a mesh file with no limits. See [`load_path_with`].
 pub fn load_path(path: &Path) -> Result<Mesh> {
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
-    let format = Format::from_extension(ext).ok_or_else(|| {
-        Error::UnsupportedFormat(format!(
-            "{}: unknown mesh extension {ext:?}",
-            path.display()
-        ))
-    })?;
+    load_path_with(path, &LoadLimits::UNLIMITED)
+}
+
+/// Loads a mesh file under `limits`, choosing the format by extension, or by
+/// [`Format::sniff`] when the extension is not one lensfit knows.
+///
+/// A `.gltf` file's side-car buffers are read relative to the file's folder: a
+/// relative URI (percent-decoded, subfolders allowed) is accepted, while an absolute
+/// path, a `..` component or any URI scheme other than `data:` is
+/// [`Error::ExternalReference`], so a file cannot make lensfit read outside its folder.
+pub fn load_path_with(path: &Path, limits: &LoadLimits) -> Result<Mesh> {
     let bytes = std::fs::read(path).map_err(|source| Error::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    load_bytes(&bytes, format)
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    let format = Format::from_extension(ext)
+        .or_else(|| Format::sniff(&bytes))
+        .ok_or_else(|| {
+            Error::UnsupportedFormat(format!(
+                "{}: unknown mesh extension {ext:?} and unrecognised contents",
+                path.display()
+            ))
+        })?;
+    match format {
+        Format::Gltf | Format::Glb => {
+            let dir = path.parent().unwrap_or_else(|| Path::new("."));
+            gltf::load_with_dir(&bytes, dir, limits)
+        }
+        _ => load_bytes_with(&bytes, format, limits),
+    }
 }

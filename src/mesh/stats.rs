@@ -1,18 +1,30 @@
 //! Mesh statistics: counts, bounds, and whether the surface is closed.
+//!
+//! Closedness is judged on the surface, not on the index buffer: vertices at exactly
+//! the same position are welded first (see [`crate::mesh::weld_by_position`]), so a
+//! sphere split along a UV seam is still watertight.
+
+use rayon::prelude::*;
 
 use crate::math::Vec3;
-use crate::mesh::Mesh;
+use crate::mesh::topology::{EdgeGroups, weld_by_position};
+use crate::mesh::{Mesh, PAR_MIN_LEN};
 
 /// What a user wants to know about a mesh before trusting a fit of it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MeshStats {
-    /// Number of vertex positions (including any no triangle refers to).
+    /// Number of vertex positions, as the file wrote them (including any no triangle uses).
     pub vertices: usize,
+    /// Number of positions some triangle uses.
+    pub referenced_vertices: usize,
+    /// Number of distinct positions among the referenced ones (vertices welded by position).
+    pub welded_vertices: usize,
     /// Number of triangles kept after validation.
     pub triangles: usize,
     /// Zero-area triangles that validation dropped.
     pub dropped_degenerate: usize,
-    /// Closed and edge-manifold: every edge is shared by exactly two triangles.
+    /// Closed and edge-manifold: every edge (between welded vertices) is shared by
+    /// exactly two triangles.
     pub watertight: bool,
     /// Watertight and every edge is traversed once in each direction (consistent winding).
     pub oriented: bool,
@@ -27,63 +39,64 @@ pub struct MeshStats {
 }
 
 impl Mesh {
-    /// Counts, bounds and closedness, in time linear in the mesh size.
+    /// Counts, bounds and closedness, in time linear in the mesh size (plus the
+    /// parallel sort that welds vertices by position).
     pub fn stats(&self) -> MeshStats {
         let n = self.positions().len();
         let tris = self.triangles();
-        // Directed edges bucketed by source vertex (compressed sparse rows).
-        let mut start = vec![0u32; n + 1];
-        for t in tris {
-            for &a in t {
-                start[a as usize + 1] += 1;
-            }
-        }
-        for i in 0..n {
-            start[i + 1] += start[i];
-        }
-        let mut fill = start.clone();
-        let mut targets = vec![0u32; tris.len() * 3];
-        for &[a, b, c] in tris {
-            for (s, d) in [(a, b), (b, c), (c, a)] {
-                let slot = &mut fill[s as usize];
-                targets[*slot as usize] = d;
-                *slot += 1;
-            }
-        }
-        let out = |v: u32| &targets[start[v as usize] as usize..start[v as usize + 1] as usize];
+        let weld = weld_by_position(self);
+        let edges = EdgeGroups::new(tris, &weld);
         let (mut boundary, mut nonmanifold, mut misoriented) = (0usize, 0usize, 0usize);
-        for a in 0..n as u32 {
-            for (k, &b) in out(a).iter().enumerate() {
-                let forward = out(a).iter().filter(|&&x| x == b).count();
-                let backward = out(b).iter().filter(|&&x| x == a).count();
-                // Count each undirected edge once: at its first directed occurrence
-                // from the smaller vertex, or from the only side that has it.
-                let first_here = out(a)[..k].iter().all(|&x| x != b);
-                if !first_here || (backward > 0 && b < a) {
-                    continue;
+        for g in 0..edges.len() {
+            match edges.group(g) {
+                [_] => boundary += 1,
+                [s, t] => {
+                    // Consistent winding: the two triangles run the edge in opposite directions.
+                    let forward = |s: u32| {
+                        let tri = &tris[s as usize / 3];
+                        weld[tri[s as usize % 3] as usize] == edges.ends[g].0
+                    };
+                    if forward(*s) == forward(*t) {
+                        misoriented += 1;
+                    }
                 }
-                match forward + backward {
-                    1 => boundary += 1,
-                    2 if forward == 1 => {}
-                    2 => misoriented += 1,
-                    _ => nonmanifold += 1,
-                }
+                _ => nonmanifold += 1,
             }
         }
-        let (mut min, mut max) = (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
         let mut used = vec![false; n];
         for t in tris {
             for &i in t {
                 used[i as usize] = true;
             }
         }
-        for (p, _) in self.positions().iter().zip(&used).filter(|(_, u)| **u) {
-            min = min.inf(p);
-            max = max.sup(p);
+        let mut representative = vec![false; n];
+        for (i, _) in used.iter().enumerate().filter(|(_, u)| **u) {
+            representative[weld[i] as usize] = true;
         }
+        let welded = representative.iter().filter(|&&r| r).count();
+        let (min, max, referenced) = self
+            .positions()
+            .par_iter()
+            .with_min_len(PAR_MIN_LEN)
+            .zip(used.par_iter())
+            .enumerate()
+            .filter(|(_, (_, u))| **u)
+            .map(|(_, (p, _))| (*p, *p, 1usize))
+            .reduce(
+                || {
+                    (
+                        Vec3::repeat(f64::INFINITY),
+                        Vec3::repeat(f64::NEG_INFINITY),
+                        0,
+                    )
+                },
+                |a, b| (a.0.inf(&b.0), a.1.sup(&b.1), a.2 + b.2),
+            );
         let watertight = boundary == 0 && nonmanifold == 0;
         MeshStats {
             vertices: n,
+            referenced_vertices: referenced,
+            welded_vertices: welded,
             triangles: tris.len(),
             dropped_degenerate: self.dropped_degenerate(),
             watertight,
