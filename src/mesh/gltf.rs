@@ -516,7 +516,7 @@ fn read_accessor(
     let normalized = acc.normalized();
     let mut out = match acc.view() {
         Some(view) => {
-            let data = view_bytes(&view, buffers).map_err(what)?;
+            let data = view_bytes(&view, buffers)?;
             let elem = ty.size() * n;
             let stride = view.stride().unwrap_or(elem);
             if stride < elem {
@@ -551,7 +551,7 @@ fn read_accessor(
             gl::accessor::sparse::IndexType::U16 => DataType::U16,
             gl::accessor::sparse::IndexType::U32 => DataType::U32,
         };
-        let idx_data = view_bytes(&idx_view, buffers).map_err(what)?;
+        let idx_data = view_bytes(&idx_view, buffers)?;
         let idx = read_elements(
             idx_data.get(sparse.indices().offset()..).unwrap_or_default(),
             k,
@@ -562,7 +562,7 @@ fn read_accessor(
         )
         .ok_or_else(|| what("sparse indices do not fit in their buffer view".to_string()))?;
         let val_view = sparse.values().view();
-        let val_data = view_bytes(&val_view, buffers).map_err(what)?;
+        let val_data = view_bytes(&val_view, buffers)?;
         let vals = read_elements(
             val_data.get(sparse.values().offset()..).unwrap_or_default(),
             k,
@@ -584,23 +584,18 @@ fn read_accessor(
 }
 
 /// The bytes of a buffer view, checked against its buffer.
-fn view_bytes<'b>(
-    view: &gl::buffer::View,
-    buffers: &'b mut Buffers,
-) -> std::result::Result<&'b [u8], String> {
-    let data = buffers
-        .get(&view.buffer())
-        .map_err(|e| e.to_string())?;
+fn view_bytes<'b>(view: &gl::buffer::View, buffers: &'b mut Buffers) -> Result<&'b [u8]> {
+    let data = buffers.get(&view.buffer())?;
     let end = view.offset().checked_add(view.length());
     end.and_then(|end| data.get(view.offset()..end))
         .ok_or_else(|| {
-            format!(
+            malformed(format!(
                 "buffer view {} ({} bytes at {}) lies outside its buffer of {} bytes",
                 view.index(),
                 view.length(),
                 view.offset(),
                 data.len()
-            )
+            ))
         })
 }
 
