@@ -287,7 +287,9 @@ fn is_degenerate(positions: &[Vec3], [a, b, c]: [u32; 3]) -> bool {
     );
     let (e1, e2) = (pb - pa, pc - pa);
     let cross = e1.cross(&e2).norm();
-    !(cross > f64::EPSILON * e1.norm() * e2.norm())
+    let bound = f64::EPSILON * e1.norm() * e2.norm();
+    // Not `cross <= bound`: a NaN on either side must also count as degenerate.
+    cross.partial_cmp(&bound) != Some(std::cmp::Ordering::Greater)
 }
 
 /// Caps on what a loader accepts, checked against the counts a file declares before

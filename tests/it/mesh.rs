@@ -126,7 +126,10 @@ fn spot_is_watertight_genus_zero_as_written() {
     assert_eq!(s.triangles, 5_856);
     assert!(s.watertight && s.oriented);
     // Euler characteristic V − E + F = 2 for genus 0 (E = 3F/2 on a closed manifold).
-    assert_eq!(s.vertices as i64 - (3 * s.triangles / 2) as i64 + s.triangles as i64, 2);
+    assert_eq!(
+        s.vertices as i64 - (3 * s.triangles / 2) as i64 + s.triangles as i64,
+        2
+    );
     assert_eq!(components(&m).len(), 1);
     assert!(signed_volume(&m) > 0.0);
 }
@@ -202,7 +205,10 @@ fn gltf_samples_load_with_their_index_of_refraction() {
     // (file, default index): TransmissionRoughnessTest's first transmissive material is
     // Mat_IOR_1.0; the others declare no KHR_materials_ior, so glTF's 1.5 applies.
     for (file, ior) in [
-        ("gltf/TransmissionRoughnessTest/TransmissionRoughnessTest.glb", 1.0),
+        (
+            "gltf/TransmissionRoughnessTest/TransmissionRoughnessTest.glb",
+            1.0,
+        ),
         ("gltf/AttenuationTest/AttenuationTest.glb", 1.5),
         ("gltf/GlassVaseFlowers/GlassVaseFlowers.glb", 1.5),
         ("gltf/TransmissionTest/glTF/TransmissionTest.gltf", 1.5),
@@ -362,8 +368,14 @@ fn formats_from_extensions_mimes_and_bytes() {
         assert_eq!(Format::from_mime(mime), f, "{mime}");
     }
     let glb = b"glTF\x02\0\0\0";
-    assert_eq!(Format::detect(Some("application/octet-stream"), glb).unwrap(), Format::Glb);
-    assert_eq!(Format::detect(None, b"ply\r\nformat ascii 1.0\n").unwrap(), Format::Ply);
+    assert_eq!(
+        Format::detect(Some("application/octet-stream"), glb).unwrap(),
+        Format::Glb
+    );
+    assert_eq!(
+        Format::detect(None, b"ply\r\nformat ascii 1.0\n").unwrap(),
+        Format::Ply
+    );
     assert_eq!(Format::detect(Some("model/obj"), glb).unwrap(), Format::Obj);
     assert!(matches!(
         Format::detect(Some("image/png"), b"v 0 0 0\n"),
@@ -373,9 +385,15 @@ fn formats_from_extensions_mimes_and_bytes() {
         Format::detect(None, b"\x89PNG\r\n\x1a\n"),
         Err(Error::UnsupportedFormat(_))
     ));
-    assert_eq!(Format::sniff(b"\xEF\xBB\xBF\n  {\"asset\": {}}"), Some(Format::Gltf));
+    assert_eq!(
+        Format::sniff(b"\xEF\xBB\xBF\n  {\"asset\": {}}"),
+        Some(Format::Gltf)
+    );
     assert_eq!(Format::sniff(b"# only a comment\n"), Some(Format::Obj));
-    assert_eq!(Format::sniff(b"mtllib a.mtl\no cube\nv 0 0 0\n"), Some(Format::Obj));
+    assert_eq!(
+        Format::sniff(b"mtllib a.mtl\no cube\nv 0 0 0\n"),
+        Some(Format::Obj)
+    );
     assert_eq!(Format::sniff(b"hello world\nv 0 0 0\n"), None);
     assert_eq!(Format::sniff(b"v 0 0 0\0"), None);
     assert_eq!(Format::sniff(b""), None);
@@ -400,7 +418,11 @@ fn obj_errors_are_typed() {
     ));
     assert!(matches!(
         obj(&format!("{tri}f 1 2 3\nf 1 2 9\n")),
-        Err(Error::IndexOutOfRange { triangle: 1, index: 8, count: 3 })
+        Err(Error::IndexOutOfRange {
+            triangle: 1,
+            index: 8,
+            count: 3
+        })
     ));
     assert!(matches!(obj(""), Err(Error::EmptyMesh)));
     assert!(matches!(obj("# nothing\n\n"), Err(Error::EmptyMesh)));
@@ -415,12 +437,24 @@ fn obj_errors_are_typed() {
         (format!("{tri}f 1 2\n"), "line 4: a face needs at least 3"),
         (format!("{tri}f 1 2 x\n"), "line 4: cannot read the index"),
         ("v 0 0\n".to_string(), "line 1: `v` needs 3 coordinates"),
-        ("v 0 zero 0\n".to_string(), "line 1: cannot read the coordinate"),
-        (format!("{tri}vn 0 0 1\nf 1//1 2//2 3//1\n"), "line 5: normal index 2"),
-        ("\u{0}\u{1}garbage\n".to_string(), "line 1: not an OBJ statement"),
+        (
+            "v 0 zero 0\n".to_string(),
+            "line 1: cannot read the coordinate",
+        ),
+        (
+            format!("{tri}vn 0 0 1\nf 1//1 2//2 3//1\n"),
+            "line 5: normal index 2",
+        ),
+        (
+            "\u{0}\u{1}garbage\n".to_string(),
+            "line 1: not an OBJ statement",
+        ),
     ] {
         match obj(&text) {
-            Err(Error::Parse { format: "OBJ", message }) => {
+            Err(Error::Parse {
+                format: "OBJ",
+                message,
+            }) => {
                 assert!(message.starts_with(needle), "{message:?} for {text:?}")
             }
             other => panic!("{text:?}: {other:?}"),
@@ -475,10 +509,16 @@ fn gltf_errors_are_typed() {
     // A header whose length is smaller than the header itself.
     let mut bad = glb.clone();
     bad[8..12].copy_from_slice(&4u32.to_le_bytes());
-    assert!(matches!(load_bytes(&bad, Format::Glb), Err(Error::Parse { .. })));
+    assert!(matches!(
+        load_bytes(&bad, Format::Glb),
+        Err(Error::Parse { .. })
+    ));
     let mut v1 = glb.clone();
     v1[4] = 1;
-    assert!(matches!(load_bytes(&v1, Format::Glb), Err(Error::Parse { .. })));
+    assert!(matches!(
+        load_bytes(&v1, Format::Glb),
+        Err(Error::Parse { .. })
+    ));
     assert!(matches!(
         load_bytes(b"{\"asset\": ", Format::Gltf),
         Err(Error::Parse { .. })
@@ -511,7 +551,10 @@ fn ply_errors_are_typed() {
     let header = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
                   property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n";
     let ok = format!("{header}0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n");
-    assert_eq!(load_bytes(ok.as_bytes(), Format::Ply).unwrap().triangles(), &[[0, 1, 2]]);
+    assert_eq!(
+        load_bytes(ok.as_bytes(), Format::Ply).unwrap().triangles(),
+        &[[0, 1, 2]]
+    );
     for bad in [
         format!("{header}0 0 0\n1 0 0\n"),
         format!("{header}0 0 0\n1 0 0\n0 1 0\n3 0 1\n"),
@@ -525,11 +568,21 @@ fn ply_errors_are_typed() {
         "ply\n".to_string(),
     ] {
         let r = load_bytes(bad.as_bytes(), Format::Ply);
-        assert!(matches!(r, Err(Error::Parse { format: "PLY", .. })), "{bad:?}: {r:?}");
+        assert!(
+            matches!(r, Err(Error::Parse { format: "PLY", .. })),
+            "{bad:?}: {r:?}"
+        );
     }
     assert!(matches!(
-        load_bytes(format!("{header}0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n").as_bytes(), Format::Ply),
-        Err(Error::IndexOutOfRange { triangle: 0, index: 7, count: 3 })
+        load_bytes(
+            format!("{header}0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n").as_bytes(),
+            Format::Ply
+        ),
+        Err(Error::IndexOutOfRange {
+            triangle: 0,
+            index: 7,
+            count: 3
+        })
     ));
     let mut nan = "ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n\
                    property float y\nproperty float z\nelement face 1\n\
@@ -556,7 +609,9 @@ fn ply_errors_are_typed() {
 
 #[test]
 fn garbage_bytes_are_errors_in_every_format() {
-    let garbage: Vec<u8> = (0..4096u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
+    let garbage: Vec<u8> = (0..4096u32)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+        .collect();
     for format in [Format::Obj, Format::Gltf, Format::Glb, Format::Ply] {
         assert!(load_bytes(&garbage, format).is_err(), "{format:?}");
         assert!(load_bytes(&[], format).is_err(), "{format:?}");
@@ -572,7 +627,11 @@ fn limits_refuse_large_meshes_in_every_format() {
     let quad = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n";
     assert!(matches!(
         load_bytes_with(quad.as_bytes(), Format::Obj, &limits),
-        Err(Error::TooLarge { what: "vertices", got: 4, limit: 2 })
+        Err(Error::TooLarge {
+            what: "vertices",
+            got: 4,
+            limit: 2
+        })
     ));
     let one_triangle = LoadLimits {
         max_vertices: usize::MAX,
@@ -581,19 +640,31 @@ fn limits_refuse_large_meshes_in_every_format() {
     // One face line, but two triangles once the quad is split.
     assert!(matches!(
         load_bytes_with(quad.as_bytes(), Format::Obj, &one_triangle),
-        Err(Error::TooLarge { what: "triangles", got: 2, limit: 1 })
+        Err(Error::TooLarge {
+            what: "triangles",
+            got: 2,
+            limit: 1
+        })
     ));
     // PLY: refused from the header's count, before the payload (absent here) is read.
     let ply = "ply\nformat binary_little_endian 1.0\nelement vertex 4000000000\n\
                property float x\nproperty float y\nproperty float z\nend_header\n";
     assert!(matches!(
         load_bytes_with(ply.as_bytes(), Format::Ply, &limits),
-        Err(Error::TooLarge { what: "vertices", got: 4_000_000_000, .. })
+        Err(Error::TooLarge {
+            what: "vertices",
+            got: 4_000_000_000,
+            ..
+        })
     ));
     let gltf = triangle_gltf(&GltfCase::default());
     assert!(matches!(
         load_bytes_with(gltf.as_bytes(), Format::Gltf, &limits),
-        Err(Error::TooLarge { what: "vertices", got: 3, .. })
+        Err(Error::TooLarge {
+            what: "vertices",
+            got: 3,
+            ..
+        })
     ));
     assert!(load_bytes_with(gltf.as_bytes(), Format::Gltf, &LoadLimits::default()).is_ok());
 }
@@ -651,9 +722,10 @@ fn triangle_gltf(case: &GltfCase) -> String {
             bin.extend_from_slice(&v.to_le_bytes());
         }
     }
-    let uri = case.uri.clone().unwrap_or_else(|| {
-        format!("data:application/octet-stream;base64,{}", base64(&bin))
-    });
+    let uri = case
+        .uri
+        .clone()
+        .unwrap_or_else(|| format!("data:application/octet-stream;base64,{}", base64(&bin)));
     format!(
         r#"{{
   "asset": {{"version": "2.0"}},
@@ -726,7 +798,11 @@ fn gltf_mirroring_reverses_the_winding() {
     assert_eq!(m.triangles(), &[[0, 2, 1]]);
     // The mirrored triangle's geometric normal is still +z, as the unmirrored one's.
     assert_close(&triangle_normals(&m)[0], &Vec3::z(), 1e-15);
-    assert_close(&m.normals().unwrap()[0], &(Vec3::new(0.0, 1.0, 1.0) / 2f64.sqrt()), 1e-6);
+    assert_close(
+        &m.normals().unwrap()[0],
+        &(Vec3::new(0.0, 1.0, 1.0) / 2f64.sqrt()),
+        1e-6,
+    );
 }
 
 #[test]
@@ -741,10 +817,19 @@ fn gltf_scenes_choose_what_loads() {
         load_bytes(triangle_gltf(&case).as_bytes(), Format::Gltf).map(|m| m.triangles().len())
     };
     // The default scene alone.
-    assert_eq!(count(r#""scenes": [{"nodes": [0]}, {"nodes": [0, 1]}], "scene": 0,"#).unwrap(), 1);
-    assert_eq!(count(r#""scenes": [{"nodes": [0]}, {"nodes": [0, 1]}], "scene": 1,"#).unwrap(), 2);
+    assert_eq!(
+        count(r#""scenes": [{"nodes": [0]}, {"nodes": [0, 1]}], "scene": 0,"#).unwrap(),
+        1
+    );
+    assert_eq!(
+        count(r#""scenes": [{"nodes": [0]}, {"nodes": [0, 1]}], "scene": 1,"#).unwrap(),
+        2
+    );
     // No default scene: every scene, node 0 (in both) once.
-    assert_eq!(count(r#""scenes": [{"nodes": [0]}, {"nodes": [0, 1]}],"#).unwrap(), 2);
+    assert_eq!(
+        count(r#""scenes": [{"nodes": [0]}, {"nodes": [0, 1]}],"#).unwrap(),
+        2
+    );
     // No scenes: the root nodes.
     assert_eq!(count("").unwrap(), 2);
     // A cycle is not a tree.
@@ -784,13 +869,20 @@ fn gltf_ior_comes_from_the_first_transmissive_material_used() {
             primitive_extra: format!(r#", "material": {material}"#),
             ..GltfCase::default()
         };
-        load_bytes(triangle_gltf(&case).as_bytes(), Format::Gltf).unwrap().ior()
+        load_bytes(triangle_gltf(&case).as_bytes(), Format::Gltf)
+            .unwrap()
+            .ior()
     };
     assert_eq!(ior(2), Some(1.7f32 as f64));
     // No transmissive material in use: the first explicit ior.
     assert_eq!(ior(1), Some(1.3f32 as f64));
     // No material at all.
-    assert_eq!(load_bytes(triangle_gltf(&GltfCase::default()).as_bytes(), Format::Gltf).unwrap().ior(), None);
+    assert_eq!(
+        load_bytes(triangle_gltf(&GltfCase::default()).as_bytes(), Format::Gltf)
+            .unwrap()
+            .ior(),
+        None
+    );
 }
 
 #[test]
@@ -847,7 +939,12 @@ fn gltf_sidecar_buffers_resolve_inside_the_folder_only() {
     let b64 = &json[start + "data:application/octet-stream;base64,".len()..end];
     let bin = decode_base64(b64);
     std::fs::write(dir.join("sub/tri.bin"), &bin).unwrap();
-    for (uri, ok) in [("sub/tri.bin", true), ("./sub/tri%2Ebin", true), ("../tri.bin", false), ("/etc/hostname", false)] {
+    for (uri, ok) in [
+        ("sub/tri.bin", true),
+        ("./sub/tri%2Ebin", true),
+        ("../tri.bin", false),
+        ("/etc/hostname", false),
+    ] {
         let doc = json.replacen(&json[start..end], uri, 1);
         std::fs::write(dir.join("t.gltf"), &doc).unwrap();
         let r = load_path(&dir.join("t.gltf"));
@@ -855,13 +952,18 @@ fn gltf_sidecar_buffers_resolve_inside_the_folder_only() {
             let m = r.unwrap();
             assert_eq!(m.positions(), inline.positions());
         } else {
-            assert!(matches!(r, Err(Error::ExternalReference(_))), "{uri}: {r:?}");
+            assert!(
+                matches!(r, Err(Error::ExternalReference(_))),
+                "{uri}: {r:?}"
+            );
         }
     }
     // A missing side-car is an I/O error naming the file.
     let doc = json.replacen(&json[start..end], "sub/missing.bin", 1);
     std::fs::write(dir.join("t.gltf"), &doc).unwrap();
-    assert!(matches!(load_path(&dir.join("t.gltf")), Err(Error::Io { path, .. }) if path.ends_with("missing.bin")));
+    assert!(
+        matches!(load_path(&dir.join("t.gltf")), Err(Error::Io { path, .. }) if path.ends_with("missing.bin"))
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -876,9 +978,9 @@ fn decode_base64(s: &str) -> Vec<u8> {
     let mut out = Vec::new();
     for chunk in s.as_bytes().chunks(4) {
         let pad = chunk.iter().filter(|&&c| c == b'=').count();
-        let n = chunk
-            .iter()
-            .fold(0u32, |n, &c| (n << 6) | u32::from(if c == b'=' { 0 } else { val(c) }));
+        let n = chunk.iter().fold(0u32, |n, &c| {
+            (n << 6) | u32::from(if c == b'=' { 0 } else { val(c) })
+        });
         out.extend_from_slice(&n.to_be_bytes()[1..4 - pad]);
     }
     out
@@ -904,7 +1006,12 @@ fn ply_ascii_with_normals_quads_and_strips() {
 
 #[test]
 fn ply_binary_either_endianness_any_index_types() {
-    let positions = [[0.5f64, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let positions = [
+        [0.5f64, 0.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0],
+    ];
     let faces = [[0u16, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]];
     for big in [false, true] {
         let mut b = format!(
@@ -915,12 +1022,20 @@ fn ply_binary_either_endianness_any_index_types() {
         .into_bytes();
         for p in positions {
             for c in p {
-                b.extend_from_slice(&if big { c.to_be_bytes() } else { c.to_le_bytes() });
+                b.extend_from_slice(&if big {
+                    c.to_be_bytes()
+                } else {
+                    c.to_le_bytes()
+                });
             }
         }
         for f in faces {
             for v in std::iter::once(3u16).chain(f) {
-                b.extend_from_slice(&if big { v.to_be_bytes() } else { v.to_le_bytes() });
+                b.extend_from_slice(&if big {
+                    v.to_be_bytes()
+                } else {
+                    v.to_le_bytes()
+                });
             }
         }
         let m = load_bytes(&b, Format::Ply).unwrap();
@@ -928,7 +1043,10 @@ fn ply_binary_either_endianness_any_index_types() {
         assert_eq!(m.triangles().len(), 4);
         assert!(m.stats().oriented);
         // Truncating the payload is a parse error.
-        assert!(matches!(load_bytes(&b[..b.len() - 1], Format::Ply), Err(Error::Parse { .. })));
+        assert!(matches!(
+            load_bytes(&b[..b.len() - 1], Format::Ply),
+            Err(Error::Parse { .. })
+        ));
     }
 }
 
@@ -937,7 +1055,8 @@ fn ply_binary_either_endianness_any_index_types() {
 fn samples() -> &'static Vec<(Format, Vec<u8>)> {
     static SAMPLES: OnceLock<Vec<(Format, Vec<u8>)>> = OnceLock::new();
     SAMPLES.get_or_init(|| {
-        let mut out = vec![
+        let mut out =
+            vec![
             (Format::Gltf, triangle_gltf(&GltfCase::default()).into_bytes()),
             (
                 Format::Ply,
@@ -1063,7 +1182,11 @@ fn uv_sphere(rings: usize, segments: usize, weld_seam: bool) -> Mesh {
         for j in 0..=segments {
             let j = if weld_seam { j % segments } else { j };
             let phi = 2.0 * PI * j as f64 / segments as f64;
-            p.push(Vec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()));
+            p.push(Vec3::new(
+                theta.sin() * phi.cos(),
+                theta.sin() * phi.sin(),
+                theta.cos(),
+            ));
         }
     }
     p.push(Vec3::new(0.0, 0.0, -1.0));
@@ -1091,7 +1214,11 @@ fn worst_radial_error(m: &Mesh, options: &NormalOptions, keep: impl Fn(&Vec3) ->
     m.triangles()
         .iter()
         .zip(&normals)
-        .flat_map(|(t, n)| t.iter().zip(n).map(|(&v, n)| (m.positions()[v as usize], *n)))
+        .flat_map(|(t, n)| {
+            t.iter()
+                .zip(n)
+                .map(|(&v, n)| (m.positions()[v as usize], *n))
+        })
         .filter(|(p, _)| keep(p))
         .map(|(p, n)| angle_deg(&n, &p))
         .fold(0.0, f64::max)
@@ -1119,7 +1246,10 @@ fn smooth_normals_of_a_fine_sphere_are_radial() {
     assert!(area < 0.5, "area-weighted: worst {area}°");
     let band = |p: &Vec3| p.z.abs() < 14f64.to_radians().cos();
     let area_band = worst_radial_error(&m, &with(NormalWeighting::Area), band);
-    assert!(area_band < 0.1, "area-weighted away from the poles: worst {area_band}°");
+    assert!(
+        area_band < 0.1,
+        "area-weighted away from the poles: worst {area_band}°"
+    );
     // The seam is smoothed across: it is no worse than anywhere else, whereas a seam
     // that fails to weld sees one side only and tilts by about half a face (~1.4°).
     let seam = |p: &Vec3| p.y.abs() < 1e-9 && p.x > 0.0;
@@ -1136,9 +1266,22 @@ fn smooth_normals_of_a_fine_sphere_are_radial() {
 }
 
 fn cube(split_faces: bool) -> Mesh {
-    let c = |i: u32| Vec3::new(f64::from(i & 1), f64::from((i >> 1) & 1), f64::from((i >> 2) & 1));
+    let c = |i: u32| {
+        Vec3::new(
+            f64::from(i & 1),
+            f64::from((i >> 1) & 1),
+            f64::from((i >> 2) & 1),
+        )
+    };
     // Outward-wound quads of the unit cube by corner bit codes (x = 1, y = 2, z = 4).
-    let quads = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
+    let quads = [
+        [0, 2, 3, 1],
+        [4, 5, 7, 6],
+        [0, 1, 5, 4],
+        [2, 6, 7, 3],
+        [0, 4, 6, 2],
+        [1, 3, 7, 5],
+    ];
     let (mut p, mut t) = (Vec::new(), Vec::new());
     if !split_faces {
         p = (0..8).map(c).collect();
@@ -1166,7 +1309,10 @@ fn a_cube_keeps_its_faces_flat() {
         assert_eq!(triangle_areas(&m).iter().sum::<f64>(), 6.0);
         let faces = triangle_normals(&m);
         for weighting in [NormalWeighting::Area, NormalWeighting::Angle] {
-            let options = NormalOptions { weighting, ..NormalOptions::default() };
+            let options = NormalOptions {
+                weighting,
+                ..NormalOptions::default()
+            };
             let n = shading_normals(&m, &options).unwrap();
             for (corner, face) in n.iter().zip(&faces) {
                 for c in corner {
@@ -1175,10 +1321,15 @@ fn a_cube_keeps_its_faces_flat() {
             }
         }
         // With a crease above 90°, the cube's corners are smoothed to the diagonal.
-        let round = NormalOptions { crease_angle_deg: 91.0, ..NormalOptions::default() };
+        let round = NormalOptions {
+            crease_angle_deg: 91.0,
+            ..NormalOptions::default()
+        };
         let n = shading_normals(&m, &round).unwrap();
         let at_origin = m.triangles().iter().zip(&n).find_map(|(t, n)| {
-            t.iter().position(|&v| m.positions()[v as usize] == Vec3::zeros()).map(|k| n[k])
+            t.iter()
+                .position(|&v| m.positions()[v as usize] == Vec3::zeros())
+                .map(|k| n[k])
         });
         let expected = -Vec3::new(1.0, 1.0, 1.0).normalize();
         assert!(angle_deg(&at_origin.unwrap(), &expected) < 1e-6);
@@ -1202,7 +1353,10 @@ fn crease_angle_decides_what_is_smoothed() {
     let faces = triangle_normals(&m);
     assert!((angle_deg(&faces[0], &faces[1]) - 30.0).abs() < 1e-9);
     let at = |deg: f64| {
-        let o = NormalOptions { crease_angle_deg: deg, ..NormalOptions::default() };
+        let o = NormalOptions {
+            crease_angle_deg: deg,
+            ..NormalOptions::default()
+        };
         shading_normals(&m, &o).unwrap()
     };
     assert_close(&at(20.0)[0][0], &faces[0], 1e-15);
@@ -1212,8 +1366,14 @@ fn crease_angle_decides_what_is_smoothed() {
     // Corner 2 of triangle 0 is on no shared edge: its own face normal.
     assert_close(&smooth[0][2], &faces[0], 1e-15);
     for bad in [-1.0, 180.5, f64::NAN] {
-        let o = NormalOptions { crease_angle_deg: bad, ..NormalOptions::default() };
-        assert!(matches!(shading_normals(&m, &o), Err(Error::InvalidParameter { .. })));
+        let o = NormalOptions {
+            crease_angle_deg: bad,
+            ..NormalOptions::default()
+        };
+        assert!(matches!(
+            shading_normals(&m, &o),
+            Err(Error::InvalidParameter { .. })
+        ));
     }
 }
 
@@ -1229,7 +1389,10 @@ fn file_normals_win_in_auto_mode_only() {
             assert_eq!(*c, file[v as usize]);
         }
     }
-    let computed = NormalOptions { mode: NormalMode::Smooth, ..NormalOptions::default() };
+    let computed = NormalOptions {
+        mode: NormalMode::Smooth,
+        ..NormalOptions::default()
+    };
     let smooth = shading_normals(&m, &computed).unwrap();
     assert_ne!(smooth, auto);
     // The computed normals agree with the file's nearly everywhere (the lid is smooth).
@@ -1249,7 +1412,14 @@ fn uv_seams_do_not_split_components_or_adjacency() {
     // A square whose diagonal vertices are duplicated, as a UV seam would.
     let p = |x: f64, y: f64| Vec3::new(x, y, 0.0);
     let m = Mesh::new(
-        vec![p(0.0, 0.0), p(1.0, 0.0), p(1.0, 1.0), p(1.0, 1.0), p(0.0, 1.0), p(0.0, 0.0)],
+        vec![
+            p(0.0, 0.0),
+            p(1.0, 0.0),
+            p(1.0, 1.0),
+            p(1.0, 1.0),
+            p(0.0, 1.0),
+            p(0.0, 0.0),
+        ],
         vec![[0, 1, 2], [5, 3, 4]],
     )
     .unwrap();
@@ -1329,7 +1499,10 @@ fn merged_solids_stay_separate_components() {
         .transformed(&Mat3::identity(), &Vec3::new(3.0, 0.0, 0.0), 0.5)
         .unwrap();
     let both = Mesh::merge(&[a.clone(), b.clone()]).unwrap();
-    assert_eq!(both.positions().len(), a.positions().len() + b.positions().len());
+    assert_eq!(
+        both.positions().len(),
+        a.positions().len() + b.positions().len()
+    );
     assert_eq!(components(&both).len(), 2);
     let s = both.stats();
     assert!(s.watertight && s.oriented);
@@ -1337,4 +1510,3 @@ fn merged_solids_stay_separate_components() {
     assert_eq!(s.max, Vec3::new(3.5, 1.0, 1.0));
     assert!(matches!(Mesh::merge(&[]), Err(Error::EmptyMesh)));
 }
-
