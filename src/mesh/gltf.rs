@@ -11,7 +11,8 @@
 //! transpose, and a mirroring transform (negative determinant) reverses the winding,
 //! as the specification requires. Instances whose transform has a zero determinant
 //! (scaled to nothing) are skipped. Primitives are appended as they are, without
-//! welding; normals are kept only when every loaded primitive has them.
+//! welding; normals are kept only when every loaded primitive has them. Morph
+//! targets and skins are not applied (the rest pose is loaded).
 //!
 //! The default index of refraction ([`Mesh::ior`]): among the materials the loaded
 //! primitives use, in the document's material order, the first transmissive one

@@ -14,7 +14,7 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::math::Vec3;
-use crate::mesh::topology::{EdgeGroups, UnionFind, cross, unit, weld_by_position};
+use crate::mesh::topology::{EdgeGroups, UnionFind, cross, slot, unit, weld_by_position};
 use crate::mesh::{Mesh, PAR_MIN_LEN};
 
 /// Where shading normals come from.
@@ -136,16 +136,15 @@ fn smooth(mesh: &Mesh, cos_crease: f64, weighting: NormalWeighting) -> Vec<[Vec3
             .unwrap_or(0);
         (3 * t + k) as u32
     };
-    for g in 0..edges.len() {
-        let &[s, r] = edges.group(g) else { continue };
-        let (t1, t2) = (s as usize / 3, r as usize / 3);
+    edges.for_each(|lo, hi, group| {
+        let &[s, r] = group else { return };
+        let (t1, t2) = (slot(s) / 3, slot(r) / 3);
         if units[t1].dot(&units[t2]) < cos_crease {
-            continue;
+            return;
         }
-        let (lo, hi) = edges.ends[g];
         corners.union(corner_at(t1, lo), corner_at(t2, lo));
         corners.union(corner_at(t1, hi), corner_at(t2, hi));
-    }
+    });
 
     let weight = |t: usize, k: usize| -> Vec3 {
         match weighting {

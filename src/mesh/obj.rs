@@ -113,11 +113,22 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
         v: total.v,
         vn: total.vn,
     };
+    // Every chunk writes its `v` and `vn` straight into its share of the final buffers.
+    let mut positions = vec![Vec3::zeros(); total.v];
+    let mut normals = vec![Vec3::zeros(); total.vn];
+    let mut targets = Vec::with_capacity(chunks.len());
+    let (mut p_rest, mut n_rest) = (positions.as_mut_slice(), normals.as_mut_slice());
+    for c in &counts {
+        let (p, p_tail) = p_rest.split_at_mut(c.v);
+        let (n, n_tail) = n_rest.split_at_mut(c.vn);
+        targets.push((p, n));
+        (p_rest, n_rest) = (p_tail, n_tail);
+    }
     let outs: Vec<std::result::Result<ChunkOut, ChunkError>> = chunks
         .par_iter()
-        .zip(counts.par_iter())
-        .zip(ctx.par_iter())
-        .map(|((chunk, counts), before)| parse_chunk(chunk, counts, before, &totals))
+        .zip(targets.into_par_iter())
+        .zip(ctx.par_iter().zip(counts.par_iter()))
+        .map(|((chunk, (p, n)), (before, own))| parse_chunk(chunk, before, own.f, &totals, p, n))
         .collect();
 
     let mut tri_base = 0usize;
@@ -145,16 +156,12 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
     }
     limits.check_triangles(tri_base as u64)?;
 
-    let mut positions = Vec::with_capacity(total.v);
-    let mut normals = Vec::with_capacity(total.vn);
     let mut triangles = Vec::with_capacity(tri_base);
     let with_vn: usize = parsed.iter().map(|c| c.corners_with_vn).sum();
     let without_vn: usize = parsed.iter().map(|c| c.corners_without_vn).sum();
     let corner_vn = with_vn > 0 && without_vn == 0;
     let mut tri_vn = Vec::with_capacity(if corner_vn { tri_base } else { 0 });
     for c in parsed {
-        positions.extend_from_slice(&c.positions);
-        normals.extend_from_slice(&c.normals);
         triangles.extend_from_slice(&c.tris);
         if corner_vn {
             tri_vn.extend_from_slice(&c.tri_vn);
@@ -230,8 +237,6 @@ struct Totals {
 }
 
 struct ChunkOut {
-    positions: Vec<Vec3>,
-    normals: Vec<Vec3>,
     tris: Vec<[u32; 3]>,
     tri_vn: Vec<[u32; 3]>,
     corners_with_vn: usize,
@@ -338,10 +343,28 @@ fn keyword(line: &[u8]) -> (&[u8], &[u8]) {
 }
 
 /// The whitespace-separated tokens of a statement's arguments, up to a `#` comment.
-fn tokens(rest: &[u8]) -> impl Iterator<Item = &[u8]> {
-    rest.split(|&b| is_space(b))
-        .filter(|t| !t.is_empty())
-        .take_while(|t| t[0] != b'#')
+fn tokens(rest: &[u8]) -> Tokens<'_> {
+    Tokens { rest }
+}
+
+struct Tokens<'a> {
+    rest: &'a [u8],
+}
+
+impl<'a> Iterator for Tokens<'a> {
+    type Item = &'a [u8];
+
+    fn next(&mut self) -> Option<&'a [u8]> {
+        let start = self.rest.iter().position(|&b| !is_space(b))?;
+        let r = &self.rest[start..];
+        if r[0] == b'#' {
+            self.rest = &[];
+            return None;
+        }
+        let end = r.iter().position(|&b| is_space(b)).unwrap_or(r.len());
+        self.rest = &r[end..];
+        Some(&r[..end])
+    }
 }
 
 fn count_chunk(chunk: &[u8]) -> Counts {
@@ -359,16 +382,19 @@ fn count_chunk(chunk: &[u8]) -> Counts {
     c
 }
 
+/// Parses one chunk, writing its `v` and `vn` into `positions` and `normals` (sized by
+/// the counting pass) and returning its triangles.
 fn parse_chunk(
     chunk: &[u8],
-    counts: &Counts,
     before: &Counts,
+    faces: usize,
     totals: &Totals,
+    positions: &mut [Vec3],
+    normals: &mut [Vec3],
 ) -> std::result::Result<ChunkOut, ChunkError> {
+    let (mut nv, mut nvn) = (0usize, 0usize);
     let mut out = ChunkOut {
-        positions: Vec::with_capacity(counts.v),
-        normals: Vec::with_capacity(counts.vn),
-        tris: Vec::with_capacity(counts.f),
+        tris: Vec::with_capacity(faces),
         tri_vn: Vec::new(),
         corners_with_vn: 0,
         corners_without_vn: 0,
@@ -400,16 +426,21 @@ fn parse_chunk(
                     })?;
                 }
                 let p = Vec3::new(xyz[0], xyz[1], xyz[2]);
-                if kw == b"v" {
-                    out.positions.push(p);
+                // The counting pass saw the same statements, so the slots exist.
+                let (slots, next) = if kw == b"v" {
+                    (&mut *positions, &mut nv)
                 } else {
-                    out.normals.push(p);
+                    (&mut *normals, &mut nvn)
+                };
+                if let Some(slot) = slots.get_mut(*next) {
+                    *slot = p;
                 }
+                *next += 1;
             }
             b"f" => {
                 corners.clear();
-                let v_defined = before.v + out.positions.len();
-                let vn_defined = before.vn + out.normals.len();
+                let v_defined = before.v + nv;
+                let vn_defined = before.vn + nvn;
                 for tok in tokens(rest) {
                     let mut parts = tok.split(|&b| b == b'/');
                     let v_tok = parts.next().unwrap_or_default();
@@ -672,11 +703,12 @@ mod tests {
         let totals = Totals { v: total_v, vn: 0 };
         let (mut ps, mut ts) = (Vec::new(), Vec::new());
         for (chunk, c) in chunks.iter().zip(&counts) {
-            let out = match parse_chunk(chunk, c, &before, &totals) {
+            let mut p = vec![Vec3::zeros(); c.v];
+            let out = match parse_chunk(chunk, &before, c.f, &totals, &mut p, &mut []) {
                 Ok(out) => out,
                 Err(_) => panic!("chunk failed to parse"),
             };
-            ps.extend(out.positions);
+            ps.extend(p);
             ts.extend(out.tris);
             before.lines += c.lines;
             before.v += c.v;

@@ -7,7 +7,7 @@
 use rayon::prelude::*;
 
 use crate::math::Vec3;
-use crate::mesh::topology::{EdgeGroups, weld_by_position};
+use crate::mesh::topology::{EdgeGroups, slot, weld_by_position};
 use crate::mesh::{Mesh, PAR_MIN_LEN};
 
 /// What a user wants to know about a mesh before trusting a fit of it.
@@ -47,22 +47,20 @@ impl Mesh {
         let weld = weld_by_position(self);
         let edges = EdgeGroups::new(tris, &weld);
         let (mut boundary, mut nonmanifold, mut misoriented) = (0usize, 0usize, 0usize);
-        for g in 0..edges.len() {
-            match edges.group(g) {
-                [_] => boundary += 1,
-                [s, t] => {
-                    // Consistent winding: the two triangles run the edge in opposite directions.
-                    let forward = |s: u32| {
-                        let tri = &tris[s as usize / 3];
-                        weld[tri[s as usize % 3] as usize] == edges.ends[g].0
-                    };
-                    if forward(*s) == forward(*t) {
-                        misoriented += 1;
-                    }
+        edges.for_each(|lo, _, group| match group {
+            [_] => boundary += 1,
+            [s, t] => {
+                // Consistent winding: the two triangles run the edge in opposite directions.
+                let forward = |e: u64| {
+                    let s = slot(e);
+                    weld[tris[s / 3][s % 3] as usize] == lo
+                };
+                if forward(*s) == forward(*t) {
+                    misoriented += 1;
                 }
-                _ => nonmanifold += 1,
             }
-        }
+            _ => nonmanifold += 1,
+        });
         let mut used = vec![false; n];
         for t in tris {
             for &i in t {

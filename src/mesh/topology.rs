@@ -28,102 +28,130 @@ use crate::mesh::{Mesh, PAR_MIN_LEN};
 pub fn weld_by_position(mesh: &Mesh) -> Vec<u32> {
     let positions = mesh.positions();
     let bits = |x: f64| if x == 0.0 { 0 } else { x.to_bits() };
-    let mut keys: Vec<([u64; 3], u32)> = positions
+    let key = |p: &Vec3| [bits(p.x), bits(p.y), bits(p.z)];
+    // Sort (hash, index) pairs: half the bytes of sorting full keys. Equal positions
+    // have equal hashes, so each run of equal hashes is then split by exact position.
+    let hash = |k: [u64; 3]| {
+        let mut h = k[0].wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        h = (h.rotate_left(29) ^ k[1]).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        h = (h.rotate_left(29) ^ k[2]).wrapping_mul(0x94D0_49BB_1331_11EB);
+        h ^ (h >> 31)
+    };
+    let mut keys: Vec<(u64, u32)> = positions
         .par_iter()
         .with_min_len(PAR_MIN_LEN)
         .enumerate()
-        .map(|(i, p)| ([bits(p.x), bits(p.y), bits(p.z)], i as u32))
+        .map(|(i, p)| (hash(key(p)), i as u32))
         .collect();
     keys.par_sort_unstable();
-    let mut weld = vec![0u32; positions.len()];
-    let mut first = 0usize;
-    for i in 0..keys.len() {
-        if keys[i].0 != keys[first].0 {
-            first = i;
+    let mut weld: Vec<u32> = (0..positions.len() as u32).collect();
+    let mut run = 0usize;
+    while run < keys.len() {
+        let mut end = run + 1;
+        while end < keys.len() && keys[end].0 == keys[run].0 {
+            end += 1;
         }
-        // Sorted by (position, index): the run's first entry has the smallest index.
-        weld[keys[i].1 as usize] = keys[first].1;
+        if end - run > 1 {
+            // Within a run indices ascend; group by exact position, keeping the first
+            // (smallest) index of each position. Distinct positions sharing a hash are rare.
+            let mut members: Vec<([u64; 3], u32)> = keys[run..end]
+                .iter()
+                .map(|&(_, i)| (key(&positions[i as usize]), i))
+                .collect();
+            members.sort_unstable();
+            let mut first = 0usize;
+            for j in 0..members.len() {
+                if members[j].0 != members[first].0 {
+                    first = j;
+                }
+                weld[members[j].1 as usize] = members[first].1;
+            }
+        }
+        run = end;
     }
     weld
 }
 
-/// The undirected edges of a mesh, each triangle edge slot `3·t + k` (corner `k` to
-/// corner `k+1 mod 3` of triangle `t`) grouped with the slots sharing its welded endpoints.
+/// The undirected edges of a mesh: each triangle edge slot `3·t + k` (corner `k` to
+/// corner `k+1 mod 3` of triangle `t`) grouped with the slots sharing its welded
+/// endpoints, visited by [`EdgeGroups::for_each`].
 pub(crate) struct EdgeGroups {
-    /// Slots, grouped: group `g` is `slots[starts[g]..starts[g + 1]]`, in increasing slot order.
-    pub slots: Vec<u32>,
-    /// Group boundaries into `slots` (one more than the number of groups).
-    pub starts: Vec<u32>,
-    /// The welded endpoints `(lo, hi)`, `lo < hi`, of each group.
-    pub ends: Vec<(u32, u32)>,
+    /// Bucket boundaries into `packed` by lower welded endpoint.
+    start: Vec<u32>,
+    /// `hi << 32 | slot`, bucketed by lower endpoint, sorted within each bucket.
+    packed: Vec<u64>,
 }
 
 impl EdgeGroups {
     /// Groups the edges of `triangles`, with vertex ids mapped through `weld`.
     pub fn new(triangles: &[[u32; 3]], weld: &[u32]) -> EdgeGroups {
         let n = weld.len();
-        let slot_ends = |s: usize| -> (u32, u32) {
-            let t = &triangles[s / 3];
-            let k = s % 3;
+        let ends_of = |t: &[u32; 3], k: usize| {
             let (a, b) = (weld[t[k] as usize], weld[t[(k + 1) % 3] as usize]);
             (a.min(b), a.max(b))
         };
         // Counting sort of the slots by their lower endpoint...
         let mut start = vec![0u32; n + 1];
-        for s in 0..triangles.len() * 3 {
-            start[slot_ends(s).0 as usize + 1] += 1;
+        for t in triangles {
+            for k in 0..3 {
+                start[ends_of(t, k).0 as usize + 1] += 1;
+            }
         }
         for i in 0..n {
             start[i + 1] += start[i];
         }
         let mut fill = start.clone();
-        let mut slots = vec![0u32; triangles.len() * 3];
-        for s in 0..triangles.len() * 3 {
-            let lo = slot_ends(s).0 as usize;
-            slots[fill[lo] as usize] = s as u32;
-            fill[lo] += 1;
+        let mut packed = vec![0u64; triangles.len() * 3];
+        for (t, tri) in triangles.iter().enumerate() {
+            for k in 0..3 {
+                let (lo, hi) = ends_of(tri, k);
+                let at = &mut fill[lo as usize];
+                packed[*at as usize] = (u64::from(hi) << 32) | (3 * t + k) as u64;
+                *at += 1;
+            }
         }
         drop(fill);
-        // ...then, within each bucket (a handful of slots), by the upper endpoint.
-        let mut rest: &mut [u32] = &mut slots;
+        // ...then, within each bucket (a handful of slots), by upper endpoint and slot.
+        let mut rest: &mut [u64] = &mut packed;
         let mut buckets = Vec::with_capacity(n);
         for w in start.windows(2) {
             let (bucket, tail) = rest.split_at_mut((w[1] - w[0]) as usize);
-            buckets.push(bucket);
+            if bucket.len() > 1 {
+                buckets.push(bucket);
+            }
             rest = tail;
         }
         buckets
             .par_iter_mut()
             .with_min_len(PAR_MIN_LEN)
-            .for_each(|b| b.sort_unstable_by_key(|&s| (slot_ends(s as usize).1, s)));
-        let mut starts = Vec::with_capacity(triangles.len() * 3 / 2 + 1);
-        let mut ends = Vec::with_capacity(triangles.len() * 3 / 2);
-        let mut prev = None;
-        for (i, &s) in slots.iter().enumerate() {
-            let e = slot_ends(s as usize);
-            if prev != Some(e) {
-                starts.push(i as u32);
-                ends.push(e);
-                prev = Some(e);
+            .for_each(|b| b.sort_unstable());
+        drop(buckets);
+        EdgeGroups { start, packed }
+    }
+
+    /// Calls `f(lo, hi, group)` for every undirected edge between welded vertices
+    /// `lo < hi`, `group` holding its slots (`entry as u32`) in increasing order.
+    /// Edges come in increasing `(lo, hi)` order.
+    pub fn for_each(&self, mut f: impl FnMut(u32, u32, &[u64])) {
+        for (lo, w) in self.start.windows(2).enumerate() {
+            let bucket = &self.packed[w[0] as usize..w[1] as usize];
+            let mut i = 0;
+            while i < bucket.len() {
+                let hi = bucket[i] >> 32;
+                let mut j = i + 1;
+                while j < bucket.len() && bucket[j] >> 32 == hi {
+                    j += 1;
+                }
+                f(lo as u32, hi as u32, &bucket[i..j]);
+                i = j;
             }
         }
-        starts.push(slots.len() as u32);
-        EdgeGroups {
-            slots,
-            starts,
-            ends,
-        }
     }
+}
 
-    /// Number of distinct undirected edges.
-    pub fn len(&self) -> usize {
-        self.ends.len()
-    }
-
-    /// The slots of group `g`.
-    pub fn group(&self, g: usize) -> &[u32] {
-        &self.slots[self.starts[g] as usize..self.starts[g + 1] as usize]
-    }
+/// The triangle edge slot of a packed [`EdgeGroups`] entry.
+pub(crate) fn slot(entry: u64) -> usize {
+    entry as u32 as usize
 }
 
 /// A disjoint-set forest with path halving and union by index (the smaller index
@@ -178,14 +206,13 @@ pub fn components(mesh: &Mesh) -> Vec<Vec<u32>> {
     let weld = weld_by_position(mesh);
     let edges = EdgeGroups::new(tris, &weld);
     let mut uf = UnionFind::new(tris.len());
-    for g in 0..edges.len() {
-        let group = edges.group(g);
+    edges.for_each(|_, _, group| {
         if let Some((&first, rest)) = group.split_first() {
-            for &s in rest {
-                uf.union(first / 3, s / 3);
+            for &e in rest {
+                uf.union((slot(first) / 3) as u32, (slot(e) / 3) as u32);
             }
         }
-    }
+    });
     let mut label = vec![u32::MAX; tris.len()];
     let mut out: Vec<Vec<u32>> = Vec::new();
     for t in 0..tris.len() as u32 {
@@ -269,44 +296,43 @@ pub fn adjacency(mesh: &Mesh) -> Adjacency {
     let edges = EdgeGroups::new(tris, &weld);
     let slots = tris.len() * 3;
     let mut count = vec![0u32; slots + 1];
-    for g in 0..edges.len() {
-        let group = edges.group(g);
+    edges.for_each(|_, _, group| {
         let k = group.len();
-        for (i, &s) in group.iter().enumerate() {
-            count[s as usize + 1] = if k <= MAX_ALL_TO_ALL {
+        for (i, &e) in group.iter().enumerate() {
+            count[slot(e) + 1] = if k <= MAX_ALL_TO_ALL {
                 (k - 1) as u32
             } else {
                 u32::from(i > 0) + u32::from(i + 1 < k)
             };
         }
-    }
+    });
     for s in 0..slots {
         count[s + 1] += count[s];
     }
     let offsets = count;
     let mut neighbors = vec![0u32; offsets[slots] as usize];
-    for g in 0..edges.len() {
-        let group = edges.group(g);
+    let tri = |e: u64| (slot(e) / 3) as u32;
+    edges.for_each(|_, _, group| {
         let k = group.len();
-        for (i, &s) in group.iter().enumerate() {
-            let at = offsets[s as usize] as usize;
+        for (i, &e) in group.iter().enumerate() {
+            let at = offsets[slot(e)] as usize;
             if k <= MAX_ALL_TO_ALL {
-                let others = group.iter().filter(|&&o| o != s).map(|&o| o / 3);
+                let others = group.iter().filter(|&&o| o != e).map(|&o| tri(o));
                 for (j, t) in others.enumerate() {
                     neighbors[at + j] = t;
                 }
             } else {
                 let mut j = at;
                 if i > 0 {
-                    neighbors[j] = group[i - 1] / 3;
+                    neighbors[j] = tri(group[i - 1]);
                     j += 1;
                 }
                 if i + 1 < k {
-                    neighbors[j] = group[i + 1] / 3;
+                    neighbors[j] = tri(group[i + 1]);
                 }
             }
         }
-    }
+    });
     Adjacency { offsets, neighbors }
 }
 
@@ -347,17 +373,17 @@ mod tests {
 
     #[test]
     fn edge_groups_pair_shared_edges() {
-        // A tetrahedron: 6 edges, each in exactly 2 slots.
+        // A tetrahedron: 6 edges, each in exactly 2 slots, visited in (lo, hi) order.
         let tris = [[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]];
         let weld = [0, 1, 2, 3];
         let e = EdgeGroups::new(&tris, &weld);
-        assert_eq!(e.len(), 6);
-        for g in 0..6 {
-            assert_eq!(e.group(g).len(), 2);
-        }
-        let mut ends = e.ends.clone();
-        ends.sort_unstable();
-        assert_eq!(ends, vec![(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]);
+        let mut seen = Vec::new();
+        e.for_each(|lo, hi, group| {
+            assert_eq!(group.len(), 2);
+            assert!(slot(group[0]) < slot(group[1]));
+            seen.push((lo, hi));
+        });
+        assert_eq!(seen, vec![(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]);
     }
 
     #[test]

@@ -535,6 +535,61 @@ fn gltf_errors_are_typed() {
         load_bytes(external.as_bytes(), Format::Gltf),
         Err(Error::ExternalReference(_))
     ));
+    // Accessors that do not fit their views, or views their buffers, are refused
+    // before any read (the gltf crate's own reader would panic on some of these).
+    let good = triangle_gltf(&GltfCase::default());
+    let position_view = r#"{"buffer": 0, "byteOffset": 0, "byteLength": 36}"#;
+    for (from, to) in [
+        (
+            r#""count": 3, "type": "VEC3",
+      "min""#,
+            r#""count": 4, "type": "VEC3",
+      "min""#,
+        ),
+        (
+            position_view,
+            r#"{"buffer": 0, "byteOffset": 0, "byteLength": 36, "byteStride": 4}"#,
+        ),
+        (
+            position_view,
+            r#"{"buffer": 0, "byteOffset": 60, "byteLength": 36}"#,
+        ),
+        (
+            position_view,
+            r#"{"buffer": 0, "byteOffset": 0, "byteLength": 1000000000000000}"#,
+        ),
+        (
+            r#"{"bufferView": 0, "componentType""#,
+            r#"{"bufferView": 0, "byteOffset": 4000000000, "componentType""#,
+        ),
+        (
+            r#"{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3","#,
+            r#"{"componentType": 5126, "count": 3000000000, "type": "VEC3",
+                "sparse": {"count": 1, "indices": {"bufferView": 0, "componentType": 5125},
+                           "values": {"bufferView": 1}},"#,
+        ),
+        (
+            // The sparse index is the bit pattern of 1.0f32: far out of range.
+            r#"{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3","#,
+            r#"{"componentType": 5126, "count": 3, "type": "VEC3",
+                "sparse": {"count": 1,
+                           "indices": {"bufferView": 0, "byteOffset": 12, "componentType": 5125},
+                           "values": {"bufferView": 1}},"#,
+        ),
+    ] {
+        assert!(good.contains(from), "{from}");
+        let doc = good.replacen(from, to, 1);
+        let r = load_bytes(doc.as_bytes(), Format::Gltf);
+        assert!(matches!(r, Err(Error::Parse { .. })), "{to}: {r:?}");
+    }
+    let empty = good.replacen(
+        r#""count": 3, "type": "VEC3",
+      "min""#,
+        r#""count": 0, "type": "VEC3",
+      "min""#,
+        1,
+    );
+    assert!(load_bytes(empty.as_bytes(), Format::Gltf).is_err());
     // Percent-encoding that decodes to invalid UTF-8 must not reach the gltf crate's importer.
     let odd = triangle_gltf(&GltfCase {
         uri: Some("%FF%FE.bin".to_string()),
