@@ -290,29 +290,33 @@ fn for_each_line<E>(
     buf: &[u8],
     mut f: impl FnMut(usize, &[u8]) -> std::result::Result<(), E>,
 ) -> std::result::Result<usize, E> {
-    fn next<'a>(buf: &'a [u8], pos: &mut usize) -> &'a [u8] {
-        let end = memchr::memchr(b'\n', &buf[*pos..]).map_or(buf.len(), |i| *pos + i);
-        let line = strip_cr(&buf[*pos..end]);
-        *pos = end + 1;
-        line
-    }
+    // One SIMD scan for all line ends (a `memchr` call per line costs more than the
+    // search on lines this short).
+    let mut ends = memchr::memchr_iter(b'\n', buf);
     let mut pos = 0;
     let mut line_no = 0;
     let mut joined = Vec::new();
+    let mut next = |pos: &mut usize| -> (usize, usize) {
+        let start = *pos;
+        let end = ends.next().unwrap_or(buf.len());
+        *pos = end + 1;
+        (start, end)
+    };
     while pos < buf.len() {
         let first = line_no;
-        let mut line = next(buf, &mut pos);
+        let (s, e) = next(&mut pos);
+        let mut line = strip_cr(&buf[s..e]);
         line_no += 1;
         if line.ends_with(b"\\") {
             joined.clear();
             loop {
-                let body = &line[..line.len() - 1];
-                joined.extend_from_slice(body);
+                joined.extend_from_slice(&line[..line.len() - 1]);
                 joined.push(b' ');
                 if pos >= buf.len() {
                     break;
                 }
-                line = next(buf, &mut pos);
+                let (s, e) = next(&mut pos);
+                line = strip_cr(&buf[s..e]);
                 line_no += 1;
                 if !line.ends_with(b"\\") {
                     joined.extend_from_slice(line);
@@ -522,16 +526,22 @@ fn resolve(tok: &[u8], defined: usize) -> std::result::Result<u64, String> {
     if digits.is_empty() {
         return Err(bad());
     }
-    let mut value: u64 = 0;
-    for &d in digits {
-        if !d.is_ascii_digit() {
-            return Err(bad());
-        }
-        value = value
-            .checked_mul(10)
-            .and_then(|v| v.checked_add(u64::from(d - b'0')))
-            .ok_or_else(bad)?;
+    if !digits.iter().all(u8::is_ascii_digit) {
+        return Err(bad());
     }
+    // Up to 19 digits cannot overflow a u64; longer runs are checked.
+    let value = if digits.len() <= 19 {
+        digits
+            .iter()
+            .fold(0u64, |v, &d| v * 10 + u64::from(d - b'0'))
+    } else {
+        digits
+            .iter()
+            .try_fold(0u64, |v, &d| {
+                v.checked_mul(10)?.checked_add(u64::from(d - b'0'))
+            })
+            .ok_or_else(bad)?
+    };
     match (value, negative) {
         (0, _) => Err("index 0: OBJ indices start at 1".to_string()),
         (v, false) => Ok(v - 1),
