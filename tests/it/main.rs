@@ -3,3 +3,4 @@
 mod common;
 mod optics;
 mod envmap;
+mod mesh;
