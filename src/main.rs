@@ -1,10 +1,11 @@
 //! The `lensfit` command line: a thin shell that parses arguments, calls the library
 //! and prints JSON on stdout, messages on stderr.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Result;
-use clap::{Parser, Subcommand};
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
 
 /// Approximate translucent meshes as thick spherical lenses and render their refractions.
 #[derive(Parser)]
@@ -15,7 +16,73 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Fit a thick spherical lens to a mesh and print it as JSON.
+    Fit(FitArgs),
+    /// Write an analytic mesh (a lens or a sphere) as OBJ or GLB.
+    #[command(subcommand)]
+    Gen(GenCommand),
+}
+
+#[derive(Args)]
+struct FitArgs {
+    /// The mesh file (.obj; other formats as the loaders allow).
+    mesh: PathBuf,
+    /// Index of refraction of the glass. Default: the mesh's own (glTF
+    /// KHR_materials_ior) when it has one, else 1.5.
+    #[arg(long)]
+    ior: Option<f64>,
+    /// Direction the light travels, `x,y,z`: the axis is oriented along it and, for
+    /// round objects whose axis is not unique, chosen by it.
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    incident: Option<lensfit::math::Vec3>,
+}
+
+#[derive(Subcommand)]
+enum GenCommand {
+    /// A lens: two spherical caps and a rim cylinder of radius `aperture`, axis +z,
+    /// centred midway between the vertices.
+    Lens {
+        /// Curvature of surface 1 (the cap at −z, met first), 1/R1.
+        #[arg(long, allow_negative_numbers = true)]
+        rho1: f64,
+        /// Curvature of surface 2 (the cap at +z), 1/R2.
+        #[arg(long, allow_negative_numbers = true)]
+        rho2: f64,
+        /// Distance between the vertices.
+        #[arg(long)]
+        thickness: f64,
+        /// Radius of the rim cylinder.
+        #[arg(long)]
+        aperture: f64,
+        #[command(flatten)]
+        out: GenOut,
+    },
+    /// A sphere about the origin (the ball lens of that radius).
+    Sphere {
+        /// Radius.
+        #[arg(long)]
+        radius: f64,
+        #[command(flatten)]
+        out: GenOut,
+    },
+}
+
+#[derive(Args)]
+struct GenOut {
+    /// Rings per cap, from the vertex to the rim (per hemisphere for a sphere).
+    #[arg(long, default_value_t = 32)]
+    rings: u32,
+    /// Vertices per ring.
+    #[arg(long, default_value_t = 64)]
+    segments: u32,
+    /// Index of refraction recorded in a GLB file (KHR_materials_ior).
+    #[arg(long)]
+    ior: Option<f64>,
+    /// Output file: `.obj` or `.glb`.
+    #[arg(short, long)]
+    output: PathBuf,
+}
 
 fn main() -> ExitCode {
     init_tracing();
@@ -30,7 +97,75 @@ fn main() -> ExitCode {
 
 fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
-    match cli.command {}
+    match cli.command {
+        Command::Fit(args) => fit(&args),
+        Command::Gen(cmd) => generate(cmd),
+    }
+}
+
+fn fit(args: &FitArgs) -> Result<ExitCode> {
+    use lensfit::{api::fit::FitResponse, fit};
+    let mesh = lensfit::mesh::load_path(&args.mesh)?;
+    let ior = args.ior.or(mesh.ior()).unwrap_or(1.5);
+    let cfg = fit::FitConfig::new(ior, args.incident)?;
+    let lens = fit::fit_lens(&mesh, &cfg)?;
+    let response = FitResponse::new(&mesh.stats(), ior, &[lens]);
+    println!("{}", serde_json::to_string_pretty(&response)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn generate(cmd: GenCommand) -> Result<ExitCode> {
+    use lensfit::mesh::{r#gen, write};
+    let (mesh, out) = match cmd {
+        GenCommand::Lens {
+            rho1,
+            rho2,
+            thickness,
+            aperture,
+            out,
+        } => {
+            let spec = r#gen::LensSpec {
+                rho1,
+                rho2,
+                thickness,
+                aperture,
+            };
+            (r#gen::lens(&spec, out.rings, out.segments)?, out)
+        }
+        GenCommand::Sphere { radius, out } => (r#gen::sphere(radius, out.rings, out.segments)?, out),
+    };
+    if let Some(ior) = out.ior {
+        if !(ior.is_finite() && ior > 0.0) {
+            anyhow::bail!("invalid ior: must be finite and positive, got {ior}");
+        }
+    }
+    let mesh = mesh.with_ior(out.ior);
+    let ext = out
+        .output
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    let bytes = match ext.as_deref() {
+        Some("obj") => write::write_obj(&mesh).into_bytes(),
+        Some("glb") => write::write_glb(&mesh),
+        _ => anyhow::bail!(
+            "cannot write {}: the output must end in .obj or .glb",
+            out.output.display()
+        ),
+    };
+    std::fs::write(&out.output, bytes)
+        .with_context(|| format!("cannot write {}", out.output.display()))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Parses `x,y,z` into a vector.
+fn parse_vec3(s: &str) -> Result<lensfit::math::Vec3, String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [x, y, z] = parts.as_slice() else {
+        return Err(format!("expected three comma-separated numbers x,y,z, got {s:?}"));
+    };
+    let num = |t: &str| t.parse::<f64>().map_err(|e| format!("{t:?}: {e}"));
+    Ok(lensfit::math::Vec3::new(num(x)?, num(y)?, num(z)?))
 }
 
 /// Logs go to stderr through `tracing`; `RUST_LOG` (e.g. `info`, `lensfit=debug`) filters them.

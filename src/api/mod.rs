@@ -1,1 +1,1 @@
-//! (module under construction)
+//! The serde types of lensfit's JSON contracts, shared by the CLI and the HTTP server.

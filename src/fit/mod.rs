@@ -1,7 +1,538 @@
 //! The paper's shape approximation for one lens domain (Sec. 3): principal plane by
 //! total least squares ([`plane`]), the `F(u,z)` fit of each side ([`surface`]) and
 //! the [`Lens`] they make ([`lens`]). Does no IO.
+//!
+//! Owns: the validated [`FitConfig`], the single-lens fitter ([`fit_lens`] for a whole
+//! mesh, [`fit_faces`] for any subset of its triangles — the lens domains of
+//! [`crate::decompose`] — without copying the mesh) and its result, [`LensFit`].
+//!
+//! The fit, step by step:
+//! 1. Normalise (bounding-box centre and size) so offsets and scales cannot cancel.
+//! 2. Exact area moments of the triangles; eigen-decomposition with an iteration cap;
+//!    identical, collinear and coplanar inputs are typed errors.
+//! 3. Candidate axes: one per eigenspace (equal eigenvalues within
+//!    [`FitConfig::degenerate_tol`] form one). The smallest-variance axis is the paper's
+//!    choice, but thick rod-like lenses have their axis along the *largest* variance,
+//!    so every candidate is scored by how well the two-cap lens model (two spheres and a
+//!    rim cylinder of radius `aperture`) explains a deterministic sample of the surface,
+//!    and the best one is kept. In a degenerate eigenspace (round objects: vases,
+//!    glasses, balls) the axis is not unique: `incident` picks it when given, otherwise
+//!    a deterministic choice is made and [`LensFit::axis_ambiguous`] is set.
+//! 4. Faces are assigned to surface 1, surface 2 or the rim by their outward normal
+//!    against the axis; each side is fitted with the vertices of its faces, each
+//!    weighted by a third of the area of its faces on that side.
+//!
+//! ```
+//! use lensfit::fit::{fit_lens, FitConfig};
+//! use lensfit::mesh::r#gen::{self, LensSpec};
+//! let spec = LensSpec { rho1: 0.5, rho2: -0.25, thickness: 0.6, aperture: 1.0 };
+//! let mesh = r#gen::lens(&spec, 16, 32).unwrap();
+//! let fit = fit_lens(&mesh, &FitConfig::new(1.5, None).unwrap()).unwrap();
+//! assert!((fit.lens.rho1 - 0.5).abs() < 1e-9 && (fit.lens.rho2 + 0.25).abs() < 1e-9);
+//! assert!((fit.lens.thickness - 0.6).abs() < 1e-9);
+//! ```
 
 pub mod lens;
+pub mod plane;
+pub mod surface;
 
 pub use lens::Lens;
+pub use surface::SurfaceFit;
+
+use crate::error::{Error, Result};
+use crate::math::Vec3;
+use crate::mesh::Mesh;
+use plane::{Normalizer, PrincipalAxes, SurfaceMoments, lens_rotation, orient_axis};
+use surface::{Samples, Side, SolverConfig, classify, fit_side};
+
+/// How many triangles candidate axes are scored on (a deterministic pseudo-random sample).
+const SCORE_SAMPLE: usize = 16_384;
+
+/// Validated settings of a lens fit. Build with [`FitConfig::new`]; refine with the
+/// `with_*` methods, each of which validates its input.
+///
+/// ```
+/// use lensfit::{fit::FitConfig, math::Vec3};
+/// let cfg = FitConfig::new(1.5, Some(Vec3::new(0.0, 0.0, 2.0))).unwrap();
+/// assert_eq!(cfg.incident(), Some(Vec3::z()));
+/// assert!(FitConfig::new(f64::NAN, None).is_err());
+/// assert!(FitConfig::new(1.5, Some(Vec3::zeros())).is_err());
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FitConfig {
+    ior: f64,
+    incident: Option<Vec3>,
+    eps: f64,
+    max_iter: usize,
+    rim_cos: f64,
+    degenerate_tol: f64,
+}
+
+impl Default for FitConfig {
+    /// `ior = 1.5`, no incident direction, default solver and thresholds.
+    fn default() -> FitConfig {
+        FitConfig {
+            ior: 1.5,
+            incident: None,
+            eps: 1e-12,
+            max_iter: 100,
+            rim_cos: 0.1,
+            degenerate_tol: 1e-3,
+        }
+    }
+}
+
+impl FitConfig {
+    /// Settings with index of refraction `ior` (finite, > 0) and an optional incident
+    /// light direction (finite, non-zero; stored normalised) that orients the axis and
+    /// resolves degenerate axes.
+    pub fn new(ior: f64, incident: Option<Vec3>) -> Result<FitConfig> {
+        if !(ior.is_finite() && ior > 0.0) {
+            return Err(Error::invalid(
+                "ior",
+                format!("must be finite and positive, got {ior}"),
+            ));
+        }
+        let incident = match incident {
+            None => None,
+            Some(v) => {
+                if v.iter().any(|c| !c.is_finite()) {
+                    return Err(Error::invalid(
+                        "incident",
+                        format!("must be finite, got [{}, {}, {}]", v.x, v.y, v.z),
+                    ));
+                }
+                // Scale first so that tiny and huge vectors normalise without under/overflow.
+                let m = v.amax();
+                let unit = (m > 0.0).then(|| (v / m).normalize());
+                Some(unit.ok_or_else(|| Error::invalid("incident", "must be non-zero"))?)
+            }
+        };
+        Ok(FitConfig {
+            ior,
+            incident,
+            ..FitConfig::default()
+        })
+    }
+
+    /// Sets the surface solver's convergence threshold (`eps ≥ 0`, finite, relative to
+    /// parameters of order one) and iteration cap (`max_iter ≥ 1`).
+    pub fn with_solver(mut self, eps: f64, max_iter: usize) -> Result<FitConfig> {
+        if !(eps.is_finite() && eps >= 0.0) {
+            return Err(Error::invalid(
+                "eps",
+                format!("must be finite and non-negative, got {eps}"),
+            ));
+        }
+        if max_iter == 0 {
+            return Err(Error::invalid("max_iter", "must be at least 1"));
+        }
+        self.eps = eps;
+        self.max_iter = max_iter;
+        Ok(self)
+    }
+
+    /// Sets the rim threshold: a face whose unit normal has an axis component of at most
+    /// `rim_cos` in magnitude belongs to neither surface (`0 ≤ rim_cos < 1`).
+    pub fn with_rim_cos(mut self, rim_cos: f64) -> Result<FitConfig> {
+        if !(0.0..1.0).contains(&rim_cos) {
+            return Err(Error::invalid(
+                "rim_cos",
+                format!("must lie in [0, 1), got {rim_cos}"),
+            ));
+        }
+        self.rim_cos = rim_cos;
+        Ok(self)
+    }
+
+    /// Sets the relative gap under which two eigenvalues of the area covariance count as
+    /// equal (`0 ≤ tol < 1`, relative to the largest eigenvalue).
+    pub fn with_degenerate_tol(mut self, tol: f64) -> Result<FitConfig> {
+        if !(0.0..1.0).contains(&tol) {
+            return Err(Error::invalid(
+                "degenerate_tol",
+                format!("must lie in [0, 1), got {tol}"),
+            ));
+        }
+        self.degenerate_tol = tol;
+        Ok(self)
+    }
+
+    /// Index of refraction given to the fitted lens.
+    pub fn ior(&self) -> f64 {
+        self.ior
+    }
+
+    /// The incident light direction (unit), if any.
+    pub fn incident(&self) -> Option<Vec3> {
+        self.incident
+    }
+
+    /// Surface solver convergence threshold.
+    pub fn eps(&self) -> f64 {
+        self.eps
+    }
+
+    /// Surface solver iteration cap.
+    pub fn max_iter(&self) -> usize {
+        self.max_iter
+    }
+
+    /// Rim threshold on the normal's axis component.
+    pub fn rim_cos(&self) -> f64 {
+        self.rim_cos
+    }
+
+    /// Relative eigenvalue gap under which eigenvalues are equal.
+    pub fn degenerate_tol(&self) -> f64 {
+        self.degenerate_tol
+    }
+
+    fn solver(&self) -> SolverConfig {
+        SolverConfig {
+            eps: self.eps,
+            max_iter: self.max_iter,
+        }
+    }
+}
+
+/// How well the fitted lens explains its triangles, in world units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FitQuality {
+    /// Area-weighted RMS geometric distance of the points of both surfaces to their spheres.
+    pub rms: f64,
+    /// Largest geometric distance of a point of either surface to its sphere.
+    pub max: f64,
+    /// Points fitted on surface 1 and surface 2.
+    pub points: [usize; 2],
+    /// Triangles assigned to surface 1 and surface 2 (the rest are rim triangles).
+    pub triangles: [usize; 2],
+    /// Triangles assigned to neither surface (normal nearly perpendicular to the axis).
+    pub rim_triangles: usize,
+}
+
+/// A fitted lens, with the evidence for it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LensFit {
+    /// The lens, placed in the world.
+    pub lens: Lens,
+    /// Residuals and counts.
+    pub quality: FitQuality,
+    /// The fits of surface 1 and surface 2, in world units and the lens frame
+    /// (`z0` measured from [`Lens::center`] along the axis).
+    pub surfaces: [SurfaceFit; 2],
+    /// The axis lies in a degenerate eigenspace of the area covariance (a round object)
+    /// and no incident direction resolved it: it was chosen by convention (the first of
+    /// the world `z`, `y`, `x` axes that is close to the eigenspace, projected onto it).
+    pub axis_ambiguous: bool,
+    /// The axis lies in a degenerate eigenspace and was chosen as the incident direction
+    /// projected onto it.
+    pub axis_from_incident: bool,
+    /// Eigenvalues of the area covariance, ascending, in world units².
+    pub eigenvalues: [f64; 3],
+    /// Number of triangles fitted.
+    pub triangles: usize,
+}
+
+/// A set of triangles of a mesh: all of them, or a validated subset of their indices.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Faces<'a> {
+    mesh: &'a Mesh,
+    ids: Option<&'a [u32]>,
+}
+
+impl<'a> Faces<'a> {
+    pub(crate) fn all(mesh: &'a Mesh) -> Faces<'a> {
+        Faces { mesh, ids: None }
+    }
+
+    fn subset(mesh: &'a Mesh, ids: &'a [u32]) -> Result<Faces<'a>> {
+        let count = mesh.triangles().len();
+        if let Some((k, &bad)) = ids.iter().enumerate().find(|&(_, &i)| i as usize >= count) {
+            return Err(Error::invalid(
+                "faces",
+                format!("entry {k} names triangle {bad}, but the mesh has {count} triangles"),
+            ));
+        }
+        Ok(Faces {
+            mesh,
+            ids: Some(ids),
+        })
+    }
+
+    pub(crate) fn mesh(&self) -> &'a Mesh {
+        self.mesh
+    }
+
+    fn len(&self) -> usize {
+        self.ids.map_or(self.mesh.triangles().len(), <[u32]>::len)
+    }
+
+    /// Triangle `k` of the set (`k < len`; ids are validated).
+    #[inline]
+    fn get(&self, k: usize) -> [u32; 3] {
+        let tris = self.mesh.triangles();
+        match self.ids {
+            None => tris[k],
+            Some(ids) => tris[ids[k] as usize],
+        }
+    }
+
+    pub(crate) fn iter(&self) -> impl Iterator<Item = [u32; 3]> + '_ {
+        (0..self.len()).map(move |k| self.get(k))
+    }
+
+    /// A deterministic pseudo-random sample of about `target` triangles (all when fewer).
+    fn sample(&self, target: usize) -> impl Iterator<Item = [u32; 3]> + '_ {
+        let n = self.len();
+        let threshold = if n <= target {
+            u64::MAX
+        } else {
+            ((target as f64 / n as f64) * u32::MAX as f64) as u64
+        };
+        (0..n)
+            .filter(move |&k| {
+                threshold == u64::MAX
+                    || ((k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32) < threshold
+            })
+            .map(move |k| self.get(k))
+    }
+}
+
+/// Fits one lens to every triangle of `mesh`.
+///
+/// Errors: [`Error::Unfittable`] for identical, collinear or coplanar points, or a
+/// missing surface; [`Error::NoConvergence`] from the solvers.
+pub fn fit_lens(mesh: &Mesh, cfg: &FitConfig) -> Result<LensFit> {
+    fit_set(&Faces::all(mesh), cfg)
+}
+
+/// Fits one lens to the triangles of `mesh` whose indices are listed in `faces`
+/// (duplicates count twice), without copying the mesh.
+///
+/// Errors: as [`fit_lens`]; [`Error::NoTriangles`] for an empty list and
+/// [`Error::InvalidParameter`] for an index out of range.
+pub fn fit_faces(mesh: &Mesh, faces: &[u32], cfg: &FitConfig) -> Result<LensFit> {
+    fit_set(&Faces::subset(mesh, faces)?, cfg)
+}
+
+/// A candidate optical axis.
+#[derive(Clone, Copy, Debug)]
+struct Candidate {
+    axis: Vec3,
+    degenerate: bool,
+    from_incident: bool,
+}
+
+fn fit_set(faces: &Faces<'_>, cfg: &FitConfig) -> Result<LensFit> {
+    if faces.len() == 0 {
+        return Err(Error::NoTriangles(" to fit"));
+    }
+    let norm = Normalizer::of_faces(faces)?;
+    let moments = SurfaceMoments::of_faces(faces, &norm)?;
+    let axes = PrincipalAxes::of_covariance(&moments.covariance)?;
+    axes.check_solid()?;
+    // Inward winding (negative enclosed volume) flips every normal.
+    let flip = moments.enclosed < 0.0;
+    let incident = cfg.incident.as_ref();
+    let candidates: Vec<Candidate> = axes
+        .eigenspaces(cfg.degenerate_tol)
+        .into_iter()
+        .map(|range| {
+            let degenerate = range.len() > 1;
+            let (v, from_incident) = axes.representative(range, incident);
+            Candidate {
+                axis: orient_axis(v, incident),
+                degenerate,
+                from_incident,
+            }
+        })
+        .collect();
+    let chosen = if let [only] = candidates.as_slice() {
+        *only
+    } else {
+        // Candidates come in ascending eigenvalue order, the paper's choice first;
+        // a later one must be clearly better to replace it.
+        let mut best: Option<(f64, Candidate)> = None;
+        for c in &candidates {
+            let Some(score) = score_axis(faces, &norm, &moments.centroid, &c.axis, flip, cfg)
+            else {
+                continue;
+            };
+            if best.is_none_or(|(b, _)| score < b * (1.0 - 1e-6)) {
+                best = Some((score, *c));
+            }
+        }
+        best.map_or(candidates[0], |(_, c)| c)
+    };
+    fit_along(faces, &norm, &moments, &axes, chosen, flip, cfg)
+}
+
+/// Corners of a triangle in normalised coordinates.
+#[inline]
+fn unit_corners(positions: &[Vec3], norm: &Normalizer, t: [u32; 3]) -> [Vec3; 3] {
+    t.map(|i| norm.to_unit(&positions[i as usize]))
+}
+
+/// How well the two-cap lens model with this axis explains a sample of the surface:
+/// the RMS over all sampled area of the distance to the fitted spheres (faces of the two
+/// surfaces) and to the rim cylinder of radius `aperture` (rim faces). `None` when the
+/// model cannot be fitted along this axis.
+fn score_axis(
+    faces: &Faces<'_>,
+    norm: &Normalizer,
+    centroid: &Vec3,
+    axis: &Vec3,
+    flip: bool,
+    cfg: &FitConfig,
+) -> Option<f64> {
+    let positions = faces.mesh().positions();
+    let rot = lens_rotation(axis);
+    let sign = if flip { -1.0 } else { 1.0 };
+    let (mut s1, mut s2) = (Samples::default(), Samples::default());
+    let mut rim: Vec<(f64, f64)> = Vec::new(); // (radius, weight)
+    let mut aperture = 0.0f64;
+    for t in faces.sample(SCORE_SAMPLE) {
+        let q = unit_corners(positions, norm, t).map(|p| rot * (p - centroid));
+        let cross = (q[1] - q[0]).cross(&(q[2] - q[0]));
+        let len = cross.norm();
+        let w = len / 6.0;
+        for p in &q {
+            aperture = aperture.max(p.xy().norm());
+        }
+        match classify(sign * cross.z, len, cfg.rim_cos) {
+            Side::First => q.iter().for_each(|p| s1.push(p, w)),
+            Side::Second => q.iter().for_each(|p| s2.push(p, w)),
+            Side::Rim => q.iter().for_each(|p| rim.push((p.xy().norm(), w))),
+        }
+    }
+    let f1 = fit_side(&s1, &cfg.solver()).ok()?;
+    let f2 = fit_side(&s2, &cfg.solver()).ok()?;
+    let mut sum = f1.rms * f1.rms * f1.weight + f2.rms * f2.rms * f2.weight;
+    let mut total = f1.weight + f2.weight;
+    for &(r, w) in &rim {
+        sum += w * (aperture - r) * (aperture - r);
+        total += w;
+    }
+    let score = (sum / total).sqrt();
+    score.is_finite().then_some(score)
+}
+
+/// The full fit along a chosen axis.
+fn fit_along(
+    faces: &Faces<'_>,
+    norm: &Normalizer,
+    moments: &SurfaceMoments,
+    axes: &PrincipalAxes,
+    chosen: Candidate,
+    flip: bool,
+    cfg: &FitConfig,
+) -> Result<LensFit> {
+    let positions = faces.mesh().positions();
+    let axis = chosen.axis;
+    let sign = if flip { -1.0 } else { 1.0 };
+    // Per vertex: [rim flag, weight on surface 1, weight on surface 2].
+    let mut acc = vec![[0.0f64; 3]; positions.len()];
+    let (mut n1, mut n2, mut n_rim) = (0usize, 0usize, 0usize);
+    for t in faces.iter() {
+        let [a, b, c] = unit_corners(positions, norm, t);
+        let cross = (b - a).cross(&(c - a));
+        let len = cross.norm();
+        let w = len / 6.0;
+        let slot = match classify(sign * cross.dot(&axis), len, cfg.rim_cos) {
+            Side::First => {
+                n1 += 1;
+                1
+            }
+            Side::Second => {
+                n2 += 1;
+                2
+            }
+            Side::Rim => {
+                n_rim += 1;
+                0
+            }
+        };
+        for i in t {
+            let v = &mut acc[i as usize];
+            if slot == 0 {
+                v[0] = 1.0; // a flag: the rim uses this vertex
+            } else {
+                v[slot] += w;
+            }
+        }
+    }
+    for (k, n) in [(1, n1), (2, n2)] {
+        if n == 0 {
+            return Err(Error::Unfittable(format!(
+                "no triangle faces {} along the axis, so surface {k} is missing \
+                 (an open or one-sided surface?)",
+                if k == 1 { "upstream" } else { "downstream" }
+            )));
+        }
+    }
+    let rot = lens_rotation(&axis);
+    let (mut s1, mut s2) = (
+        Samples::with_capacity(n1.min(positions.len())),
+        Samples::with_capacity(n2.min(positions.len())),
+    );
+    let mut aperture = 0.0f64;
+    for (p, w) in positions.iter().zip(&acc) {
+        if w[0] == 0.0 && w[1] == 0.0 && w[2] == 0.0 {
+            continue;
+        }
+        let q = rot * (norm.to_unit(p) - moments.centroid);
+        aperture = aperture.max(q.xy().norm());
+        if w[1] > 0.0 {
+            s1.push(&q, w[1]);
+        }
+        if w[2] > 0.0 {
+            s2.push(&q, w[2]);
+        }
+    }
+    drop(acc);
+    let side = |k: usize, s: &Samples| {
+        fit_side(s, &cfg.solver()).map_err(|e| match e {
+            Error::Unfittable(m) => Error::Unfittable(format!("surface {k}: {m}")),
+            other => other,
+        })
+    };
+    let f1 = side(1, &s1)?;
+    let f2 = side(2, &s2)?;
+    let scale = norm.scale;
+    let world = |f: SurfaceFit| SurfaceFit {
+        rho: f.rho / scale,
+        z0: f.z0 * scale,
+        rms: f.rms * scale,
+        max: f.max * scale,
+        weight: f.weight * scale * scale,
+        ..f
+    };
+    let rms = ((f1.rms * f1.rms * f1.weight + f2.rms * f2.rms * f2.weight) / (f1.weight + f2.weight))
+        .sqrt();
+    let lens = Lens {
+        center: norm.to_world(&moments.centroid),
+        rotation: rot,
+        rho1: f1.rho / scale,
+        rho2: f2.rho / scale,
+        v1: f1.z0 * scale,
+        thickness: (f2.z0 - f1.z0) * scale,
+        aperture: aperture * scale,
+        ior: cfg.ior,
+    };
+    Ok(LensFit {
+        lens,
+        quality: FitQuality {
+            rms: rms * scale,
+            max: f1.max.max(f2.max) * scale,
+            points: [f1.points, f2.points],
+            triangles: [n1, n2],
+            rim_triangles: n_rim,
+        },
+        surfaces: [world(f1), world(f2)],
+        axis_ambiguous: chosen.degenerate && !chosen.from_incident,
+        axis_from_incident: chosen.degenerate && chosen.from_incident,
+        eigenvalues: axes.values.map(|l| l * scale * scale),
+        triangles: faces.len(),
+    })
+}

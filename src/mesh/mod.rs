@@ -9,8 +9,10 @@
 //! Contact points: [`crate::fit`] reads [`Mesh::positions`] and [`Mesh::triangles`];
 //! the renderer also reads [`Mesh::normals`].
 
+pub mod r#gen;
 pub mod obj;
 pub mod stats;
+pub mod write;
 
 pub use stats::MeshStats;
 

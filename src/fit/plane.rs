@@ -1,0 +1,379 @@
+//! The principal plane (Sec. 3): total least squares over the surface, area-weighted.
+//!
+//! Owns: the normalised working frame ([`Normalizer`]: bounding-box centre and size, so
+//! offsets of 1e6 and scales from 1e-5 to 1e5 — or 1e±300 — all become numbers of order
+//! one), the exact area moments of a set of triangles ([`SurfaceMoments`]), their
+//! eigen-decomposition with an iteration cap ([`PrincipalAxes`]), the grouping of equal
+//! eigenvalues into eigenspaces ([`PrincipalAxes::eigenspaces`]), and the conventions
+//! that turn a direction into a lens frame ([`orient_axis`], [`lens_rotation`]).
+//!
+//! Moments are exact for the piecewise-linear surface: a triangle with corners
+//! `a, b, c`, centroid `g` and area `A` has `∫ x xᵀ dA = A/12·(aaᵀ + bbᵀ + ccᵀ + 9ggᵀ)`,
+//! so the plane does not tilt toward densely tessellated regions. The data are centred
+//! twice — on the bounding-box centre, then on the area centroid — before any second
+//! moment is formed.
+
+use nalgebra::SymmetricEigen;
+
+use crate::error::{Error, Result};
+use crate::fit::Faces;
+use crate::math::{DEFAULT_EPSILON, Mat3, Vec3};
+
+/// Iteration cap of the 3×3 symmetric eigen-decomposition (it needs a handful).
+const EIGEN_MAX_ITER: usize = 1000;
+
+/// A component of a unit vector at most this large counts as negligible when orienting it.
+pub const NEGLIGIBLE: f64 = 1e-6;
+
+/// An affine map `q = (p − mid) / scale` onto coordinates of order one.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Normalizer {
+    /// Centre of the bounding box, in world coordinates.
+    pub mid: Vec3,
+    /// Largest side of the bounding box, in world units (positive and finite).
+    pub scale: f64,
+    inv: f64,
+}
+
+impl Normalizer {
+    /// The bounding box of the corners of `faces`.
+    ///
+    /// Errors: [`Error::Unfittable`] when all corners coincide (zero extent) or when the
+    /// extent overflows `f64`.
+    pub(crate) fn of_faces(faces: &Faces<'_>) -> Result<Normalizer> {
+        let positions = faces.mesh().positions();
+        let (mut lo, mut hi) = (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
+        for t in faces.iter() {
+            for i in t {
+                let p = &positions[i as usize];
+                lo = lo.inf(p);
+                hi = hi.sup(p);
+            }
+        }
+        let mid = lo * 0.5 + hi * 0.5;
+        let extent = (hi - lo).max();
+        if !(extent.is_finite() && mid.iter().all(|c| c.is_finite())) {
+            return Err(Error::Unfittable(format!(
+                "the coordinates span {extent}, beyond the range of f64 arithmetic"
+            )));
+        }
+        if extent <= 0.0 {
+            return Err(Error::Unfittable("all points are identical".into()));
+        }
+        let inv = 1.0 / extent;
+        if !inv.is_finite() {
+            return Err(Error::Unfittable(format!(
+                "the coordinates span only {extent}, below the range of f64 arithmetic"
+            )));
+        }
+        Ok(Normalizer {
+            mid,
+            scale: extent,
+            inv,
+        })
+    }
+
+    /// A world point in normalised coordinates.
+    #[inline]
+    pub fn to_unit(&self, p: &Vec3) -> Vec3 {
+        (p - self.mid) * self.inv
+    }
+
+    /// A normalised point back in world coordinates.
+    pub fn to_world(&self, q: &Vec3) -> Vec3 {
+        self.mid + q * self.scale
+    }
+}
+
+/// Area moments of a set of triangles, in normalised coordinates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfaceMoments {
+    /// Total area.
+    pub area: f64,
+    /// Area centroid.
+    pub centroid: Vec3,
+    /// Area-weighted covariance `∫ (x−c)(x−c)ᵀ dA / A`.
+    pub covariance: Mat3,
+    /// `Σ (A n)·(g − c)`: three times the volume the triangles enclose seen from the
+    /// centroid; negative when the winding points inward.
+    pub enclosed: f64,
+}
+
+impl SurfaceMoments {
+    /// Exact area moments of `faces`, in the coordinates of `norm`.
+    ///
+    /// Errors: [`Error::Unfittable`] when the total area is zero.
+    pub(crate) fn of_faces(faces: &Faces<'_>, norm: &Normalizer) -> Result<SurfaceMoments> {
+        let positions = faces.mesh().positions();
+        let corners = |t: [u32; 3]| {
+            [
+                norm.to_unit(&positions[t[0] as usize]),
+                norm.to_unit(&positions[t[1] as usize]),
+                norm.to_unit(&positions[t[2] as usize]),
+            ]
+        };
+        // Pass 1: area and centroid.
+        let (mut area, mut first) = (0.0, Vec3::zeros());
+        for t in faces.iter() {
+            let [a, b, c] = corners(t);
+            let twice = (b - a).cross(&(c - a)).norm();
+            area += twice;
+            first += (a + b + c) * twice;
+        }
+        // Both sums carry the factor 2 (area) and 3 (centroid): divide once.
+        if !(area > 0.0 && area.is_finite()) {
+            return Err(Error::Unfittable(
+                "the triangles have no area (all points collinear or identical)".into(),
+            ));
+        }
+        let centroid = first / (3.0 * area);
+        area *= 0.5;
+        // Pass 2: second moments about the centroid.
+        let (mut m, mut residual_first, mut enclosed) = ([0.0f64; 6], Vec3::zeros(), 0.0);
+        for t in faces.iter() {
+            let [a, b, c] = corners(t);
+            let (a, b, c) = (a - centroid, b - centroid, c - centroid);
+            let cross = (b - a).cross(&(c - a));
+            let w = 0.5 * cross.norm() / 12.0;
+            let g3 = a + b + c; // 3g, so 9ggᵀ = g3 g3ᵀ
+            for (k, (i, j)) in [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
+                .into_iter()
+                .enumerate()
+            {
+                m[k] += w * (a[i] * a[j] + b[i] * b[j] + c[i] * c[j] + g3[i] * g3[j]);
+            }
+            residual_first += g3 * (4.0 * w); // A·g = (A/12)·4·(3g)
+            enclosed += 0.5 * cross.dot(&g3) / 3.0;
+        }
+        let mean = residual_first / area;
+        let cov = Mat3::new(m[0], m[1], m[2], m[1], m[3], m[4], m[2], m[4], m[5]) / area
+            - mean * mean.transpose();
+        Ok(SurfaceMoments {
+            area,
+            centroid: centroid + mean,
+            covariance: cov,
+            enclosed,
+        })
+    }
+}
+
+/// Eigenvalues (ascending) and unit eigenvectors of the area covariance.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PrincipalAxes {
+    /// Eigenvalues, ascending (variances along the axes, normalised units²).
+    pub values: [f64; 3],
+    /// Unit eigenvectors, in the order of [`PrincipalAxes::values`].
+    pub vectors: [Vec3; 3],
+}
+
+impl PrincipalAxes {
+    /// Decomposes a symmetric covariance with a capped iteration count.
+    ///
+    /// Errors: [`Error::NoConvergence`] when the iteration cap is hit,
+    /// [`Error::Unfittable`] on a non-finite result.
+    pub fn of_covariance(cov: &Mat3) -> Result<PrincipalAxes> {
+        if cov.iter().any(|v| !v.is_finite()) {
+            return Err(Error::Unfittable(
+                "the surface moments are not finite".into(),
+            ));
+        }
+        let eig = SymmetricEigen::try_new(*cov, f64::EPSILON, EIGEN_MAX_ITER).ok_or(
+            Error::NoConvergence {
+                solver: "symmetric eigen-decomposition",
+                iterations: EIGEN_MAX_ITER,
+            },
+        )?;
+        let mut order = [0usize, 1, 2];
+        order.sort_by(|&i, &j| eig.eigenvalues[i].total_cmp(&eig.eigenvalues[j]));
+        let values = order.map(|i| eig.eigenvalues[i]);
+        let mut vectors = [Vec3::zeros(); 3];
+        for (slot, &i) in vectors.iter_mut().zip(&order) {
+            let v: Vec3 = eig.eigenvectors.column(i).into_owned();
+            *slot = v.try_normalize(0.0).ok_or_else(|| {
+                Error::Unfittable("the eigen-decomposition gave a zero eigenvector".into())
+            })?;
+        }
+        if values.iter().any(|v| !v.is_finite()) {
+            return Err(Error::Unfittable("the eigenvalues are not finite".into()));
+        }
+        Ok(PrincipalAxes { values, vectors })
+    }
+
+    /// Rejects shapes that have no principal plane worth the name: all points
+    /// identical, collinear, or coplanar (no thickness), each judged by an eigenvalue
+    /// relative to the largest one ([`DEFAULT_EPSILON`]).
+    pub fn check_solid(&self) -> Result<()> {
+        let [l1, l2, l3] = self.values;
+        if !(l3 > 0.0) {
+            return Err(Error::Unfittable("all points are identical".into()));
+        }
+        if l2 <= DEFAULT_EPSILON * l3 {
+            return Err(Error::Unfittable("the points are collinear".into()));
+        }
+        if l1 <= DEFAULT_EPSILON * l3 {
+            return Err(Error::Unfittable(
+                "the points are coplanar: a lens needs thickness".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Groups the eigenvalues into eigenspaces: consecutive (sorted) eigenvalues whose
+    /// gap is at most `tol` times the largest eigenvalue share one. Returns the index
+    /// ranges, ascending.
+    pub fn eigenspaces(&self, tol: f64) -> Vec<std::ops::Range<usize>> {
+        let [l1, l2, l3] = self.values;
+        let same = |a: f64, b: f64| (b - a).abs() <= tol * l3.abs();
+        match (same(l1, l2), same(l2, l3)) {
+            (true, true) => vec![0..3],
+            (true, false) => vec![0..2, 2..3],
+            (false, true) => vec![0..1, 1..3],
+            (false, false) => vec![0..1, 1..2, 2..3],
+        }
+    }
+
+    /// A representative unit direction of the eigenspace `range`, and whether it was
+    /// resolved by `incident`.
+    ///
+    /// A one-dimensional space gives its eigenvector. In a degenerate space every
+    /// direction is an equally good axis, so the direction is `incident` projected onto
+    /// it when that projection is not negligible; otherwise the first world axis in
+    /// the order `z, y, x` whose projection onto the space is at least 0.5 long (one
+    /// always is) — a choice that does not depend on the arbitrary basis the
+    /// decomposition returns.
+    pub fn representative(
+        &self,
+        range: std::ops::Range<usize>,
+        incident: Option<&Vec3>,
+    ) -> (Vec3, bool) {
+        let basis = &self.vectors[range];
+        if let [v] = basis {
+            return (*v, false);
+        }
+        let project = |d: &Vec3| -> Vec3 { basis.iter().map(|b| b * b.dot(d)).sum() };
+        if let Some(inc) = incident {
+            if let Some(v) = project(inc).try_normalize(NEGLIGIBLE) {
+                return (v, true);
+            }
+        }
+        for world in [Vec3::z(), Vec3::y(), Vec3::x()] {
+            let p = project(&world);
+            if p.norm() >= 0.5 {
+                if let Some(v) = p.try_normalize(0.0) {
+                    return (v, false);
+                }
+            }
+        }
+        // Unreachable for an orthonormal basis of dimension ≥ 2; keep a valid answer.
+        (basis.first().copied().unwrap_or_else(Vec3::z), false)
+    }
+}
+
+/// Orients a unit axis: `axis · incident > 0` when an incident direction is given and
+/// not perpendicular to it; otherwise the first non-negligible component of `(z, y, x)`
+/// (larger than [`NEGLIGIBLE`] in magnitude) is made positive.
+///
+/// ```
+/// use lensfit::{fit::plane::orient_axis, math::Vec3};
+/// assert_eq!(orient_axis(Vec3::new(0.6, 0.0, -0.8), None), Vec3::new(-0.6, 0.0, 0.8));
+/// let inc = Vec3::new(-1.0, 0.0, 0.0);
+/// assert_eq!(orient_axis(Vec3::new(0.6, 0.0, 0.8), Some(&inc)), Vec3::new(-0.6, 0.0, -0.8));
+/// ```
+pub fn orient_axis(axis: Vec3, incident: Option<&Vec3>) -> Vec3 {
+    if let Some(inc) = incident {
+        let d = axis.dot(inc);
+        if d.abs() > NEGLIGIBLE * inc.norm() {
+            return if d > 0.0 { axis } else { -axis };
+        }
+    }
+    for k in [2, 1, 0] {
+        if axis[k].abs() > NEGLIGIBLE {
+            return if axis[k] > 0.0 { axis } else { -axis };
+        }
+    }
+    axis
+}
+
+/// The world → lens rotation for a unit `axis`: rows `x`, `y`, `z = axis`, right-handed.
+/// `x` is the world axis least aligned with `axis` (ties to `x`, then `y`), made
+/// perpendicular to it; `y = axis × x`.
+///
+/// ```
+/// use lensfit::{fit::plane::lens_rotation, math::{Mat3, Vec3}};
+/// assert_eq!(lens_rotation(&Vec3::z()), Mat3::identity());
+/// ```
+pub fn lens_rotation(axis: &Vec3) -> Mat3 {
+    let a = axis.abs();
+    let k = if a.x <= a.y && a.x <= a.z {
+        0
+    } else if a.y <= a.z {
+        1
+    } else {
+        2
+    };
+    let mut e = Vec3::zeros();
+    e[k] = 1.0;
+    let x = (e - axis * axis.dot(&e)).normalize();
+    let y = axis.cross(&x);
+    Mat3::from_rows(&[x.transpose(), y.transpose(), axis.transpose()])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::Mesh;
+
+    #[test]
+    fn moments_are_exact_for_a_triangle_and_ignore_subdivision() {
+        // A right triangle split into 1 vs 4 triangles: identical area moments.
+        let p = vec![
+            Vec3::new(0.0, 0.0, 0.0),
+            Vec3::new(2.0, 0.0, 0.0),
+            Vec3::new(0.0, 2.0, 0.0),
+            Vec3::new(1.0, 0.0, 0.0),
+            Vec3::new(1.0, 1.0, 0.0),
+            Vec3::new(0.0, 1.0, 0.0),
+            Vec3::new(0.0, 0.0, 1.0),
+        ];
+        let one = Mesh::new(p.clone(), vec![[0, 1, 2], [0, 1, 6]]).unwrap();
+        let four = Mesh::new(p, vec![[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5], [0, 1, 6]])
+            .unwrap();
+        let mom = |m: &Mesh| {
+            let f = Faces::all(m);
+            let n = Normalizer::of_faces(&f).unwrap();
+            SurfaceMoments::of_faces(&f, &n).unwrap()
+        };
+        let (a, b) = (mom(&one), mom(&four));
+        assert!((a.area - b.area).abs() < 1e-15);
+        assert!((a.centroid - b.centroid).norm() < 1e-15);
+        assert!((a.covariance - b.covariance).norm() < 1e-15);
+        // Analytic: the xy triangle (area 2) has ∫x² dA = 2·(2²)/6 = 4/3 about the origin.
+        let f = Faces::all(&one);
+        let n = Normalizer::of_faces(&f).unwrap();
+        let m = SurfaceMoments::of_faces(&f, &n).unwrap();
+        assert!((m.area * n.scale * n.scale - 3.0).abs() < 1e-14);
+    }
+
+    #[test]
+    fn orientation_rule_skips_negligible_components() {
+        let v = orient_axis(Vec3::new(0.0, -1.0, 1e-9), None);
+        assert_eq!(v, Vec3::new(0.0, 1.0, -1e-9));
+        // A perpendicular incident direction falls back to the default rule.
+        let w = orient_axis(Vec3::new(0.0, 0.0, -1.0), Some(&Vec3::x()));
+        assert_eq!(w, Vec3::z());
+    }
+
+    #[test]
+    fn rotation_is_orthonormal_and_right_handed() {
+        for axis in [
+            Vec3::new(1.0, 2.0, 3.0).normalize(),
+            Vec3::x(),
+            Vec3::new(-0.3, 0.9, 1e-12).normalize(),
+        ] {
+            let r = lens_rotation(&axis);
+            assert!((r * r.transpose() - Mat3::identity()).norm() < 1e-15);
+            assert!((r.determinant() - 1.0).abs() < 1e-15);
+            assert!((r.row(2).transpose() - axis).norm() == 0.0);
+        }
+    }
+}

@@ -1,0 +1,418 @@
+//! The fit of one side of a lens (Sec. 3): `F(u,z) = (z−z0) − ρ(u + (z−z0)²/2) = 0`.
+//!
+//! Owns: the area-weighted samples of a side in the lens frame ([`Samples`]), the
+//! assignment of faces to surface 1, surface 2 or the rim ([`Side`], [`classify`]), the
+//! geometric distance to the fitted sphere ([`geometric_distance`]) and the fit itself
+//! ([`fit_side`]): an algebraic start followed by Levenberg–Marquardt in `(z0, ρ)` on
+//! geometric distances.
+//!
+//! Numerics. `F = −(ρ/2)(|p−c|² − R²)` for the sphere of centre `c = (0, 0, z0 + 1/ρ)`,
+//! so the exact Euclidean distance to it is `2F / (1 + |∇F|)` with
+//! `|∇F| = √(2uρ² + (1 − ρw)²)`, `w = z − z0`: regular as `ρ → 0`, where it becomes the
+//! distance to the plane `z = z0`. Nothing here divides by `ρ`; a flat side gives `ρ = 0`
+//! to rounding, never a huge radius. The algebraic start regresses `z` on
+//! `u + z²/2` (with `z` measured from the side's mean height, which is never the centre
+//! of curvature of a cap), exact for noise-free spheres and planes.
+
+use crate::error::{Error, Result};
+use crate::math::Vec3;
+
+/// Area-weighted sample points of one side, in the (normalised) lens frame.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Samples {
+    /// `u = (x² + y²)/2` of each point.
+    pub u: Vec<f64>,
+    /// `z` of each point.
+    pub z: Vec<f64>,
+    /// Weight of each point (the surface area it stands for).
+    pub weight: Vec<f64>,
+}
+
+impl Samples {
+    /// An empty set with room for `n` points.
+    pub fn with_capacity(n: usize) -> Samples {
+        Samples {
+            u: Vec::with_capacity(n),
+            z: Vec::with_capacity(n),
+            weight: Vec::with_capacity(n),
+        }
+    }
+
+    /// Adds the lens-frame point `q` with weight `w`.
+    #[inline]
+    pub fn push(&mut self, q: &Vec3, w: f64) {
+        self.u.push(0.5 * (q.x * q.x + q.y * q.y));
+        self.z.push(q.z);
+        self.weight.push(w);
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.u.len()
+    }
+
+    /// Whether there are no points.
+    pub fn is_empty(&self) -> bool {
+        self.u.is_empty()
+    }
+
+    /// Total weight.
+    pub fn total_weight(&self) -> f64 {
+        self.weight.iter().sum()
+    }
+}
+
+/// Which part of a lens a face belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Side {
+    /// Surface 1: the outward normal faces upstream (`n · axis < −rim_cos`).
+    First,
+    /// Surface 2: the outward normal faces downstream (`n · axis > rim_cos`).
+    Second,
+    /// The rim: the normal is nearly perpendicular to the axis.
+    Rim,
+}
+
+/// Assigns a face to a side by its outward normal against the axis: `n_axis` is the
+/// axis component of the (non-normalised) outward normal, `norm` that normal's length.
+#[inline]
+pub fn classify(n_axis: f64, norm: f64, rim_cos: f64) -> Side {
+    if n_axis < -rim_cos * norm {
+        Side::First
+    } else if n_axis > rim_cos * norm {
+        Side::Second
+    } else {
+        Side::Rim
+    }
+}
+
+/// Signed Euclidean distance from the point `(u, z)` to the surface `(z0, ρ)`:
+/// `2F/(1 + |∇F|)`, positive on the side the surface's `+z` tangent points to at
+/// its vertex.
+///
+/// ```
+/// use lensfit::fit::surface::geometric_distance;
+/// // Plane z = 1: the distance of z = 3 is 2, whatever u.
+/// assert_eq!(geometric_distance(8.0, 3.0, 1.0, 0.0), 2.0);
+/// // Unit sphere centred on the origin (vertex z0 = −1, ρ = 1): a point at radius 3.
+/// let d = geometric_distance(0.0, 2.0, -1.0, 1.0);
+/// assert!((d.abs() - 2.0).abs() < 1e-15);
+/// ```
+#[inline]
+pub fn geometric_distance(u: f64, z: f64, z0: f64, rho: f64) -> f64 {
+    let w = z - z0;
+    let f = w - rho * (u + 0.5 * w * w);
+    let e = 1.0 - rho * w;
+    let g = (2.0 * u * rho * rho + e * e).sqrt();
+    2.0 * f / (1.0 + g)
+}
+
+/// Solver settings of [`fit_side`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SolverConfig {
+    /// Convergence threshold on the step, relative to `1 + |parameter|`
+    /// (parameters in normalised units, of order one).
+    pub eps: f64,
+    /// Iteration cap (each trial step counts, accepted or not).
+    pub max_iter: usize,
+}
+
+/// The fitted surface of one side, in the units of its samples.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfaceFit {
+    /// Curvature `ρ = 1/R` (0 for flat).
+    pub rho: f64,
+    /// Lens-frame `z` of the vertex.
+    pub z0: f64,
+    /// Weighted root-mean-square geometric distance of the samples.
+    pub rms: f64,
+    /// Largest absolute geometric distance of a sample.
+    pub max: f64,
+    /// Number of samples.
+    pub points: usize,
+    /// Total weight (area) of the samples.
+    pub weight: f64,
+    /// Levenberg–Marquardt iterations spent.
+    pub iterations: usize,
+}
+
+/// Cost, gradient and Gauss–Newton matrix of the weighted geometric residuals.
+#[derive(Clone, Copy, Debug)]
+struct Eval {
+    cost: f64,
+    jtj: [f64; 3],
+    jtr: [f64; 2],
+}
+
+/// Weighted sums over the samples at `(z0, ρ)`, `z` shifted by `-shift`.
+fn evaluate(s: &Samples, shift: f64, z0: f64, rho: f64) -> Eval {
+    let (mut cost, mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for ((&u, &z), &wt) in s.u.iter().zip(&s.z).zip(&s.weight) {
+        let w = (z - shift) - z0;
+        let t = u + 0.5 * w * w;
+        let f = w - rho * t;
+        let e = 1.0 - rho * w;
+        let g = (2.0 * u * rho * rho + e * e).sqrt();
+        let den = 1.0 + g;
+        let d = 2.0 * f / den;
+        let (dg0, dg1) = if g > 0.0 {
+            (rho * e / g, (2.0 * u * rho - w * e) / g)
+        } else {
+            (0.0, 0.0)
+        };
+        // ∂F/∂z0 = −e, ∂F/∂ρ = −t; ∂d = 2(∂F − F ∂g/den)/den.
+        let j0 = 2.0 * (-e - f * dg0 / den) / den;
+        let j1 = 2.0 * (-t - f * dg1 / den) / den;
+        cost += wt * d * d;
+        a11 += wt * j0 * j0;
+        a12 += wt * j0 * j1;
+        a22 += wt * j1 * j1;
+        b1 += wt * j0 * d;
+        b2 += wt * j1 * d;
+    }
+    Eval {
+        cost,
+        jtj: [a11, a12, a22],
+        jtr: [b1, b2],
+    }
+}
+
+/// The algebraic start: `z = c + ρ'(u + z²/2)` by weighted linear least squares,
+/// `z` measured from `shift`, converted to the vertex form `(z0, ρ)`.
+fn algebraic_start(s: &Samples, shift: f64, total: f64) -> Result<(f64, f64)> {
+    let t_of = |u: f64, z: f64| {
+        let z = z - shift;
+        u + 0.5 * z * z
+    };
+    let (mut tm, mut zm) = (0.0, 0.0);
+    for ((&u, &z), &w) in s.u.iter().zip(&s.z).zip(&s.weight) {
+        tm += w * t_of(u, z);
+        zm += w * (z - shift);
+    }
+    tm /= total;
+    zm /= total;
+    let (mut stt, mut stz, mut tmax) = (0.0, 0.0, 0.0f64);
+    for ((&u, &z), &w) in s.u.iter().zip(&s.z).zip(&s.weight) {
+        let t = t_of(u, z);
+        let dt = t - tm;
+        stt += w * dt * dt;
+        stz += w * dt * ((z - shift) - zm);
+        tmax = tmax.max(t.abs());
+    }
+    let limit = 1e-12 * tmax;
+    if !(stt > limit * limit * total) {
+        return Err(Error::Unfittable(
+            "the points of a side do not determine a sphere (they all lie at one \
+             distance from the axis)"
+                .into(),
+        ));
+    }
+    let rp = stz / stt;
+    let c = zm - rp * tm;
+    // Roots of ρ'z²/2 − z + c = 0: the vertex is the one continuous with ρ' → 0.
+    let disc = 1.0 - 2.0 * rp * c;
+    if disc > 0.0 {
+        let sq = disc.sqrt();
+        Ok((2.0 * c / (1.0 + sq), rp / sq))
+    } else {
+        Ok((c, rp))
+    }
+}
+
+/// Fits `F(u,z) = 0` to the samples: algebraic start, then Levenberg–Marquardt on the
+/// weighted geometric distances.
+///
+/// Errors: [`Error::Unfittable`] with fewer than 3 points, no weight, or points that do
+/// not determine a sphere; [`Error::NoConvergence`] when `cfg.max_iter` trial steps do
+/// not converge.
+///
+/// ```
+/// use lensfit::fit::surface::{fit_side, Samples, SolverConfig};
+/// use lensfit::math::Vec3;
+/// // Points of the sphere of radius 2 whose vertex is at z = 0.5 (centre at z = 2.5).
+/// let mut s = Samples::default();
+/// for k in 0..20 {
+///     let th = 0.05 * k as f64;
+///     s.push(&Vec3::new(2.0 * th.sin(), 0.0, 2.5 - 2.0 * th.cos()), 1.0);
+/// }
+/// let f = fit_side(&s, &SolverConfig { eps: 1e-12, max_iter: 50 }).unwrap();
+/// assert!((f.rho - 0.5).abs() < 1e-12 && (f.z0 - 0.5).abs() < 1e-12);
+/// ```
+pub fn fit_side(s: &Samples, cfg: &SolverConfig) -> Result<SurfaceFit> {
+    if s.len() < 3 {
+        return Err(Error::Unfittable(format!(
+            "a side has {} points; a surface needs at least 3",
+            s.len()
+        )));
+    }
+    let total = s.total_weight();
+    if !(total > 0.0 && total.is_finite()) {
+        return Err(Error::Unfittable("a side has no area".into()));
+    }
+    let shift = s.z.iter().zip(&s.weight).map(|(z, w)| z * w).sum::<f64>() / total;
+    let (mut z0, mut rho) = algebraic_start(s, shift, total)?;
+    let mut cur = evaluate(s, shift, z0, rho);
+    let mut lambda = 1e-6;
+    let mut iterations = 0;
+    if !cur.cost.is_finite() {
+        return Err(Error::Unfittable(
+            "the starting surface gives non-finite residuals".into(),
+        ));
+    }
+    let mut converged = cur.cost == 0.0;
+    while !converged {
+        if iterations >= cfg.max_iter {
+            return Err(Error::NoConvergence {
+                solver: "Levenberg-Marquardt surface fit",
+                iterations,
+            });
+        }
+        iterations += 1;
+        let [a11, a12, a22] = cur.jtj;
+        let [b1, b2] = cur.jtr;
+        let (d11, d22) = (a11 * (1.0 + lambda), a22 * (1.0 + lambda));
+        let floor = f64::MIN_POSITIVE.max(1e-300 * (a11 + a22));
+        let (d11, d22) = (d11.max(floor), d22.max(floor));
+        let det = d11 * d22 - a12 * a12;
+        let step = if det > 0.0 && det.is_finite() {
+            Some(((-b1 * d22 + b2 * a12) / det, (-b2 * d11 + b1 * a12) / det))
+        } else {
+            None
+        };
+        let accepted = step.and_then(|(dz, dr)| {
+            let trial = evaluate(s, shift, z0 + dz, rho + dr);
+            (trial.cost.is_finite() && trial.cost <= cur.cost).then_some((dz, dr, trial))
+        });
+        match accepted {
+            Some((dz, dr, trial)) => {
+                let small = dz.abs() <= cfg.eps * (1.0 + z0.abs())
+                    && dr.abs() <= cfg.eps * (1.0 + rho.abs());
+                let stalled = trial.cost >= cur.cost * (1.0 - f64::EPSILON);
+                z0 += dz;
+                rho += dr;
+                cur = trial;
+                lambda = (lambda * 0.1).max(1e-12);
+                converged = small || (stalled && lambda <= 1e-12) || cur.cost == 0.0;
+            }
+            None => {
+                lambda *= 10.0;
+                // No step of any length lowers the cost: a minimum to rounding.
+                converged = lambda > 1e16;
+            }
+        }
+    }
+    let mut max = 0.0f64;
+    for (&u, &z) in s.u.iter().zip(&s.z) {
+        max = max.max(geometric_distance(u, z - shift, z0, rho).abs());
+    }
+    Ok(SurfaceFit {
+        rho,
+        z0: z0 + shift,
+        rms: (cur.cost / total).sqrt(),
+        max,
+        points: s.len(),
+        weight: total,
+        iterations,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CFG: SolverConfig = SolverConfig {
+        eps: 1e-12,
+        max_iter: 100,
+    };
+
+    /// Samples of a cap of curvature `rho` with its vertex at `z0`, up to radius `a`.
+    fn cap(rho: f64, z0: f64, a: f64, n: usize) -> Samples {
+        let mut s = Samples::default();
+        for i in 0..n {
+            let r = a * i as f64 / (n - 1) as f64;
+            let cr = rho * r;
+            let sag = rho * r * r / (1.0 + (1.0 - cr * cr).sqrt());
+            let phi = 0.7 * i as f64;
+            s.push(&Vec3::new(r * phi.cos(), r * phi.sin(), z0 + sag), 1.0 + r);
+        }
+        s
+    }
+
+    #[test]
+    fn distance_is_euclidean_and_regular_at_zero_curvature() {
+        // Sphere of radius 4 (ρ = −0.25, vertex at z0 = 1, centre at z = −3).
+        let (rho, z0) = (-0.25, 1.0);
+        let c = Vec3::new(0.0, 0.0, z0 + 1.0 / rho);
+        for p in [
+            Vec3::new(1.0, 2.0, 0.5),
+            Vec3::new(0.0, 0.0, 10.0),
+            Vec3::new(7.0, -3.0, -3.0),
+        ] {
+            let u = 0.5 * (p.x * p.x + p.y * p.y);
+            let d = geometric_distance(u, p.z, z0, rho);
+            let exact = (p - c).norm() - 4.0;
+            assert!((d.abs() - exact.abs()).abs() < 1e-14, "{p:?}: {d} vs {exact}");
+        }
+        // Curvatures down to 1e-300 and 0 give the plane distance, never NaN.
+        for rho in [1e-300, 1e-30, 0.0, -1e-300] {
+            assert!((geometric_distance(50.0, 2.5, 0.5, rho) - 2.0).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn recovers_caps_from_flat_to_hemisphere() {
+        for (rho, a) in [
+            (0.0, 1.0),
+            (1e-9, 1.0),
+            (0.3, 1.0),
+            (-0.7, 1.0),
+            (1.0, 1.0), // hemisphere
+            (-2.0, 0.5),
+        ] {
+            let f = fit_side(&cap(rho, 0.3, a, 60), &CFG).unwrap();
+            assert!((f.rho - rho).abs() * a < 1e-12, "{rho}: {f:?}");
+            assert!((f.z0 - 0.3).abs() < 1e-12, "{rho}: {f:?}");
+            assert!(f.rms < 1e-12 && f.max < 1e-12);
+        }
+    }
+
+    #[test]
+    fn flat_side_gives_zero_curvature_not_a_huge_radius() {
+        let f = fit_side(&cap(0.0, -0.2, 1.0, 40), &CFG).unwrap();
+        assert!(f.rho.abs() < 1e-14, "{f:?}");
+        assert!(f.rho.is_finite() && f.z0.is_finite());
+    }
+
+    #[test]
+    fn degenerate_sides_are_typed_errors() {
+        let mut ring = Samples::default();
+        for k in 0..10 {
+            let phi = k as f64;
+            ring.push(&Vec3::new(phi.cos(), phi.sin(), 0.0), 1.0);
+        }
+        assert!(matches!(fit_side(&ring, &CFG), Err(Error::Unfittable(_))));
+        let two = cap(0.2, 0.0, 1.0, 2);
+        assert!(matches!(fit_side(&two, &CFG), Err(Error::Unfittable(_))));
+        let mut weightless = cap(0.2, 0.0, 1.0, 10);
+        weightless.weight.iter_mut().for_each(|w| *w = 0.0);
+        assert!(matches!(fit_side(&weightless, &CFG), Err(Error::Unfittable(_))));
+    }
+
+    #[test]
+    fn iteration_cap_is_a_typed_error() {
+        // Noisy data need more than zero iterations.
+        let mut s = cap(0.4, 0.0, 1.0, 50);
+        for (k, z) in s.z.iter_mut().enumerate() {
+            *z += 1e-3 * ((k * 7919) % 13) as f64 / 13.0;
+        }
+        let tight = SolverConfig {
+            eps: 0.0,
+            max_iter: 0,
+        };
+        assert!(matches!(
+            fit_side(&s, &tight),
+            Err(Error::NoConvergence { iterations: 0, .. })
+        ));
+        assert!(fit_side(&s, &CFG).is_ok());
+    }
+}
