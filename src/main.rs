@@ -17,25 +17,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Fit a thick spherical lens to a mesh and print it as JSON.
-    Fit(FitArgs),
     /// Write an analytic mesh (a lens or a sphere) as OBJ or GLB.
     #[command(subcommand)]
     Gen(GenCommand),
-}
-
-#[derive(Args)]
-struct FitArgs {
-    /// The mesh file (.obj; other formats as the loaders allow).
-    mesh: PathBuf,
-    /// Index of refraction of the glass. Default: the mesh's own (glTF
-    /// KHR_materials_ior) when it has one, else 1.5.
-    #[arg(long)]
-    ior: Option<f64>,
-    /// Direction the light travels, `x,y,z`: the axis is oriented along it and, for
-    /// round objects whose axis is not unique, chosen by it.
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
-    incident: Option<lensfit::math::Vec3>,
 }
 
 #[derive(Subcommand)]
@@ -98,20 +82,8 @@ fn main() -> ExitCode {
 fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Fit(args) => fit(&args),
         Command::Gen(cmd) => generate(cmd),
     }
-}
-
-fn fit(args: &FitArgs) -> Result<ExitCode> {
-    use lensfit::{api::fit::FitResponse, fit};
-    let mesh = lensfit::mesh::load_path(&args.mesh)?;
-    let ior = args.ior.or(mesh.ior()).unwrap_or(1.5);
-    let cfg = fit::FitConfig::new(ior, args.incident)?;
-    let lens = fit::fit_lens(&mesh, &cfg)?;
-    let response = FitResponse::new(&mesh.stats(), ior, &[lens]);
-    println!("{}", serde_json::to_string_pretty(&response)?);
-    Ok(ExitCode::SUCCESS)
 }
 
 fn generate(cmd: GenCommand) -> Result<ExitCode> {
@@ -132,7 +104,9 @@ fn generate(cmd: GenCommand) -> Result<ExitCode> {
             };
             (r#gen::lens(&spec, out.rings, out.segments)?, out)
         }
-        GenCommand::Sphere { radius, out } => (r#gen::sphere(radius, out.rings, out.segments)?, out),
+        GenCommand::Sphere { radius, out } => {
+            (r#gen::sphere(radius, out.rings, out.segments)?, out)
+        }
     };
     if let Some(ior) = out.ior {
         if !(ior.is_finite() && ior > 0.0) {
@@ -156,16 +130,6 @@ fn generate(cmd: GenCommand) -> Result<ExitCode> {
     std::fs::write(&out.output, bytes)
         .with_context(|| format!("cannot write {}", out.output.display()))?;
     Ok(ExitCode::SUCCESS)
-}
-
-/// Parses `x,y,z` into a vector.
-fn parse_vec3(s: &str) -> Result<lensfit::math::Vec3, String> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    let [x, y, z] = parts.as_slice() else {
-        return Err(format!("expected three comma-separated numbers x,y,z, got {s:?}"));
-    };
-    let num = |t: &str| t.parse::<f64>().map_err(|e| format!("{t:?}: {e}"));
-    Ok(lensfit::math::Vec3::new(num(x)?, num(y)?, num(z)?))
 }
 
 /// Logs go to stderr through `tracing`; `RUST_LOG` (e.g. `info`, `lensfit=debug`) filters them.

@@ -10,14 +10,16 @@
 //! 1. Normalise (bounding-box centre and size) so offsets and scales cannot cancel.
 //! 2. Exact area moments of the triangles; eigen-decomposition with an iteration cap;
 //!    identical, collinear and coplanar inputs are typed errors.
-//! 3. Candidate axes: one per eigenspace (equal eigenvalues within
-//!    [`FitConfig::degenerate_tol`] form one). The smallest-variance axis is the paper's
-//!    choice, but thick rod-like lenses have their axis along the *largest* variance,
-//!    so every candidate is scored by how well the two-cap lens model (two spheres and a
-//!    rim cylinder of radius `aperture`) explains a deterministic sample of the surface,
-//!    and the best one is kept. In a degenerate eigenspace (round objects: vases,
-//!    glasses, balls) the axis is not unique: `incident` picks it when given, otherwise
-//!    a deterministic choice is made and [`LensFit::axis_ambiguous`] is set.
+//! 3. Candidate axes: the three eigenvectors. The smallest-variance one is the paper's
+//!    choice, but thick rod-like lenses have their axis along the *largest* variance, so
+//!    each candidate is scored by how well the two-cap lens model (two spheres and a rim
+//!    cylinder of radius `aperture`) explains a deterministic sample of the surface, and
+//!    the best one is kept (ties, and any case where the paper's axis cannot carry two
+//!    surfaces, go to the paper's axis). When the winner's eigenvalue equals others within
+//!    [`FitConfig::degenerate_tol`] and every axis of that eigenspace explains the surface
+//!    as well (round objects: vases, glasses, balls), the axis is not unique: `incident`
+//!    picks it when given, otherwise a deterministic choice is made and
+//!    [`LensFit::axis_ambiguous`] is set.
 //! 4. Faces are assigned to surface 1, surface 2 or the rim by their outward normal
 //!    against the axis; each side is fitted with the vertices of its faces, each
 //!    weighted by a third of the area of its faces on that side.
@@ -43,10 +45,14 @@ use crate::error::{Error, Result};
 use crate::math::Vec3;
 use crate::mesh::Mesh;
 use plane::{Normalizer, PrincipalAxes, SurfaceMoments, lens_rotation, orient_axis};
-use surface::{Samples, Side, SolverConfig, classify, fit_side};
+use surface::{Samples, Side, SolverConfig, classify, fit_side, geometric_distance};
 
 /// How many triangles candidate axes are scored on (a deterministic pseudo-random sample).
 const SCORE_SAMPLE: usize = 16_384;
+
+/// Candidate axes whose scores (normalised units) differ by less than a factor 2 plus
+/// this slack explain the surface equally well.
+const SCORE_SLACK: f64 = 1e-9;
 
 /// Validated settings of a lens fit. Build with [`FitConfig::new`]; refine with the
 /// `with_*` methods, each of which validates its input.
@@ -77,7 +83,7 @@ impl Default for FitConfig {
             eps: 1e-12,
             max_iter: 100,
             rim_cos: 0.1,
-            degenerate_tol: 1e-3,
+            degenerate_tol: 1e-2,
         }
     }
 }
@@ -335,35 +341,51 @@ fn fit_set(faces: &Faces<'_>, cfg: &FitConfig) -> Result<LensFit> {
     // Inward winding (negative enclosed volume) flips every normal.
     let flip = moments.enclosed < 0.0;
     let incident = cfg.incident.as_ref();
-    let candidates: Vec<Candidate> = axes
-        .eigenspaces(cfg.degenerate_tol)
-        .into_iter()
-        .map(|range| {
-            let degenerate = range.len() > 1;
-            let (v, from_incident) = axes.representative(range, incident);
-            Candidate {
-                axis: orient_axis(v, incident),
-                degenerate,
-                from_incident,
-            }
-        })
+    // Score every eigenvector as the axis; ties go to the smaller eigenvalue (the
+    // paper's choice), so a later one must be clearly better to replace it.
+    let scores: Vec<Option<f64>> = axes
+        .vectors
+        .iter()
+        .map(|v| score_axis(faces, &norm, &moments.centroid, v, flip, cfg))
         .collect();
-    let chosen = if let [only] = candidates.as_slice() {
-        *only
-    } else {
-        // Candidates come in ascending eigenvalue order, the paper's choice first;
-        // a later one must be clearly better to replace it.
-        let mut best: Option<(f64, Candidate)> = None;
-        for c in &candidates {
-            let Some(score) = score_axis(faces, &norm, &moments.centroid, &c.axis, flip, cfg)
-            else {
-                continue;
-            };
-            if best.is_none_or(|(b, _)| score < b * (1.0 - 1e-6)) {
-                best = Some((score, *c));
+    let mut best: Option<(usize, f64)> = None;
+    for (k, s) in scores.iter().enumerate() {
+        if let Some(s) = *s {
+            if best.is_none_or(|(_, b)| s < b * (1.0 - 1e-6)) {
+                best = Some((k, s));
             }
         }
-        best.map_or(candidates[0], |(_, c)| c)
+    }
+    // When the least-dispersion axis cannot carry two surfaces (an open cap, say), no
+    // other axis is trusted either: the fit along it reports why.
+    let (k, best_score) = match (scores.first().copied().flatten(), best) {
+        (Some(_), Some(b)) => b,
+        _ => (0, f64::INFINITY),
+    };
+    // The axis is not unique when its eigenspace is degenerate and every direction of
+    // it explains the surface as well (a round object).
+    let space = axes
+        .eigenspaces(cfg.degenerate_tol)
+        .into_iter()
+        .find(|r| r.contains(&k))
+        .unwrap_or(k..k + 1);
+    let degenerate = space.len() > 1
+        && space.clone().all(|j| {
+            scores
+                .get(j)
+                .copied()
+                .flatten()
+                .is_some_and(|s| s <= 2.0 * best_score + SCORE_SLACK)
+        });
+    let (axis, from_incident) = if degenerate {
+        axes.representative(space, incident)
+    } else {
+        (axes.vectors[k], false)
+    };
+    let chosen = Candidate {
+        axis: orient_axis(axis, incident),
+        degenerate,
+        from_incident,
     };
     fit_along(faces, &norm, &moments, &axes, chosen, flip, cfg)
 }
@@ -376,8 +398,8 @@ fn unit_corners(positions: &[Vec3], norm: &Normalizer, t: [u32; 3]) -> [Vec3; 3]
 
 /// How well the two-cap lens model with this axis explains a sample of the surface:
 /// the RMS over all sampled area of the distance to the fitted spheres (faces of the two
-/// surfaces) and to the rim cylinder of radius `aperture` (rim faces). `None` when the
-/// model cannot be fitted along this axis.
+/// surfaces) and, for rim faces, to the nearest of the rim cylinder of radius `aperture`
+/// and the two spheres. `None` when the model cannot be fitted along this axis.
 fn score_axis(
     faces: &Faces<'_>,
     norm: &Normalizer,
@@ -390,7 +412,7 @@ fn score_axis(
     let rot = lens_rotation(axis);
     let sign = if flip { -1.0 } else { 1.0 };
     let (mut s1, mut s2) = (Samples::default(), Samples::default());
-    let mut rim: Vec<(f64, f64)> = Vec::new(); // (radius, weight)
+    let mut rim = Samples::default();
     let mut aperture = 0.0f64;
     for t in faces.sample(SCORE_SAMPLE) {
         let q = unit_corners(positions, norm, t).map(|p| rot * (p - centroid));
@@ -403,15 +425,21 @@ fn score_axis(
         match classify(sign * cross.z, len, cfg.rim_cos) {
             Side::First => q.iter().for_each(|p| s1.push(p, w)),
             Side::Second => q.iter().for_each(|p| s2.push(p, w)),
-            Side::Rim => q.iter().for_each(|p| rim.push((p.xy().norm(), w))),
+            Side::Rim => q.iter().for_each(|p| rim.push(p, w)),
         }
     }
     let f1 = fit_side(&s1, &cfg.solver()).ok()?;
     let f2 = fit_side(&s2, &cfg.solver()).ok()?;
     let mut sum = f1.rms * f1.rms * f1.weight + f2.rms * f2.rms * f2.weight;
     let mut total = f1.weight + f2.weight;
-    for &(r, w) in &rim {
-        sum += w * (aperture - r) * (aperture - r);
+    // A rim point is explained by the cylinder or by either sphere (steep caps have
+    // rim faces too), whichever is nearest.
+    for ((&u, &z), &w) in rim.u.iter().zip(&rim.z).zip(&rim.weight) {
+        let d = (aperture - (2.0 * u).sqrt())
+            .abs()
+            .min(geometric_distance(u, z, f1.z0, f1.rho).abs())
+            .min(geometric_distance(u, z, f2.z0, f2.rho).abs());
+        sum += w * d * d;
         total += w;
     }
     let score = (sum / total).sqrt();
@@ -508,7 +536,8 @@ fn fit_along(
         weight: f.weight * scale * scale,
         ..f
     };
-    let rms = ((f1.rms * f1.rms * f1.weight + f2.rms * f2.rms * f2.weight) / (f1.weight + f2.weight))
+    let rms = ((f1.rms * f1.rms * f1.weight + f2.rms * f2.rms * f2.weight)
+        / (f1.weight + f2.weight))
         .sqrt();
     let lens = Lens {
         center: norm.to_world(&moments.centroid),

@@ -204,7 +204,7 @@ impl PrincipalAxes {
     /// relative to the largest one ([`DEFAULT_EPSILON`]).
     pub fn check_solid(&self) -> Result<()> {
         let [l1, l2, l3] = self.values;
-        if !(l3 > 0.0) {
+        if l3.is_nan() || l3 <= 0.0 {
             return Err(Error::Unfittable("all points are identical".into()));
         }
         if l2 <= DEFAULT_EPSILON * l3 {
@@ -222,14 +222,18 @@ impl PrincipalAxes {
     /// gap is at most `tol` times the largest eigenvalue share one. Returns the index
     /// ranges, ascending.
     pub fn eigenspaces(&self, tol: f64) -> Vec<std::ops::Range<usize>> {
-        let [l1, l2, l3] = self.values;
-        let same = |a: f64, b: f64| (b - a).abs() <= tol * l3.abs();
-        match (same(l1, l2), same(l2, l3)) {
-            (true, true) => vec![0..3],
-            (true, false) => vec![0..2, 2..3],
-            (false, true) => vec![0..1, 1..3],
-            (false, false) => vec![0..1, 1..2, 2..3],
+        let v = self.values;
+        let largest = v[2].abs();
+        let mut spaces = Vec::with_capacity(3);
+        let mut start = 0;
+        for k in 1..3 {
+            if (v[k] - v[k - 1]).abs() > tol * largest {
+                spaces.push(start..k);
+                start = k;
+            }
         }
+        spaces.push(start..3);
+        spaces
     }
 
     /// A representative unit direction of the eigenspace `range`, and whether it was
@@ -336,8 +340,11 @@ mod tests {
             Vec3::new(0.0, 0.0, 1.0),
         ];
         let one = Mesh::new(p.clone(), vec![[0, 1, 2], [0, 1, 6]]).unwrap();
-        let four = Mesh::new(p, vec![[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5], [0, 1, 6]])
-            .unwrap();
+        let four = Mesh::new(
+            p,
+            vec![[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5], [0, 1, 6]],
+        )
+        .unwrap();
         let mom = |m: &Mesh| {
             let f = Faces::all(m);
             let n = Normalizer::of_faces(&f).unwrap();

@@ -94,9 +94,9 @@ pub fn classify(n_axis: f64, norm: f64, rim_cos: f64) -> Side {
 /// use lensfit::fit::surface::geometric_distance;
 /// // Plane z = 1: the distance of z = 3 is 2, whatever u.
 /// assert_eq!(geometric_distance(8.0, 3.0, 1.0, 0.0), 2.0);
-/// // Unit sphere centred on the origin (vertex z0 = −1, ρ = 1): a point at radius 3.
+/// // Unit sphere centred on the origin (vertex z0 = −1, ρ = 1): a point at radius 2.
 /// let d = geometric_distance(0.0, 2.0, -1.0, 1.0);
-/// assert!((d.abs() - 2.0).abs() < 1e-15);
+/// assert!((d.abs() - 1.0).abs() < 1e-15);
 /// ```
 #[inline]
 pub fn geometric_distance(u: f64, z: f64, z0: f64, rho: f64) -> f64 {
@@ -200,7 +200,7 @@ fn algebraic_start(s: &Samples, shift: f64, total: f64) -> Result<(f64, f64)> {
         tmax = tmax.max(t.abs());
     }
     let limit = 1e-12 * tmax;
-    if !(stt > limit * limit * total) {
+    if stt.is_nan() || stt <= limit * limit * total {
         return Err(Error::Unfittable(
             "the points of a side do not determine a sphere (they all lie at one \
              distance from the axis)"
@@ -351,7 +351,10 @@ mod tests {
             let u = 0.5 * (p.x * p.x + p.y * p.y);
             let d = geometric_distance(u, p.z, z0, rho);
             let exact = (p - c).norm() - 4.0;
-            assert!((d.abs() - exact.abs()).abs() < 1e-14, "{p:?}: {d} vs {exact}");
+            assert!(
+                (d.abs() - exact.abs()).abs() < 1e-14,
+                "{p:?}: {d} vs {exact}"
+            );
         }
         // Curvatures down to 1e-300 and 0 give the plane distance, never NaN.
         for rho in [1e-300, 1e-30, 0.0, -1e-300] {
@@ -395,7 +398,10 @@ mod tests {
         assert!(matches!(fit_side(&two, &CFG), Err(Error::Unfittable(_))));
         let mut weightless = cap(0.2, 0.0, 1.0, 10);
         weightless.weight.iter_mut().for_each(|w| *w = 0.0);
-        assert!(matches!(fit_side(&weightless, &CFG), Err(Error::Unfittable(_))));
+        assert!(matches!(
+            fit_side(&weightless, &CFG),
+            Err(Error::Unfittable(_))
+        ));
     }
 
     #[test]

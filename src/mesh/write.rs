@@ -21,7 +21,7 @@ use crate::mesh::Mesh;
 ///     vec![[0, 1, 2]],
 /// ).unwrap();
 /// let text = write_obj(&m);
-/// assert!(text.starts_with("v 0.1 1000000.3 0\n"));
+/// assert!(text.contains("\nv 0.1 1000000.3 0\n"));
 /// assert!(text.ends_with("f 1 2 3\n"));
 /// ```
 pub fn write_obj(mesh: &Mesh) -> String {
