@@ -50,6 +50,10 @@ use surface::{Samples, Side, SolverConfig, classify, fit_side, geometric_distanc
 /// How many triangles candidate axes are scored on (a deterministic pseudo-random sample).
 const SCORE_SAMPLE: usize = 16_384;
 
+/// A fitted curvature with `|ρ|·aperture` at most this is rounding noise of a flat side
+/// (a sag of `5e-13` of the aperture) and is reported as exactly 0.
+const FLAT_SAG: f64 = 1e-12;
+
 /// Candidate axes whose scores (normalised units) differ by less than a factor 2 plus
 /// this slack explain the surface equally well.
 const SCORE_SLACK: f64 = 1e-9;
@@ -525,8 +529,15 @@ fn fit_along(
             other => other,
         })
     };
-    let f1 = side(1, &s1)?;
-    let f2 = side(2, &s2)?;
+    let snap = |mut f: SurfaceFit| {
+        // A sag below rounding of the normalised coordinates is no curvature at all.
+        if f.rho.abs() * aperture <= FLAT_SAG {
+            f.rho = 0.0;
+        }
+        f
+    };
+    let f1 = snap(side(1, &s1)?);
+    let f2 = snap(side(2, &s2)?);
     let scale = norm.scale;
     let world = |f: SurfaceFit| SurfaceFit {
         rho: f.rho / scale,
