@@ -33,7 +33,7 @@ struct FitArgs {
     mesh: PathBuf,
     /// Index of refraction of the glass. Default: the mesh's own (glTF
     /// KHR_materials_ior) when it has one, else 1.5.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     ior: Option<f64>,
     /// Direction the light travels, `x,y,z`: the axis is oriented along it and, for
     /// round objects whose axis is not unique, chosen by it.

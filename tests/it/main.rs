@@ -2,4 +2,5 @@
 
 mod common;
 mod fit;
+mod fit_cli;
 mod optics;
