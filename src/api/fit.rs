@@ -10,7 +10,6 @@ use serde::{Deserialize, Serialize};
 use crate::fit::{LensFit, SurfaceFit};
 use crate::math::Vec3;
 use crate::mesh::MeshStats;
-use crate::optics::paraxial::Transfer;
 
 /// The whole answer: the mesh, the index of refraction used, one entry per lens domain.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -192,7 +191,7 @@ impl DomainDto {
     pub fn new(id: usize, fit: &LensFit) -> DomainDto {
         let l = &fit.lens;
         let r = &l.rotation;
-        let transfer = Transfer::thick_lens(&l.prescription());
+        let transfer = l.paraxial();
         DomainDto {
             id,
             triangles: fit.triangles,
@@ -213,7 +212,7 @@ impl DomainDto {
                     gamma: transfer.gamma,
                     delta: transfer.delta,
                 },
-                focal_length: transfer.focal_length(),
+                focal_length: l.focal_length(),
                 v1: l.v1,
                 v2: l.v2(),
                 ior: l.ior,

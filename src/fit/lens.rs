@@ -1,7 +1,9 @@
-//! [`Lens`]: a fitted thick lens placed in the world.
+//! [`Lens`]: a fitted thick lens placed in the world, its frames, and the paraxial
+//! matrix and focal length that follow from it (through [`crate::optics::paraxial`]).
 
 use crate::math::{Mat3, Vec3};
 use crate::optics::ThickLens;
+use crate::optics::paraxial::Transfer;
 
 /// A thick spherical lens placed in the world.
 ///
@@ -66,6 +68,26 @@ impl Lens {
             ior: self.ior,
             aperture: Some(self.aperture),
         }
+    }
+
+    /// The paraxial transfer of eq. 6–8, from the plane of vertex 1 to that of vertex 2.
+    ///
+    /// ```
+    /// use lensfit::{fit::Lens, math::{Mat3, Vec3}};
+    /// let lens = Lens { center: Vec3::zeros(), rotation: Mat3::identity(), rho1: 0.5,
+    ///     rho2: -0.5, v1: -0.1, thickness: 0.2, aperture: 1.0, ior: 1.5 };
+    /// let m = lens.paraxial();
+    /// assert!((m.alpha * m.delta - m.beta * m.gamma - 1.0).abs() < 1e-15);
+    /// // Thin-lens limit 1/f ≈ (ν−1)(ρ1−ρ2) = 0.5, thickened slightly.
+    /// assert!((lens.focal_length().unwrap() - 2.0).abs() < 0.05);
+    /// ```
+    pub fn paraxial(&self) -> Transfer {
+        Transfer::thick_lens(&self.prescription())
+    }
+
+    /// Effective focal length `−1/γ`; `None` for an afocal lens.
+    pub fn focal_length(&self) -> Option<f64> {
+        self.paraxial().focal_length()
     }
 
     /// A world point in the optics frame (vertex 1 at the origin, axis `+z`).

@@ -45,10 +45,15 @@ use crate::error::{Error, Result};
 use crate::math::Vec3;
 use crate::mesh::Mesh;
 use plane::{Normalizer, PrincipalAxes, SurfaceMoments, lens_rotation, orient_axis};
-use surface::{Samples, Side, SolverConfig, classify, fit_side, geometric_distance};
+use surface::{
+    Samples, Side, SolverConfig, classify, fit_side, fit_side_best_effort, geometric_distance,
+};
 
 /// How many triangles candidate axes are scored on (a deterministic pseudo-random sample).
-const SCORE_SAMPLE: usize = 16_384;
+const SCORE_SAMPLE: usize = 4096;
+
+/// Iteration cap of the surface fits that score candidate axes.
+const SCORE_MAX_ITER: usize = 25;
 
 /// A fitted curvature with `|ρ|·aperture` at most this is rounding noise of a flat side
 /// (a sag of `5e-13` of the aperture) and is reported as exactly 0.
@@ -274,13 +279,13 @@ impl<'a> Faces<'a> {
         self.mesh
     }
 
-    fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.ids.map_or(self.mesh.triangles().len(), <[u32]>::len)
     }
 
     /// Triangle `k` of the set (`k < len`; ids are validated).
     #[inline]
-    fn get(&self, k: usize) -> [u32; 3] {
+    pub(crate) fn get(&self, k: usize) -> [u32; 3] {
         let tris = self.mesh.triangles();
         match self.ids {
             None => tris[k],
@@ -288,8 +293,15 @@ impl<'a> Faces<'a> {
         }
     }
 
-    pub(crate) fn iter(&self) -> impl Iterator<Item = [u32; 3]> + '_ {
-        (0..self.len()).map(move |k| self.get(k))
+    /// Calls `f` on every triangle of the set; the loop is specialised for the whole
+    /// mesh and for a subset, so the hot passes pay for no per-triangle dispatch.
+    #[inline]
+    pub(crate) fn for_each(&self, mut f: impl FnMut([u32; 3])) {
+        let tris = self.mesh.triangles();
+        match self.ids {
+            None => tris.iter().for_each(|&t| f(t)),
+            Some(ids) => ids.iter().for_each(|&i| f(tris[i as usize])),
+        }
     }
 
     /// A deterministic pseudo-random sample of about `target` triangles (all when fewer).
@@ -338,10 +350,27 @@ fn fit_set(faces: &Faces<'_>, cfg: &FitConfig) -> Result<LensFit> {
     if faces.len() == 0 {
         return Err(Error::NoTriangles(" to fit"));
     }
-    let norm = Normalizer::of_faces(faces)?;
-    let moments = SurfaceMoments::of_faces(faces, &norm)?;
-    let axes = PrincipalAxes::of_covariance(&moments.covariance)?;
+    let provisional = Normalizer::provisional(faces)?;
+    // The triangles' cross products are kept for the side assignment (one pass over the
+    // corners instead of two).
+    let mut crosses = Vec::new();
+    let raw = SurfaceMoments::of_faces(faces, &provisional, Some(&mut crosses))?;
+    let axes = PrincipalAxes::of_covariance(&raw.covariance)?;
     axes.check_solid()?;
+    // From here on: the centroid at the origin, unit RMS radius.
+    let rms_radius = axes.values.iter().sum::<f64>().sqrt() * provisional.scale;
+    let norm =
+        Normalizer::new(provisional.to_world(&raw.centroid), rms_radius).ok_or_else(|| {
+            Error::Unfittable(format!(
+                "the surface's size {rms_radius} is outside f64 range"
+            ))
+        })?;
+    let moments = raw.reframed(&provisional, &norm);
+    let ratio = provisional.scale / norm.scale;
+    let axes = PrincipalAxes {
+        values: axes.values.map(|l| l * ratio * ratio),
+        ..axes
+    };
     // Inward winding (negative enclosed volume) flips every normal.
     let flip = moments.enclosed < 0.0;
     let incident = cfg.incident.as_ref();
@@ -391,7 +420,14 @@ fn fit_set(faces: &Faces<'_>, cfg: &FitConfig) -> Result<LensFit> {
         degenerate,
         from_incident,
     };
-    fit_along(faces, &norm, &moments, &axes, chosen, flip, cfg)
+    let along = Along {
+        norm: &norm,
+        moments: &moments,
+        axes: &axes,
+        crosses: &crosses,
+        cross_scale: ratio * ratio,
+    };
+    fit_along(faces, &along, chosen, flip, cfg)
 }
 
 /// Corners of a triangle in normalised coordinates.
@@ -432,8 +468,12 @@ fn score_axis(
             Side::Rim => q.iter().for_each(|p| rim.push(p, w)),
         }
     }
-    let f1 = fit_side(&s1, &cfg.solver()).ok()?;
-    let f2 = fit_side(&s2, &cfg.solver()).ok()?;
+    let solver = SolverConfig {
+        max_iter: SCORE_MAX_ITER.min(cfg.max_iter),
+        ..cfg.solver()
+    };
+    let f1 = fit_side_best_effort(&s1, &solver).ok()?;
+    let f2 = fit_side_best_effort(&s2, &solver).ok()?;
     let mut sum = f1.rms * f1.rms * f1.weight + f2.rms * f2.rms * f2.weight;
     let mut total = f1.weight + f2.weight;
     // A rim point is explained by the cylinder or by either sphere (steep caps have
@@ -451,49 +491,67 @@ fn score_axis(
 }
 
 /// The full fit along a chosen axis.
+/// What the full fit along an axis reuses from the moments pass.
+struct Along<'a> {
+    norm: &'a Normalizer,
+    moments: &'a SurfaceMoments,
+    axes: &'a PrincipalAxes,
+    /// `(b−a)×(c−a)` of each triangle of the set, in set order, in provisional units.
+    crosses: &'a [Vec3],
+    /// Provisional → final units for areas.
+    cross_scale: f64,
+}
+
 fn fit_along(
     faces: &Faces<'_>,
-    norm: &Normalizer,
-    moments: &SurfaceMoments,
-    axes: &PrincipalAxes,
+    along: &Along<'_>,
     chosen: Candidate,
     flip: bool,
     cfg: &FitConfig,
 ) -> Result<LensFit> {
+    let Along {
+        norm,
+        moments,
+        axes,
+        crosses,
+        cross_scale,
+    } = *along;
     let positions = faces.mesh().positions();
     let axis = chosen.axis;
     let sign = if flip { -1.0 } else { 1.0 };
-    // Per vertex: [rim flag, weight on surface 1, weight on surface 2].
-    let mut acc = vec![[0.0f64; 3]; positions.len()];
+    let rot = lens_rotation(&axis);
+    let frame = |p: &Vec3| rot * (norm.to_unit(p) - moments.centroid);
+    // Per vertex: its weight on surface 1 and on surface 2.
+    let mut acc = vec![[0.0f64; 2]; positions.len()];
     let (mut n1, mut n2, mut n_rim) = (0usize, 0usize, 0usize);
-    for t in faces.iter() {
-        let [a, b, c] = unit_corners(positions, norm, t);
-        let cross = (b - a).cross(&(c - a));
+    // The aperture counts rim-only vertices too (the rings of a rim cylinder).
+    let mut aperture = 0.0f64;
+    let mut crosses = crosses.iter();
+    faces.for_each(|t| {
+        let Some(cross) = crosses.next() else { return };
         let len = cross.norm();
-        let w = len / 6.0;
+        let w = len * cross_scale / 6.0;
         let slot = match classify(sign * cross.dot(&axis), len, cfg.rim_cos) {
             Side::First => {
                 n1 += 1;
-                1
+                0
             }
             Side::Second => {
                 n2 += 1;
-                2
+                1
             }
             Side::Rim => {
                 n_rim += 1;
-                0
+                for i in t {
+                    aperture = aperture.max(frame(&positions[i as usize]).xy().norm());
+                }
+                return;
             }
         };
         for i in t {
-            let v = &mut acc[i as usize];
-            if slot == 0 {
-                v[0] = 1.0; // a flag: the rim uses this vertex
-            } else {
-                v[slot] += w;
-            }
+            acc[i as usize][slot] += w;
         }
-    }
+    });
     for (k, n) in [(1, n1), (2, n2)] {
         if n == 0 {
             return Err(Error::Unfittable(format!(
@@ -503,23 +561,21 @@ fn fit_along(
             )));
         }
     }
-    let rot = lens_rotation(&axis);
     let (mut s1, mut s2) = (
         Samples::with_capacity(n1.min(positions.len())),
         Samples::with_capacity(n2.min(positions.len())),
     );
-    let mut aperture = 0.0f64;
     for (p, w) in positions.iter().zip(&acc) {
-        if w[0] == 0.0 && w[1] == 0.0 && w[2] == 0.0 {
+        if w[0] == 0.0 && w[1] == 0.0 {
             continue;
         }
-        let q = rot * (norm.to_unit(p) - moments.centroid);
+        let q = frame(p);
         aperture = aperture.max(q.xy().norm());
-        if w[1] > 0.0 {
-            s1.push(&q, w[1]);
+        if w[0] > 0.0 {
+            s1.push(&q, w[0]);
         }
-        if w[2] > 0.0 {
-            s2.push(&q, w[2]);
+        if w[1] > 0.0 {
+            s2.push(&q, w[1]);
         }
     }
     drop(acc);

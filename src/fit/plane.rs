@@ -28,48 +28,61 @@ pub const NEGLIGIBLE: f64 = 1e-6;
 /// An affine map `q = (p − mid) / scale` onto coordinates of order one.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Normalizer {
-    /// Centre of the bounding box, in world coordinates.
+    /// The point mapped to the origin, in world coordinates.
     pub mid: Vec3,
-    /// Largest side of the bounding box, in world units (positive and finite).
+    /// The world length mapped to 1 (positive and finite).
     pub scale: f64,
     inv: f64,
 }
 
+/// How many triangles the provisional frame of [`Normalizer::provisional`] looks at.
+const PROVISIONAL_SAMPLE: usize = 64;
+
 impl Normalizer {
-    /// The bounding box of the corners of `faces`.
+    /// A map with the given centre and scale, if the scale and its inverse are
+    /// positive and finite.
+    pub fn new(mid: Vec3, scale: f64) -> Option<Normalizer> {
+        let inv = 1.0 / scale;
+        (scale > 0.0 && scale.is_finite() && inv.is_finite() && mid.iter().all(|c| c.is_finite()))
+            .then_some(Normalizer { mid, scale, inv })
+    }
+
+    /// A provisional frame from a few triangles spread over the set, without a pass over
+    /// it: the mean of their first corners (a point among the data, so that large offsets
+    /// are subtracted before anything is squared) and the largest distance of their
+    /// corners from it (so that coordinates are of order one, whatever the units).
     ///
-    /// Errors: [`Error::Unfittable`] when all corners coincide (zero extent) or when the
-    /// extent overflows `f64`.
-    pub(crate) fn of_faces(faces: &Faces<'_>) -> Result<Normalizer> {
+    /// Errors: [`Error::Unfittable`] when those corners coincide or their spread
+    /// overflows `f64`.
+    pub(crate) fn provisional(faces: &Faces<'_>) -> Result<Normalizer> {
         let positions = faces.mesh().positions();
-        let (mut lo, mut hi) = (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
-        for t in faces.iter() {
-            for i in t {
-                let p = &positions[i as usize];
-                lo = lo.inf(p);
-                hi = hi.sup(p);
-            }
-        }
-        let mid = lo * 0.5 + hi * 0.5;
-        let extent = (hi - lo).max();
-        if !(extent.is_finite() && mid.iter().all(|c| c.is_finite())) {
+        let n = faces.len();
+        let stride = n.div_ceil(PROVISIONAL_SAMPLE).max(1);
+        let sample: Vec<[Vec3; 3]> = (0..n)
+            .step_by(stride)
+            .map(|k| faces.get(k).map(|i| positions[i as usize]))
+            .collect();
+        let base = sample.first().map_or(Vec3::zeros(), |t| t[0]);
+        // Average offsets from one corner, so that the sum cannot overflow.
+        let mean =
+            base + sample.iter().map(|t| t[0] - base).sum::<Vec3>() / sample.len().max(1) as f64;
+        let spread = sample
+            .iter()
+            .flatten()
+            .map(|p| (p - mean).amax())
+            .fold(0.0, f64::max);
+        if !spread.is_finite() {
             return Err(Error::Unfittable(format!(
-                "the coordinates span {extent}, beyond the range of f64 arithmetic"
+                "the coordinates span {spread}, beyond the range of f64 arithmetic"
             )));
         }
-        if extent <= 0.0 {
+        if spread <= 0.0 {
             return Err(Error::Unfittable("all points are identical".into()));
         }
-        let inv = 1.0 / extent;
-        if !inv.is_finite() {
-            return Err(Error::Unfittable(format!(
-                "the coordinates span only {extent}, below the range of f64 arithmetic"
-            )));
-        }
-        Ok(Normalizer {
-            mid,
-            scale: extent,
-            inv,
+        Normalizer::new(mean, spread).ok_or_else(|| {
+            Error::Unfittable(format!(
+                "the coordinates span only {spread}, outside the range of f64 arithmetic"
+            ))
         })
     }
 
@@ -100,60 +113,78 @@ pub struct SurfaceMoments {
 }
 
 impl SurfaceMoments {
-    /// Exact area moments of `faces`, in the coordinates of `norm`.
+    /// Exact area moments of `faces` in one pass, in the coordinates of `norm` (whose
+    /// origin should lie among the data: the second moments are formed about it and
+    /// moved to the centroid afterwards). When `crosses` is given, each triangle's
+    /// `(b−a)×(c−a)` (twice its vector area, in the coordinates of `norm`) is stored in
+    /// it, in set order, so that a later pass need not read the corners again.
     ///
-    /// Errors: [`Error::Unfittable`] when the total area is zero.
-    pub(crate) fn of_faces(faces: &Faces<'_>, norm: &Normalizer) -> Result<SurfaceMoments> {
-        let positions = faces.mesh().positions();
-        let corners = |t: [u32; 3]| {
-            [
-                norm.to_unit(&positions[t[0] as usize]),
-                norm.to_unit(&positions[t[1] as usize]),
-                norm.to_unit(&positions[t[2] as usize]),
-            ]
-        };
-        // Pass 1: area and centroid.
-        let (mut area, mut first) = (0.0, Vec3::zeros());
-        for t in faces.iter() {
-            let [a, b, c] = corners(t);
-            let twice = (b - a).cross(&(c - a)).norm();
-            area += twice;
-            first += (a + b + c) * twice;
+    /// Errors: [`Error::Unfittable`] when the total area is zero or a moment overflows.
+    pub(crate) fn of_faces(
+        faces: &Faces<'_>,
+        norm: &Normalizer,
+        mut crosses: Option<&mut Vec<Vec3>>,
+    ) -> Result<SurfaceMoments> {
+        if let Some(c) = crosses.as_deref_mut() {
+            c.clear();
+            c.reserve(faces.len());
         }
-        // Both sums carry the factor 2 (area) and 3 (centroid): divide once.
-        if !(area > 0.0 && area.is_finite()) {
+        let positions = faces.mesh().positions();
+        let (mut twice_area, mut first, mut m) = (0.0, Vec3::zeros(), [0.0f64; 6]);
+        let (mut vector_area, mut volume) = (Vec3::zeros(), 0.0);
+        faces.for_each(|t| {
+            let [a, b, c] = t.map(|i| norm.to_unit(&positions[i as usize]));
+            let cross = (b - a).cross(&(c - a));
+            if let Some(store) = crosses.as_deref_mut() {
+                store.push(cross);
+            }
+            let twice = cross.norm();
+            let g3 = a + b + c; // 3g, so 9ggᵀ = g3 g3ᵀ
+            twice_area += twice;
+            first += g3 * twice;
+            let w = twice / 24.0; // A/12
+            m[0] += w * (a.x * a.x + b.x * b.x + c.x * c.x + g3.x * g3.x);
+            m[1] += w * (a.x * a.y + b.x * b.y + c.x * c.y + g3.x * g3.y);
+            m[2] += w * (a.x * a.z + b.x * b.z + c.x * c.z + g3.x * g3.z);
+            m[3] += w * (a.y * a.y + b.y * b.y + c.y * c.y + g3.y * g3.y);
+            m[4] += w * (a.y * a.z + b.y * b.z + c.y * c.z + g3.y * g3.z);
+            m[5] += w * (a.z * a.z + b.z * b.z + c.z * c.z + g3.z * g3.z);
+            vector_area += cross;
+            volume += cross.dot(&g3);
+        });
+        if !(twice_area.is_finite() && m.iter().all(|v| v.is_finite())) {
+            return Err(Error::Unfittable(
+                "the surface moments overflow f64 arithmetic".into(),
+            ));
+        }
+        if twice_area <= 0.0 {
             return Err(Error::Unfittable(
                 "the triangles have no area (all points collinear or identical)".into(),
             ));
         }
-        let centroid = first / (3.0 * area);
-        area *= 0.5;
-        // Pass 2: second moments about the centroid.
-        let (mut m, mut residual_first, mut enclosed) = ([0.0f64; 6], Vec3::zeros(), 0.0);
-        for t in faces.iter() {
-            let [a, b, c] = corners(t);
-            let (a, b, c) = (a - centroid, b - centroid, c - centroid);
-            let cross = (b - a).cross(&(c - a));
-            let w = 0.5 * cross.norm() / 12.0;
-            let g3 = a + b + c; // 3g, so 9ggᵀ = g3 g3ᵀ
-            for (k, (i, j)) in [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
-                .into_iter()
-                .enumerate()
-            {
-                m[k] += w * (a[i] * a[j] + b[i] * b[j] + c[i] * c[j] + g3[i] * g3[j]);
-            }
-            residual_first += g3 * (4.0 * w); // A·g = (A/12)·4·(3g)
-            enclosed += 0.5 * cross.dot(&g3) / 3.0;
-        }
-        let mean = residual_first / area;
-        let cov = Mat3::new(m[0], m[1], m[2], m[1], m[3], m[4], m[2], m[4], m[5]) / area
-            - mean * mean.transpose();
+        let area = 0.5 * twice_area;
+        // first = Σ 2A·3g; vector_area = Σ 2A n; volume = Σ 2A n·3g.
+        let centroid = first / (3.0 * twice_area);
+        let second = Mat3::new(m[0], m[1], m[2], m[1], m[3], m[4], m[2], m[4], m[5]) / area;
+        let covariance = second - centroid * centroid.transpose();
+        let enclosed = volume / 6.0 - 0.5 * vector_area.dot(&centroid);
         Ok(SurfaceMoments {
             area,
-            centroid: centroid + mean,
-            covariance: cov,
+            centroid,
+            covariance,
             enclosed,
         })
+    }
+
+    /// The same moments in the frame `to` (the original frame being `from`).
+    pub fn reframed(&self, from: &Normalizer, to: &Normalizer) -> SurfaceMoments {
+        let k = from.scale * to.inv;
+        SurfaceMoments {
+            area: self.area * k * k,
+            centroid: to.to_unit(&from.to_world(&self.centroid)),
+            covariance: self.covariance * (k * k),
+            enclosed: self.enclosed * k * k * k,
+        }
     }
 }
 
@@ -345,20 +376,26 @@ mod tests {
             vec![[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5], [0, 1, 6]],
         )
         .unwrap();
-        let mom = |m: &Mesh| {
-            let f = Faces::all(m);
-            let n = Normalizer::of_faces(&f).unwrap();
-            SurfaceMoments::of_faces(&f, &n).unwrap()
-        };
+        let n = Normalizer::new(Vec3::new(0.5, 0.5, 0.5), 2.0).unwrap();
+        let mom = |m: &Mesh| SurfaceMoments::of_faces(&Faces::all(m), &n, None).unwrap();
         let (a, b) = (mom(&one), mom(&four));
         assert!((a.area - b.area).abs() < 1e-15);
         assert!((a.centroid - b.centroid).norm() < 1e-15);
         assert!((a.covariance - b.covariance).norm() < 1e-15);
-        // Analytic: the xy triangle (area 2) has ∫x² dA = 2·(2²)/6 = 4/3 about the origin.
-        let f = Faces::all(&one);
-        let n = Normalizer::of_faces(&f).unwrap();
-        let m = SurfaceMoments::of_faces(&f, &n).unwrap();
-        assert!((m.area * n.scale * n.scale - 3.0).abs() < 1e-14);
+        // Analytic: areas 2 and 1; centroid (2/3·2 + 2/3·1, 2/3·2, 1/3·1)/3 in world units.
+        assert!((a.area * 4.0 - 3.0).abs() < 1e-15);
+        let c = n.to_world(&a.centroid);
+        assert!(
+            (c - Vec3::new(2.0 / 3.0, 4.0 / 9.0, 1.0 / 9.0)).norm() < 1e-15,
+            "{c}"
+        );
+        // The same moments from another provisional origin, moved back: identical.
+        let far = Normalizer::new(Vec3::new(-3.0, 7.0, 1.0), 0.5).unwrap();
+        let b = SurfaceMoments::of_faces(&Faces::all(&one), &far, None)
+            .unwrap()
+            .reframed(&far, &n);
+        assert!((a.covariance - b.covariance).norm() < 1e-13);
+        assert!((a.centroid - b.centroid).norm() < 1e-14 && (a.area - b.area).abs() < 1e-14);
     }
 
     #[test]

@@ -140,6 +140,7 @@ pub struct SurfaceFit {
 #[derive(Clone, Copy, Debug)]
 struct Eval {
     cost: f64,
+    max: f64,
     jtj: [f64; 3],
     jtr: [f64; 2],
 }
@@ -147,23 +148,26 @@ struct Eval {
 /// Weighted sums over the samples at `(z0, ρ)`, `z` shifted by `-shift`.
 fn evaluate(s: &Samples, shift: f64, z0: f64, rho: f64) -> Eval {
     let (mut cost, mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let mut max = 0.0f64;
     for ((&u, &z), &wt) in s.u.iter().zip(&s.z).zip(&s.weight) {
         let w = (z - shift) - z0;
         let t = u + 0.5 * w * w;
         let f = w - rho * t;
         let e = 1.0 - rho * w;
         let g = (2.0 * u * rho * rho + e * e).sqrt();
-        let den = 1.0 + g;
-        let d = 2.0 * f / den;
+        let inv_den = 1.0 / (1.0 + g);
+        let d = 2.0 * f * inv_den;
         let (dg0, dg1) = if g > 0.0 {
-            (rho * e / g, (2.0 * u * rho - w * e) / g)
+            let inv_g = 1.0 / g;
+            (rho * e * inv_g, (2.0 * u * rho - w * e) * inv_g)
         } else {
             (0.0, 0.0)
         };
         // ∂F/∂z0 = −e, ∂F/∂ρ = −t; ∂d = 2(∂F − F ∂g/den)/den.
-        let j0 = 2.0 * (-e - f * dg0 / den) / den;
-        let j1 = 2.0 * (-t - f * dg1 / den) / den;
+        let j0 = 2.0 * (-e - f * dg0 * inv_den) * inv_den;
+        let j1 = 2.0 * (-t - f * dg1 * inv_den) * inv_den;
         cost += wt * d * d;
+        max = max.max(d.abs());
         a11 += wt * j0 * j0;
         a12 += wt * j0 * j1;
         a22 += wt * j1 * j1;
@@ -172,6 +176,7 @@ fn evaluate(s: &Samples, shift: f64, z0: f64, rho: f64) -> Eval {
     }
     Eval {
         cost,
+        max,
         jtj: [a11, a12, a22],
         jtr: [b1, b2],
     }
@@ -180,25 +185,21 @@ fn evaluate(s: &Samples, shift: f64, z0: f64, rho: f64) -> Eval {
 /// The algebraic start: `z = c + ρ'(u + z²/2)` by weighted linear least squares,
 /// `z` measured from `shift`, converted to the vertex form `(z0, ρ)`.
 fn algebraic_start(s: &Samples, shift: f64, total: f64) -> Result<(f64, f64)> {
-    let t_of = |u: f64, z: f64| {
+    // One pass of raw weighted sums; t and z are of order one and spread over their
+    // range, so forming the centred sums from them loses only a digit or so.
+    let (mut st, mut sz, mut stt, mut stz, mut tmax) = (0.0, 0.0, 0.0, 0.0, 0.0f64);
+    for ((&u, &z), &w) in s.u.iter().zip(&s.z).zip(&s.weight) {
         let z = z - shift;
-        u + 0.5 * z * z
-    };
-    let (mut tm, mut zm) = (0.0, 0.0);
-    for ((&u, &z), &w) in s.u.iter().zip(&s.z).zip(&s.weight) {
-        tm += w * t_of(u, z);
-        zm += w * (z - shift);
-    }
-    tm /= total;
-    zm /= total;
-    let (mut stt, mut stz, mut tmax) = (0.0, 0.0, 0.0f64);
-    for ((&u, &z), &w) in s.u.iter().zip(&s.z).zip(&s.weight) {
-        let t = t_of(u, z);
-        let dt = t - tm;
-        stt += w * dt * dt;
-        stz += w * dt * ((z - shift) - zm);
+        let t = u + 0.5 * z * z;
+        st += w * t;
+        sz += w * z;
+        stt += w * t * t;
+        stz += w * t * z;
         tmax = tmax.max(t.abs());
     }
+    let (tm, zm) = (st / total, sz / total);
+    let stt = stt - st * tm;
+    let stz = stz - st * zm;
     let limit = 1e-12 * tmax;
     if stt.is_nan() || stt <= limit * limit * total {
         return Err(Error::Unfittable(
@@ -239,6 +240,16 @@ fn algebraic_start(s: &Samples, shift: f64, total: f64) -> Result<(f64, f64)> {
 /// assert!((f.rho - 0.5).abs() < 1e-12 && (f.z0 - 0.5).abs() < 1e-12);
 /// ```
 pub fn fit_side(s: &Samples, cfg: &SolverConfig) -> Result<SurfaceFit> {
+    solve(s, cfg, true)
+}
+
+/// As [`fit_side`], but a fit still improving when `cfg.max_iter` runs out is returned
+/// as it stands (its residuals bound the best ones from above): enough to rank axes.
+pub(crate) fn fit_side_best_effort(s: &Samples, cfg: &SolverConfig) -> Result<SurfaceFit> {
+    solve(s, cfg, false)
+}
+
+fn solve(s: &Samples, cfg: &SolverConfig, strict: bool) -> Result<SurfaceFit> {
     if s.len() < 3 {
         return Err(Error::Unfittable(format!(
             "a side has {} points; a surface needs at least 3",
@@ -262,6 +273,9 @@ pub fn fit_side(s: &Samples, cfg: &SolverConfig) -> Result<SurfaceFit> {
     let mut converged = cur.cost == 0.0;
     while !converged {
         if iterations >= cfg.max_iter {
+            if !strict {
+                break;
+            }
             return Err(Error::NoConvergence {
                 solver: "Levenberg-Marquardt surface fit",
                 iterations,
@@ -301,15 +315,11 @@ pub fn fit_side(s: &Samples, cfg: &SolverConfig) -> Result<SurfaceFit> {
             }
         }
     }
-    let mut max = 0.0f64;
-    for (&u, &z) in s.u.iter().zip(&s.z) {
-        max = max.max(geometric_distance(u, z - shift, z0, rho).abs());
-    }
     Ok(SurfaceFit {
         rho,
         z0: z0 + shift,
         rms: (cur.cost / total).sqrt(),
-        max,
+        max: cur.max,
         points: s.len(),
         weight: total,
         iterations,
