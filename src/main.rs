@@ -112,8 +112,9 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
     let mesh = lensfit::mesh::load_path(&args.mesh)?;
     let ior = args.ior.or(mesh.ior()).unwrap_or(1.5);
     let cfg = fit::FitConfig::new(ior, args.incident)?;
-    let lens = fit::fit_lens(&mesh, &cfg)?;
-    let response = FitResponse::new(&mesh.stats(), ior, &[lens]);
+    // Statistics and fit read the mesh independently: run them side by side.
+    let (stats, lens) = rayon::join(|| mesh.stats(), || fit::fit_lens(&mesh, &cfg));
+    let response = FitResponse::new(&stats, ior, &[lens?]);
     println!("{}", serde_json::to_string_pretty(&response)?);
     Ok(ExitCode::SUCCESS)
 }

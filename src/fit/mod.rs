@@ -7,9 +7,11 @@
 //! [`crate::decompose`] — without copying the mesh) and its result, [`LensFit`].
 //!
 //! The fit, step by step:
-//! 1. Normalise (bounding-box centre and size) so offsets and scales cannot cancel.
-//! 2. Exact area moments of the triangles; eigen-decomposition with an iteration cap;
-//!    identical, collinear and coplanar inputs are typed errors.
+//! 1. Exact area moments of the triangles in one pass, in a provisional frame centred
+//!    among the data and scaled to it (so 1e6 offsets and scales from 1e-5 to 1e5 cannot
+//!    cancel or overflow); then everything moves to a frame with the centroid at the
+//!    origin and unit RMS radius. Eigen-decomposition with an iteration cap; identical,
+//!    collinear and coplanar inputs are typed errors.
 //! 3. Candidate axes: the three eigenvectors. The smallest-variance one is the paper's
 //!    choice, but thick rod-like lenses have their axis along the *largest* variance, so
 //!    each candidate is scored by how well the two-cap lens model (two spheres and a rim
@@ -21,8 +23,11 @@
 //!    picks it when given, otherwise a deterministic choice is made and
 //!    [`LensFit::axis_ambiguous`] is set.
 //! 4. Faces are assigned to surface 1, surface 2 or the rim by their outward normal
-//!    against the axis; each side is fitted with the vertices of its faces, each
-//!    weighted by a third of the area of its faces on that side.
+//!    against the axis (an inward-wound mesh is recognised by its negative enclosed
+//!    volume); each side is fitted with the vertices of its faces, each weighted by a
+//!    third of the area of its faces on that side, by Levenberg–Marquardt on geometric
+//!    distances. A curvature whose sag over the aperture is below rounding
+//!    (`|ρ|·aperture ≤ 1e-12`) is reported as exactly 0.
 //!
 //! ```
 //! use lensfit::fit::{fit_lens, FitConfig};
