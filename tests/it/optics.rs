@@ -128,11 +128,21 @@ fn paraxial_matrices_focal_lengths_and_planes() {
         let errs = [
             rel(m.alpha, num(&r[0][0]), num(&r[0][0]).abs()),
             rel(m.beta, num(&r[0][1]), num(&r[0][1]).abs()),
-            rel(
-                m.gamma,
-                num(&r[1][0]),
-                num(&r[1][0]).abs().max(m.gamma_scale),
-            ),
+            // γ: relative to the magnitude of its terms (0 only for flat plates, where
+            // both sides are exactly 0).
+            if m.gamma_scale == 0.0 {
+                if m.gamma == num(&r[1][0]) {
+                    0.0
+                } else {
+                    f64::INFINITY
+                }
+            } else {
+                rel(
+                    m.gamma,
+                    num(&r[1][0]),
+                    num(&r[1][0]).abs().max(m.gamma_scale),
+                )
+            },
             rel(m.delta, num(&r[1][1]), num(&r[1][1]).abs()),
         ];
         for (k, e) in errs.iter().enumerate() {
@@ -318,9 +328,12 @@ fn paraxial_rays_match_the_reference() {
 #[test]
 fn paraxial_error_sweep_and_its_cubic_rate() {
     // The reference sweeps the paraxial-vs-exact exit-direction error from the axis to
-    // the rim. Our two models must reproduce every point (relative 1e-6, where the error
-    // is above 1e-13 — below that it is rounding in both), and the log-log slope fitted
-    // over h/a ∈ [0.03, 0.3] must be the reference's (theory: 3, the Seidel order).
+    // the rim. Our two models must reproduce every point to relative 1e-6 plus 5e-15
+    // absolute (the exact trace's own rounding, ≤ 2.5e-15 rad over the reference rays),
+    // and the log-log slope fitted over h/a ∈ [0.03, 0.3] must be the reference's to
+    // 1e-4 (theory: 3, the Seidel order) wherever every fitted point is above 1e-9, so
+    // that rounding moves the slope by < 1e-5 (near-flat, ν → 1 and d = 1e-6 lenses
+    // have errors of 1e-27..1e-11 there: only their points are checked).
     let Some(data) = load() else { return };
     let mut exponents = Vec::new();
     for case in data["cases"].as_array().unwrap() {
@@ -347,31 +360,28 @@ fn paraxial_error_sweep_and_its_cubic_rate() {
             let chord = (e.direction - p.direction).norm();
             let angle = 2.0 * (0.5 * chord).asin();
             let want = num(&pt["angle_err_rad"]);
-            if want > 1e-13 {
-                let rel = (angle - want).abs() / want;
-                assert!(
-                    rel < 1e-6,
-                    "{id} h/a={}: {angle:e} vs {want:e}",
-                    num(&pt["h_over_a"])
-                );
-            }
+            assert!(
+                (angle - want).abs() <= 1e-6 * want + 5e-15,
+                "{id} h/a={}: {angle:e} vs {want:e}",
+                num(&pt["h_over_a"])
+            );
             let ha = num(&pt["h_over_a"]);
             if (0.03..=0.3).contains(&ha) {
-                fit.push((ha.ln(), angle.ln()));
+                fit.push((ha.ln(), angle.ln(), want));
             }
         }
         let want_exp = num(&sweep["fit_angle_err_vs_h_over_a_0.03_to_0.3"]["exponent"]);
-        if fit.len() >= 2 && want_exp.is_finite() {
+        if fit.len() >= 2 && want_exp.is_finite() && fit.iter().all(|p| p.2 > 1e-9) {
             let n = fit.len() as f64;
             let (mx, my) = fit
                 .iter()
-                .fold((0.0, 0.0), |(a, b), (x, y)| (a + x / n, b + y / n));
-            let (sxy, sxx) = fit.iter().fold((0.0, 0.0), |(a, b), (x, y)| {
+                .fold((0.0, 0.0), |(a, b), (x, y, _)| (a + x / n, b + y / n));
+            let (sxy, sxx) = fit.iter().fold((0.0, 0.0), |(a, b), (x, y, _)| {
                 (a + (x - mx) * (y - my), b + (x - mx).powi(2))
             });
             let slope = sxy / sxx;
             assert!(
-                (slope - want_exp).abs() < 1e-6,
+                (slope - want_exp).abs() < 1e-4,
                 "{id}: exponent {slope} vs {want_exp}"
             );
             assert!(
@@ -381,7 +391,7 @@ fn paraxial_error_sweep_and_its_cubic_rate() {
             exponents.push((id.to_owned(), slope));
         }
     }
-    assert!(!exponents.is_empty());
+    assert!(exponents.len() >= 12, "{exponents:?}");
     eprintln!("paraxial error exponents: {exponents:?}");
 }
 
@@ -531,6 +541,24 @@ fn cli_reproduces_the_reference_rays() {
             let dir = vec3(&v["direction"]);
             let want_dir = vec3(&r["exact"]["exit_dir"]);
             assert!((dir - want_dir).norm() <= tol, "{label}");
+        }
+    }
+}
+
+#[test]
+fn rim_radius_matches_the_reference() {
+    let Some(data) = load() else { return };
+    for case in data["cases"].as_array().unwrap() {
+        let id = case["id"].as_str().unwrap();
+        let want = num(&case["rim_height"]);
+        let got = lens_of(case, None).rim_radius();
+        if want.is_finite() {
+            assert!(
+                (got - want).abs() <= 1e-9 * want,
+                "{id}: rim {got} vs {want}"
+            );
+        } else {
+            assert_eq!(got, f64::INFINITY, "{id}");
         }
     }
 }
