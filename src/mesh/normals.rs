@@ -4,8 +4,8 @@
 //! corner) and otherwise computes smooth normals that do not cross creases:
 //! vertices are welded by exact position (so UV seams are smoothed across), and the
 //! corners around a vertex share one normal when they are joined through edges whose
-//! dihedral angle is at most the crease angle. Each shared normal is the area-weighted
-//! (or corner-angle-weighted) mean of its triangles' normals. Boundary edges,
+//! dihedral angle is at most the crease angle. Each shared normal is the
+//! corner-angle-weighted (or area-weighted) mean of its triangles' normals. Boundary edges,
 //! non-manifold edges (three or more triangles) and edges between triangles wound
 //! against each other are creases. [`NormalMode::Faceted`] gives every corner its
 //! triangle's normal. Linear time.
@@ -14,7 +14,7 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::math::Vec3;
-use crate::mesh::topology::{EdgeGroups, UnionFind, cross, unit, weld_by_position};
+use crate::mesh::topology::{EdgeGroups, UnionFind, cross, slot, unit, weld_by_position};
 use crate::mesh::{Mesh, PAR_MIN_LEN};
 
 /// Where shading normals come from.
@@ -30,13 +30,17 @@ pub enum NormalMode {
 }
 
 /// How the triangles around a vertex weigh in its smooth normal.
+///
+/// On a 64 × 128 UV sphere the worst corner normal is 0.022° from radial with
+/// [`NormalWeighting::Angle`] and 0.47° with [`NormalWeighting::Area`] (at the ring
+/// next to each pole, where thin cap triangles meet wide band quads), hence the default.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum NormalWeighting {
-    /// By triangle area.
+    /// By the triangle's angle at the corner: insensitive to how a surface is cut into triangles.
     #[default]
-    Area,
-    /// By the triangle's angle at the corner (insensitive to how a surface is tessellated).
     Angle,
+    /// By triangle area.
+    Area,
 }
 
 /// Options of [`shading_normals`].
@@ -56,7 +60,7 @@ impl Default for NormalOptions {
         NormalOptions {
             mode: NormalMode::Auto,
             crease_angle_deg: 60.0,
-            weighting: NormalWeighting::Area,
+            weighting: NormalWeighting::Angle,
         }
     }
 }
@@ -132,16 +136,15 @@ fn smooth(mesh: &Mesh, cos_crease: f64, weighting: NormalWeighting) -> Vec<[Vec3
             .unwrap_or(0);
         (3 * t + k) as u32
     };
-    for g in 0..edges.len() {
-        let &[s, r] = edges.group(g) else { continue };
-        let (t1, t2) = (s as usize / 3, r as usize / 3);
+    edges.for_each(|lo, hi, group| {
+        let &[s, r] = group else { return };
+        let (t1, t2) = (slot(s) / 3, slot(r) / 3);
         if units[t1].dot(&units[t2]) < cos_crease {
-            continue;
+            return;
         }
-        let (lo, hi) = edges.ends[g];
         corners.union(corner_at(t1, lo), corner_at(t2, lo));
         corners.union(corner_at(t1, hi), corner_at(t2, hi));
-    }
+    });
 
     let weight = |t: usize, k: usize| -> Vec3 {
         match weighting {

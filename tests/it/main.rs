@@ -3,4 +3,5 @@
 mod common;
 mod fit;
 mod fit_cli;
+mod mesh;
 mod optics;
