@@ -1,17 +1,17 @@
 //! The principal plane (Sec. 3): total least squares over the surface, area-weighted.
 //!
-//! Owns: the normalised working frame ([`Normalizer`]: bounding-box centre and size, so
-//! offsets of 1e6 and scales from 1e-5 to 1e5 — or 1e±300 — all become numbers of order
-//! one), the exact area moments of a set of triangles ([`SurfaceMoments`]), their
+//! Owns: the normalised working frames ([`Normalizer`]: a centre among the data and a
+//! size, so that offsets of 1e6 and scales from 1e-5 to 1e5 — or 1e±150 — all become
+//! numbers of order one), the exact area moments of a set of triangles ([`SurfaceMoments`]), their
 //! eigen-decomposition with an iteration cap ([`PrincipalAxes`]), the grouping of equal
 //! eigenvalues into eigenspaces ([`PrincipalAxes::eigenspaces`]), and the conventions
 //! that turn a direction into a lens frame ([`orient_axis`], [`lens_rotation`]).
 //!
 //! Moments are exact for the piecewise-linear surface: a triangle with corners
 //! `a, b, c`, centroid `g` and area `A` has `∫ x xᵀ dA = A/12·(aaᵀ + bbᵀ + ccᵀ + 9ggᵀ)`,
-//! so the plane does not tilt toward densely tessellated regions. The data are centred
-//! twice — on the bounding-box centre, then on the area centroid — before any second
-//! moment is formed.
+//! so the plane does not tilt toward densely tessellated regions. The second moments are
+//! formed about a provisional centre among the data (the mean of a few triangles'
+//! corners), never about the world origin, and then moved to the area centroid.
 
 use nalgebra::SymmetricEigen;
 
