@@ -8,7 +8,8 @@
 //! normals for the renderer ([`normals`]); topology (welding by position, connected
 //! components, face adjacency: [`topology`]); rigid motions, scaling and merging
 //! ([`Mesh::transformed`], [`Mesh::merge`]); writing OBJ ([`write_obj`]) and GLB
-//! ([`write::write_glb`]); analytic lens and sphere meshes ([`r#gen`](crate::mesh::r#gen)).
+//! ([`write::write_glb`]); analytic lens and sphere meshes (`gen.rs`,
+//! named `r#gen` in paths because `gen` is reserved in Rust 2024).
 //!
 //! Loaders take bytes and never touch the file system; [`load_path`] is the only
 //! place that reads files (the mesh file itself and, for `.gltf`, its side-car
