@@ -7,7 +7,9 @@
 //! zero-area triangles are counted and dropped); statistics ([`stats`]); shading
 //! normals for the renderer ([`normals`]); topology (welding by position, connected
 //! components, face adjacency: [`topology`]); rigid motions, scaling and merging
-//! ([`Mesh::transformed`], [`Mesh::merge`]); and writing OBJ ([`write_obj`]).
+//! ([`Mesh::transformed`], [`Mesh::merge`]); writing OBJ ([`write_obj`]) and GLB
+//! ([`write::write_glb`]); analytic lens and sphere meshes (`gen.rs`,
+//! named `r#gen` in paths because `gen` is reserved in Rust 2024).
 //!
 //! Loaders take bytes and never touch the file system; [`load_path`] is the only
 //! place that reads files (the mesh file itself and, for `.gltf`, its side-car
@@ -19,6 +21,7 @@
 //! reads [`topology::adjacency`] and [`topology::components`]; the HTTP layer calls
 //! [`Format::detect`] and [`load_bytes_with`] with its [`LoadLimits`].
 
+pub mod r#gen;
 pub mod gltf;
 pub mod normals;
 pub mod obj;
@@ -26,6 +29,7 @@ mod ops;
 pub mod ply;
 pub mod stats;
 pub mod topology;
+pub mod write;
 
 pub use normals::{NormalMode, NormalOptions, NormalWeighting, shading_normals};
 pub use obj::write_obj;

@@ -1,6 +1,8 @@
 //! lensfit's one integration-test binary (one binary links once).
 
 mod common;
-mod optics;
 mod envmap;
+mod fit;
+mod fit_cli;
 mod mesh;
+mod optics;
