@@ -89,6 +89,30 @@ pub enum Error {
         /// What is wrong with it.
         message: String,
     },
+
+    // --- scenes ----------------------------------------------------------------------------------
+    /// A field of a scene description is missing, out of range or inconsistent.
+    #[error("invalid scene field {field}: {message}")]
+    Scene {
+        /// The field's path as the user spells it (`camera.fov_y_deg`, `objects[2].shape.sphere.radius`).
+        field: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// A file or embedded resource named by a scene field could not be used.
+    #[error("scene field {field}: {source}")]
+    SceneResource {
+        /// The field that names the resource.
+        field: String,
+        /// Why it could not be used.
+        source: Box<Error>,
+    },
+    /// A scene names a file where file references are not accepted (e.g. over HTTP).
+    #[error("file references are not accepted here (got {path:?}); embed the data instead")]
+    FileRefused {
+        /// The path the scene named.
+        path: String,
+    },
 }
 
 /// Coarse classes of [`Error`], for mapping to exit codes and HTTP status codes.
@@ -117,6 +141,8 @@ impl Error {
             | Error::IndexOutOfRange { .. } => ErrorClass::Malformed,
             Error::UnsupportedFormat(_) => ErrorClass::Unsupported,
             Error::TooLarge { .. } => ErrorClass::TooLarge,
+            Error::Scene { .. } | Error::FileRefused { .. } => ErrorClass::Malformed,
+            Error::SceneResource { source, .. } => source.class(),
             Error::EmptyMesh
             | Error::NoTriangles(_)
             | Error::Unfittable(_)
