@@ -8,6 +8,7 @@
 //! ground-truth tracer reads [`scene::Scene::objects`].
 
 pub mod camera;
+pub mod raster;
 pub mod scene;
 
 /// Encodes a float32 array as a NumPy `.npy` file (format 1.0, little-endian `<f4`,

@@ -1,0 +1,766 @@
+//! The z-buffer rasterizer: triangles of every object, perspective-correct, parallel over
+//! tiles.
+//!
+//! Owns: [`Geometry`] (all triangles of a frame with their object id, lens domain id and
+//! per-corner shading normals), near-plane clipping, triangle setup, binning of triangles
+//! to square tiles, and the per-tile z-buffer. For every sample of every pixel it hands the
+//! nearest surface — a [`Fragment`]: triangle, object, lens domain, perspective-correct
+//! barycentrics, camera depth and the interpolated shading normal — or `None`, to a caller's
+//! shading closure, which accumulates into the caller's pixel type. Tiles are processed in
+//! parallel bands with rayon; each band owns its slice of the output, so no locks and no
+//! per-pixel allocation.
+//!
+//! Conventions: screen coordinates in pixels from the film's top-left corner (those of
+//! [`Camera::project`]); sample `s` of pixel `(x, y)` lies at `(x + ox_s, y + oy_s)`; depth
+//! is the camera-space distance along [`Camera::forward`]; 1/depth is interpolated linearly
+//! on the screen (perspective-correct), the nearer surface wins and exact ties keep the
+//! triangle met first (deterministic). Pixels on a shared edge belong to exactly one of the
+//! two triangles (top-left rule).
+
+use glam::Vec3 as V3;
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::math::Vec3;
+use crate::render::camera::Camera;
+
+/// All triangles of a frame, in world coordinates.
+#[derive(Clone, Debug, Default)]
+pub struct Geometry {
+    positions: Vec<Vec3>,
+    triangles: Vec<[u32; 3]>,
+    normals: Vec<[V3; 3]>,
+    face_normals: Vec<V3>,
+    tri_object: Vec<u32>,
+    tri_domain: Vec<u32>,
+}
+
+impl Geometry {
+    /// An empty geometry.
+    pub fn new() -> Geometry {
+        Geometry::default()
+    }
+
+    /// Adds one object's triangles. `corner_normals` has one entry per triangle (unit
+    /// shading normals at its corners, any orientation); `domains` has one lens domain id
+    /// per triangle, or is empty for "domain 0 everywhere".
+    ///
+    /// Errors when the arrays disagree in length, an index is out of range or the total
+    /// exceeds `u32` indices.
+    pub fn add(
+        &mut self,
+        positions: &[Vec3],
+        triangles: &[[u32; 3]],
+        corner_normals: &[[Vec3; 3]],
+        object: u32,
+        domains: &[u32],
+    ) -> Result<()> {
+        if corner_normals.len() != triangles.len()
+            || !(domains.is_empty() || domains.len() == triangles.len())
+        {
+            return Err(Error::invalid(
+                "geometry",
+                format!(
+                    "{} triangles with {} normal triples and {} domain ids",
+                    triangles.len(),
+                    corner_normals.len(),
+                    domains.len()
+                ),
+            ));
+        }
+        let base = u32::try_from(self.positions.len())
+            .ok()
+            .filter(|b| b.checked_add(positions.len() as u32).is_some())
+            .ok_or_else(|| Error::invalid("geometry", "more than 2³² vertices"))?;
+        for (t, tri) in triangles.iter().enumerate() {
+            if let Some(&i) = tri.iter().find(|&&i| i as usize >= positions.len()) {
+                return Err(Error::IndexOutOfRange {
+                    triangle: t,
+                    index: u64::from(i),
+                    count: positions.len(),
+                });
+            }
+        }
+        self.positions.extend_from_slice(positions);
+        for (t, tri) in triangles.iter().enumerate() {
+            self.triangles.push(tri.map(|i| i + base));
+            let [a, b, c] = tri.map(|i| positions[i as usize]);
+            let n = (b - a).cross(&(c - a));
+            let n = n.try_normalize(0.0).unwrap_or_else(Vec3::z);
+            let fnrm = to_v3(&n);
+            self.face_normals.push(fnrm);
+            self.normals.push(corner_normals[t].map(|m| {
+                let v = to_v3(&m).normalize_or_zero();
+                if v == V3::ZERO { fnrm } else { v }
+            }));
+            self.tri_object.push(object);
+            self.tri_domain.push(domains.get(t).copied().unwrap_or(0));
+        }
+        Ok(())
+    }
+
+    /// Number of triangles.
+    pub fn triangle_count(&self) -> usize {
+        self.triangles.len()
+    }
+
+    /// The object id of triangle `t`.
+    pub fn object_of(&self, t: u32) -> Option<u32> {
+        self.tri_object.get(t as usize).copied()
+    }
+}
+
+fn to_v3(v: &Vec3) -> V3 {
+    V3::new(v.x as f32, v.y as f32, v.z as f32)
+}
+
+/// The nearest surface at one sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Fragment {
+    /// Triangle index in the [`Geometry`].
+    pub triangle: u32,
+    /// Object id given to [`Geometry::add`].
+    pub object: u32,
+    /// Lens domain id of the triangle.
+    pub domain: u32,
+    /// Perspective-correct barycentrics over the triangle's corners.
+    pub bary: [f32; 3],
+    /// Camera-space depth along the view axis.
+    pub depth: f64,
+    /// Interpolated unit shading normal (world, as stored: not flipped toward the eye).
+    pub normal: V3,
+    /// Unit geometric normal of the triangle (world, from its winding).
+    pub face_normal: V3,
+}
+
+/// Where a sample lies.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PixelSample {
+    /// Pixel column.
+    pub x: u32,
+    /// Pixel row (0 at the top).
+    pub y: u32,
+    /// Index into the offsets given to [`rasterize`].
+    pub sample: usize,
+    /// Film position in pixels from the top-left corner.
+    pub film: (f64, f64),
+}
+
+/// Rasterizer settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RasterOptions {
+    /// Tile edge in pixels.
+    pub tile: u32,
+    /// Near clipping distance (camera depth); geometry nearer than this is cut away.
+    pub near: f64,
+    /// An object left out of the frame (the `scene` environment's views leave out the
+    /// object they are rendered for).
+    pub exclude_object: Option<u32>,
+}
+
+impl Default for RasterOptions {
+    fn default() -> Self {
+        RasterOptions {
+            tile: 32,
+            near: 1e-6,
+            exclude_object: None,
+        }
+    }
+}
+
+/// A triangle after clipping and projection: barycentric coordinates as affine functions
+/// of the screen position, `λ_k = e[k]·(x, y, 1)`.
+struct SetupTri {
+    e: [[f64; 3]; 3],
+    inv_z: [f64; 3],
+    bbox: [u32; 4],
+    tri: u32,
+    /// Top-left rule: whether a sample exactly on edge `k` (λ_k = 0) belongs to this triangle.
+    owns_edge: [bool; 3],
+    /// For a clipped piece, the barycentrics of each screen vertex over the original corners.
+    clip: Option<Box<[[f64; 3]; 3]>>,
+}
+
+/// Rasterizes `geometry` seen by `camera` at every sample offset of every pixel and calls
+/// `shade(&mut out[y·W + x], sample, fragment)` for each, band by band in parallel.
+///
+/// `offsets` are sub-pixel positions in `[0, 1)²` (see
+/// [`crate::render::camera::sample_offsets`]); `out` must hold `width × height` pixels.
+pub fn rasterize<P, F>(
+    geometry: &Geometry,
+    camera: &Camera,
+    offsets: &[(f64, f64)],
+    options: &RasterOptions,
+    out: &mut [P],
+    shade: F,
+) -> Result<()>
+where
+    P: Send,
+    F: Fn(&mut P, PixelSample, Option<&Fragment>) + Sync,
+{
+    let w = camera.width as usize;
+    let h = camera.height as usize;
+    if out.len() != w * h {
+        return Err(Error::invalid(
+            "raster output",
+            format!("{} pixels for a {w}×{h} frame", out.len()),
+        ));
+    }
+    if options.tile == 0 || !(options.near.is_finite() && options.near > 0.0) {
+        return Err(Error::invalid("raster options", "tile ≥ 1 and near > 0"));
+    }
+    if w == 0 || h == 0 {
+        return Ok(());
+    }
+    let cam_pos: Vec<Vec3> = geometry
+        .positions
+        .par_iter()
+        .map(|p| camera.to_camera(p))
+        .collect();
+    let setup: Vec<SetupTri> = (0..geometry.triangles.len())
+        .into_par_iter()
+        .flat_map_iter(|t| setup_triangle(geometry, &cam_pos, camera, options, t))
+        .collect();
+
+    let tile = options.tile as usize;
+    let tiles_x = w.div_ceil(tile);
+    let tiles_y = h.div_ceil(tile);
+    let bins = bin(&setup, tile, tiles_x, tiles_y);
+
+    out.par_chunks_mut(w * tile)
+        .enumerate()
+        .for_each(|(ty, band)| {
+            let band_h = band.len() / w;
+            let mut zbuf = vec![0f64; tile * tile];
+            let mut hit = vec![(u32::MAX, [0f64; 3]); tile * tile];
+            for tx in 0..tiles_x {
+                let x0 = tx * tile;
+                let x1 = (x0 + tile).min(w);
+                let y0 = ty * tile;
+                let y1 = y0 + band_h;
+                let items = bins.tile(ty * tiles_x + tx);
+                for (s, &(ox, oy)) in offsets.iter().enumerate() {
+                    zbuf.fill(0.0);
+                    hit.fill((u32::MAX, [0.0; 3]));
+                    for &i in items {
+                        raster_one(
+                            &setup[i as usize],
+                            i,
+                            (x0, x1, y0, y1),
+                            (ox, oy),
+                            tile,
+                            &mut zbuf,
+                            &mut hit,
+                        );
+                    }
+                    for y in y0..y1 {
+                        for x in x0..x1 {
+                            let l = (y - y0) * tile + (x - x0);
+                            let (si, lam) = hit[l];
+                            let film = (x as f64 + ox, y as f64 + oy);
+                            let ps = PixelSample {
+                                x: x as u32,
+                                y: y as u32,
+                                sample: s,
+                                film,
+                            };
+                            let px = &mut band[(y - y0) * w + x];
+                            if si == u32::MAX {
+                                shade(px, ps, None);
+                            } else {
+                                let frag = fragment(geometry, &setup[si as usize], lam, zbuf[l]);
+                                shade(px, ps, Some(&frag));
+                            }
+                        }
+                    }
+                }
+            }
+        });
+    Ok(())
+}
+
+/// Triangle indices per tile, in setup order (counting sort).
+struct Bins {
+    start: Vec<u32>,
+    items: Vec<u32>,
+}
+
+impl Bins {
+    fn tile(&self, t: usize) -> &[u32] {
+        let a = self.start[t] as usize;
+        let b = self.start[t + 1] as usize;
+        &self.items[a..b]
+    }
+}
+
+fn bin(setup: &[SetupTri], tile: usize, tiles_x: usize, tiles_y: usize) -> Bins {
+    let n = tiles_x * tiles_y;
+    let range = |s: &SetupTri| {
+        let [x0, y0, x1, y1] = s.bbox;
+        (
+            x0 as usize / tile,
+            (x1 as usize - 1) / tile,
+            y0 as usize / tile,
+            (y1 as usize - 1) / tile,
+        )
+    };
+    let mut count = vec![0u32; n + 1];
+    for s in setup {
+        let (a, b, c, d) = range(s);
+        for ty in c..=d {
+            for tx in a..=b {
+                count[ty * tiles_x + tx + 1] += 1;
+            }
+        }
+    }
+    for i in 0..n {
+        count[i + 1] += count[i];
+    }
+    let mut fill = count.clone();
+    let mut items = vec![0u32; count[n] as usize];
+    for (i, s) in setup.iter().enumerate() {
+        let (a, b, c, d) = range(s);
+        for ty in c..=d {
+            for tx in a..=b {
+                let slot = &mut fill[ty * tiles_x + tx];
+                items[*slot as usize] = i as u32;
+                *slot += 1;
+            }
+        }
+    }
+    Bins {
+        start: count,
+        items,
+    }
+}
+
+fn raster_one(
+    s: &SetupTri,
+    index: u32,
+    (x0, x1, y0, y1): (usize, usize, usize, usize),
+    (ox, oy): (f64, f64),
+    tile: usize,
+    zbuf: &mut [f64],
+    hit: &mut [(u32, [f64; 3])],
+) {
+    let [bx0, by0, bx1, by1] = s.bbox.map(|v| v as usize);
+    let (xa, xb) = (bx0.max(x0), bx1.min(x1));
+    let (ya, yb) = (by0.max(y0), by1.min(y1));
+    if xa >= xb || ya >= yb {
+        return;
+    }
+    for y in ya..yb {
+        let py = y as f64 + oy;
+        let row = (y - y0) * tile;
+        for x in xa..xb {
+            let px = x as f64 + ox;
+            let mut lam = [0f64; 3];
+            let mut inside = true;
+            for k in 0..3 {
+                let l = s.e[k][0] * px + s.e[k][1] * py + s.e[k][2];
+                if l < 0.0 || (l == 0.0 && !s.owns_edge[k]) {
+                    inside = false;
+                    break;
+                }
+                lam[k] = l;
+            }
+            if !inside {
+                continue;
+            }
+            let iz = lam[0] * s.inv_z[0] + lam[1] * s.inv_z[1] + lam[2] * s.inv_z[2];
+            let l = row + (x - x0);
+            if iz > zbuf[l] {
+                zbuf[l] = iz;
+                hit[l] = (index, lam);
+            }
+        }
+    }
+}
+
+fn fragment(g: &Geometry, s: &SetupTri, lam: [f64; 3], inv_z: f64) -> Fragment {
+    // Perspective-correct weights over the screen vertices.
+    let w = [
+        lam[0] * s.inv_z[0],
+        lam[1] * s.inv_z[1],
+        lam[2] * s.inv_z[2],
+    ];
+    let sum = w[0] + w[1] + w[2];
+    let mut b = [w[0] / sum, w[1] / sum, w[2] / sum];
+    if let Some(c) = &s.clip {
+        let mut o = [0f64; 3];
+        for (k, bk) in b.iter().enumerate() {
+            for j in 0..3 {
+                o[j] += bk * c[k][j];
+            }
+        }
+        b = o;
+    }
+    let t = s.tri as usize;
+    let n = g.normals[t];
+    let bf = b.map(|v| v as f32);
+    let interp = n[0] * bf[0] + n[1] * bf[1] + n[2] * bf[2];
+    let normal = interp.try_normalize().unwrap_or(g.face_normals[t]);
+    Fragment {
+        triangle: s.tri,
+        object: g.tri_object[t],
+        domain: g.tri_domain[t],
+        bary: bf,
+        depth: 1.0 / inv_z,
+        normal,
+        face_normal: g.face_normals[t],
+    }
+}
+
+/// Clips triangle `t` against the near plane, projects it and sets up its barycentric
+/// planes: 0, 1 or 2 screen triangles.
+fn setup_triangle(
+    g: &Geometry,
+    cam_pos: &[Vec3],
+    camera: &Camera,
+    options: &RasterOptions,
+    t: usize,
+) -> impl Iterator<Item = SetupTri> {
+    let mut out: [Option<SetupTri>; 2] = [None, None];
+    let excluded = options.exclude_object == Some(g.tri_object[t]);
+    if !excluded {
+        let idx = g.triangles[t];
+        let c = idx.map(|i| cam_pos[i as usize]);
+        let near = options.near;
+        let inside = c.map(|p| p.z >= near);
+        let ident = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        if inside.iter().all(|&b| b) {
+            out[0] = project(camera, [c[0], c[1], c[2]], None, t as u32);
+        } else if inside.iter().any(|&b| b) {
+            // Sutherland–Hodgman against z = near, carrying barycentrics.
+            let mut poly: Vec<(Vec3, [f64; 3])> = Vec::with_capacity(4);
+            for k in 0..3 {
+                let (p, bp) = (c[k], ident[k]);
+                let (q, bq) = (c[(k + 1) % 3], ident[(k + 1) % 3]);
+                if p.z >= near {
+                    poly.push((p, bp));
+                }
+                if (p.z >= near) != (q.z >= near) {
+                    let s = (near - p.z) / (q.z - p.z);
+                    let mut x = p + (q - p) * s;
+                    x.z = near;
+                    let bx = [
+                        bp[0] + (bq[0] - bp[0]) * s,
+                        bp[1] + (bq[1] - bp[1]) * s,
+                        bp[2] + (bq[2] - bp[2]) * s,
+                    ];
+                    poly.push((x, bx));
+                }
+            }
+            for (slot, k) in (1..poly.len().saturating_sub(1)).enumerate().take(2) {
+                let (a, b, c2) = (poly[0], poly[k], poly[k + 1]);
+                out[slot] = project(
+                    camera,
+                    [a.0, b.0, c2.0],
+                    Some(Box::new([a.1, b.1, c2.1])),
+                    t as u32,
+                );
+            }
+        }
+    }
+    out.into_iter().flatten()
+}
+
+fn project(
+    camera: &Camera,
+    c: [Vec3; 3],
+    clip: Option<Box<[[f64; 3]; 3]>>,
+    tri: u32,
+) -> Option<SetupTri> {
+    let p = c.map(|v| camera.project(&v));
+    let edge = |a: (f64, f64), b: (f64, f64)| {
+        // λ for the vertex opposite edge a→b, unnormalised: A x + B y + C.
+        let aa = -(b.1 - a.1);
+        let bb = b.0 - a.0;
+        let cc = (b.1 - a.1) * a.0 - (b.0 - a.0) * a.1;
+        [aa, bb, cc]
+    };
+    let e0 = edge(p[1], p[2]);
+    let area = e0[0] * p[0].0 + e0[1] * p[0].1 + e0[2];
+    if !(area.is_finite() && area.abs() > 0.0) {
+        return None;
+    }
+    let norm = |e: [f64; 3]| [e[0] / area, e[1] / area, e[2] / area];
+    let e = [norm(e0), norm(edge(p[2], p[0])), norm(edge(p[0], p[1]))];
+    let (w, h) = (f64::from(camera.width), f64::from(camera.height));
+    let min_x = p.iter().map(|q| q.0).fold(f64::INFINITY, f64::min);
+    let max_x = p.iter().map(|q| q.0).fold(f64::NEG_INFINITY, f64::max);
+    let min_y = p.iter().map(|q| q.1).fold(f64::INFINITY, f64::min);
+    let max_y = p.iter().map(|q| q.1).fold(f64::NEG_INFINITY, f64::max);
+    if max_x < 0.0 || max_y < 0.0 || min_x >= w || min_y >= h {
+        return None;
+    }
+    let x0 = (min_x - 1.0).floor().max(0.0) as u32;
+    let y0 = (min_y - 1.0).floor().max(0.0) as u32;
+    let x1 = (max_x.floor() + 1.0).min(w) as u32;
+    let y1 = (max_y.floor() + 1.0).min(h) as u32;
+    if x0 >= x1 || y0 >= y1 {
+        return None;
+    }
+    // The gradient of λ_k points into the triangle; top-left: interior to the right
+    // (A > 0) or a horizontal edge with the interior below (A = 0, B > 0).
+    let owns_edge = e.map(|ek| ek[0] > 0.0 || (ek[0] == 0.0 && ek[1] > 0.0));
+    Some(SetupTri {
+        e,
+        inv_z: c.map(|v| 1.0 / v.z),
+        bbox: [x0, y0, x1, y1],
+        tri,
+        owns_edge,
+        clip,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::scene::CameraSpec;
+
+    fn camera(w: u32, h: u32) -> Camera {
+        Camera::new(&CameraSpec {
+            position: Vec3::new(0.0, 0.0, 5.0),
+            look_at: Vec3::zeros(),
+            up: Vec3::y(),
+            fov_y_deg: 40.0,
+            width: w,
+            height: h,
+        })
+    }
+
+    fn quad(corners: [Vec3; 4]) -> (Vec<Vec3>, Vec<[u32; 3]>, Vec<[Vec3; 3]>) {
+        let n = (corners[1] - corners[0])
+            .cross(&(corners[2] - corners[0]))
+            .normalize();
+        (
+            corners.to_vec(),
+            vec![[0, 1, 2], [0, 2, 3]],
+            vec![[n; 3], [n; 3]],
+        )
+    }
+
+    /// Every pixel of a frame covered by a tilted plane gets the analytic depth of the
+    /// camera ray's hit with that plane: perspective-correct interpolation.
+    #[test]
+    fn depth_and_barycentrics_are_perspective_correct() {
+        let cam = camera(64, 48);
+        // A plane tilted 60° about the x axis, much larger than the view.
+        let c = [
+            Vec3::new(-20.0, -20.0, -15.0),
+            Vec3::new(20.0, -20.0, -15.0),
+            Vec3::new(20.0, 20.0, 8.0),
+            Vec3::new(-20.0, 20.0, 8.0),
+        ];
+        let (p, t, n) = quad(c);
+        let mut g = Geometry::new();
+        g.add(&p, &t, &n, 7, &[]).unwrap();
+        let normal = (c[1] - c[0]).cross(&(c[2] - c[0])).normalize();
+        let mut out = vec![(0.0f64, 0u32, [0f32; 3], 0u32); 64 * 48];
+        rasterize(
+            &g,
+            &cam,
+            &[(0.5, 0.5)],
+            &RasterOptions::default(),
+            &mut out,
+            |px, s, f| {
+                let f = f.expect("plane covers the frame");
+                assert_eq!(f.object, 7);
+                // Analytic hit along the pixel's ray.
+                let d = cam.pixel_direction(s.film.0, s.film.1);
+                let tt = (c[0] - cam.origin).dot(&normal) / d.dot(&normal);
+                let hitp = cam.origin + d * tt;
+                let depth = (hitp - cam.origin).dot(&cam.forward);
+                // Tolerance: the part of the plane behind the camera is clipped at near = 1e-6,
+                // which puts clipped vertices ~1e7 pixels off screen; f64 edge functions then
+                // keep ~9 digits, far beyond the f32 the shading uses.
+                assert!(
+                    (f.depth - depth).abs() < 1e-7 * depth,
+                    "{} {}",
+                    f.depth,
+                    depth
+                );
+                // Barycentrics reproduce the hit point.
+                let tri = g.triangles[f.triangle as usize].map(|i| g.positions[i as usize]);
+                let q = tri[0] * f64::from(f.bary[0])
+                    + tri[1] * f64::from(f.bary[1])
+                    + tri[2] * f64::from(f.bary[2]);
+                assert!((q - hitp).norm() < 1e-4 * depth, "{q} {hitp}");
+                *px = (f.depth, f.triangle, f.bary, px.3 + 1);
+            },
+        )
+        .unwrap();
+        assert!(out.iter().all(|p| p.3 == 1));
+    }
+
+    /// Two triangles sharing an edge, and a fan around a vertex: every sample is covered
+    /// exactly once (top-left rule), at many sub-pixel offsets.
+    #[test]
+    fn shared_edges_cover_each_sample_once() {
+        let cam = camera(40, 40);
+        let mut g = Geometry::new();
+        // A fan of 7 triangles around an off-centre vertex, covering a square.
+        let centre = Vec3::new(0.13, -0.07, 0.0);
+        let ring: Vec<Vec3> = (0..7)
+            .map(|k| {
+                let a = k as f64 * std::f64::consts::TAU / 7.0;
+                Vec3::new(1.2 * a.cos(), 1.2 * a.sin(), 0.0)
+            })
+            .collect();
+        let mut pos = vec![centre];
+        pos.extend(&ring);
+        let tris: Vec<[u32; 3]> = (0..7).map(|k| [0, 1 + k, 1 + (k + 1) % 7]).collect();
+        let norms = vec![[Vec3::z(); 3]; 7];
+        g.add(&pos, &tris, &norms, 0, &[]).unwrap();
+        let offsets = crate::render::camera::sample_offsets(16);
+        let mut hits = vec![[0u8; 16]; 40 * 40];
+        // Rasterise each triangle on its own and count how often each sample is covered.
+        for k in 0..7 {
+            let mut gk = Geometry::new();
+            gk.add(&pos, &tris[k..k + 1], &norms[k..k + 1], 0, &[])
+                .unwrap();
+            rasterize(
+                &gk,
+                &cam,
+                &offsets,
+                &RasterOptions {
+                    tile: 8,
+                    ..Default::default()
+                },
+                &mut hits,
+                |px, s, f| {
+                    if f.is_some() {
+                        px[s.sample] += 1;
+                    }
+                },
+            )
+            .unwrap();
+        }
+        // Inside the polygon every sample is hit exactly once; outside never more than once.
+        let mut covered = 0;
+        for (i, h) in hits.iter().enumerate() {
+            for (s, &c) in h.iter().enumerate() {
+                assert!(c <= 1, "pixel {i} sample {s} hit {c} times");
+                covered += c as usize;
+            }
+        }
+        assert!(covered > 1000, "{covered}");
+        // Samples well inside the fan (near its centre) are all covered.
+        let (cx, cy) = cam.project(&cam.to_camera(&centre));
+        let (ix, iy) = (cx as usize, cy as usize);
+        for dy in 0..3 {
+            for dx in 0..3 {
+                assert!(
+                    hits[(iy - 1 + dy) * 40 + ix - 1 + dx]
+                        .iter()
+                        .all(|&c| c == 1)
+                );
+            }
+        }
+    }
+
+    /// The nearer of two overlapping objects wins; an excluded object is invisible; a
+    /// triangle crossing the near plane is clipped, not dropped or inverted.
+    #[test]
+    fn z_test_exclusion_and_near_clipping() {
+        let cam = camera(32, 32);
+        let (p1, t1, n1) = quad([
+            Vec3::new(-5.0, -5.0, 0.0),
+            Vec3::new(5.0, -5.0, 0.0),
+            Vec3::new(5.0, 5.0, 0.0),
+            Vec3::new(-5.0, 5.0, 0.0),
+        ]);
+        let (p2, t2, n2) = quad([
+            Vec3::new(-0.5, -0.5, 1.0),
+            Vec3::new(0.5, -0.5, 1.0),
+            Vec3::new(0.5, 0.5, 1.0),
+            Vec3::new(-0.5, 0.5, 1.0),
+        ]);
+        let mut g = Geometry::new();
+        g.add(&p2, &t2, &n2, 1, &[]).unwrap();
+        g.add(&p1, &t1, &n1, 0, &[]).unwrap();
+        let run = |opts: RasterOptions| {
+            let mut out = vec![u32::MAX; 32 * 32];
+            rasterize(&g, &cam, &[(0.5, 0.5)], &opts, &mut out, |px, _, f| {
+                *px = f.map_or(u32::MAX, |f| f.object)
+            })
+            .unwrap();
+            out
+        };
+        let all = run(RasterOptions::default());
+        assert_eq!(all[16 * 32 + 16], 1);
+        assert_eq!(all[2 * 32 + 2], 0);
+        let ex = run(RasterOptions {
+            exclude_object: Some(1),
+            ..Default::default()
+        });
+        assert_eq!(ex[16 * 32 + 16], 0);
+
+        // A floor crossing the camera plane: the visible part must be rendered with
+        // correct depths.
+        let floor = [
+            Vec3::new(-50.0, -1.0, -50.0),
+            Vec3::new(50.0, -1.0, -50.0),
+            Vec3::new(50.0, -1.0, 50.0),
+            Vec3::new(-50.0, -1.0, 50.0),
+        ];
+        let (pf, tf, nf) = quad(floor);
+        let mut g = Geometry::new();
+        g.add(&pf, &tf, &nf, 0, &[]).unwrap();
+        let mut out = vec![None; 32 * 32];
+        rasterize(
+            &g,
+            &cam,
+            &[(0.5, 0.5)],
+            &RasterOptions::default(),
+            &mut out,
+            |px, s, f| {
+                *px = f.map(|f| (f.depth, s.film));
+            },
+        )
+        .unwrap();
+        let mut n = 0;
+        for (i, p) in out.iter().enumerate() {
+            let y = i / 32;
+            if y >= 17 {
+                let (depth, film) = p.expect("lower half sees the floor");
+                let d = cam.pixel_direction(film.0, film.1);
+                let t = -1.0 / d.y;
+                let expect = (d * t).dot(&cam.forward);
+                // Same tolerance and reason as in the tilted-plane test.
+                assert!((depth - expect).abs() < 1e-7 * expect, "{depth} {expect}");
+                n += 1;
+            } else if y < 15 {
+                assert!(p.is_none(), "upper half must see no floor");
+            }
+        }
+        assert!(n > 400);
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let mut g = Geometry::new();
+        let p = vec![Vec3::zeros(), Vec3::x(), Vec3::y()];
+        assert!(g.add(&p, &[[0, 1, 3]], &[[Vec3::z(); 3]], 0, &[]).is_err());
+        assert!(g.add(&p, &[[0, 1, 2]], &[], 0, &[]).is_err());
+        assert!(
+            g.add(&p, &[[0, 1, 2]], &[[Vec3::z(); 3]], 0, &[1, 2])
+                .is_err()
+        );
+        g.add(&p, &[[0, 1, 2]], &[[Vec3::z(); 3]], 0, &[]).unwrap();
+        let cam = camera(4, 4);
+        let mut small = vec![0u8; 3];
+        assert!(
+            rasterize(
+                &g,
+                &cam,
+                &[(0.5, 0.5)],
+                &RasterOptions::default(),
+                &mut small,
+                |_, _, _| {}
+            )
+            .is_err()
+        );
+    }
+}
