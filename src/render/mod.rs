@@ -1,1 +1,5 @@
 //! (module under construction)
+
+pub mod npy;
+pub mod raytrace;
+pub mod score;
