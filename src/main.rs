@@ -132,7 +132,9 @@ fn generate(cmd: GenCommand) -> Result<ExitCode> {
             };
             (r#gen::lens(&spec, out.rings, out.segments)?, out)
         }
-        GenCommand::Sphere { radius, out } => (r#gen::sphere(radius, out.rings, out.segments)?, out),
+        GenCommand::Sphere { radius, out } => {
+            (r#gen::sphere(radius, out.rings, out.segments)?, out)
+        }
     };
     if let Some(ior) = out.ior {
         if !(ior.is_finite() && ior > 0.0) {
@@ -162,7 +164,9 @@ fn generate(cmd: GenCommand) -> Result<ExitCode> {
 fn parse_vec3(s: &str) -> Result<lensfit::math::Vec3, String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     let [x, y, z] = parts.as_slice() else {
-        return Err(format!("expected three comma-separated numbers x,y,z, got {s:?}"));
+        return Err(format!(
+            "expected three comma-separated numbers x,y,z, got {s:?}"
+        ));
     };
     let num = |t: &str| t.parse::<f64>().map_err(|e| format!("{t:?}: {e}"));
     Ok(lensfit::math::Vec3::new(num(x)?, num(y)?, num(z)?))

@@ -508,7 +508,8 @@ fn fit_along(
         weight: f.weight * scale * scale,
         ..f
     };
-    let rms = ((f1.rms * f1.rms * f1.weight + f2.rms * f2.rms * f2.weight) / (f1.weight + f2.weight))
+    let rms = ((f1.rms * f1.rms * f1.weight + f2.rms * f2.rms * f2.weight)
+        / (f1.weight + f2.weight))
         .sqrt();
     let lens = Lens {
         center: norm.to_world(&moments.centroid),

@@ -336,8 +336,11 @@ mod tests {
             Vec3::new(0.0, 0.0, 1.0),
         ];
         let one = Mesh::new(p.clone(), vec![[0, 1, 2], [0, 1, 6]]).unwrap();
-        let four = Mesh::new(p, vec![[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5], [0, 1, 6]])
-            .unwrap();
+        let four = Mesh::new(
+            p,
+            vec![[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5], [0, 1, 6]],
+        )
+        .unwrap();
         let mom = |m: &Mesh| {
             let f = Faces::all(m);
             let n = Normalizer::of_faces(&f).unwrap();

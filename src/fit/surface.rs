@@ -351,7 +351,10 @@ mod tests {
             let u = 0.5 * (p.x * p.x + p.y * p.y);
             let d = geometric_distance(u, p.z, z0, rho);
             let exact = (p - c).norm() - 4.0;
-            assert!((d.abs() - exact.abs()).abs() < 1e-14, "{p:?}: {d} vs {exact}");
+            assert!(
+                (d.abs() - exact.abs()).abs() < 1e-14,
+                "{p:?}: {d} vs {exact}"
+            );
         }
         // Curvatures down to 1e-300 and 0 give the plane distance, never NaN.
         for rho in [1e-300, 1e-30, 0.0, -1e-300] {
@@ -395,7 +398,10 @@ mod tests {
         assert!(matches!(fit_side(&two, &CFG), Err(Error::Unfittable(_))));
         let mut weightless = cap(0.2, 0.0, 1.0, 10);
         weightless.weight.iter_mut().for_each(|w| *w = 0.0);
-        assert!(matches!(fit_side(&weightless, &CFG), Err(Error::Unfittable(_))));
+        assert!(matches!(
+            fit_side(&weightless, &CFG),
+            Err(Error::Unfittable(_))
+        ));
     }
 
     #[test]

@@ -307,14 +307,14 @@ mod tests {
     #[test]
     fn lenses_are_watertight_outward_and_on_their_surfaces() {
         let cases = [
-            (0.5, -0.5, 0.8, 1.0),  // biconvex
-            (0.4, 0.0, 0.5, 1.0),   // plano-convex
-            (0.8, 0.3, 0.4, 1.0),   // meniscus
-            (-0.5, 0.5, 0.3, 1.0),  // biconcave
-            (0.0, 0.0, 0.2, 1.0),   // window
-            (1.0, -1.0, 2.0, 1.0),  // ball
-            (0.2, -0.2, 5.0, 1.0),  // rod
-            (1.0, 0.0, 1.0, 1.0),   // hemisphere (plano-convex, sag = aperture)
+            (0.5, -0.5, 0.8, 1.0), // biconvex
+            (0.4, 0.0, 0.5, 1.0),  // plano-convex
+            (0.8, 0.3, 0.4, 1.0),  // meniscus
+            (-0.5, 0.5, 0.3, 1.0), // biconcave
+            (0.0, 0.0, 0.2, 1.0),  // window
+            (1.0, -1.0, 2.0, 1.0), // ball
+            (0.2, -0.2, 5.0, 1.0), // rod
+            (1.0, 0.0, 1.0, 1.0),  // hemisphere (plano-convex, sag = aperture)
         ];
         for (rho1, rho2, thickness, aperture) in cases {
             let spec = LensSpec {
@@ -437,12 +437,21 @@ mod tests {
                 "{spec:?}"
             );
         }
-        assert!(matches!(lens(&ok, 0, 8), Err(Error::InvalidParameter { .. })));
-        assert!(matches!(lens(&ok, 4, 2), Err(Error::InvalidParameter { .. })));
+        assert!(matches!(
+            lens(&ok, 0, 8),
+            Err(Error::InvalidParameter { .. })
+        ));
+        assert!(matches!(
+            lens(&ok, 4, 2),
+            Err(Error::InvalidParameter { .. })
+        ));
         assert!(matches!(
             lens(&ok, 100_000, 100_000),
             Err(Error::TooLarge { .. })
         ));
-        assert!(matches!(sphere(-1.0, 4, 8), Err(Error::InvalidParameter { .. })));
+        assert!(matches!(
+            sphere(-1.0, 4, 8),
+            Err(Error::InvalidParameter { .. })
+        ));
     }
 }

@@ -293,9 +293,7 @@ fn local_matrix(node: &gl::Node) -> Result<Matrix4<f64>> {
         ))
     };
     let m = match node.transform() {
-        gl::scene::Transform::Matrix { matrix } => {
-            Matrix4::from_fn(|r, c| f64::from(matrix[c][r]))
-        }
+        gl::scene::Transform::Matrix { matrix } => Matrix4::from_fn(|r, c| f64::from(matrix[c][r])),
         gl::scene::Transform::Decomposed {
             translation: t,
             rotation: [x, y, z, w],
@@ -313,8 +311,7 @@ fn local_matrix(node: &gl::Node) -> Result<Matrix4<f64>> {
                 f64::from(s[2]),
             ));
             let mut m = Matrix4::identity();
-            m.fixed_view_mut::<3, 3>(0, 0)
-                .copy_from(&(r.matrix() * s));
+            m.fixed_view_mut::<3, 3>(0, 0).copy_from(&(r.matrix() * s));
             m.fixed_view_mut::<3, 1>(0, 3).copy_from(&Vector3::new(
                 f64::from(t[0]),
                 f64::from(t[1]),
@@ -408,10 +405,11 @@ impl<'a> Buffers<'a> {
         let i = buffer.index();
         if self.data.get(i).is_some_and(Option::is_none) {
             let bytes: Cow<'a, [u8]> = match buffer.source() {
-                gl::buffer::Source::Bin => Cow::Borrowed(
-                    self.blob
-                        .ok_or_else(|| malformed(format!("buffer {i} names a missing BIN chunk")))?,
-                ),
+                gl::buffer::Source::Bin => {
+                    Cow::Borrowed(self.blob.ok_or_else(|| {
+                        malformed(format!("buffer {i} names a missing BIN chunk"))
+                    })?)
+                }
                 gl::buffer::Source::Uri(uri) if uri.starts_with("data:") => Cow::Owned(
                     gl::buffer::Data::from_source(gl::buffer::Source::Uri(uri), None)
                         .map_err(|e| malformed(format!("buffer {i}: {e}")))?
@@ -426,7 +424,9 @@ impl<'a> Buffers<'a> {
                     }
                     Some(dir) => {
                         let path = sidecar_path(dir, uri)?;
-                        Cow::Owned(std::fs::read(&path).map_err(|source| Error::Io { path, source })?)
+                        Cow::Owned(
+                            std::fs::read(&path).map_err(|source| Error::Io { path, source })?,
+                        )
                     }
                 },
             };
@@ -454,7 +454,8 @@ fn sidecar_path(dir: &Path, uri: &str) -> Result<PathBuf> {
             "buffer URI {uri:?} {why}; side-car buffers must be relative paths inside the glTF file's folder"
         ))
     };
-    let decoded = percent_decode(uri).ok_or_else(|| refuse("is not valid percent-encoded UTF-8"))?;
+    let decoded =
+        percent_decode(uri).ok_or_else(|| refuse("is not valid percent-encoded UTF-8"))?;
     if decoded.contains(':') {
         return Err(refuse("has a scheme"));
     }
@@ -509,7 +510,9 @@ fn read_accessor(
     let ty = acc.data_type();
     if indices && (acc.normalized() || !matches!(ty, DataType::U8 | DataType::U16 | DataType::U32))
     {
-        return Err(what(format!("indices must be unsigned integers, not {ty:?}")));
+        return Err(what(format!(
+            "indices must be unsigned integers, not {ty:?}"
+        )));
     }
     let n = dims.multiplicity();
     let count = acc.count();
@@ -553,7 +556,9 @@ fn read_accessor(
         };
         let idx_data = view_bytes(&idx_view, buffers).map_err(what)?;
         let idx = read_elements(
-            idx_data.get(sparse.indices().offset()..).unwrap_or_default(),
+            idx_data
+                .get(sparse.indices().offset()..)
+                .unwrap_or_default(),
             k,
             idx_type.size(),
             idx_type,
@@ -588,9 +593,7 @@ fn view_bytes<'b>(
     view: &gl::buffer::View,
     buffers: &'b mut Buffers,
 ) -> std::result::Result<&'b [u8], String> {
-    let data = buffers
-        .get(&view.buffer())
-        .map_err(|e| e.to_string())?;
+    let data = buffers.get(&view.buffer()).map_err(|e| e.to_string())?;
     let end = view.offset().checked_add(view.length());
     end.and_then(|end| data.get(view.offset()..end))
         .ok_or_else(|| {

@@ -26,8 +26,8 @@ pub mod obj;
 mod ops;
 pub mod ply;
 pub mod stats;
-pub mod write;
 pub mod topology;
+pub mod write;
 
 pub use normals::{NormalMode, NormalOptions, NormalWeighting, shading_normals};
 pub use obj::write_obj;

@@ -29,10 +29,45 @@ use crate::mesh::{LoadLimits, Mesh, PAR_MIN_LEN};
 /// Statement keywords of the OBJ specification (geometry, grouping, display and
 /// free-form statements); used to recognise OBJ text.
 const KEYWORDS: &[&[u8]] = &[
-    b"v", b"vt", b"vn", b"vp", b"f", b"fo", b"l", b"p", b"o", b"g", b"s", b"mg", b"usemtl",
-    b"mtllib", b"usemap", b"maplib", b"cstype", b"deg", b"bmat", b"step", b"curv", b"curv2",
-    b"surf", b"parm", b"trim", b"hole", b"scrv", b"sp", b"end", b"con", b"shadow_obj",
-    b"trace_obj", b"ctech", b"stech", b"bevel", b"c_interp", b"d_interp", b"lod", b"call",
+    b"v",
+    b"vt",
+    b"vn",
+    b"vp",
+    b"f",
+    b"fo",
+    b"l",
+    b"p",
+    b"o",
+    b"g",
+    b"s",
+    b"mg",
+    b"usemtl",
+    b"mtllib",
+    b"usemap",
+    b"maplib",
+    b"cstype",
+    b"deg",
+    b"bmat",
+    b"step",
+    b"curv",
+    b"curv2",
+    b"surf",
+    b"parm",
+    b"trim",
+    b"hole",
+    b"scrv",
+    b"sp",
+    b"end",
+    b"con",
+    b"shadow_obj",
+    b"trace_obj",
+    b"ctech",
+    b"stech",
+    b"bevel",
+    b"c_interp",
+    b"d_interp",
+    b"lod",
+    b"call",
     b"csh",
 ];
 
@@ -293,7 +328,10 @@ fn is_space(b: u8) -> bool {
 
 /// The statement keyword of a line and the rest of it.
 fn keyword(line: &[u8]) -> (&[u8], &[u8]) {
-    let start = line.iter().position(|&b| !is_space(b)).unwrap_or(line.len());
+    let start = line
+        .iter()
+        .position(|&b| !is_space(b))
+        .unwrap_or(line.len());
     let line = &line[start..];
     let end = line.iter().position(|&b| is_space(b)).unwrap_or(line.len());
     (&line[..end], &line[end..])
@@ -545,7 +583,12 @@ pub fn write_obj(mesh: &Mesh) -> String {
             s
         })
         .collect();
-    let len = positions.iter().chain(&normals).chain(&faces).map(String::len).sum();
+    let len = positions
+        .iter()
+        .chain(&normals)
+        .chain(&faces)
+        .map(String::len)
+        .sum();
     let mut out = String::with_capacity(len);
     for s in positions.iter().chain(&normals).chain(&faces) {
         out.push_str(s);
@@ -606,7 +649,10 @@ mod tests {
         let mut text = String::new();
         for i in 0..3000 {
             let x = f64::from(i) * 0.001;
-            text.push_str(&format!("v {x} {} 0\nv {x} 0 1\nv 0 {x} 2\nf -3 -2 -1\n", x * x));
+            text.push_str(&format!(
+                "v {x} {} 0\nv {x} 0 1\nv 0 {x} 2\nf -3 -2 -1\n",
+                x * x
+            ));
         }
         let bytes = text.as_bytes();
         let one = parse_whole(bytes, usize::MAX);

@@ -23,8 +23,9 @@ use std::sync::Arc;
 use serde::Deserialize;
 
 use crate::error::{Error, Result};
+use crate::math::Mat3;
 use crate::math::Vec3;
-use crate::mesh::{self, Mesh};
+use crate::mesh::{self, Mesh, NormalMode};
 
 // ------------------------------------------------------------------------------------------------
 // The DTO: exactly the JSON of DESIGN.md, plus optional extras with defaults.
@@ -561,21 +562,12 @@ pub fn sag(rho: f64, h: f64) -> Option<f64> {
     (disc >= 0.0).then(|| rho * h * h / (1.0 + disc.sqrt()))
 }
 
-/// How a mesh's shading normals are made.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum NormalMode {
-    /// The file's vertex normals, else smooth normals that keep creases.
-    Smooth,
-    /// One normal per triangle.
-    Faceted,
-}
-
 /// A mesh shape: the validated mesh, already scaled and translated into the world.
 #[derive(Clone, Debug)]
 pub struct MeshShape {
     /// The mesh (world coordinates).
     pub mesh: Arc<Mesh>,
-    /// How its shading normals are made.
+    /// How its shading normals are made ([`NormalMode::Auto`] or [`NormalMode::Faceted`]).
     pub normals: NormalMode,
 }
 
@@ -1484,17 +1476,22 @@ fn lift_mesh(m: &MeshDto, f: &str, resolver: &dyn Resolver, budget: usize) -> Re
             source: Box::new(e),
         }
     };
+    let limits = mesh::LoadLimits {
+        max_triangles: budget,
+        ..mesh::LoadLimits::UNLIMITED
+    };
     let mesh = if let Some(text) = &m.obj {
-        mesh::load_bytes(text.as_bytes(), mesh::Format::Obj).map_err(wrap(format!("{f}.obj")))?
+        mesh::load_bytes_with(text.as_bytes(), mesh::Format::Obj, &limits)
+            .map_err(wrap(format!("{f}.obj")))?
     } else if let Some(b64) = &m.gltf_base64 {
         let field = format!("{f}.gltf_base64");
         let bytes = decode_base64(b64, &field)?;
-        load_mesh_bytes(&bytes, None).map_err(wrap(field))?
+        mesh::load_bytes_with(&bytes, mesh::Format::Glb, &limits).map_err(wrap(field))?
     } else if let Some(path) = &m.path {
         let field = format!("{f}.path");
         let bytes = resolver.resolve(path).map_err(wrap(field.clone()))?;
         let ext = Path::new(path).extension().and_then(|e| e.to_str());
-        load_mesh_bytes(&bytes, ext).map_err(wrap(field))?
+        load_mesh_bytes(&bytes, ext, &limits).map_err(wrap(field))?
     } else {
         return Err(field_err(f, "no mesh data"));
     };
@@ -1508,7 +1505,7 @@ fn lift_mesh(m: &MeshDto, f: &str, resolver: &dyn Resolver, budget: usize) -> Re
     let scale = positive(m.scale.unwrap_or(1.0), &format!("{f}.scale"))?;
     let translate = vec3(m.translate.unwrap_or([0.0; 3]), &format!("{f}.translate"))?;
     let normals = match m.normals.as_deref() {
-        None | Some("smooth") => NormalMode::Smooth,
+        None | Some("smooth") => NormalMode::Auto,
         Some("faceted") => NormalMode::Faceted,
         Some(other) => {
             return Err(field_err(
@@ -1518,7 +1515,8 @@ fn lift_mesh(m: &MeshDto, f: &str, resolver: &dyn Resolver, budget: usize) -> Re
         }
     };
     let mesh = if scale != 1.0 || translate != Vec3::zeros() {
-        place(&mesh, scale, &translate).map_err(wrap(format!("{f}.scale")))?
+        mesh.transformed(&Mat3::identity(), &translate, scale)
+            .map_err(wrap(format!("{f}.scale")))?
     } else {
         mesh
     };
@@ -1528,32 +1526,15 @@ fn lift_mesh(m: &MeshDto, f: &str, resolver: &dyn Resolver, budget: usize) -> Re
     })
 }
 
-/// Parses mesh bytes, choosing the format by extension when one is known.
-fn load_mesh_bytes(bytes: &[u8], ext: Option<&str>) -> Result<Mesh> {
-    let format = match ext.and_then(mesh::Format::from_extension) {
-        Some(f) => f,
-        None if bytes.starts_with(b"glTF") || bytes.first() == Some(&b'{') => {
-            return Err(Error::UnsupportedFormat(
-                "glTF meshes are not readable by this build".into(),
-            ));
-        }
-        None => mesh::Format::Obj,
-    };
-    mesh::load_bytes(bytes, format)
-}
-
-/// `p · scale + translate` for every position; normals are unchanged by a uniform scale.
-fn place(m: &Mesh, scale: f64, translate: &Vec3) -> Result<Mesh> {
-    let positions = m
-        .positions()
-        .iter()
-        .map(|p| p * scale + translate)
-        .collect();
-    let mut out = Mesh::new(positions, m.triangles().to_vec())?.with_ior(m.ior());
-    if let Some(n) = m.normals() {
-        out = out.with_normals(n.to_vec());
-    }
-    Ok(out)
+/// Parses mesh bytes in the format the path's extension names, else the one the bytes
+/// show. A `.gltf` with side-car buffers cannot be read this way (the bytes alone do not
+/// hold the buffers): embed them or use `.glb`.
+fn load_mesh_bytes(bytes: &[u8], ext: Option<&str>, limits: &mesh::LoadLimits) -> Result<Mesh> {
+    let format = ext
+        .and_then(mesh::Format::from_extension)
+        .or_else(|| mesh::Format::sniff(bytes))
+        .ok_or_else(|| Error::UnsupportedFormat("not OBJ, glTF, GLB or PLY".into()))?;
+    mesh::load_bytes_with(bytes, format, limits)
 }
 
 /// Axis-aligned bounds of a non-empty point set (zeros when empty).
@@ -1761,10 +1742,8 @@ mod tests {
         );
         assert!(matches!(
             Scene::from_json(s.as_bytes(), &tight, &RefuseFiles),
-            Err(Error::TooLarge {
-                what: "triangles",
-                ..
-            })
+            Err(Error::SceneResource { ref source, .. })
+                if matches!(**source, Error::TooLarge { what: "triangles", .. })
         ));
     }
 
@@ -1846,7 +1825,7 @@ mod tests {
             panic!("mesh expected")
         };
         assert_eq!(m.mesh.positions()[1], Vec3::new(3.0, 0.0, 0.0));
-        assert_eq!(m.normals, NormalMode::Smooth);
+        assert_eq!(m.normals, NormalMode::Auto);
         let bad = s.replacen("\"scale\": 2", "\"scale\": 0", 1);
         assert!(
             matches!(parse(&bad), Err(Error::Scene { ref field, .. }) if field == "objects[0].shape.mesh.scale")
