@@ -33,6 +33,16 @@ pub enum Error {
     /// bytes given without a folder (uploads), or a URI that leaves the file's folder.
     #[error("external reference refused: {0}")]
     ExternalReference(String),
+    /// An image (an environment map face, an equirectangular map) could not be
+    /// decoded, or its shape does not fit its use (non-square or mismatched cube
+    /// faces, zero size).
+    #[error("{what}: {message}")]
+    Image {
+        /// Which image (`face px`, `equirect`, …).
+        what: String,
+        /// What is wrong with it.
+        message: String,
+    },
 
     // --- mesh validation ---------------------------------------------------------------------
     /// The mesh has no vertices.
@@ -140,6 +150,7 @@ impl Error {
         match self {
             Error::Io { .. } => ErrorClass::Internal,
             Error::Parse { .. }
+            | Error::Image { .. }
             | Error::InvalidParameter { .. }
             | Error::NonFiniteVertex { .. }
             | Error::IndexOutOfRange { .. } => ErrorClass::Malformed,
