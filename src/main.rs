@@ -22,6 +22,9 @@ enum Command {
     /// Write an analytic mesh (a lens or a sphere) as OBJ or GLB.
     #[command(subcommand)]
     Gen(GenCommand),
+    /// Trace rays through thick lenses: JSON lines on stdin, one JSON line per input
+    /// line on stdout (see DESIGN.md, `lensfit trace`).
+    Trace,
 }
 
 #[derive(Args)]
@@ -100,6 +103,22 @@ fn run() -> Result<ExitCode> {
     match cli.command {
         Command::Fit(args) => fit(&args),
         Command::Gen(cmd) => generate(cmd),
+        Command::Trace => trace(),
+    }
+}
+
+fn trace() -> Result<ExitCode> {
+    use std::io::{BufReader, BufWriter, ErrorKind};
+    let input = BufReader::with_capacity(1 << 20, std::io::stdin().lock());
+    let output = BufWriter::with_capacity(1 << 20, std::io::stdout().lock());
+    match lensfit::api::trace::stream(input, output) {
+        Ok(summary) => {
+            tracing::info!(lines = summary.lines, errors = summary.errors, "trace done");
+            Ok(ExitCode::SUCCESS)
+        }
+        // The reader of our output went away (`| head`): not an error of ours.
+        Err(e) if e.kind() == ErrorKind::BrokenPipe => Ok(ExitCode::SUCCESS),
+        Err(e) => Err(anyhow::Error::new(e).context("trace: reading stdin or writing stdout")),
     }
 }
 

@@ -3,3 +3,4 @@
 mod common;
 mod raytrace;
 mod envmap;
+mod optics;
