@@ -4,3 +4,4 @@ mod common;
 mod raytrace;
 mod envmap;
 mod optics;
+mod fit;
