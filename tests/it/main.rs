@@ -1,4 +1,5 @@
 //! lensfit's one integration-test binary (one binary links once).
 
 mod common;
+mod envmap;
 mod raytrace;
