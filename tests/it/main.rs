@@ -1,7 +1,7 @@
 //! lensfit's one integration-test binary (one binary links once).
 
 mod common;
-mod raytrace;
 mod envmap;
-mod optics;
 mod fit;
+mod optics;
+mod raytrace;
