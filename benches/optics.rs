@@ -77,9 +77,10 @@ fn paraxial_precomputed(bencher: Bencher) {
     bencher.counter(ItemsCount::new(N)).bench(|| {
         let mut acc = 0.0;
         for r in &rs {
-            acc += lensfit::optics::trace::trace_paraxial_with(divan::black_box(&m), l.thickness, r)
-                .direction
-                .z;
+            acc +=
+                lensfit::optics::trace::trace_paraxial_with(divan::black_box(&m), l.thickness, r)
+                    .direction
+                    .z;
         }
         acc
     });
@@ -92,7 +93,9 @@ fn refract_one_interface(bencher: Bencher) {
     bencher.counter(ItemsCount::new(N)).bench(|| {
         let mut acc = 0.0;
         for r in &rs {
-            acc += refract(&r.direction, divan::black_box(&n), 1.0, 1.5).direction().z;
+            acc += refract(&r.direction, divan::black_box(&n), 1.0, 1.5)
+                .direction()
+                .z;
         }
         acc
     });

@@ -221,9 +221,7 @@ pub fn stream<R: BufRead, W: Write>(mut input: R, mut output: W) -> io::Result<S
         if len > MAX_LINE_BYTES {
             let e = Error::Parse {
                 format: "JSON",
-                message: format!(
-                    "line of {len} bytes exceeds the limit of {MAX_LINE_BYTES} bytes"
-                ),
+                message: format!("line of {len} bytes exceeds the limit of {MAX_LINE_BYTES} bytes"),
             };
             if write_error(&mut out, &e.to_string()).is_err() {
                 out.extend_from_slice(br#"{"error":"request line too long"}"#);
@@ -300,8 +298,18 @@ mod tests {
         let input = format!("{GOOD}\nnot json\n\n{GOOD}\r\n{GOOD}");
         let (lines, s) = run(&input);
         assert_eq!(lines.len(), 5);
-        assert_eq!(s, StreamSummary { lines: 5, errors: 2 });
-        assert!(lines[1].starts_with(r#"{"error":"cannot parse JSON"#), "{}", lines[1]);
+        assert_eq!(
+            s,
+            StreamSummary {
+                lines: 5,
+                errors: 2
+            }
+        );
+        assert!(
+            lines[1].starts_with(r#"{"error":"cannot parse JSON"#),
+            "{}",
+            lines[1]
+        );
         assert!(lines[2].contains("empty line"));
         assert_eq!(lines[0], lines[3]);
         assert_eq!(lines[0], lines[4]);
@@ -315,13 +323,28 @@ mod tests {
     fn validation_names_the_field() {
         let cases = [
             (GOOD.replace(r#""ior":1.5"#, r#""ior":-1"#), "ior"),
-            (GOOD.replace(r#""thickness":0.2"#, r#""thickness":-0.2"#), "thickness"),
-            (GOOD.replace(r#""aperture":null"#, r#""aperture":0"#), "aperture"),
+            (
+                GOOD.replace(r#""thickness":0.2"#, r#""thickness":-0.2"#),
+                "thickness",
+            ),
+            (
+                GOOD.replace(r#""aperture":null"#, r#""aperture":0"#),
+                "aperture",
+            ),
             (GOOD.replace("[0,0,1]", "[0,0,-1]"), "ray.direction"),
             (GOOD.replace("[0,0,1]", "[0,0]"), "invalid length 2"),
-            (GOOD.replace(r#""aperture""#, r#""aperature""#), "unknown field `aperature`"),
-            (GOOD.replace(r#""paraxial""#, r#""fast""#), "unknown variant `fast`"),
-            (GOOD.replace(r#""rho1":1"#, r#""rho1":1e999"#), "number out of range"),
+            (
+                GOOD.replace(r#""aperture""#, r#""aperature""#),
+                "unknown field `aperature`",
+            ),
+            (
+                GOOD.replace(r#""paraxial""#, r#""fast""#),
+                "unknown variant `fast`",
+            ),
+            (
+                GOOD.replace(r#""rho1":1"#, r#""rho1":1e999"#),
+                "number out of range",
+            ),
             (GOOD.replace(r#""rho1":1,"#, ""), "missing field `rho1`"),
         ];
         for (line, needle) in cases {
@@ -335,7 +358,13 @@ mod tests {
         let long = format!("{{\"pad\":\"{}\"}}", "x".repeat(MAX_LINE_BYTES + 10));
         let input = format!("{long}\n{GOOD}\n");
         let (lines, s) = run(&input);
-        assert_eq!(s, StreamSummary { lines: 2, errors: 1 });
+        assert_eq!(
+            s,
+            StreamSummary {
+                lines: 2,
+                errors: 1
+            }
+        );
         assert!(lines[0].contains("exceeds the limit"), "{}", lines[0]);
         assert!(lines[1].starts_with(r#"{"status":"ok""#));
     }
@@ -346,6 +375,12 @@ mod tests {
         input.extend_from_slice(GOOD.as_bytes());
         let mut out = Vec::new();
         let s = stream(&input[..], &mut out).unwrap();
-        assert_eq!(s, StreamSummary { lines: 2, errors: 1 });
+        assert_eq!(
+            s,
+            StreamSummary {
+                lines: 2,
+                errors: 1
+            }
+        );
     }
 }

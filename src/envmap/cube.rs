@@ -764,6 +764,9 @@ mod tests {
         // At a face centre the face's one texel; elsewhere a blend with the neighbours.
         assert_eq!(m.sample(Vec3::X), Vec3::X);
         let v = m.sample(Vec3::new(1.0, 0.2, 0.1));
-        assert!(v.x > 0.8 && v.y > 0.0 && v.z > 0.0 && (v.element_sum() - 1.0).abs() < 1e-6, "{v}");
+        assert!(
+            v.x > 0.8 && v.y > 0.0 && v.z > 0.0 && (v.element_sum() - 1.0).abs() < 1e-6,
+            "{v}"
+        );
     }
 }

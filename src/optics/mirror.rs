@@ -375,15 +375,12 @@ mod tests {
                 }
                 // The root on the vertex's side of the centre.
                 let cand = [-b - disc.sqrt(), -b + disc.sqrt()];
-                let hit = cand
-                    .iter()
-                    .map(|t| p + d * *t)
-                    .min_by(|x, y| {
-                        (x - vertex)
-                            .norm()
-                            .partial_cmp(&(y - vertex).norm())
-                            .unwrap_or(std::cmp::Ordering::Equal)
-                    })?;
+                let hit = cand.iter().map(|t| p + d * *t).min_by(|x, y| {
+                    (x - vertex)
+                        .norm()
+                        .partial_cmp(&(y - vertex).norm())
+                        .unwrap_or(std::cmp::Ordering::Equal)
+                })?;
                 (hit, (hit - centre) / r.abs())
             };
             d = match refract(&d, &normal, n1, n2) {

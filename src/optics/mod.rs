@@ -62,10 +62,16 @@ impl ThickLens {
     /// ```
     pub fn validate(&self) -> Result<()> {
         if !self.rho1.is_finite() {
-            return Err(Error::invalid("rho1", format!("must be finite, got {}", self.rho1)));
+            return Err(Error::invalid(
+                "rho1",
+                format!("must be finite, got {}", self.rho1),
+            ));
         }
         if !self.rho2.is_finite() {
-            return Err(Error::invalid("rho2", format!("must be finite, got {}", self.rho2)));
+            return Err(Error::invalid(
+                "rho2",
+                format!("must be finite, got {}", self.rho2),
+            ));
         }
         if !(self.thickness.is_finite() && self.thickness >= 0.0) {
             return Err(Error::invalid(

@@ -147,9 +147,7 @@ pub fn refract(dir: &Vec3, normal: &Vec3, eta_from: f64, eta_to: f64) -> Refract
     let s = dir * eta_from;
     match snell(&s, normal, eta_from, eta_to) {
         Snell::Refracted { s, .. } => Refraction::Refracted(s / eta_to),
-        Snell::TotalInternalReflection { s } => {
-            Refraction::TotalInternalReflection(s / eta_from)
-        }
+        Snell::TotalInternalReflection { s } => Refraction::TotalInternalReflection(s / eta_from),
     }
 }
 
@@ -219,7 +217,10 @@ mod tests {
         for (n1, n2, cos_i, exact) in cases {
             let g = gamma_refraction(n1 * cos_i, n1, n2).unwrap();
             let rel = ((g - exact) / exact).abs();
-            assert!(rel < 4.0 * f64::EPSILON, "{n1} {n2} {cos_i}: {g} vs {exact}");
+            assert!(
+                rel < 4.0 * f64::EPSILON,
+                "{n1} {n2} {cos_i}: {g} vs {exact}"
+            );
         }
         // The naive form really does lose digits on the last case, so the test can fail.
         let naive = gamma_naive(1.00000000000001 * 0.1, 1.00000000000001, 1.0);
@@ -263,7 +264,11 @@ mod tests {
         let rs = ((th_b.cos() - 1.5 * (1.0 - sin_t * sin_t).sqrt())
             / (th_b.cos() + 1.5 * (1.0 - sin_t * sin_t).sqrt()))
         .powi(2);
-        assert!((r_b - 0.5 * rs).abs() < 1e-15, "Brewster: {r_b} vs {}", 0.5 * rs);
+        assert!(
+            (r_b - 0.5 * rs).abs() < 1e-15,
+            "Brewster: {r_b} vs {}",
+            0.5 * rs
+        );
         let c = std::f64::consts::FRAC_1_SQRT_2;
         let r45 = fresnel_dielectric(c, 1.0, 1.5);
         assert!((r45 - 0.050_239_911_012_235_92).abs() < 1e-15, "{r45}");

@@ -626,11 +626,7 @@ mod tests {
         // A ray through a ball lens is symmetric about the plane through the centre
         // perpendicular to the chord: the exit angle equals the entry angle reflected.
         let l = lens(1.0, -1.0, 2.0, 1.5);
-        let r = trace_exact(
-            &l,
-            &ray(0.0, 0.5, Vec3::z()),
-            &TraceOptions::default(),
-        );
+        let r = trace_exact(&l, &ray(0.0, 0.5, Vec3::z()), &TraceOptions::default());
         assert_eq!(r.status, Status::Ok);
         // Total deviation 2(θi − θt) with sin θi = 0.5, sin θt = 1/3.
         let dev = 2.0 * (0.5f64.asin() - (1.0f64 / 3.0).asin());
@@ -655,13 +651,19 @@ mod tests {
     fn aperture_and_sphere_misses() {
         let mut l = lens(1.0, -1.0, 0.2, 1.5);
         let r = trace_exact(&l, &ray(0.0, 1.2, Vec3::z()), &TraceOptions::default());
-        assert_eq!((r.status, r.miss), (Status::Miss, Some(Miss::Sphere(Surface::Front))));
+        assert_eq!(
+            (r.status, r.miss),
+            (Status::Miss, Some(Miss::Sphere(Surface::Front)))
+        );
         // The miss continues the input ray.
         assert_eq!(r.direction, Vec3::z());
         assert_eq!(r.height, Vec2::new(0.0, 1.2));
         l.aperture = Some(0.1);
         let r = trace_exact(&l, &ray(0.0, 0.2, Vec3::z()), &TraceOptions::default());
-        assert_eq!((r.status, r.miss), (Status::Miss, Some(Miss::Aperture(Surface::Front))));
+        assert_eq!(
+            (r.status, r.miss),
+            (Status::Miss, Some(Miss::Aperture(Surface::Front)))
+        );
     }
 
     #[test]
@@ -682,7 +684,11 @@ mod tests {
             if r.status == Status::Ok {
                 let sign = exit_zeta(&Vec2::new(0.0, 0.0), 1.0, r.reflections).unwrap();
                 assert!(r.direction.z * sign > 0.0, "{r:?}");
-                let expect = if r.reflections % 2 == 0 { Surface::Back } else { Surface::Front };
+                let expect = if r.reflections % 2 == 0 {
+                    Surface::Back
+                } else {
+                    Surface::Front
+                };
                 assert_eq!(r.exit_surface, expect);
                 assert!((r.direction.norm() - 1.0).abs() < 1e-15);
                 return;

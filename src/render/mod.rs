@@ -2,16 +2,702 @@
 //! the translucent objects by any of the refraction models, environment lookups, and the
 //! output encodings (sRGB PNG, `.npy` exit directions).
 //!
-//! Owns: [`scene`] (scene JSON → validated `Scene`), [`camera`], [`raster`].
-//! The ground truth lives in [`raytrace`], the scoring against reference renders in
-//! [`score`], the `.npy` format in [`npy`].
+//! Owns: the frame entry [`render`] (and [`Prepared`], the per-scene work a frame reuses:
+//! tessellation, shading normals, lens fits, environment maps), [`RenderOptions`] and the
+//! output [`Frame`]; the parts live in [`scene`] (scene JSON → validated `Scene`),
+//! [`camera`], [`raster`], [`shade`], [`models`] and [`cubecam`]. The ground truth lives
+//! in [`raytrace`], the scoring against reference renders in [`score`], the `.npy` format
+//! in [`npy`].
 //!
-//! Contact points: the CLI and the HTTP server parse a scene and call the renderer; the
+//! A frame: every object is tessellated into one [`raster::Geometry`] (spheres and lenses
+//! with their analytic normals, meshes with [`crate::mesh::shading_normals`]); the
+//! rasterizer yields the nearest surface per sample; opaque surfaces are Phong-shaded,
+//! glass ones ask the refraction model for the exit direction through the fragment's lens
+//! domain and look it up in the environment (the object's own `scene` map when the scene
+//! asks for one), combined by eq. 9 ([`shade::glass`]). `ray-traced` traces every sample
+//! through [`raytrace`] instead. Colour is linear `f32` RGB until [`Frame::png`] encodes
+//! sRGB.
+//!
+//! Contact points: the CLI and the HTTP server parse a scene and call [`render`]; the
 //! ground-truth tracer reads [`scene::Scene::objects`].
 
 pub mod camera;
+pub mod cubecam;
+pub mod models;
 pub mod npy;
 pub mod raster;
 pub mod raytrace;
 pub mod scene;
 pub mod score;
+pub mod shade;
+
+use std::sync::Arc;
+
+use glam::Vec3 as V3;
+
+use crate::envmap::{self, Environment};
+use crate::error::{Error, Result};
+use crate::fit::{self, FitConfig};
+use crate::math::{Mat3, Vec3};
+use crate::mesh::{self, Mesh, NormalOptions};
+use crate::optics::mirror::{PlacedLens, mirror, procedure1};
+use crate::optics::snell::fresnel_dielectric;
+use crate::optics::trace::{Model, Status, TraceOptions};
+use camera::{Camera, sample_offsets};
+use models::{BallLens, Domain, ExitStatus, FixedLens, FrameDomain, Incidence, to_f64, to_v3};
+use raster::{Fragment, Geometry, PixelSample, RasterOptions};
+use scene::{EnvironmentSpec, Material, RefractionModel, Scene, Shape};
+use shade::Lighting;
+
+/// A progress callback: `(rows done, rows in all)`.
+pub type Progress = Arc<dyn Fn(u64, u64) + Send + Sync>;
+
+/// How to render a frame (what the scene does not say).
+#[derive(Clone)]
+pub struct RenderOptions {
+    /// Also return the per-pixel exit directions of the pixel-centre rays.
+    pub directions: bool,
+    /// Refract the paper's Sec. 6 way: compute the reflection-style direction (Procedure
+    /// 1) and look it up in the environment pre-inverted about each lens's plane
+    /// (`paraxial-lens` and `exact-lens` only).
+    pub via_reflection: bool,
+    /// Rings and segments for tessellating analytic spheres and lenses.
+    pub tessellation: (u32, u32),
+    /// Tile edge of the rasterizer, in pixels.
+    pub tile: u32,
+    /// Called as rows complete.
+    pub progress: Option<Progress>,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions {
+            directions: false,
+            via_reflection: false,
+            tessellation: (48, 128),
+            tile: 32,
+            progress: None,
+        }
+    }
+}
+
+impl std::fmt::Debug for RenderOptions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RenderOptions")
+            .field("directions", &self.directions)
+            .field("via_reflection", &self.via_reflection)
+            .field("tessellation", &self.tessellation)
+            .field("tile", &self.tile)
+            .field("progress", &self.progress.is_some())
+            .finish()
+    }
+}
+
+/// A rendered frame: linear RGB and, on request, exit directions, row-major from the top
+/// row.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Linear RGB per pixel (the mean over its samples).
+    pub color: Vec<[f32; 3]>,
+    /// Unit world direction in which each pixel-centre ray finally leaves toward the
+    /// environment (the camera ray where no translucent object is hit).
+    pub directions: Option<Vec<[f32; 3]>>,
+}
+
+impl Frame {
+    /// 8-bit sRGB, interleaved RGB (the exact piecewise curve, values clamped to [0, 1]).
+    pub fn srgb8(&self) -> Vec<u8> {
+        self.color
+            .iter()
+            .flat_map(|c| envmap::color::encode_rgb8(V3::from_array(*c)))
+            .collect()
+    }
+
+    /// The frame as an sRGB 8-bit PNG.
+    pub fn png(&self) -> Result<Vec<u8>> {
+        use image::ImageEncoder;
+        let mut out = Vec::new();
+        image::codecs::png::PngEncoder::new(&mut out)
+            .write_image(
+                &self.srgb8(),
+                self.width,
+                self.height,
+                image::ExtendedColorType::Rgb8,
+            )
+            .map_err(|e| Error::invalid("png", e.to_string()))?;
+        Ok(out)
+    }
+
+    /// The exit directions as a float32 `H × W × 3` `.npy`, if they were rendered.
+    pub fn directions_npy(&self) -> Option<Result<Vec<u8>>> {
+        self.directions.as_ref().map(|d| {
+            let flat: Vec<f32> = d.iter().flatten().copied().collect();
+            npy::write(&[self.height as usize, self.width as usize, 3], &flat)
+        })
+    }
+}
+
+/// Renders a frame of `scene`.
+///
+/// ```
+/// use lensfit::render::{render, RenderOptions};
+/// use lensfit::render::scene::{Scene, SceneLimits, RefuseFiles};
+/// let json = br#"{ "camera": {"position": [0,0,5], "look_at": [0,0,0], "up": [0,1,0],
+///                  "fov_y_deg": 30, "width": 16, "height": 16},
+///   "environment": {"kind": "grid", "resolution": 32},
+///   "objects": [ {"shape": {"sphere": {"center": [0,0,0], "radius": 1}},
+///                 "material": {"glass": {"ior": 1.5}}} ],
+///   "refraction": "paraxial-lens" }"#;
+/// let scene = Scene::from_json(json, &SceneLimits::default(), &RefuseFiles).unwrap();
+/// let frame = render(&scene, &RenderOptions { directions: true, ..Default::default() }).unwrap();
+/// assert_eq!(frame.color.len(), 256);
+/// assert!(frame.png().unwrap().starts_with(b"\x89PNG"));
+/// ```
+pub fn render(scene: &Scene, options: &RenderOptions) -> Result<Frame> {
+    Prepared::new(scene, options)?.render(options)
+}
+
+/// One object made ready for frames.
+#[derive(Clone, Debug)]
+struct PreparedObject {
+    material: Material,
+    center: Vec3,
+    /// Lens domains by domain id (translucent objects under the lens models).
+    domains: Vec<Domain>,
+    /// The object's own `scene` environment, if the scene asks for one.
+    env: Option<Arc<Environment>>,
+    /// Per domain, the environment pre-inverted about the domain's mirror plane and the
+    /// plane's unit normal (`--via-reflection`).
+    inverted: Vec<(Vec3, Arc<Environment>)>,
+}
+
+/// Everything about a scene that does not change from frame to frame: the tessellated
+/// geometry, shading normals, lens domains and environment maps.
+pub struct Prepared {
+    camera: Camera,
+    model: RefractionModel,
+    fresnel: bool,
+    spp: u32,
+    max_depth: u32,
+    geometry: Geometry,
+    objects: Vec<PreparedObject>,
+    environment: Arc<Environment>,
+    lighting: Lighting,
+    near: f64,
+    trace: Option<raytrace::TraceScene>,
+}
+
+impl Prepared {
+    /// Tessellates, fits and builds the environment maps of `scene`.
+    ///
+    /// Errors: a mesh that cannot be fitted under a lens model, an environment image that
+    /// does not decode, `via_reflection` with a model that has no lens.
+    pub fn new(scene: &Scene, options: &RenderOptions) -> Result<Prepared> {
+        let settings = scene.settings();
+        let model = settings.refraction;
+        if options.via_reflection
+            && !matches!(
+                model,
+                RefractionModel::ParaxialLens | RefractionModel::ExactLens
+            )
+        {
+            return Err(Error::invalid(
+                "via_reflection",
+                format!("applies to paraxial-lens and exact-lens, not {model}"),
+            ));
+        }
+        let camera = Camera::new(scene.camera());
+        let (bg_spec, scene_res) = match scene.environment() {
+            EnvironmentSpec::Scene {
+                resolution,
+                background,
+            } => (background.as_ref(), Some(*resolution)),
+            other => (other, None),
+        };
+        let field = if scene_res.is_some() {
+            "environment.background"
+        } else {
+            "environment"
+        };
+        let environment =
+            Arc::new(
+                build_environment(bg_spec).map_err(|e| Error::SceneResource {
+                    field: field.into(),
+                    source: Box::new(e),
+                })?,
+            );
+        let lighting = Lighting::new(&settings.lights, settings.ambient);
+        let needs_lens = matches!(
+            model,
+            RefractionModel::ParaxialLens | RefractionModel::ExactLens
+        );
+
+        let mut geometry = Geometry::new();
+        let mut objects = Vec::with_capacity(scene.objects().len());
+        for (i, obj) in scene.objects().iter().enumerate() {
+            let id = u32::try_from(i).map_err(|_| Error::invalid("objects", "too many"))?;
+            let field = |what: &str| format!("objects[{i}].{what}");
+            let (positions, triangles, normals) = tessellate(&obj.shape, options.tessellation)
+                .map_err(|e| Error::SceneResource {
+                    field: field("shape"),
+                    source: Box::new(e),
+                })?;
+            let mut domains = Vec::new();
+            if let (Material::Glass(g), true) = (&obj.material, needs_lens) {
+                match &obj.shape {
+                    Shape::Sphere(s) => domains.push(Domain::Ball(BallLens::new(s, g.ior))),
+                    Shape::Lens(l) => domains.push(Domain::Fixed(FixedLens::from_shape(l, g.ior))),
+                    Shape::Mesh(m) => {
+                        let incident = obj.center() - camera.origin;
+                        let cfg = FitConfig::new(g.ior, Some(incident).filter(|v| v.norm() > 0.0))?;
+                        let fitted =
+                            fit::fit_lens(&m.mesh, &cfg).map_err(|e| Error::SceneResource {
+                                field: field("shape.mesh"),
+                                source: Box::new(e),
+                            })?;
+                        domains.push(Domain::Fixed(FixedLens::new(fitted.lens)));
+                    }
+                }
+            }
+            geometry.add(&positions, &triangles, &normals, id, &[])?;
+            objects.push(PreparedObject {
+                material: obj.material,
+                center: obj.center(),
+                domains,
+                env: None,
+                inverted: Vec::new(),
+            });
+        }
+        let near = near_plane(&camera, &geometry_bounds(scene));
+
+        if let Some(res) = scene_res {
+            let materials: Vec<Material> = objects.iter().map(|o| o.material).collect();
+            let cube = cubecam::CubeScene {
+                geometry: &geometry,
+                materials: &materials,
+                lighting: &lighting,
+                background: &environment,
+                near,
+            };
+            let maps: Vec<Option<Arc<Environment>>> = objects
+                .iter()
+                .enumerate()
+                .map(|(i, o)| match o.material {
+                    Material::Glass(_) => cubecam::scene_cube_map(&cube, o.center, i as u32, res)
+                        .map(|m| Some(Arc::new(Environment::Cube(m)))),
+                    Material::Opaque(_) => Ok(None),
+                })
+                .collect::<Result<_>>()?;
+            for (o, m) in objects.iter_mut().zip(maps) {
+                o.env = m;
+            }
+        }
+
+        if options.via_reflection {
+            for o in &mut objects {
+                let base = o.env.clone().unwrap_or_else(|| environment.clone());
+                let mut inverted = Vec::with_capacity(o.domains.len());
+                for d in &o.domains {
+                    let u = match d {
+                        Domain::Fixed(l) => l.lens.axis(),
+                        Domain::Ball(b) => {
+                            let v = b.center - camera.origin;
+                            if v.norm() > 0.0 {
+                                v.normalize()
+                            } else {
+                                Vec3::z()
+                            }
+                        }
+                    };
+                    let inv = base.inverted(to_v3(&u))?;
+                    inverted.push((u, Arc::new(inv)));
+                }
+                o.inverted = inverted;
+            }
+        }
+
+        let trace: Option<raytrace::TraceScene> = if model == RefractionModel::RayTraced {
+            return Err(Error::invalid(
+                "refraction",
+                "ray-traced is not wired to the tracer yet",
+            ));
+        } else {
+            None
+        };
+
+        Ok(Prepared {
+            camera,
+            model,
+            fresnel: settings.fresnel,
+            spp: settings.spp,
+            max_depth: settings.max_depth,
+            geometry,
+            objects,
+            environment,
+            lighting,
+            near,
+            trace,
+        })
+    }
+
+    /// The tessellated geometry of every object.
+    pub fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+
+    /// The lens domains of object `i` (empty for opaque objects and models without lenses).
+    pub fn domains(&self, i: usize) -> &[Domain] {
+        self.objects.get(i).map_or(&[], |o| &o.domains)
+    }
+
+    /// The camera.
+    pub fn camera(&self) -> &Camera {
+        &self.camera
+    }
+
+    /// The background environment (for a `scene` environment, its background).
+    pub fn environment(&self) -> &Environment {
+        &self.environment
+    }
+
+    /// The same preparation with another background environment (the map resolutions of
+    /// Fig. 4); object `scene` maps and pre-inverted maps are left as they are.
+    pub fn with_environment(mut self, environment: Environment) -> Prepared {
+        self.environment = Arc::new(environment);
+        self
+    }
+
+    /// Renders a frame.
+    pub fn render(&self, options: &RenderOptions) -> Result<Frame> {
+        let w = self.camera.width as usize;
+        let h = self.camera.height as usize;
+        let mut offsets = sample_offsets(self.spp);
+        let spp = offsets.len();
+        let centre = if options.directions {
+            match offsets.iter().position(|&o| o == (0.5, 0.5)) {
+                Some(i) => Some(i),
+                None => {
+                    offsets.push((0.5, 0.5));
+                    Some(spp)
+                }
+            }
+        } else {
+            None
+        };
+        let weight = 1.0 / spp as f32;
+        let mut px = vec![(V3::ZERO, V3::ZERO); w * h];
+        let progress = options.progress.clone();
+        let total = h as u64;
+        let done = std::sync::atomic::AtomicU64::new(0);
+        let report = |rows: u64| {
+            if let Some(p) = &progress {
+                let now = done.fetch_add(rows, std::sync::atomic::Ordering::Relaxed) + rows;
+                p(now, total);
+            }
+        };
+
+        if let Some(trace) = &self.trace {
+            self.render_traced(trace, &offsets, spp, centre, &mut px, &report)?;
+        } else {
+            let frame_domains: Vec<Vec<FrameDomain>> = self
+                .objects
+                .iter()
+                .map(|o| {
+                    o.domains
+                        .iter()
+                        .map(|d| FrameDomain::new(d, &self.camera.origin))
+                        .collect()
+                })
+                .collect();
+            let raster = RasterOptions {
+                tile: options.tile.max(1),
+                near: self.near,
+                exclude_object: None,
+            };
+            raster::rasterize_with_progress(
+                &self.geometry,
+                &self.camera,
+                &offsets,
+                &raster,
+                &mut px,
+                |acc, s, frag| {
+                    let (c, d) = self.shade_sample(s, frag, &frame_domains, options.via_reflection);
+                    if s.sample < spp {
+                        acc.0 += c * weight;
+                    }
+                    if Some(s.sample) == centre {
+                        acc.1 = d;
+                    }
+                },
+                &|rows| report(rows as u64),
+            )?;
+        }
+        Ok(Frame {
+            width: self.camera.width,
+            height: self.camera.height,
+            color: px.iter().map(|p| p.0.to_array()).collect(),
+            directions: centre.map(|_| px.iter().map(|p| p.1.to_array()).collect()),
+        })
+    }
+
+    /// Colour and exit direction of one sample.
+    fn shade_sample(
+        &self,
+        s: PixelSample,
+        frag: Option<&Fragment>,
+        frame_domains: &[Vec<FrameDomain>],
+        via_reflection: bool,
+    ) -> (V3, V3) {
+        let d64 = self.camera.pixel_direction(s.film.0, s.film.1);
+        let dir = to_v3(&d64);
+        let Some(f) = frag else {
+            return (self.environment.sample(dir), dir);
+        };
+        let Some(obj) = self.objects.get(f.object as usize) else {
+            return (self.environment.sample(dir), dir);
+        };
+        let glass = match &obj.material {
+            Material::Opaque(m) => return (shade::phong(m, &self.lighting, f.normal, -dir), dir),
+            Material::Glass(g) => g,
+        };
+        let env: &Environment = obj.env.as_deref().unwrap_or(&self.environment);
+        let n = if f.normal.dot(dir) > 0.0 {
+            -f.normal
+        } else {
+            f.normal
+        };
+        let domain = obj.domains.get(f.domain as usize).zip(
+            frame_domains
+                .get(f.object as usize)
+                .and_then(|v| v.get(f.domain as usize)),
+        );
+        let inc = Incidence {
+            origin: &self.camera.origin,
+            dir,
+            normal: n,
+            ior: glass.ior,
+        };
+        let (exit, status) = models::exit_direction(self.model, domain, &inc, self.max_depth);
+        let looked_up = match (via_reflection, status, obj.inverted.get(f.domain as usize)) {
+            (true, ExitStatus::Ok, Some((u, inv))) => self
+                .via_reflection(obj, f.domain as usize, &d64, &exit, u, inv)
+                .unwrap_or_else(|| env.sample(exit)),
+            _ => env.sample(exit),
+        };
+        let transmitted = shade::rgb(glass.tint) * looked_up;
+        let view = -dir;
+        let color = if self.model == RefractionModel::KayGreenberg {
+            let k = shade::kay_greenberg(&glass.kay_greenberg, n.dot(view));
+            transmitted * k + shade::glass_surface(glass, &self.lighting, n, view) * (1.0 - k)
+        } else {
+            let (fr, reflected) = if self.fresnel {
+                let cos = f64::from(n.dot(view));
+                let fr = fresnel_dielectric(cos, 1.0, glass.ior) as f32;
+                (fr, env.sample(dir - n * (2.0 * dir.dot(n))))
+            } else {
+                (0.0, V3::ZERO)
+            };
+            shade::glass(glass, &self.lighting, n, view, transmitted, reflected, fr)
+        };
+        (color, exit)
+    }
+
+    /// Sec. 6: the reflection-style direction looked up in the pre-inverted environment.
+    /// For a fixed lens, Procedure 1 gives `s'_r` in the lens frame and
+    /// `E'(R⁻¹ s'_r) = E(M_u R⁻¹ s'_r) = E(s')`; for a ball lens (oriented per ray) the
+    /// mirror is the fixed plane `u` of the object: `E'(M_u s') = E(s')`. `None` when
+    /// Procedure 1 does not let the ray leave.
+    fn via_reflection(
+        &self,
+        obj: &PreparedObject,
+        domain: usize,
+        dir: &Vec3,
+        exit: &V3,
+        u: &Vec3,
+        inverted: &Environment,
+    ) -> Option<V3> {
+        match obj.domains.get(domain)? {
+            Domain::Fixed(l) => {
+                let placed = PlacedLens {
+                    rotation: l.lens.rotation,
+                    origin: l.lens.vertex1(),
+                    lens: l.prescription,
+                };
+                let model = if self.model == RefractionModel::ExactLens {
+                    Model::Exact
+                } else {
+                    Model::Paraxial
+                };
+                let opts = TraceOptions {
+                    max_internal_reflections: self.max_depth,
+                    ..TraceOptions::default()
+                };
+                let p = procedure1(&placed, &self.camera.origin, dir, model, &opts);
+                (p.status == Status::Ok)
+                    .then(|| inverted.sample(to_v3(&(l.lens.rotation.transpose() * p.reflected))))
+            }
+            Domain::Ball(_) => {
+                let w = mirror(u) * to_f64(*exit);
+                Some(inverted.sample(to_v3(&w)))
+            }
+        }
+    }
+
+    fn render_traced(
+        &self,
+        _trace: &raytrace::TraceScene,
+        _offsets: &[(f64, f64)],
+        _spp: usize,
+        _centre: Option<usize>,
+        _px: &mut [(V3, V3)],
+        _report: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
+        Err(Error::invalid(
+            "refraction",
+            "ray-traced is not wired to the tracer yet",
+        ))
+    }
+}
+
+/// Decodes or builds an environment (not `scene`, which [`Prepared::new`] renders).
+pub fn build_environment(spec: &EnvironmentSpec) -> Result<Environment> {
+    Ok(match spec {
+        EnvironmentSpec::Grid { resolution } => {
+            Environment::Cube(envmap::CubeMap::grid(*resolution as usize)?)
+        }
+        EnvironmentSpec::Cube { faces } => {
+            let f: [&[u8]; 6] = [
+                &faces[0], &faces[1], &faces[2], &faces[3], &faces[4], &faces[5],
+            ];
+            Environment::Cube(envmap::load_cube_images(f)?)
+        }
+        EnvironmentSpec::Equirect { image } => {
+            Environment::Equirect(envmap::load_equirect_image(image)?)
+        }
+        EnvironmentSpec::Scene { background, .. } => build_environment(background)?,
+    })
+}
+
+/// Triangles of a shape with per-corner unit shading normals, in world coordinates.
+type Tessellation = (Vec<Vec3>, Vec<[u32; 3]>, Vec<[Vec3; 3]>);
+
+/// Tessellates a shape: spheres and lenses through [`mesh::r#gen`] with their analytic
+/// normals, meshes as they are with [`mesh::shading_normals`].
+fn tessellate(shape: &Shape, (rings, segments): (u32, u32)) -> Result<Tessellation> {
+    match shape {
+        Shape::Sphere(s) => {
+            let m = mesh::r#gen::sphere(s.radius, rings.max(2), segments.max(3))?;
+            let positions: Vec<Vec3> = m.positions().iter().map(|p| p + s.center).collect();
+            let normals = m
+                .triangles()
+                .iter()
+                .map(|t| t.map(|i| m.positions()[i as usize] / s.radius))
+                .collect();
+            Ok((positions, m.triangles().to_vec(), normals))
+        }
+        Shape::Lens(l) => {
+            let spec = mesh::r#gen::LensSpec {
+                rho1: l.rho1,
+                rho2: l.rho2,
+                thickness: l.thickness,
+                aperture: l.aperture,
+            };
+            let m = mesh::r#gen::lens(&spec, rings.max(1), segments.max(3))?;
+            let to_world: Mat3 = models::frame_rows(&l.axis).transpose();
+            let normals = lens_normals(&m, l.rho1, l.rho2, l.thickness, l.aperture)
+                .into_iter()
+                .map(|c| c.map(|n| to_world * n))
+                .collect();
+            let positions = m
+                .positions()
+                .iter()
+                .map(|p| to_world * p + l.center)
+                .collect();
+            Ok((positions, m.triangles().to_vec(), normals))
+        }
+        Shape::Mesh(ms) => {
+            let opts = NormalOptions {
+                mode: ms.normals,
+                ..NormalOptions::default()
+            };
+            let normals = mesh::shading_normals(&ms.mesh, &opts)?;
+            Ok((
+                ms.mesh.positions().to_vec(),
+                ms.mesh.triangles().to_vec(),
+                normals,
+            ))
+        }
+    }
+}
+
+/// Analytic outward normals of a tessellated `lens` solid in its own frame (axis `+z`,
+/// vertices at `∓thickness/2`): rim triangles (all corners on the cylinder) get the
+/// cylinder's normal, the others their cap's sphere normal `±ρ(p − c)`, regular as
+/// `ρ → 0`. Which cap a triangle belongs to follows from its winding (outward normals:
+/// cap 1 faces `−z`, cap 2 `+z`).
+fn lens_normals(m: &Mesh, rho1: f64, rho2: f64, t: f64, a: f64) -> Vec<[Vec3; 3]> {
+    let v1 = -0.5 * t;
+    let v2 = 0.5 * t;
+    let cap = |p: &Vec3, rho: f64, vz: f64, sign: f64| {
+        // ρ(p − c) with c = (0, 0, vz + 1/ρ): (ρx, ρy, ρ(z − vz) − 1), unit on the sphere.
+        let n = Vec3::new(rho * p.x, rho * p.y, rho * (p.z - vz) - 1.0) * sign;
+        n.try_normalize(0.0).unwrap_or(Vec3::z() * -sign)
+    };
+    m.triangles()
+        .iter()
+        .map(|tri| {
+            let c = tri.map(|i| m.positions()[i as usize]);
+            let on_rim = c
+                .iter()
+                .all(|p| ((p.x * p.x + p.y * p.y).sqrt() - a).abs() <= 1e-9 * a.max(t));
+            let face = (c[1] - c[0]).cross(&(c[2] - c[0]));
+            if on_rim && face.z.abs() < 0.5 * face.norm() {
+                c.map(|p| {
+                    Vec3::new(p.x, p.y, 0.0)
+                        .try_normalize(0.0)
+                        .unwrap_or_else(Vec3::x)
+                })
+            } else if face.z < 0.0 {
+                c.map(|p| cap(&p, rho1, v1, 1.0))
+            } else {
+                c.map(|p| cap(&p, rho2, v2, -1.0))
+            }
+        })
+        .collect()
+}
+
+/// A bounding sphere `(centre, radius)` of every object.
+fn geometry_bounds(scene: &Scene) -> (Vec3, f64) {
+    let mut lo = Vec3::repeat(f64::INFINITY);
+    let mut hi = Vec3::repeat(f64::NEG_INFINITY);
+    let mut add = |p: Vec3, r: f64| {
+        lo = lo.inf(&(p - Vec3::repeat(r)));
+        hi = hi.sup(&(p + Vec3::repeat(r)));
+    };
+    for o in scene.objects() {
+        match &o.shape {
+            Shape::Sphere(s) => add(s.center, s.radius),
+            Shape::Lens(l) => add(l.center, l.aperture.max(l.thickness)),
+            Shape::Mesh(m) => {
+                let (a, b) = m.mesh.bounds();
+                add((a + b) * 0.5, 0.5 * (b - a).norm());
+            }
+        }
+    }
+    if !(lo.x.is_finite() && hi.x.is_finite()) {
+        return (Vec3::zeros(), 1.0);
+    }
+    ((lo + hi) * 0.5, 0.5 * (hi - lo).norm())
+}
+
+/// The near plane: 1e-5 of the farthest extent of the scene from the camera, so clipped
+/// vertices stay within ~1e5 film widths and f64 edge functions keep ~10 digits at any
+/// scene scale.
+fn near_plane(camera: &Camera, (c, r): &(Vec3, f64)) -> f64 {
+    let far = (c - camera.origin).norm() + r;
+    (far * 1e-5).max(f64::MIN_POSITIVE)
+}

@@ -198,6 +198,23 @@ where
     P: Send,
     F: Fn(&mut P, PixelSample, Option<&Fragment>) + Sync,
 {
+    rasterize_with_progress(geometry, camera, offsets, options, out, shade, &|_| {})
+}
+
+/// [`rasterize`], calling `progress(rows)` as each band of `rows` pixel rows completes.
+pub fn rasterize_with_progress<P, F>(
+    geometry: &Geometry,
+    camera: &Camera,
+    offsets: &[(f64, f64)],
+    options: &RasterOptions,
+    out: &mut [P],
+    shade: F,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<()>
+where
+    P: Send,
+    F: Fn(&mut P, PixelSample, Option<&Fragment>) + Sync,
+{
     let w = camera.width as usize;
     let h = camera.height as usize;
     if out.len() != w * h {
@@ -275,6 +292,7 @@ where
                     }
                 }
             }
+            progress(band_h);
         });
     Ok(())
 }

@@ -68,7 +68,11 @@ fn ray_of(r: &Value) -> Ray {
 fn flags(r: &Value) -> Vec<String> {
     r["flags"]
         .as_array()
-        .map(|a| a.iter().filter_map(|f| f.as_str().map(str::to_owned)).collect())
+        .map(|a| {
+            a.iter()
+                .filter_map(|f| f.as_str().map(str::to_owned))
+                .collect()
+        })
         .unwrap_or_default()
 }
 
@@ -124,7 +128,11 @@ fn paraxial_matrices_focal_lengths_and_planes() {
         let errs = [
             rel(m.alpha, num(&r[0][0]), num(&r[0][0]).abs()),
             rel(m.beta, num(&r[0][1]), num(&r[0][1]).abs()),
-            rel(m.gamma, num(&r[1][0]), num(&r[1][0]).abs().max(m.gamma_scale)),
+            rel(
+                m.gamma,
+                num(&r[1][0]),
+                num(&r[1][0]).abs().max(m.gamma_scale),
+            ),
             rel(m.delta, num(&r[1][1]), num(&r[1][1]).abs()),
         ];
         for (k, e) in errs.iter().enumerate() {
@@ -142,8 +150,16 @@ fn paraxial_matrices_focal_lengths_and_planes() {
                 ("efl", c.efl, "efl"),
                 ("bfl", c.bfl, "bfl"),
                 ("ffl", c.ffl, "ffl"),
-                ("front principal plane", c.front_principal_z, "front_principal_plane_z"),
-                ("back principal plane", c.back_principal_z, "back_principal_plane_z"),
+                (
+                    "front principal plane",
+                    c.front_principal_z,
+                    "front_principal_plane_z",
+                ),
+                (
+                    "back principal plane",
+                    c.back_principal_z,
+                    "back_principal_plane_z",
+                ),
                 ("front focal point", c.front_focal_z, "front_focal_point_z"),
                 ("back focal point", c.back_focal_z, "back_focal_point_z"),
             ] {
@@ -155,7 +171,11 @@ fn paraxial_matrices_focal_lengths_and_planes() {
             assert_eq!(lens.focal_length(), Some(c.efl));
         } else {
             // Afocal: the reference writes "inf"; lensfit answers None (JSON null).
-            assert_eq!(lens.focal_length(), None, "{id}: afocal lens given a focal length");
+            assert_eq!(
+                lens.focal_length(),
+                None,
+                "{id}: afocal lens given a focal length"
+            );
             assert_eq!(lens.cardinal_points(), None);
         }
     }
@@ -181,7 +201,10 @@ fn exact_rays_match_the_reference() {
             // 1. Sequential-package semantics (virtual surfaces, no aperture): the
             //    reference status and values exactly.
             let got = trace_exact(&lens, &ray, &virtual_opts);
-            assert!(got.direction.iter().all(|v| v.is_finite()), "{label}: {got:?}");
+            assert!(
+                got.direction.iter().all(|v| v.is_finite()),
+                "{label}: {got:?}"
+            );
             assert!((got.direction.norm() - 1.0).abs() < 1e-14, "{label}");
             assert!(got.height.iter().all(|v| v.is_finite()), "{label}");
             if knife_edge(r) {
@@ -191,10 +214,17 @@ fn exact_rays_match_the_reference() {
             let tol = if near_grazing(r) { GRAZING } else { STRICT };
             let e = &r["exact"];
             let (dir_ref, pos_ref) = match want {
-                Status::Ok => (vec3(&e["exit_dir"]), vec3(&e["exit_point_back_vertex_plane"])),
+                Status::Ok => (
+                    vec3(&e["exit_dir"]),
+                    vec3(&e["exit_point_back_vertex_plane"]),
+                ),
                 Status::Tir => (vec3(&e["tir_reflected_dir"]), vec3(&e["hit2"])),
                 Status::Miss => {
-                    let surface = if r["status"] == "miss_s1" { Surface::Front } else { Surface::Back };
+                    let surface = if r["status"] == "miss_s1" {
+                        Surface::Front
+                    } else {
+                        Surface::Back
+                    };
                     assert_eq!(got.miss, Some(Miss::Sphere(surface)), "{label}");
                     continue;
                 }
@@ -296,7 +326,9 @@ fn paraxial_error_sweep_and_its_cubic_rate() {
     for case in data["cases"].as_array().unwrap() {
         let id = case["id"].as_str().unwrap();
         let sweep = &case["paraxial_error_vs_height"];
-        let Some(points) = sweep["points"].as_array() else { continue };
+        let Some(points) = sweep["points"].as_array() else {
+            continue;
+        };
         let lens = lens_of(case, None);
         let theta = num(&sweep["theta"]);
         let mut fit = Vec::new();
@@ -305,7 +337,8 @@ fn paraxial_error_sweep_and_its_cubic_rate() {
                 continue;
             }
             let h = num(&pt["h"]);
-            let ray = Ray::try_new(Vec2::new(0.0, h), Vec3::new(0.0, theta.sin(), theta.cos())).unwrap();
+            let ray =
+                Ray::try_new(Vec2::new(0.0, h), Vec3::new(0.0, theta.sin(), theta.cos())).unwrap();
             let e = trace_exact(&lens, &ray, &TraceOptions::default());
             let p = trace_paraxial(&lens, &ray);
             if e.status != Status::Ok || p.status != Status::Ok {
@@ -316,7 +349,11 @@ fn paraxial_error_sweep_and_its_cubic_rate() {
             let want = num(&pt["angle_err_rad"]);
             if want > 1e-13 {
                 let rel = (angle - want).abs() / want;
-                assert!(rel < 1e-6, "{id} h/a={}: {angle:e} vs {want:e}", num(&pt["h_over_a"]));
+                assert!(
+                    rel < 1e-6,
+                    "{id} h/a={}: {angle:e} vs {want:e}",
+                    num(&pt["h_over_a"])
+                );
             }
             let ha = num(&pt["h_over_a"]);
             if (0.03..=0.3).contains(&ha) {
@@ -326,13 +363,21 @@ fn paraxial_error_sweep_and_its_cubic_rate() {
         let want_exp = num(&sweep["fit_angle_err_vs_h_over_a_0.03_to_0.3"]["exponent"]);
         if fit.len() >= 2 && want_exp.is_finite() {
             let n = fit.len() as f64;
-            let (mx, my) = fit.iter().fold((0.0, 0.0), |(a, b), (x, y)| (a + x / n, b + y / n));
-            let (sxy, sxx) = fit
+            let (mx, my) = fit
                 .iter()
-                .fold((0.0, 0.0), |(a, b), (x, y)| (a + (x - mx) * (y - my), b + (x - mx).powi(2)));
+                .fold((0.0, 0.0), |(a, b), (x, y)| (a + x / n, b + y / n));
+            let (sxy, sxx) = fit.iter().fold((0.0, 0.0), |(a, b), (x, y)| {
+                (a + (x - mx) * (y - my), b + (x - mx).powi(2))
+            });
             let slope = sxy / sxx;
-            assert!((slope - want_exp).abs() < 1e-6, "{id}: exponent {slope} vs {want_exp}");
-            assert!((2.9..3.5).contains(&slope), "{id}: exponent {slope} is not cubic");
+            assert!(
+                (slope - want_exp).abs() < 1e-6,
+                "{id}: exponent {slope} vs {want_exp}"
+            );
+            assert!(
+                (2.9..3.5).contains(&slope),
+                "{id}: exponent {slope} is not cubic"
+            );
             exponents.push((id.to_owned(), slope));
         }
     }
@@ -358,7 +403,10 @@ fn run_trace(input: &str) -> (Vec<String>, bool) {
     let out = child.wait_with_output().unwrap();
     writer.join().unwrap().unwrap();
     let text = String::from_utf8(out.stdout).unwrap();
-    (text.lines().map(str::to_owned).collect(), out.status.success())
+    (
+        text.lines().map(str::to_owned).collect(),
+        out.status.success(),
+    )
 }
 
 fn request(lens: &ThickLens, ray: &Ray, model: &str) -> String {
@@ -374,8 +422,20 @@ fn request(lens: &ThickLens, ray: &Ray, model: &str) -> String {
 
 #[test]
 fn cli_streams_statuses_and_survives_malformed_lines() {
-    let biconvex = ThickLens { rho1: 1.0, rho2: -1.0, thickness: 0.2, ior: 1.5, aperture: Some(0.43) };
-    let hemisphere = ThickLens { rho1: 0.0, rho2: -1.0, thickness: 1.0, ior: 1.5, aperture: None };
+    let biconvex = ThickLens {
+        rho1: 1.0,
+        rho2: -1.0,
+        thickness: 0.2,
+        ior: 1.5,
+        aperture: Some(0.43),
+    };
+    let hemisphere = ThickLens {
+        rho1: 0.0,
+        rho2: -1.0,
+        thickness: 1.0,
+        ior: 1.5,
+        aperture: None,
+    };
     let ok = Ray::try_new(Vec2::new(0.0, 0.1), Vec3::z()).unwrap();
     let tir = Ray::try_new(Vec2::new(0.0, 0.9), Vec3::z()).unwrap();
     let miss = Ray::try_new(Vec2::new(0.0, 0.5), Vec3::z()).unwrap();
@@ -390,13 +450,27 @@ fn cli_streams_statuses_and_survives_malformed_lines() {
     let (out, success) = run_trace(&(lines.join("\n") + "\n"));
     assert!(success);
     assert_eq!(out.len(), lines.len(), "{out:?}");
-    let v: Vec<Value> = out.iter().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let v: Vec<Value> = out
+        .iter()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     assert_eq!(v[0]["status"], "ok");
     assert_eq!(v[1]["status"], "tir");
-    assert!(v[2]["error"].as_str().unwrap().contains("cannot parse JSON"), "{}", out[2]);
+    assert!(
+        v[2]["error"]
+            .as_str()
+            .unwrap()
+            .contains("cannot parse JSON"),
+        "{}",
+        out[2]
+    );
     assert_eq!(v[3]["status"], "miss");
     assert_eq!(v[4]["status"], "ok");
-    assert!(v[5]["error"].as_str().unwrap().contains("ray.direction"), "{}", out[5]);
+    assert!(
+        v[5]["error"].as_str().unwrap().contains("ray.direction"),
+        "{}",
+        out[5]
+    );
     // The CLI answers what the library answers, to the bit (JSON floats round-trip).
     let lib = trace_exact(&biconvex, &ok, &TraceOptions::default());
     assert_eq!(v[0]["height"][1].as_f64(), Some(lib.height.y));
@@ -404,7 +478,9 @@ fn cli_streams_statuses_and_survives_malformed_lines() {
     let par = trace_paraxial(&biconvex, &ok);
     assert_eq!(v[4]["direction"][1].as_f64(), Some(par.direction.y));
     // Direction is unit; exact and paraxial differ (by ~1e-4 at this height).
-    let d: Vec<f64> = (0..3).map(|k| v[0]["direction"][k].as_f64().unwrap()).collect();
+    let d: Vec<f64> = (0..3)
+        .map(|k| v[0]["direction"][k].as_f64().unwrap())
+        .collect();
     assert!((d.iter().map(|x| x * x).sum::<f64>() - 1.0).abs() < 1e-15);
     assert_ne!(v[0]["direction"], v[4]["direction"]);
 }
@@ -427,9 +503,15 @@ fn cli_reproduces_the_reference_rays() {
     assert!(success);
     assert_eq!(out.len(), expected.len());
     for (line, (case, r)) in out.iter().zip(&expected) {
-        let label = format!("{}/{}", case["id"].as_str().unwrap(), r["label"].as_str().unwrap());
+        let label = format!(
+            "{}/{}",
+            case["id"].as_str().unwrap(),
+            r["label"].as_str().unwrap()
+        );
         let v: Value = serde_json::from_str(line).unwrap();
-        let status = v["status"].as_str().unwrap_or_else(|| panic!("{label}: {line}"));
+        let status = v["status"]
+            .as_str()
+            .unwrap_or_else(|| panic!("{label}: {line}"));
         if knife_edge(r) {
             continue;
         }
