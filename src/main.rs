@@ -23,6 +23,35 @@ enum Command {
     /// Trace rays through thick lenses: JSON lines on stdin, one JSON line per input
     /// line on stdout (see DESIGN.md, `lensfit trace`).
     Trace,
+    /// Render a scene (JSON, see DESIGN.md) to an sRGB PNG; without a scene, a built-in
+    /// demo of what lensfit does.
+    Render(RenderArgs),
+}
+
+#[derive(Args)]
+struct RenderArgs {
+    /// The scene file; file paths in it are relative to it. Omit for the demo scene.
+    scene: Option<PathBuf>,
+    /// Output PNG.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Refraction model, overriding the scene's: none, kay-greenberg, single-interface,
+    /// paraxial-lens, exact-lens, ray-traced.
+    #[arg(long, value_parser = parse_model)]
+    refraction: Option<lensfit::render::scene::RefractionModel>,
+    /// Samples per pixel (stratified, deterministic), overriding the scene's.
+    #[arg(long)]
+    spp: Option<u32>,
+    /// Also write the exit direction of every pixel-centre ray, as float32 H×W×3 .npy.
+    #[arg(long)]
+    directions: Option<PathBuf>,
+    /// Refract through environment maps pre-inverted about each lens plane (Sec. 6 of
+    /// the paper); paraxial-lens and exact-lens only.
+    #[arg(long)]
+    via_reflection: bool,
+    /// Image size of the demo scene, `WIDTHxHEIGHT`.
+    #[arg(long, default_value = "960x600", value_parser = parse_size)]
+    demo_size: (u32, u32),
 }
 
 #[derive(Subcommand)]
@@ -87,7 +116,70 @@ fn run() -> Result<ExitCode> {
     match cli.command {
         Command::Gen(cmd) => generate(cmd),
         Command::Trace => trace(),
+        Command::Render(args) => render(&args),
     }
+}
+
+fn render(args: &RenderArgs) -> Result<ExitCode> {
+    use lensfit::render::{self, scene};
+    use std::io::IsTerminal;
+    let limits = scene::SceneLimits::default();
+    let mut scene = match &args.scene {
+        Some(path) => scene::Scene::load_path(path, &limits)?,
+        None => render::demo::scene(args.demo_size.0, args.demo_size.1)?,
+    };
+    if let Some(model) = args.refraction {
+        scene = scene.with_refraction(model);
+    }
+    if let Some(spp) = args.spp {
+        scene = scene.with_spp(spp, &limits)?;
+    }
+    let bar = if std::io::stderr().is_terminal() {
+        indicatif::ProgressBar::new(u64::from(scene.camera().height))
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} rows {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_message(format!("rendering ({})", scene.settings().refraction));
+    let progress_bar = bar.clone();
+    let options = render::RenderOptions {
+        directions: args.directions.is_some(),
+        via_reflection: args.via_reflection,
+        progress: Some(std::sync::Arc::new(move |done, total| {
+            progress_bar.set_length(total);
+            progress_bar.set_position(done);
+        })),
+        ..render::RenderOptions::default()
+    };
+    let frame = render::render(&scene, &options)?;
+    bar.finish_and_clear();
+    std::fs::write(&args.output, frame.png()?)
+        .with_context(|| format!("cannot write {}", args.output.display()))?;
+    if let (Some(path), Some(npy)) = (&args.directions, frame.directions_npy()) {
+        std::fs::write(path, npy?).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn parse_model(s: &str) -> Result<lensfit::render::scene::RefractionModel, String> {
+    lensfit::render::scene::RefractionModel::from_name(s).map_err(|e| e.to_string())
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected WIDTHxHEIGHT, got {s:?}"))?;
+    let num = |t: &str| {
+        t.trim()
+            .parse::<u32>()
+            .ok()
+            .filter(|v| *v > 0)
+            .ok_or_else(|| format!("{t:?} is not a positive integer"))
+    };
+    Ok((num(w)?, num(h)?))
 }
 
 fn trace() -> Result<ExitCode> {

@@ -23,6 +23,7 @@
 
 pub mod camera;
 pub mod cubecam;
+pub mod demo;
 pub mod models;
 pub mod npy;
 pub mod raster;
@@ -587,7 +588,7 @@ type Tessellation = (Vec<Vec3>, Vec<[u32; 3]>, Vec<[Vec3; 3]>);
 
 /// Tessellates a shape: spheres and lenses through [`mesh::r#gen`] with their analytic
 /// normals, meshes as they are with [`mesh::shading_normals`].
-fn tessellate(shape: &Shape, (rings, segments): (u32, u32)) -> Result<Tessellation> {
+pub(crate) fn tessellate(shape: &Shape, (rings, segments): (u32, u32)) -> Result<Tessellation> {
     match shape {
         Shape::Sphere(s) => {
             let m = mesh::r#gen::sphere(s.radius, rings.max(2), segments.max(3))?;

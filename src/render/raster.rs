@@ -168,15 +168,36 @@ impl Default for RasterOptions {
     }
 }
 
-/// A triangle after clipping and projection: barycentric coordinates as affine functions
-/// of the screen position, `λ_k = e[k]·(x, y, 1)`.
+/// One edge of a screen triangle, stored canonically so that the two triangles sharing
+/// it evaluate exactly negated edge functions (no cracks, no double hits): `a` is the
+/// lexicographically smaller endpoint, `d = b − a`, and `sign` (±1) orients the function
+/// positive inside this triangle.
+#[derive(Clone, Copy)]
+struct Edge {
+    ax: f64,
+    ay: f64,
+    dx: f64,
+    dy: f64,
+    sign: f64,
+    /// Top-left rule: whether a sample exactly on the edge belongs to this triangle.
+    owns: bool,
+}
+
+impl Edge {
+    #[inline(always)]
+    fn eval(&self, px: f64, py: f64) -> f64 {
+        self.sign * (self.dx * (py - self.ay) - self.dy * (px - self.ax))
+    }
+}
+
+/// A triangle after clipping and projection. Edge `k` is opposite vertex `k`; its edge
+/// function, divided by the triangle's doubled area, is the barycentric `λ_k`.
 struct SetupTri {
-    e: [[f64; 3]; 3],
+    edges: [Edge; 3],
+    inv_area: f64,
     inv_z: [f64; 3],
     bbox: [u32; 4],
     tri: u32,
-    /// Top-left rule: whether a sample exactly on edge `k` (λ_k = 0) belongs to this triangle.
-    owns_edge: [bool; 3],
     /// For a clipped piece, the barycentrics of each screen vertex over the original corners.
     clip: Option<Box<[[f64; 3]; 3]>>,
 }
@@ -374,13 +395,13 @@ fn raster_one(
             let px = x as f64 + ox;
             let mut lam = [0f64; 3];
             let mut inside = true;
-            for k in 0..3 {
-                let l = s.e[k][0] * px + s.e[k][1] * py + s.e[k][2];
-                if l < 0.0 || (l == 0.0 && !s.owns_edge[k]) {
+            for (k, e) in s.edges.iter().enumerate() {
+                let l = e.eval(px, py);
+                if l < 0.0 || (l == 0.0 && !e.owns) {
                     inside = false;
                     break;
                 }
-                lam[k] = l;
+                lam[k] = l * s.inv_area;
             }
             if !inside {
                 continue;
@@ -458,13 +479,20 @@ fn setup_triangle(
                     poly.push((p, bp));
                 }
                 if (p.z >= near) != (q.z >= near) {
-                    let s = (near - p.z) / (q.z - p.z);
-                    let mut x = p + (q - p) * s;
+                    // Interpolate from the endpoint with the smaller vertex index, so the
+                    // triangle on the other side of this edge gets the same point.
+                    let ((p0, b0), (p1, b1)) = if idx[k] <= idx[(k + 1) % 3] {
+                        ((p, bp), (q, bq))
+                    } else {
+                        ((q, bq), (p, bp))
+                    };
+                    let s = (near - p0.z) / (p1.z - p0.z);
+                    let mut x = p0 + (p1 - p0) * s;
                     x.z = near;
                     let bx = [
-                        bp[0] + (bq[0] - bp[0]) * s,
-                        bp[1] + (bq[1] - bp[1]) * s,
-                        bp[2] + (bq[2] - bp[2]) * s,
+                        b0[0] + (b1[0] - b0[0]) * s,
+                        b0[1] + (b1[1] - b0[1]) * s,
+                        b0[2] + (b1[2] - b0[2]) * s,
                     ];
                     poly.push((x, bx));
                 }
@@ -490,20 +518,36 @@ fn project(
     tri: u32,
 ) -> Option<SetupTri> {
     let p = c.map(|v| camera.project(&v));
-    let edge = |a: (f64, f64), b: (f64, f64)| {
-        // λ for the vertex opposite edge a→b, unnormalised: A x + B y + C.
-        let aa = -(b.1 - a.1);
-        let bb = b.0 - a.0;
-        let cc = (b.1 - a.1) * a.0 - (b.0 - a.0) * a.1;
-        [aa, bb, cc]
+    // Doubled signed area from edge 0's function at vertex 0.
+    let raw = |a: (f64, f64), b: (f64, f64), q: (f64, f64)| {
+        (b.0 - a.0) * (q.1 - a.1) - (b.1 - a.1) * (q.0 - a.0)
     };
-    let e0 = edge(p[1], p[2]);
-    let area = e0[0] * p[0].0 + e0[1] * p[0].1 + e0[2];
-    if !(area.is_finite() && area.abs() > 0.0) {
+    let area = raw(p[1], p[2], p[0]);
+    if !(area.is_finite() && area != 0.0) {
         return None;
     }
-    let norm = |e: [f64; 3]| [e[0] / area, e[1] / area, e[2] / area];
-    let e = [norm(e0), norm(edge(p[2], p[0])), norm(edge(p[0], p[1]))];
+    let orient = area.signum();
+    let edge = |u: (f64, f64), v: (f64, f64)| {
+        let (a, b, flip) = if (u.0, u.1) <= (v.0, v.1) {
+            (u, v, 1.0)
+        } else {
+            (v, u, -1.0)
+        };
+        let sign = flip * orient;
+        let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+        // Inward gradient of the edge function: sign·(−dy, dx). Top-left: the interior lies
+        // to the right (gradient x > 0), or the edge is horizontal with the interior below.
+        let (gx, gy) = (-dy * sign, dx * sign);
+        Edge {
+            ax: a.0,
+            ay: a.1,
+            dx,
+            dy,
+            sign,
+            owns: gx > 0.0 || (gx == 0.0 && gy > 0.0),
+        }
+    };
+    let edges = [edge(p[1], p[2]), edge(p[2], p[0]), edge(p[0], p[1])];
     let (w, h) = (f64::from(camera.width), f64::from(camera.height));
     let min_x = p.iter().map(|q| q.0).fold(f64::INFINITY, f64::min);
     let max_x = p.iter().map(|q| q.0).fold(f64::NEG_INFINITY, f64::max);
@@ -519,15 +563,12 @@ fn project(
     if x0 >= x1 || y0 >= y1 {
         return None;
     }
-    // The gradient of λ_k points into the triangle; top-left: interior to the right
-    // (A > 0) or a horizontal edge with the interior below (A = 0, B > 0).
-    let owns_edge = e.map(|ek| ek[0] > 0.0 || (ek[0] == 0.0 && ek[1] > 0.0));
     Some(SetupTri {
-        e,
+        edges,
+        inv_area: 1.0 / area.abs(),
         inv_z: c.map(|v| 1.0 / v.z),
         bbox: [x0, y0, x1, y1],
         tri,
-        owns_edge,
         clip,
     })
 }
@@ -754,6 +795,74 @@ mod tests {
             }
         }
         assert!(n > 400);
+    }
+
+    /// Regression: edge functions of the two triangles sharing an edge were evaluated from
+    /// different base vertices, so a pixel centre within rounding of the edge could fail
+    /// both (a crack: 5 interior pixels of a 256² view of the reference biconvex lens showed
+    /// the background). With canonical edges every pixel inside the silhouette of a closed
+    /// tessellated lens or sphere is covered, from several viewpoints.
+    #[test]
+    fn no_cracks_between_adjacent_triangles() {
+        use crate::render::scene::{LensShape, Shape, SphereShape};
+        let shapes = [
+            Shape::Lens(LensShape {
+                rho1: 1.0 / 3.0,
+                rho2: -1.0 / 3.0,
+                thickness: 0.6,
+                aperture: 1.0,
+                center: Vec3::zeros(),
+                axis: Vec3::new(0.0, 0.0, -1.0),
+            }),
+            Shape::Sphere(SphereShape {
+                center: Vec3::zeros(),
+                radius: 1.0,
+            }),
+        ];
+        for shape in &shapes {
+            let (p, t, n) = crate::render::tessellate(shape, (48, 128)).unwrap();
+            let mut g = Geometry::new();
+            g.add(&p, &t, &n, 0, &[]).unwrap();
+            for pos in [
+                Vec3::new(0.0, 0.0, 5.0),
+                Vec3::new(3.0, 2.0, 3.5),
+                Vec3::new(-0.5, -4.0, 1.0),
+            ] {
+                let cam = Camera::new(&CameraSpec {
+                    position: pos,
+                    look_at: Vec3::zeros(),
+                    up: Vec3::y(),
+                    fov_y_deg: 30.0,
+                    width: 256,
+                    height: 256,
+                });
+                let mut covered = vec![false; 256 * 256];
+                rasterize(
+                    &g,
+                    &cam,
+                    &[(0.5, 0.5)],
+                    &RasterOptions::default(),
+                    &mut covered,
+                    |px, _, f| {
+                        *px = f.is_some();
+                    },
+                )
+                .unwrap();
+                // Pixels whose four neighbours are all covered must be covered too: the
+                // silhouette is convex, so an uncovered pixel inside it is a crack.
+                for y in 1..255 {
+                    for x in 1..255 {
+                        let c = |dx: isize, dy: isize| {
+                            covered[(y as isize + dy) as usize * 256 + (x as isize + dx) as usize]
+                        };
+                        if c(-1, 0) && c(1, 0) && c(0, -1) && c(0, 1) {
+                            assert!(c(0, 0), "crack at pixel ({x}, {y}) from {pos}");
+                        }
+                    }
+                }
+                assert!(covered.iter().filter(|&&c| c).count() > 5000);
+            }
+        }
     }
 
     #[test]

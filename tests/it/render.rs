@@ -1,0 +1,439 @@
+//! The renderer end to end: physics identities, the paper's Sec. 6 and Fig. 4, golden
+//! images per model, the shared reference scenes' parsing, and the `lensfit render` CLI.
+
+use std::path::Path;
+use std::process::Command;
+
+use lensfit::envmap::{CubeMap, Environment};
+use lensfit::render::scene::{RefractionModel, RefuseFiles, Scene, SceneLimits};
+use lensfit::render::score::{Mask, angle_between, psnr, unit_rgb8};
+use lensfit::render::{Frame, Prepared, RenderOptions, render};
+
+use crate::common;
+
+fn scene(json: &str) -> Scene {
+    Scene::from_json(json.as_bytes(), &SceneLimits::default(), &RefuseFiles)
+        .unwrap_or_else(|e| panic!("scene does not parse: {e}\n{json}"))
+}
+
+/// A scene JSON with the camera at +5 z, a grid environment and the given objects.
+fn scene_json(size: u32, objects: &str, model: RefractionModel, fresnel: bool, spp: u32) -> String {
+    format!(
+        r#"{{ "camera": {{"position": [0,0,5], "look_at": [0,0,0], "up": [0,1,0],
+              "fov_y_deg": 30, "width": {size}, "height": {size}}},
+            "environment": {{"kind": "grid", "resolution": 128}},
+            "objects": [{objects}],
+            "refraction": "{model}", "fresnel": {fresnel}, "spp": {spp} }}"#
+    )
+}
+
+const SPHERE: &str = r#"{"shape": {"sphere": {"center": [0,0,0], "radius": 1}},
+                          "material": {"glass": {"ior": IOR}}}"#;
+const LENS: &str = r#"{"shape": {"lens": {"rho1": 0.3333333333333333, "rho2": -0.3333333333333333,
+                          "thickness": 0.6, "aperture": 1.0, "center": [0,0,0], "axis": [0,0,-1]}},
+                        "material": {"glass": {"ior": IOR}}}"#;
+
+/// A squashed, tilted lens mesh as OBJ text: a glass mesh the renderer must fit.
+fn mesh_object(ior: f64, offset: [f64; 3]) -> String {
+    use lensfit::math::{Mat3, Vec3};
+    let m = lensfit::mesh::r#gen::lens(
+        &lensfit::mesh::r#gen::LensSpec {
+            rho1: 0.5,
+            rho2: -0.5,
+            thickness: 0.5,
+            aperture: 0.7,
+        },
+        16,
+        48,
+    )
+    .unwrap();
+    let rot = nalgebra::Rotation3::from_euler_angles(0.2, 0.3, 0.0).into_inner();
+    let m = m
+        .transformed(
+            &(rot * Mat3::from_diagonal(&Vec3::new(1.0, 0.9, 1.0))),
+            &Vec3::new(offset[0], offset[1], offset[2]),
+            1.0,
+        )
+        .unwrap();
+    let obj = lensfit::mesh::write::write_obj(&m);
+    format!(
+        r#"{{"shape": {{"mesh": {{"obj": {}}}}}, "material": {{"glass": {{"ior": {ior}}}}}}}"#,
+        serde_json::to_string(&obj).unwrap()
+    )
+}
+
+fn frame(scene: &Scene, directions: bool) -> Frame {
+    render(
+        scene,
+        &RenderOptions {
+            directions,
+            ..RenderOptions::default()
+        },
+    )
+    .unwrap_or_else(|e| panic!("render failed: {e}"))
+}
+
+fn max_abs_diff(a: &Frame, b: &Frame) -> f32 {
+    a.color
+        .iter()
+        .zip(&b.color)
+        .flat_map(|(p, q)| (0..3).map(move |k| (p[k] - q[k]).abs()))
+        .fold(0.0, f32::max)
+}
+
+/// PSNR in dB between two frames' sRGB 8-bit encodings over every pixel.
+fn frame_psnr(reference: &Frame, got: &Frame) -> f64 {
+    let a = unit_rgb8(&reference.srgb8()).unwrap();
+    let b = unit_rgb8(&got.srgb8()).unwrap();
+    let mask = Mask::new(
+        reference.width as usize,
+        reference.height as usize,
+        vec![true; a.len()],
+    )
+    .unwrap();
+    psnr(&a, &b, &mask).unwrap().db
+}
+
+/// Models the raster pipeline renders (ray-traced has its own tests in `raytrace`).
+const RASTER_MODELS: [RefractionModel; 5] = [
+    RefractionModel::None,
+    RefractionModel::KayGreenberg,
+    RefractionModel::SingleInterface,
+    RefractionModel::ParaxialLens,
+    RefractionModel::ExactLens,
+];
+
+/// `ior = 1` makes glass vanish: the image equals the environment alone, in every model,
+/// with Fresnel on and off. Tolerance 2e-5 in linear RGB: exit directions differ from the
+/// camera ray by f32 rounding (~1e-7 rad), which moves a bilinear lookup by ~1e-5 at the
+/// grid's sharpest edges; 8-bit output is 256× coarser.
+#[test]
+fn index_one_makes_glass_vanish_in_every_model() {
+    let objects = [
+        SPHERE.replace("IOR", "1.0").replace("[0,0,0]", "[0.9,0,0]"),
+        LENS.replace("IOR", "1.0").replace("[0,0,0]", "[-0.9,0,0]"),
+        mesh_object(1.0, [0.0, 0.9, 0.5]),
+    ]
+    .join(",");
+    let empty = frame(&scene(&scene_json(48, "", RefractionModel::None, false, 1)), true);
+    for model in RASTER_MODELS {
+        for fresnel in [false, true] {
+            let s = scene(&scene_json(48, &objects, model, fresnel, 1));
+            let f = frame(&s, true);
+            let d = max_abs_diff(&empty, &f);
+            assert!(d < 2e-5, "{model} fresnel={fresnel}: max colour difference {d}");
+            let dirs = f.directions.as_ref().unwrap();
+            let cam = empty.directions.as_ref().unwrap();
+            let worst = dirs
+                .iter()
+                .zip(cam)
+                .map(|(a, b)| {
+                    let a = a.map(f64::from);
+                    let b = b.map(f64::from);
+                    angle_between(a, b).unwrap_or(0.0)
+                })
+                .fold(0.0, f64::max);
+            assert!(worst < 1e-5, "{model}: exit directions off the camera ray by {worst} rad");
+        }
+    }
+}
+
+/// Paraxial converges to exact as the lens shrinks in view angle: a biconvex lens of fixed
+/// curvatures (R = 3) cut to smaller apertures, framed the same way. Eq. 8 drops the
+/// third-order (Seidel) terms, so the exit-direction error falls like the cube of the
+/// aperture: each halving must cut the mean error by at least 5× (the measured ratio is
+/// close to 8).
+#[test]
+fn paraxial_converges_to_exact_as_the_lens_shrinks() {
+    let mut errors = Vec::new();
+    for aperture in [1.0, 0.5, 0.25, 0.125] {
+        let lens = LENS
+            .replace("IOR", "1.5")
+            .replace("\"aperture\": 1.0", &format!("\"aperture\": {aperture}"));
+        // Keep the lens filling the same part of the frame.
+        let fov = 2.0 * (1.2 * aperture / 5.0f64).atan().to_degrees();
+        let json = scene_json(64, &lens, RefractionModel::ParaxialLens, false, 1)
+            .replace("\"fov_y_deg\": 30", &format!("\"fov_y_deg\": {fov}"));
+        let par = frame(&scene(&json), true);
+        let exact = frame(&scene(&json).with_refraction(RefractionModel::ExactLens), true);
+        let cam = frame(&scene(&json).with_refraction(RefractionModel::None), true);
+        let (p, e, c) = (
+            par.directions.unwrap(),
+            exact.directions.unwrap(),
+            cam.directions.unwrap(),
+        );
+        let mut sum = 0.0;
+        let mut n = 0usize;
+        for ((p, e), c) in p.iter().zip(&e).zip(&c) {
+            // Pixels where the exact trace bent the ray (it went through the lens).
+            let bent = angle_between(e.map(f64::from), c.map(f64::from)).unwrap_or(0.0);
+            if bent > 1e-6 {
+                sum += angle_between(p.map(f64::from), e.map(f64::from)).unwrap_or(0.0);
+                n += 1;
+            }
+        }
+        assert!(n > 1500, "aperture {aperture}: only {n} pixels through the lens");
+        errors.push(sum / n as f64);
+    }
+    for w in errors.windows(2) {
+        assert!(w[1] < w[0] / 5.0, "mean errors (rad) {errors:?}");
+    }
+    assert!(errors[3] < 1e-4, "mean errors (rad) {errors:?}");
+}
+
+/// Sec. 6: refraction through the environment pre-inverted about the lens plane equals the
+/// direct lookup. For an axis-aligned lens the inversion is a face permutation, exact to
+/// rounding; for a tilted lens the inverted map is resampled, so the images agree within
+/// interpolation error (PSNR ≥ 40 dB on 8-bit sRGB).
+#[test]
+fn via_reflection_equals_the_direct_path() {
+    let tilted = LENS
+        .replace("IOR", "1.5")
+        .replace("[0,0,-1]", "[0.3,0.2,-1]");
+    let cases = [
+        (LENS.replace("IOR", "1.5"), 55.0),
+        (tilted, 40.0),
+        (SPHERE.replace("IOR", "1.5"), 40.0),
+        (mesh_object(1.5, [0.0, 0.0, 0.0]), 40.0),
+    ];
+    for (object, bound) in cases {
+        for model in [RefractionModel::ParaxialLens, RefractionModel::ExactLens] {
+            let s = scene(&scene_json(64, &object, model, false, 1));
+            let direct = frame(&s, false);
+            let via = render(
+                &s,
+                &RenderOptions {
+                    via_reflection: true,
+                    ..RenderOptions::default()
+                },
+            )
+            .unwrap();
+            let db = frame_psnr(&direct, &via);
+            assert!(db >= bound, "{model}: via-reflection {db:.1} dB < {bound} dB");
+        }
+    }
+    // Models without a lens have no lens plane to mirror about.
+    let s = scene(&scene_json(16, &SPHERE.replace("IOR", "1.5"), RefractionModel::None, false, 1));
+    let r = render(
+        &s,
+        &RenderOptions {
+            via_reflection: true,
+            ..RenderOptions::default()
+        },
+    );
+    assert!(matches!(r, Err(lensfit::Error::InvalidParameter { name: "via_reflection", .. })));
+}
+
+/// Fig. 4 of the paper: a lens rendered through cube maps of 50, 100, 200 and 400 texels
+/// per face, against the render through the 1024² map: PSNR grows with the resolution.
+#[test]
+fn fig4_psnr_grows_with_map_resolution() {
+    let s = scene(&scene_json(128, &LENS.replace("IOR", "1.5"), RefractionModel::ParaxialLens, false, 4));
+    let full = CubeMap::grid(1024).unwrap();
+    let opts = RenderOptions::default();
+    let prepared = Prepared::new(&s, &opts).unwrap();
+    let reference = prepared
+        .with_environment(Environment::Cube(full.clone()))
+        .render(&opts)
+        .unwrap();
+    let mut psnrs = Vec::new();
+    for res in lensfit::envmap::FIG4_RESOLUTIONS {
+        let map = full.resampled(res).unwrap();
+        let f = Prepared::new(&s, &opts)
+            .unwrap()
+            .with_environment(Environment::Cube(map))
+            .render(&opts)
+            .unwrap();
+        psnrs.push(frame_psnr(&reference, &f));
+    }
+    for w in psnrs.windows(2) {
+        assert!(w[1] > w[0] + 1.0, "PSNR by resolution 50/100/200/400: {psnrs:?}");
+    }
+    assert!(psnrs[0] > 15.0 && psnrs[3] > 28.0, "{psnrs:?}");
+}
+
+/// The `scene` environment shows an opaque object behind the glass through the glass:
+/// with it the pixels at the lens centre see the red ball, with the plain grid they do not.
+#[test]
+fn scene_environment_shows_opaque_objects_through_glass() {
+    let objects = format!(
+        r#"{}, {{"shape": {{"sphere": {{"center": [0,0,-4], "radius": 1.5}}}},
+                 "material": {{"opaque": {{"color": [0.9, 0.05, 0.05]}}}}}}"#,
+        LENS.replace("IOR", "1.5")
+    );
+    let grid = scene_json(32, &objects, RefractionModel::ParaxialLens, false, 1);
+    let with_scene = grid.replace(
+        r#"{"kind": "grid", "resolution": 128}"#,
+        r#"{"kind": "scene", "resolution": 64, "background": {"kind": "grid", "resolution": 128}}"#,
+    );
+    let a = frame(&scene(&grid), false);
+    let b = frame(&scene(&with_scene), false);
+    let centre = |f: &Frame| f.color[16 * 32 + 16];
+    // Plain grid: the lens centre sees the environment straight behind (no red bias).
+    let ca = centre(&a);
+    let cb = centre(&b);
+    assert!(cb[0] > 0.3 && cb[0] > 4.0 * cb[1], "scene env at the lens centre: {cb:?}");
+    assert!(ca[0] < 2.0 * ca[1] + 0.05, "grid env at the lens centre: {ca:?}");
+}
+
+/// Golden images per model on small fixture scenes, compared by PSNR (≥ 40 dB on 8-bit
+/// sRGB), never bytes. `LENSFIT_BLESS=1` rewrites the goldens (with a warning) instead.
+#[test]
+fn golden_images_per_model() {
+    let scene_path = common::fixture("scenes/golden.json");
+    let base = Scene::load_path(&scene_path, &SceneLimits::default()).unwrap();
+    let bless = std::env::var("LENSFIT_BLESS").is_ok_and(|v| v == "1");
+    for model in RASTER_MODELS {
+        for fresnel in [false, true] {
+            let name = format!("{}{}", model, if fresnel { "-fresnel" } else { "" });
+            let f = frame(&base.clone().with_refraction(model).with_fresnel(fresnel), false);
+            let golden = common::fixture(&format!("golden/{name}.png"));
+            if bless {
+                std::fs::create_dir_all(golden.parent().unwrap()).unwrap();
+                std::fs::write(&golden, f.png().unwrap()).unwrap();
+                eprintln!("wrote {}", golden.display());
+                continue;
+            }
+            let reference = decode_png(&golden);
+            let got = unit_rgb8(&f.srgb8()).unwrap();
+            let mask = Mask::new(f.width as usize, f.height as usize, vec![true; got.len()]).unwrap();
+            let db = psnr(&reference, &got, &mask).unwrap().db;
+            if db < 40.0 {
+                let diff = golden.with_extension("got.png");
+                std::fs::write(&diff, f.png().unwrap()).unwrap();
+                panic!("{name}: {db:.1} dB against {} (render written to {})", golden.display(), diff.display());
+            }
+        }
+    }
+}
+
+fn decode_png(path: &Path) -> Vec<[f64; 3]> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let img = image::load_from_memory(&bytes).unwrap().to_rgb8();
+    unit_rgb8(img.as_raw()).unwrap()
+}
+
+/// Every reference scene of the shared folder parses through the file resolver, and its
+/// cube faces load.
+#[test]
+fn shared_reference_scenes_parse() {
+    let Some(dir) = common::shared_file("renders") else {
+        return;
+    };
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().to_string();
+        if !name.ends_with(".json") || name.contains(".meta") {
+            continue;
+        }
+        let s = Scene::load_path(&path, &SceneLimits::default())
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(s.settings().refraction, RefractionModel::RayTraced);
+        assert_eq!((s.camera().width, s.camera().height), (256, 256));
+        lensfit::render::build_environment(s.environment()).unwrap();
+        n += 1;
+    }
+    assert!(n >= 4, "{n} scenes");
+}
+
+fn lensfit() -> Command {
+    Command::new(common::lensfit_bin())
+}
+
+/// `lensfit render SCENE -o OUT.png --directions D.npy --spp N --refraction M` writes an
+/// sRGB PNG of the scene's size and an H×W×3 float32 .npy of unit directions.
+#[test]
+fn cli_renders_a_scene_with_directions() {
+    let dir = std::env::temp_dir().join(format!("lensfit-render-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let png = dir.join("out.png");
+    let npy = dir.join("dirs.npy");
+    let out = lensfit()
+        .arg("render")
+        .arg(common::fixture("scenes/golden.json"))
+        .args(["-o"])
+        .arg(&png)
+        .arg("--directions")
+        .arg(&npy)
+        .args(["--spp", "2", "--refraction", "exact-lens"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let img = image::load_from_memory(&std::fs::read(&png).unwrap()).unwrap();
+    let base = Scene::load_path(&common::fixture("scenes/golden.json"), &SceneLimits::default()).unwrap();
+    assert_eq!((img.width(), img.height()), (base.camera().width, base.camera().height));
+    let d: lensfit::render::npy::Npy<f32> = lensfit::render::npy::read(&std::fs::read(&npy).unwrap()).unwrap();
+    assert_eq!(d.shape, vec![img.height() as usize, img.width() as usize, 3]);
+    for v in d.data.chunks_exact(3) {
+        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        assert!((n - 1.0).abs() < 1e-5, "direction {v:?} is not unit");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Bad input: a typed error naming the field, on stderr, with a non-zero exit.
+#[test]
+fn cli_rejects_bad_scenes_and_flags() {
+    let dir = std::env::temp_dir().join(format!("lensfit-render-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.json");
+    std::fs::write(
+        &bad,
+        scene_json(8, &SPHERE.replace("IOR", "1.5"), RefractionModel::None, false, 1)
+            .replace("\"fov_y_deg\": 30", "\"fov_y_deg\": 200"),
+    )
+    .unwrap();
+    let out = lensfit()
+        .arg("render")
+        .arg(&bad)
+        .args(["-o"])
+        .arg(dir.join("x.png"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("camera.fov_y_deg"), "{err}");
+
+    let out = lensfit()
+        .args(["render", "-o"])
+        .arg(dir.join("x.png"))
+        .args(["--refraction", "magic"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("paraxial-lens"));
+
+    let missing = lensfit()
+        .arg("render")
+        .arg(dir.join("nope.json"))
+        .args(["-o"])
+        .arg(dir.join("x.png"))
+        .output()
+        .unwrap();
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("nope.json"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// With no scene, `lensfit render -o demo.png` draws the built-in demo.
+#[test]
+fn cli_renders_the_demo() {
+    let dir = std::env::temp_dir().join(format!("lensfit-render-demo-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let png = dir.join("demo.png");
+    let out = lensfit()
+        .args(["render", "--demo-size", "96x60", "--spp", "1", "-o"])
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let img = image::load_from_memory(&std::fs::read(&png).unwrap()).unwrap().to_rgb8();
+    assert_eq!(img.dimensions(), (96, 60));
+    // Not a blank frame: many distinct colours.
+    let mut colours: Vec<[u8; 3]> = img.pixels().map(|p| p.0).collect();
+    colours.sort_unstable();
+    colours.dedup();
+    assert!(colours.len() > 200, "{} colours", colours.len());
+    std::fs::remove_dir_all(&dir).ok();
+}
