@@ -2,4 +2,5 @@
 
 mod common;
 mod envmap;
+mod optics;
 mod raytrace;
