@@ -17,7 +17,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Fit a thick spherical lens to a mesh and print it as JSON.
+    /// Fit a thick spherical lens to a mesh and print it as JSON (see DESIGN.md, `lensfit fit`).
     Fit(FitArgs),
     /// Write an analytic mesh (a lens or a sphere) as OBJ or GLB.
     #[command(subcommand)]
@@ -136,7 +136,9 @@ fn generate(cmd: GenCommand) -> Result<ExitCode> {
             };
             (r#gen::lens(&spec, out.rings, out.segments)?, out)
         }
-        GenCommand::Sphere { radius, out } => (r#gen::sphere(radius, out.rings, out.segments)?, out),
+        GenCommand::Sphere { radius, out } => {
+            (r#gen::sphere(radius, out.rings, out.segments)?, out)
+        }
     };
     if let Some(ior) = out.ior {
         if !(ior.is_finite() && ior > 0.0) {
@@ -162,16 +164,6 @@ fn generate(cmd: GenCommand) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Parses `x,y,z` into a vector.
-fn parse_vec3(s: &str) -> Result<lensfit::math::Vec3, String> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    let [x, y, z] = parts.as_slice() else {
-        return Err(format!("expected three comma-separated numbers x,y,z, got {s:?}"));
-    };
-    let num = |t: &str| t.parse::<f64>().map_err(|e| format!("{t:?}: {e}"));
-    Ok(lensfit::math::Vec3::new(num(x)?, num(y)?, num(z)?))
-}
-
 fn trace() -> Result<ExitCode> {
     use std::io::{BufReader, BufWriter, ErrorKind};
     let input = BufReader::with_capacity(1 << 20, std::io::stdin().lock());
@@ -185,6 +177,18 @@ fn trace() -> Result<ExitCode> {
         Err(e) if e.kind() == ErrorKind::BrokenPipe => Ok(ExitCode::SUCCESS),
         Err(e) => Err(anyhow::Error::new(e).context("trace: reading stdin or writing stdout")),
     }
+}
+
+/// Parses `x,y,z` into a vector.
+fn parse_vec3(s: &str) -> Result<lensfit::math::Vec3, String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [x, y, z] = parts.as_slice() else {
+        return Err(format!(
+            "expected three comma-separated numbers x,y,z, got {s:?}"
+        ));
+    };
+    let num = |t: &str| t.parse::<f64>().map_err(|e| format!("{t:?}: {e}"));
+    Ok(lensfit::math::Vec3::new(num(x)?, num(y)?, num(z)?))
 }
 
 /// Logs go to stderr through `tracing`; `RUST_LOG` (e.g. `info`, `lensfit=debug`) filters them.

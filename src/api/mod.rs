@@ -1,4 +1,4 @@
-//! The serde types of lensfit's JSON contracts, shared by CLI and HTTP.
+//! The serde types of lensfit's JSON contracts, shared by the CLI and the HTTP server.
 //!
 //! Each submodule holds the wire types of one contract (as DESIGN.md states them),
 //! their validation into the library's plain math types, and the conversion back;

@@ -2,5 +2,6 @@
 
 mod common;
 mod envmap;
+mod fit;
 mod optics;
 mod raytrace;
