@@ -29,6 +29,10 @@ pub enum Error {
     /// The format could not be recognised from the extension or the bytes.
     #[error("unsupported format: {0}")]
     UnsupportedFormat(String),
+    /// A file refers to another file lensfit may not read: an external glTF buffer in
+    /// bytes given without a folder (uploads), or a URI that leaves the file's folder.
+    #[error("external reference refused: {0}")]
+    ExternalReference(String),
     /// An image (an environment map face, an equirectangular map) could not be
     /// decoded, or its shape does not fit its use (non-square or mismatched cube
     /// faces, zero size).
@@ -39,10 +43,6 @@ pub enum Error {
         /// What is wrong with it.
         message: String,
     },
-    /// A file refers to another file lensfit may not read: an external glTF buffer in
-    /// bytes given without a folder (uploads), or a URI that leaves the file's folder.
-    #[error("external reference refused: {0}")]
-    ExternalReference(String),
 
     // --- mesh validation ---------------------------------------------------------------------
     /// The mesh has no vertices.
