@@ -17,8 +17,13 @@ mod shapes;
 pub use bvh::TriangleMesh;
 pub use shapes::{LensSolid, Sphere};
 
+use crate::envmap::Environment;
 use crate::error::{Error, Result};
 use crate::math::Vec3;
+use crate::mesh::{NormalOptions, shading_normals};
+use crate::optics::snell::{self, Refraction};
+use crate::render::camera::{Camera, sample_offsets};
+use crate::render::scene::{Material as SceneMaterial, Object, Scene, Shape};
 
 /// A ray: origin and unit direction, in world units.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -152,6 +157,34 @@ pub struct TraceScene {
     pub objects: Vec<TraceObject>,
 }
 
+fn trace_object(object: &Object) -> Result<TraceObject> {
+    let shape = match &object.shape {
+        Shape::Sphere(s) => TraceShape::Sphere(Sphere::new(s.center, s.radius)?),
+        Shape::Lens(l) => TraceShape::Lens(LensSolid::new(
+            l.rho1,
+            l.rho2,
+            l.thickness,
+            l.aperture,
+            l.center,
+            l.axis,
+        )?),
+        Shape::Mesh(m) => {
+            let options = NormalOptions {
+                mode: m.normals,
+                ..NormalOptions::default()
+            };
+            let normals = shading_normals(&m.mesh, &options)?;
+            TraceShape::Mesh(TriangleMesh::new(&m.mesh, Some(normals))?)
+        }
+    };
+    let rgb = |c: [f64; 3]| c.map(|v| v as f32);
+    let material = match &object.material {
+        SceneMaterial::Glass(g) => Material::tinted_glass(g.ior, rgb(g.tint))?,
+        SceneMaterial::Opaque(o) => Material::opaque(rgb(o.color))?,
+    };
+    Ok(TraceObject { shape, material })
+}
+
 /// The nearest surface a ray meets.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Intersection {
@@ -188,32 +221,422 @@ impl Intersection {
 }
 
 impl TraceScene {
+    /// The tracer's view of a validated scene: analytic spheres and lenses stay
+    /// analytic, meshes get a BVH and shading normals as the scene asks (smooth: the
+    /// file's normals, else smooth normals that keep creases; or faceted).
+    ///
+    /// Errors: a shape the tracer cannot represent (e.g. a lens whose cap cannot reach
+    /// its aperture) or a material outside the tracer's ranges, as
+    /// [`Error::InvalidParameter`] naming the object.
+    pub fn from_scene(scene: &Scene) -> Result<TraceScene> {
+        let objects = scene
+            .objects()
+            .iter()
+            .enumerate()
+            .map(|(i, object)| {
+                trace_object(object).map_err(|e| match e {
+                    Error::InvalidParameter { name, message } => Error::InvalidParameter {
+                        name,
+                        message: format!("object {i}: {message}"),
+                    },
+                    other => other,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(TraceScene { objects })
+    }
+
     /// The nearest intersection along the ray from `origin` in direction `dir`
     /// (normalised here), if any, with `t > 0`.
     pub fn intersect(&self, origin: &Vec3, dir: &Vec3) -> Option<Intersection> {
         let len = dir.norm();
-        if !(len.is_finite() && len > 0.0) || !origin.iter().all(|c| c.is_finite()) {
+        if !(len.is_finite() && len > 0.0 && origin.iter().all(|c| c.is_finite())) {
             return None;
         }
         self.intersect_ray(&Ray::new(*origin, dir / len))
     }
 
     fn intersect_ray(&self, ray: &Ray) -> Option<Intersection> {
-        let mut best: Option<(usize, SurfaceHit)> = None;
+        self.intersect_material(ray).map(|(hit, _)| hit)
+    }
+
+    /// The nearest hit and the material of the object hit.
+    fn intersect_material(&self, ray: &Ray) -> Option<(Intersection, Material)> {
+        let mut best: Option<(usize, SurfaceHit, Material)> = None;
         for (i, obj) in self.objects.iter().enumerate() {
-            let t_max = best.map_or(f64::INFINITY, |(_, h)| h.t);
+            let t_max = best.map_or(f64::INFINITY, |(_, h, _)| h.t);
             if let Some(hit) = obj.shape.intersect(ray, t_max) {
-                best = Some((i, hit));
+                best = Some((i, hit, obj.material));
             }
         }
-        best.map(|(object, h)| Intersection {
-            object,
-            part: h.part,
-            t: h.t,
-            point: h.p,
-            point_error: h.p_err,
-            normal: h.ng,
-            shading_normal: h.ns,
+        best.map(|(object, h, material)| {
+            let hit = Intersection {
+                object,
+                part: h.part,
+                t: h.t,
+                point: h.p,
+                point_error: h.p_err,
+                normal: h.ng,
+                shading_normal: h.ns,
+            };
+            (hit, material)
         })
     }
+}
+
+/// How [`trace`] follows light through the scene.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TraceOptions {
+    /// The longest path, counted as the reference renderer counts it: a path of depth
+    /// `k` has `k` segments, so the environment is seen after at most `max_depth − 1`
+    /// surface interactions; a path that needs more contributes black. Default 16,
+    /// as the references.
+    pub max_depth: u32,
+    /// `false`: always refract with weight 1 and mirror-reflect only under total
+    /// internal reflection. `true`: physically correct dielectric — every interface
+    /// splits into a reflected (weight `R`, unpolarised Fresnel) and a refracted
+    /// (`1 − R`) branch, recursively to the depth bound.
+    pub fresnel: bool,
+    /// With `fresnel`, a branch whose path weight falls below this is dropped. The
+    /// colour it would have added is at most `min_weight` times the brightest
+    /// environment radiance per dropped branch.
+    pub min_weight: f32,
+}
+
+impl Default for TraceOptions {
+    fn default() -> Self {
+        TraceOptions {
+            max_depth: 16,
+            fresnel: false,
+            min_weight: DEFAULT_MIN_WEIGHT,
+        }
+    }
+}
+
+/// The default Fresnel pruning threshold of [`TraceOptions::min_weight`].
+pub const DEFAULT_MIN_WEIGHT: f32 = 1e-4;
+
+/// How a path ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PathEnd {
+    /// It left toward the environment.
+    Environment,
+    /// It met an opaque object (its index in [`TraceScene::objects`]).
+    Opaque(usize),
+    /// It needed more interactions than the depth bound allows.
+    DepthLimit,
+}
+
+/// The result of tracing one camera ray.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PathResult {
+    /// Linear RGB radiance along the ray.
+    pub color: glam::Vec3,
+    /// The unit direction in which the reference-rule path (refract, or reflect only
+    /// under total internal reflection — whatever `fresnel` is) finally travels: toward
+    /// the environment, or its last direction when it ends otherwise. The camera ray
+    /// itself when it meets nothing.
+    pub final_direction: Vec3,
+    /// Surface interactions along that path.
+    pub interactions: u32,
+    /// How that path ended.
+    pub end: PathEnd,
+}
+
+/// The outcome of one interface on the reference-rule path.
+struct Scatter {
+    dir: Vec3,
+    origin: Vec3,
+    /// Colour filter picked up (a tint on entering glass).
+    filter: glam::Vec3,
+}
+
+/// Refraction (or total internal reflection) of `dir` at glass hit `hit`: the new
+/// direction and the spawn origin, plus the Fresnel reflectance of the interface and
+/// the reflected branch when the ray does refract.
+struct Interface {
+    refracted: Scatter,
+    /// `Some((R, reflected))` when the ray refracts; `None` under TIR (`refracted` then
+    /// holds the mirror direction).
+    reflected: Option<(f64, Scatter)>,
+}
+
+fn interface(hit: &Intersection, dir: &Vec3, ior: f64, tint: [f32; 3]) -> Interface {
+    let entering = hit.entering(dir);
+    let (eta_from, eta_to) = if entering { (1.0, ior) } else { (ior, 1.0) };
+    let n = &hit.shading_normal;
+    let white = glam::Vec3::ONE;
+    let scatter = |d: Vec3, filter: glam::Vec3| Scatter {
+        origin: hit.spawn_origin(&d),
+        dir: d,
+        filter,
+    };
+    match snell::refract(dir, n, eta_from, eta_to) {
+        Refraction::Refracted(t) => {
+            let filter = if entering {
+                glam::Vec3::from_array(tint)
+            } else {
+                white
+            };
+            let r = snell::fresnel_dielectric(dir.dot(n), eta_from, eta_to);
+            Interface {
+                refracted: scatter(t, filter),
+                reflected: Some((r, scatter(snell::reflect(dir, n), white))),
+            }
+        }
+        Refraction::TotalInternalReflection(m) => Interface {
+            refracted: scatter(m, white),
+            reflected: None,
+        },
+    }
+}
+
+fn to_glam(v: &Vec3) -> glam::Vec3 {
+    glam::Vec3::new(v.x as f32, v.y as f32, v.z as f32)
+}
+
+/// Traces the ray from `origin` along `dir` (normalised here) through `scene`,
+/// looking up `env` where light leaves. See [`TraceOptions`] for the two modes;
+/// [`PathResult::final_direction`] always follows the reference rule.
+///
+/// A zero or non-finite `dir` or a non-finite `origin` returns black with that
+/// direction and [`PathEnd::DepthLimit`], never a NaN colour.
+pub fn trace(
+    scene: &TraceScene,
+    env: &Environment,
+    origin: Vec3,
+    dir: Vec3,
+    options: &TraceOptions,
+) -> PathResult {
+    let len = dir.norm();
+    if !(len.is_finite() && len > 0.0 && origin.iter().all(|c| c.is_finite())) {
+        return PathResult {
+            color: glam::Vec3::ZERO,
+            final_direction: dir,
+            interactions: 0,
+            end: PathEnd::DepthLimit,
+        };
+    }
+    let ray = Ray::new(origin, dir / len);
+    let path = reference_path(scene, env, ray, options.max_depth);
+    if !options.fresnel {
+        return path;
+    }
+    let color = fresnel_radiance(scene, env, ray, 0, 1.0, options);
+    PathResult { color, ..path }
+}
+
+/// The reference-rule path: refract, or mirror-reflect under TIR, weight 1.
+fn reference_path(
+    scene: &TraceScene,
+    env: &Environment,
+    mut ray: Ray,
+    max_depth: u32,
+) -> PathResult {
+    let mut throughput = glam::Vec3::ONE;
+    let mut interactions = 0u32;
+    loop {
+        let Some((hit, material)) = scene.intersect_material(&ray) else {
+            return PathResult {
+                color: throughput * env.sample(to_glam(&ray.dir)),
+                final_direction: ray.dir,
+                interactions,
+                end: PathEnd::Environment,
+            };
+        };
+        let (ior, tint) = match material {
+            Material::Glass { ior, tint } => (ior, tint),
+            Material::Opaque { color } => {
+                return PathResult {
+                    color: throughput * glam::Vec3::from_array(color),
+                    final_direction: ray.dir,
+                    interactions: interactions + 1,
+                    end: PathEnd::Opaque(hit.object),
+                };
+            }
+        };
+        if interactions + 1 >= max_depth {
+            return PathResult {
+                color: glam::Vec3::ZERO,
+                final_direction: ray.dir,
+                interactions,
+                end: PathEnd::DepthLimit,
+            };
+        }
+        interactions += 1;
+        let next = interface(&hit, &ray.dir, ior, tint).refracted;
+        throughput *= next.filter;
+        ray = Ray::new(next.origin, next.dir);
+    }
+}
+
+/// Radiance with Fresnel splitting: `weight` is the path weight so far (for pruning),
+/// `interactions` the surface interactions already made.
+fn fresnel_radiance(
+    scene: &TraceScene,
+    env: &Environment,
+    ray: Ray,
+    interactions: u32,
+    weight: f32,
+    options: &TraceOptions,
+) -> glam::Vec3 {
+    let Some((hit, material)) = scene.intersect_material(&ray) else {
+        return env.sample(to_glam(&ray.dir));
+    };
+    let (ior, tint) = match material {
+        Material::Glass { ior, tint } => (ior, tint),
+        Material::Opaque { color } => return glam::Vec3::from_array(color),
+    };
+    if interactions + 1 >= options.max_depth {
+        return glam::Vec3::ZERO;
+    }
+    let next = interactions + 1;
+    let split = interface(&hit, &ray.dir, ior, tint);
+    let follow = |s: &Scatter, w: f32| {
+        s.filter * fresnel_radiance(scene, env, Ray::new(s.origin, s.dir), next, w, options)
+    };
+    match split.reflected {
+        None => follow(&split.refracted, weight),
+        Some((r, reflected)) => {
+            let r = r as f32;
+            let mut sum = glam::Vec3::ZERO;
+            let wr = weight * r;
+            if wr >= options.min_weight {
+                sum += r * follow(&reflected, wr);
+            }
+            let wt = weight * (1.0 - r) * split.refracted.filter.max_element();
+            if wt >= options.min_weight {
+                sum += (1.0 - r) * follow(&split.refracted, wt);
+            }
+            sum
+        }
+    }
+}
+
+/// Settings of a traced frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RenderSettings {
+    /// Samples per pixel on the stratified pattern of
+    /// [`sample_offsets`](crate::render::camera::sample_offsets) (a `k × k` grid of cell
+    /// centres when `spp = k²`); the pixel's colour is their mean, a pixel-area average.
+    pub spp: u32,
+    /// How each ray is traced.
+    pub trace: TraceOptions,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        RenderSettings {
+            spp: 16,
+            trace: TraceOptions::default(),
+        }
+    }
+}
+
+/// A traced frame, row-major with row 0 at the top.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TracedImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Linear RGB, the mean of the pixel's samples.
+    pub color: Vec<glam::Vec3>,
+    /// The pixel-centre ray's [`PathResult::final_direction`].
+    pub directions: Vec<Vec3>,
+    /// The pixel-centre ray's [`PathResult::interactions`] (0: it met no object).
+    pub interactions: Vec<u32>,
+}
+
+/// Edge of the square tiles the frame is split into for the worker threads.
+const TILE: u32 = 16;
+
+/// Renders a frame: every tile in parallel (rayon), the rays of a tile issued in
+/// scanline order (coherent rays traverse a BVH about twice as fast), each pixel
+/// independent of the schedule, so the frame is the same on any number of threads.
+pub fn render(
+    scene: &TraceScene,
+    env: &Environment,
+    camera: &Camera,
+    settings: &RenderSettings,
+) -> TracedImage {
+    render_with_progress(scene, env, camera, settings, &|_| {})
+}
+
+/// [`render`], calling `progress(pixels)` as each tile of `pixels` pixels completes
+/// (from the worker threads, in no particular order).
+pub fn render_with_progress(
+    scene: &TraceScene,
+    env: &Environment,
+    camera: &Camera,
+    settings: &RenderSettings,
+    progress: &(dyn Fn(u64) + Sync),
+) -> TracedImage {
+    use rayon::prelude::*;
+    let (w, h) = (camera.width, camera.height);
+    let offsets = sample_offsets(settings.spp.max(1));
+    let tiles_x = w.div_ceil(TILE);
+    let tiles_y = h.div_ceil(TILE);
+    let tiles: Vec<Vec<(glam::Vec3, PathResult)>> = (0..tiles_x * tiles_y)
+        .into_par_iter()
+        .map(|tile| {
+            let (x0, y0) = ((tile % tiles_x) * TILE, (tile / tiles_x) * TILE);
+            let (x1, y1) = ((x0 + TILE).min(w), (y0 + TILE).min(h));
+            let mut out = Vec::with_capacity(((x1 - x0) * (y1 - y0)) as usize);
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    out.push(render_pixel(scene, env, camera, settings, &offsets, x, y));
+                }
+            }
+            progress(out.len() as u64);
+            out
+        })
+        .collect();
+    let n = (w as usize) * (h as usize);
+    let mut image = TracedImage {
+        width: w,
+        height: h,
+        color: vec![glam::Vec3::ZERO; n],
+        directions: vec![Vec3::zeros(); n],
+        interactions: vec![0; n],
+    };
+    for (tile, pixels) in tiles.into_iter().enumerate() {
+        let tile = tile as u32;
+        let (x0, y0) = ((tile % tiles_x) * TILE, (tile / tiles_x) * TILE);
+        let x1 = (x0 + TILE).min(w);
+        let tw = x1 - x0;
+        for (k, (color, centre)) in pixels.into_iter().enumerate() {
+            let k = k as u32;
+            let i = ((y0 + k / tw) * w + x0 + k % tw) as usize;
+            image.color[i] = color;
+            image.directions[i] = centre.final_direction;
+            image.interactions[i] = centre.interactions;
+        }
+    }
+    image
+}
+
+/// One pixel: the mean colour of its samples and the pixel-centre ray's path.
+fn render_pixel(
+    scene: &TraceScene,
+    env: &Environment,
+    camera: &Camera,
+    settings: &RenderSettings,
+    offsets: &[(f64, f64)],
+    x: u32,
+    y: u32,
+) -> (glam::Vec3, PathResult) {
+    let (fw, fh) = (f64::from(camera.width), f64::from(camera.height));
+    let ray_at =
+        |ox: f64, oy: f64| camera.direction((f64::from(x) + ox) / fw, (f64::from(y) + oy) / fh);
+    let mut sum = glam::Vec3::ZERO;
+    for &(ox, oy) in offsets {
+        sum += trace(scene, env, camera.origin, ray_at(ox, oy), &settings.trace).color;
+    }
+    let centre_options = TraceOptions {
+        fresnel: false,
+        ..settings.trace
+    };
+    let centre = trace(scene, env, camera.origin, ray_at(0.5, 0.5), &centre_options);
+    (sum / offsets.len().max(1) as f32, centre)
 }

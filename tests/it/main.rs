@@ -5,3 +5,4 @@ mod envmap;
 mod fit;
 mod optics;
 mod raytrace;
+mod references;

@@ -345,3 +345,314 @@ fn inward_wound_meshes_are_rewound() {
         assert!(hit.normal.z > 0.9 && hit.entering(&Vec3::new(0.0, 0.0, -1.0)));
     }
 }
+
+// --- physics -------------------------------------------------------------------------------
+
+use lensfit::envmap::Environment;
+use lensfit::render::camera::Camera;
+use lensfit::render::raytrace::{PathEnd, RenderSettings, TraceOptions, render, trace};
+use lensfit::render::scene::CameraSpec;
+
+fn camera(position: Vec3, size: u32, fov_y_deg: f64) -> Camera {
+    Camera::new(&CameraSpec {
+        position,
+        look_at: Vec3::zeros(),
+        up: Vec3::y(),
+        fov_y_deg,
+        width: size,
+        height: size,
+    })
+}
+
+fn sphere_scene(center: Vec3, radius: f64, ior: f64) -> TraceScene {
+    TraceScene {
+        objects: vec![TraceObject {
+            shape: TraceShape::Sphere(Sphere::new(center, radius).unwrap()),
+            material: Material::glass(ior).unwrap(),
+        }],
+    }
+}
+
+/// The closed-form exit direction of a ray through a ball of index `n`: it turns by
+/// `2(θi − θt)` toward the centre, in the plane of the ray and the centre, with
+/// `sin θi = b/R` (`b` the impact parameter) and `sin θt = sin θi / n`.
+fn ball_exit(origin: Vec3, dir: Vec3, center: Vec3, radius: f64, n: f64) -> Vec3 {
+    let d = dir.normalize();
+    let to_c = center - origin;
+    let perp = to_c - d * to_c.dot(&d);
+    let b = perp.norm();
+    if b == 0.0 {
+        return d;
+    }
+    let e = perp / b;
+    let theta_i = (b / radius).asin();
+    let theta_t = ((b / radius) / n).asin();
+    let turn = 2.0 * (theta_i - theta_t);
+    d * turn.cos() + e * turn.sin()
+}
+
+/// A glass ball traced per pixel matches the analytic two-refraction ball: every
+/// pixel that meets it leaves after exactly two interactions, in the closed-form
+/// direction, to 1e-10 rad.
+#[test]
+fn traced_ball_matches_the_closed_form_per_pixel() {
+    let env = Environment::default();
+    for n in [1.33, 1.5, 2.4] {
+        let center = Vec3::new(0.1, -0.05, 0.0);
+        let scene = sphere_scene(center, 1.0, n);
+        let cam = camera(Vec3::new(0.0, 0.0, 5.0), 96, 30.0);
+        let mut worst = 0.0f64;
+        let mut pixels = 0;
+        for j in 0..cam.height {
+            for i in 0..cam.width {
+                let d = cam.pixel_direction(f64::from(i) + 0.5, f64::from(j) + 0.5);
+                let r = trace(&scene, &env, cam.origin, d, &TraceOptions::default());
+                if r.interactions == 0 {
+                    assert!((r.final_direction - d).norm() < 1e-15);
+                    continue;
+                }
+                assert_eq!((r.interactions, r.end), (2, PathEnd::Environment));
+                let want = ball_exit(cam.origin, d, center, 1.0, n);
+                worst = worst.max((r.final_direction - want).norm());
+                pixels += 1;
+            }
+        }
+        assert!(pixels > 2000, "{pixels}");
+        assert!(worst < 1e-10, "n = {n}: worst deviation {worst:e} rad");
+    }
+}
+
+/// `ior = 1` makes the glass vanish in both modes: the exit direction is the camera
+/// direction to rounding and the colour the environment's.
+#[test]
+fn unit_ior_makes_objects_vanish() {
+    let env = Environment::default();
+    let mut rng = Rng(3);
+    let mesh = icosphere(3, 0.1, 1.0, Vec3::zeros(), &mut rng);
+    let shapes = [
+        TraceShape::Sphere(Sphere::new(Vec3::zeros(), 1.0).unwrap()),
+        TraceShape::Lens(
+            LensSolid::new(
+                1.0 / 3.0,
+                -1.0 / 3.0,
+                0.6,
+                1.0,
+                Vec3::zeros(),
+                Vec3::new(0.2, 0.1, -1.0),
+            )
+            .unwrap(),
+        ),
+        TraceShape::Mesh(TriangleMesh::new(&mesh, None).unwrap()),
+    ];
+    for shape in shapes {
+        let scene = TraceScene {
+            objects: vec![TraceObject {
+                shape,
+                material: Material::glass(1.0).unwrap(),
+            }],
+        };
+        let cam = camera(Vec3::new(0.3, 0.2, 5.0), 48, 30.0);
+        for fresnel in [false, true] {
+            let options = TraceOptions {
+                fresnel,
+                ..TraceOptions::default()
+            };
+            let mut hits = 0;
+            for j in 0..cam.height {
+                for i in 0..cam.width {
+                    let d = cam.pixel_direction(f64::from(i) + 0.5, f64::from(j) + 0.5);
+                    let r = trace(&scene, &env, cam.origin, d, &options);
+                    hits += usize::from(r.interactions > 0);
+                    let angle =
+                        lensfit::render::score::angle_between(r.final_direction.into(), d.into())
+                            .unwrap();
+                    assert!(angle < 1e-14, "angle {angle:e}");
+                    let want = env.sample(glam::Vec3::new(d.x as f32, d.y as f32, d.z as f32));
+                    assert!(
+                        (r.color - want).abs().max_element() < 1e-6,
+                        "{:?} vs {want:?}",
+                        r.color
+                    );
+                }
+            }
+            assert!(hits > 300, "{hits}");
+        }
+    }
+}
+
+/// A glass ball 1e-5 and 1e5 units across, with the camera scaled alike, renders the
+/// same image as at unit scale: directions to 1e-9 rad, colours to 1e-4.
+#[test]
+fn scaled_scenes_render_the_same_image() {
+    let env = Environment::default();
+    let settings = RenderSettings {
+        spp: 4,
+        trace: TraceOptions {
+            fresnel: true,
+            ..TraceOptions::default()
+        },
+    };
+    let base_center = Vec3::new(0.2, -0.1, 0.3);
+    let image = |scale: f64| {
+        let scene = sphere_scene(base_center * scale, scale, 1.5);
+        let cam = Camera::new(&CameraSpec {
+            position: Vec3::new(0.5, 0.4, 5.0) * scale,
+            look_at: base_center * scale,
+            up: Vec3::y(),
+            fov_y_deg: 30.0,
+            width: 48,
+            height: 48,
+        });
+        render(&scene, &env, &cam, &settings)
+    };
+    let unit = image(1.0);
+    assert!(unit.interactions.iter().filter(|&&n| n >= 2).count() > 400);
+    for scale in [1e-5, 1e5] {
+        let scaled = image(scale);
+        assert_eq!(scaled.interactions, unit.interactions, "scale {scale}");
+        for (a, b) in scaled.directions.iter().zip(&unit.directions) {
+            let angle = lensfit::render::score::angle_between((*a).into(), (*b).into()).unwrap();
+            assert!(angle < 1e-9, "scale {scale}: {angle:e} rad");
+        }
+        for (a, b) in scaled.color.iter().zip(&unit.color) {
+            assert!(
+                (*a - *b).abs().max_element() < 1e-4,
+                "scale {scale}: {a:?} vs {b:?}"
+            );
+        }
+    }
+}
+
+/// The analytic `lens` solid and its tessellation (`mesh::gen::lens`, smooth shading
+/// normals) agree up to tessellation error: exit directions per pixel, on pixels
+/// where both paths cross exactly two surfaces, and the error falls as the
+/// tessellation is refined (second order: ×4 rings → well over ×4 smaller).
+#[test]
+fn analytic_lens_and_its_tessellation_agree() {
+    use lensfit::mesh::r#gen::{LensSpec, lens};
+    let env = Environment::default();
+    let spec = LensSpec {
+        rho1: 1.0 / 3.0,
+        rho2: -1.0 / 3.0,
+        thickness: 0.6,
+        aperture: 1.0,
+    };
+    let analytic = TraceScene {
+        objects: vec![TraceObject {
+            shape: TraceShape::Lens(
+                LensSolid::new(
+                    spec.rho1,
+                    spec.rho2,
+                    spec.thickness,
+                    spec.aperture,
+                    Vec3::zeros(),
+                    Vec3::z(),
+                )
+                .unwrap(),
+            ),
+            material: glass(),
+        }],
+    };
+    // Looking along +z from below, so light meets cap 1 (at z < 0) first.
+    let cam = Camera::new(&CameraSpec {
+        position: Vec3::new(0.0, 0.0, -5.0),
+        look_at: Vec3::zeros(),
+        up: Vec3::y(),
+        fov_y_deg: 30.0,
+        width: 64,
+        height: 64,
+    });
+    let mut errors = Vec::new();
+    for (rings, segments) in [(16, 64), (64, 256)] {
+        let mesh = lens(&spec, rings, segments).unwrap();
+        let tessellated = TraceScene {
+            objects: vec![TraceObject {
+                shape: TraceShape::Mesh(TriangleMesh::new(&mesh, None).unwrap()),
+                material: glass(),
+            }],
+        };
+        let mut angles = Vec::new();
+        for j in 0..cam.height {
+            for i in 0..cam.width {
+                let d = cam.pixel_direction(f64::from(i) + 0.5, f64::from(j) + 0.5);
+                let a = trace(&analytic, &env, cam.origin, d, &TraceOptions::default());
+                let b = trace(&tessellated, &env, cam.origin, d, &TraceOptions::default());
+                if a.interactions == 2 && b.interactions == 2 {
+                    let angle = lensfit::render::score::angle_between(
+                        a.final_direction.into(),
+                        b.final_direction.into(),
+                    )
+                    .unwrap();
+                    angles.push(angle.to_degrees());
+                }
+            }
+        }
+        let stats = lensfit::render::score::AngleStats::from_degrees(angles).unwrap();
+        eprintln!(
+            "lens tessellated {rings}×{segments}: mean {:.5}° p95 {:.5}° max {:.5}° over {} px",
+            stats.mean_deg, stats.p95_deg, stats.max_deg, stats.count
+        );
+        errors.push(stats);
+    }
+    assert!(errors[0].count > 1500);
+    // 64 rings × 256 segments: well under the 0.05° the references demand.
+    assert!(errors[1].p95_deg < 0.02, "{:?}", errors[1]);
+    assert!(errors[1].mean_deg * 4.0 < errors[0].mean_deg, "{errors:?}");
+}
+
+/// Fresnel pruning: dropping branches whose weight falls below the default
+/// threshold changes the frame by far less than the reference noise (≈ 1.8 sRGB code
+/// values RMS): against a 1000× stricter threshold, under 0.05 codes RMS and under one
+/// code anywhere, on a ball (internal bounces) and a lens (rim and cap reflections).
+#[test]
+fn fresnel_pruning_costs_far_below_the_reference_noise() {
+    use lensfit::envmap::color::linear_to_srgb;
+    use lensfit::render::raytrace::DEFAULT_MIN_WEIGHT;
+    let env = Environment::default();
+    let scenes = [
+        sphere_scene(Vec3::zeros(), 1.0, 1.5),
+        TraceScene {
+            objects: vec![TraceObject {
+                shape: TraceShape::Lens(
+                    LensSolid::new(
+                        1.0 / 3.0,
+                        -1.0 / 3.0,
+                        0.6,
+                        1.0,
+                        Vec3::zeros(),
+                        Vec3::new(0.3, 0.0, -1.0),
+                    )
+                    .unwrap(),
+                ),
+                material: glass(),
+            }],
+        },
+    ];
+    let cam = camera(Vec3::new(0.0, 0.0, 5.0), 64, 30.0);
+    for scene in &scenes {
+        let frame = |min_weight: f32| {
+            let settings = RenderSettings {
+                spp: 4,
+                trace: TraceOptions {
+                    fresnel: true,
+                    min_weight,
+                    ..TraceOptions::default()
+                },
+            };
+            render(scene, &env, &cam, &settings)
+        };
+        let (pruned, exact) = (frame(DEFAULT_MIN_WEIGHT), frame(DEFAULT_MIN_WEIGHT * 1e-3));
+        let (mut sum, mut worst, mut n) = (0.0f64, 0.0f64, 0usize);
+        for (a, b) in pruned.color.iter().zip(&exact.color) {
+            for c in 0..3 {
+                let d = 255.0 * f64::from(linear_to_srgb(a[c]) - linear_to_srgb(b[c]));
+                sum += d * d;
+                worst = worst.max(d.abs());
+                n += 1;
+            }
+        }
+        let rms = (sum / n as f64).sqrt();
+        eprintln!("pruning at {DEFAULT_MIN_WEIGHT:e}: {rms:.4} codes RMS, {worst:.3} max");
+        assert!(rms < 0.05 && worst < 1.0, "rms {rms}, max {worst}");
+    }
+}

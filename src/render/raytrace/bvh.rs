@@ -20,7 +20,7 @@ use super::float::{difference_of_products, gamma};
 use super::{Ray, SurfaceHit};
 use crate::error::{Error, Result};
 use crate::math::Vec3;
-use crate::mesh::Mesh;
+use crate::mesh::{Mesh, NormalOptions, shading_normals};
 
 /// Padding of every BVH box in the normalised frame (mesh half-extent = 1): three
 /// orders of magnitude above the `f32` rounding of coordinates of order one.
@@ -57,9 +57,10 @@ const MAX_TRIANGLES: usize = (u32::MAX - 1) as usize;
 impl TriangleMesh {
     /// Prepares a validated mesh for tracing.
     ///
-    /// `corner_normals` gives, per triangle, the unit shading normal at each of its
-    /// three corners (in the mesh's corner order); without them the file's vertex
-    /// normals are used when the mesh has them, else the faceted geometric normal.
+    /// `corner_normals` gives, per triangle, the shading normal at each of its three
+    /// corners (in the mesh's corner order); without them they come from
+    /// [`shading_normals`] with its defaults: the file's normals when it has them,
+    /// otherwise area-weighted smooth normals that do not cross creases.
     /// A closed mesh wound inward (negative signed volume) is re-wound so that the
     /// geometric normal — which alone decides inside from outside — points out.
     ///
@@ -75,42 +76,35 @@ impl TriangleMesh {
                 limit: MAX_TRIANGLES as u64,
             });
         }
-        let mut corner_normals = match corner_normals {
-            Some(normals) => {
-                if normals.len() != triangles.len() {
+        let normals = match corner_normals {
+            Some(n) => n,
+            None => shading_normals(mesh, &NormalOptions::default())?,
+        };
+        if normals.len() != triangles.len() {
+            return Err(Error::invalid(
+                "shading normals",
+                format!(
+                    "{} triples for {} triangles",
+                    normals.len(),
+                    triangles.len()
+                ),
+            ));
+        }
+        let mut corner_normals = Vec::with_capacity(normals.len());
+        for (t, corners) in normals.iter().enumerate() {
+            let mut out = [Vec3::zeros(); 3];
+            for (k, n) in corners.iter().enumerate() {
+                let len = n.norm();
+                if !(len.is_finite() && len > 0.0) {
                     return Err(Error::invalid(
                         "shading normals",
-                        format!(
-                            "{} triples for {} triangles",
-                            normals.len(),
-                            triangles.len()
-                        ),
+                        format!("corner {k} of triangle {t} is zero or not finite"),
                     ));
                 }
-                let mut unit = Vec::with_capacity(normals.len());
-                for (t, corners) in normals.iter().enumerate() {
-                    let mut out = [Vec3::zeros(); 3];
-                    for (k, n) in corners.iter().enumerate() {
-                        let len = n.norm();
-                        if !(len.is_finite() && len > 0.0) {
-                            return Err(Error::invalid(
-                                "shading normals",
-                                format!("corner {k} of triangle {t} is zero or not finite"),
-                            ));
-                        }
-                        out[k] = n / len;
-                    }
-                    unit.push(out);
-                }
-                Some(unit)
+                out[k] = n / len;
             }
-            None => mesh.normals().map(|vn| {
-                triangles
-                    .iter()
-                    .map(|t| t.map(|i| vn[i as usize]))
-                    .collect::<Vec<_>>()
-            }),
-        };
+            corner_normals.push(out);
+        }
 
         // Orientation: flip a closed mesh whose signed volume is negative.
         let (lo, hi) = bounds(&positions);
@@ -121,10 +115,8 @@ impl TriangleMesh {
             for t in &mut triangles {
                 t.swap(1, 2);
             }
-            if let Some(normals) = corner_normals.as_mut() {
-                for n in normals.iter_mut() {
-                    n.swap(1, 2);
-                }
+            for n in &mut corner_normals {
+                n.swap(1, 2);
             }
         }
         let face_normals: Vec<Vec3> = triangles
@@ -134,8 +126,6 @@ impl TriangleMesh {
                 (b - a).cross(&(c - a)).normalize()
             })
             .collect();
-        let corner_normals =
-            corner_normals.unwrap_or_else(|| face_normals.iter().map(|&n| [n; 3]).collect());
 
         let half = (hi - lo).max() * 0.5;
         let scale = if half > 0.0 { half } else { 1.0 };

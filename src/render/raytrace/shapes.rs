@@ -107,22 +107,22 @@ impl Frame {
         Frame { center, u, v, w }
     }
 
-    fn to_local_point(&self, p: &Vec3) -> Vec3 {
-        self.to_local_dir(&(p - self.center))
+    fn local_point(self, p: &Vec3) -> Vec3 {
+        self.local_dir(&(p - self.center))
     }
 
-    fn to_local_dir(&self, d: &Vec3) -> Vec3 {
+    fn local_dir(self, d: &Vec3) -> Vec3 {
         Vec3::new(self.u.dot(d), self.v.dot(d), self.w.dot(d))
     }
 
-    fn to_world_dir(&self, d: &Vec3) -> Vec3 {
+    fn world_dir(self, d: &Vec3) -> Vec3 {
         self.u * d.x + self.v * d.y + self.w * d.z
     }
 
     /// A local point and its error bound in world coordinates; the bound adds the
     /// rounding of the transform (and of the local origin the ray was expressed in).
-    fn to_world_point(&self, q: &Vec3, q_err: &Vec3) -> (Vec3, Vec3) {
-        let p = self.center + self.to_world_dir(q);
+    fn world_point(self, q: &Vec3, q_err: &Vec3) -> (Vec3, Vec3) {
+        let p = self.center + self.world_dir(q);
         let (au, av, aw) = (self.u.abs(), self.v.abs(), self.w.abs());
         let spread = au * q.x.abs() + av * q.y.abs() + aw * q.z.abs();
         let err =
@@ -209,7 +209,8 @@ impl LensSolid {
             ));
         }
         for (name, rho) in [("lens rho1", rho1), ("lens rho2", rho2)] {
-            if rho.abs() * aperture > 1.0 {
+            // A hemisphere whose `rho·aperture` rounds a hair above 1 is accepted.
+            if rho.abs() * aperture > 1.0 + 1e-12 {
                 return Err(Error::invalid(
                     name,
                     format!(
@@ -288,8 +289,8 @@ impl LensSolid {
 
     /// The nearest hit with `0 < t < t_max`, if any.
     pub(crate) fn intersect(&self, ray: &Ray, t_max: f64) -> Option<SurfaceHit> {
-        let o = self.frame.to_local_point(&ray.origin);
-        let d = self.frame.to_local_dir(&ray.dir);
+        let o = self.frame.local_point(&ray.origin);
+        let d = self.frame.local_dir(&ray.dir);
         let mut best: Option<(f64, u32)> = None;
         let mut consider = |t: f64, part: u32| {
             if t > 0.0 && t < t_max && best.is_none_or(|(bt, _)| t < bt) {
@@ -320,8 +321,8 @@ impl LensSolid {
         let (t, part) = best?;
         let p = o + d * t;
         let (q, q_err, n) = self.reproject(part, &p);
-        let (p, p_err) = self.frame.to_world_point(&q, &q_err);
-        let n = self.frame.to_world_dir(&n).normalize();
+        let (p, p_err) = self.frame.world_point(&q, &q_err);
+        let n = self.frame.world_dir(&n).normalize();
         Some(SurfaceHit {
             t,
             p,
@@ -418,7 +419,7 @@ impl LensSolid {
 
     /// Whether a world point lies inside the solid (boundary included).
     pub fn contains(&self, p: &Vec3) -> bool {
-        let q = self.frame.to_local_point(p);
+        let q = self.frame.local_point(p);
         let h2 = q.x * q.x + q.y * q.y;
         h2 <= self.aperture * self.aperture && self.between_caps(h2, q.z)
     }
