@@ -129,6 +129,29 @@ fn directions(image: &TracedImage) -> Vec<[f64; 3]> {
         .collect()
 }
 
+/// With `LENSFIT_REFERENCE_OUT=DIR`, writes a frame as `DIR/NAME_MODE.png` (8-bit sRGB)
+/// and its exit directions as `DIR/NAME_dirs.npy`, so `bench/score_render.py` can score
+/// the very same frames independently.
+fn dump(name: &str, mode: &str, image: &TracedImage) {
+    let Some(dir) = std::env::var_os("LENSFIT_REFERENCE_OUT") else {
+        return;
+    };
+    let dir = Path::new(&dir);
+    std::fs::create_dir_all(dir).unwrap();
+    let bytes: Vec<u8> = image.color.iter().flat_map(|&c| encode_rgb8(c)).collect();
+    image::RgbImage::from_raw(image.width, image.height, bytes)
+        .unwrap()
+        .save(dir.join(format!("{name}_{mode}.png")))
+        .unwrap();
+    let dirs: Vec<f32> = image
+        .directions
+        .iter()
+        .flat_map(|d| [d.x as f32, d.y as f32, d.z as f32])
+        .collect();
+    let npy = npy::write(&[image.height as usize, image.width as usize, 3], &dirs).unwrap();
+    std::fs::write(dir.join(format!("{name}_dirs.npy")), npy).unwrap();
+}
+
 /// One row of the results table.
 struct Score {
     psnr_full: f64,
@@ -152,6 +175,8 @@ fn score_traced(reference: &Reference, env: &Environment) -> Score {
     };
     let full = frame(true);
     let refract_only = frame(false);
+    dump(reference.name, "full", &full);
+    dump(reference.name, "refract_only", &refract_only);
     Score {
         psnr_full: psnr(
             &reference.full,
