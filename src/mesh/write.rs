@@ -1,51 +1,17 @@
 //! Mesh writers: Wavefront OBJ text and binary glTF (GLB), to bytes in memory.
 //!
-//! Owns: [`write_obj`] (positions at full `f64` round-trip precision) and [`write_glb`]
-//! (a minimal valid GLB written by hand: one JSON chunk and one BIN chunk holding
+//! Owns [`write_glb`] (a minimal valid GLB written by hand: one JSON chunk and one BIN chunk holding
 //! `f32` positions and `u32` indices, `POSITION` with its `min`/`max`, and the mesh's
 //! index of refraction as `KHR_materials_ior` when it has one). Writing files is the
-//! caller's business; nothing here touches the file system.
-
-use std::fmt::Write as _;
+//! caller's business; nothing here touches the file system. [`write_obj`] (positions
+//! at full `f64` round-trip precision) is the OBJ loader's counterpart in
+//! [`crate::mesh::obj`], re-exported here.
 
 use crate::mesh::Mesh;
 
-/// The mesh as OBJ text: `v x y z` lines with every `f64` printed in its shortest
-/// round-trip form (parsing the text back gives the same bits), `vn` lines when the
-/// mesh has shading normals, and one `f` line per triangle (1-based indices).
-///
-/// ```
-/// use lensfit::{math::Vec3, mesh::{Mesh, write::write_obj}};
-/// let m = Mesh::new(
-///     vec![Vec3::new(0.1, 1e6 + 0.3, 0.0), Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0)],
-///     vec![[0, 1, 2]],
-/// ).unwrap();
-/// let text = write_obj(&m);
-/// assert!(text.contains("\nv 0.1 1000000.3 0\n"));
-/// assert!(text.ends_with("f 1 2 3\n"));
-/// ```
-pub fn write_obj(mesh: &Mesh) -> String {
-    let mut out = String::with_capacity(mesh.positions().len() * 64 + mesh.triangles().len() * 24);
-    out.push_str("# lensfit\n");
-    // `write!` into a String cannot fail.
-    for p in mesh.positions() {
-        let _ = writeln!(out, "v {} {} {}", p.x, p.y, p.z);
-    }
-    if let Some(normals) = mesh.normals() {
-        for n in normals {
-            let _ = writeln!(out, "vn {} {} {}", n.x, n.y, n.z);
-        }
-        for [a, b, c] in mesh.triangles() {
-            let (a, b, c) = (a + 1, b + 1, c + 1);
-            let _ = writeln!(out, "f {a}//{a} {b}//{b} {c}//{c}");
-        }
-    } else {
-        for [a, b, c] in mesh.triangles() {
-            let _ = writeln!(out, "f {} {} {}", a + 1, b + 1, c + 1);
-        }
-    }
-    out
-}
+/// The mesh as OBJ text, every `f64` in its shortest round-trip form (the OBJ writer of
+/// [`crate::mesh::obj`], here beside the GLB writer).
+pub use crate::mesh::obj::write_obj;
 
 const GLB_MAGIC: u32 = 0x4654_6C67; // "glTF"
 const CHUNK_JSON: u32 = 0x4E4F_534A; // "JSON"

@@ -3,6 +3,7 @@
 mod common;
 mod envmap;
 mod fit;
+mod fit_cli;
 mod optics;
 mod raytrace;
 mod references;
