@@ -4,6 +4,7 @@ mod common;
 mod envmap;
 mod fit;
 mod fit_cli;
+mod mesh;
 mod optics;
 mod raytrace;
 mod references;
