@@ -11,8 +11,9 @@ use lensfit::math::Vec3;
 use lensfit::render::camera::Camera;
 use lensfit::render::npy::{self, Npy};
 use lensfit::render::raytrace::{RenderSettings, TraceOptions, TraceScene, TracedImage, render};
-use lensfit::render::scene::{EnvironmentSpec, Scene, SceneLimits};
+use lensfit::render::scene::{EnvironmentSpec, RefractionModel, Scene, SceneLimits};
 use lensfit::render::score::{AngleStats, Mask, angular_error, psnr, unit_rgb8};
+use lensfit::render::{Frame, RenderOptions};
 
 use crate::common;
 
@@ -157,9 +158,39 @@ struct Score {
     psnr_full: f64,
     psnr_refract_only: f64,
     dirs: AngleStats,
+    seconds: f64,
+    /// The pixel-centre exit directions.
+    directions: Vec<[f64; 3]>,
 }
 
-fn score_traced(reference: &Reference, env: &Environment) -> Score {
+fn score_frames(
+    reference: &Reference,
+    full: &[[f64; 3]],
+    refract_only: &[[f64; 3]],
+    dirs: &[[f64; 3]],
+    seconds: f64,
+) -> Score {
+    Score {
+        psnr_full: psnr(&reference.full, full, &reference.full_region)
+            .unwrap()
+            .db,
+        psnr_refract_only: psnr(
+            &reference.refract_only,
+            refract_only,
+            &reference.refract_only_region,
+        )
+        .unwrap()
+        .db,
+        dirs: angular_error(dirs, &reference.dirs, &two_surface_region(reference)).unwrap(),
+        seconds,
+        directions: dirs.to_vec(),
+    }
+}
+
+/// `ray-traced` through [`raytrace::render`], Fresnel on and off.
+fn score_traced(reference: &Reference) -> Score {
+    let start = std::time::Instant::now();
+    let env = environment(&reference.scene);
     let tracer = TraceScene::from_scene(&reference.scene).unwrap();
     let camera = Camera::new(reference.scene.camera());
     let frame = |fresnel: bool| {
@@ -171,74 +202,223 @@ fn score_traced(reference: &Reference, env: &Environment) -> Score {
                 ..TraceOptions::default()
             },
         };
-        render(&tracer, env, &camera, &settings)
+        render(&tracer, &env, &camera, &settings)
     };
     let full = frame(true);
     let refract_only = frame(false);
     dump(reference.name, "full", &full);
     dump(reference.name, "refract_only", &refract_only);
-    Score {
-        psnr_full: psnr(
-            &reference.full,
-            &as_png_values(&full),
-            &reference.full_region,
-        )
+    score_frames(
+        reference,
+        &as_png_values(&full),
+        &as_png_values(&refract_only),
+        &directions(&refract_only),
+        start.elapsed().as_secs_f64(),
+    )
+}
+
+/// Any other model through the renderer's frame entry, as `lensfit render` runs it.
+fn score_model(reference: &Reference, model: RefractionModel) -> Score {
+    let start = std::time::Instant::now();
+    let limits = SceneLimits::default();
+    let frame = |fresnel: bool| {
+        let scene = reference
+            .scene
+            .clone()
+            .with_refraction(model)
+            .with_fresnel(fresnel)
+            .with_spp(SPP, &limits)
+            .unwrap();
+        let options = RenderOptions {
+            directions: !fresnel,
+            ..RenderOptions::default()
+        };
+        lensfit::render::render(&scene, &options).unwrap()
+    };
+    let full = frame(true);
+    let refract_only = frame(false);
+    let unit = |f: &Frame| unit_rgb8(&f.srgb8()).unwrap();
+    let dirs: Vec<[f64; 3]> = refract_only
+        .directions
+        .as_ref()
         .unwrap()
-        .db,
-        psnr_refract_only: psnr(
-            &reference.refract_only,
-            &as_png_values(&refract_only),
-            &reference.refract_only_region,
-        )
-        .unwrap()
-        .db,
-        dirs: angular_error(
-            &directions(&refract_only),
-            &reference.dirs,
-            &two_surface_region(reference),
-        )
-        .unwrap(),
+        .iter()
+        .map(|d| d.map(f64::from))
+        .collect();
+    score_frames(
+        reference,
+        &unit(&full),
+        &unit(&refract_only),
+        &dirs,
+        start.elapsed().as_secs_f64(),
+    )
+}
+
+/// The paraxial model's own mean exit-direction error on each scene as
+/// `renders/README.md` quotes it, in degrees.
+fn quoted_paraxial_error(name: &str) -> Option<f64> {
+    match name {
+        "lens_biconvex_R3_d0.6" => Some(1.0),
+        "lens_planoconvex_R3_d0.4" => Some(0.59),
+        "sphere_ior1.50" => Some(12.0),
+        _ => None,
     }
 }
 
-/// `ray-traced` reaches 35 dB on every reference scene with Fresnel on (against
-/// `*_full.png`) and off (against `*_refract_only.png`), and its exit directions agree
-/// with `*_dirs.npy` to 0.05° at the 95th percentile.
+/// Eq. 8 written out independently of lensfit's optics, in `f64`: refraction at cap 1,
+/// translation by the thickness, refraction at cap 2, on the paraxial state `A`
+/// (transverse position on the plane of vertex 1) and `S` (transverse direction), exit
+/// direction `(S', √(1 − |S'|²))`. A lens shape keeps its axis; a sphere is the ball
+/// lens `ρ = ±1/R`, `d = 2R` with its axis along each ray (so `S = 0` and `A` is the
+/// impact parameter). Returns one direction per pixel centre.
+fn own_paraxial_directions(scene: &Scene) -> Vec<[f64; 3]> {
+    use lensfit::render::scene::{Material, Shape};
+    let [object] = scene.objects() else {
+        panic!("reference scenes hold one object");
+    };
+    let Material::Glass(glass) = object.material else {
+        panic!("reference objects are glass");
+    };
+    let n = glass.ior;
+    let eq8 = |rho1: f64, rho2: f64, t: f64, a: [f64; 2], s: [f64; 2]| {
+        let s1 = [0, 1].map(|k| s[k] - (n - 1.0) * rho1 * a[k]);
+        let a2 = [0, 1].map(|k| a[k] + t * s1[k] / n);
+        [0, 1].map(|k| s1[k] + (n - 1.0) * rho2 * a2[k])
+    };
+    let camera = Camera::new(scene.camera());
+    let o = camera.origin;
+    let mut out = Vec::new();
+    for j in 0..camera.height {
+        for i in 0..camera.width {
+            let d = camera.pixel_direction(f64::from(i) + 0.5, f64::from(j) + 0.5);
+            let exit = match &object.shape {
+                Shape::Lens(l) => {
+                    let w = l.axis;
+                    let u = if w.x.abs() < 0.9 {
+                        Vec3::x()
+                    } else {
+                        Vec3::y()
+                    };
+                    let u = (u - w * u.dot(&w)).normalize();
+                    let v = w.cross(&u);
+                    let v1 = l.center - w * (0.5 * l.thickness);
+                    let p = o + d * ((v1 - o).dot(&w) / d.dot(&w)) - v1;
+                    let s2 = eq8(
+                        l.rho1,
+                        l.rho2,
+                        l.thickness,
+                        [p.dot(&u), p.dot(&v)],
+                        [d.dot(&u), d.dot(&v)],
+                    );
+                    u * s2[0]
+                        + v * s2[1]
+                        + w * (1.0 - s2[0] * s2[0] - s2[1] * s2[1]).max(0.0).sqrt()
+                }
+                Shape::Sphere(b) => {
+                    let off = o - b.center;
+                    let perp = off - d * off.dot(&d);
+                    let h = perp.norm();
+                    let e = if h > 0.0 { perp / h } else { Vec3::zeros() };
+                    let r = b.radius;
+                    let s2 = eq8(1.0 / r, -1.0 / r, 2.0 * r, [h, 0.0], [0.0, 0.0])[0];
+                    e * s2 + d * (1.0 - s2 * s2).max(0.0).sqrt()
+                }
+                Shape::Mesh(_) => panic!("reference scenes are analytic"),
+            };
+            out.push([exit.x, exit.y, exit.z]);
+        }
+    }
+    out
+}
+
+/// Every model on every reference scene, printed as one table (PSNR in dB on the
+/// eroded object mask against `*_full.png` with Fresnel and `*_refract_only.png`
+/// without; exit-direction error in degrees on the pixels whose reference path crosses
+/// two surfaces). Asserted:
+/// - `ray-traced` reaches 35 dB in both modes and agrees with `*_dirs.npy` to 0.05° at
+///   the 95th percentile;
+/// - `paraxial-lens` shows exactly the paraxial model's own error, no more: its mean
+///   angular error equals, within 0.01°, that of eq. 8 evaluated independently here in
+///   `f64` on the same pixels ([`own_paraxial_directions`]), and lies within 25% of the
+///   README's quotation (which counts its pixels differently: eq. 8 on exactly the
+///   scored pixels gives 0.87°, 0.49° and 9.1° where it quotes 1.0°, 0.59° and 12°).
 #[test]
-fn ray_traced_matches_the_independent_renderer() {
-    let mut rows = Vec::new();
+fn every_model_against_the_independent_renderer() {
+    let mut table = Vec::new();
     for name in SCENES {
         let Some(reference) = load(name) else {
             return;
         };
-        let env = environment(&reference.scene);
-        let start = std::time::Instant::now();
-        let s = score_traced(&reference, &env);
+        for model in RefractionModel::ALL {
+            let score = if model == RefractionModel::RayTraced {
+                score_traced(&reference)
+            } else {
+                score_model(&reference, model)
+            };
+            table.push((name, model, score));
+        }
+    }
+    eprintln!(
+        "\n| scene | model | PSNR full (dB) | PSNR refract-only (dB) | dir mean (°) | dir p95 (°) | dir max (°) | time (s) |"
+    );
+    eprintln!("|---|---|---:|---:|---:|---:|---:|---:|");
+    for (name, model, s) in &table {
         eprintln!(
-            "{:<26} ray-traced  full {:6.2} dB  refract_only {:6.2} dB  dirs mean {:.5}° p95 {:.5}° max {:.4}° ({} px)  [{:.1} s]",
-            reference.name,
+            "| {name} | {} | {:.2} | {:.2} | {:.4} | {:.4} | {:.3} | {:.1} |",
+            model.name(),
             s.psnr_full,
             s.psnr_refract_only,
             s.dirs.mean_deg,
             s.dirs.p95_deg,
             s.dirs.max_deg,
-            s.dirs.count,
-            start.elapsed().as_secs_f64()
-        );
-        rows.push((reference.name, s));
-    }
-    for (name, s) in &rows {
-        assert!(s.psnr_full >= 35.0, "{name}: full {:.2} dB", s.psnr_full);
-        assert!(
-            s.psnr_refract_only >= 35.0,
-            "{name}: refract_only {:.2} dB",
-            s.psnr_refract_only
-        );
-        assert!(s.dirs.p95_deg <= 0.05, "{name}: p95 {:.4}°", s.dirs.p95_deg);
-        assert!(
-            s.dirs.count > 10_000,
-            "{name}: {} direction pixels",
-            s.dirs.count
+            s.seconds
         );
     }
+    let mut failures = Vec::new();
+    for (name, model, s) in &table {
+        match model {
+            RefractionModel::RayTraced => {
+                if s.psnr_full < 35.0 || s.psnr_refract_only < 35.0 {
+                    failures.push(format!(
+                        "{name}: ray-traced {:.2} / {:.2} dB < 35",
+                        s.psnr_full, s.psnr_refract_only
+                    ));
+                }
+                if s.dirs.p95_deg > 0.05 || s.dirs.count < 10_000 {
+                    failures.push(format!(
+                        "{name}: ray-traced p95 {:.4}° over {} px",
+                        s.dirs.p95_deg, s.dirs.count
+                    ));
+                }
+            }
+            RefractionModel::ParaxialLens => {
+                let reference = load(name).unwrap();
+                let own = own_paraxial_directions(&reference.scene);
+                let region = two_surface_region(&reference);
+                let own_error = angular_error(&own, &reference.dirs, &region).unwrap();
+                let agreement = angular_error(&s.directions, &own, &region).unwrap();
+                let quoted = quoted_paraxial_error(name);
+                eprintln!(
+                    "{name}: paraxial-lens mean {:.4}°, eq. 8 itself {:.4}° (README: {quoted:?}); per pixel they differ by {:.5}° mean, {:.5}° p95",
+                    s.dirs.mean_deg, own_error.mean_deg, agreement.mean_deg, agreement.p95_deg
+                );
+                if (s.dirs.mean_deg - own_error.mean_deg).abs() > 0.01 {
+                    failures.push(format!(
+                        "{name}: paraxial-lens mean {:.4}°, eq. 8's own {:.4}° (±0.01°)",
+                        s.dirs.mean_deg, own_error.mean_deg
+                    ));
+                }
+                if let Some(q) = quoted {
+                    if (s.dirs.mean_deg - q).abs() > 0.25 * q {
+                        failures.push(format!(
+                            "{name}: paraxial-lens mean {:.4}°, README {q}° (±25%)",
+                            s.dirs.mean_deg
+                        ));
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
