@@ -325,8 +325,9 @@ fn flat_faces_give_zero_curvature() {
     for rho in [fit.lens.rho1, fit.lens.rho2] {
         assert!(rho.is_finite() && (rho * 1e-3).abs() < 1e-5, "{rho}");
     }
+    // Unmoved, the flat sides are flat to rounding, and reported as exactly flat.
     let exact = fit_default(&r#gen::lens(&spec, 8, 16).unwrap());
-    assert!(exact.lens.rho1.abs() < 1e-15 && exact.lens.rho2.abs() < 1e-15);
+    assert_eq!((exact.lens.rho1, exact.lens.rho2), (0.0, 0.0));
 }
 
 #[test]

@@ -3,5 +3,8 @@
 mod common;
 mod envmap;
 mod fit;
+mod fit_cli;
+mod mesh;
 mod optics;
 mod raytrace;
+mod references;
