@@ -157,7 +157,7 @@ fn render(args: &RenderArgs) -> Result<ExitCode> {
         indicatif::ProgressBar::hidden()
     };
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} rows {elapsed}")
+        indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {percent}% {elapsed}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     bar.set_message(format!("rendering ({})", scene.settings().refraction));
@@ -212,6 +212,8 @@ fn trace() -> Result<ExitCode> {
         Err(e) if e.kind() == ErrorKind::BrokenPipe => Ok(ExitCode::SUCCESS),
         Err(e) => Err(anyhow::Error::new(e).context("trace: reading stdin or writing stdout")),
     }
+}
+
 fn fit(args: &FitArgs) -> Result<ExitCode> {
     use lensfit::{api::fit::FitResponse, fit};
     let mesh = lensfit::mesh::load_path(&args.mesh)?;

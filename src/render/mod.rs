@@ -50,7 +50,8 @@ use raster::{Fragment, Geometry, PixelSample, RasterOptions};
 use scene::{EnvironmentSpec, Material, RefractionModel, Scene, Shape};
 use shade::Lighting;
 
-/// A progress callback: `(rows done, rows in all)`.
+/// A progress callback: `(units done, units in all)` (pixel rows, or pixels for
+/// `ray-traced`).
 pub type Progress = Arc<dyn Fn(u64, u64) + Send + Sync>;
 
 /// How to render a frame (what the scene does not say).
@@ -66,7 +67,7 @@ pub struct RenderOptions {
     pub tessellation: (u32, u32),
     /// Tile edge of the rasterizer, in pixels.
     pub tile: u32,
-    /// Called as rows complete.
+    /// Called as the frame progresses.
     pub progress: Option<Progress>,
 }
 
@@ -321,11 +322,8 @@ impl Prepared {
             }
         }
 
-        let trace: Option<raytrace::TraceScene> = if model == RefractionModel::RayTraced {
-            return Err(Error::invalid(
-                "refraction",
-                "ray-traced is not wired to the tracer yet",
-            ));
+        let trace = if model == RefractionModel::RayTraced {
+            Some(raytrace::TraceScene::from_scene(scene)?)
         } else {
             None
         };
@@ -374,6 +372,9 @@ impl Prepared {
 
     /// Renders a frame.
     pub fn render(&self, options: &RenderOptions) -> Result<Frame> {
+        if let Some(trace) = &self.trace {
+            return Ok(self.render_traced(trace, options));
+        }
         let w = self.camera.width as usize;
         let h = self.camera.height as usize;
         let mut offsets = sample_offsets(self.spp);
@@ -401,9 +402,7 @@ impl Prepared {
             }
         };
 
-        if let Some(trace) = &self.trace {
-            self.render_traced(trace, &offsets, spp, centre, &mut px, &report)?;
-        } else {
+        {
             let frame_domains: Vec<Vec<FrameDomain>> = self
                 .objects
                 .iter()
@@ -548,19 +547,39 @@ impl Prepared {
         }
     }
 
+    /// `ray-traced`: every sample through the ground-truth tracer (which lays out its own
+    /// tiles and samples: the same stratified pattern and pixel-centre directions).
     fn render_traced(
         &self,
-        _trace: &raytrace::TraceScene,
-        _offsets: &[(f64, f64)],
-        _spp: usize,
-        _centre: Option<usize>,
-        _px: &mut [(V3, V3)],
-        _report: &(dyn Fn(u64) + Sync),
-    ) -> Result<()> {
-        Err(Error::invalid(
-            "refraction",
-            "ray-traced is not wired to the tracer yet",
-        ))
+        trace: &raytrace::TraceScene,
+        options: &RenderOptions,
+    ) -> Frame {
+        let settings = raytrace::RenderSettings {
+            spp: self.spp,
+            trace: raytrace::TraceOptions {
+                max_depth: self.max_depth,
+                fresnel: self.fresnel,
+                ..raytrace::TraceOptions::default()
+            },
+        };
+        let total = u64::from(self.camera.width) * u64::from(self.camera.height);
+        let done = std::sync::atomic::AtomicU64::new(0);
+        let report = |pixels: u64| {
+            if let Some(p) = &options.progress {
+                let now = done.fetch_add(pixels, std::sync::atomic::Ordering::Relaxed) + pixels;
+                p(now, total);
+            }
+        };
+        let img =
+            raytrace::render_with_progress(trace, &self.environment, &self.camera, &settings, &report);
+        Frame {
+            width: img.width,
+            height: img.height,
+            color: img.color.iter().map(|c| c.to_array()).collect(),
+            directions: options
+                .directions
+                .then(|| img.directions.iter().map(|d| to_v3(d).to_array()).collect()),
+        }
     }
 }
 

@@ -8,3 +8,4 @@ mod mesh;
 mod optics;
 mod raytrace;
 mod references;
+mod render;
