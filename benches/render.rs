@@ -45,7 +45,10 @@ fn scene(model: RefractionModel) -> Scene {
             .expect("valid lens");
             let tilt = nalgebra::Rotation3::from_euler_angles(0.25, 0.35, 0.0).into_inner();
             let squash = Mat3::from_diagonal(&Vec3::new(1.0, 0.88, 1.0));
-            Arc::new(m.transformed(&(tilt * squash), &Vec3::zeros(), 1.0).expect("placed"))
+            Arc::new(
+                m.transformed(&(tilt * squash), &Vec3::zeros(), 1.0)
+                    .expect("placed"),
+            )
         })
         .clone();
     Scene::new(

@@ -549,11 +549,7 @@ impl Prepared {
 
     /// `ray-traced`: every sample through the ground-truth tracer (which lays out its own
     /// tiles and samples: the same stratified pattern and pixel-centre directions).
-    fn render_traced(
-        &self,
-        trace: &raytrace::TraceScene,
-        options: &RenderOptions,
-    ) -> Frame {
+    fn render_traced(&self, trace: &raytrace::TraceScene, options: &RenderOptions) -> Frame {
         let settings = raytrace::RenderSettings {
             spp: self.spp,
             trace: raytrace::TraceOptions {
@@ -570,8 +566,13 @@ impl Prepared {
                 p(now, total);
             }
         };
-        let img =
-            raytrace::render_with_progress(trace, &self.environment, &self.camera, &settings, &report);
+        let img = raytrace::render_with_progress(
+            trace,
+            &self.environment,
+            &self.camera,
+            &settings,
+            &report,
+        );
         Frame {
             width: img.width,
             height: img.height,

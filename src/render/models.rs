@@ -13,8 +13,11 @@
 //! Conventions. A lens frame has light travelling along `+z`; a camera ray travelling
 //! against a lens's axis sees the lens reversed (`rho1' = −rho2`, `rho2' = −rho1`, the
 //! vertices swapped), so both directions are handled. `A` is where the ray crosses the
-//! plane of the first vertex it meets, `S` its transverse direction. A ray that crosses
-//! that plane outside the aperture misses the lens and goes on straight. A sphere is
+//! plane of the first vertex it meets, `S` its transverse direction. A ray that does not
+//! pass through the aperture cylinder between the two vertex planes misses the lens and
+//! goes on straight (the closest approach to the axis within the slab is tested, so an
+//! oblique ray through the rim of a tilted lens counts as inside, where a test on one
+//! vertex plane alone would cut a hard edge across the lens). A sphere is
 //! symmetric about every axis through its centre, so its ball lens (`rho1 = 1/r`,
 //! `rho2 = −1/r`, thickness `2r`, aperture `r`) is oriented per ray along the ray itself,
 //! through the centre: `S = 0` and `A` is the ray's offset from the centre, and the
@@ -167,6 +170,8 @@ pub enum FrameDomain {
         gd_fwd: (f32, f32),
         /// `(γ, δ)` of the reversed lens.
         gd_bwd: (f32, f32),
+        /// Thickness (the slab between the vertex planes).
+        thickness: f32,
         /// Aperture.
         aperture: f32,
     },
@@ -203,6 +208,7 @@ impl FrameDomain {
                     origin_bwd: v3(&Vec3::new(q.x, q.y, t - q.z)),
                     gd_fwd: (f(l.forward.0), f(l.forward.1)),
                     gd_bwd: (f(l.backward.0), f(l.backward.1)),
+                    thickness: f(t),
                     aperture: f(l.lens.aperture),
                 }
             }
@@ -227,6 +233,7 @@ impl FrameDomain {
                 origin_bwd,
                 gd_fwd,
                 gd_bwd,
+                thickness,
                 aperture,
             } => {
                 let d = rot * dir;
@@ -240,7 +247,8 @@ impl FrameDomain {
                 let t = -o.z / d.z;
                 let ax = o.x + d.x * t;
                 let ay = o.y + d.y * t;
-                if ax * ax + ay * ay > aperture * aperture {
+                let (vx, vy) = (d.x / d.z, d.y / d.z);
+                if closest_approach2(ax, ay, vx, vy, thickness) > aperture * aperture {
                     return (dir, ExitStatus::Miss);
                 }
                 let sx = g * ax + dl * d.x;
@@ -273,6 +281,20 @@ impl FrameDomain {
     }
 }
 
+/// The smallest squared distance from the axis of the line `(ax, ay) + (vx, vy)·z` for
+/// `z ∈ [0, thickness]` (a convex function of `z`: the clamped stationary point).
+#[inline]
+fn closest_approach2(ax: f32, ay: f32, vx: f32, vy: f32, thickness: f32) -> f32 {
+    let v2 = vx * vx + vy * vy;
+    let z = if v2 > 0.0 {
+        (-(ax * vx + ay * vy) / v2).clamp(0.0, thickness)
+    } else {
+        0.0
+    };
+    let (x, y) = (ax + vx * z, ay + vy * z);
+    x * x + y * y
+}
+
 /// The `f64` paraxial path of eq. 8 through [`crate::optics`], for the camera ray from
 /// `origin` along unit `dir` (world); the reference the `f32` path is measured against.
 pub fn paraxial_f64(domain: &Domain, origin: &Vec3, dir: &Vec3) -> (Vec3, ExitStatus) {
@@ -280,12 +302,19 @@ pub fn paraxial_f64(domain: &Domain, origin: &Vec3, dir: &Vec3) -> (Vec3, ExitSt
         Domain::Fixed(l) => {
             let q = l.lens.to_optics_point(origin);
             let d = l.lens.to_optics_dir(dir);
+            // Eq. 8 has no aperture of its own: the ray misses when it does not pass
+            // through the aperture cylinder between the vertex planes.
+            if d.z == 0.0 {
+                return (*dir, ExitStatus::Miss);
+            }
             let r = crate::optics::trace::trace_paraxial_from(&l.prescription, &q, &d);
-            // Eq. 8 has no aperture of its own: the ray misses when it crosses the first
-            // vertex plane outside the aperture.
-            // (The transverse part of the entry point is the same in the reversed frame.)
-            let h = Vec2::new(r.entry_point.x, r.entry_point.y);
-            if d.z == 0.0 || h.norm() > l.lens.aperture {
+            // Entry point on the first vertex plane met, and the slope, in the frame where
+            // the ray travels along +z (the reversed lens's for a backward ray).
+            let a = Vec2::new(r.entry_point.x, r.entry_point.y);
+            let v = Vec2::new(d.x, d.y) / d.z.abs();
+            let t = l.prescription.thickness;
+            let s = (-a.dot(&v) / v.norm_squared().max(f64::MIN_POSITIVE)).clamp(0.0, t);
+            if (a + v * s).norm() > l.lens.aperture {
                 return (*dir, ExitStatus::Miss);
             }
             match r.status {

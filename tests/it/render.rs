@@ -115,13 +115,19 @@ fn index_one_makes_glass_vanish_in_every_model() {
         mesh_object(1.0, [0.0, 0.9, 0.5]),
     ]
     .join(",");
-    let empty = frame(&scene(&scene_json(48, "", RefractionModel::None, false, 1)), true);
+    let empty = frame(
+        &scene(&scene_json(48, "", RefractionModel::None, false, 1)),
+        true,
+    );
     for model in RASTER_MODELS {
         for fresnel in [false, true] {
             let s = scene(&scene_json(48, &objects, model, fresnel, 1));
             let f = frame(&s, true);
             let d = max_abs_diff(&empty, &f);
-            assert!(d < 2e-5, "{model} fresnel={fresnel}: max colour difference {d}");
+            assert!(
+                d < 2e-5,
+                "{model} fresnel={fresnel}: max colour difference {d}"
+            );
             let dirs = f.directions.as_ref().unwrap();
             let cam = empty.directions.as_ref().unwrap();
             let worst = dirs
@@ -133,7 +139,10 @@ fn index_one_makes_glass_vanish_in_every_model() {
                     angle_between(a, b).unwrap_or(0.0)
                 })
                 .fold(0.0, f64::max);
-            assert!(worst < 1e-5, "{model}: exit directions off the camera ray by {worst} rad");
+            assert!(
+                worst < 1e-5,
+                "{model}: exit directions off the camera ray by {worst} rad"
+            );
         }
     }
 }
@@ -155,7 +164,10 @@ fn paraxial_converges_to_exact_as_the_lens_shrinks() {
         let json = scene_json(64, &lens, RefractionModel::ParaxialLens, false, 1)
             .replace("\"fov_y_deg\": 30", &format!("\"fov_y_deg\": {fov}"));
         let par = frame(&scene(&json), true);
-        let exact = frame(&scene(&json).with_refraction(RefractionModel::ExactLens), true);
+        let exact = frame(
+            &scene(&json).with_refraction(RefractionModel::ExactLens),
+            true,
+        );
         let cam = frame(&scene(&json).with_refraction(RefractionModel::None), true);
         let (p, e, c) = (
             par.directions.unwrap(),
@@ -172,7 +184,10 @@ fn paraxial_converges_to_exact_as_the_lens_shrinks() {
                 n += 1;
             }
         }
-        assert!(n > 1500, "aperture {aperture}: only {n} pixels through the lens");
+        assert!(
+            n > 1500,
+            "aperture {aperture}: only {n} pixels through the lens"
+        );
         errors.push(sum / n as f64);
     }
     for w in errors.windows(2) {
@@ -209,11 +224,20 @@ fn via_reflection_equals_the_direct_path() {
             )
             .unwrap();
             let db = frame_psnr(&direct, &via);
-            assert!(db >= bound, "{model}: via-reflection {db:.1} dB < {bound} dB");
+            assert!(
+                db >= bound,
+                "{model}: via-reflection {db:.1} dB < {bound} dB"
+            );
         }
     }
     // Models without a lens have no lens plane to mirror about.
-    let s = scene(&scene_json(16, &SPHERE.replace("IOR", "1.5"), RefractionModel::None, false, 1));
+    let s = scene(&scene_json(
+        16,
+        &SPHERE.replace("IOR", "1.5"),
+        RefractionModel::None,
+        false,
+        1,
+    ));
     let r = render(
         &s,
         &RenderOptions {
@@ -221,14 +245,26 @@ fn via_reflection_equals_the_direct_path() {
             ..RenderOptions::default()
         },
     );
-    assert!(matches!(r, Err(lensfit::Error::InvalidParameter { name: "via_reflection", .. })));
+    assert!(matches!(
+        r,
+        Err(lensfit::Error::InvalidParameter {
+            name: "via_reflection",
+            ..
+        })
+    ));
 }
 
 /// Fig. 4 of the paper: a lens rendered through cube maps of 50, 100, 200 and 400 texels
 /// per face, against the render through the 1024² map: PSNR grows with the resolution.
 #[test]
 fn fig4_psnr_grows_with_map_resolution() {
-    let s = scene(&scene_json(128, &LENS.replace("IOR", "1.5"), RefractionModel::ParaxialLens, false, 4));
+    let s = scene(&scene_json(
+        128,
+        &LENS.replace("IOR", "1.5"),
+        RefractionModel::ParaxialLens,
+        false,
+        4,
+    ));
     let full = CubeMap::grid(1024).unwrap();
     let opts = RenderOptions::default();
     let prepared = Prepared::new(&s, &opts).unwrap();
@@ -247,7 +283,10 @@ fn fig4_psnr_grows_with_map_resolution() {
         psnrs.push(frame_psnr(&reference, &f));
     }
     for w in psnrs.windows(2) {
-        assert!(w[1] > w[0] + 1.0, "PSNR by resolution 50/100/200/400: {psnrs:?}");
+        assert!(
+            w[1] > w[0] + 1.0,
+            "PSNR by resolution 50/100/200/400: {psnrs:?}"
+        );
     }
     assert!(psnrs[0] > 15.0 && psnrs[3] > 28.0, "{psnrs:?}");
 }
@@ -272,8 +311,14 @@ fn scene_environment_shows_opaque_objects_through_glass() {
     // Plain grid: the lens centre sees the environment straight behind (no red bias).
     let ca = centre(&a);
     let cb = centre(&b);
-    assert!(cb[0] > 0.3 && cb[0] > 4.0 * cb[1], "scene env at the lens centre: {cb:?}");
-    assert!(ca[0] < 2.0 * ca[1] + 0.05, "grid env at the lens centre: {ca:?}");
+    assert!(
+        cb[0] > 0.3 && cb[0] > 4.0 * cb[1],
+        "scene env at the lens centre: {cb:?}"
+    );
+    assert!(
+        ca[0] < 2.0 * ca[1] + 0.05,
+        "grid env at the lens centre: {ca:?}"
+    );
 }
 
 /// Golden images per model on small fixture scenes, compared by PSNR (≥ 40 dB on 8-bit
@@ -286,7 +331,10 @@ fn golden_images_per_model() {
     for model in RASTER_MODELS {
         for fresnel in [false, true] {
             let name = format!("{}{}", model, if fresnel { "-fresnel" } else { "" });
-            let f = frame(&base.clone().with_refraction(model).with_fresnel(fresnel), false);
+            let f = frame(
+                &base.clone().with_refraction(model).with_fresnel(fresnel),
+                false,
+            );
             let golden = common::fixture(&format!("golden/{name}.png"));
             if bless {
                 std::fs::create_dir_all(golden.parent().unwrap()).unwrap();
@@ -296,12 +344,17 @@ fn golden_images_per_model() {
             }
             let reference = decode_png(&golden);
             let got = unit_rgb8(&f.srgb8()).unwrap();
-            let mask = Mask::new(f.width as usize, f.height as usize, vec![true; got.len()]).unwrap();
+            let mask =
+                Mask::new(f.width as usize, f.height as usize, vec![true; got.len()]).unwrap();
             let db = psnr(&reference, &got, &mask).unwrap().db;
             if db < 40.0 {
                 let diff = golden.with_extension("got.png");
                 std::fs::write(&diff, f.png().unwrap()).unwrap();
-                panic!("{name}: {db:.1} dB against {} (render written to {})", golden.display(), diff.display());
+                panic!(
+                    "{name}: {db:.1} dB against {} (render written to {})",
+                    golden.display(),
+                    diff.display()
+                );
             }
         }
     }
@@ -359,12 +412,27 @@ fn cli_renders_a_scene_with_directions() {
         .args(["--spp", "2", "--refraction", "exact-lens"])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let img = image::load_from_memory(&std::fs::read(&png).unwrap()).unwrap();
-    let base = Scene::load_path(&common::fixture("scenes/golden.json"), &SceneLimits::default()).unwrap();
-    assert_eq!((img.width(), img.height()), (base.camera().width, base.camera().height));
-    let d: lensfit::render::npy::Npy<f32> = lensfit::render::npy::read(&std::fs::read(&npy).unwrap()).unwrap();
-    assert_eq!(d.shape, vec![img.height() as usize, img.width() as usize, 3]);
+    let base = Scene::load_path(
+        &common::fixture("scenes/golden.json"),
+        &SceneLimits::default(),
+    )
+    .unwrap();
+    assert_eq!(
+        (img.width(), img.height()),
+        (base.camera().width, base.camera().height)
+    );
+    let d: lensfit::render::npy::Npy<f32> =
+        lensfit::render::npy::read(&std::fs::read(&npy).unwrap()).unwrap();
+    assert_eq!(
+        d.shape,
+        vec![img.height() as usize, img.width() as usize, 3]
+    );
     for v in d.data.chunks_exact(3) {
         let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
         assert!((n - 1.0).abs() < 1e-5, "direction {v:?} is not unit");
@@ -380,8 +448,14 @@ fn cli_rejects_bad_scenes_and_flags() {
     let bad = dir.join("bad.json");
     std::fs::write(
         &bad,
-        scene_json(8, &SPHERE.replace("IOR", "1.5"), RefractionModel::None, false, 1)
-            .replace("\"fov_y_deg\": 30", "\"fov_y_deg\": 200"),
+        scene_json(
+            8,
+            &SPHERE.replace("IOR", "1.5"),
+            RefractionModel::None,
+            false,
+            1,
+        )
+        .replace("\"fov_y_deg\": 30", "\"fov_y_deg\": 200"),
     )
     .unwrap();
     let out = lensfit()
@@ -427,8 +501,14 @@ fn cli_renders_the_demo() {
         .arg(&png)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let img = image::load_from_memory(&std::fs::read(&png).unwrap()).unwrap().to_rgb8();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let img = image::load_from_memory(&std::fs::read(&png).unwrap())
+        .unwrap()
+        .to_rgb8();
     assert_eq!(img.dimensions(), (96, 60));
     // Not a blank frame: many distinct colours.
     let mut colours: Vec<[u8; 3]> = img.pixels().map(|p| p.0).collect();
