@@ -535,3 +535,96 @@ fn cli_renders_the_demo() {
     assert!(colours.len() > 200, "{} colours", colours.len());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Angles (degrees) between two frames' exit directions over the pixels where `keep`
+/// holds, sorted.
+fn angles_deg(a: &Frame, b: &Frame, keep: impl Fn(usize) -> bool) -> Vec<f64> {
+    let (da, db) = (
+        a.directions.as_ref().unwrap(),
+        b.directions.as_ref().unwrap(),
+    );
+    let mut v: Vec<f64> = (0..da.len())
+        .filter(|&i| keep(i))
+        .map(|i| {
+            angle_between(da[i].map(f64::from), db[i].map(f64::from))
+                .unwrap_or(0.0)
+                .to_degrees()
+        })
+        .collect();
+    v.sort_by(f64::total_cmp);
+    v
+}
+
+/// `exact-lens` is exact Snell through the lens's two caps; `ray-traced` is exact Snell
+/// through the object. On an analytic `lens` shape and a `sphere` they must agree per
+/// pixel away from the rim: mean < 1e-5°, 95th percentile < 2e-5° (measured 3e-7° and
+/// 6e-6°: f32 output directions). On a tessellated lens mesh (64 rings × 192 segments)
+/// exact-lens uses the lens fitted to the mesh and the tracer the smooth-shaded
+/// triangles, so they agree up to tessellation error: mean < 0.005°, 95th percentile
+/// < 0.006° (measured 0.0017° and 0.0020°).
+#[test]
+fn exact_lens_equals_ray_traced_up_to_tessellation() {
+    let lens_mesh = {
+        let m = lensfit::mesh::r#gen::lens(
+            &lensfit::mesh::r#gen::LensSpec {
+                rho1: 1.0 / 3.0,
+                rho2: -1.0 / 3.0,
+                thickness: 0.6,
+                aperture: 1.0,
+            },
+            64,
+            192,
+        )
+        .unwrap();
+        let obj = lensfit::mesh::write::write_obj(&m);
+        format!(
+            r#"{{"shape": {{"mesh": {{"obj": {}}}}}, "material": {{"glass": {{"ior": 1.5}}}}}}"#,
+            serde_json::to_string(&obj).unwrap()
+        )
+    };
+    let cases = [
+        (LENS.replace("IOR", "1.5"), 1e-5, 2e-5),
+        (SPHERE.replace("IOR", "1.5"), 1e-5, 2e-5),
+        (lens_mesh, 0.005, 0.006),
+    ];
+    for (object, mean_bound, p95_bound) in cases {
+        let json = scene_json(64, &object, RefractionModel::ExactLens, false, 1);
+        let exact = frame(&scene(&json), true);
+        let traced = frame(
+            &scene(&json).with_refraction(RefractionModel::RayTraced),
+            true,
+        );
+        let cam = frame(&scene(&json).with_refraction(RefractionModel::None), true);
+        // Pixels where the lens bends the ray, away from the rim: at least 3 pixels
+        // (0.35 world units at the lens) inside the silhouette.
+        let bent = |i: usize| {
+            let (e, c) = (
+                &exact.directions.as_ref().unwrap()[i],
+                &cam.directions.as_ref().unwrap()[i],
+            );
+            angle_between(e.map(f64::from), c.map(f64::from)).unwrap_or(0.0) > 1e-6
+        };
+        let interior = |i: usize| {
+            let (x, y) = ((i % 64) as isize, (i / 64) as isize);
+            (-3..=3).all(|dy| {
+                (-3..=3).all(|dx| {
+                    let (u, v) = (x + dx, y + dy);
+                    (0..64).contains(&u) && (0..64).contains(&v) && bent((v * 64 + u) as usize)
+                })
+            })
+        };
+        let a = angles_deg(&exact, &traced, interior);
+        assert!(a.len() > 400, "{} interior pixels", a.len());
+        let mean = a.iter().sum::<f64>() / a.len() as f64;
+        let p95 = a[(a.len() * 95) / 100];
+        eprintln!(
+            "exact-lens vs ray-traced: mean {mean:.2e}° p95 {p95:.2e}° over {} pixels",
+            a.len()
+        );
+        assert!(
+            mean < mean_bound && p95 < p95_bound,
+            "mean {mean}° p95 {p95}° max {}°",
+            a[a.len() - 1]
+        );
+    }
+}
