@@ -24,8 +24,12 @@ use crate::render::scene::{
 /// assert_eq!(scene.objects().len(), 4);
 /// ```
 pub fn scene(width: u32, height: u32) -> Result<Scene> {
+    // The arrangement is turned 37° about +Y so that the camera looks at the seam between
+    // two faces of the environment (two colours behind the glass, not one).
+    let yaw = nalgebra::Rotation3::from_axis_angle(&Vec3::y_axis(), 0.65).into_inner();
+    let at = |x: f64, y: f64, z: f64| yaw * Vec3::new(x, y, z);
     let camera = CameraSpec {
-        position: Vec3::new(0.0, 0.9, 7.0),
+        position: at(0.0, 0.9, 7.0),
         look_at: Vec3::new(0.0, 0.0, 0.0),
         up: Vec3::y(),
         fov_y_deg: 32.0,
@@ -46,7 +50,7 @@ pub fn scene(width: u32, height: u32) -> Result<Scene> {
     )?;
     let squash = Mat3::from_diagonal(&Vec3::new(1.0, 0.85, 1.0));
     let tilt = nalgebra::Rotation3::from_euler_angles(0.1, 0.35, 0.0).into_inner();
-    let lens = lens.transformed(&(tilt * squash), &Vec3::new(-1.45, 0.0, 0.4), 1.0)?;
+    let lens = lens.transformed(&(yaw * tilt * squash), &at(-1.45, 0.0, 0.4), 1.0)?;
     let shiny = |ior: f64, tint: [f64; 3]| {
         Material::Glass(Glass {
             tint,
@@ -65,14 +69,14 @@ pub fn scene(width: u32, height: u32) -> Result<Scene> {
         },
         Object {
             shape: Shape::Sphere(SphereShape {
-                center: Vec3::new(1.35, 0.0, 0.5),
+                center: at(1.35, 0.0, 0.5),
                 radius: 0.95,
             }),
             material: shiny(1.45, [1.0, 0.97, 0.9]),
         },
         Object {
             shape: Shape::Sphere(SphereShape {
-                center: Vec3::new(0.2, -0.35, -3.0),
+                center: at(0.2, -0.35, -3.0),
                 radius: 0.9,
             }),
             material: Material::Opaque(Opaque {
@@ -83,7 +87,7 @@ pub fn scene(width: u32, height: u32) -> Result<Scene> {
         },
         Object {
             shape: Shape::Sphere(SphereShape {
-                center: Vec3::new(-1.2, 1.0, -4.0),
+                center: at(-1.2, 1.0, -4.0),
                 radius: 0.6,
             }),
             material: Material::Opaque(Opaque {

@@ -181,6 +181,7 @@ struct PreparedObject {
 /// geometry, shading normals, lens domains and environment maps.
 pub struct Prepared {
     camera: Camera,
+    ray: RayGen,
     model: RefractionModel,
     fresnel: bool,
     spp: u32,
@@ -266,6 +267,7 @@ impl Prepared {
                 }
             }
             geometry.add(&positions, &triangles, &normals, id, &[])?;
+            geometry.set_closure(id, closure_of(&obj.shape));
             objects.push(PreparedObject {
                 material: obj.material,
                 center: obj.center(),
@@ -329,6 +331,7 @@ impl Prepared {
         };
 
         Ok(Prepared {
+            ray: RayGen::new(&camera),
             camera,
             model,
             fresnel: settings.fresnel,
@@ -452,8 +455,7 @@ impl Prepared {
         frame_domains: &[Vec<FrameDomain>],
         via_reflection: bool,
     ) -> (V3, V3) {
-        let d64 = self.camera.pixel_direction(s.film.0, s.film.1);
-        let dir = to_v3(&d64);
+        let dir = self.ray.direction(s.film);
         let Some(f) = frag else {
             return (self.environment.sample(dir), dir);
         };
@@ -484,7 +486,7 @@ impl Prepared {
         let (exit, status) = models::exit_direction(self.model, domain, &inc, self.max_depth);
         let looked_up = match (via_reflection, status, obj.inverted.get(f.domain as usize)) {
             (true, ExitStatus::Ok, Some((u, inv))) => self
-                .via_reflection(obj, f.domain as usize, &d64, &exit, u, inv)
+                .via_reflection(obj, f.domain as usize, &to_f64(dir), &exit, u, inv)
                 .unwrap_or_else(|| env.sample(exit)),
             _ => env.sample(exit),
         };
@@ -581,6 +583,36 @@ impl Prepared {
                 .directions
                 .then(|| img.directions.iter().map(|d| to_v3(d).to_array()).collect()),
         }
+    }
+}
+
+/// Camera rays in `f32` for the frame loop: `forward + (2x/W − 1)·right' + (1 − 2y/H)·up'`
+/// with the film half-extents folded into `right'` and `up'`, normalised.
+#[derive(Clone, Copy, Debug)]
+struct RayGen {
+    forward: V3,
+    right: V3,
+    up: V3,
+    inv_w: f32,
+    inv_h: f32,
+}
+
+impl RayGen {
+    fn new(c: &Camera) -> RayGen {
+        RayGen {
+            forward: to_v3(&c.forward),
+            right: to_v3(&(c.right * c.tan_half_x)),
+            up: to_v3(&(c.up * c.tan_half_y)),
+            inv_w: 1.0 / c.width as f32,
+            inv_h: 1.0 / c.height as f32,
+        }
+    }
+
+    #[inline]
+    fn direction(&self, (x, y): (f64, f64)) -> V3 {
+        let u = 2.0 * x as f32 * self.inv_w - 1.0;
+        let v = 1.0 - 2.0 * y as f32 * self.inv_h;
+        (self.forward + self.right * u + self.up * v).normalize()
     }
 }
 
@@ -689,6 +721,39 @@ fn lens_normals(m: &Mesh, rho1: f64, rho2: f64, t: f64, a: f64) -> Vec<[Vec3; 3]
             }
         })
         .collect()
+}
+
+/// Whether a shape's tessellation bounds a solid: generated spheres and lenses are closed
+/// and wound outward; a mesh is closed when it is watertight and consistently oriented,
+/// outward when its signed volume is positive.
+fn closure_of(shape: &Shape) -> raster::Closure {
+    match shape {
+        Shape::Sphere(_) | Shape::Lens(_) => raster::Closure::Outward,
+        Shape::Mesh(m) => {
+            let stats = m.mesh.stats();
+            if !(stats.watertight && stats.oriented) {
+                return raster::Closure::Open;
+            }
+            let p = m.mesh.positions();
+            let c = (stats.min + stats.max) * 0.5;
+            let volume: f64 = m
+                .mesh
+                .triangles()
+                .iter()
+                .map(|t| {
+                    let [a, b, d] = t.map(|i| p[i as usize] - c);
+                    a.dot(&b.cross(&d))
+                })
+                .sum();
+            if volume > 0.0 {
+                raster::Closure::Outward
+            } else if volume < 0.0 {
+                raster::Closure::Inward
+            } else {
+                raster::Closure::Open
+            }
+        }
+    }
 }
 
 /// A bounding sphere `(centre, radius)` of every object.

@@ -33,6 +33,38 @@ pub struct Geometry {
     face_normals: Vec<V3>,
     tri_object: Vec<u32>,
     tri_domain: Vec<u32>,
+    /// By object id: whether it is closed (for back-face culling) and its bounds.
+    objects: Vec<ObjectInfo>,
+}
+
+/// Whether an object's triangles bound a solid, and which way they are wound.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Closure {
+    /// Not known to be closed: every triangle is rasterised.
+    #[default]
+    Open,
+    /// Closed, edge-manifold and wound with outward normals: from outside, triangles
+    /// facing away from the eye are hidden behind others and are culled.
+    Outward,
+    /// Closed and consistently wound with inward normals.
+    Inward,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct ObjectInfo {
+    closure: Closure,
+    lo: Vec3,
+    hi: Vec3,
+}
+
+impl Default for ObjectInfo {
+    fn default() -> Self {
+        ObjectInfo {
+            closure: Closure::Open,
+            lo: Vec3::repeat(f64::INFINITY),
+            hi: Vec3::repeat(f64::NEG_INFINITY),
+        }
+    }
 }
 
 impl Geometry {
@@ -82,6 +114,14 @@ impl Geometry {
             }
         }
         self.positions.extend_from_slice(positions);
+        let info = self.info_mut(object);
+        for tri in triangles {
+            for &i in tri {
+                let p = positions[i as usize];
+                info.lo = info.lo.inf(&p);
+                info.hi = info.hi.sup(&p);
+            }
+        }
         for (t, tri) in triangles.iter().enumerate() {
             self.triangles.push(tri.map(|i| i + base));
             let [a, b, c] = tri.map(|i| positions[i as usize]);
@@ -97,6 +137,37 @@ impl Geometry {
             self.tri_domain.push(domains.get(t).copied().unwrap_or(0));
         }
         Ok(())
+    }
+
+    /// Declares whether object `object`'s triangles bound a solid (see [`Closure`]): a
+    /// closed object is rasterised without the triangles that face away from the eye,
+    /// whenever the eye is outside its bounding box. The caller vouches for the closure.
+    pub fn set_closure(&mut self, object: u32, closure: Closure) {
+        self.info_mut(object).closure = closure;
+    }
+
+    fn info_mut(&mut self, object: u32) -> &mut ObjectInfo {
+        let i = object as usize;
+        if self.objects.len() <= i {
+            self.objects.resize(i + 1, ObjectInfo::default());
+        }
+        &mut self.objects[i]
+    }
+
+    /// Per object id, the winding sign of the triangles to cull for an eye at `eye`
+    /// (`1`: cull `n·(p − eye) > 0`, `−1`: cull `n·(p − eye) < 0`, `0`: cull nothing).
+    fn cull_signs(&self, eye: &Vec3) -> Vec<i8> {
+        self.objects
+            .iter()
+            .map(|o| {
+                let outside = (0..3).any(|k| eye[k] < o.lo[k] || eye[k] > o.hi[k]);
+                match (o.closure, outside) {
+                    (Closure::Outward, true) => 1,
+                    (Closure::Inward, true) => -1,
+                    _ => 0,
+                }
+            })
+            .collect()
     }
 
     /// Number of triangles.
@@ -190,16 +261,58 @@ impl Edge {
     }
 }
 
-/// A triangle after clipping and projection. Edge `k` is opposite vertex `k`; its edge
-/// function, divided by the triangle's doubled area, is the barycentric `λ_k`.
+/// A triangle after clipping and projection: its screen vertices, kept compact (the
+/// edge functions are rebuilt per tile visit, which costs less than storing them for
+/// every triangle of a frame). Edge `k` is opposite vertex `k`; its edge function divided
+/// by the triangle's doubled area is the barycentric `λ_k`.
 struct SetupTri {
-    edges: [Edge; 3],
+    p: [(f64, f64); 3],
+    /// `1 / |doubled area|`.
     inv_area: f64,
+    /// The sign of the doubled area (the screen winding).
+    orient: f64,
     inv_z: [f64; 3],
     bbox: [u32; 4],
     tri: u32,
-    /// For a clipped piece, the barycentrics of each screen vertex over the original corners.
-    clip: Option<Box<[[f64; 3]; 3]>>,
+}
+
+/// For a near-clipped piece, the barycentrics of each screen vertex over the original
+/// triangle's corners.
+type ClipBary = [[f64; 3]; 3];
+
+impl SetupTri {
+    #[inline(always)]
+    fn edges(&self) -> [Edge; 3] {
+        let p = &self.p;
+        [
+            make_edge(p[1], p[2], self.orient),
+            make_edge(p[2], p[0], self.orient),
+            make_edge(p[0], p[1], self.orient),
+        ]
+    }
+}
+
+/// The canonical edge from `u` to `v` of a triangle whose doubled area has sign `orient`.
+#[inline(always)]
+fn make_edge(u: (f64, f64), v: (f64, f64), orient: f64) -> Edge {
+    let (a, b, flip) = if (u.0, u.1) <= (v.0, v.1) {
+        (u, v, 1.0)
+    } else {
+        (v, u, -1.0)
+    };
+    let sign = flip * orient;
+    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+    // Inward gradient of the edge function: sign·(−dy, dx). Top-left: the interior lies to
+    // the right (gradient x > 0), or the edge is horizontal with the interior below.
+    let (gx, gy) = (-dy * sign, dx * sign);
+    Edge {
+        ax: a.0,
+        ay: a.1,
+        dx,
+        dy,
+        sign,
+        owns: gx > 0.0 || (gx == 0.0 && gy > 0.0),
+    }
 }
 
 /// Rasterizes `geometry` seen by `camera` at every sample offset of every pixel and calls
@@ -255,15 +368,57 @@ where
         .par_iter()
         .map(|p| camera.to_camera(p))
         .collect();
-    let setup: Vec<SetupTri> = (0..geometry.triangles.len())
+    // One piece per triangle, written in place (an indexed collect), plus the second
+    // pieces of the few triangles the near plane cuts into quadrilaterals.
+    let n = geometry.triangles.len();
+    let cull = geometry.cull_signs(&camera.origin);
+    let keep = |t: usize| {
+        let sign = cull
+            .get(geometry.tri_object[t] as usize)
+            .copied()
+            .unwrap_or(0);
+        if sign == 0 {
+            return true;
+        }
+        let a = geometry.positions[geometry.triangles[t][0] as usize] - camera.origin;
+        let n = geometry.face_normals[t];
+        let facing = f64::from(n.x) * a.x + f64::from(n.y) * a.y + f64::from(n.z) * a.z;
+        facing * f64::from(sign) <= 0.0
+    };
+    let first: Vec<Option<SetupTri>> = (0..n)
         .into_par_iter()
-        .flat_map_iter(|t| setup_triangle(geometry, &cam_pos, camera, options, t))
+        .map(|t| {
+            if keep(t) {
+                setup_triangle(geometry, &cam_pos, camera, options, t)
+            } else {
+                None
+            }
+        })
+        .collect();
+    let any_behind = cam_pos.par_iter().any(|p| p.z < options.near);
+    let second: Vec<(SetupTri, ClipBary)> = (0..if any_behind { n } else { 0 })
+        .into_par_iter()
+        .filter(|&t| {
+            let z = geometry.triangles[t].map(|i| cam_pos[i as usize].z >= options.near);
+            z.iter().any(|&b| b) && !z.iter().all(|&b| b) && keep(t)
+        })
+        .flat_map_iter(|t| {
+            let cam_pos = &cam_pos;
+            (0..2).filter_map(move |piece| {
+                clipped_piece(geometry, cam_pos, camera, options, t, piece)
+            })
+        })
+        .collect();
+    let setup = Pieces { first, second };
+    let boxes: Vec<[u32; 4]> = (0..setup.len())
+        .into_par_iter()
+        .map(|i| setup.get(i).map_or([0; 4], |(s, _)| s.bbox))
         .collect();
 
     let tile = options.tile as usize;
     let tiles_x = w.div_ceil(tile);
     let tiles_y = h.div_ceil(tile);
-    let bins = bin(&setup, tile, tiles_x, tiles_y);
+    let bins = bin(&boxes, tile, tiles_y);
 
     out.par_chunks_mut(w * tile)
         .enumerate()
@@ -271,25 +426,33 @@ where
             let band_h = band.len() / w;
             let mut zbuf = vec![0f64; tile * tile];
             let mut hit = vec![(u32::MAX, [0f64; 3]); tile * tile];
+            let mut items: Vec<u32> = Vec::new();
+            let band_items = bins.band(ty);
             for tx in 0..tiles_x {
                 let x0 = tx * tile;
                 let x1 = (x0 + tile).min(w);
                 let y0 = ty * tile;
                 let y1 = y0 + band_h;
-                let items = bins.tile(ty * tiles_x + tx);
+                items.clear();
+                items.extend(band_items.iter().copied().filter(|&i| {
+                    let b = &boxes[i as usize];
+                    (b[0] as usize) < x1 && (b[2] as usize) > x0
+                }));
                 for (s, &(ox, oy)) in offsets.iter().enumerate() {
                     zbuf.fill(0.0);
                     hit.fill((u32::MAX, [0.0; 3]));
-                    for &i in items {
-                        raster_one(
-                            &setup[i as usize],
-                            i,
-                            (x0, x1, y0, y1),
-                            (ox, oy),
-                            tile,
-                            &mut zbuf,
-                            &mut hit,
-                        );
+                    for &i in &items {
+                        if let Some((st, _)) = setup.get(i as usize) {
+                            raster_one(
+                                st,
+                                i,
+                                (x0, x1, y0, y1),
+                                (ox, oy),
+                                tile,
+                                &mut zbuf,
+                                &mut hit,
+                            );
+                        }
                     }
                     for y in y0..y1 {
                         for x in x0..x1 {
@@ -306,8 +469,13 @@ where
                             if si == u32::MAX {
                                 shade(px, ps, None);
                             } else {
-                                let frag = fragment(geometry, &setup[si as usize], lam, zbuf[l]);
-                                shade(px, ps, Some(&frag));
+                                match setup.get(si as usize) {
+                                    Some((st, clip)) => {
+                                        let frag = fragment(geometry, st, clip, lam, zbuf[l]);
+                                        shade(px, ps, Some(&frag));
+                                    }
+                                    None => shade(px, ps, None),
+                                }
                             }
                         }
                     }
@@ -318,53 +486,72 @@ where
     Ok(())
 }
 
-/// Triangle indices per tile, in setup order (counting sort).
+/// The set-up pieces of a frame: one per triangle the near plane does not cut (`first`,
+/// by triangle index, `None` where culled or off screen), then the pieces of the
+/// triangles it cuts (`second`, with their barycentric maps); piece `i` is `first[i]`
+/// for `i < first.len()`, else `second[i − first.len()]`.
+struct Pieces {
+    first: Vec<Option<SetupTri>>,
+    second: Vec<(SetupTri, ClipBary)>,
+}
+
+impl Pieces {
+    fn len(&self) -> usize {
+        self.first.len() + self.second.len()
+    }
+
+    #[inline]
+    fn get(&self, i: usize) -> Option<(&SetupTri, Option<&ClipBary>)> {
+        match self.first.get(i) {
+            Some(p) => p.as_ref().map(|p| (p, None)),
+            None => self
+                .second
+                .get(i - self.first.len())
+                .map(|(p, c)| (p, Some(c))),
+        }
+    }
+}
+
+/// Piece indices per band of tile rows, in piece order (counting sort on the compact
+/// boxes; empty boxes belong to no band).
 struct Bins {
     start: Vec<u32>,
     items: Vec<u32>,
 }
 
 impl Bins {
-    fn tile(&self, t: usize) -> &[u32] {
-        let a = self.start[t] as usize;
-        let b = self.start[t + 1] as usize;
-        &self.items[a..b]
+    fn band(&self, b: usize) -> &[u32] {
+        let lo = self.start[b] as usize;
+        let hi = self.start[b + 1] as usize;
+        &self.items[lo..hi]
     }
 }
 
-fn bin(setup: &[SetupTri], tile: usize, tiles_x: usize, tiles_y: usize) -> Bins {
-    let n = tiles_x * tiles_y;
-    let range = |s: &SetupTri| {
-        let [x0, y0, x1, y1] = s.bbox;
-        (
-            x0 as usize / tile,
-            (x1 as usize - 1) / tile,
-            y0 as usize / tile,
-            (y1 as usize - 1) / tile,
-        )
+fn bin(boxes: &[[u32; 4]], tile: usize, bands: usize) -> Bins {
+    let range = |b: &[u32; 4]| {
+        if b[3] <= b[1] {
+            return (1, 0);
+        }
+        (b[1] as usize / tile, (b[3] as usize - 1) / tile)
     };
-    let mut count = vec![0u32; n + 1];
-    for s in setup {
-        let (a, b, c, d) = range(s);
-        for ty in c..=d {
-            for tx in a..=b {
-                count[ty * tiles_x + tx + 1] += 1;
-            }
+    let mut count = vec![0u32; bands + 1];
+    for b in boxes {
+        let (lo, hi) = range(b);
+        for band in lo..=hi.min(bands.saturating_sub(1)) {
+            count[band + 1] += 1;
         }
     }
-    for i in 0..n {
+    for i in 0..bands {
         count[i + 1] += count[i];
     }
     let mut fill = count.clone();
-    let mut items = vec![0u32; count[n] as usize];
-    for (i, s) in setup.iter().enumerate() {
-        let (a, b, c, d) = range(s);
-        for ty in c..=d {
-            for tx in a..=b {
-                let slot = &mut fill[ty * tiles_x + tx];
-                items[*slot as usize] = i as u32;
-                *slot += 1;
-            }
+    let mut items = vec![0u32; count[bands] as usize];
+    for (i, b) in boxes.iter().enumerate() {
+        let (lo, hi) = range(b);
+        for band in lo..=hi.min(bands.saturating_sub(1)) {
+            let slot = &mut fill[band];
+            items[*slot as usize] = i as u32;
+            *slot += 1;
         }
     }
     Bins {
@@ -388,6 +575,7 @@ fn raster_one(
     if xa >= xb || ya >= yb {
         return;
     }
+    let edges = s.edges();
     for y in ya..yb {
         let py = y as f64 + oy;
         let row = (y - y0) * tile;
@@ -395,7 +583,7 @@ fn raster_one(
             let px = x as f64 + ox;
             let mut lam = [0f64; 3];
             let mut inside = true;
-            for (k, e) in s.edges.iter().enumerate() {
+            for (k, e) in edges.iter().enumerate() {
                 let l = e.eval(px, py);
                 if l < 0.0 || (l == 0.0 && !e.owns) {
                     inside = false;
@@ -416,7 +604,13 @@ fn raster_one(
     }
 }
 
-fn fragment(g: &Geometry, s: &SetupTri, lam: [f64; 3], inv_z: f64) -> Fragment {
+fn fragment(
+    g: &Geometry,
+    s: &SetupTri,
+    clip: Option<&ClipBary>,
+    lam: [f64; 3],
+    inv_z: f64,
+) -> Fragment {
     // Perspective-correct weights over the screen vertices.
     let w = [
         lam[0] * s.inv_z[0],
@@ -425,7 +619,7 @@ fn fragment(g: &Geometry, s: &SetupTri, lam: [f64; 3], inv_z: f64) -> Fragment {
     ];
     let sum = w[0] + w[1] + w[2];
     let mut b = [w[0] / sum, w[1] / sum, w[2] / sum];
-    if let Some(c) = &s.clip {
+    if let Some(c) = clip {
         let mut o = [0f64; 3];
         for (k, bk) in b.iter().enumerate() {
             for j in 0..3 {
@@ -452,71 +646,81 @@ fn fragment(g: &Geometry, s: &SetupTri, lam: [f64; 3], inv_z: f64) -> Fragment {
 
 /// Clips triangle `t` against the near plane, projects it and sets up its barycentric
 /// planes: 0, 1 or 2 screen triangles.
+/// Projects triangle `t` when the near plane leaves it whole (`None` when it cuts it,
+/// when the triangle lies behind it, or when its object is excluded).
 fn setup_triangle(
     g: &Geometry,
     cam_pos: &[Vec3],
     camera: &Camera,
     options: &RasterOptions,
     t: usize,
-) -> impl Iterator<Item = SetupTri> {
-    let mut out: [Option<SetupTri>; 2] = [None, None];
-    let excluded = options.exclude_object == Some(g.tri_object[t]);
-    if !excluded {
-        let idx = g.triangles[t];
-        let c = idx.map(|i| cam_pos[i as usize]);
-        let near = options.near;
-        let inside = c.map(|p| p.z >= near);
-        let ident = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-        if inside.iter().all(|&b| b) {
-            out[0] = project(camera, [c[0], c[1], c[2]], None, t as u32);
-        } else if inside.iter().any(|&b| b) {
-            // Sutherland–Hodgman against z = near, carrying barycentrics.
-            let mut poly: Vec<(Vec3, [f64; 3])> = Vec::with_capacity(4);
-            for k in 0..3 {
-                let (p, bp) = (c[k], ident[k]);
-                let (q, bq) = (c[(k + 1) % 3], ident[(k + 1) % 3]);
-                if p.z >= near {
-                    poly.push((p, bp));
-                }
-                if (p.z >= near) != (q.z >= near) {
-                    // Interpolate from the endpoint with the smaller vertex index, so the
-                    // triangle on the other side of this edge gets the same point.
-                    let ((p0, b0), (p1, b1)) = if idx[k] <= idx[(k + 1) % 3] {
-                        ((p, bp), (q, bq))
-                    } else {
-                        ((q, bq), (p, bp))
-                    };
-                    let s = (near - p0.z) / (p1.z - p0.z);
-                    let mut x = p0 + (p1 - p0) * s;
-                    x.z = near;
-                    let bx = [
-                        b0[0] + (b1[0] - b0[0]) * s,
-                        b0[1] + (b1[1] - b0[1]) * s,
-                        b0[2] + (b1[2] - b0[2]) * s,
-                    ];
-                    poly.push((x, bx));
-                }
-            }
-            for (slot, k) in (1..poly.len().saturating_sub(1)).enumerate().take(2) {
-                let (a, b, c2) = (poly[0], poly[k], poly[k + 1]);
-                out[slot] = project(
-                    camera,
-                    [a.0, b.0, c2.0],
-                    Some(Box::new([a.1, b.1, c2.1])),
-                    t as u32,
-                );
-            }
-        }
+) -> Option<SetupTri> {
+    if options.exclude_object == Some(g.tri_object[t]) {
+        return None;
     }
-    out.into_iter().flatten()
+    let c = g.triangles[t].map(|i| cam_pos[i as usize]);
+    if c.iter().all(|p| p.z >= options.near) {
+        project(camera, c, t as u32)
+    } else {
+        None
+    }
 }
 
-fn project(
+/// Piece `piece` (0 or 1) of triangle `t` clipped against the near plane
+/// (Sutherland–Hodgman, carrying barycentrics: a triangle or a quadrilateral, fanned).
+fn clipped_piece(
+    g: &Geometry,
+    cam_pos: &[Vec3],
     camera: &Camera,
-    c: [Vec3; 3],
-    clip: Option<Box<[[f64; 3]; 3]>>,
-    tri: u32,
-) -> Option<SetupTri> {
+    options: &RasterOptions,
+    t: usize,
+    piece: usize,
+) -> Option<(SetupTri, ClipBary)> {
+    if options.exclude_object == Some(g.tri_object[t]) {
+        return None;
+    }
+    let idx = g.triangles[t];
+    let c = idx.map(|i| cam_pos[i as usize]);
+    let near = options.near;
+    let ident = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let mut poly = [(Vec3::zeros(), [0.0; 3]); 4];
+    let mut len = 0;
+    for k in 0..3 {
+        let (p, bp) = (c[k], ident[k]);
+        let (q, bq) = (c[(k + 1) % 3], ident[(k + 1) % 3]);
+        if p.z >= near && len < 4 {
+            poly[len] = (p, bp);
+            len += 1;
+        }
+        if (p.z >= near) != (q.z >= near) && len < 4 {
+            // Interpolate from the endpoint with the smaller vertex index, so the
+            // triangle on the other side of this edge gets the same point.
+            let ((p0, b0), (p1, b1)) = if idx[k] <= idx[(k + 1) % 3] {
+                ((p, bp), (q, bq))
+            } else {
+                ((q, bq), (p, bp))
+            };
+            let s = (near - p0.z) / (p1.z - p0.z);
+            let mut x = p0 + (p1 - p0) * s;
+            x.z = near;
+            let bx = [
+                b0[0] + (b1[0] - b0[0]) * s,
+                b0[1] + (b1[1] - b0[1]) * s,
+                b0[2] + (b1[2] - b0[2]) * s,
+            ];
+            poly[len] = (x, bx);
+            len += 1;
+        }
+    }
+    let k = piece + 1;
+    if k + 1 >= len {
+        return None;
+    }
+    let (a, b, c2) = (poly[0], poly[k], poly[k + 1]);
+    project(camera, [a.0, b.0, c2.0], t as u32).map(|s| (s, [a.1, b.1, c2.1]))
+}
+
+fn project(camera: &Camera, c: [Vec3; 3], tri: u32) -> Option<SetupTri> {
     let p = c.map(|v| camera.project(&v));
     // Doubled signed area from edge 0's function at vertex 0.
     let raw = |a: (f64, f64), b: (f64, f64), q: (f64, f64)| {
@@ -527,27 +731,6 @@ fn project(
         return None;
     }
     let orient = area.signum();
-    let edge = |u: (f64, f64), v: (f64, f64)| {
-        let (a, b, flip) = if (u.0, u.1) <= (v.0, v.1) {
-            (u, v, 1.0)
-        } else {
-            (v, u, -1.0)
-        };
-        let sign = flip * orient;
-        let (dx, dy) = (b.0 - a.0, b.1 - a.1);
-        // Inward gradient of the edge function: sign·(−dy, dx). Top-left: the interior lies
-        // to the right (gradient x > 0), or the edge is horizontal with the interior below.
-        let (gx, gy) = (-dy * sign, dx * sign);
-        Edge {
-            ax: a.0,
-            ay: a.1,
-            dx,
-            dy,
-            sign,
-            owns: gx > 0.0 || (gx == 0.0 && gy > 0.0),
-        }
-    };
-    let edges = [edge(p[1], p[2]), edge(p[2], p[0]), edge(p[0], p[1])];
     let (w, h) = (f64::from(camera.width), f64::from(camera.height));
     let min_x = p.iter().map(|q| q.0).fold(f64::INFINITY, f64::min);
     let max_x = p.iter().map(|q| q.0).fold(f64::NEG_INFINITY, f64::max);
@@ -556,20 +739,21 @@ fn project(
     if max_x < 0.0 || max_y < 0.0 || min_x >= w || min_y >= h {
         return None;
     }
-    let x0 = (min_x - 1.0).floor().max(0.0) as u32;
-    let y0 = (min_y - 1.0).floor().max(0.0) as u32;
+    // Sample `x + ox`, `ox ∈ [0, 1)`, can reach `min_x` only from pixel `floor(min_x)` on.
+    let x0 = min_x.floor().max(0.0) as u32;
+    let y0 = min_y.floor().max(0.0) as u32;
     let x1 = (max_x.floor() + 1.0).min(w) as u32;
     let y1 = (max_y.floor() + 1.0).min(h) as u32;
     if x0 >= x1 || y0 >= y1 {
         return None;
     }
     Some(SetupTri {
-        edges,
+        p,
         inv_area: 1.0 / area.abs(),
+        orient,
         inv_z: c.map(|v| 1.0 / v.z),
         bbox: [x0, y0, x1, y1],
         tri,
-        clip,
     })
 }
 
@@ -863,6 +1047,63 @@ mod tests {
                 assert!(covered.iter().filter(|&&c| c).count() > 5000);
             }
         }
+    }
+
+    /// Back-face culling of a closed object changes nothing visible from outside (every
+    /// pixel keeps the same nearest triangle); declaring the wrong winding culls the front
+    /// and shows the far side; from inside the bounding box nothing is culled.
+    #[test]
+    fn culling_closed_objects_is_invisible() {
+        use crate::render::scene::{Shape, SphereShape};
+        let shape = Shape::Sphere(SphereShape {
+            center: Vec3::zeros(),
+            radius: 1.0,
+        });
+        let (p, t, n) = crate::render::tessellate(&shape, (24, 64)).unwrap();
+        let run = |closure: Closure, eye: Vec3| {
+            let mut g = Geometry::new();
+            g.add(&p, &t, &n, 0, &[]).unwrap();
+            g.set_closure(0, closure);
+            let cam = Camera::new(&CameraSpec {
+                position: eye,
+                look_at: Vec3::new(0.0, 0.0, -0.1),
+                up: Vec3::y(),
+                fov_y_deg: 60.0,
+                width: 64,
+                height: 64,
+            });
+            let mut out = vec![(u32::MAX, 0.0); 64 * 64];
+            rasterize(
+                &g,
+                &cam,
+                &[(0.5, 0.5)],
+                &RasterOptions::default(),
+                &mut out,
+                |px, _, f| {
+                    if let Some(f) = f {
+                        *px = (f.triangle, f.depth);
+                    }
+                },
+            )
+            .unwrap();
+            out
+        };
+        let eye = Vec3::new(0.3, 0.4, 4.0);
+        let open = run(Closure::Open, eye);
+        assert!(open.iter().filter(|p| p.0 != u32::MAX).count() > 500);
+        assert_eq!(run(Closure::Outward, eye), open);
+        let wrong = run(Closure::Inward, eye);
+        let mut farther = 0;
+        for (a, b) in open.iter().zip(&wrong) {
+            if a.0 != u32::MAX {
+                assert!(b.1 >= a.1);
+                farther += usize::from(b.1 > a.1 + 0.5);
+            }
+        }
+        assert!(farther > 500, "{farther}");
+        // Inside the bounding box (here inside the ball) nothing is culled.
+        let inside = Vec3::new(0.0, 0.0, 0.5);
+        assert_eq!(run(Closure::Outward, inside), run(Closure::Open, inside));
     }
 
     #[test]

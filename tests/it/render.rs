@@ -628,3 +628,52 @@ fn exact_lens_equals_ray_traced_up_to_tessellation() {
         );
     }
 }
+
+/// A glass ball under `ray-traced` matches the analytic two-refraction sphere per pixel:
+/// the camera ray at impact parameter `h` from the centre leaves deviated by `2(θ − θ')`
+/// toward the centre, `sin θ = h/r`, `sin θ' = h/(n r)`, wherever it is not totally
+/// internally reflected (never, for a ball in air). Tolerance 1e-4° over every pixel whose
+/// ray passes within 0.99 r of the centre (f32 output directions).
+#[test]
+fn ray_traced_ball_matches_the_closed_form() {
+    use lensfit::math::Vec3;
+    let (r, n) = (1.0, 1.33);
+    let json = scene_json(
+        64,
+        &SPHERE.replace("IOR", "1.33"),
+        RefractionModel::RayTraced,
+        false,
+        1,
+    );
+    let s = scene(&json);
+    let f = frame(&s, true);
+    let cam = lensfit::render::camera::Camera::new(s.camera());
+    let mut checked = 0;
+    let mut worst = 0f64;
+    for y in 0..64u32 {
+        for x in 0..64u32 {
+            let d = cam.pixel_direction(f64::from(x) + 0.5, f64::from(y) + 0.5);
+            let to_c = -cam.origin;
+            let off = d * to_c.dot(&d) - to_c; // from the centre to the closest point
+            let h = off.norm();
+            if h > 0.99 * r {
+                continue;
+            }
+            let (th, tp) = ((h / r).asin(), (h / (n * r)).asin());
+            let dev = 2.0 * (th - tp);
+            let radial = if h > 0.0 { off / h } else { Vec3::zeros() };
+            let expect = d * dev.cos() - radial * dev.sin();
+            let got = f.directions.as_ref().unwrap()[(y * 64 + x) as usize].map(f64::from);
+            let a = angle_between(got, [expect.x, expect.y, expect.z])
+                .unwrap()
+                .to_degrees();
+            worst = worst.max(a);
+            checked += 1;
+        }
+    }
+    assert!(checked > 500, "{checked}");
+    assert!(
+        worst < 1e-4,
+        "largest deviation from the closed form {worst}°"
+    );
+}
