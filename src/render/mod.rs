@@ -59,9 +59,9 @@ pub type Progress = Arc<dyn Fn(u64, u64) + Send + Sync>;
 pub struct RenderOptions {
     /// Also return the per-pixel exit directions of the pixel-centre rays.
     pub directions: bool,
-    /// Refract the paper's Sec. 6 way: compute the reflection-style direction (Procedure
-    /// 1) and look it up in the environment pre-inverted about each lens's plane
-    /// (`paraxial-lens` and `exact-lens` only).
+    /// Refract the paper's Sec. 6 way: compute the reflection-style direction by
+    /// Procedure 1 and look it up in the environment pre-inverted about each lens's
+    /// plane (`paraxial-lens` and `exact-lens` only).
     pub via_reflection: bool,
     /// Rings and segments for tessellating analytic spheres and lenses.
     pub tessellation: (u32, u32),

@@ -548,8 +548,8 @@ fn bin(boxes: &[[u32; 4]], tile: usize, bands: usize) -> Bins {
     let mut items = vec![0u32; count[bands] as usize];
     for (i, b) in boxes.iter().enumerate() {
         let (lo, hi) = range(b);
-        for band in lo..=hi.min(bands.saturating_sub(1)) {
-            let slot = &mut fill[band];
+        let hi = hi.min(bands.saturating_sub(1));
+        for slot in fill.iter_mut().take(hi + 1).skip(lo) {
             items[*slot as usize] = i as u32;
             *slot += 1;
         }
