@@ -36,7 +36,7 @@ use glam::Vec3 as V3;
 use crate::fit::Lens;
 use crate::math::{Mat3, Vec2, Vec3};
 use crate::optics::ThickLens;
-use crate::optics::snell::{Refraction, reflect, refract};
+use crate::optics::snell::{Refraction, refract};
 use crate::optics::trace::{Ray, Status, TraceOptions, trace_exact, trace_exact_from};
 use crate::render::scene::{LensShape, RefractionModel, SphereShape};
 
@@ -439,11 +439,6 @@ pub fn exit_direction(
         ExitStatus::Tir if model != RefractionModel::SingleInterface => (mirror(), status),
         _ => (d, status),
     }
-}
-
-/// The mirror direction of `dir` at unit `normal`, in `f64` through [`crate::optics`].
-pub fn mirror_f64(dir: &Vec3, normal: &Vec3) -> Vec3 {
-    reflect(dir, normal)
 }
 
 /// `f32` → `f64`.

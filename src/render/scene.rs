@@ -600,7 +600,7 @@ impl KayGreenberg {
     /// `kmax ≈ 0.92`, `kmin ≈ 0.38`.
     pub fn for_ior(ior: f64) -> KayGreenberg {
         let t = |cos_i: f64| {
-            let r = fresnel_unpolarised(cos_i, ior);
+            let r = crate::optics::snell::fresnel_dielectric(cos_i, 1.0, ior);
             (1.0 - r) * (1.0 - r)
         };
         KayGreenberg {
@@ -611,18 +611,6 @@ impl KayGreenberg {
     }
 }
 
-/// Unpolarised Fresnel reflectance from air into index `n` at `cos_i` (1 under TIR).
-/// Only used to derive defaults; the renderer uses [`crate::optics`].
-fn fresnel_unpolarised(cos_i: f64, n: f64) -> f64 {
-    let sin2_t = (1.0 - cos_i * cos_i) / (n * n);
-    if sin2_t >= 1.0 {
-        return 1.0;
-    }
-    let cos_t = (1.0 - sin2_t).sqrt();
-    let rs = (cos_i - n * cos_t) / (cos_i + n * cos_t);
-    let rp = (n * cos_i - cos_t) / (n * cos_i + cos_t);
-    0.5 * (rs * rs + rp * rp)
-}
 
 /// A validated glass material. The defaults render pure refraction (eq. 9 with `dc = 0`
 /// and no specular term), which is what the reference renders show.
