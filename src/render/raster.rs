@@ -198,6 +198,9 @@ pub struct Fragment {
     pub bary: [f32; 3],
     /// Camera-space depth along the view axis.
     pub depth: f64,
+    /// The entry point: the surface point under the sample (world, from the
+    /// perspective-correct barycentrics).
+    pub position: Vec3,
     /// Interpolated unit shading normal (world, as stored: not flipped toward the eye).
     pub normal: V3,
     /// Unit geometric normal of the triangle (world, from its winding).
@@ -629,6 +632,10 @@ fn fragment(
         b = o;
     }
     let t = s.tri as usize;
+    let [i0, i1, i2] = g.triangles[t];
+    let position = g.positions[i0 as usize] * b[0]
+        + g.positions[i1 as usize] * b[1]
+        + g.positions[i2 as usize] * b[2];
     let n = g.normals[t];
     let bf = b.map(|v| v as f32);
     let interp = n[0] * bf[0] + n[1] * bf[1] + n[2] * bf[2];
@@ -639,6 +646,7 @@ fn fragment(
         domain: g.tri_domain[t],
         bary: bf,
         depth: 1.0 / inv_z,
+        position,
         normal,
         face_normal: g.face_normals[t],
     }
@@ -823,6 +831,11 @@ mod tests {
                     "{} {}",
                     f.depth,
                     depth
+                );
+                assert!(
+                    (f.position - hitp).norm() < 1e-7 * depth,
+                    "{} {hitp}",
+                    f.position
                 );
                 // Barycentrics reproduce the hit point.
                 let tri = g.triangles[f.triangle as usize].map(|i| g.positions[i as usize]);
