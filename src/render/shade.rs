@@ -6,8 +6,10 @@
 //! Eq. 9 reads `rc = dc·D + sc·S`: the refracted colour of a pixel is the light refracted
 //! through the object — looked up in the environment along the model's exit direction —
 //! combined with the Phong diffuse (`D`, ambient included) and specular (`S`) terms of its
-//! surface. Here the refracted light `T = tint · E(s')` enters with weight 1 (or `1 − F`
-//! with Fresnel, plus `F · E(r)` for the mirror direction `r`), `dc` is the material's
+//! surface. Here the refracted light `T = tint · E(s')` enters with weight 1 (with
+//! Fresnel: `(1 − F)²`, the transmittance of the entry and exit interfaces with the exit
+//! taken at the entry angle — exact for a ball, close for a thin lens — plus `F · E(r)`
+//! for the mirror direction `r`; light reflected inside the glass is dropped), `dc` is the material's
 //! `diffuse` and the specular term is weighted by its `specular`. The material defaults
 //! (`diffuse = specular = 0`) leave pure refraction, which is what the reference renders
 //! show.
@@ -80,9 +82,10 @@ pub fn phong(m: &Opaque, lighting: &Lighting, n: V3, v: V3) -> V3 {
     rgb(m.color) * d + s * m.specular as f32
 }
 
-/// Eq. 9 for glass: the refracted light `transmitted` (already `tint · E(s')`), the
-/// reflected light `reflected = E(r)` with Fresnel reflectance `fresnel` (0 without
-/// Fresnel), and the surface's Phong terms.
+/// Eq. 9 for glass: the refracted light `transmitted` (already `tint · E(s')`) through
+/// two interfaces of Fresnel reflectance `fresnel` each, the reflected light
+/// `reflected = E(r)` with weight `fresnel` (0 without Fresnel), and the surface's Phong
+/// terms.
 pub fn glass(
     g: &Glass,
     lighting: &Lighting,
@@ -92,7 +95,8 @@ pub fn glass(
     reflected: V3,
     fresnel: f32,
 ) -> V3 {
-    let mut c = transmitted * (1.0 - fresnel) + reflected * fresnel;
+    let t = 1.0 - fresnel;
+    let mut c = transmitted * (t * t) + reflected * fresnel;
     if g.diffuse > 0.0 || g.specular > 0.0 {
         let (d, s) = lighting.terms(n, v, g.shininess as f32);
         c += rgb(g.color) * d * g.diffuse as f32 + s * g.specular as f32;
@@ -170,7 +174,7 @@ mod tests {
         let r = V3::new(1.0, 0.0, 0.0);
         assert_eq!(glass(&g, &l, V3::Z, V3::Z, t, r, 0.0), t);
         let f = glass(&g, &l, V3::Z, V3::Z, t, r, 0.25);
-        assert!((f - (t * 0.75 + r * 0.25)).length() < 1e-7);
+        assert!((f - (t * 0.5625 + r * 0.25)).length() < 1e-7);
         let shiny = Glass {
             specular: 1.0,
             diffuse: 0.5,
