@@ -257,8 +257,9 @@ impl FrameDomain {
                 if m2 >= 1.0 {
                     return (dir, ExitStatus::Tir);
                 }
+                // Unit by construction (|S'|² + ζ'² = 1, and a rotation keeps length).
                 let z = (1.0 - m2).sqrt() * sign;
-                ((rot_t * V3::new(sx, sy, z)).normalize(), ExitStatus::Ok)
+                (rot_t * V3::new(sx, sy, z), ExitStatus::Ok)
             }
             FrameDomain::Ball {
                 offset,
@@ -275,7 +276,8 @@ impl FrameDomain {
                 if m2 >= 1.0 {
                     return (dir, ExitStatus::Tir);
                 }
-                ((s + dir * (1.0 - m2).sqrt()).normalize(), ExitStatus::Ok)
+                // S' ⟂ dir, so this is unit by construction.
+                (s + dir * (1.0 - m2).sqrt(), ExitStatus::Ok)
             }
         }
     }
