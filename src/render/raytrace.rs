@@ -23,7 +23,8 @@ use crate::math::Vec3;
 use crate::mesh::{NormalOptions, shading_normals};
 use crate::optics::snell::{self, Refraction};
 use crate::render::camera::{Camera, sample_offsets};
-use crate::render::scene::{Material as SceneMaterial, Object, Scene, Shape};
+use crate::render::scene::{Material as SceneMaterial, Object, Opaque, Scene, Shape};
+use crate::render::shade::{self, Lighting};
 
 /// A ray: origin and unit direction, in world units.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -87,11 +88,9 @@ pub enum Material {
         /// Linear RGB filter applied on every entry into the glass.
         tint: [f32; 3],
     },
-    /// An opaque object that shows its colour (linear RGB) wherever a path meets it.
-    Opaque {
-        /// Linear RGB colour.
-        color: [f32; 3],
-    },
+    /// An opaque object, Phong-shaded under the scene's [`Lighting`] wherever a path
+    /// meets it (as the rasterizer shades it), with no shadows.
+    Opaque(Opaque),
 }
 
 impl Material {
@@ -117,17 +116,44 @@ impl Material {
         Ok(Material::Glass { ior, tint })
     }
 
-    /// An opaque object of linear RGB `color`.
+    /// A matte opaque object of linear RGB albedo `color` (no specular term).
     ///
     /// Errors: [`Error::InvalidParameter`] when a channel is negative or not finite.
-    pub fn opaque(color: [f32; 3]) -> Result<Material> {
-        if color.iter().any(|c| !(c.is_finite() && *c >= 0.0)) {
+    pub fn opaque(color: [f64; 3]) -> Result<Material> {
+        Material::phong(Opaque {
+            color,
+            specular: 0.0,
+            shininess: 1.0,
+        })
+    }
+
+    /// An opaque Phong material.
+    ///
+    /// Errors: [`Error::InvalidParameter`] when a colour channel or `specular` is
+    /// negative or not finite, or `shininess` is not positive.
+    pub fn phong(m: Opaque) -> Result<Material> {
+        if m.color.iter().any(|c| !(c.is_finite() && *c >= 0.0)) {
             return Err(Error::invalid(
                 "color",
-                format!("channels must be finite and non-negative, got {color:?}"),
+                format!(
+                    "channels must be finite and non-negative, got {:?}",
+                    m.color
+                ),
             ));
         }
-        Ok(Material::Opaque { color })
+        if !(m.specular.is_finite() && m.specular >= 0.0) {
+            return Err(Error::invalid(
+                "specular",
+                format!("must be finite and non-negative, got {}", m.specular),
+            ));
+        }
+        if !(m.shininess.is_finite() && m.shininess > 0.0) {
+            return Err(Error::invalid(
+                "shininess",
+                format!("must be finite and positive, got {}", m.shininess),
+            ));
+        }
+        Ok(Material::Opaque(m))
     }
 }
 
@@ -150,11 +176,27 @@ pub struct TraceObject {
     pub material: Material,
 }
 
-/// The scene the ground-truth tracer sees: objects that do not overlap, in air.
-#[derive(Debug, Default)]
+/// The scene the ground-truth tracer sees: objects that do not overlap, in air, and
+/// the lights that shade its opaque objects.
+#[derive(Debug)]
 pub struct TraceScene {
     /// The objects.
     pub objects: Vec<TraceObject>,
+    /// Lights and ambient for opaque objects.
+    pub lighting: Lighting,
+}
+
+impl Default for TraceScene {
+    /// No objects; unlit ambient 1, so an opaque object shows its albedo.
+    fn default() -> Self {
+        TraceScene {
+            objects: Vec::new(),
+            lighting: Lighting {
+                lights: Vec::new(),
+                ambient: glam::Vec3::ONE,
+            },
+        }
+    }
 }
 
 fn trace_object(object: &Object) -> Result<TraceObject> {
@@ -180,7 +222,7 @@ fn trace_object(object: &Object) -> Result<TraceObject> {
     let rgb = |c: [f64; 3]| c.map(|v| v as f32);
     let material = match &object.material {
         SceneMaterial::Glass(g) => Material::tinted_glass(g.ior, rgb(g.tint))?,
-        SceneMaterial::Opaque(o) => Material::opaque(rgb(o.color))?,
+        SceneMaterial::Opaque(o) => Material::phong(*o)?,
     };
     Ok(TraceObject { shape, material })
 }
@@ -243,7 +285,11 @@ impl TraceScene {
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-        Ok(TraceScene { objects })
+        let settings = scene.settings();
+        Ok(TraceScene {
+            objects,
+            lighting: Lighting::new(&settings.lights, settings.ambient),
+        })
     }
 
     /// The nearest intersection along the ray from `origin` in direction `dir`
@@ -258,6 +304,16 @@ impl TraceScene {
 
     fn intersect_ray(&self, ray: &Ray) -> Option<Intersection> {
         self.intersect_material(ray).map(|(hit, _)| hit)
+    }
+
+    /// Phong shading of an opaque hit seen along `dir`.
+    fn shade_opaque(&self, m: &Opaque, hit: &Intersection, dir: &Vec3) -> glam::Vec3 {
+        shade::phong(
+            m,
+            &self.lighting,
+            to_glam(&hit.shading_normal),
+            -to_glam(dir),
+        )
     }
 
     /// The nearest hit and the material of the object hit.
@@ -446,9 +502,9 @@ fn reference_path(
         };
         let (ior, tint) = match material {
             Material::Glass { ior, tint } => (ior, tint),
-            Material::Opaque { color } => {
+            Material::Opaque(m) => {
                 return PathResult {
-                    color: throughput * glam::Vec3::from_array(color),
+                    color: throughput * scene.shade_opaque(&m, &hit, &ray.dir),
                     final_direction: ray.dir,
                     interactions: interactions + 1,
                     end: PathEnd::Opaque(hit.object),
@@ -485,7 +541,7 @@ fn fresnel_radiance(
     };
     let (ior, tint) = match material {
         Material::Glass { ior, tint } => (ior, tint),
-        Material::Opaque { color } => return glam::Vec3::from_array(color),
+        Material::Opaque(m) => return scene.shade_opaque(&m, &hit, &ray.dir),
     };
     if interactions + 1 >= options.max_depth {
         return glam::Vec3::ZERO;

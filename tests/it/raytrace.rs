@@ -111,6 +111,7 @@ fn scene_of(shape: TraceShape) -> TraceScene {
             shape,
             material: glass(),
         }],
+        ..TraceScene::default()
     }
 }
 
@@ -370,6 +371,7 @@ fn sphere_scene(center: Vec3, radius: f64, ior: f64) -> TraceScene {
             shape: TraceShape::Sphere(Sphere::new(center, radius).unwrap()),
             material: Material::glass(ior).unwrap(),
         }],
+        ..TraceScene::default()
     }
 }
 
@@ -450,6 +452,7 @@ fn unit_ior_makes_objects_vanish() {
                 shape,
                 material: Material::glass(1.0).unwrap(),
             }],
+            ..TraceScene::default()
         };
         let cam = camera(Vec3::new(0.3, 0.2, 5.0), 48, 30.0);
         for fresnel in [false, true] {
@@ -552,6 +555,7 @@ fn analytic_lens_and_its_tessellation_agree() {
             ),
             material: glass(),
         }],
+        ..TraceScene::default()
     };
     // Looking along +z from below, so light meets cap 1 (at z < 0) first.
     let cam = Camera::new(&CameraSpec {
@@ -570,6 +574,7 @@ fn analytic_lens_and_its_tessellation_agree() {
                 shape: TraceShape::Mesh(TriangleMesh::new(&mesh, None).unwrap()),
                 material: glass(),
             }],
+            ..TraceScene::default()
         };
         let mut angles = Vec::new();
         for j in 0..cam.height {
@@ -626,6 +631,7 @@ fn fresnel_pruning_costs_far_below_the_reference_noise() {
                 ),
                 material: glass(),
             }],
+            ..TraceScene::default()
         },
     ];
     let cam = camera(Vec3::new(0.0, 0.0, 5.0), 64, 30.0);
@@ -655,4 +661,85 @@ fn fresnel_pruning_costs_far_below_the_reference_noise() {
         eprintln!("pruning at {DEFAULT_MIN_WEIGHT:e}: {rms:.4} codes RMS, {worst:.3} max");
         assert!(rms < 0.05 && worst < 1.0, "rms {rms}, max {worst}");
     }
+}
+
+/// Opaque objects are Phong-shaded under the scene's lights like the rasterizer
+/// shades them, and seen through glass of index 1 exactly as without it.
+#[test]
+fn opaque_objects_are_phong_shaded_and_seen_through_glass() {
+    use lensfit::render::scene::Opaque;
+    use lensfit::render::shade::{Lighting, phong};
+    let env = Environment::default();
+    let lighting = Lighting {
+        lights: vec![(
+            glam::Vec3::new(0.3, 0.5, 1.0).normalize(),
+            glam::Vec3::splat(0.8),
+        )],
+        ambient: glam::Vec3::splat(0.1),
+    };
+    let matte = Opaque {
+        color: [0.8, 0.3, 0.2],
+        specular: 0.5,
+        shininess: 20.0,
+    };
+    let opaque = || TraceObject {
+        shape: TraceShape::Sphere(Sphere::new(Vec3::new(0.0, 0.0, -3.0), 1.0).unwrap()),
+        material: Material::phong(matte).unwrap(),
+    };
+    let alone = TraceScene {
+        objects: vec![opaque()],
+        lighting: lighting.clone(),
+    };
+    let behind_glass = TraceScene {
+        objects: vec![
+            opaque(),
+            TraceObject {
+                shape: TraceShape::Sphere(Sphere::new(Vec3::new(0.0, 0.0, 0.5), 1.0).unwrap()),
+                material: Material::glass(1.0).unwrap(),
+            },
+        ],
+        lighting: lighting.clone(),
+    };
+    let cam = camera(Vec3::new(0.0, 0.0, 5.0), 32, 30.0);
+    let mut seen = 0;
+    for j in 0..cam.height {
+        for i in 0..cam.width {
+            let d = cam.pixel_direction(f64::from(i) + 0.5, f64::from(j) + 0.5);
+            let a = trace(&alone, &env, cam.origin, d, &TraceOptions::default());
+            let b = trace(
+                &behind_glass,
+                &env,
+                cam.origin,
+                d,
+                &TraceOptions {
+                    fresnel: true,
+                    ..TraceOptions::default()
+                },
+            );
+            if a.end == PathEnd::Opaque(0) {
+                seen += 1;
+                let hit = alone.intersect(&cam.origin, &d).unwrap();
+                let n = glam::Vec3::new(
+                    hit.normal.x as f32,
+                    hit.normal.y as f32,
+                    hit.normal.z as f32,
+                );
+                let v = -glam::Vec3::new(d.x as f32, d.y as f32, d.z as f32);
+                assert!(
+                    (a.color - phong(&matte, &lighting, n, v))
+                        .abs()
+                        .max_element()
+                        < 1e-6
+                );
+                assert_eq!(b.end, PathEnd::Opaque(0));
+            }
+            assert!(
+                (a.color - b.color).abs().max_element() < 1e-5,
+                "{:?} vs {:?}",
+                a.color,
+                b.color
+            );
+        }
+    }
+    assert!(seen > 100, "{seen}");
 }
