@@ -11,8 +11,8 @@ use lensfit::math::Vec3;
 use lensfit::mesh::r#gen;
 use lensfit::render::camera::Camera;
 use lensfit::render::raytrace::{
-    LensSolid, Material, RenderSettings, Sphere, TraceObject, TraceOptions, TraceScene,
-    TraceShape, TriangleMesh, render,
+    LensSolid, Material, RenderSettings, Sphere, TraceObject, TraceOptions, TraceScene, TraceShape,
+    TriangleMesh, render,
 };
 use lensfit::render::scene::CameraSpec;
 

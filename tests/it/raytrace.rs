@@ -743,3 +743,43 @@ fn opaque_objects_are_phong_shaded_and_seen_through_glass() {
     }
     assert!(seen > 100, "{seen}");
 }
+
+/// Frames do not depend on the schedule: one worker thread and three give the same
+/// bits, Fresnel branching and BVH meshes included.
+#[test]
+fn frames_are_identical_on_any_number_of_threads() {
+    let env = Environment::default();
+    let mut rng = Rng(17);
+    let mesh = icosphere(3, 0.05, 0.6, Vec3::new(0.5, 0.0, 0.0), &mut rng);
+    let scene = TraceScene {
+        objects: vec![
+            TraceObject {
+                shape: TraceShape::Mesh(TriangleMesh::new(&mesh, None).unwrap()),
+                material: glass(),
+            },
+            TraceObject {
+                shape: TraceShape::Sphere(Sphere::new(Vec3::new(-0.7, 0.2, 0.0), 0.5).unwrap()),
+                material: Material::tinted_glass(1.4, [0.9, 0.8, 1.0]).unwrap(),
+            },
+        ],
+        ..TraceScene::default()
+    };
+    let cam = camera(Vec3::new(0.0, 0.0, 5.0), 40, 30.0);
+    let settings = RenderSettings {
+        spp: 4,
+        trace: TraceOptions {
+            fresnel: true,
+            ..TraceOptions::default()
+        },
+    };
+    let on = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| render(&scene, &env, &cam, &settings))
+    };
+    let (one, three) = (on(1), on(3));
+    assert!(one.interactions.iter().any(|&n| n > 0));
+    assert_eq!(one, three);
+}
