@@ -686,13 +686,21 @@ fn render_pixel(
     let ray_at =
         |ox: f64, oy: f64| camera.direction((f64::from(x) + ox) / fw, (f64::from(y) + oy) / fh);
     let mut sum = glam::Vec3::ZERO;
+    let mut centre = None;
     for &(ox, oy) in offsets {
-        sum += trace(scene, env, camera.origin, ray_at(ox, oy), &settings.trace).color;
+        let r = trace(scene, env, camera.origin, ray_at(ox, oy), &settings.trace);
+        sum += r.color;
+        // Without Fresnel a centre sample already is the reference-rule path.
+        if !settings.trace.fresnel && (ox, oy) == (0.5, 0.5) {
+            centre = Some(r);
+        }
     }
-    let centre_options = TraceOptions {
-        fresnel: false,
-        ..settings.trace
-    };
-    let centre = trace(scene, env, camera.origin, ray_at(0.5, 0.5), &centre_options);
+    let centre = centre.unwrap_or_else(|| {
+        let options = TraceOptions {
+            fresnel: false,
+            ..settings.trace
+        };
+        trace(scene, env, camera.origin, ray_at(0.5, 0.5), &options)
+    });
     (sum / offsets.len().max(1) as f32, centre)
 }
