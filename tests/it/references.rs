@@ -1,17 +1,17 @@
-//! End to end against the independent renderer: every scene in `renders/` rendered
-//! `ray-traced` and scored exactly as `renders/README.md` and `bench/score_render.py`
-//! define it — PSNR over the object mask eroded by one pixel (sRGB in [0, 1], three
-//! channels) and the angle between exit directions on pixels whose reference path
-//! crosses exactly two surfaces.
+//! End to end against the independent renderer: every scene in `renders/` rendered with
+//! every refraction model through the frame entry `lensfit render` uses, and scored
+//! exactly as `renders/README.md` and `bench/score_render.py` define it — PSNR over the
+//! object mask eroded by one pixel (sRGB in [0, 1], three channels, on the 8-bit values
+//! the PNG holds) and the angle between exit directions on pixels whose reference path
+//! crosses exactly two surfaces. `bench/score_render.py` on the frames this test writes
+//! (`LENSFIT_REFERENCE_OUT`) gives the same numbers.
 
 use std::path::Path;
 
-use lensfit::envmap::{CubeMap, Environment, color::encode_rgb8, load_cube_images};
 use lensfit::math::Vec3;
 use lensfit::render::camera::Camera;
 use lensfit::render::npy::{self, Npy};
-use lensfit::render::raytrace::{RenderSettings, TraceOptions, TraceScene, TracedImage, render};
-use lensfit::render::scene::{EnvironmentSpec, RefractionModel, Scene, SceneLimits};
+use lensfit::render::scene::{RefractionModel, Scene, SceneLimits};
 use lensfit::render::score::{AngleStats, Mask, angular_error, psnr, unit_rgb8};
 use lensfit::render::{Frame, RenderOptions};
 
@@ -87,29 +87,6 @@ fn load(name: &'static str) -> Option<Reference> {
     })
 }
 
-/// The scene's environment, decoded the way a render decodes it.
-fn environment(scene: &Scene) -> Environment {
-    match scene.environment() {
-        EnvironmentSpec::Cube { faces } => {
-            let faces: [&[u8]; 6] = std::array::from_fn(|i| faces[i].as_slice());
-            Environment::Cube(load_cube_images(faces).unwrap())
-        }
-        EnvironmentSpec::Grid { resolution } => {
-            Environment::Cube(CubeMap::grid(*resolution as usize).unwrap())
-        }
-        other => panic!("reference scenes use cube maps, got {other:?}"),
-    }
-}
-
-/// The frame as its 8-bit sRGB PNG would hold it, in [0, 1].
-fn as_png_values(image: &TracedImage) -> Vec<[f64; 3]> {
-    image
-        .color
-        .iter()
-        .map(|&c| encode_rgb8(c).map(|v| f64::from(v) / 255.0))
-        .collect()
-}
-
 /// The eroded mask restricted to pixels whose reference path crosses two surfaces.
 fn two_surface_region(reference: &Reference) -> Mask {
     let two: Vec<bool> = reference.nhits.iter().map(|&n| n == 2).collect();
@@ -120,37 +97,6 @@ fn two_surface_region(reference: &Reference) -> Mask {
     )
     .unwrap();
     reference.refract_only_region.and(&mask).unwrap()
-}
-
-fn directions(image: &TracedImage) -> Vec<[f64; 3]> {
-    image
-        .directions
-        .iter()
-        .map(|d: &Vec3| [d.x, d.y, d.z])
-        .collect()
-}
-
-/// With `LENSFIT_REFERENCE_OUT=DIR`, writes a frame as `DIR/NAME_MODE.png` (8-bit sRGB)
-/// and its exit directions as `DIR/NAME_dirs.npy`, so `bench/score_render.py` can score
-/// the very same frames independently.
-fn dump(name: &str, mode: &str, image: &TracedImage) {
-    let Some(dir) = std::env::var_os("LENSFIT_REFERENCE_OUT") else {
-        return;
-    };
-    let dir = Path::new(&dir);
-    std::fs::create_dir_all(dir).unwrap();
-    let bytes: Vec<u8> = image.color.iter().flat_map(|&c| encode_rgb8(c)).collect();
-    image::RgbImage::from_raw(image.width, image.height, bytes)
-        .unwrap()
-        .save(dir.join(format!("{name}_{mode}.png")))
-        .unwrap();
-    let dirs: Vec<f32> = image
-        .directions
-        .iter()
-        .flat_map(|d| [d.x as f32, d.y as f32, d.z as f32])
-        .collect();
-    let npy = npy::write(&[image.height as usize, image.width as usize, 3], &dirs).unwrap();
-    std::fs::write(dir.join(format!("{name}_dirs.npy")), npy).unwrap();
 }
 
 /// One row of the results table.
@@ -187,37 +133,28 @@ fn score_frames(
     }
 }
 
-/// `ray-traced` through [`raytrace::render`], Fresnel on and off.
-fn score_traced(reference: &Reference) -> Score {
-    let start = std::time::Instant::now();
-    let env = environment(&reference.scene);
-    let tracer = TraceScene::from_scene(&reference.scene).unwrap();
-    let camera = Camera::new(reference.scene.camera());
-    let frame = |fresnel: bool| {
-        let settings = RenderSettings {
-            spp: SPP,
-            trace: TraceOptions {
-                fresnel,
-                max_depth: reference.scene.settings().max_depth,
-                ..TraceOptions::default()
-            },
-        };
-        render(&tracer, &env, &camera, &settings)
+/// With `LENSFIT_REFERENCE_OUT=DIR`, writes a model's frames as
+/// `DIR/MODEL/NAME_full.png`, `DIR/MODEL/NAME_refract_only.png` and its exit directions
+/// as `DIR/MODEL/NAME_dirs.npy`, so `bench/score_render.py` can score the very same
+/// frames independently.
+fn dump(name: &str, model: RefractionModel, full: &Frame, refract_only: &Frame) {
+    let Some(dir) = std::env::var_os("LENSFIT_REFERENCE_OUT") else {
+        return;
     };
-    let full = frame(true);
-    let refract_only = frame(false);
-    dump(reference.name, "full", &full);
-    dump(reference.name, "refract_only", &refract_only);
-    score_frames(
-        reference,
-        &as_png_values(&full),
-        &as_png_values(&refract_only),
-        &directions(&refract_only),
-        start.elapsed().as_secs_f64(),
+    let dir = Path::new(&dir).join(model.name());
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join(format!("{name}_full.png")), full.png().unwrap()).unwrap();
+    std::fs::write(
+        dir.join(format!("{name}_refract_only.png")),
+        refract_only.png().unwrap(),
     )
+    .unwrap();
+    let npy = refract_only.directions_npy().unwrap().unwrap();
+    std::fs::write(dir.join(format!("{name}_dirs.npy")), npy).unwrap();
 }
 
-/// Any other model through the renderer's frame entry, as `lensfit render` runs it.
+/// A model through the renderer's frame entry, as `lensfit render` runs it, at
+/// [`SPP`] samples per pixel, Fresnel on and off.
 fn score_model(reference: &Reference, model: RefractionModel) -> Score {
     let start = std::time::Instant::now();
     let limits = SceneLimits::default();
@@ -237,6 +174,7 @@ fn score_model(reference: &Reference, model: RefractionModel) -> Score {
     };
     let full = frame(true);
     let refract_only = frame(false);
+    dump(reference.name, model, &full, &refract_only);
     let unit = |f: &Frame| unit_rgb8(&f.srgb8()).unwrap();
     let dirs: Vec<[f64; 3]> = refract_only
         .directions
@@ -350,12 +288,7 @@ fn every_model_against_the_independent_renderer() {
             return;
         };
         for model in RefractionModel::ALL {
-            let score = if model == RefractionModel::RayTraced {
-                score_traced(&reference)
-            } else {
-                score_model(&reference, model)
-            };
-            table.push((name, model, score));
+            table.push((name, model, score_model(&reference, model)));
         }
     }
     eprintln!(
