@@ -7,8 +7,23 @@
 //! surface at any scene scale (error bounds and `OffsetRayOrigin`, after pbrt-v4).
 //!
 //! Inside and outside are decided by the geometric normal alone: a ray whose
-//! direction opposes the outward geometric normal enters the object. Objects are
-//! assumed not to overlap, and the medium outside every object is air (index 1).
+//! direction opposes the outward geometric normal enters the object; refraction bends
+//! about the shading normal (smooth across a mesh). Objects are assumed not to overlap,
+//! and the medium outside every object is air (index 1).
+//!
+//! Everything geometric is `f64`: the analytic intersections, and pbrt-v4's watertight
+//! triangle test on the original positions; only the BVH's box tests run in `f32`, in a
+//! normalised frame on padded boxes, where they can add candidates but never lose a hit.
+//! Colour is linear `f32` RGB from the [`Environment`].
+//!
+//! Depth is counted as the reference renderer counts it (see [`TraceOptions::max_depth`]).
+//! With Fresnel, branches below [`DEFAULT_MIN_WEIGHT`] are dropped: against a 1000×
+//! stricter threshold that changes a frame by about 0.005 sRGB code values RMS (0.06 at
+//! most), three hundred times below the references' own noise (≈ 1.8).
+//!
+//! Contact points: [`TraceScene::from_scene`] reads a validated
+//! [`Scene`](crate::render::scene::Scene); the renderer's `ray-traced` model calls
+//! [`render_with_progress`]; [`trace`] follows one ray.
 
 mod bvh;
 mod float;
