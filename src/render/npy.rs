@@ -4,7 +4,7 @@
 //! (`descr`, `fortran_order`, `shape`) and the packed element data. Elements are
 //! `f32`, `f64`, `i16`, `i32` or `u8`, either byte order on reading, little-endian on
 //! writing. Works on bytes and does no IO; the CLI writes `--directions` files with
-//! [`write`] and the tests read the reference `*_dirs.npy` / `*_nhits.npy` with [`read`].
+//! [`write()`] and the tests read the reference `*_dirs.npy` / `*_nhits.npy` with [`read()`].
 //!
 //! ```
 //! use lensfit::render::npy;

@@ -22,7 +22,7 @@
 //! most), three hundred times below the references' own noise (≈ 1.8).
 //!
 //! Contact points: [`TraceScene::from_scene`] reads a validated
-//! [`Scene`](crate::render::scene::Scene); the renderer's `ray-traced` model calls
+//! [`Scene`]; the renderer's `ray-traced` model calls
 //! [`render_with_progress`]; [`trace`] follows one ray.
 
 mod bvh;
@@ -588,7 +588,7 @@ fn fresnel_radiance(
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RenderSettings {
     /// Samples per pixel on the stratified pattern of
-    /// [`sample_offsets`](crate::render::camera::sample_offsets) (a `k × k` grid of cell
+    /// [`sample_offsets`] (a `k × k` grid of cell
     /// centres when `spp = k²`); the pixel's colour is their mean, a pixel-area average.
     pub spp: u32,
     /// How each ray is traced.
