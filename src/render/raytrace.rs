@@ -7,8 +7,23 @@
 //! surface at any scene scale (error bounds and `OffsetRayOrigin`, after pbrt-v4).
 //!
 //! Inside and outside are decided by the geometric normal alone: a ray whose
-//! direction opposes the outward geometric normal enters the object. Objects are
-//! assumed not to overlap, and the medium outside every object is air (index 1).
+//! direction opposes the outward geometric normal enters the object; refraction bends
+//! about the shading normal (smooth across a mesh). Objects are assumed not to overlap,
+//! and the medium outside every object is air (index 1).
+//!
+//! Everything geometric is `f64`: the analytic intersections, and pbrt-v4's watertight
+//! triangle test on the original positions; only the BVH's box tests run in `f32`, in a
+//! normalised frame on padded boxes, where they can add candidates but never lose a hit.
+//! Colour is linear `f32` RGB from the [`Environment`].
+//!
+//! Depth is counted as the reference renderer counts it (see [`TraceOptions::max_depth`]).
+//! With Fresnel, branches below [`DEFAULT_MIN_WEIGHT`] are dropped: against a 1000×
+//! stricter threshold that changes a frame by about 0.005 sRGB code values RMS (0.06 at
+//! most), three hundred times below the references' own noise (≈ 1.8).
+//!
+//! Contact points: [`TraceScene::from_scene`] reads a validated
+//! [`Scene`]; the renderer's `ray-traced` model calls
+//! [`render_with_progress`]; [`trace`] follows one ray.
 
 mod bvh;
 mod float;
@@ -23,7 +38,8 @@ use crate::math::Vec3;
 use crate::mesh::{NormalOptions, shading_normals};
 use crate::optics::snell::{self, Refraction};
 use crate::render::camera::{Camera, sample_offsets};
-use crate::render::scene::{Material as SceneMaterial, Object, Scene, Shape};
+use crate::render::scene::{Material as SceneMaterial, Object, Opaque, Scene, Shape};
+use crate::render::shade::{self, Lighting};
 
 /// A ray: origin and unit direction, in world units.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -87,11 +103,9 @@ pub enum Material {
         /// Linear RGB filter applied on every entry into the glass.
         tint: [f32; 3],
     },
-    /// An opaque object that shows its colour (linear RGB) wherever a path meets it.
-    Opaque {
-        /// Linear RGB colour.
-        color: [f32; 3],
-    },
+    /// An opaque object, Phong-shaded under the scene's [`Lighting`] wherever a path
+    /// meets it (as the rasterizer shades it), with no shadows.
+    Opaque(Opaque),
 }
 
 impl Material {
@@ -117,17 +131,44 @@ impl Material {
         Ok(Material::Glass { ior, tint })
     }
 
-    /// An opaque object of linear RGB `color`.
+    /// A matte opaque object of linear RGB albedo `color` (no specular term).
     ///
     /// Errors: [`Error::InvalidParameter`] when a channel is negative or not finite.
-    pub fn opaque(color: [f32; 3]) -> Result<Material> {
-        if color.iter().any(|c| !(c.is_finite() && *c >= 0.0)) {
+    pub fn opaque(color: [f64; 3]) -> Result<Material> {
+        Material::phong(Opaque {
+            color,
+            specular: 0.0,
+            shininess: 1.0,
+        })
+    }
+
+    /// An opaque Phong material.
+    ///
+    /// Errors: [`Error::InvalidParameter`] when a colour channel or `specular` is
+    /// negative or not finite, or `shininess` is not positive.
+    pub fn phong(m: Opaque) -> Result<Material> {
+        if m.color.iter().any(|c| !(c.is_finite() && *c >= 0.0)) {
             return Err(Error::invalid(
                 "color",
-                format!("channels must be finite and non-negative, got {color:?}"),
+                format!(
+                    "channels must be finite and non-negative, got {:?}",
+                    m.color
+                ),
             ));
         }
-        Ok(Material::Opaque { color })
+        if !(m.specular.is_finite() && m.specular >= 0.0) {
+            return Err(Error::invalid(
+                "specular",
+                format!("must be finite and non-negative, got {}", m.specular),
+            ));
+        }
+        if !(m.shininess.is_finite() && m.shininess > 0.0) {
+            return Err(Error::invalid(
+                "shininess",
+                format!("must be finite and positive, got {}", m.shininess),
+            ));
+        }
+        Ok(Material::Opaque(m))
     }
 }
 
@@ -150,11 +191,27 @@ pub struct TraceObject {
     pub material: Material,
 }
 
-/// The scene the ground-truth tracer sees: objects that do not overlap, in air.
-#[derive(Debug, Default)]
+/// The scene the ground-truth tracer sees: objects that do not overlap, in air, and
+/// the lights that shade its opaque objects.
+#[derive(Debug)]
 pub struct TraceScene {
     /// The objects.
     pub objects: Vec<TraceObject>,
+    /// Lights and ambient for opaque objects.
+    pub lighting: Lighting,
+}
+
+impl Default for TraceScene {
+    /// No objects; unlit ambient 1, so an opaque object shows its albedo.
+    fn default() -> Self {
+        TraceScene {
+            objects: Vec::new(),
+            lighting: Lighting {
+                lights: Vec::new(),
+                ambient: glam::Vec3::ONE,
+            },
+        }
+    }
 }
 
 fn trace_object(object: &Object) -> Result<TraceObject> {
@@ -180,7 +237,7 @@ fn trace_object(object: &Object) -> Result<TraceObject> {
     let rgb = |c: [f64; 3]| c.map(|v| v as f32);
     let material = match &object.material {
         SceneMaterial::Glass(g) => Material::tinted_glass(g.ior, rgb(g.tint))?,
-        SceneMaterial::Opaque(o) => Material::opaque(rgb(o.color))?,
+        SceneMaterial::Opaque(o) => Material::phong(*o)?,
     };
     Ok(TraceObject { shape, material })
 }
@@ -243,7 +300,11 @@ impl TraceScene {
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-        Ok(TraceScene { objects })
+        let settings = scene.settings();
+        Ok(TraceScene {
+            objects,
+            lighting: Lighting::new(&settings.lights, settings.ambient),
+        })
     }
 
     /// The nearest intersection along the ray from `origin` in direction `dir`
@@ -258,6 +319,16 @@ impl TraceScene {
 
     fn intersect_ray(&self, ray: &Ray) -> Option<Intersection> {
         self.intersect_material(ray).map(|(hit, _)| hit)
+    }
+
+    /// Phong shading of an opaque hit seen along `dir`.
+    fn shade_opaque(&self, m: &Opaque, hit: &Intersection, dir: &Vec3) -> glam::Vec3 {
+        shade::phong(
+            m,
+            &self.lighting,
+            to_glam(&hit.shading_normal),
+            -to_glam(dir),
+        )
     }
 
     /// The nearest hit and the material of the object hit.
@@ -446,9 +517,9 @@ fn reference_path(
         };
         let (ior, tint) = match material {
             Material::Glass { ior, tint } => (ior, tint),
-            Material::Opaque { color } => {
+            Material::Opaque(m) => {
                 return PathResult {
-                    color: throughput * glam::Vec3::from_array(color),
+                    color: throughput * scene.shade_opaque(&m, &hit, &ray.dir),
                     final_direction: ray.dir,
                     interactions: interactions + 1,
                     end: PathEnd::Opaque(hit.object),
@@ -485,7 +556,7 @@ fn fresnel_radiance(
     };
     let (ior, tint) = match material {
         Material::Glass { ior, tint } => (ior, tint),
-        Material::Opaque { color } => return glam::Vec3::from_array(color),
+        Material::Opaque(m) => return scene.shade_opaque(&m, &hit, &ray.dir),
     };
     if interactions + 1 >= options.max_depth {
         return glam::Vec3::ZERO;
@@ -517,7 +588,7 @@ fn fresnel_radiance(
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RenderSettings {
     /// Samples per pixel on the stratified pattern of
-    /// [`sample_offsets`](crate::render::camera::sample_offsets) (a `k × k` grid of cell
+    /// [`sample_offsets`] (a `k × k` grid of cell
     /// centres when `spp = k²`); the pixel's colour is their mean, a pixel-area average.
     pub spp: u32,
     /// How each ray is traced.
@@ -630,13 +701,21 @@ fn render_pixel(
     let ray_at =
         |ox: f64, oy: f64| camera.direction((f64::from(x) + ox) / fw, (f64::from(y) + oy) / fh);
     let mut sum = glam::Vec3::ZERO;
+    let mut centre = None;
     for &(ox, oy) in offsets {
-        sum += trace(scene, env, camera.origin, ray_at(ox, oy), &settings.trace).color;
+        let r = trace(scene, env, camera.origin, ray_at(ox, oy), &settings.trace);
+        sum += r.color;
+        // Without Fresnel a centre sample already is the reference-rule path.
+        if !settings.trace.fresnel && (ox, oy) == (0.5, 0.5) {
+            centre = Some(r);
+        }
     }
-    let centre_options = TraceOptions {
-        fresnel: false,
-        ..settings.trace
-    };
-    let centre = trace(scene, env, camera.origin, ray_at(0.5, 0.5), &centre_options);
+    let centre = centre.unwrap_or_else(|| {
+        let options = TraceOptions {
+            fresnel: false,
+            ..settings.trace
+        };
+        trace(scene, env, camera.origin, ray_at(0.5, 0.5), &options)
+    });
     (sum / offsets.len().max(1) as f32, centre)
 }
