@@ -83,7 +83,9 @@ pub fn scene_cube_map(
                         .and_then(|f| scene.materials.get(f.object as usize).map(|m| (f, m)))
                     {
                         None => scene.background.sample(d),
-                        Some((f, Material::Opaque(m))) => phong(m, scene.lighting, f.normal, -d),
+                        Some((f, Material::Opaque(m))) => {
+                            phong(m, scene.lighting, scene.geometry.shading_normal(f), -d)
+                        }
                         Some((_, Material::Glass(g))) => rgb(g.tint) * scene.background.sample(d),
                     };
                     *acc += c * 0.25;

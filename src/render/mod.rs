@@ -462,15 +462,35 @@ impl Prepared {
         let Some(obj) = self.objects.get(f.object as usize) else {
             return (self.environment.sample(dir), dir);
         };
+        let facing = |n: V3| if n.dot(dir) > 0.0 { -n } else { n };
         let glass = match &obj.material {
-            Material::Opaque(m) => return (shade::phong(m, &self.lighting, f.normal, -dir), dir),
+            Material::Opaque(m) => {
+                let n = self.geometry.shading_normal(f);
+                return (shade::phong(m, &self.lighting, n, -dir), dir);
+            }
             Material::Glass(g) => g,
         };
         let env: &Environment = obj.env.as_deref().unwrap_or(&self.environment);
-        let n = if f.normal.dot(dir) > 0.0 {
-            -f.normal
+        // The shading normal, when the shading needs it; the lens models alone need it
+        // only for their front-face fallback, on demand.
+        let eager = self.fresnel
+            || glass.diffuse > 0.0
+            || glass.specular > 0.0
+            || matches!(
+                self.model,
+                RefractionModel::KayGreenberg | RefractionModel::SingleInterface
+            );
+        let n = if eager {
+            facing(self.geometry.shading_normal(f))
         } else {
-            f.normal
+            V3::ZERO
+        };
+        let normal = || {
+            if eager {
+                n
+            } else {
+                facing(self.geometry.shading_normal(f))
+            }
         };
         let domain = obj.domains.get(f.domain as usize).zip(
             frame_domains
@@ -480,7 +500,7 @@ impl Prepared {
         let inc = Incidence {
             origin: &self.camera.origin,
             dir,
-            normal: n,
+            normal: &normal,
             ior: glass.ior,
         };
         let (exit, status) = models::exit_direction(self.model, domain, &inc, self.max_depth);

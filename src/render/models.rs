@@ -390,14 +390,15 @@ fn ball_trace(
 }
 
 /// What one camera ray that meets a translucent object needs for [`exit_direction`].
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy)]
 pub struct Incidence<'a> {
     /// Camera origin (world).
     pub origin: &'a Vec3,
     /// Unit camera ray direction (world).
     pub dir: V3,
-    /// Unit shading normal at the entry point, facing the camera.
-    pub normal: V3,
+    /// The unit shading normal at the entry point, facing the camera, computed on demand:
+    /// only `single-interface` and the front-face fallback need it.
+    pub normal: &'a dyn Fn() -> V3,
     /// Index of refraction.
     pub ior: f64,
 }
@@ -412,14 +413,17 @@ pub fn exit_direction(
     inc: &Incidence<'_>,
     max_bounces: u32,
 ) -> (V3, ExitStatus) {
-    let mirror = || inc.dir - inc.normal * (2.0 * inc.dir.dot(inc.normal));
+    let mirror = || {
+        let n = (inc.normal)();
+        inc.dir - n * (2.0 * inc.dir.dot(n))
+    };
     let (d, status) = match model {
         RefractionModel::None | RefractionModel::KayGreenberg | RefractionModel::RayTraced => {
             (inc.dir, ExitStatus::Ok)
         }
         RefractionModel::SingleInterface => {
             let d = to_f64(inc.dir);
-            let n = to_f64(inc.normal);
+            let n = to_f64((inc.normal)());
             match refract(&d, &n, 1.0, inc.ior) {
                 Refraction::Refracted(t) => (to_v3(&t), ExitStatus::Ok),
                 Refraction::TotalInternalReflection(r) => (to_v3(&r), ExitStatus::Tir),
@@ -573,7 +577,7 @@ mod tests {
                 let inc = Incidence {
                     origin: &origin,
                     dir: dv,
-                    normal,
+                    normal: &|| normal,
                     ior: 1.0,
                 };
                 for model in RefractionModel::ALL {
@@ -633,7 +637,7 @@ mod tests {
         let inc = Incidence {
             origin: &origin,
             dir,
-            normal: n,
+            normal: &|| n,
             ior: 4.0,
         };
         let (e, s) = exit_direction(RefractionModel::ParaxialLens, Some((&b, &fd)), &inc, 0);

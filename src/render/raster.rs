@@ -170,6 +170,33 @@ impl Geometry {
             .collect()
     }
 
+    /// The entry point of a fragment: the surface point under its sample (world, from
+    /// the perspective-correct barycentrics).
+    pub fn entry_point(&self, f: &Fragment) -> Vec3 {
+        let [i0, i1, i2] = self.triangles[f.triangle as usize];
+        let b = f.bary.map(f64::from);
+        self.positions[i0 as usize] * b[0]
+            + self.positions[i1 as usize] * b[1]
+            + self.positions[i2 as usize] * b[2]
+    }
+
+    /// The interpolated unit shading normal of a fragment (world, as stored: not turned
+    /// toward the eye); the face normal where the corners' normals cancel.
+    #[inline]
+    pub fn shading_normal(&self, f: &Fragment) -> V3 {
+        let t = f.triangle as usize;
+        let n = self.normals[t];
+        let b = f.bary;
+        (n[0] * b[0] + n[1] * b[1] + n[2] * b[2])
+            .try_normalize()
+            .unwrap_or(self.face_normals[t])
+    }
+
+    /// The unit geometric normal of a fragment's triangle (world, from its winding).
+    pub fn face_normal(&self, f: &Fragment) -> V3 {
+        self.face_normals[f.triangle as usize]
+    }
+
     /// Number of triangles.
     pub fn triangle_count(&self) -> usize {
         self.triangles.len()
@@ -185,7 +212,10 @@ fn to_v3(v: &Vec3) -> V3 {
     V3::new(v.x as f32, v.y as f32, v.z as f32)
 }
 
-/// The nearest surface at one sample.
+/// The nearest surface at one sample. Its entry point and normals are derived on demand
+/// from the barycentrics ([`Geometry::entry_point`], [`Geometry::shading_normal`],
+/// [`Geometry::face_normal`]), so models that need only the object and lens domain pay
+/// nothing for them.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Fragment {
     /// Triangle index in the [`Geometry`].
@@ -198,13 +228,6 @@ pub struct Fragment {
     pub bary: [f32; 3],
     /// Camera-space depth along the view axis.
     pub depth: f64,
-    /// The entry point: the surface point under the sample (world, from the
-    /// perspective-correct barycentrics).
-    pub position: Vec3,
-    /// Interpolated unit shading normal (world, as stored: not flipped toward the eye).
-    pub normal: V3,
-    /// Unit geometric normal of the triangle (world, from its winding).
-    pub face_normal: V3,
 }
 
 /// Where a sample lies.
@@ -371,6 +394,18 @@ where
         .par_iter()
         .map(|p| camera.to_camera(p))
         .collect();
+    // Screen positions of the vertices in front of the near plane, once per vertex (and
+    // so bit-identical for every triangle that shares one).
+    let screen: Vec<(f64, f64)> = cam_pos
+        .par_iter()
+        .map(|c| {
+            if c.z >= options.near {
+                camera.project(c)
+            } else {
+                (f64::NAN, f64::NAN)
+            }
+        })
+        .collect();
     // One piece per triangle, written in place (an indexed collect), plus the second
     // pieces of the few triangles the near plane cuts into quadrilaterals.
     let n = geometry.triangles.len();
@@ -392,7 +427,7 @@ where
         .into_par_iter()
         .map(|t| {
             if keep(t) {
-                setup_triangle(geometry, &cam_pos, camera, options, t)
+                setup_triangle(geometry, &cam_pos, &screen, camera, options, t)
             } else {
                 None
             }
@@ -421,30 +456,39 @@ where
     let tile = options.tile as usize;
     let tiles_x = w.div_ceil(tile);
     let tiles_y = h.div_ceil(tile);
-    let bins = bin(&boxes, tile, tiles_y);
+    let bins = bin(&boxes, tile, tiles_x, tiles_y);
 
     out.par_chunks_mut(w * tile)
         .enumerate()
         .for_each(|(ty, band)| {
             let band_h = band.len() / w;
             let mut zbuf = vec![0f64; tile * tile];
-            let mut hit = vec![(u32::MAX, [0f64; 3]); tile * tile];
-            let mut items: Vec<u32> = Vec::new();
-            let band_items = bins.band(ty);
+            let mut hit = vec![(u32::MAX, [0f64; 2]); tile * tile];
             for tx in 0..tiles_x {
                 let x0 = tx * tile;
                 let x1 = (x0 + tile).min(w);
                 let y0 = ty * tile;
                 let y1 = y0 + band_h;
-                items.clear();
-                items.extend(band_items.iter().copied().filter(|&i| {
-                    let b = &boxes[i as usize];
-                    (b[0] as usize) < x1 && (b[2] as usize) > x0
-                }));
+                let items = bins.tile(ty * tiles_x + tx);
                 for (s, &(ox, oy)) in offsets.iter().enumerate() {
+                    if items.is_empty() {
+                        // Nothing covers this tile: every sample sees the background.
+                        for y in y0..y1 {
+                            for x in x0..x1 {
+                                let ps = PixelSample {
+                                    x: x as u32,
+                                    y: y as u32,
+                                    sample: s,
+                                    film: (x as f64 + ox, y as f64 + oy),
+                                };
+                                shade(&mut band[(y - y0) * w + x], ps, None);
+                            }
+                        }
+                        continue;
+                    }
                     zbuf.fill(0.0);
-                    hit.fill((u32::MAX, [0.0; 3]));
-                    for &i in &items {
+                    hit.fill((u32::MAX, [0.0; 2]));
+                    for &i in items {
                         if let Some((st, _)) = setup.get(i as usize) {
                             raster_one(
                                 st,
@@ -460,7 +504,9 @@ where
                     for y in y0..y1 {
                         for x in x0..x1 {
                             let l = (y - y0) * tile + (x - x0);
-                            let (si, lam) = hit[l];
+                            let (si, l01) = hit[l];
+                            let (l0, l1) = (l01[0], l01[1]);
+                            let lam = [l0, l1, 1.0 - l0 - l1];
                             let film = (x as f64 + ox, y as f64 + oy);
                             let ps = PixelSample {
                                 x: x as u32,
@@ -515,46 +561,56 @@ impl Pieces {
     }
 }
 
-/// Piece indices per band of tile rows, in piece order (counting sort on the compact
-/// boxes; empty boxes belong to no band).
+/// Piece indices per tile, in piece order (a counting sort on the compact boxes; empty
+/// boxes belong to no tile).
 struct Bins {
     start: Vec<u32>,
     items: Vec<u32>,
 }
 
 impl Bins {
-    fn band(&self, b: usize) -> &[u32] {
-        let lo = self.start[b] as usize;
-        let hi = self.start[b + 1] as usize;
+    fn tile(&self, t: usize) -> &[u32] {
+        let lo = self.start[t] as usize;
+        let hi = self.start[t + 1] as usize;
         &self.items[lo..hi]
     }
 }
 
-fn bin(boxes: &[[u32; 4]], tile: usize, bands: usize) -> Bins {
+fn bin(boxes: &[[u32; 4]], tile: usize, tiles_x: usize, tiles_y: usize) -> Bins {
+    // Tile ranges `(x0, x1, y0, y1)` inclusive, or `None` for an empty box.
     let range = |b: &[u32; 4]| {
-        if b[3] <= b[1] {
-            return (1, 0);
-        }
-        (b[1] as usize / tile, (b[3] as usize - 1) / tile)
+        (b[2] > b[0] && b[3] > b[1]).then(|| {
+            (
+                b[0] as usize / tile,
+                ((b[2] as usize - 1) / tile).min(tiles_x - 1),
+                b[1] as usize / tile,
+                ((b[3] as usize - 1) / tile).min(tiles_y - 1),
+            )
+        })
     };
-    let mut count = vec![0u32; bands + 1];
-    for b in boxes {
-        let (lo, hi) = range(b);
-        for band in lo..=hi.min(bands.saturating_sub(1)) {
-            count[band + 1] += 1;
+    let n = tiles_x * tiles_y;
+    let mut count = vec![0u32; n + 1];
+    for (a, b, c, d) in boxes.iter().filter_map(range) {
+        for ty in c..=d {
+            for tx in a..=b {
+                count[ty * tiles_x + tx + 1] += 1;
+            }
         }
     }
-    for i in 0..bands {
+    for i in 0..n {
         count[i + 1] += count[i];
     }
     let mut fill = count.clone();
-    let mut items = vec![0u32; count[bands] as usize];
+    let mut items = vec![0u32; count[n] as usize];
     for (i, b) in boxes.iter().enumerate() {
-        let (lo, hi) = range(b);
-        let hi = hi.min(bands.saturating_sub(1));
-        for slot in fill.iter_mut().take(hi + 1).skip(lo) {
-            items[*slot as usize] = i as u32;
-            *slot += 1;
+        if let Some((a, b, c, d)) = range(b) {
+            for ty in c..=d {
+                for tx in a..=b {
+                    let slot = &mut fill[ty * tiles_x + tx];
+                    items[*slot as usize] = i as u32;
+                    *slot += 1;
+                }
+            }
         }
     }
     Bins {
@@ -570,7 +626,7 @@ fn raster_one(
     (ox, oy): (f64, f64),
     tile: usize,
     zbuf: &mut [f64],
-    hit: &mut [(u32, [f64; 3])],
+    hit: &mut [(u32, [f64; 2])],
 ) {
     let [bx0, by0, bx1, by1] = s.bbox.map(|v| v as usize);
     let (xa, xb) = (bx0.max(x0), bx1.min(x1));
@@ -601,7 +657,7 @@ fn raster_one(
             let l = row + (x - x0);
             if iz > zbuf[l] {
                 zbuf[l] = iz;
-                hit[l] = (index, lam);
+                hit[l] = (index, [lam[0], lam[1]]);
             }
         }
     }
@@ -632,23 +688,12 @@ fn fragment(
         b = o;
     }
     let t = s.tri as usize;
-    let [i0, i1, i2] = g.triangles[t];
-    let position = g.positions[i0 as usize] * b[0]
-        + g.positions[i1 as usize] * b[1]
-        + g.positions[i2 as usize] * b[2];
-    let n = g.normals[t];
-    let bf = b.map(|v| v as f32);
-    let interp = n[0] * bf[0] + n[1] * bf[1] + n[2] * bf[2];
-    let normal = interp.try_normalize().unwrap_or(g.face_normals[t]);
     Fragment {
         triangle: s.tri,
         object: g.tri_object[t],
         domain: g.tri_domain[t],
-        bary: bf,
+        bary: b.map(|v| v as f32),
         depth: 1.0 / inv_z,
-        position,
-        normal,
-        face_normal: g.face_normals[t],
     }
 }
 
@@ -659,6 +704,7 @@ fn fragment(
 fn setup_triangle(
     g: &Geometry,
     cam_pos: &[Vec3],
+    screen: &[(f64, f64)],
     camera: &Camera,
     options: &RasterOptions,
     t: usize,
@@ -666,9 +712,10 @@ fn setup_triangle(
     if options.exclude_object == Some(g.tri_object[t]) {
         return None;
     }
-    let c = g.triangles[t].map(|i| cam_pos[i as usize]);
+    let idx = g.triangles[t];
+    let c = idx.map(|i| cam_pos[i as usize]);
     if c.iter().all(|p| p.z >= options.near) {
-        project(camera, c, t as u32)
+        setup_screen(camera, idx.map(|i| screen[i as usize]), c, t as u32)
     } else {
         None
     }
@@ -729,7 +776,11 @@ fn clipped_piece(
 }
 
 fn project(camera: &Camera, c: [Vec3; 3], tri: u32) -> Option<SetupTri> {
-    let p = c.map(|v| camera.project(&v));
+    setup_screen(camera, c.map(|v| camera.project(&v)), c, tri)
+}
+
+/// Sets up a triangle from its screen positions `p` and camera-space corners `c`.
+fn setup_screen(camera: &Camera, p: [(f64, f64); 3], c: [Vec3; 3], tri: u32) -> Option<SetupTri> {
     // Doubled signed area from edge 0's function at vertex 0.
     let raw = |a: (f64, f64), b: (f64, f64), q: (f64, f64)| {
         (b.0 - a.0) * (q.1 - a.1) - (b.1 - a.1) * (q.0 - a.0)
@@ -832,11 +883,8 @@ mod tests {
                     f.depth,
                     depth
                 );
-                assert!(
-                    (f.position - hitp).norm() < 1e-7 * depth,
-                    "{} {hitp}",
-                    f.position
-                );
+                let entry = g.entry_point(f);
+                assert!((entry - hitp).norm() < 1e-4 * depth, "{entry} {hitp}");
                 // Barycentrics reproduce the hit point.
                 let tri = g.triangles[f.triangle as usize].map(|i| g.positions[i as usize]);
                 let q = tri[0] * f64::from(f.bary[0])
