@@ -2,7 +2,7 @@
 //! threads (the target machine's two cores).
 //!
 //! `cargo bench --bench render` (release). The mesh is a biconvex lens (74 rings × 336
-//! segments per cap, ~100k triangles) squashed by 12% across and tilted, so it is not an
+//! segments per cap, 108,192 triangles) squashed by 12% across and tilted, so it is not an
 //! exact lens and the renderer fits one to it; it fills about half the frame, in front of
 //! the procedural grid. The per-scene work (tessellation, shading normals, the lens fit,
 //! the environment map) is done once by [`Prepared::new`], outside the timed frame;
