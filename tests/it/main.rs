@@ -6,3 +6,6 @@ mod fit;
 mod fit_cli;
 mod mesh;
 mod optics;
+mod raytrace;
+mod references;
+mod render;
