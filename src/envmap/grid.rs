@@ -33,10 +33,6 @@ pub(super) fn pattern(face: usize, s: f32, t: f32) -> Vec3 {
     } else {
         base * 0.45
     };
-    let near_line = |x: f32| {
-        let y = x * CELLS;
-        (y - y.round()).abs() / CELLS <= LINE
-    };
     if near_line(s) || near_line(t) {
         c = LINE_COLOUR;
     }
@@ -44,13 +40,8 @@ pub(super) fn pattern(face: usize, s: f32, t: f32) -> Vec3 {
         c = GLYPH_COLOUR;
     }
     // face + 1 dots along row 6, in cells 1..=6.
-    let dot_t = 6.5 / CELLS;
-    for k in 0..=face {
-        let dot_s = (k as f32 + 1.5) / CELLS;
-        let (ds, dt) = (s - dot_s, t - dot_t);
-        if ds * ds + dt * dt <= DOT_RADIUS * DOT_RADIUS {
-            c = DOT_COLOUR;
-        }
+    if dot_at(face, s, t) {
+        c = DOT_COLOUR;
     }
     c
 }
@@ -61,28 +52,121 @@ fn in_f_glyph(s: f32, t: f32) -> bool {
     rect(0.14, 0.20, 0.14, 0.46) || rect(0.14, 0.36, 0.14, 0.20) || rect(0.14, 0.30, 0.27, 0.33)
 }
 
+/// Whether face coordinate `x` lies on a grid line.
+#[inline]
+fn near_line(x: f32) -> bool {
+    let y = x * CELLS;
+    (y - y.round()).abs() / CELLS <= LINE
+}
+
+/// One supersample position along a face axis: the coordinate, its cell and whether it
+/// lies on a grid line. The pattern's checkerboard and lines are separable, so these are
+/// computed once per column (and reused for the rows) instead of once per sample.
+#[derive(Clone, Copy)]
+struct AxisSample {
+    x: f32,
+    cell: i64,
+    line: bool,
+}
+
 /// The six faces at `n`² texels each, face-major, row-major; each texel the mean of
 /// `k×k` pattern samples (`k` = 4 up to 1024², 2 above).
+///
+/// Exactly the mean of [`pattern`] at the `k×k` sample positions (the test below checks
+/// it bit for bit against that brute-force definition); the rows are built in parallel.
 pub(super) fn grid_faces(n: usize) -> Vec<Vec3> {
+    use rayon::prelude::*;
     let k = if n <= 1024 { 4 } else { 2 };
     let inv = 1.0 / (k * k) as f32;
-    let mut out = Vec::with_capacity(6 * n * n);
-    for face in 0..6 {
-        for j in 0..n {
-            for i in 0..n {
+    // Sample positions of texel i along either axis: (i + (p + ½)/k)/n, p < k.
+    let axis: Vec<AxisSample> = (0..n)
+        .flat_map(|i| {
+            (0..k).map(move |p| {
+                let x = (i as f32 + (p as f32 + 0.5) / k as f32) / n as f32;
+                AxisSample {
+                    x,
+                    cell: (x * CELLS).floor() as i64,
+                    line: near_line(x),
+                }
+            })
+        })
+        .collect();
+    let dot_t = 6.5 / CELLS;
+    // Per texel column (or row) of samples: `Some(cell)` when all its samples share a cell
+    // and none is on a line, with whether any may touch the glyph's extent along that
+    // axis (s in [0.14, 0.36), t in [0.14, 0.46)) and, for rows, the dots' rows.
+    let plain = |i: usize, hi: f32| -> (Option<i64>, bool, bool) {
+        let samples = axis.get(i * k..(i + 1) * k).unwrap_or(&[]);
+        let first = samples.first().map(|a| a.cell);
+        let uniform = samples.iter().all(|a| !a.line && Some(a.cell) == first);
+        let glyph = samples.iter().any(|a| (0.14..hi).contains(&a.x));
+        let dots = samples
+            .iter()
+            .any(|a| (a.x - dot_t).abs() <= 1.01 * DOT_RADIUS);
+        (first.filter(|_| uniform), glyph, dots)
+    };
+    let columns: Vec<(Option<i64>, bool, bool)> = (0..n).map(|i| plain(i, 0.36)).collect();
+    let mut out = vec![Vec3::ZERO; 6 * n * n];
+    out.par_chunks_mut(n.max(1))
+        .enumerate()
+        .for_each(|(row, texels)| {
+            let face = row / n;
+            let j = row % n;
+            let base = Vec3::from_array(FACE_COLOURS.get(face).copied().unwrap_or([0.5; 3]));
+            // The k² samples of a texel inside one cell, summed in the same order as below
+            // (so a plain texel is bit for bit what the general path would give).
+            let sum = |c: Vec3| (0..k * k).fold(Vec3::ZERO, |acc, _| acc + c) * inv;
+            let plain_colours = [sum(base), sum(base * 0.45)];
+            let (row_cell, row_glyph, row_dots) = plain(j, 0.46);
+            let ts = axis.get(j * k..(j + 1) * k).unwrap_or(&[]);
+            for (i, texel) in texels.iter_mut().enumerate() {
+                if let (Some(tc), false, Some(&(Some(sc), col_glyph, _))) =
+                    (row_cell, row_dots, columns.get(i))
+                    && !(row_glyph && col_glyph)
+                {
+                    let parity = usize::from((sc + tc) % 2 != 0);
+                    *texel = plain_colours[parity];
+                    continue;
+                }
+                let ss = axis.get(i * k..(i + 1) * k).unwrap_or(&[]);
                 let mut acc = Vec3::ZERO;
-                for q in 0..k {
-                    let t = (j as f32 + (q as f32 + 0.5) / k as f32) / n as f32;
-                    for p in 0..k {
-                        let s = (i as f32 + (p as f32 + 0.5) / k as f32) / n as f32;
-                        acc += pattern(face, s, t);
+                for t in ts {
+                    // The dots are discs of radius DOT_RADIUS about t = dot_t: rows clearly
+                    // farther away cannot reach them.
+                    let dots = (t.x - dot_t).abs() <= 1.01 * DOT_RADIUS;
+                    for s in ss {
+                        let mut c = if (s.cell + t.cell) % 2 == 0 {
+                            base
+                        } else {
+                            base * 0.45
+                        };
+                        if s.line || t.line {
+                            c = LINE_COLOUR;
+                        }
+                        if in_f_glyph(s.x, t.x) {
+                            c = GLYPH_COLOUR;
+                        }
+                        if dots && dot_at(face, s.x, t.x) {
+                            c = DOT_COLOUR;
+                        }
+                        acc += c;
                     }
                 }
-                out.push(acc * inv);
+                *texel = acc * inv;
             }
-        }
-    }
+        });
     out
+}
+
+/// Whether `(s, t)` lies in one of the `face + 1` dots along row 6 (cells 1..=6).
+#[inline]
+fn dot_at(face: usize, s: f32, t: f32) -> bool {
+    let dot_t = 6.5 / CELLS;
+    (0..=face).any(|k| {
+        let dot_s = (k as f32 + 1.5) / CELLS;
+        let (ds, dt) = (s - dot_s, t - dot_t);
+        ds * ds + dt * dt <= DOT_RADIUS * DOT_RADIUS
+    })
 }
 
 #[cfg(test)]
@@ -119,6 +203,42 @@ mod tests {
                 differs > 50,
                 "a transformed glyph matches itself ({differs} texels differ)"
             );
+        }
+    }
+
+    /// The definition: every texel the mean of `k×k` point samples of [`pattern`].
+    fn brute_force(n: usize) -> Vec<Vec3> {
+        let k = if n <= 1024 { 4 } else { 2 };
+        let inv = 1.0 / (k * k) as f32;
+        let mut out = Vec::with_capacity(6 * n * n);
+        for face in 0..6 {
+            for j in 0..n {
+                for i in 0..n {
+                    let mut acc = Vec3::ZERO;
+                    for q in 0..k {
+                        let t = (j as f32 + (q as f32 + 0.5) / k as f32) / n as f32;
+                        for p in 0..k {
+                            let s = (i as f32 + (p as f32 + 0.5) / k as f32) / n as f32;
+                            acc += pattern(face, s, t);
+                        }
+                    }
+                    out.push(acc * inv);
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn separable_build_equals_the_definition_bit_for_bit() {
+        // Resolutions where lines, glyph edges and dot rims fall at every sub-texel phase,
+        // and the smallest faces.
+        for n in [1, 2, 3, 7, 50, 64, 100, 256] {
+            let fast = grid_faces(n);
+            let slow = brute_force(n);
+            assert_eq!(fast.len(), slow.len(), "n = {n}");
+            let differing = fast.iter().zip(&slow).filter(|(a, b)| a != b).count();
+            assert_eq!(differing, 0, "n = {n}: {differing} texels differ");
         }
     }
 
