@@ -23,8 +23,10 @@ const GLYPH_COLOUR: Vec3 = Vec3::splat(0.01);
 const DOT_COLOUR: Vec3 = Vec3::splat(1.0);
 const DOT_RADIUS: f32 = 0.035;
 
-/// The pattern's colour at face coordinates `(s, t)` of face `face` (0..6).
-pub(super) fn pattern(face: usize, s: f32, t: f32) -> Vec3 {
+/// The pattern's colour at face coordinates `(s, t)` of face `face` (0..6): the
+/// definition that [`grid_faces`] evaluates separably (and is tested against).
+#[cfg(test)]
+fn pattern(face: usize, s: f32, t: f32) -> Vec3 {
     let base = Vec3::from_array(FACE_COLOURS.get(face).copied().unwrap_or([0.5; 3]));
     let ci = (s * CELLS).floor() as i64;
     let cj = (t * CELLS).floor() as i64;

@@ -226,48 +226,41 @@ impl Prepared {
         } else {
             "environment"
         };
-        let environment =
-            Arc::new(
-                build_environment(bg_spec).map_err(|e| Error::SceneResource {
-                    field: field.into(),
-                    source: Box::new(e),
-                })?,
-            );
         let lighting = Lighting::new(&settings.lights, settings.ambient);
         let needs_lens = matches!(
             model,
             RefractionModel::ParaxialLens | RefractionModel::ExactLens
         );
 
+        // The environment, and per object its tessellation, lens fit and closure, are
+        // independent: build them all at once on the pool.
+        let (environment, prepared) = rayon::join(
+            || {
+                build_environment(bg_spec).map_err(|e| Error::SceneResource {
+                    field: field.into(),
+                    source: Box::new(e),
+                })
+            },
+            || {
+                use rayon::prelude::*;
+                scene
+                    .objects()
+                    .par_iter()
+                    .enumerate()
+                    .map(|(i, obj)| prepare_object(i, obj, &camera, options, needs_lens))
+                    .collect::<Vec<_>>()
+            },
+        );
+        let environment = Arc::new(environment?);
         let mut geometry = Geometry::new();
         let mut objects = Vec::with_capacity(scene.objects().len());
-        for (i, obj) in scene.objects().iter().enumerate() {
+        // In object order, so the first bad object is the one reported.
+        for (i, (obj, prepared)) in scene.objects().iter().zip(prepared).enumerate() {
+            let (tess, domains, closure) = prepared?;
             let id = u32::try_from(i).map_err(|_| Error::invalid("objects", "too many"))?;
-            let field = |what: &str| format!("objects[{i}].{what}");
-            let (positions, triangles, normals) = tessellate(&obj.shape, options.tessellation)
-                .map_err(|e| Error::SceneResource {
-                    field: field("shape"),
-                    source: Box::new(e),
-                })?;
-            let mut domains = Vec::new();
-            if let (Material::Glass(g), true) = (&obj.material, needs_lens) {
-                match &obj.shape {
-                    Shape::Sphere(s) => domains.push(Domain::Ball(BallLens::new(s, g.ior))),
-                    Shape::Lens(l) => domains.push(Domain::Fixed(FixedLens::from_shape(l, g.ior))),
-                    Shape::Mesh(m) => {
-                        let incident = obj.center() - camera.origin;
-                        let cfg = FitConfig::new(g.ior, Some(incident).filter(|v| v.norm() > 0.0))?;
-                        let fitted =
-                            fit::fit_lens(&m.mesh, &cfg).map_err(|e| Error::SceneResource {
-                                field: field("shape.mesh"),
-                                source: Box::new(e),
-                            })?;
-                        domains.push(Domain::Fixed(FixedLens::new(fitted.lens)));
-                    }
-                }
-            }
+            let (positions, triangles, normals) = tess;
             geometry.add(&positions, &triangles, &normals, id, &[])?;
-            geometry.set_closure(id, closure_of(&obj.shape));
+            geometry.set_closure(id, closure);
             objects.push(PreparedObject {
                 material: obj.material,
                 center: obj.center(),
@@ -634,6 +627,46 @@ impl RayGen {
         let v = 1.0 - 2.0 * y as f32 * self.inv_h;
         (self.forward + self.right * u + self.up * v).normalize()
     }
+}
+
+/// One object's per-scene work: its tessellation, its lens domains (under the lens
+/// models) and its closure, the three concurrently.
+fn prepare_object(
+    i: usize,
+    obj: &scene::Object,
+    camera: &Camera,
+    options: &RenderOptions,
+    needs_lens: bool,
+) -> Result<(Tessellation, Vec<Domain>, raster::Closure)> {
+    let field = |what: &str| format!("objects[{i}].{what}");
+    let domains = || -> Result<Vec<Domain>> {
+        let (Material::Glass(g), true) = (&obj.material, needs_lens) else {
+            return Ok(Vec::new());
+        };
+        Ok(vec![match &obj.shape {
+            Shape::Sphere(s) => Domain::Ball(BallLens::new(s, g.ior)),
+            Shape::Lens(l) => Domain::Fixed(FixedLens::from_shape(l, g.ior)),
+            Shape::Mesh(m) => {
+                let incident = obj.center() - camera.origin;
+                let cfg = FitConfig::new(g.ior, Some(incident).filter(|v| v.norm() > 0.0))?;
+                let fitted = fit::fit_lens(&m.mesh, &cfg).map_err(|e| Error::SceneResource {
+                    field: field("shape.mesh"),
+                    source: Box::new(e),
+                })?;
+                Domain::Fixed(FixedLens::new(fitted.lens))
+            }
+        }])
+    };
+    let (tess, (domains, closure)) = rayon::join(
+        || {
+            tessellate(&obj.shape, options.tessellation).map_err(|e| Error::SceneResource {
+                field: field("shape"),
+                source: Box::new(e),
+            })
+        },
+        || rayon::join(domains, || closure_of(&obj.shape)),
+    );
+    Ok((tess?, domains?, closure))
 }
 
 /// Decodes or builds an environment (not `scene`, which [`Prepared::new`] renders).
