@@ -26,6 +26,19 @@
 //! bounce bound for the exact trace) the ray is mirrored at the front face instead, and
 //! the status says so.
 //!
+//! The paraxial model's own error. `paraxial-lens` uses eq. 8 in the direction-cosine
+//! convention of DESIGN.md: `S` holds the transverse components of the unit direction in
+//! the lens frame and the exit direction is `(S', √(1 − |S'|²))`. `renders/README.md`
+//! quotes the paraxial error against its exact directions (biconvex 1.0°, plano-convex
+//! 0.59°, ball n = 1.5 12°, means over the lens); those figures are eq. 8 in the *slope*
+//! convention (`S` the tangents against the axis, exit `(S', 1)` normalised) with the
+//! ball's axis fixed along the line from the camera to its centre, averaged over the
+//! non-eroded object mask where the reference path crosses two surfaces (1.006°, 0.588°,
+//! 11.64° there). On the same pixels this module's convention, with the ball oriented per
+//! ray, errs less: 0.896°, 0.498°, 9.79° (`tests/it/render_paraxial.rs` checks both).
+//! Both conventions agree to first order; they differ in how the neglected higher-order
+//! terms fall, which grows with the angle to the axis.
+//!
 //! The paraxial hot path runs in `f32` (glam) with `γ, δ` and the camera origin in each
 //! lens frame prepared in `f64` once per frame ([`FrameDomain`]); [`paraxial_f64`] is the
 //! `f64` path through [`crate::optics::trace::trace_paraxial_from`] it is measured

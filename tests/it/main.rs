@@ -9,3 +9,4 @@ mod optics;
 mod raytrace;
 mod references;
 mod render;
+mod render_paraxial;
