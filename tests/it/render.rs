@@ -677,3 +677,42 @@ fn ray_traced_ball_matches_the_closed_form() {
         "largest deviation from the closed form {worst}°"
     );
 }
+
+/// The ground truth shades opaque objects like the raster models: the same Phong terms
+/// under the same lights and material, so an opaque scene (an analytic sphere and a
+/// tessellated lens mesh, two coloured lights with specular highlights) renders alike
+/// under `ray-traced` and every raster model. Bound: 50 dB over the whole frame at 16 spp
+/// (measured 65 dB; what remains is the sphere's tessellation). The bound discriminates:
+/// the same ground truth under lights mirrored left–right scores below 30 dB.
+#[test]
+fn ray_traced_shades_opaque_objects_like_the_raster_models() {
+    let objects = format!(
+        r#"{{"shape": {{"sphere": {{"center": [-0.6, 0.1, 0], "radius": 0.7}}}},
+             "material": {{"opaque": {{"color": [0.8, 0.3, 0.2], "specular": 0.6, "shininess": 24}}}}}},
+           {}"#,
+        mesh_object(1.5, [0.8, -0.2, 0.5]).replace(
+            r#""glass": {"ior": 1.5}"#,
+            r#""opaque": {"color": [0.2, 0.5, 0.8], "specular": 0.3, "shininess": 12}"#
+        )
+    );
+    let lights = r#""lights": [{"direction": [0.4, 0.6, 1.0], "color": [0.9, 0.85, 0.8]},
+                               {"direction": [-0.7, 0.2, 0.5], "color": [0.2, 0.25, 0.4]}],
+                   "objects""#;
+    let json = |model: RefractionModel, lights: &str| {
+        scene_json(96, &objects, model, false, 16).replace(r#""objects""#, lights)
+    };
+    let traced = frame(&scene(&json(RefractionModel::RayTraced, lights)), false);
+    // The mesh really is opaque here.
+    assert!(!objects.contains("glass"));
+    let mirrored = lights.replace("[0.4, 0.6", "[-0.4, 0.6").replace("[-0.7", "[0.7");
+    let other = frame(&scene(&json(RefractionModel::RayTraced, &mirrored)), false);
+    let db = frame_psnr(&traced, &other);
+    eprintln!("opaque scene: ray-traced under mirrored lights {db:.2} dB");
+    assert!(db < 30.0, "mirrored lights: {db:.2} dB");
+    for model in RASTER_MODELS {
+        let raster = frame(&scene(&json(model, lights)), false);
+        let db = frame_psnr(&traced, &raster);
+        eprintln!("opaque scene: {model} vs ray-traced {db:.2} dB");
+        assert!(db >= 50.0, "{model}: {db:.2} dB");
+    }
+}
