@@ -122,20 +122,33 @@ impl Geometry {
                 info.hi = info.hi.sup(&p);
             }
         }
-        for (t, tri) in triangles.iter().enumerate() {
-            self.triangles.push(tri.map(|i| i + base));
-            let [a, b, c] = tri.map(|i| positions[i as usize]);
-            let n = (b - a).cross(&(c - a));
-            let n = n.try_normalize(0.0).unwrap_or_else(Vec3::z);
-            let fnrm = to_v3(&n);
-            self.face_normals.push(fnrm);
-            self.normals.push(corner_normals[t].map(|m| {
-                let v = to_v3(&m).normalize_or_zero();
-                if v == V3::ZERO { fnrm } else { v }
-            }));
-            self.tri_object.push(object);
-            self.tri_domain.push(domains.get(t).copied().unwrap_or(0));
-        }
+        // Face normals and f32 shading normals, per triangle in parallel (indices were
+        // checked above).
+        let (face, shading): (Vec<V3>, Vec<[V3; 3]>) = triangles
+            .par_iter()
+            .zip(corner_normals.par_iter())
+            .with_min_len(4096)
+            .map(|(tri, corners)| {
+                let [a, b, c] = tri.map(|i| positions[i as usize]);
+                let n = (b - a).cross(&(c - a));
+                let n = n.try_normalize(0.0).unwrap_or_else(Vec3::z);
+                let fnrm = to_v3(&n);
+                let normals = corners.map(|m| {
+                    let v = to_v3(&m).normalize_or_zero();
+                    if v == V3::ZERO { fnrm } else { v }
+                });
+                (fnrm, normals)
+            })
+            .unzip();
+        self.triangles
+            .extend(triangles.iter().map(|tri| tri.map(|i| i + base)));
+        self.face_normals.extend(face);
+        self.normals.extend(shading);
+        self.tri_object
+            .extend(std::iter::repeat_n(object, triangles.len()));
+        self.tri_domain.extend(
+            (0..triangles.len()).map(|t| domains.get(t).copied().unwrap_or(0)),
+        );
         Ok(())
     }
 
