@@ -146,9 +146,8 @@ impl Geometry {
         self.normals.extend(shading);
         self.tri_object
             .extend(std::iter::repeat_n(object, triangles.len()));
-        self.tri_domain.extend(
-            (0..triangles.len()).map(|t| domains.get(t).copied().unwrap_or(0)),
-        );
+        self.tri_domain
+            .extend((0..triangles.len()).map(|t| domains.get(t).copied().unwrap_or(0)));
         Ok(())
     }
 

@@ -704,7 +704,9 @@ fn ray_traced_shades_opaque_objects_like_the_raster_models() {
     let traced = frame(&scene(&json(RefractionModel::RayTraced, lights)), false);
     // The mesh really is opaque here.
     assert!(!objects.contains("glass"));
-    let mirrored = lights.replace("[0.4, 0.6", "[-0.4, 0.6").replace("[-0.7", "[0.7");
+    let mirrored = lights
+        .replace("[0.4, 0.6", "[-0.4, 0.6")
+        .replace("[-0.7", "[0.7");
     let other = frame(&scene(&json(RefractionModel::RayTraced, &mirrored)), false);
     let db = frame_psnr(&traced, &other);
     eprintln!("opaque scene: ray-traced under mirrored lights {db:.2} dB");
