@@ -8,7 +8,9 @@
 # front of the procedural grid, at the scene's default samples per pixel (1) unless
 # SPP is set. This is the scene of `benches/render.rs`.
 #
-# Usage: scripts/bench_render.sh [RUNS]      (env: SPP=n, LENSFIT=path/to/binary)
+# Usage: scripts/bench_render.sh [RUNS]
+# Env: SPP=n (samples per pixel), LENSFIT=path/to/binary (skip the build),
+#      NO_HYPERFINE=1 (time with a loop of /usr/bin/time instead of hyperfine).
 set -euo pipefail
 
 runs="${1:-10}"
@@ -54,11 +56,11 @@ traced=("$bin" render "$work/scene.json" --refraction ray-traced -o "$work/trace
 echo "scene: $triangles triangles, 512x512, spp ${SPP:-default (1)}, $(nproc) cores"
 echo "load before: $(uptime)"
 
-if ! command -v hyperfine >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
+if [[ -z "${NO_HYPERFINE:-}" ]] && ! command -v hyperfine >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
     (apt-get install -y -qq hyperfine >/dev/null 2>&1) || true
 fi
 
-if command -v hyperfine >/dev/null 2>&1; then
+if [[ -z "${NO_HYPERFINE:-}" ]] && command -v hyperfine >/dev/null 2>&1; then
     hyperfine --warmup 2 --runs "$runs" --style basic \
         --export-json "$work/times.json" \
         -n paraxial-lens "${para[*]}" -n ray-traced "${traced[*]}"
