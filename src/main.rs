@@ -109,14 +109,28 @@ fn run() -> Result<ExitCode> {
 
 fn fit(args: &FitArgs) -> Result<ExitCode> {
     use lensfit::{api::fit::FitResponse, fit};
-    let mesh = lensfit::mesh::load_path(&args.mesh)?;
+    let start = std::time::Instant::now();
+    let (mesh, load_ms) = timed(|| lensfit::mesh::load_path(&args.mesh));
+    let mesh = mesh?;
     let ior = args.ior.or(mesh.ior()).unwrap_or(1.5);
     let cfg = fit::FitConfig::new(ior, args.incident)?;
     // Statistics and fit read the mesh independently: run them side by side.
-    let (stats, lens) = rayon::join(|| mesh.stats(), || fit::fit_lens(&mesh, &cfg));
+    let ((stats, stats_ms), (lens, fit_ms)) = rayon::join(
+        || timed(|| mesh.stats()),
+        || timed(|| fit::fit_lens(&mesh, &cfg)),
+    );
     let response = FitResponse::new(&stats, ior, &[lens?]);
     println!("{}", serde_json::to_string_pretty(&response)?);
+    let total_ms = start.elapsed().as_secs_f64() * 1e3;
+    tracing::debug!(load_ms, stats_ms, fit_ms, total_ms, "fit timings");
     Ok(ExitCode::SUCCESS)
+}
+
+/// `f()` and the wall time it took, in milliseconds.
+fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
+    let t = std::time::Instant::now();
+    let out = f();
+    (out, t.elapsed().as_secs_f64() * 1e3)
 }
 
 fn generate(cmd: GenCommand) -> Result<ExitCode> {

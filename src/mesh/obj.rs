@@ -93,9 +93,14 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
     let threads = rayon::current_num_threads().max(1);
     let target = (bytes.len() / (threads * 4)).max(MIN_CHUNK);
     let ranges = split_chunks(bytes, target);
-    let chunks: Vec<&[u8]> = ranges.iter().map(|&(s, e)| &bytes[s..e]).collect();
 
-    let counts: Vec<Counts> = chunks.par_iter().map(|c| count_chunk(c)).collect();
+    let (chunks, counts): (Vec<Chunk<'_>>, Vec<Counts>) = ranges
+        .par_iter()
+        .map(|&(s, e)| {
+            let chunk = Chunk::new(&bytes[s..e]);
+            (chunk, count_chunk(&chunk))
+        })
+        .unzip();
     let mut ctx = Vec::with_capacity(chunks.len());
     let mut total = Counts::default();
     for c in &counts {
@@ -113,22 +118,31 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
         v: total.v,
         vn: total.vn,
     };
-    // Every chunk writes its `v` and `vn` straight into its share of the final buffers.
+    // Every chunk writes its `v` and `vn`, and the first triangle of each of its `f`
+    // lines, straight into its share of the final buffers; only the further triangles
+    // of n-gons go elsewhere.
     let mut positions = vec![Vec3::zeros(); total.v];
     let mut normals = vec![Vec3::zeros(); total.vn];
+    let mut triangles = vec![[0u32; 3]; total.f];
     let mut targets = Vec::with_capacity(chunks.len());
     let (mut p_rest, mut n_rest) = (positions.as_mut_slice(), normals.as_mut_slice());
+    let mut t_rest = triangles.as_mut_slice();
     for c in &counts {
         let (p, p_tail) = p_rest.split_at_mut(c.v);
         let (n, n_tail) = n_rest.split_at_mut(c.vn);
-        targets.push((p, n));
-        (p_rest, n_rest) = (p_tail, n_tail);
+        let (t, t_tail) = t_rest.split_at_mut(c.f);
+        targets.push(Targets {
+            positions: p,
+            normals: n,
+            triangles: t,
+        });
+        (p_rest, n_rest, t_rest) = (p_tail, n_tail, t_tail);
     }
     let outs: Vec<std::result::Result<ChunkOut, ChunkError>> = chunks
         .par_iter()
         .zip(targets.into_par_iter())
-        .zip(ctx.par_iter().zip(counts.par_iter()))
-        .map(|((chunk, (p, n)), (before, own))| parse_chunk(chunk, before, own.f, &totals, p, n))
+        .zip(ctx.par_iter())
+        .map(|((chunk, out), before)| parse_chunk(chunk, before, &totals, out))
         .collect();
 
     let mut tri_base = 0usize;
@@ -136,7 +150,7 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
     for out in outs {
         match out {
             Ok(out) => {
-                tri_base += out.tris.len();
+                tri_base += out.tris;
                 parsed.push(out);
             }
             Err(ChunkError::Line { line, message }) => {
@@ -156,14 +170,28 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
     }
     limits.check_triangles(tri_base as u64)?;
 
-    let mut triangles = Vec::with_capacity(tri_base);
+    // In place unless some chunk had n-gons (or, defensively, fewer triangles than
+    // `f` lines): then the chunks' pieces are joined in order.
+    let in_place = parsed
+        .iter()
+        .zip(&counts)
+        .all(|(out, c)| out.tris == c.f && out.extra.is_empty());
+    if !in_place {
+        let mut joined = Vec::with_capacity(tri_base);
+        let mut offset = 0;
+        for (out, c) in parsed.iter_mut().zip(&counts) {
+            joined.extend_from_slice(&triangles[offset..offset + out.tris.min(c.f)]);
+            joined.append(&mut out.extra);
+            offset += c.f;
+        }
+        triangles = joined;
+    }
     let with_vn: usize = parsed.iter().map(|c| c.corners_with_vn).sum();
     let without_vn: usize = parsed.iter().map(|c| c.corners_without_vn).sum();
     let corner_vn = with_vn > 0 && without_vn == 0;
     let mut tri_vn = Vec::with_capacity(if corner_vn { tri_base } else { 0 });
-    for c in parsed {
-        triangles.extend_from_slice(&c.tris);
-        if corner_vn {
+    if corner_vn {
+        for c in parsed {
             tri_vn.extend_from_slice(&c.tri_vn);
         }
     }
@@ -221,8 +249,26 @@ fn per_vertex_normals(
     )
 }
 
+/// A piece of the file that ends at a line boundary.
+#[derive(Clone, Copy, Debug)]
+struct Chunk<'a> {
+    text: &'a [u8],
+    /// The piece holds no `\`, so no line of it is continued onto the next: its
+    /// lines can be read in place, one physical line each.
+    plain: bool,
+}
+
+impl<'a> Chunk<'a> {
+    fn new(text: &'a [u8]) -> Chunk<'a> {
+        Chunk {
+            text,
+            plain: memchr::memchr(b'\\', text).is_none(),
+        }
+    }
+}
+
 /// Line and statement counts of one chunk (or, summed, of everything before a chunk).
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 struct Counts {
     lines: usize,
     v: usize,
@@ -236,8 +282,19 @@ struct Totals {
     vn: usize,
 }
 
+/// A chunk's share of the final buffers, sized by the counting pass.
+struct Targets<'a> {
+    positions: &'a mut [Vec3],
+    normals: &'a mut [Vec3],
+    /// One slot per `f` line: each gives at least one triangle.
+    triangles: &'a mut [[u32; 3]],
+}
+
 struct ChunkOut {
-    tris: Vec<[u32; 3]>,
+    /// Triangles the chunk made, in order: the first `min(tris, f lines)` in its slots
+    /// of the final buffer, the rest in `extra`.
+    tris: usize,
+    extra: Vec<[u32; 3]>,
     tri_vn: Vec<[u32; 3]>,
     corners_with_vn: usize,
     corners_without_vn: usize,
@@ -331,6 +388,32 @@ fn for_each_line<E>(
     Ok(line_no)
 }
 
+/// Calls `f(i)` for the position `i` of every `\n` in `text`, in order: eight bytes at
+/// a time, with an exact per-byte zero test (no borrow between bytes, so no false hits).
+fn for_each_newline(text: &[u8], mut f: impl FnMut(usize)) {
+    const LOW7: u64 = 0x7F7F_7F7F_7F7F_7F7F;
+    const NEWLINES: u64 = 0x0A0A_0A0A_0A0A_0A0A;
+    let mut words = text.chunks_exact(8);
+    let mut base = 0;
+    for word in &mut words {
+        let mut bytes = [0u8; 8];
+        bytes.copy_from_slice(word);
+        let x = u64::from_le_bytes(bytes) ^ NEWLINES;
+        // The high bit of each byte is set exactly where that byte of `x` is zero.
+        let mut hits = !(((x & LOW7) + LOW7) | x | LOW7);
+        while hits != 0 {
+            f(base + (hits.trailing_zeros() / 8) as usize);
+            hits &= hits - 1;
+        }
+        base += 8;
+    }
+    for (k, &b) in words.remainder().iter().enumerate() {
+        if b == b'\n' {
+            f(base + k);
+        }
+    }
+}
+
 fn is_space(b: u8) -> bool {
     matches!(b, b' ' | b'\t' | b'\x0b' | b'\x0c' | b'\r')
 }
@@ -344,6 +427,39 @@ fn keyword(line: &[u8]) -> (&[u8], &[u8]) {
     let line = &line[start..];
     let end = line.iter().position(|&b| is_space(b)).unwrap_or(line.len());
     (&line[..end], &line[end..])
+}
+
+/// The statements the counting pass tells apart.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Statement {
+    Vertex,
+    Normal,
+    Face,
+    Other,
+}
+
+impl Statement {
+    fn of_keyword(kw: &[u8]) -> Statement {
+        match kw {
+            b"v" => Statement::Vertex,
+            b"vn" => Statement::Normal,
+            b"f" => Statement::Face,
+            _ => Statement::Other,
+        }
+    }
+
+    /// The statement of a physical line (without its `\n`, not continued): what
+    /// [`keyword`] of the line without its `\r` says, read from the first bytes.
+    fn of_line(line: &[u8]) -> Statement {
+        let ends = |rest: &[u8]| rest.first().is_none_or(|&b| is_space(b));
+        match line {
+            [b'v', b'n', rest @ ..] if ends(rest) => Statement::Normal,
+            [b'v', rest @ ..] if ends(rest) => Statement::Vertex,
+            [b'f', rest @ ..] if ends(rest) => Statement::Face,
+            [b, ..] if is_space(*b) => Statement::of_keyword(keyword(strip_cr(line)).0),
+            _ => Statement::Other,
+        }
+    }
 }
 
 /// The whitespace-separated tokens of a statement's arguments, up to a `#` comment.
@@ -371,41 +487,240 @@ impl<'a> Iterator for Tokens<'a> {
     }
 }
 
-fn count_chunk(chunk: &[u8]) -> Counts {
+fn count_chunk(chunk: &Chunk<'_>) -> Counts {
     let mut c = Counts::default();
-    let lines = for_each_line::<()>(chunk, |_, line| {
-        match keyword(line).0 {
-            b"v" => c.v += 1,
-            b"vn" => c.vn += 1,
-            b"f" => c.f += 1,
-            _ => {}
+    let mut tally = |line: &[u8]| match Statement::of_line(line) {
+        Statement::Vertex => c.v += 1,
+        Statement::Normal => c.vn += 1,
+        Statement::Face => c.f += 1,
+        Statement::Other => {}
+    };
+    let text = chunk.text;
+    if chunk.plain {
+        let mut start = 0;
+        let mut lines = 0;
+        for_each_newline(text, |nl| {
+            tally(&text[start..nl]);
+            lines += 1;
+            start = nl + 1;
+        });
+        if start < text.len() {
+            tally(&text[start..]);
+            lines += 1;
         }
-        Ok(())
-    });
-    c.lines = lines.unwrap_or_default();
+        c.lines = lines;
+    } else {
+        let lines = for_each_line::<()>(text, |_, line| {
+            tally(line);
+            Ok(())
+        });
+        c.lines = lines.unwrap_or_default();
+    }
     c
 }
 
-/// Parses one chunk, writing its `v` and `vn` into `positions` and `normals` (sized by
-/// the counting pass) and returning its triangles.
+/// Parses one chunk, writing its `v` and `vn` into the slots the counting pass sized,
+/// and its triangles into its triangle slots (the further triangles of n-gons into
+/// [`ChunkOut::extra`]).
 fn parse_chunk(
-    chunk: &[u8],
+    chunk: &Chunk<'_>,
     before: &Counts,
-    faces: usize,
     totals: &Totals,
-    positions: &mut [Vec3],
-    normals: &mut [Vec3],
+    out: Targets<'_>,
 ) -> std::result::Result<ChunkOut, ChunkError> {
-    let (mut nv, mut nvn) = (0usize, 0usize);
-    let mut out = ChunkOut {
-        tris: Vec::with_capacity(faces),
+    let mut p = ChunkParser {
+        before,
+        totals,
+        out,
+        nv: 0,
+        nvn: 0,
+        tris: 0,
+        extra: Vec::new(),
         tri_vn: Vec::new(),
         corners_with_vn: 0,
         corners_without_vn: 0,
+        corners: Vec::with_capacity(8),
     };
-    let mut corners: Vec<(u32, Option<u32>)> = Vec::with_capacity(8);
-    for_each_line(chunk, |index, line| {
-        let line_no = before.lines + index + 1;
+    if chunk.plain {
+        p.plain(chunk.text)?;
+    } else {
+        for_each_line(chunk.text, |index, line| p.line(index, line))?;
+    }
+    Ok(ChunkOut {
+        tris: p.tris,
+        extra: p.extra,
+        tri_vn: p.tri_vn,
+        corners_with_vn: p.corners_with_vn,
+        corners_without_vn: p.corners_without_vn,
+    })
+}
+
+/// Which buffer a `v`-like statement fills.
+#[derive(Clone, Copy)]
+enum Coords {
+    Position,
+    Normal,
+}
+
+/// The state of one chunk's parse.
+struct ChunkParser<'a> {
+    before: &'a Counts,
+    totals: &'a Totals,
+    out: Targets<'a>,
+    /// `v` and `vn` statements read so far.
+    nv: usize,
+    nvn: usize,
+    /// Triangles made so far.
+    tris: usize,
+    extra: Vec<[u32; 3]>,
+    tri_vn: Vec<[u32; 3]>,
+    corners_with_vn: usize,
+    corners_without_vn: usize,
+    corners: Vec<(u32, Option<u32>)>,
+}
+
+impl ChunkParser<'_> {
+    /// Reads a chunk without continuation lines: `v`, `vn` and `f` lines in their
+    /// common forms straight from the bytes, every other line (and any line those
+    /// readers do not fully accept) through [`ChunkParser::line`], so that both give
+    /// the same result.
+    fn plain(&mut self, text: &[u8]) -> std::result::Result<(), ChunkError> {
+        let mut pos = 0;
+        let mut index = 0;
+        while let Some(rest) = text.get(pos..).filter(|r| !r.is_empty()) {
+            let fast = match rest {
+                [b'v', b, ..] if is_space(*b) => self.fast_coords(text, pos + 2, Coords::Position),
+                [b'v', b'n', b, ..] if is_space(*b) => {
+                    self.fast_coords(text, pos + 3, Coords::Normal)
+                }
+                [b'f', b, ..] if is_space(*b) => self.fast_face(text, pos + 2),
+                _ => None,
+            };
+            pos = match fast {
+                Some(next) => next,
+                None => {
+                    let end = memchr::memchr(b'\n', rest).map_or(text.len(), |i| pos + i);
+                    self.line(index, strip_cr(&text[pos..end]))?;
+                    end + 1
+                }
+            };
+            index += 1;
+        }
+        Ok(())
+    }
+
+    fn store(&mut self, which: Coords, p: Vec3) {
+        // The counting pass saw the same statements, so the slots exist.
+        let (slots, next) = match which {
+            Coords::Position => (&mut *self.out.positions, &mut self.nv),
+            Coords::Normal => (&mut *self.out.normals, &mut self.nvn),
+        };
+        if let Some(slot) = slots.get_mut(*next) {
+            *slot = p;
+        }
+        *next += 1;
+    }
+
+    fn push_triangle(&mut self, t: [u32; 3]) {
+        match self.out.triangles.get_mut(self.tris) {
+            Some(slot) => *slot = t,
+            None => self.extra.push(t),
+        }
+        self.tris += 1;
+    }
+
+    /// The triangles of the face in `self.corners` (at least 3): a fan `(0, i, i+1)`.
+    fn emit_face(&mut self) {
+        let n = self.corners.len();
+        let with = self.corners.iter().filter(|c| c.1.is_some()).count();
+        self.corners_with_vn += with;
+        self.corners_without_vn += n - with;
+        let (v0, n0) = self.corners[0];
+        for i in 1..n - 1 {
+            let [(v1, n1), (v2, n2)] = [self.corners[i], self.corners[i + 1]];
+            self.push_triangle([v0, v1, v2]);
+            if with == n {
+                self.tri_vn
+                    .push([n0.unwrap_or(0), n1.unwrap_or(0), n2.unwrap_or(0)]);
+            }
+        }
+    }
+
+    /// Three coordinates from `pos` to the end of the line; the position after the
+    /// line, or `None` to leave the line to [`ChunkParser::line`].
+    #[inline]
+    fn fast_coords(&mut self, text: &[u8], pos: usize, which: Coords) -> Option<usize> {
+        let mut xyz = [0.0f64; 3];
+        let mut p = pos;
+        for slot in &mut xyz {
+            p = skip_spaces(text, p);
+            let (value, end) = scan_f64(text, p)?;
+            *slot = value;
+            p = end;
+        }
+        // Anything after the third coordinate is ignored, as `line` ignores it.
+        let next = match text.get(p) {
+            None => p,
+            Some(b'\n') => p + 1,
+            Some(_) => memchr::memchr(b'\n', &text[p..]).map_or(text.len(), |i| p + i + 1),
+        };
+        self.store(which, Vec3::new(xyz[0], xyz[1], xyz[2]));
+        Some(next)
+    }
+
+    /// A face whose corners are `v`, `v/t`, `v/t/n` or `v//n` with plain decimal
+    /// indices (relative ones too) that are all in range; the position after the
+    /// line, or `None` to leave the line to [`ChunkParser::line`].
+    #[inline]
+    fn fast_face(&mut self, text: &[u8], pos: usize) -> Option<usize> {
+        self.corners.clear();
+        let v_defined = self.before.v + self.nv;
+        let vn_defined = self.before.vn + self.nvn;
+        let mut p = pos;
+        let next = loop {
+            p = skip_spaces(text, p);
+            match text.get(p) {
+                None => break p,
+                Some(b'\n') => break p + 1,
+                _ => {}
+            }
+            let (v, end) = scan_index(text, p, v_defined, self.totals.v)?;
+            p = end;
+            let mut vn = None;
+            if text.get(p) == Some(&b'/') {
+                // The texture index is not read (as in `line`): skip to the next part.
+                p += 1;
+                while let Some(&b) = text.get(p) {
+                    if b == b'/' || b == b'\n' || is_space(b) {
+                        break;
+                    }
+                    p += 1;
+                }
+                if text.get(p) == Some(&b'/') {
+                    p += 1;
+                    if text.get(p).is_some_and(|&b| b != b'\n' && !is_space(b)) {
+                        let (n, end) = scan_index(text, p, vn_defined, self.totals.vn)?;
+                        vn = Some(n);
+                        p = end;
+                    }
+                }
+            }
+            // A corner ends at a space or the line's end (a fourth part goes to `line`).
+            if text.get(p).is_some_and(|&b| b != b'\n' && !is_space(b)) {
+                return None;
+            }
+            self.corners.push((v, vn));
+        };
+        if self.corners.len() < 3 {
+            return None;
+        }
+        self.emit_face();
+        Some(next)
+    }
+
+    /// Any logical line (continuations joined), with full error reporting.
+    fn line(&mut self, index: usize, line: &[u8]) -> std::result::Result<(), ChunkError> {
+        let line_no = self.before.lines + index + 1;
         let err = |message: String| ChunkError::Line {
             line: line_no,
             message,
@@ -429,30 +744,25 @@ fn parse_chunk(
                         ))
                     })?;
                 }
-                let p = Vec3::new(xyz[0], xyz[1], xyz[2]);
-                // The counting pass saw the same statements, so the slots exist.
-                let (slots, next) = if kw == b"v" {
-                    (&mut *positions, &mut nv)
+                let which = if kw == b"v" {
+                    Coords::Position
                 } else {
-                    (&mut *normals, &mut nvn)
+                    Coords::Normal
                 };
-                if let Some(slot) = slots.get_mut(*next) {
-                    *slot = p;
-                }
-                *next += 1;
+                self.store(which, Vec3::new(xyz[0], xyz[1], xyz[2]));
             }
             b"f" => {
-                corners.clear();
-                let v_defined = before.v + nv;
-                let vn_defined = before.vn + nvn;
+                self.corners.clear();
+                let v_defined = self.before.v + self.nv;
+                let vn_defined = self.before.vn + self.nvn;
                 for tok in tokens(rest) {
                     let mut parts = tok.split(|&b| b == b'/');
                     let v_tok = parts.next().unwrap_or_default();
                     let v = match resolve(v_tok, v_defined).map_err(&err)? {
-                        v if v < totals.v as u64 => v as u32,
+                        v if v < self.totals.v as u64 => v as u32,
                         index => {
                             return Err(ChunkError::Index {
-                                local_tri: out.tris.len(),
+                                local_tri: self.tris,
                                 index,
                             });
                         }
@@ -461,36 +771,25 @@ fn parse_chunk(
                     let vn = match parts.next().filter(|p| !p.is_empty()) {
                         None => None,
                         Some(n_tok) => match resolve(n_tok, vn_defined).map_err(&err)? {
-                            n if n < totals.vn as u64 => Some(n as u32),
+                            n if n < self.totals.vn as u64 => Some(n as u32),
                             n => {
                                 return Err(err(format!(
                                     "normal index {} is out of range: the file has {} normals",
                                     n + 1,
-                                    totals.vn
+                                    self.totals.vn
                                 )));
                             }
                         },
                     };
-                    corners.push((v, vn));
+                    self.corners.push((v, vn));
                 }
-                if corners.len() < 3 {
+                if self.corners.len() < 3 {
                     return Err(err(format!(
                         "a face needs at least 3 vertices, found {}",
-                        corners.len()
+                        self.corners.len()
                     )));
                 }
-                let with = corners.iter().filter(|c| c.1.is_some()).count();
-                out.corners_with_vn += with;
-                out.corners_without_vn += corners.len() - with;
-                let (v0, n0) = corners[0];
-                for w in corners[1..].windows(2) {
-                    let [(v1, n1), (v2, n2)] = [w[0], w[1]];
-                    out.tris.push([v0, v1, v2]);
-                    if with == corners.len() {
-                        out.tri_vn
-                            .push([n0.unwrap_or(0), n1.unwrap_or(0), n2.unwrap_or(0)]);
-                    }
-                }
+                self.emit_face();
             }
             kw if kw.is_empty() || kw[0] == b'#' => {}
             kw if kw
@@ -504,13 +803,270 @@ fn parse_chunk(
             }
         }
         Ok(())
-    })?;
-    Ok(out)
+    }
 }
 
-/// A coordinate: any decimal form Rust reads (`1`, `-.5`, `1e-3`, `nan`, `inf`).
+/// The first position at or after `p` that is not a space or tab (`\n` is not a space).
+#[inline]
+fn skip_spaces(text: &[u8], mut p: usize) -> usize {
+    while text.get(p).is_some_and(|&b| is_space(b)) {
+        p += 1;
+    }
+    p
+}
+
+/// A vertex or normal index at `p`: `-`? and up to 19 decimal digits, followed by `/`,
+/// a space, a line end or the end of the text, resolved as [`resolve`] does (relative to
+/// `defined` entries so far) and below `count`. `None` for anything else, including
+/// every case [`resolve`] reports as an error.
+#[inline]
+fn scan_index(text: &[u8], mut p: usize, defined: usize, count: usize) -> Option<(u32, usize)> {
+    let negative = text.get(p) == Some(&b'-');
+    p += usize::from(negative);
+    let start = p;
+    let mut value = 0u64;
+    while let Some(&b) = text.get(p) {
+        let d = b.wrapping_sub(b'0');
+        if d > 9 {
+            break;
+        }
+        // Up to 19 digits cannot overflow a u64; longer runs go to `resolve`.
+        if p - start == 19 {
+            return None;
+        }
+        value = value * 10 + u64::from(d);
+        p += 1;
+    }
+    if p == start || value == 0 {
+        return None;
+    }
+    if text
+        .get(p)
+        .is_some_and(|&b| b != b'/' && b != b'\n' && !is_space(b))
+    {
+        return None;
+    }
+    let index = if negative {
+        (defined as u64).checked_sub(value)?
+    } else {
+        value - 1
+    };
+    (index < count as u64).then_some((index as u32, p))
+}
+
+/// A coordinate: any decimal form Rust reads (`1`, `-.5`, `1e-3`, `nan`, `inf`), with
+/// exactly the value `str::parse::<f64>` gives.
 fn parse_f64(tok: &[u8]) -> Option<f64> {
-    std::str::from_utf8(tok).ok()?.parse().ok()
+    match scan_f64(tok, 0) {
+        Some((value, end)) if end == tok.len() => Some(value),
+        _ => std::str::from_utf8(tok).ok()?.parse().ok(),
+    }
+}
+
+/// A decimal number `[+-]? digits [. digits] [(e|E) [+-]? digits]` starting at `p`
+/// and followed by a space, a line end or the end of the text: its value (exactly as
+/// `str::parse::<f64>` rounds it) and the position after it. `None` when the bytes are
+/// not such a number (`nan`, `inf`, a number glued to other bytes, ...): the caller
+/// then reads the token the general way.
+///
+/// Most coordinates (up to 19 significant digits and a decimal exponent between −27
+/// and 22) are converted here with one correctly rounded operation; the rest go to the
+/// standard library's parser.
+#[inline]
+fn scan_f64(text: &[u8], mut p: usize) -> Option<(f64, usize)> {
+    let start = p;
+    let negative = match text.get(p) {
+        Some(b'-') => {
+            p += 1;
+            true
+        }
+        Some(b'+') => {
+            p += 1;
+            false
+        }
+        _ => false,
+    };
+    // Significant digits (leading zeros skipped) accumulate into `w`; beyond 19 of
+    // them `w` wraps and is not used.
+    let mut w = 0u64;
+    let zeros = leading_zeros(text, p);
+    p += zeros;
+    let (int_digits, end) = digit_run(text, p, &mut w);
+    p = end;
+    let mut digits = zeros + int_digits;
+    let mut significant = int_digits;
+    let mut exp10 = 0i64;
+    if text.get(p) == Some(&b'.') {
+        p += 1;
+        let zeros = if w == 0 { leading_zeros(text, p) } else { 0 };
+        p += zeros;
+        let (frac_digits, end) = digit_run(text, p, &mut w);
+        p = end;
+        digits += zeros + frac_digits;
+        significant += frac_digits;
+        exp10 -= (zeros + frac_digits) as i64;
+    }
+    if digits == 0 {
+        return None;
+    }
+    if let Some(b'e' | b'E') = text.get(p) {
+        p += 1;
+        let negative_exp = match text.get(p) {
+            Some(b'-') => {
+                p += 1;
+                true
+            }
+            Some(b'+') => {
+                p += 1;
+                false
+            }
+            _ => false,
+        };
+        let exp_start = p;
+        let mut e = 0i64;
+        while let Some(&b) = text.get(p) {
+            let d = b.wrapping_sub(b'0');
+            if d > 9 {
+                break;
+            }
+            // Saturate: beyond this the standard parser decides anyway.
+            e = (e * 10 + i64::from(d)).min(1 << 40);
+            p += 1;
+        }
+        if p == exp_start {
+            return None;
+        }
+        exp10 += if negative_exp { -e } else { e };
+    }
+    if text
+        .get(p)
+        .is_some_and(|&b| b != b'\n' && !is_space(b))
+    {
+        return None;
+    }
+    let value = match (significant <= 19).then(|| decimal_to_f64(w, exp10)).flatten() {
+        // Negating is exact, and `-0` gives `-0.0` as the standard parser has it.
+        Some(v) if negative => -v,
+        Some(v) => v,
+        // The token with its sign.
+        None => std::str::from_utf8(&text[start..p]).ok()?.parse().ok()?,
+    };
+    Some((value, p))
+}
+
+/// The number of `0` bytes from `p` on.
+#[inline]
+fn leading_zeros(text: &[u8], p: usize) -> usize {
+    text.get(p..)
+        .map_or(0, |r| r.iter().take_while(|&&b| b == b'0').count())
+}
+
+/// Reads the decimal digits from `p` on into `w` (`w = 10·w + d` for each, wrapping):
+/// their number and the position after them. Eight digits at a time where it can.
+#[inline]
+fn digit_run(text: &[u8], mut p: usize, w: &mut u64) -> (usize, usize) {
+    let start = p;
+    while let Some(eight) = text.get(p..p + 8) {
+        let mut bytes = [0u8; 8];
+        bytes.copy_from_slice(eight);
+        let v = u64::from_le_bytes(bytes);
+        if !all_digits(v) {
+            break;
+        }
+        *w = w.wrapping_mul(100_000_000).wrapping_add(eight_digits(v));
+        p += 8;
+    }
+    while let Some(&b) = text.get(p) {
+        let d = b.wrapping_sub(b'0');
+        if d > 9 {
+            break;
+        }
+        *w = w.wrapping_mul(10).wrapping_add(u64::from(d));
+        p += 1;
+    }
+    (p - start, p)
+}
+
+/// Whether all eight bytes of `v` are ASCII digits.
+#[inline]
+fn all_digits(v: u64) -> bool {
+    const HIGH: u64 = 0xF0F0_F0F0_F0F0_F0F0;
+    const ZEROS: u64 = 0x3030_3030_3030_3030;
+    // Each byte is 0x30..=0x39: its high nibble is 3, and adding 6 keeps it 3.
+    (v & HIGH) == ZEROS && (v.wrapping_add(0x0606_0606_0606_0606) & HIGH) == ZEROS
+}
+
+/// The value of eight ASCII digits (the first in the lowest byte), by three
+/// multiplications that combine pairs, then quadruples.
+#[inline]
+fn eight_digits(v: u64) -> u64 {
+    const MASK: u64 = 0x0000_00FF_0000_00FF;
+    const MUL1: u64 = 100 + (1_000_000 << 32);
+    const MUL2: u64 = 1 + (10_000 << 32);
+    let v = v - 0x3030_3030_3030_3030;
+    let v = v.wrapping_mul(10) + (v >> 8);
+    ((v & MASK).wrapping_mul(MUL1))
+        .wrapping_add(((v >> 16) & MASK).wrapping_mul(MUL2))
+        >> 32
+}
+
+/// Powers of ten that `f64` holds exactly.
+const POW10: [f64; 23] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
+    1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+];
+
+/// The largest `k` with `5^k < 2^63`.
+const MAX_POW5: usize = 27;
+
+/// `5^k` for `k = 0..=27`.
+const POW5: [u64; MAX_POW5 + 1] = {
+    let mut t = [1u64; MAX_POW5 + 1];
+    let mut k = 1;
+    while k <= MAX_POW5 {
+        t[k] = t[k - 1] * 5;
+        k += 1;
+    }
+    t
+};
+
+/// `w · 10^e` correctly rounded (to nearest, ties to even), for `w < 2^64` and the
+/// exponents handled exactly here; `None` for others.
+///
+/// With `w ≤ 2^53` and `|e| ≤ 22` both factors are exact and one multiplication or
+/// division rounds correctly (Clinger's fast path). Otherwise, for `−27 ≤ e < 0`,
+/// `w / 10^k = (w·2^s / 5^k) · 2^−(s+k)`: the integer quotient `q` (64 bits) and its
+/// remainder decide the rounding of the top 53 bits exactly.
+fn decimal_to_f64(w: u64, e: i64) -> Option<f64> {
+    if w == 0 {
+        return Some(0.0);
+    }
+    if w <= 1 << 53 && (-22..=22).contains(&e) {
+        let x = w as f64;
+        let k = e.unsigned_abs() as usize;
+        return Some(if e >= 0 { x * POW10[k] } else { x / POW10[k] });
+    }
+    if !(-(MAX_POW5 as i64)..0).contains(&e) {
+        return None;
+    }
+    let k = e.unsigned_abs() as usize;
+    let d = POW5[k];
+    let (lw, ld) = (64 - w.leading_zeros(), 64 - d.leading_zeros());
+    // w ∈ [2^(lw−1), 2^lw), d ∈ [2^(ld−1), 2^ld): the quotient lies in [2^62, 2^64),
+    // and the shifted numerator below 2^126.
+    let s = 63 + ld - lw;
+    let n = u128::from(w) << s;
+    let q = (n / u128::from(d)) as u64;
+    let r = n - u128::from(q) * u128::from(d);
+    let drop = 64 - q.leading_zeros() - 53;
+    let m = q >> drop;
+    let rest = q & ((1u64 << drop) - 1);
+    let half = 1u64 << (drop - 1);
+    let up = rest > half || (rest == half && (r != 0 || m & 1 == 1));
+    let m = m + u64::from(up);
+    // m ≤ 2^53 is exact in f64, and 2^p (p ≥ −143) is a normal power of two.
+    let p = i64::from(drop) - i64::from(s) - k as i64;
+    Some(m as f64 * f64::from_bits(((p + 1023) as u64) << 52))
 }
 
 /// Resolves an OBJ index (1-based, or negative relative to the `defined` entries so
@@ -706,20 +1262,31 @@ mod tests {
 
     fn parse_whole(bytes: &[u8], target: usize) -> (Vec<Vec3>, Vec<[u32; 3]>) {
         let ranges = split_chunks(bytes, target);
-        let chunks: Vec<&[u8]> = ranges.iter().map(|&(s, e)| &bytes[s..e]).collect();
-        let counts: Vec<Counts> = chunks.iter().map(|c| count_chunk(c)).collect();
+        let chunks: Vec<Chunk<'_>> = ranges
+            .iter()
+            .map(|&(s, e)| Chunk::new(&bytes[s..e]))
+            .collect();
+        let counts: Vec<Counts> = chunks.iter().map(count_chunk).collect();
         let mut before = Counts::default();
         let total_v: usize = counts.iter().map(|c| c.v).sum();
         let totals = Totals { v: total_v, vn: 0 };
         let (mut ps, mut ts) = (Vec::new(), Vec::new());
         for (chunk, c) in chunks.iter().zip(&counts) {
             let mut p = vec![Vec3::zeros(); c.v];
-            let out = match parse_chunk(chunk, &before, c.f, &totals, &mut p, &mut []) {
+            let mut t = vec![[0u32; 3]; c.f];
+            let targets = Targets {
+                positions: &mut p,
+                normals: &mut [],
+                triangles: &mut t,
+            };
+            let out = match parse_chunk(chunk, &before, &totals, targets) {
                 Ok(out) => out,
                 Err(_) => panic!("chunk failed to parse"),
             };
+            t.truncate(out.tris);
+            t.extend(out.extra);
             ps.extend(p);
-            ts.extend(out.tris);
+            ts.extend(t);
             before.lines += c.lines;
             before.v += c.v;
         }

@@ -3,11 +3,16 @@
 //! Closedness is judged on the surface, not on the index buffer: vertices at exactly
 //! the same position are welded first (see [`crate::mesh::weld_by_position`]), so a
 //! sphere split along a UV seam is still watertight.
+//!
+//! The edges are counted without materialising them: each triangle edge goes into the
+//! bucket of its lower welded endpoint as `upper endpoint, direction` packed in one
+//! integer (a counting sort), and each bucket — a handful of entries — is sorted and
+//! read while it is in cache.
 
 use rayon::prelude::*;
 
 use crate::math::Vec3;
-use crate::mesh::topology::{EdgeGroups, slot, weld_by_position};
+use crate::mesh::topology::weld_map;
 use crate::mesh::{Mesh, PAR_MIN_LEN};
 
 /// What a user wants to know about a mesh before trusting a fit of it.
@@ -39,47 +44,37 @@ pub struct MeshStats {
 }
 
 impl Mesh {
-    /// Counts, bounds and closedness, in time linear in the mesh size (plus the
-    /// parallel sort that welds vertices by position).
+    /// Counts, bounds and closedness, in time linear in the mesh size (one hashed pass
+    /// welds vertices by position, two passes over the triangles count the edges).
     pub fn stats(&self) -> MeshStats {
         let n = self.positions().len();
         let tris = self.triangles();
-        let weld = weld_by_position(self);
-        let edges = EdgeGroups::new(tris, &weld);
-        let (mut boundary, mut nonmanifold, mut misoriented) = (0usize, 0usize, 0usize);
-        edges.for_each(|lo, _, group| match group {
-            [_] => boundary += 1,
-            [s, t] => {
-                // Consistent winding: the two triangles run the edge in opposite directions.
-                let forward = |e: u64| {
-                    let s = slot(e);
-                    weld[tris[s / 3][s % 3] as usize] == lo
-                };
-                if forward(*s) == forward(*t) {
-                    misoriented += 1;
+        let weld = weld_map(self.positions());
+        // Positions are at most u32::MAX, so `hi << 1 | forward` fits a u32 below 2^31.
+        let census = match (&weld, n <= 1 << 31) {
+            (None, true) => EdgeCensus::of::<u32>(tris, n, |i| i),
+            (None, false) => EdgeCensus::of::<u64>(tris, n, |i| i),
+            (Some(w), true) => EdgeCensus::of::<u32>(tris, n, |i| w[i as usize]),
+            (Some(w), false) => EdgeCensus::of::<u64>(tris, n, |i| w[i as usize]),
+        };
+        let used = census.used;
+        let welded = match &weld {
+            None => used.iter().filter(|&&u| u).count(),
+            Some(w) => {
+                let mut representative = vec![false; n];
+                for (i, _) in used.iter().enumerate().filter(|(_, u)| **u) {
+                    representative[w[i] as usize] = true;
                 }
+                representative.iter().filter(|&&r| r).count()
             }
-            _ => nonmanifold += 1,
-        });
-        let mut used = vec![false; n];
-        for t in tris {
-            for &i in t {
-                used[i as usize] = true;
-            }
-        }
-        let mut representative = vec![false; n];
-        for (i, _) in used.iter().enumerate().filter(|(_, u)| **u) {
-            representative[weld[i] as usize] = true;
-        }
-        let welded = representative.iter().filter(|&&r| r).count();
+        };
         let (min, max, referenced) = self
             .positions()
             .par_iter()
             .with_min_len(PAR_MIN_LEN)
             .zip(used.par_iter())
-            .enumerate()
-            .filter(|(_, (_, u))| **u)
-            .map(|(_, (p, _))| (*p, *p, 1usize))
+            .filter(|(_, u)| **u)
+            .map(|(p, _)| (*p, *p, 1usize))
             .reduce(
                 || {
                     (
@@ -90,7 +85,7 @@ impl Mesh {
                 },
                 |a, b| (a.0.inf(&b.0), a.1.sup(&b.1), a.2 + b.2),
             );
-        let watertight = boundary == 0 && nonmanifold == 0;
+        let watertight = census.boundary == 0 && census.nonmanifold == 0;
         MeshStats {
             vertices: n,
             referenced_vertices: referenced,
@@ -98,11 +93,142 @@ impl Mesh {
             triangles: tris.len(),
             dropped_degenerate: self.dropped_degenerate(),
             watertight,
-            oriented: watertight && misoriented == 0,
-            boundary_edges: boundary,
-            nonmanifold_edges: nonmanifold,
+            oriented: watertight && census.misoriented == 0,
+            boundary_edges: census.boundary,
+            nonmanifold_edges: census.nonmanifold,
             min,
             max,
+        }
+    }
+}
+
+/// A triangle edge in the bucket of its lower endpoint: the upper endpoint and
+/// whether the triangle runs the edge from the lower endpoint to the upper one.
+trait EdgeEntry: Copy + Default + Ord {
+    fn pack(hi: u32, forward: bool) -> Self;
+    /// The upper endpoint (the entry without its direction bit).
+    fn hi(self) -> u64;
+    fn forward(self) -> bool;
+}
+
+impl EdgeEntry for u32 {
+    #[inline]
+    fn pack(hi: u32, forward: bool) -> u32 {
+        (hi << 1) | u32::from(forward)
+    }
+    #[inline]
+    fn hi(self) -> u64 {
+        u64::from(self >> 1)
+    }
+    #[inline]
+    fn forward(self) -> bool {
+        self & 1 == 1
+    }
+}
+
+impl EdgeEntry for u64 {
+    #[inline]
+    fn pack(hi: u32, forward: bool) -> u64 {
+        (u64::from(hi) << 1) | u64::from(forward)
+    }
+    #[inline]
+    fn hi(self) -> u64 {
+        self >> 1
+    }
+    #[inline]
+    fn forward(self) -> bool {
+        self & 1 == 1
+    }
+}
+
+/// Sorts a bucket: by insertion when it is short (the usual handful of entries, where
+/// a general sort's set-up costs more than the sorting).
+#[inline]
+fn sort_small<E: Ord + Copy>(bucket: &mut [E]) {
+    if bucket.len() > 16 {
+        bucket.sort_unstable();
+        return;
+    }
+    for i in 1..bucket.len() {
+        let x = bucket[i];
+        let mut j = i;
+        while j > 0 && bucket[j - 1] > x {
+            bucket[j] = bucket[j - 1];
+            j -= 1;
+        }
+        bucket[j] = x;
+    }
+}
+
+/// How the undirected edges between welded vertices are shared.
+struct EdgeCensus {
+    /// Edges of one triangle.
+    boundary: usize,
+    /// Edges of three or more triangles.
+    nonmanifold: usize,
+    /// Edges of two triangles that run them in the same direction.
+    misoriented: usize,
+    /// Which (unwelded) vertices some triangle uses.
+    used: Vec<bool>,
+}
+
+impl EdgeCensus {
+    /// Counts the edges of `tris`, whose `n` vertex ids are mapped through `weld`
+    /// (every id and every welded id below `n`, and `n` small enough for `E`).
+    fn of<E: EdgeEntry>(tris: &[[u32; 3]], n: usize, weld: impl Fn(u32) -> u32) -> EdgeCensus {
+        let mut used = vec![false; n];
+        // end[lo] counts, then (prefix sums) ends, then (filled backwards) starts
+        // the bucket of each lower endpoint `lo`.
+        let mut end = vec![0u32; n + 1];
+        for t in tris {
+            let w = t.map(&weld);
+            for k in 0..3 {
+                used[t[k] as usize] = true;
+                end[w[k].min(w[(k + 1) % 3]) as usize] += 1;
+            }
+        }
+        let mut sum = 0u32;
+        for e in end.iter_mut() {
+            sum += *e;
+            *e = sum;
+        }
+        let mut entries = vec![E::default(); tris.len() * 3];
+        for t in tris {
+            let w = t.map(&weld);
+            for k in 0..3 {
+                let (a, b) = (w[k], w[(k + 1) % 3]);
+                let at = &mut end[a.min(b) as usize];
+                *at -= 1;
+                // Forward: the triangle runs the edge from its lower endpoint (`a ≤ b`).
+                entries[*at as usize] = E::pack(a.max(b), a <= b);
+            }
+        }
+        let (mut boundary, mut nonmanifold, mut misoriented) = (0, 0, 0);
+        let mut start = 0usize;
+        for &stop in &end[1..] {
+            let bucket = &mut entries[start..stop as usize];
+            start = stop as usize;
+            sort_small(bucket);
+            let mut i = 0;
+            while let Some(&first) = bucket.get(i) {
+                let mut j = i + 1;
+                while bucket.get(j).is_some_and(|e| e.hi() == first.hi()) {
+                    j += 1;
+                }
+                match j - i {
+                    1 => boundary += 1,
+                    // Consistent winding: the two triangles run the edge in opposite directions.
+                    2 => misoriented += usize::from(bucket[i + 1].forward() == first.forward()),
+                    _ => nonmanifold += 1,
+                }
+                i = j;
+            }
+        }
+        EdgeCensus {
+            boundary,
+            nonmanifold,
+            misoriented,
+            used,
         }
     }
 }

@@ -26,48 +26,93 @@ use crate::mesh::{Mesh, PAR_MIN_LEN};
 /// assert_eq!(weld_by_position(&m), vec![0, 1, 2, 1, 4, 2]);
 /// ```
 pub fn weld_by_position(mesh: &Mesh) -> Vec<u32> {
-    let positions = mesh.positions();
+    let n = mesh.positions().len() as u32;
+    weld_map(mesh.positions()).unwrap_or_else(|| (0..n).collect())
+}
+
+/// The exact position key of a point: its coordinates' bits, `-0.0` read as `0.0`.
+#[inline]
+fn position_key(p: &Vec3) -> [u64; 3] {
     let bits = |x: f64| if x == 0.0 { 0 } else { x.to_bits() };
-    let key = |p: &Vec3| [bits(p.x), bits(p.y), bits(p.z)];
-    // Sort (hash, index) pairs: half the bytes of sorting full keys. Equal positions
-    // have equal hashes, so each run of equal hashes is then split by exact position.
-    let hash = |k: [u64; 3]| {
-        let mut h = k[0].wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        h = (h.rotate_left(29) ^ k[1]).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        h = (h.rotate_left(29) ^ k[2]).wrapping_mul(0x94D0_49BB_1331_11EB);
-        h ^ (h >> 31)
-    };
-    let mut keys: Vec<(u64, u32)> = positions
+    [bits(p.x), bits(p.y), bits(p.z)]
+}
+
+/// A 64-bit mix of a position key (equal keys, equal hashes).
+#[inline]
+fn position_hash(k: [u64; 3]) -> u64 {
+    let mut h = k[0].wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    h = (h.rotate_left(29) ^ k[1]).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    h = (h.rotate_left(29) ^ k[2]).wrapping_mul(0x94D0_49BB_1331_11EB);
+    h ^ (h >> 31)
+}
+
+/// [`weld_by_position`] of `positions`, or `None` when all of them are distinct (the
+/// weld is the identity).
+///
+/// The positions are first partitioned by the top bits of their hash (a counting sort
+/// that keeps index order within each part); each part then gets its own small
+/// open-addressing table (linear probing, load at most one half, 32 hash bits beside
+/// each index so that positions are compared only when those agree), which stays in
+/// cache where one table for the whole mesh would miss on nearly every insertion.
+pub(crate) fn weld_map(positions: &[Vec3]) -> Option<Vec<u32>> {
+    const EMPTY: u64 = u64::MAX;
+    /// About this many positions per part.
+    const PART: usize = 4096;
+    let n = positions.len();
+    let part_bits = (n / PART).next_power_of_two().trailing_zeros().clamp(1, 16);
+    let hashes: Vec<u64> = positions
         .par_iter()
         .with_min_len(PAR_MIN_LEN)
-        .enumerate()
-        .map(|(i, p)| (hash(key(p)), i as u32))
+        .map(|p| position_hash(position_key(p)))
         .collect();
-    keys.par_sort_unstable();
-    let mut weld: Vec<u32> = (0..positions.len() as u32).collect();
-    let mut run = 0usize;
-    while run < keys.len() {
-        let mut end = run + 1;
-        while end < keys.len() && keys[end].0 == keys[run].0 {
-            end += 1;
-        }
-        if end - run > 1 {
-            // Within a run indices ascend; group by exact position, keeping the first
-            // (smallest) index of each position. Distinct positions sharing a hash are rare.
-            let mut members: Vec<([u64; 3], u32)> = keys[run..end]
-                .iter()
-                .map(|&(_, i)| (key(&positions[i as usize]), i))
-                .collect();
-            members.sort_unstable();
-            let mut first = 0usize;
-            for j in 0..members.len() {
-                if members[j].0 != members[first].0 {
-                    first = j;
+    let part_of = |h: u64| (h >> (64 - part_bits)) as usize;
+    let mut start = vec![0usize; (1 << part_bits) + 1];
+    for &h in &hashes {
+        start[part_of(h) + 1] += 1;
+    }
+    for k in 1..start.len() {
+        start[k] += start[k - 1];
+    }
+    // (low 32 hash bits, index), part by part, indices ascending within a part.
+    let mut fill = start.clone();
+    let mut parted = vec![0u64; n];
+    for (i, &h) in hashes.iter().enumerate() {
+        let at = &mut fill[part_of(h)];
+        parted[*at] = (h << 32) | i as u64;
+        *at += 1;
+    }
+    drop(hashes);
+    let mut weld: Option<Vec<u32>> = None;
+    let mut table = Vec::new();
+    for w in start.windows(2) {
+        let part = &parted[w[0]..w[1]];
+        let bits = (2 * part.len()).next_power_of_two().max(16).trailing_zeros();
+        let mask = (1usize << bits) - 1;
+        table.clear();
+        table.resize(1 << bits, EMPTY);
+        for &entry in part {
+            let (tag, i) = (entry >> 32, entry as u32 as usize);
+            let mut slot = (tag as usize) & mask;
+            let first = loop {
+                let held = table[slot];
+                if held == EMPTY {
+                    table[slot] = entry;
+                    break None;
                 }
-                weld[members[j].1 as usize] = members[first].1;
+                if held >> 32 == tag {
+                    let j = held as u32 as usize;
+                    if position_key(&positions[j]) == position_key(&positions[i]) {
+                        break Some(j as u32);
+                    }
+                }
+                slot = (slot + 1) & mask;
+            };
+            // Indices come in increasing order within a part (and equal positions share
+            // a part), so the entry found is the smallest index of that position.
+            if let Some(j) = first {
+                weld.get_or_insert_with(|| (0..n as u32).collect())[i] = j;
             }
         }
-        run = end;
     }
     weld
 }
