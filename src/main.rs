@@ -110,7 +110,7 @@ fn run() -> Result<ExitCode> {
 fn fit(args: &FitArgs) -> Result<ExitCode> {
     use lensfit::{api::fit::FitResponse, fit};
     let start = std::time::Instant::now();
-    let (mesh, load_ms) = timed(|| lensfit::mesh::load_path(&args.mesh));
+    let (mesh, load_ms) = timed(|| load_mesh(&args.mesh));
     let mesh = mesh?;
     let ior = args.ior.or(mesh.ior()).unwrap_or(1.5);
     let cfg = fit::FitConfig::new(ior, args.incident)?;
@@ -124,6 +124,27 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
     let total_ms = start.elapsed().as_secs_f64() * 1e3;
     tracing::debug!(load_ms, stats_ms, fit_ms, total_ms, "fit timings");
     Ok(ExitCode::SUCCESS)
+}
+
+/// Loads a mesh file as [`lensfit::mesh::load_path`] does, except that an `.obj` file
+/// is memory-mapped rather than read: reading 100 MB of text into a fresh buffer costs
+/// more CPU (the copy and a page fault per 4 KiB) than fitting a lens to it. Whatever
+/// cannot be mapped (an empty file, a pipe) goes through `load_path`, which reports the
+/// error if there is one.
+fn load_mesh(path: &std::path::Path) -> lensfit::Result<lensfit::mesh::Mesh> {
+    use lensfit::mesh::{Format, load_bytes, load_path};
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if Format::from_extension(ext) == Some(Format::Obj) {
+        if let Ok(file) = std::fs::File::open(path) {
+            // SAFETY: the map is only read, while this function runs. A file truncated
+            // by another process meanwhile would fault (SIGBUS), as with any mapping;
+            // one rewritten meanwhile gives some mix of its contents, as a read would.
+            if let Ok(map) = unsafe { memmap2::Mmap::map(&file) } {
+                return load_bytes(&map, Format::Obj);
+            }
+        }
+    }
+    load_path(path)
 }
 
 /// `f()` and the wall time it took, in milliseconds.

@@ -356,10 +356,7 @@ fn fit_set(faces: &Faces<'_>, cfg: &FitConfig) -> Result<LensFit> {
         return Err(Error::NoTriangles(" to fit"));
     }
     let provisional = Normalizer::provisional(faces)?;
-    // The triangles' cross products are kept for the side assignment (one pass over the
-    // corners instead of two).
-    let mut crosses = Vec::new();
-    let raw = SurfaceMoments::of_faces(faces, &provisional, Some(&mut crosses))?;
+    let raw = SurfaceMoments::of_faces(faces, &provisional, None)?;
     let axes = PrincipalAxes::of_covariance(&raw.covariance)?;
     axes.check_solid()?;
     // From here on: the centroid at the origin, unit RMS radius.
@@ -429,7 +426,7 @@ fn fit_set(faces: &Faces<'_>, cfg: &FitConfig) -> Result<LensFit> {
         norm: &norm,
         moments: &moments,
         axes: &axes,
-        crosses: &crosses,
+        provisional: &provisional,
         cross_scale: ratio * ratio,
     };
     fit_along(faces, &along, chosen, flip, cfg)
@@ -501,8 +498,10 @@ struct Along<'a> {
     norm: &'a Normalizer,
     moments: &'a SurfaceMoments,
     axes: &'a PrincipalAxes,
-    /// `(b−a)×(c−a)` of each triangle of the set, in set order, in provisional units.
-    crosses: &'a [Vec3],
+    /// The frame of the moments pass: triangle cross products are formed in it again,
+    /// to the bit as that pass formed them (recomputing them costs less than storing
+    /// 24 bytes per triangle and reading them back).
+    provisional: &'a Normalizer,
     /// Provisional → final units for areas.
     cross_scale: f64,
 }
@@ -518,7 +517,7 @@ fn fit_along(
         norm,
         moments,
         axes,
-        crosses,
+        provisional,
         cross_scale,
     } = *along;
     let positions = faces.mesh().positions();
@@ -531,9 +530,9 @@ fn fit_along(
     let (mut n1, mut n2, mut n_rim) = (0usize, 0usize, 0usize);
     // The aperture counts rim-only vertices too (the rings of a rim cylinder).
     let mut aperture = 0.0f64;
-    let mut crosses = crosses.iter();
     faces.for_each(|t| {
-        let Some(cross) = crosses.next() else { return };
+        let [a, b, c] = unit_corners(positions, provisional, t);
+        let cross = (b - a).cross(&(c - a));
         let len = cross.norm();
         let w = len * cross_scale / 6.0;
         let slot = match classify(sign * cross.dot(&axis), len, cfg.rim_cos) {
