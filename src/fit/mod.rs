@@ -46,6 +46,8 @@ pub mod surface;
 pub use lens::Lens;
 pub use surface::SurfaceFit;
 
+use rayon::prelude::*;
+
 use crate::error::{Error, Result};
 use crate::math::Vec3;
 use crate::mesh::Mesh;
@@ -53,6 +55,11 @@ use plane::{Normalizer, PrincipalAxes, SurfaceMoments, lens_rotation, orient_axi
 use surface::{
     Samples, Side, SolverConfig, classify, fit_side, fit_side_best_effort, geometric_distance,
 };
+
+/// Triangles (and surface samples) per block of the passes that sum over a whole set:
+/// blocks are summed in parallel, each in order, and their sums are added in block
+/// order, so that a fit gives the same bits on any number of threads.
+pub(crate) const BLOCK: usize = 1 << 14;
 
 /// How many triangles candidate axes are scored on (a deterministic pseudo-random sample).
 const SCORE_SAMPLE: usize = 4096;
@@ -309,6 +316,37 @@ impl<'a> Faces<'a> {
         }
     }
 
+    /// Calls `f` on the triangles `range` of the set (within `0..len`).
+    #[inline]
+    pub(crate) fn for_each_in(&self, range: std::ops::Range<usize>, mut f: impl FnMut([u32; 3])) {
+        let tris = self.mesh.triangles();
+        match self.ids {
+            None => tris[range].iter().for_each(|&t| f(t)),
+            Some(ids) => ids[range].iter().for_each(|&i| f(tris[i as usize])),
+        }
+    }
+
+    /// Folds the set block by block ([`BLOCK`] triangles each, in order), in parallel:
+    /// one accumulator per block, started by `init`, in block order. Summing the blocks
+    /// in that order gives a result that does not depend on the number of threads.
+    pub(crate) fn sum_blocks<S: Send>(
+        &self,
+        init: impl Fn() -> S + Sync,
+        add: impl Fn(&mut S, [u32; 3]) + Sync,
+    ) -> Vec<S> {
+        let n = self.len();
+        let block = |b: usize| {
+            let mut s = init();
+            self.for_each_in(b * BLOCK..((b + 1) * BLOCK).min(n), |t| add(&mut s, t));
+            s
+        };
+        let blocks = n.div_ceil(BLOCK);
+        if blocks <= 1 {
+            return (0..blocks).map(block).collect();
+        }
+        (0..blocks).into_par_iter().map(block).collect()
+    }
+
     /// A deterministic pseudo-random sample of about `target` triangles (all when fewer).
     fn sample(&self, target: usize) -> impl Iterator<Item = [u32; 3]> + '_ {
         let n = self.len();
@@ -435,7 +473,13 @@ fn fit_set(faces: &Faces<'_>, cfg: &FitConfig) -> Result<LensFit> {
 /// Corners of a triangle in normalised coordinates.
 #[inline]
 fn unit_corners(positions: &[Vec3], norm: &Normalizer, t: [u32; 3]) -> [Vec3; 3] {
-    t.map(|i| norm.to_unit(&positions[i as usize]))
+    // Spelled out: `t.map(..)` compiles to a call that returns the corners through memory.
+    let [a, b, c] = t;
+    [
+        norm.to_unit(&positions[a as usize]),
+        norm.to_unit(&positions[b as usize]),
+        norm.to_unit(&positions[c as usize]),
+    ]
 }
 
 /// How well the two-cap lens model with this axis explains a sample of the surface:
@@ -492,7 +536,34 @@ fn score_axis(
     score.is_finite().then_some(score)
 }
 
-/// The full fit along a chosen axis.
+/// Triangle counts of each side and the largest rim radius, over some triangles.
+#[derive(Clone, Copy, Debug, Default)]
+struct SideTally {
+    first: usize,
+    second: usize,
+    rim: usize,
+    aperture: f64,
+}
+
+impl SideTally {
+    fn add(&mut self, side: Side) {
+        match side {
+            Side::First => self.first += 1,
+            Side::Second => self.second += 1,
+            Side::Rim => self.rim += 1,
+        }
+    }
+
+    fn plus(self, o: &SideTally) -> SideTally {
+        SideTally {
+            first: self.first + o.first,
+            second: self.second + o.second,
+            rim: self.rim + o.rim,
+            aperture: self.aperture.max(o.aperture),
+        }
+    }
+}
+
 /// What the full fit along an axis reuses from the moments pass.
 struct Along<'a> {
     norm: &'a Normalizer,
@@ -525,37 +596,65 @@ fn fit_along(
     let sign = if flip { -1.0 } else { 1.0 };
     let rot = lens_rotation(&axis);
     let frame = |p: &Vec3| rot * (norm.to_unit(p) - moments.centroid);
-    // Per vertex: its weight on surface 1 and on surface 2.
+    // Per vertex: its weight on surface 1 and on surface 2, summed over its triangles in
+    // set order. The vertex range is cut into parts, one task each; a task reads every
+    // triangle and adds only to the corners in its part, so every vertex gets the same
+    // sum, in the same order, on any number of threads.
     let mut acc = vec![[0.0f64; 2]; positions.len()];
-    let (mut n1, mut n2, mut n_rim) = (0usize, 0usize, 0usize);
-    // The aperture counts rim-only vertices too (the rings of a rim cylinder).
-    let mut aperture = 0.0f64;
-    faces.for_each(|t| {
-        let [a, b, c] = unit_corners(positions, provisional, t);
-        let cross = (b - a).cross(&(c - a));
-        let len = cross.norm();
-        let w = len * cross_scale / 6.0;
-        let slot = match classify(sign * cross.dot(&axis), len, cfg.rim_cos) {
-            Side::First => {
-                n1 += 1;
-                0
-            }
-            Side::Second => {
-                n2 += 1;
-                1
-            }
-            Side::Rim => {
-                n_rim += 1;
-                for i in t {
-                    aperture = aperture.max(frame(&positions[i as usize]).xy().norm());
-                }
+    let parts = rayon::current_num_threads()
+        .min(faces.len().div_ceil(BLOCK))
+        .max(1);
+    let part_len = positions.len().div_ceil(parts).max(1);
+    let side_pass = |(j, part): (usize, &mut [[f64; 2]])| {
+        let lo = j * part_len;
+        let mut tally = SideTally::default();
+        faces.for_each(|t| {
+            let local = [t[0], t[1], t[2]].map(|i| (i as usize).wrapping_sub(lo));
+            let mine = [local[0] < part.len(), local[1] < part.len(), local[2] < part.len()];
+            if !(mine[0] || mine[1] || mine[2]) {
                 return;
             }
-        };
-        for i in t {
-            acc[i as usize][slot] += w;
-        }
-    });
+            let [a, b, c] = unit_corners(positions, provisional, t);
+            let cross = (b - a).cross(&(c - a));
+            let len = cross.norm();
+            let side = classify(sign * cross.dot(&axis), len, cfg.rim_cos);
+            // A triangle is counted by the part of its first corner.
+            if mine[0] {
+                tally.add(side);
+                if side == Side::Rim {
+                    // The aperture counts rim-only vertices too (the rings of a rim cylinder).
+                    for i in t {
+                        let r = frame(&positions[i as usize]).xy().norm();
+                        tally.aperture = tally.aperture.max(r);
+                    }
+                }
+            }
+            let slot = match side {
+                Side::First => 0,
+                Side::Second => 1,
+                Side::Rim => return,
+            };
+            let w = len * cross_scale / 6.0;
+            for (&l, m) in local.iter().zip(mine) {
+                if m {
+                    part[l][slot] += w;
+                }
+            }
+        });
+        tally
+    };
+    let tallies: Vec<SideTally> = if parts == 1 {
+        vec![side_pass((0, &mut acc))]
+    } else {
+        acc.par_chunks_mut(part_len)
+            .enumerate()
+            .map(side_pass)
+            .collect()
+    };
+    let tally = tallies
+        .iter()
+        .fold(SideTally::default(), |sum, t| sum.plus(t));
+    let (n1, n2, n_rim) = (tally.first, tally.second, tally.rim);
     for (k, n) in [(1, n1), (2, n2)] {
         if n == 0 {
             return Err(Error::Unfittable(format!(
@@ -565,23 +664,44 @@ fn fit_along(
             )));
         }
     }
+    // The sample points, vertex by vertex: blocks of vertices count their points, then
+    // fill their share of the sample arrays in parallel.
+    let weighted = |ws: &[[f64; 2]]| {
+        let count = |k: usize| ws.iter().filter(|w| w[k] > 0.0).count();
+        [count(0), count(1)]
+    };
+    let counts: Vec<[usize; 2]> = acc.par_chunks(BLOCK).map(weighted).collect();
     let (mut s1, mut s2) = (
-        Samples::with_capacity(n1.min(positions.len())),
-        Samples::with_capacity(n2.min(positions.len())),
+        Samples::zeroed(counts.iter().map(|c| c[0]).sum()),
+        Samples::zeroed(counts.iter().map(|c| c[1]).sum()),
     );
-    for (p, w) in positions.iter().zip(&acc) {
-        if w[0] == 0.0 && w[1] == 0.0 {
-            continue;
-        }
-        let q = frame(p);
-        aperture = aperture.max(q.xy().norm());
-        if w[0] > 0.0 {
-            s1.push(&q, w[0]);
-        }
-        if w[1] > 0.0 {
-            s2.push(&q, w[1]);
-        }
-    }
+    let shares = s1
+        .split_mut(counts.iter().map(|c| c[0]))
+        .into_par_iter()
+        .zip(s2.split_mut(counts.iter().map(|c| c[1])));
+    let apertures: Vec<f64> = positions
+        .par_chunks(BLOCK)
+        .zip(acc.par_chunks(BLOCK))
+        .zip(shares)
+        .map(|((ps, ws), (mut out1, mut out2))| {
+            let mut aperture = 0.0f64;
+            for (p, w) in ps.iter().zip(ws) {
+                if w[0] == 0.0 && w[1] == 0.0 {
+                    continue;
+                }
+                let q = frame(p);
+                aperture = aperture.max(q.xy().norm());
+                if w[0] > 0.0 {
+                    out1.put(&q, w[0]);
+                }
+                if w[1] > 0.0 {
+                    out2.put(&q, w[1]);
+                }
+            }
+            aperture
+        })
+        .collect();
+    let aperture = apertures.iter().fold(tally.aperture, |a, &b| a.max(b));
     drop(acc);
     let side = |k: usize, s: &Samples| {
         fit_side(s, &cfg.solver()).map_err(|e| match e {

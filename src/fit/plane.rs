@@ -123,35 +123,34 @@ impl SurfaceMoments {
     pub(crate) fn of_faces(
         faces: &Faces<'_>,
         norm: &Normalizer,
-        mut crosses: Option<&mut Vec<Vec3>>,
+        crosses: Option<&mut Vec<Vec3>>,
     ) -> Result<SurfaceMoments> {
-        if let Some(c) = crosses.as_deref_mut() {
-            c.clear();
-            c.reserve(faces.len());
-        }
         let positions = faces.mesh().positions();
-        let (mut twice_area, mut first, mut m) = (0.0, Vec3::zeros(), [0.0f64; 6]);
-        let (mut vector_area, mut volume) = (Vec3::zeros(), 0.0);
-        faces.for_each(|t| {
-            let [a, b, c] = t.map(|i| norm.to_unit(&positions[i as usize]));
-            let cross = (b - a).cross(&(c - a));
-            if let Some(store) = crosses.as_deref_mut() {
-                store.push(cross);
-            }
-            let twice = cross.norm();
-            let g3 = a + b + c; // 3g, so 9ggᵀ = g3 g3ᵀ
-            twice_area += twice;
-            first += g3 * twice;
-            let w = twice / 24.0; // A/12
-            m[0] += w * (a.x * a.x + b.x * b.x + c.x * c.x + g3.x * g3.x);
-            m[1] += w * (a.x * a.y + b.x * b.y + c.x * c.y + g3.x * g3.y);
-            m[2] += w * (a.x * a.z + b.x * b.z + c.x * c.z + g3.x * g3.z);
-            m[3] += w * (a.y * a.y + b.y * b.y + c.y * c.y + g3.y * g3.y);
-            m[4] += w * (a.y * a.z + b.y * b.z + c.y * c.z + g3.y * g3.z);
-            m[5] += w * (a.z * a.z + b.z * b.z + c.z * c.z + g3.z * g3.z);
-            vector_area += cross;
-            volume += cross.dot(&g3);
-        });
+        let corners = |[a, b, c]: [u32; 3]| {
+            [
+                norm.to_unit(&positions[a as usize]),
+                norm.to_unit(&positions[b as usize]),
+                norm.to_unit(&positions[c as usize]),
+            ]
+        };
+        if let Some(store) = crosses {
+            store.clear();
+            store.reserve(faces.len());
+            faces.for_each(|t| {
+                let [a, b, c] = corners(t);
+                store.push((b - a).cross(&(c - a)));
+            });
+        }
+        let sums = faces.sum_blocks(MomentSums::default, |sums, t| sums.add_triangle(corners(t)));
+        let MomentSums {
+            twice_area,
+            first,
+            m,
+            vector_area,
+            volume,
+        } = sums
+            .iter()
+            .fold(MomentSums::default(), |total, block| total.plus(block));
         if !(twice_area.is_finite() && m.iter().all(|v| v.is_finite())) {
             return Err(Error::Unfittable(
                 "the surface moments overflow f64 arithmetic".into(),
@@ -185,6 +184,53 @@ impl SurfaceMoments {
             covariance: self.covariance * (k * k),
             enclosed: self.enclosed * k * k * k,
         }
+    }
+}
+
+/// The running sums of [`SurfaceMoments::of_faces`] over some triangles.
+#[derive(Clone, Copy, Debug, Default)]
+struct MomentSums {
+    /// `Σ 2A`.
+    twice_area: f64,
+    /// `Σ 2A · 3g`.
+    first: Vec3,
+    /// `Σ A/12 (aaᵀ + bbᵀ + ccᵀ + 9ggᵀ)`: xx, xy, xz, yy, yz, zz.
+    m: [f64; 6],
+    /// `Σ 2A n`.
+    vector_area: Vec3,
+    /// `Σ 2A n · 3g`.
+    volume: f64,
+}
+
+impl MomentSums {
+    #[inline]
+    fn add_triangle(&mut self, [a, b, c]: [Vec3; 3]) {
+        let cross = (b - a).cross(&(c - a));
+        let twice = cross.norm();
+        let g3 = a + b + c; // 3g, so 9ggᵀ = g3 g3ᵀ
+        self.twice_area += twice;
+        self.first += g3 * twice;
+        let w = twice / 24.0; // A/12
+        let m = &mut self.m;
+        m[0] += w * (a.x * a.x + b.x * b.x + c.x * c.x + g3.x * g3.x);
+        m[1] += w * (a.x * a.y + b.x * b.y + c.x * c.y + g3.x * g3.y);
+        m[2] += w * (a.x * a.z + b.x * b.z + c.x * c.z + g3.x * g3.z);
+        m[3] += w * (a.y * a.y + b.y * b.y + c.y * c.y + g3.y * g3.y);
+        m[4] += w * (a.y * a.z + b.y * b.z + c.y * c.z + g3.y * g3.z);
+        m[5] += w * (a.z * a.z + b.z * b.z + c.z * c.z + g3.z * g3.z);
+        self.vector_area += cross;
+        self.volume += cross.dot(&g3);
+    }
+
+    fn plus(mut self, o: &MomentSums) -> MomentSums {
+        self.twice_area += o.twice_area;
+        self.first += o.first;
+        for (m, om) in self.m.iter_mut().zip(&o.m) {
+            *m += om;
+        }
+        self.vector_area += o.vector_area;
+        self.volume += o.volume;
+        self
     }
 }
 

@@ -14,7 +14,10 @@
 //! `u + z²/2` (with `z` measured from the side's mean height, which is never the centre
 //! of curvature of a cap), exact for noise-free spheres and planes.
 
+use rayon::prelude::*;
+
 use crate::error::{Error, Result};
+use crate::fit::BLOCK;
 use crate::math::Vec3;
 
 /// Area-weighted sample points of one side, in the (normalised) lens frame.
@@ -46,6 +49,36 @@ impl Samples {
         self.weight.push(w);
     }
 
+    /// `n` points at the origin with no weight, to be filled through [`Samples::split_mut`].
+    pub(crate) fn zeroed(n: usize) -> Samples {
+        Samples {
+            u: vec![0.0; n],
+            z: vec![0.0; n],
+            weight: vec![0.0; n],
+        }
+    }
+
+    /// Consecutive shares of the points, of the given sizes (which must not add up to
+    /// more than [`Samples::len`]), each to be written with [`SamplesMut::put`].
+    pub(crate) fn split_mut(&mut self, sizes: impl Iterator<Item = usize>) -> Vec<SamplesMut<'_>> {
+        let (mut u, mut z, mut w) = (&mut self.u[..], &mut self.z[..], &mut self.weight[..]);
+        let mut shares = Vec::new();
+        for n in sizes {
+            let n = n.min(u.len());
+            let (u0, u1) = u.split_at_mut(n);
+            let (z0, z1) = z.split_at_mut(n);
+            let (w0, w1) = w.split_at_mut(n);
+            shares.push(SamplesMut {
+                u: u0,
+                z: z0,
+                weight: w0,
+                next: 0,
+            });
+            (u, z, w) = (u1, z1, w1);
+        }
+        shares
+    }
+
     /// Number of points.
     pub fn len(&self) -> usize {
         self.u.len()
@@ -59,6 +92,31 @@ impl Samples {
     /// Total weight.
     pub fn total_weight(&self) -> f64 {
         self.weight.iter().sum()
+    }
+}
+
+/// A share of a [`Samples`], filled in order.
+pub(crate) struct SamplesMut<'a> {
+    u: &'a mut [f64],
+    z: &'a mut [f64],
+    weight: &'a mut [f64],
+    next: usize,
+}
+
+impl SamplesMut<'_> {
+    /// Writes the next point: the lens-frame point `q` with weight `w` (points beyond
+    /// the share's size are dropped).
+    #[inline]
+    pub(crate) fn put(&mut self, q: &Vec3, w: f64) {
+        let k = self.next;
+        if let (Some(u), Some(z), Some(weight)) =
+            (self.u.get_mut(k), self.z.get_mut(k), self.weight.get_mut(k))
+        {
+            *u = 0.5 * (q.x * q.x + q.y * q.y);
+            *z = q.z;
+            *weight = w;
+        }
+        self.next += 1;
     }
 }
 
@@ -145,11 +203,49 @@ struct Eval {
     jtr: [f64; 2],
 }
 
+impl Eval {
+    fn plus(self, o: &Eval) -> Eval {
+        Eval {
+            cost: self.cost + o.cost,
+            max: self.max.max(o.max),
+            jtj: [0, 1, 2].map(|k| self.jtj[k] + o.jtj[k]),
+            jtr: [0, 1].map(|k| self.jtr[k] + o.jtr[k]),
+        }
+    }
+}
+
+/// `f` of each block of [`crate::fit::BLOCK`] samples (its `u`, `z` and `weight`), in
+/// block order, computed in parallel when there are several blocks. Adding the results
+/// in that order gives sums that do not depend on the number of threads.
+fn blocks<T: Send>(s: &Samples, f: impl Fn(&[f64], &[f64], &[f64]) -> T + Sync) -> Vec<T> {
+    if s.len() <= BLOCK {
+        return vec![f(&s.u, &s.z, &s.weight)];
+    }
+    s.u.par_chunks(BLOCK)
+        .zip(s.z.par_chunks(BLOCK))
+        .zip(s.weight.par_chunks(BLOCK))
+        .map(|((u, z), w)| f(u, z, w))
+        .collect()
+}
+
 /// Weighted sums over the samples at `(z0, ρ)`, `z` shifted by `-shift`.
 fn evaluate(s: &Samples, shift: f64, z0: f64, rho: f64) -> Eval {
+    let zero = Eval {
+        cost: 0.0,
+        max: 0.0,
+        jtj: [0.0; 3],
+        jtr: [0.0; 2],
+    };
+    blocks(s, |u, z, w| evaluate_block(u, z, w, shift, z0, rho))
+        .iter()
+        .fold(zero, |sum, b| sum.plus(b))
+}
+
+/// [`evaluate`] over one block.
+fn evaluate_block(us: &[f64], zs: &[f64], ws: &[f64], shift: f64, z0: f64, rho: f64) -> Eval {
     let (mut cost, mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     let mut max = 0.0f64;
-    for ((&u, &z), &wt) in s.u.iter().zip(&s.z).zip(&s.weight) {
+    for ((&u, &z), &wt) in us.iter().zip(zs).zip(ws) {
         let w = (z - shift) - z0;
         let t = u + 0.5 * w * w;
         let f = w - rho * t;
@@ -187,16 +283,22 @@ fn evaluate(s: &Samples, shift: f64, z0: f64, rho: f64) -> Eval {
 fn algebraic_start(s: &Samples, shift: f64, total: f64) -> Result<(f64, f64)> {
     // One pass of raw weighted sums; t and z are of order one and spread over their
     // range, so forming the centred sums from them loses only a digit or so.
-    let (mut st, mut sz, mut stt, mut stz, mut tmax) = (0.0, 0.0, 0.0, 0.0, 0.0f64);
-    for ((&u, &z), &w) in s.u.iter().zip(&s.z).zip(&s.weight) {
-        let z = z - shift;
-        let t = u + 0.5 * z * z;
-        st += w * t;
-        sz += w * z;
-        stt += w * t * t;
-        stz += w * t * z;
-        tmax = tmax.max(t.abs());
-    }
+    let sums = blocks(s, |us, zs, ws| {
+        let (mut st, mut sz, mut stt, mut stz, mut tmax) = (0.0, 0.0, 0.0, 0.0, 0.0f64);
+        for ((&u, &z), &w) in us.iter().zip(zs).zip(ws) {
+            let z = z - shift;
+            let t = u + 0.5 * z * z;
+            st += w * t;
+            sz += w * z;
+            stt += w * t * t;
+            stz += w * t * z;
+            tmax = tmax.max(t.abs());
+        }
+        [st, sz, stt, stz, tmax]
+    });
+    let [st, sz, stt, stz, tmax] = sums.iter().fold([0.0; 5], |a, b| {
+        [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3], a[4].max(b[4])]
+    });
     let (tm, zm) = (st / total, sz / total);
     let stt = stt - st * tm;
     let stz = stz - st * zm;
@@ -256,11 +358,18 @@ fn solve(s: &Samples, cfg: &SolverConfig, strict: bool) -> Result<SurfaceFit> {
             s.len()
         )));
     }
-    let total = s.total_weight();
+    let sums = blocks(s, |_, zs, ws| {
+        let total: f64 = ws.iter().sum();
+        let first: f64 = zs.iter().zip(ws).map(|(z, w)| z * w).sum();
+        [total, first]
+    });
+    let [total, first] = sums
+        .iter()
+        .fold([0.0; 2], |a, b| [a[0] + b[0], a[1] + b[1]]);
     if !(total > 0.0 && total.is_finite()) {
         return Err(Error::Unfittable("a side has no area".into()));
     }
-    let shift = s.z.iter().zip(&s.weight).map(|(z, w)| z * w).sum::<f64>() / total;
+    let shift = first / total;
     let (mut z0, mut rho) = algebraic_start(s, shift, total)?;
     let mut cur = evaluate(s, shift, z0, rho);
     let mut lambda = 1e-6;
