@@ -610,7 +610,11 @@ fn fit_along(
         let mut tally = SideTally::default();
         faces.for_each(|t| {
             let local = [t[0], t[1], t[2]].map(|i| (i as usize).wrapping_sub(lo));
-            let mine = [local[0] < part.len(), local[1] < part.len(), local[2] < part.len()];
+            let mine = [
+                local[0] < part.len(),
+                local[1] < part.len(),
+                local[2] < part.len(),
+            ];
             if !(mine[0] || mine[1] || mine[2]) {
                 return;
             }

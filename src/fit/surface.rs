@@ -297,7 +297,13 @@ fn algebraic_start(s: &Samples, shift: f64, total: f64) -> Result<(f64, f64)> {
         [st, sz, stt, stz, tmax]
     });
     let [st, sz, stt, stz, tmax] = sums.iter().fold([0.0; 5], |a, b| {
-        [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3], a[4].max(b[4])]
+        [
+            a[0] + b[0],
+            a[1] + b[1],
+            a[2] + b[2],
+            a[3] + b[3],
+            a[4].max(b[4]),
+        ]
     });
     let (tm, zm) = (st / total, sz / total);
     let stt = stt - st * tm;

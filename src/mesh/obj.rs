@@ -96,10 +96,7 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
 
     let (chunks, counts): (Vec<Chunk<'_>>, Vec<Counts>) = ranges
         .par_iter()
-        .map(|&(s, e)| {
-            let chunk = Chunk::new(&bytes[s..e]);
-            (chunk, count_chunk(&chunk))
-        })
+        .map(|&(s, e)| count_chunk(&bytes[s..e]))
         .unzip();
     let mut ctx = Vec::with_capacity(chunks.len());
     let mut total = Counts::default();
@@ -253,18 +250,9 @@ fn per_vertex_normals(
 #[derive(Clone, Copy, Debug)]
 struct Chunk<'a> {
     text: &'a [u8],
-    /// The piece holds no `\`, so no line of it is continued onto the next: its
-    /// lines can be read in place, one physical line each.
+    /// No line of the piece ends in `\` (is continued onto the next), so its lines can
+    /// be read in place, one physical line each.
     plain: bool,
-}
-
-impl<'a> Chunk<'a> {
-    fn new(text: &'a [u8]) -> Chunk<'a> {
-        Chunk {
-            text,
-            plain: memchr::memchr(b'\\', text).is_none(),
-        }
-    }
 }
 
 /// Line and statement counts of one chunk (or, summed, of everything before a chunk).
@@ -487,36 +475,52 @@ impl<'a> Iterator for Tokens<'a> {
     }
 }
 
-fn count_chunk(chunk: &Chunk<'_>) -> Counts {
-    let mut c = Counts::default();
-    let mut tally = |line: &[u8]| match Statement::of_line(line) {
-        Statement::Vertex => c.v += 1,
-        Statement::Normal => c.vn += 1,
-        Statement::Face => c.f += 1,
-        Statement::Other => {}
-    };
-    let text = chunk.text;
-    if chunk.plain {
-        let mut start = 0;
-        let mut lines = 0;
-        for_each_newline(text, |nl| {
-            tally(&text[start..nl]);
-            lines += 1;
-            start = nl + 1;
-        });
-        if start < text.len() {
-            tally(&text[start..]);
-            lines += 1;
-        }
-        c.lines = lines;
-    } else {
-        let lines = for_each_line::<()>(text, |_, line| {
-            tally(line);
-            Ok(())
-        });
-        c.lines = lines.unwrap_or_default();
+/// Counts the lines and the `v`, `vn` and `f` statements of a piece of the file, and
+/// tells whether any of its lines is continued (then the lines are joined as
+/// [`for_each_line`] joins them).
+fn count_chunk(text: &[u8]) -> (Chunk<'_>, Counts) {
+    if let Some(c) = count_plain(text) {
+        return (Chunk { text, plain: true }, c);
     }
-    c
+    let mut c = Counts::default();
+    let lines = for_each_line::<()>(text, |_, line| {
+        match Statement::of_line(line) {
+            Statement::Vertex => c.v += 1,
+            Statement::Normal => c.vn += 1,
+            Statement::Face => c.f += 1,
+            Statement::Other => {}
+        }
+        Ok(())
+    });
+    c.lines = lines.unwrap_or_default();
+    (Chunk { text, plain: false }, c)
+}
+
+/// The counts of a piece none of whose lines is continued, line by line in place;
+/// `None` as soon as a line ends in `\` (before an optional `\r`).
+fn count_plain(text: &[u8]) -> Option<Counts> {
+    let mut tally = [0usize; 4];
+    let mut start = 0;
+    let mut continued = false;
+    for_each_newline(text, |nl| {
+        let line = &text[start..nl];
+        continued |= ends_with_continuation(line);
+        tally[Statement::of_line(line) as usize] += 1;
+        start = nl + 1;
+    });
+    let mut lines = tally.iter().sum();
+    if start < text.len() {
+        let line = &text[start..];
+        continued |= ends_with_continuation(line);
+        tally[Statement::of_line(line) as usize] += 1;
+        lines += 1;
+    }
+    (!continued).then_some(Counts {
+        lines,
+        v: tally[Statement::Vertex as usize],
+        vn: tally[Statement::Normal as usize],
+        f: tally[Statement::Face as usize],
+    })
 }
 
 /// Parses one chunk, writing its `v` and `vn` into the slots the counting pass sized,
@@ -823,21 +827,11 @@ fn skip_spaces(text: &[u8], mut p: usize) -> usize {
 fn scan_index(text: &[u8], mut p: usize, defined: usize, count: usize) -> Option<(u32, usize)> {
     let negative = text.get(p) == Some(&b'-');
     p += usize::from(negative);
-    let start = p;
     let mut value = 0u64;
-    while let Some(&b) = text.get(p) {
-        let d = b.wrapping_sub(b'0');
-        if d > 9 {
-            break;
-        }
-        // Up to 19 digits cannot overflow a u64; longer runs go to `resolve`.
-        if p - start == 19 {
-            return None;
-        }
-        value = value * 10 + u64::from(d);
-        p += 1;
-    }
-    if p == start || value == 0 {
+    let (digits, end) = digit_run(text, p, &mut value);
+    p = end;
+    // Up to 19 digits cannot overflow a u64; longer runs go to `resolve`.
+    if digits == 0 || digits > 19 || value == 0 {
         return None;
     }
     if text
@@ -938,13 +932,13 @@ fn scan_f64(text: &[u8], mut p: usize) -> Option<(f64, usize)> {
         }
         exp10 += if negative_exp { -e } else { e };
     }
-    if text
-        .get(p)
-        .is_some_and(|&b| b != b'\n' && !is_space(b))
-    {
+    if text.get(p).is_some_and(|&b| b != b'\n' && !is_space(b)) {
         return None;
     }
-    let value = match (significant <= 19).then(|| decimal_to_f64(w, exp10)).flatten() {
+    let value = match (significant <= 19)
+        .then(|| decimal_to_f64(w, exp10))
+        .flatten()
+    {
         // Negating is exact, and `-0` gives `-0.0` as the standard parser has it.
         Some(v) if negative => -v,
         Some(v) => v,
@@ -962,7 +956,7 @@ fn leading_zeros(text: &[u8], p: usize) -> usize {
 }
 
 /// Reads the decimal digits from `p` on into `w` (`w = 10·w + d` for each, wrapping):
-/// their number and the position after them. Eight digits at a time where it can.
+/// their number and the position after them. Up to eight digits a step.
 #[inline]
 fn digit_run(text: &[u8], mut p: usize, w: &mut u64) -> (usize, usize) {
     let start = p;
@@ -970,11 +964,17 @@ fn digit_run(text: &[u8], mut p: usize, w: &mut u64) -> (usize, usize) {
         let mut bytes = [0u8; 8];
         bytes.copy_from_slice(eight);
         let v = u64::from_le_bytes(bytes);
-        if !all_digits(v) {
-            break;
+        let n = digit_count(v);
+        if n == 0 {
+            return (p - start, p);
         }
-        *w = w.wrapping_mul(100_000_000).wrapping_add(eight_digits(v));
-        p += 8;
+        *w = w
+            .wrapping_mul(POW10_U64[n])
+            .wrapping_add(leading_digits(v, n));
+        p += n;
+        if n < 8 {
+            return (p - start, p);
+        }
     }
     while let Some(&b) = text.get(p) {
         let d = b.wrapping_sub(b'0');
@@ -987,13 +987,43 @@ fn digit_run(text: &[u8], mut p: usize, w: &mut u64) -> (usize, usize) {
     (p - start, p)
 }
 
-/// Whether all eight bytes of `v` are ASCII digits.
+/// `10^n` for `n = 0..=8`.
+const POW10_U64: [u64; 9] = [
+    1,
+    10,
+    100,
+    1_000,
+    10_000,
+    100_000,
+    1_000_000,
+    10_000_000,
+    100_000_000,
+];
+
+/// Each byte `0x30` (ASCII `0`).
+const ASCII_ZEROS: u64 = 0x3030_3030_3030_3030;
+
+/// How many of the eight bytes of `v` (the first in the lowest byte) are ASCII digits
+/// before the first that is not.
 #[inline]
-fn all_digits(v: u64) -> bool {
+fn digit_count(v: u64) -> usize {
     const HIGH: u64 = 0xF0F0_F0F0_F0F0_F0F0;
-    const ZEROS: u64 = 0x3030_3030_3030_3030;
-    // Each byte is 0x30..=0x39: its high nibble is 3, and adding 6 keeps it 3.
-    (v & HIGH) == ZEROS && (v.wrapping_add(0x0606_0606_0606_0606) & HIGH) == ZEROS
+    // A digit byte (0x30..=0x39) has the high nibble 3, and adding 6 keeps it 3. A carry
+    // out of a non-digit byte can spoil the test of the bytes after it, never before.
+    let bad =
+        ((v & HIGH) ^ ASCII_ZEROS) | ((v.wrapping_add(0x0606_0606_0606_0606) & HIGH) ^ ASCII_ZEROS);
+    (bad.trailing_zeros() / 8) as usize
+}
+
+/// The value of the first `n` (1 to 8) bytes of `v`, ASCII digits.
+#[inline]
+fn leading_digits(v: u64, n: usize) -> u64 {
+    if n >= 8 {
+        return eight_digits(v);
+    }
+    // The digits move to the end of an eight-digit number led by zeros.
+    let shift = 8 * (8 - n) as u32;
+    eight_digits((v << shift) | (ASCII_ZEROS >> (64 - shift)))
 }
 
 /// The value of eight ASCII digits (the first in the lowest byte), by three
@@ -1003,17 +1033,15 @@ fn eight_digits(v: u64) -> u64 {
     const MASK: u64 = 0x0000_00FF_0000_00FF;
     const MUL1: u64 = 100 + (1_000_000 << 32);
     const MUL2: u64 = 1 + (10_000 << 32);
-    let v = v - 0x3030_3030_3030_3030;
+    let v = v - ASCII_ZEROS;
     let v = v.wrapping_mul(10) + (v >> 8);
-    ((v & MASK).wrapping_mul(MUL1))
-        .wrapping_add(((v >> 16) & MASK).wrapping_mul(MUL2))
-        >> 32
+    ((v & MASK).wrapping_mul(MUL1)).wrapping_add(((v >> 16) & MASK).wrapping_mul(MUL2)) >> 32
 }
 
 /// Powers of ten that `f64` holds exactly.
 const POW10: [f64; 23] = [
-    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
-    1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
 ];
 
 /// The largest `k` with `5^k < 2^63`.
@@ -1196,6 +1224,341 @@ pub fn write_obj(mesh: &Mesh) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// `parse_f64` must give exactly what the standard library gives, `None` included.
+    fn same_as_std(tok: &str) -> std::result::Result<(), String> {
+        let ours = parse_f64(tok.as_bytes());
+        let std = tok.parse::<f64>().ok();
+        let bits = |v: Option<f64>| v.map(|x| if x.is_nan() { u64::MAX } else { x.to_bits() });
+        if bits(ours) == bits(std) {
+            Ok(())
+        } else {
+            Err(format!("{tok:?}: {ours:?} vs std {std:?}"))
+        }
+    }
+
+    #[test]
+    fn decimal_edge_cases_match_the_standard_parser() {
+        let cases = [
+            "0",
+            "-0",
+            "+0",
+            "0.0",
+            "-0.0",
+            "00",
+            "000.000",
+            ".5",
+            "-.5",
+            "+.5",
+            "5.",
+            "-5.",
+            ".",
+            "-",
+            "+",
+            "",
+            "e5",
+            ".e5",
+            "1e",
+            "1e+",
+            "1e-",
+            "1e5",
+            "1E5",
+            "1e+5",
+            "1e-5",
+            "-1e-5",
+            "1e0",
+            "1e-0",
+            "0e999",
+            "-0e-999",
+            "1e22",
+            "1e23",
+            "1e-22",
+            "1e-23",
+            "1e-27",
+            "1e-28",
+            "9007199254740992",
+            "9007199254740993",
+            "9007199254740994",
+            "9007199254740993e-1",
+            "4503599627370496.5",
+            "4503599627370497.5",
+            "2251799813685248.25",
+            "2251799813685248.75",
+            "1125899906842624.125",
+            "1125899906842624.375",
+            "9999999999999999999",
+            "99999999999999999999",
+            "9999999999999999999e-27",
+            "18446744073709551615",
+            "18446744073709551616",
+            "0.1",
+            "0.2",
+            "0.3",
+            "1.1",
+            "2.2",
+            "3.3",
+            "0.0020943947195996774",
+            "-0.000013159383543951245",
+            "1.2490009027033009e-16",
+            "123456789012345678e-20",
+            "1.7976931348623157e308",
+            "1.7976931348623159e308",
+            "1e309",
+            "4.9e-324",
+            "2.4703282292062327e-324",
+            "2.2250738585072014e-308",
+            "inf",
+            "-inf",
+            "+inf",
+            "infinity",
+            "Infinity",
+            "nan",
+            "NaN",
+            "-nan",
+            "1.2.3",
+            "1e2e3",
+            "0x10",
+            "1_0",
+            "1,5",
+            "١",
+            "1e99999999999999999999",
+            "1e-99999999999999999999",
+            "0.00000000000000000000000000000000000001",
+        ];
+        for tok in cases {
+            same_as_std(tok).unwrap();
+        }
+    }
+
+    #[test]
+    fn fast_digit_steps_match_one_digit_at_a_time() {
+        for text in [
+            &b"12345678"[..],
+            b"1234567x",
+            b"0000000009",
+            b"9/2",
+            b"\xff9999999",
+            b"99:99",
+            b"/0123456",
+            b"8765432109876543210",
+        ] {
+            let mut fast = 0u64;
+            let (n, end) = digit_run(text, 0, &mut fast);
+            let digits: Vec<u8> = text
+                .iter()
+                .take_while(|b| b.is_ascii_digit())
+                .copied()
+                .collect();
+            let slow = digits.iter().fold(0u64, |w, &d| {
+                w.wrapping_mul(10).wrapping_add(u64::from(d - b'0'))
+            });
+            assert_eq!(
+                (n, end, fast),
+                (digits.len(), digits.len(), slow),
+                "{text:?}"
+            );
+        }
+    }
+
+    /// One OBJ statement from a small grammar of the usual forms and their malformed
+    /// neighbours.
+    fn obj_line() -> impl Strategy<Value = String> {
+        let number = prop_oneof![
+            any::<f64>().prop_map(|v| format!("{v}")),
+            any::<f64>().prop_map(|v| format!("{v:e}")),
+            (-1e3f64..1e3, 0usize..12).prop_map(|(v, d)| format!("{v:.d$}")),
+            "[-+]?[0-9]{0,3}(\\.[0-9]{0,4})?([eE][-+]?[0-9]{1,3})?",
+            Just("nan".to_string()),
+            Just("inf".to_string()),
+            Just("1.2.3".to_string()),
+            Just("x".to_string()),
+        ];
+        let corner = prop_oneof![
+            (1u32..12).prop_map(|i| i.to_string()),
+            (1u32..12).prop_map(|i| format!("-{i}")),
+            (1u32..12).prop_map(|i| format!("+{i}")),
+            (1u32..12, 1u32..4).prop_map(|(i, t)| format!("{i}/{t}")),
+            (1u32..12, 1u32..4).prop_map(|(i, n)| format!("{i}//{n}")),
+            (1u32..12, 1u32..4, 1u32..4).prop_map(|(i, t, n)| format!("{i}/{t}/{n}")),
+            (1u32..12, 1u32..4).prop_map(|(i, n)| format!("-{i}//-{n}")),
+            Just("0".to_string()),
+            Just("1/2/3/4".to_string()),
+            Just("99999999999999999999".to_string()),
+            Just("1x".to_string()),
+            Just("/1".to_string()),
+            Just("1/".to_string()),
+            Just("1//".to_string()),
+        ];
+        let sep = prop_oneof![Just(" "), Just("  "), Just("\t"), Just(" \r ")];
+        let tail = prop_oneof![
+            Just(""),
+            Just(" "),
+            Just("\r"),
+            Just(" # note"),
+            Just(" 1.0"),
+            Just("#"),
+            Just("\\ x"),
+        ];
+        let coords = (
+            prop_oneof![Just("v"), Just("vn"), Just(" v"), Just("\tvn")],
+            proptest::collection::vec((sep.clone(), number), 0..5),
+            tail.clone(),
+        )
+            .prop_map(|(kw, xs, tail)| {
+                let body: String = xs.into_iter().map(|(s, x)| format!("{s}{x}")).collect();
+                format!("{kw}{body}{tail}")
+            });
+        let face = (
+            prop_oneof![Just("f"), Just(" f"), Just("f\t")],
+            proptest::collection::vec((sep, corner), 0..6),
+            tail,
+        )
+            .prop_map(|(kw, cs, tail)| {
+                let body: String = cs.into_iter().map(|(s, c)| format!("{s}{c}")).collect();
+                format!("{kw}{body}{tail}")
+            });
+        let other = prop_oneof![
+            Just(String::new()),
+            Just("# comment".to_string()),
+            Just("vt 0.5 0.5".to_string()),
+            Just("g group".to_string()),
+            Just("s off".to_string()),
+            Just("usemtl m".to_string()),
+            Just("v".to_string()),
+            Just("f".to_string()),
+            Just("vn".to_string()),
+            Just("vx 1 2 3".to_string()),
+            Just("\u{1}bad".to_string()),
+        ];
+        prop_oneof![4 => coords, 4 => face, 1 => other]
+    }
+
+    /// Everything a chunk parse produces (or its error), read in place (`plain`) or
+    /// through the general line reader; coordinates as bit patterns, so that a `nan`
+    /// read the same way by both compares equal.
+    #[allow(clippy::type_complexity)]
+    fn parse_as(
+        text: &[u8],
+        plain: bool,
+    ) -> std::result::Result<
+        (
+            Vec<[u64; 3]>,
+            Vec<[u64; 3]>,
+            Vec<[u32; 3]>,
+            Vec<[u32; 3]>,
+            [usize; 2],
+        ),
+        String,
+    > {
+        let bits = |vs: Vec<Vec3>| -> Vec<[u64; 3]> {
+            vs.iter()
+                .map(|v| [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()])
+                .collect()
+        };
+        let (_, counts) = count_chunk(text);
+        let chunk = Chunk { text, plain };
+        let totals = Totals {
+            v: counts.v,
+            vn: counts.vn,
+        };
+        let mut positions = vec![Vec3::zeros(); counts.v];
+        let mut normals = vec![Vec3::zeros(); counts.vn];
+        let mut tris = vec![[0u32; 3]; counts.f];
+        let targets = Targets {
+            positions: &mut positions,
+            normals: &mut normals,
+            triangles: &mut tris,
+        };
+        match parse_chunk(&chunk, &Counts::default(), &totals, targets) {
+            Ok(out) => {
+                tris.truncate(out.tris);
+                tris.extend(out.extra);
+                Ok((
+                    bits(positions),
+                    bits(normals),
+                    tris,
+                    out.tri_vn,
+                    [out.corners_with_vn, out.corners_without_vn],
+                ))
+            }
+            Err(ChunkError::Line { line, message }) => Err(format!("line {line}: {message}")),
+            Err(ChunkError::Index { local_tri, index }) => {
+                Err(format!("triangle {local_tri}: index {index}"))
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+
+        #[test]
+        fn shortest_and_fixed_decimals_match_the_standard_parser(
+            v in any::<f64>(),
+            digits in 0usize..25,
+        ) {
+            for tok in [format!("{v}"), format!("{v:e}"), format!("{v:.digits$}"), format!("{v:.digits$e}")] {
+                prop_assert!(same_as_std(&tok).is_ok(), "{}", same_as_std(&tok).unwrap_err());
+            }
+        }
+
+        #[test]
+        fn random_digit_strings_match_the_standard_parser(
+            tok in "[-+]?[0-9]{0,21}(\\.[0-9]{0,24})?([eE][-+]?[0-9]{1,3})?",
+        ) {
+            prop_assert!(same_as_std(&tok).is_ok(), "{}", same_as_std(&tok).unwrap_err());
+        }
+
+        /// Halfway cases between neighbouring doubles near 2^52, 2^51 and 2^50 (17 to 19
+        /// significant digits, one to three decimals): ties go to even, and one unit in
+        /// the last place either side of a tie decides it.
+        #[test]
+        fn halfway_decimals_round_to_even(m in 0u64..(1 << 52), k in 1u32..4, nudge in 0usize..3) {
+            // (2^55 + 2m + 1) / 2^(k+2) lies halfway between two doubles of [2^(53-k), 2^(54-k)).
+            let num = (1u64 << 55) + 2 * m + 1;
+            let den = 1u64 << (k + 2);
+            let int = num / den;
+            let frac = num % den;
+            // frac / den as an exact decimal of k + 2 digits ... trimmed.
+            let scale = 10u64.pow(k + 2);
+            let mut dec = format!("{int}.{:0width$}", frac * scale / den, width = (k + 2) as usize);
+            while dec.ends_with('0') {
+                dec.pop();
+            }
+            let tok = match nudge {
+                0 => dec,
+                1 => format!("{dec}1"),
+                _ => format!("{}9", &dec[..dec.len() - 1]),
+            };
+            prop_assert!(same_as_std(&tok).is_ok(), "{}", same_as_std(&tok).unwrap_err());
+        }
+
+        #[test]
+        fn statements_read_from_the_first_bytes_match_the_keyword(
+            line in proptest::collection::vec(prop::sample::select(b"vnf \t\rx1#\x0b".to_vec()), 0..6),
+        ) {
+            let expected = Statement::of_keyword(keyword(strip_cr(&line)).0);
+            prop_assert_eq!(Statement::of_line(&line), expected);
+        }
+
+        /// The in-place readers of `v`, `vn` and `f` lines and the general line reader give
+        /// the same points, triangles, normal indices and errors.
+        #[test]
+        fn lines_read_in_place_match_the_general_reader(
+            lines in proptest::collection::vec(obj_line(), 0..12),
+            crlf in any::<bool>(),
+            final_newline in any::<bool>(),
+        ) {
+            let mut text = lines.join(if crlf { "\r\n" } else { "\n" });
+            if final_newline {
+                text.push('\n');
+            }
+            let (chunk, _) = count_chunk(text.as_bytes());
+            if chunk.plain {
+                prop_assert_eq!(parse_as(text.as_bytes(), true), parse_as(text.as_bytes(), false));
+            }
+        }
+    }
 
     #[test]
     fn chunks_end_at_lines_and_skip_continuations() {
@@ -1240,6 +1603,162 @@ mod tests {
         assert!(resolve(b"99999999999999999999999", 5).is_err());
     }
 
+    /// Positions (as bits), normals (as bits), triangles and per-corner normal indices
+    /// of `bytes` parsed in chunks of about `target` bytes, or the first error (with
+    /// its file line or file-wide triangle number).
+    #[allow(clippy::type_complexity)]
+    fn parse_whole(
+        bytes: &[u8],
+        target: usize,
+    ) -> std::result::Result<(Vec<[u64; 3]>, Vec<[u64; 3]>, Vec<[u32; 3]>, Vec<[u32; 3]>), String>
+    {
+        let bits = |vs: &[Vec3]| -> Vec<[u64; 3]> {
+            vs.iter()
+                .map(|v| [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()])
+                .collect()
+        };
+        let ranges = split_chunks(bytes, target);
+        let (chunks, counts): (Vec<Chunk<'_>>, Vec<Counts>) = ranges
+            .iter()
+            .map(|&(s, e)| count_chunk(&bytes[s..e]))
+            .unzip();
+        let mut before = Counts::default();
+        let totals = Totals {
+            v: counts.iter().map(|c| c.v).sum(),
+            vn: counts.iter().map(|c| c.vn).sum(),
+        };
+        let (mut ps, mut ns, mut ts, mut tvn) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for (chunk, c) in chunks.iter().zip(&counts) {
+            let mut p = vec![Vec3::zeros(); c.v];
+            let mut n = vec![Vec3::zeros(); c.vn];
+            let mut t = vec![[0u32; 3]; c.f];
+            let targets = Targets {
+                positions: &mut p,
+                normals: &mut n,
+                triangles: &mut t,
+            };
+            let out = match parse_chunk(chunk, &before, &totals, targets) {
+                Ok(out) => out,
+                Err(ChunkError::Line { line, message }) => {
+                    return Err(format!("line {line}: {message}"));
+                }
+                Err(ChunkError::Index { local_tri, index }) => {
+                    return Err(format!("triangle {}: index {index}", ts.len() + local_tri));
+                }
+            };
+            t.truncate(out.tris);
+            t.extend(out.extra);
+            ps.extend(bits(&p));
+            ns.extend(bits(&n));
+            ts.extend(t);
+            tvn.extend(out.tri_vn);
+            before.lines += c.lines;
+            before.v += c.v;
+            before.vn += c.vn;
+            before.f += c.f;
+        }
+        Ok((ps, ns, ts, tvn))
+    }
+
+    /// Continued lines (also across where a chunk would end), CRLF, comments, n-gons,
+    /// relative and absolute indices with normals: every chunk size gives what one
+    /// chunk gives, which is the hand-resolved mesh.
+    #[test]
+    fn chunked_files_with_continuations_match_one_chunk() {
+        let text = concat!(
+            "# header \\ inside\r\n",
+            "v 0 0 0\r\n",
+            "v 1 0 \\\r\n",
+            "0\r\n",
+            "v 1 1 0 # corner \\ not a continuation\n",
+            "v 0 1 0\n",
+            "vn 0 0 1\n",
+            "f -4//1 -3//1 \\\n",
+            "-2//1 \\\n",
+            "-1//1\n",
+            "v 2 0 0\n",
+            "v 2 1 0 \\\n",
+            "\n",
+            "f 2//1 5//1 6//1 3//1\r\n",
+            "f -1//-1 -4//1 \\\n",
+            "2//1",
+        );
+        let bytes = text.as_bytes();
+        let one = parse_whole(bytes, usize::MAX).unwrap();
+        let p = |x: f64, y: f64| [x.to_bits(), y.to_bits(), 0f64.to_bits()];
+        assert_eq!(
+            one.0,
+            vec![
+                p(0., 0.),
+                p(1., 0.),
+                p(1., 1.),
+                p(0., 1.),
+                p(2., 0.),
+                p(2., 1.)
+            ]
+        );
+        assert_eq!(
+            one.1,
+            vec![[0f64.to_bits(), 0f64.to_bits(), 1f64.to_bits()]]
+        );
+        assert_eq!(
+            one.2,
+            vec![[0, 1, 2], [0, 2, 3], [1, 4, 5], [1, 5, 2], [5, 2, 1]]
+        );
+        assert_eq!(one.3, vec![[0, 0, 0]; 5]);
+        for target in 1..bytes.len() + 2 {
+            assert_eq!(
+                parse_whole(bytes, target),
+                Ok(one.clone()),
+                "target {target}"
+            );
+        }
+        // An error names the same file line whatever the chunking.
+        let bad = format!(
+            "{text}
+v 1 \
+2 x
+"
+        );
+        let err = parse_whole(bad.as_bytes(), usize::MAX).unwrap_err();
+        assert!(err.starts_with("line 17:"), "{err}");
+        for target in 1..bad.len() + 2 {
+            assert_eq!(parse_whole(bad.as_bytes(), target), Err(err.clone()));
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+
+        /// Random statements, some continued over several physical lines, cut into random
+        /// chunks: the same mesh, or the same error, as one chunk.
+        #[test]
+        fn random_chunking_matches_one_chunk(
+            lines in proptest::collection::vec((obj_line(), 0usize..3), 1..24),
+            crlf in any::<bool>(),
+            target in 1usize..200,
+        ) {
+            let eol = if crlf { "\r\n" } else { "\n" };
+            let mut text = String::new();
+            for (line, breaks) in &lines {
+                // Continue the line after its first `breaks` spaces.
+                let mut rest = line.as_str();
+                for _ in 0..*breaks {
+                    if let Some(i) = rest.find(' ') {
+                        text.push_str(&rest[..i]);
+                        text.push_str(" \\");
+                        text.push_str(eol);
+                        rest = &rest[i + 1..];
+                    }
+                }
+                text.push_str(rest);
+                text.push_str(eol);
+            }
+            let bytes = text.as_bytes();
+            prop_assert_eq!(parse_whole(bytes, target), parse_whole(bytes, usize::MAX));
+        }
+    }
+
     #[test]
     fn parallel_chunks_match_one_chunk() {
         // Relative indices across chunk boundaries resolve the same as in one piece.
@@ -1252,44 +1771,10 @@ mod tests {
             ));
         }
         let bytes = text.as_bytes();
-        let one = parse_whole(bytes, usize::MAX);
-        let many = parse_whole(bytes, 100);
-        assert_eq!(one.0, many.0);
-        assert_eq!(one.1, many.1);
-        assert_eq!(one.1.len(), 3000);
-        assert_eq!(one.1[2999], [8997, 8998, 8999]);
-    }
-
-    fn parse_whole(bytes: &[u8], target: usize) -> (Vec<Vec3>, Vec<[u32; 3]>) {
-        let ranges = split_chunks(bytes, target);
-        let chunks: Vec<Chunk<'_>> = ranges
-            .iter()
-            .map(|&(s, e)| Chunk::new(&bytes[s..e]))
-            .collect();
-        let counts: Vec<Counts> = chunks.iter().map(count_chunk).collect();
-        let mut before = Counts::default();
-        let total_v: usize = counts.iter().map(|c| c.v).sum();
-        let totals = Totals { v: total_v, vn: 0 };
-        let (mut ps, mut ts) = (Vec::new(), Vec::new());
-        for (chunk, c) in chunks.iter().zip(&counts) {
-            let mut p = vec![Vec3::zeros(); c.v];
-            let mut t = vec![[0u32; 3]; c.f];
-            let targets = Targets {
-                positions: &mut p,
-                normals: &mut [],
-                triangles: &mut t,
-            };
-            let out = match parse_chunk(chunk, &before, &totals, targets) {
-                Ok(out) => out,
-                Err(_) => panic!("chunk failed to parse"),
-            };
-            t.truncate(out.tris);
-            t.extend(out.extra);
-            ps.extend(p);
-            ts.extend(t);
-            before.lines += c.lines;
-            before.v += c.v;
-        }
-        (ps, ts)
+        let one = parse_whole(bytes, usize::MAX).unwrap();
+        let many = parse_whole(bytes, 100).unwrap();
+        assert_eq!(one, many);
+        assert_eq!(one.2.len(), 3000);
+        assert_eq!(one.2[2999], [8997, 8998, 8999]);
     }
 }

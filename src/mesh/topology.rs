@@ -86,7 +86,10 @@ pub(crate) fn weld_map(positions: &[Vec3]) -> Option<Vec<u32>> {
     let mut table = Vec::new();
     for w in start.windows(2) {
         let part = &parted[w[0]..w[1]];
-        let bits = (2 * part.len()).next_power_of_two().max(16).trailing_zeros();
+        let bits = (2 * part.len())
+            .next_power_of_two()
+            .max(16)
+            .trailing_zeros();
         let mask = (1usize << bits) - 1;
         table.clear();
         table.resize(1 << bits, EMPTY);
