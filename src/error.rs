@@ -29,6 +29,10 @@ pub enum Error {
     /// The format could not be recognised from the extension or the bytes.
     #[error("unsupported format: {0}")]
     UnsupportedFormat(String),
+    /// A file refers to another file lensfit may not read: an external glTF buffer in
+    /// bytes given without a folder (uploads), or a URI that leaves the file's folder.
+    #[error("external reference refused: {0}")]
+    ExternalReference(String),
     /// An image (an environment map face, an equirectangular map) could not be
     /// decoded, or its shape does not fit its use (non-square or mismatched cube
     /// faces, zero size).
@@ -39,10 +43,6 @@ pub enum Error {
         /// What is wrong with it.
         message: String,
     },
-    /// A file refers to another file lensfit may not read: an external glTF buffer in
-    /// bytes given without a folder (uploads), or a URI that leaves the file's folder.
-    #[error("external reference refused: {0}")]
-    ExternalReference(String),
 
     // --- mesh validation ---------------------------------------------------------------------
     /// The mesh has no vertices.
@@ -103,6 +103,30 @@ pub enum Error {
         /// What is wrong with it.
         message: String,
     },
+
+    // --- scenes ----------------------------------------------------------------------------------
+    /// A field of a scene description is missing, out of range or inconsistent.
+    #[error("invalid scene field {field}: {message}")]
+    Scene {
+        /// The field's path as the user spells it (`camera.fov_y_deg`, `objects[2].shape.sphere.radius`).
+        field: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// A file or embedded resource named by a scene field could not be used.
+    #[error("scene field {field}: {source}")]
+    SceneResource {
+        /// The field that names the resource.
+        field: String,
+        /// Why it could not be used.
+        source: Box<Error>,
+    },
+    /// A scene names a file where file references are not accepted (e.g. over HTTP).
+    #[error("file references are not accepted here (got {path:?}); embed the data instead")]
+    FileRefused {
+        /// The path the scene named.
+        path: String,
+    },
 }
 
 /// Coarse classes of [`Error`], for mapping to exit codes and HTTP status codes.
@@ -132,6 +156,8 @@ impl Error {
             | Error::IndexOutOfRange { .. } => ErrorClass::Malformed,
             Error::UnsupportedFormat(_) => ErrorClass::Unsupported,
             Error::TooLarge { .. } => ErrorClass::TooLarge,
+            Error::Scene { .. } | Error::FileRefused { .. } => ErrorClass::Malformed,
+            Error::SceneResource { source, .. } => source.class(),
             Error::EmptyMesh
             | Error::NoTriangles(_)
             | Error::ExternalReference(_)
