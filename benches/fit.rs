@@ -33,19 +33,94 @@ fn obj_1m() -> &'static str {
     TEXT.get_or_init(|| write_obj(lens_1m()))
 }
 
-/// `fit_lens` on the loaded 1M-vertex mesh, single-threaded.
-#[divan::bench(sample_count = 10)]
-fn fit_1m_vertices(bencher: Bencher) {
-    let mesh = lens_1m();
-    let cfg = FitConfig::default();
-    bencher.bench(|| fit_lens(divan::black_box(mesh), &cfg).expect("fits"));
+/// A rayon pool of `threads` threads, built once per size.
+fn pool(threads: usize) -> &'static rayon::ThreadPool {
+    static ONE: OnceLock<rayon::ThreadPool> = OnceLock::new();
+    static ALL: OnceLock<rayon::ThreadPool> = OnceLock::new();
+    let cell = if threads == 1 { &ONE } else { &ALL };
+    cell.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("thread pool")
+    })
 }
 
-/// Parsing the same mesh from OBJ text (tobj, f64 positions) and validating it.
+/// `fit_lens` on the loaded 1M-vertex mesh on one core (a one-thread pool): the
+/// fitter's target is under 200 ms here.
+#[divan::bench(sample_count = 10)]
+fn fit_1m_vertices_one_core(bencher: Bencher) {
+    let mesh = lens_1m();
+    let cfg = FitConfig::default();
+    let one = pool(1);
+    bencher.bench(|| one.install(|| fit_lens(divan::black_box(mesh), &cfg).expect("fits")));
+}
+
+/// The same fit on every core (the fit's fixed blocks run in parallel).
+#[divan::bench(sample_count = 10)]
+fn fit_1m_vertices_all_cores(bencher: Bencher) {
+    let mesh = lens_1m();
+    let cfg = FitConfig::default();
+    let all = pool(0);
+    bencher.bench(|| all.install(|| fit_lens(divan::black_box(mesh), &cfg).expect("fits")));
+}
+
+/// Parsing the same mesh from OBJ text (the crate's own parallel parser) and
+/// validating it, on every core.
 #[divan::bench(sample_count = 5)]
 fn load_obj_1m_vertices(bencher: Bencher) {
     let text = obj_1m();
     bencher.bench(|| load_bytes(divan::black_box(text.as_bytes()), Format::Obj).expect("parses"));
+}
+
+/// The same parse on one core: its CPU time.
+#[divan::bench(sample_count = 5)]
+fn load_obj_1m_vertices_one_core(bencher: Bencher) {
+    let text = obj_1m();
+    let one = pool(1);
+    bencher.bench(|| {
+        one.install(|| load_bytes(divan::black_box(text.as_bytes()), Format::Obj).expect("parses"))
+    });
+}
+
+/// The same text through tobj (f64 positions, triangulated, one thread) into a mesh:
+/// the general-purpose parser the crate's own one replaces.
+#[divan::bench(sample_count = 5)]
+fn load_obj_1m_vertices_tobj(bencher: Bencher) {
+    let text = obj_1m();
+    let options = tobj::LoadOptions {
+        triangulate: true,
+        single_index: false,
+        ignore_points: true,
+        ignore_lines: true,
+    };
+    bencher.bench(|| {
+        let mut reader = divan::black_box(text.as_bytes());
+        let (models, _) = tobj::load_obj_buf(&mut reader, &options, |_| {
+            Err(tobj::LoadError::OpenFileFailed)
+        })
+        .expect("parses");
+        let mut positions = Vec::new();
+        let mut triangles = Vec::new();
+        for model in &models {
+            let base = positions.len() as u32;
+            positions.extend(
+                model
+                    .mesh
+                    .positions
+                    .chunks_exact(3)
+                    .map(|c| lensfit::math::Vec3::new(c[0], c[1], c[2])),
+            );
+            triangles.extend(
+                model
+                    .mesh
+                    .indices
+                    .chunks_exact(3)
+                    .map(|t| [t[0] + base, t[1] + base, t[2] + base]),
+            );
+        }
+        Mesh::new(positions, triangles).expect("valid")
+    });
 }
 
 /// Mesh statistics (closedness, bounds) of the same mesh, as `lensfit fit` prints them.
@@ -53,4 +128,12 @@ fn load_obj_1m_vertices(bencher: Bencher) {
 fn stats_1m_vertices(bencher: Bencher) {
     let mesh = lens_1m();
     bencher.bench(|| divan::black_box(mesh).stats());
+}
+
+/// The same statistics on one core.
+#[divan::bench(sample_count = 10)]
+fn stats_1m_vertices_one_core(bencher: Bencher) {
+    let mesh = lens_1m();
+    let one = pool(1);
+    bencher.bench(|| one.install(|| divan::black_box(mesh).stats()));
 }

@@ -44,8 +44,15 @@ echo "cores: $(nproc); load before: $(cut -d' ' -f1-3 /proc/loadavg)"
 "$bin" fit "$mesh" >"$tmp/lensfit.json"
 "$python" "$ref" "$mesh" >"$tmp/python.json"
 
-# Where the time goes inside one `lensfit fit` (phase timings logged at debug level).
-RUST_LOG=lensfit=debug "$bin" fit "$mesh" 2>&1 >/dev/null | sed 's/^/lensfit phases: /' || true
+# Where the time goes inside one `lensfit fit` (phase timings logged at debug level,
+# in wall milliseconds): on all cores, then on one thread, where on a quiet machine each
+# phase's wall time is its CPU time.
+phases() {
+    RUST_LOG=lensfit=debug "$@" fit "$mesh" 2>&1 >/dev/null |
+        sed -e 's/\x1b\[[0-9;]*m//g' -e 's/.*fit timings *//'
+}
+for _ in 1 2 3; do echo "lensfit phases, all cores: $(phases "$bin")"; done
+for _ in 1 2 3; do echo "lensfit phases, one thread: $(phases env RAYON_NUM_THREADS=1 "$bin")"; done
 
 lensfit_cmd="$bin fit $mesh"
 python_cmd="$python $ref $mesh"

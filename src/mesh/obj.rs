@@ -17,6 +17,31 @@
 //! throughout, the mesh gets per-vertex normals; when a vertex has different normals at
 //! different corners (a hard edge), per-corner normals; when faces name none but there
 //! is exactly one `vn` per `v`, those are taken per vertex; otherwise none.
+//!
+//! # Why not tobj
+//!
+//! The design first read OBJ through `tobj` (with `f64` positions). That crate is still
+//! the independent reference the tests compare against (every OBJ file of the shared
+//! mesh set, triangle for triangle), but it is not the parser: on the 1.1M-vertex,
+//! 2.2M-triangle lens mesh of the `fit` benchmark (115 MB of text) tobj plus
+//! [`Mesh::new`] took about 3.5 times as long as this parser on one core (2.19 s
+//! against 0.63 s measured side by side on the shared 2-core machine at load 7.5;
+//! about 0.30 s CPU for this parser on its own), and it cannot use a second core. The
+//! parse was over half the CPU time of `lensfit fit`.
+//!
+//! What makes this parser fast, without giving up exactness:
+//! - `v`, `vn` and `f` lines are read in place from the byte buffer (no per-line or
+//!   per-token allocation, no UTF-8 validation of tokens; anything unusual — a
+//!   continued line, a comment, a fourth index part, a malformed number — falls back to
+//!   the general line reader, which also produces the error messages);
+//! - decimals are read by an exact parser (`parse_f64`): up to 19 significant digits
+//!   are gathered eight at a time (SWAR), converted by the exact fast path (Clinger)
+//!   or an exact integer division with round-half-to-even, and anything else goes to
+//!   `str::parse::<f64>`; it is tested bit for bit against `str::parse` (edge cases,
+//!   halfway cases, random digit strings, the shortest and fixed forms of random
+//!   doubles);
+//! - the counting pass writes nothing and lets each chunk write its vertices and the
+//!   first triangle of each face straight into the final buffers.
 
 use std::fmt::Write as _;
 
@@ -1058,6 +1083,42 @@ const POW5: [u64; MAX_POW5 + 1] = {
     t
 };
 
+/// `floor(2^128 / 5^k)` for `k = 0..=27` (`u128::MAX` for `k = 0`; for `k ≥ 1`,
+/// `5^k` does not divide `2^128`, so `u128::MAX / 5^k` is that floor).
+const RECIP5: [u128; MAX_POW5 + 1] = {
+    let mut t = [u128::MAX; MAX_POW5 + 1];
+    let mut k = 1;
+    while k <= MAX_POW5 {
+        t[k] = u128::MAX / POW5[k] as u128;
+        k += 1;
+    }
+    t
+};
+
+/// `(n / 5^k, n mod 5^k)` exactly, for `1 ≤ k ≤ 27`, by a multiplication with the
+/// reciprocal instead of a (software) 128-bit division.
+///
+/// With `R = floor(2^128 / d)`: `n/d − 1 < n·R / 2^128 ≤ n/d` (as `n < 2^128`), so
+/// `q̂ = floor(n·R / 2^128)` is the quotient or one less, and one correction step
+/// makes it exact.
+#[inline]
+fn div_pow5(n: u128, k: usize) -> (u128, u128) {
+    let d = u128::from(POW5[k]);
+    let r = RECIP5[k];
+    let (n1, n0) = (n >> 64, n & u128::from(u64::MAX));
+    let (r1, r0) = (r >> 64, r & u128::from(u64::MAX));
+    // The high 128 bits of the 256-bit product n·R, from four 64×64-bit products.
+    let (p00, p01, p10, p11) = (n0 * r0, n0 * r1, n1 * r0, n1 * r1);
+    let mid = (p00 >> 64) + (p01 & u128::from(u64::MAX)) + (p10 & u128::from(u64::MAX));
+    let mut q = p11 + (p01 >> 64) + (p10 >> 64) + (mid >> 64);
+    let mut rem = n - q * d;
+    if rem >= d {
+        q += 1;
+        rem -= d;
+    }
+    (q, rem)
+}
+
 /// `w · 10^e` correctly rounded (to nearest, ties to even), for `w < 2^64` and the
 /// exponents handled exactly here; `None` for others.
 ///
@@ -1084,8 +1145,8 @@ fn decimal_to_f64(w: u64, e: i64) -> Option<f64> {
     // and the shifted numerator below 2^126.
     let s = 63 + ld - lw;
     let n = u128::from(w) << s;
-    let q = (n / u128::from(d)) as u64;
-    let r = n - u128::from(q) * u128::from(d);
+    let (q, r) = div_pow5(n, k);
+    let q = q as u64;
     let drop = 64 - q.leading_zeros() - 53;
     let m = q >> drop;
     let rest = q & ((1u64 << drop) - 1);
@@ -1328,6 +1389,29 @@ mod tests {
         ];
         for tok in cases {
             same_as_std(tok).unwrap();
+        }
+    }
+
+    proptest! {
+        /// The reciprocal division by `5^k` gives the quotient and remainder of `/`
+        /// and `%`, for numerators of every size up to the 126 bits the parser forms.
+        #[test]
+        fn reciprocal_division_matches_integer_division(
+            hi in any::<u64>(),
+            lo in any::<u64>(),
+            bits in 1u32..=126,
+            k in 1usize..=MAX_POW5,
+        ) {
+            let n = ((u128::from(hi) << 64) | u128::from(lo)) >> (128 - bits);
+            let d = u128::from(POW5[k]);
+            prop_assert_eq!(div_pow5(n, k), (n / d, n % d));
+            // Neighbours of multiples of d, where a truncated quotient would be off.
+            let m = (n / d) * d;
+            for x in [m, m.wrapping_sub(1), m + d - 1] {
+                if x < 1 << 126 {
+                    prop_assert_eq!(div_pow5(x, k), (x / d, x % d));
+                }
+            }
         }
     }
 
