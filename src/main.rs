@@ -234,18 +234,24 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
 }
 
 /// Loads a mesh file as [`lensfit::mesh::load_path`] does, except that an `.obj` file
-/// is memory-mapped rather than read: reading 100 MB of text into a fresh buffer costs
-/// more CPU (the copy and a page fault per 4 KiB) than fitting a lens to it. Whatever
-/// cannot be mapped (an empty file, a pipe) goes through `load_path`, which reports the
-/// error if there is one.
+/// is memory-mapped rather than read: on the 115 MB benchmark OBJ, reading it into a
+/// fresh buffer (a copy, and a page fault per 4 KiB of the buffer) cost about 0.06 s
+/// more system time than the mapping and 0.04 s more CPU time in all, some 7% of the
+/// whole process (0.58 s against 0.54 s user + sys, 5 alternating runs). Whatever cannot
+/// be mapped (an empty file, a pipe) goes through `load_path`, which reports the error
+/// if there is one.
 fn load_mesh(path: &std::path::Path) -> lensfit::Result<lensfit::mesh::Mesh> {
     use lensfit::mesh::{Format, load_bytes, load_path};
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
     if Format::from_extension(ext) == Some(Format::Obj) {
         if let Ok(file) = std::fs::File::open(path) {
-            // SAFETY: the map is only read, while this function runs. A file truncated
-            // by another process meanwhile would fault (SIGBUS), as with any mapping;
-            // one rewritten meanwhile gives some mix of its contents, as a read would.
+            // SAFETY: the map is only read, and only while this function runs; the
+            // bytes are never assumed to be UTF-8 or to stay the same between reads.
+            // What another process can do meanwhile: rewrite the file in place (the
+            // parse then sees some mix of old and new bytes, as a concurrent `read`
+            // could, and reports a parse error or a different mesh), or truncate it
+            // (touching the lost pages raises SIGBUS and ends the process, the one
+            // outcome a read would not have).
             if let Ok(map) = unsafe { memmap2::Mmap::map(&file) } {
                 return load_bytes(&map, Format::Obj);
             }
