@@ -760,3 +760,49 @@ fn fit_along(
         triangles: faces.len(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::r#gen::{self, LensSpec};
+
+    /// The fit sums its moments, side weights and samples in fixed blocks and joins
+    /// them in block order, so the result is the same to the bit on any number of
+    /// threads (compared through `Debug`, which prints every `f64` exactly).
+    #[test]
+    fn fits_are_bit_identical_on_any_number_of_threads() {
+        let spec = LensSpec {
+            rho1: 0.5,
+            rho2: -0.4,
+            thickness: 0.7,
+            aperture: 1.0,
+        };
+        // About 150k triangles: several blocks of BLOCK triangles and vertices.
+        let mesh = r#gen::lens(&spec, 60, 600).unwrap();
+        assert!(mesh.triangles().len() > 4 * BLOCK);
+        let half: Vec<u32> = (0..mesh.triangles().len() as u32).step_by(2).collect();
+        let cfg = FitConfig::default();
+        let on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                (
+                    fit_lens(&mesh, &cfg).unwrap(),
+                    fit_faces(&mesh, &half, &cfg),
+                )
+            })
+        };
+        let show = |(all, some): &(LensFit, Result<LensFit>)| format!("{all:?}\n{some:?}");
+        let first = on(1);
+        // It fitted the lens it was made from (tessellation error well below 1e-3).
+        let l = first.0.lens;
+        assert!((l.thickness - 0.7).abs() < 1e-3, "{l:?}");
+        assert!((l.aperture - 1.0).abs() < 1e-3, "{l:?}");
+        let one = show(&first);
+        for threads in [2, 3, 7] {
+            assert_eq!(show(&on(threads)), one, "{threads} threads");
+        }
+    }
+}

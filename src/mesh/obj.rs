@@ -1843,6 +1843,40 @@ v 1 \
         }
     }
 
+    /// The chunk size follows the number of threads; the mesh does not.
+    #[test]
+    fn loads_are_identical_on_any_number_of_threads() {
+        let spec = crate::mesh::r#gen::LensSpec {
+            rho1: 0.5,
+            rho2: -0.4,
+            thickness: 0.7,
+            aperture: 1.0,
+        };
+        let text = write_obj(&crate::mesh::r#gen::lens(&spec, 40, 400).unwrap());
+        // Several chunks of at least MIN_CHUNK bytes on one thread already.
+        assert!(text.len() > 4 * MIN_CHUNK);
+        let on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let mesh = pool
+                .install(|| load_bytes(text.as_bytes(), &LoadLimits::UNLIMITED))
+                .unwrap();
+            let bits: Vec<[u64; 3]> = mesh
+                .positions()
+                .iter()
+                .map(|p| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()])
+                .collect();
+            (bits, mesh.triangles().to_vec())
+        };
+        let one = on(1);
+        assert!(one.1.len() > 2 * 40 * 400 * 2);
+        for threads in [2, 3, 8] {
+            assert_eq!(on(threads), one, "{threads} threads");
+        }
+    }
+
     #[test]
     fn parallel_chunks_match_one_chunk() {
         // Relative indices across chunk boundaries resolve the same as in one piece.
