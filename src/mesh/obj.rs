@@ -25,9 +25,10 @@
 //! mesh set, triangle for triangle), but it is not the parser: on the 1.1M-vertex,
 //! 2.2M-triangle lens mesh of the `fit` benchmark (115 MB of text) tobj plus
 //! [`Mesh::new`] took about 3.5 times as long as this parser on one core (2.19 s
-//! against 0.63 s measured side by side on the shared 2-core machine at load 7.5;
-//! about 0.30 s CPU for this parser on its own), and it cannot use a second core. The
-//! parse was over half the CPU time of `lensfit fit`.
+//! against 0.63 s measured side by side on a shared 2-core machine at load 7.5, 1.65 s
+//! against 0.49 s at load 5.8), and it cannot use a second core. Even so, in a CPU
+//! profile of `lensfit fit` on that mesh, counting and reading the lines is the largest
+//! part: about 0.25 s of the process's 0.55 s.
 //!
 //! What makes this parser fast, without giving up exactness:
 //! - `v`, `vn` and `f` lines are read in place from the byte buffer (no per-line or
