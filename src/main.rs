@@ -216,14 +216,55 @@ fn trace() -> Result<ExitCode> {
 
 fn fit(args: &FitArgs) -> Result<ExitCode> {
     use lensfit::{api::fit::FitResponse, fit};
-    let mesh = lensfit::mesh::load_path(&args.mesh)?;
+    let start = std::time::Instant::now();
+    let (mesh, load_ms) = timed(|| load_mesh(&args.mesh));
+    let mesh = mesh?;
     let ior = args.ior.or(mesh.ior()).unwrap_or(1.5);
     let cfg = fit::FitConfig::new(ior, args.incident)?;
     // Statistics and fit read the mesh independently: run them side by side.
-    let (stats, lens) = rayon::join(|| mesh.stats(), || fit::fit_lens(&mesh, &cfg));
+    let ((stats, stats_ms), (lens, fit_ms)) = rayon::join(
+        || timed(|| mesh.stats()),
+        || timed(|| fit::fit_lens(&mesh, &cfg)),
+    );
     let response = FitResponse::new(&stats, ior, &[lens?]);
     println!("{}", serde_json::to_string_pretty(&response)?);
+    let total_ms = start.elapsed().as_secs_f64() * 1e3;
+    tracing::debug!(load_ms, stats_ms, fit_ms, total_ms, "fit timings");
     Ok(ExitCode::SUCCESS)
+}
+
+/// Loads a mesh file as [`lensfit::mesh::load_path`] does, except that an `.obj` file
+/// is memory-mapped rather than read: on the 115 MB benchmark OBJ, reading it into a
+/// fresh buffer (a copy, and a page fault per 4 KiB of the buffer) cost about 0.06 s
+/// more system time than the mapping and 0.04 s more CPU time in all, some 7% of the
+/// whole process (0.58 s against 0.54 s user + sys, 5 alternating runs). Whatever cannot
+/// be mapped (an empty file, a pipe) goes through `load_path`, which reports the error
+/// if there is one.
+fn load_mesh(path: &std::path::Path) -> lensfit::Result<lensfit::mesh::Mesh> {
+    use lensfit::mesh::{Format, load_bytes, load_path};
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if Format::from_extension(ext) == Some(Format::Obj) {
+        if let Ok(file) = std::fs::File::open(path) {
+            // SAFETY: the map is only read, and only while this function runs; the
+            // bytes are never assumed to be UTF-8 or to stay the same between reads.
+            // What another process can do meanwhile: rewrite the file in place (the
+            // parse then sees some mix of old and new bytes, as a concurrent `read`
+            // could, and reports a parse error or a different mesh), or truncate it
+            // (touching the lost pages raises SIGBUS and ends the process, the one
+            // outcome a read would not have).
+            if let Ok(map) = unsafe { memmap2::Mmap::map(&file) } {
+                return load_bytes(&map, Format::Obj);
+            }
+        }
+    }
+    load_path(path)
+}
+
+/// `f()` and the wall time it took, in milliseconds.
+fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
+    let t = std::time::Instant::now();
+    let out = f();
+    (out, t.elapsed().as_secs_f64() * 1e3)
 }
 
 fn generate(cmd: GenCommand) -> Result<ExitCode> {

@@ -17,6 +17,32 @@
 //! throughout, the mesh gets per-vertex normals; when a vertex has different normals at
 //! different corners (a hard edge), per-corner normals; when faces name none but there
 //! is exactly one `vn` per `v`, those are taken per vertex; otherwise none.
+//!
+//! # Why not tobj
+//!
+//! The design first read OBJ through `tobj` (with `f64` positions). That crate is still
+//! the independent reference the tests compare against (every OBJ file of the shared
+//! mesh set, triangle for triangle), but it is not the parser: on the 1.1M-vertex,
+//! 2.2M-triangle lens mesh of the `fit` benchmark (115 MB of text) tobj plus
+//! [`Mesh::new`] took about 3.5 times as long as this parser on one core (2.19 s
+//! against 0.63 s measured side by side on a shared 2-core machine at load 7.5, 1.65 s
+//! against 0.49 s at load 5.8), and it cannot use a second core. Even so, in a CPU
+//! profile of `lensfit fit` on that mesh, counting and reading the lines is the largest
+//! part: about 0.25 s of the process's 0.55 s.
+//!
+//! What makes this parser fast, without giving up exactness:
+//! - `v`, `vn` and `f` lines are read in place from the byte buffer (no per-line or
+//!   per-token allocation, no UTF-8 validation of tokens; anything unusual — a
+//!   continued line, a comment, a fourth index part, a malformed number — falls back to
+//!   the general line reader, which also produces the error messages);
+//! - decimals are read by an exact parser (`parse_f64`): up to 19 significant digits
+//!   are gathered eight at a time (SWAR), converted by the exact fast path (Clinger)
+//!   or an exact integer division with round-half-to-even, and anything else goes to
+//!   `str::parse::<f64>`; it is tested bit for bit against `str::parse` (edge cases,
+//!   halfway cases, random digit strings, the shortest and fixed forms of random
+//!   doubles);
+//! - the counting pass writes nothing and lets each chunk write its vertices and the
+//!   first triangle of each face straight into the final buffers.
 
 use std::fmt::Write as _;
 
@@ -93,9 +119,11 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
     let threads = rayon::current_num_threads().max(1);
     let target = (bytes.len() / (threads * 4)).max(MIN_CHUNK);
     let ranges = split_chunks(bytes, target);
-    let chunks: Vec<&[u8]> = ranges.iter().map(|&(s, e)| &bytes[s..e]).collect();
 
-    let counts: Vec<Counts> = chunks.par_iter().map(|c| count_chunk(c)).collect();
+    let (chunks, counts): (Vec<Chunk<'_>>, Vec<Counts>) = ranges
+        .par_iter()
+        .map(|&(s, e)| count_chunk(&bytes[s..e]))
+        .unzip();
     let mut ctx = Vec::with_capacity(chunks.len());
     let mut total = Counts::default();
     for c in &counts {
@@ -113,22 +141,31 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
         v: total.v,
         vn: total.vn,
     };
-    // Every chunk writes its `v` and `vn` straight into its share of the final buffers.
+    // Every chunk writes its `v` and `vn`, and the first triangle of each of its `f`
+    // lines, straight into its share of the final buffers; only the further triangles
+    // of n-gons go elsewhere.
     let mut positions = vec![Vec3::zeros(); total.v];
     let mut normals = vec![Vec3::zeros(); total.vn];
+    let mut triangles = vec![[0u32; 3]; total.f];
     let mut targets = Vec::with_capacity(chunks.len());
     let (mut p_rest, mut n_rest) = (positions.as_mut_slice(), normals.as_mut_slice());
+    let mut t_rest = triangles.as_mut_slice();
     for c in &counts {
         let (p, p_tail) = p_rest.split_at_mut(c.v);
         let (n, n_tail) = n_rest.split_at_mut(c.vn);
-        targets.push((p, n));
-        (p_rest, n_rest) = (p_tail, n_tail);
+        let (t, t_tail) = t_rest.split_at_mut(c.f);
+        targets.push(Targets {
+            positions: p,
+            normals: n,
+            triangles: t,
+        });
+        (p_rest, n_rest, t_rest) = (p_tail, n_tail, t_tail);
     }
     let outs: Vec<std::result::Result<ChunkOut, ChunkError>> = chunks
         .par_iter()
         .zip(targets.into_par_iter())
-        .zip(ctx.par_iter().zip(counts.par_iter()))
-        .map(|((chunk, (p, n)), (before, own))| parse_chunk(chunk, before, own.f, &totals, p, n))
+        .zip(ctx.par_iter())
+        .map(|((chunk, out), before)| parse_chunk(chunk, before, &totals, out))
         .collect();
 
     let mut tri_base = 0usize;
@@ -136,7 +173,7 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
     for out in outs {
         match out {
             Ok(out) => {
-                tri_base += out.tris.len();
+                tri_base += out.tris;
                 parsed.push(out);
             }
             Err(ChunkError::Line { line, message }) => {
@@ -156,14 +193,28 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
     }
     limits.check_triangles(tri_base as u64)?;
 
-    let mut triangles = Vec::with_capacity(tri_base);
+    // In place unless some chunk had n-gons (or, defensively, fewer triangles than
+    // `f` lines): then the chunks' pieces are joined in order.
+    let in_place = parsed
+        .iter()
+        .zip(&counts)
+        .all(|(out, c)| out.tris == c.f && out.extra.is_empty());
+    if !in_place {
+        let mut joined = Vec::with_capacity(tri_base);
+        let mut offset = 0;
+        for (out, c) in parsed.iter_mut().zip(&counts) {
+            joined.extend_from_slice(&triangles[offset..offset + out.tris.min(c.f)]);
+            joined.append(&mut out.extra);
+            offset += c.f;
+        }
+        triangles = joined;
+    }
     let with_vn: usize = parsed.iter().map(|c| c.corners_with_vn).sum();
     let without_vn: usize = parsed.iter().map(|c| c.corners_without_vn).sum();
     let corner_vn = with_vn > 0 && without_vn == 0;
     let mut tri_vn = Vec::with_capacity(if corner_vn { tri_base } else { 0 });
-    for c in parsed {
-        triangles.extend_from_slice(&c.tris);
-        if corner_vn {
+    if corner_vn {
+        for c in parsed {
             tri_vn.extend_from_slice(&c.tri_vn);
         }
     }
@@ -221,8 +272,17 @@ fn per_vertex_normals(
     )
 }
 
+/// A piece of the file that ends at a line boundary.
+#[derive(Clone, Copy, Debug)]
+struct Chunk<'a> {
+    text: &'a [u8],
+    /// No line of the piece ends in `\` (is continued onto the next), so its lines can
+    /// be read in place, one physical line each.
+    plain: bool,
+}
+
 /// Line and statement counts of one chunk (or, summed, of everything before a chunk).
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 struct Counts {
     lines: usize,
     v: usize,
@@ -236,8 +296,19 @@ struct Totals {
     vn: usize,
 }
 
+/// A chunk's share of the final buffers, sized by the counting pass.
+struct Targets<'a> {
+    positions: &'a mut [Vec3],
+    normals: &'a mut [Vec3],
+    /// One slot per `f` line: each gives at least one triangle.
+    triangles: &'a mut [[u32; 3]],
+}
+
 struct ChunkOut {
-    tris: Vec<[u32; 3]>,
+    /// Triangles the chunk made, in order: the first `min(tris, f lines)` in its slots
+    /// of the final buffer, the rest in `extra`.
+    tris: usize,
+    extra: Vec<[u32; 3]>,
     tri_vn: Vec<[u32; 3]>,
     corners_with_vn: usize,
     corners_without_vn: usize,
@@ -331,6 +402,32 @@ fn for_each_line<E>(
     Ok(line_no)
 }
 
+/// Calls `f(i)` for the position `i` of every `\n` in `text`, in order: eight bytes at
+/// a time, with an exact per-byte zero test (no borrow between bytes, so no false hits).
+fn for_each_newline(text: &[u8], mut f: impl FnMut(usize)) {
+    const LOW7: u64 = 0x7F7F_7F7F_7F7F_7F7F;
+    const NEWLINES: u64 = 0x0A0A_0A0A_0A0A_0A0A;
+    let mut words = text.chunks_exact(8);
+    let mut base = 0;
+    for word in &mut words {
+        let mut bytes = [0u8; 8];
+        bytes.copy_from_slice(word);
+        let x = u64::from_le_bytes(bytes) ^ NEWLINES;
+        // The high bit of each byte is set exactly where that byte of `x` is zero.
+        let mut hits = !(((x & LOW7) + LOW7) | x | LOW7);
+        while hits != 0 {
+            f(base + (hits.trailing_zeros() / 8) as usize);
+            hits &= hits - 1;
+        }
+        base += 8;
+    }
+    for (k, &b) in words.remainder().iter().enumerate() {
+        if b == b'\n' {
+            f(base + k);
+        }
+    }
+}
+
 fn is_space(b: u8) -> bool {
     matches!(b, b' ' | b'\t' | b'\x0b' | b'\x0c' | b'\r')
 }
@@ -344,6 +441,39 @@ fn keyword(line: &[u8]) -> (&[u8], &[u8]) {
     let line = &line[start..];
     let end = line.iter().position(|&b| is_space(b)).unwrap_or(line.len());
     (&line[..end], &line[end..])
+}
+
+/// The statements the counting pass tells apart.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Statement {
+    Vertex,
+    Normal,
+    Face,
+    Other,
+}
+
+impl Statement {
+    fn of_keyword(kw: &[u8]) -> Statement {
+        match kw {
+            b"v" => Statement::Vertex,
+            b"vn" => Statement::Normal,
+            b"f" => Statement::Face,
+            _ => Statement::Other,
+        }
+    }
+
+    /// The statement of a physical line (without its `\n`, not continued): what
+    /// [`keyword`] of the line without its `\r` says, read from the first bytes.
+    fn of_line(line: &[u8]) -> Statement {
+        let ends = |rest: &[u8]| rest.first().is_none_or(|&b| is_space(b));
+        match line {
+            [b'v', b'n', rest @ ..] if ends(rest) => Statement::Normal,
+            [b'v', rest @ ..] if ends(rest) => Statement::Vertex,
+            [b'f', rest @ ..] if ends(rest) => Statement::Face,
+            [b, ..] if is_space(*b) => Statement::of_keyword(keyword(strip_cr(line)).0),
+            _ => Statement::Other,
+        }
+    }
 }
 
 /// The whitespace-separated tokens of a statement's arguments, up to a `#` comment.
@@ -371,41 +501,256 @@ impl<'a> Iterator for Tokens<'a> {
     }
 }
 
-fn count_chunk(chunk: &[u8]) -> Counts {
+/// Counts the lines and the `v`, `vn` and `f` statements of a piece of the file, and
+/// tells whether any of its lines is continued (then the lines are joined as
+/// [`for_each_line`] joins them).
+fn count_chunk(text: &[u8]) -> (Chunk<'_>, Counts) {
+    if let Some(c) = count_plain(text) {
+        return (Chunk { text, plain: true }, c);
+    }
     let mut c = Counts::default();
-    let lines = for_each_line::<()>(chunk, |_, line| {
-        match keyword(line).0 {
-            b"v" => c.v += 1,
-            b"vn" => c.vn += 1,
-            b"f" => c.f += 1,
-            _ => {}
+    let lines = for_each_line::<()>(text, |_, line| {
+        match Statement::of_line(line) {
+            Statement::Vertex => c.v += 1,
+            Statement::Normal => c.vn += 1,
+            Statement::Face => c.f += 1,
+            Statement::Other => {}
         }
         Ok(())
     });
     c.lines = lines.unwrap_or_default();
-    c
+    (Chunk { text, plain: false }, c)
 }
 
-/// Parses one chunk, writing its `v` and `vn` into `positions` and `normals` (sized by
-/// the counting pass) and returning its triangles.
+/// The counts of a piece none of whose lines is continued, line by line in place;
+/// `None` as soon as a line ends in `\` (before an optional `\r`).
+fn count_plain(text: &[u8]) -> Option<Counts> {
+    let mut tally = [0usize; 4];
+    let mut start = 0;
+    let mut continued = false;
+    for_each_newline(text, |nl| {
+        let line = &text[start..nl];
+        continued |= ends_with_continuation(line);
+        tally[Statement::of_line(line) as usize] += 1;
+        start = nl + 1;
+    });
+    let mut lines = tally.iter().sum();
+    if start < text.len() {
+        let line = &text[start..];
+        continued |= ends_with_continuation(line);
+        tally[Statement::of_line(line) as usize] += 1;
+        lines += 1;
+    }
+    (!continued).then_some(Counts {
+        lines,
+        v: tally[Statement::Vertex as usize],
+        vn: tally[Statement::Normal as usize],
+        f: tally[Statement::Face as usize],
+    })
+}
+
+/// Parses one chunk, writing its `v` and `vn` into the slots the counting pass sized,
+/// and its triangles into its triangle slots (the further triangles of n-gons into
+/// [`ChunkOut::extra`]).
 fn parse_chunk(
-    chunk: &[u8],
+    chunk: &Chunk<'_>,
     before: &Counts,
-    faces: usize,
     totals: &Totals,
-    positions: &mut [Vec3],
-    normals: &mut [Vec3],
+    out: Targets<'_>,
 ) -> std::result::Result<ChunkOut, ChunkError> {
-    let (mut nv, mut nvn) = (0usize, 0usize);
-    let mut out = ChunkOut {
-        tris: Vec::with_capacity(faces),
+    let mut p = ChunkParser {
+        before,
+        totals,
+        out,
+        nv: 0,
+        nvn: 0,
+        tris: 0,
+        extra: Vec::new(),
         tri_vn: Vec::new(),
         corners_with_vn: 0,
         corners_without_vn: 0,
+        corners: Vec::with_capacity(8),
     };
-    let mut corners: Vec<(u32, Option<u32>)> = Vec::with_capacity(8);
-    for_each_line(chunk, |index, line| {
-        let line_no = before.lines + index + 1;
+    if chunk.plain {
+        p.plain(chunk.text)?;
+    } else {
+        for_each_line(chunk.text, |index, line| p.line(index, line))?;
+    }
+    Ok(ChunkOut {
+        tris: p.tris,
+        extra: p.extra,
+        tri_vn: p.tri_vn,
+        corners_with_vn: p.corners_with_vn,
+        corners_without_vn: p.corners_without_vn,
+    })
+}
+
+/// Which buffer a `v`-like statement fills.
+#[derive(Clone, Copy)]
+enum Coords {
+    Position,
+    Normal,
+}
+
+/// The state of one chunk's parse.
+struct ChunkParser<'a> {
+    before: &'a Counts,
+    totals: &'a Totals,
+    out: Targets<'a>,
+    /// `v` and `vn` statements read so far.
+    nv: usize,
+    nvn: usize,
+    /// Triangles made so far.
+    tris: usize,
+    extra: Vec<[u32; 3]>,
+    tri_vn: Vec<[u32; 3]>,
+    corners_with_vn: usize,
+    corners_without_vn: usize,
+    corners: Vec<(u32, Option<u32>)>,
+}
+
+impl ChunkParser<'_> {
+    /// Reads a chunk without continuation lines: `v`, `vn` and `f` lines in their
+    /// common forms straight from the bytes, every other line (and any line those
+    /// readers do not fully accept) through [`ChunkParser::line`], so that both give
+    /// the same result.
+    fn plain(&mut self, text: &[u8]) -> std::result::Result<(), ChunkError> {
+        let mut pos = 0;
+        let mut index = 0;
+        while let Some(rest) = text.get(pos..).filter(|r| !r.is_empty()) {
+            let fast = match rest {
+                [b'v', b, ..] if is_space(*b) => self.fast_coords(text, pos + 2, Coords::Position),
+                [b'v', b'n', b, ..] if is_space(*b) => {
+                    self.fast_coords(text, pos + 3, Coords::Normal)
+                }
+                [b'f', b, ..] if is_space(*b) => self.fast_face(text, pos + 2),
+                _ => None,
+            };
+            pos = match fast {
+                Some(next) => next,
+                None => {
+                    let end = memchr::memchr(b'\n', rest).map_or(text.len(), |i| pos + i);
+                    self.line(index, strip_cr(&text[pos..end]))?;
+                    end + 1
+                }
+            };
+            index += 1;
+        }
+        Ok(())
+    }
+
+    fn store(&mut self, which: Coords, p: Vec3) {
+        // The counting pass saw the same statements, so the slots exist.
+        let (slots, next) = match which {
+            Coords::Position => (&mut *self.out.positions, &mut self.nv),
+            Coords::Normal => (&mut *self.out.normals, &mut self.nvn),
+        };
+        if let Some(slot) = slots.get_mut(*next) {
+            *slot = p;
+        }
+        *next += 1;
+    }
+
+    fn push_triangle(&mut self, t: [u32; 3]) {
+        match self.out.triangles.get_mut(self.tris) {
+            Some(slot) => *slot = t,
+            None => self.extra.push(t),
+        }
+        self.tris += 1;
+    }
+
+    /// The triangles of the face in `self.corners` (at least 3): a fan `(0, i, i+1)`.
+    fn emit_face(&mut self) {
+        let n = self.corners.len();
+        let with = self.corners.iter().filter(|c| c.1.is_some()).count();
+        self.corners_with_vn += with;
+        self.corners_without_vn += n - with;
+        let (v0, n0) = self.corners[0];
+        for i in 1..n - 1 {
+            let [(v1, n1), (v2, n2)] = [self.corners[i], self.corners[i + 1]];
+            self.push_triangle([v0, v1, v2]);
+            if with == n {
+                self.tri_vn
+                    .push([n0.unwrap_or(0), n1.unwrap_or(0), n2.unwrap_or(0)]);
+            }
+        }
+    }
+
+    /// Three coordinates from `pos` to the end of the line; the position after the
+    /// line, or `None` to leave the line to [`ChunkParser::line`].
+    #[inline]
+    fn fast_coords(&mut self, text: &[u8], pos: usize, which: Coords) -> Option<usize> {
+        let mut xyz = [0.0f64; 3];
+        let mut p = pos;
+        for slot in &mut xyz {
+            p = skip_spaces(text, p);
+            let (value, end) = scan_f64(text, p)?;
+            *slot = value;
+            p = end;
+        }
+        // Anything after the third coordinate is ignored, as `line` ignores it.
+        let next = match text.get(p) {
+            None => p,
+            Some(b'\n') => p + 1,
+            Some(_) => memchr::memchr(b'\n', &text[p..]).map_or(text.len(), |i| p + i + 1),
+        };
+        self.store(which, Vec3::new(xyz[0], xyz[1], xyz[2]));
+        Some(next)
+    }
+
+    /// A face whose corners are `v`, `v/t`, `v/t/n` or `v//n` with plain decimal
+    /// indices (relative ones too) that are all in range; the position after the
+    /// line, or `None` to leave the line to [`ChunkParser::line`].
+    #[inline]
+    fn fast_face(&mut self, text: &[u8], pos: usize) -> Option<usize> {
+        self.corners.clear();
+        let v_defined = self.before.v + self.nv;
+        let vn_defined = self.before.vn + self.nvn;
+        let mut p = pos;
+        let next = loop {
+            p = skip_spaces(text, p);
+            match text.get(p) {
+                None => break p,
+                Some(b'\n') => break p + 1,
+                _ => {}
+            }
+            let (v, end) = scan_index(text, p, v_defined, self.totals.v)?;
+            p = end;
+            let mut vn = None;
+            if text.get(p) == Some(&b'/') {
+                // The texture index is not read (as in `line`): skip to the next part.
+                p += 1;
+                while let Some(&b) = text.get(p) {
+                    if b == b'/' || b == b'\n' || is_space(b) {
+                        break;
+                    }
+                    p += 1;
+                }
+                if text.get(p) == Some(&b'/') {
+                    p += 1;
+                    if text.get(p).is_some_and(|&b| b != b'\n' && !is_space(b)) {
+                        let (n, end) = scan_index(text, p, vn_defined, self.totals.vn)?;
+                        vn = Some(n);
+                        p = end;
+                    }
+                }
+            }
+            // A corner ends at a space or the line's end (a fourth part goes to `line`).
+            if text.get(p).is_some_and(|&b| b != b'\n' && !is_space(b)) {
+                return None;
+            }
+            self.corners.push((v, vn));
+        };
+        if self.corners.len() < 3 {
+            return None;
+        }
+        self.emit_face();
+        Some(next)
+    }
+
+    /// Any logical line (continuations joined), with full error reporting.
+    fn line(&mut self, index: usize, line: &[u8]) -> std::result::Result<(), ChunkError> {
+        let line_no = self.before.lines + index + 1;
         let err = |message: String| ChunkError::Line {
             line: line_no,
             message,
@@ -429,30 +774,25 @@ fn parse_chunk(
                         ))
                     })?;
                 }
-                let p = Vec3::new(xyz[0], xyz[1], xyz[2]);
-                // The counting pass saw the same statements, so the slots exist.
-                let (slots, next) = if kw == b"v" {
-                    (&mut *positions, &mut nv)
+                let which = if kw == b"v" {
+                    Coords::Position
                 } else {
-                    (&mut *normals, &mut nvn)
+                    Coords::Normal
                 };
-                if let Some(slot) = slots.get_mut(*next) {
-                    *slot = p;
-                }
-                *next += 1;
+                self.store(which, Vec3::new(xyz[0], xyz[1], xyz[2]));
             }
             b"f" => {
-                corners.clear();
-                let v_defined = before.v + nv;
-                let vn_defined = before.vn + nvn;
+                self.corners.clear();
+                let v_defined = self.before.v + self.nv;
+                let vn_defined = self.before.vn + self.nvn;
                 for tok in tokens(rest) {
                     let mut parts = tok.split(|&b| b == b'/');
                     let v_tok = parts.next().unwrap_or_default();
                     let v = match resolve(v_tok, v_defined).map_err(&err)? {
-                        v if v < totals.v as u64 => v as u32,
+                        v if v < self.totals.v as u64 => v as u32,
                         index => {
                             return Err(ChunkError::Index {
-                                local_tri: out.tris.len(),
+                                local_tri: self.tris,
                                 index,
                             });
                         }
@@ -461,36 +801,25 @@ fn parse_chunk(
                     let vn = match parts.next().filter(|p| !p.is_empty()) {
                         None => None,
                         Some(n_tok) => match resolve(n_tok, vn_defined).map_err(&err)? {
-                            n if n < totals.vn as u64 => Some(n as u32),
+                            n if n < self.totals.vn as u64 => Some(n as u32),
                             n => {
                                 return Err(err(format!(
                                     "normal index {} is out of range: the file has {} normals",
                                     n + 1,
-                                    totals.vn
+                                    self.totals.vn
                                 )));
                             }
                         },
                     };
-                    corners.push((v, vn));
+                    self.corners.push((v, vn));
                 }
-                if corners.len() < 3 {
+                if self.corners.len() < 3 {
                     return Err(err(format!(
                         "a face needs at least 3 vertices, found {}",
-                        corners.len()
+                        self.corners.len()
                     )));
                 }
-                let with = corners.iter().filter(|c| c.1.is_some()).count();
-                out.corners_with_vn += with;
-                out.corners_without_vn += corners.len() - with;
-                let (v0, n0) = corners[0];
-                for w in corners[1..].windows(2) {
-                    let [(v1, n1), (v2, n2)] = [w[0], w[1]];
-                    out.tris.push([v0, v1, v2]);
-                    if with == corners.len() {
-                        out.tri_vn
-                            .push([n0.unwrap_or(0), n1.unwrap_or(0), n2.unwrap_or(0)]);
-                    }
-                }
+                self.emit_face();
             }
             kw if kw.is_empty() || kw[0] == b'#' => {}
             kw if kw
@@ -504,13 +833,330 @@ fn parse_chunk(
             }
         }
         Ok(())
-    })?;
-    Ok(out)
+    }
 }
 
-/// A coordinate: any decimal form Rust reads (`1`, `-.5`, `1e-3`, `nan`, `inf`).
+/// The first position at or after `p` that is not a space or tab (`\n` is not a space).
+#[inline]
+fn skip_spaces(text: &[u8], mut p: usize) -> usize {
+    while text.get(p).is_some_and(|&b| is_space(b)) {
+        p += 1;
+    }
+    p
+}
+
+/// A vertex or normal index at `p`: `-`? and up to 19 decimal digits, followed by `/`,
+/// a space, a line end or the end of the text, resolved as [`resolve`] does (relative to
+/// `defined` entries so far) and below `count`. `None` for anything else, including
+/// every case [`resolve`] reports as an error.
+#[inline]
+fn scan_index(text: &[u8], mut p: usize, defined: usize, count: usize) -> Option<(u32, usize)> {
+    let negative = text.get(p) == Some(&b'-');
+    p += usize::from(negative);
+    let mut value = 0u64;
+    let (digits, end) = digit_run(text, p, &mut value);
+    p = end;
+    // Up to 19 digits cannot overflow a u64; longer runs go to `resolve`.
+    if digits == 0 || digits > 19 || value == 0 {
+        return None;
+    }
+    if text
+        .get(p)
+        .is_some_and(|&b| b != b'/' && b != b'\n' && !is_space(b))
+    {
+        return None;
+    }
+    let index = if negative {
+        (defined as u64).checked_sub(value)?
+    } else {
+        value - 1
+    };
+    (index < count as u64).then_some((index as u32, p))
+}
+
+/// A coordinate: any decimal form Rust reads (`1`, `-.5`, `1e-3`, `nan`, `inf`), with
+/// exactly the value `str::parse::<f64>` gives.
 fn parse_f64(tok: &[u8]) -> Option<f64> {
-    std::str::from_utf8(tok).ok()?.parse().ok()
+    match scan_f64(tok, 0) {
+        Some((value, end)) if end == tok.len() => Some(value),
+        _ => std::str::from_utf8(tok).ok()?.parse().ok(),
+    }
+}
+
+/// A decimal number `[+-]? digits [. digits] [(e|E) [+-]? digits]` starting at `p`
+/// and followed by a space, a line end or the end of the text: its value (exactly as
+/// `str::parse::<f64>` rounds it) and the position after it. `None` when the bytes are
+/// not such a number (`nan`, `inf`, a number glued to other bytes, ...): the caller
+/// then reads the token the general way.
+///
+/// Most coordinates (up to 19 significant digits and a decimal exponent between −27
+/// and 22) are converted here with one correctly rounded operation; the rest go to the
+/// standard library's parser.
+#[inline]
+fn scan_f64(text: &[u8], mut p: usize) -> Option<(f64, usize)> {
+    let start = p;
+    let negative = match text.get(p) {
+        Some(b'-') => {
+            p += 1;
+            true
+        }
+        Some(b'+') => {
+            p += 1;
+            false
+        }
+        _ => false,
+    };
+    // Significant digits (leading zeros skipped) accumulate into `w`; beyond 19 of
+    // them `w` wraps and is not used.
+    let mut w = 0u64;
+    let zeros = leading_zeros(text, p);
+    p += zeros;
+    let (int_digits, end) = digit_run(text, p, &mut w);
+    p = end;
+    let mut digits = zeros + int_digits;
+    let mut significant = int_digits;
+    let mut exp10 = 0i64;
+    if text.get(p) == Some(&b'.') {
+        p += 1;
+        let zeros = if w == 0 { leading_zeros(text, p) } else { 0 };
+        p += zeros;
+        let (frac_digits, end) = digit_run(text, p, &mut w);
+        p = end;
+        digits += zeros + frac_digits;
+        significant += frac_digits;
+        exp10 -= (zeros + frac_digits) as i64;
+    }
+    if digits == 0 {
+        return None;
+    }
+    if let Some(b'e' | b'E') = text.get(p) {
+        p += 1;
+        let negative_exp = match text.get(p) {
+            Some(b'-') => {
+                p += 1;
+                true
+            }
+            Some(b'+') => {
+                p += 1;
+                false
+            }
+            _ => false,
+        };
+        let exp_start = p;
+        let mut e = 0i64;
+        while let Some(&b) = text.get(p) {
+            let d = b.wrapping_sub(b'0');
+            if d > 9 {
+                break;
+            }
+            // Saturate: beyond this the standard parser decides anyway.
+            e = (e * 10 + i64::from(d)).min(1 << 40);
+            p += 1;
+        }
+        if p == exp_start {
+            return None;
+        }
+        exp10 += if negative_exp { -e } else { e };
+    }
+    if text.get(p).is_some_and(|&b| b != b'\n' && !is_space(b)) {
+        return None;
+    }
+    let value = match (significant <= 19)
+        .then(|| decimal_to_f64(w, exp10))
+        .flatten()
+    {
+        // Negating is exact, and `-0` gives `-0.0` as the standard parser has it.
+        Some(v) if negative => -v,
+        Some(v) => v,
+        // The token with its sign.
+        None => std::str::from_utf8(&text[start..p]).ok()?.parse().ok()?,
+    };
+    Some((value, p))
+}
+
+/// The number of `0` bytes from `p` on.
+#[inline]
+fn leading_zeros(text: &[u8], p: usize) -> usize {
+    text.get(p..)
+        .map_or(0, |r| r.iter().take_while(|&&b| b == b'0').count())
+}
+
+/// Reads the decimal digits from `p` on into `w` (`w = 10·w + d` for each, wrapping):
+/// their number and the position after them. Up to eight digits a step.
+#[inline]
+fn digit_run(text: &[u8], mut p: usize, w: &mut u64) -> (usize, usize) {
+    let start = p;
+    while let Some(eight) = text.get(p..p + 8) {
+        let mut bytes = [0u8; 8];
+        bytes.copy_from_slice(eight);
+        let v = u64::from_le_bytes(bytes);
+        let n = digit_count(v);
+        if n == 0 {
+            return (p - start, p);
+        }
+        *w = w
+            .wrapping_mul(POW10_U64[n])
+            .wrapping_add(leading_digits(v, n));
+        p += n;
+        if n < 8 {
+            return (p - start, p);
+        }
+    }
+    while let Some(&b) = text.get(p) {
+        let d = b.wrapping_sub(b'0');
+        if d > 9 {
+            break;
+        }
+        *w = w.wrapping_mul(10).wrapping_add(u64::from(d));
+        p += 1;
+    }
+    (p - start, p)
+}
+
+/// `10^n` for `n = 0..=8`.
+const POW10_U64: [u64; 9] = [
+    1,
+    10,
+    100,
+    1_000,
+    10_000,
+    100_000,
+    1_000_000,
+    10_000_000,
+    100_000_000,
+];
+
+/// Each byte `0x30` (ASCII `0`).
+const ASCII_ZEROS: u64 = 0x3030_3030_3030_3030;
+
+/// How many of the eight bytes of `v` (the first in the lowest byte) are ASCII digits
+/// before the first that is not.
+#[inline]
+fn digit_count(v: u64) -> usize {
+    const HIGH: u64 = 0xF0F0_F0F0_F0F0_F0F0;
+    // A digit byte (0x30..=0x39) has the high nibble 3, and adding 6 keeps it 3. A carry
+    // out of a non-digit byte can spoil the test of the bytes after it, never before.
+    let bad =
+        ((v & HIGH) ^ ASCII_ZEROS) | ((v.wrapping_add(0x0606_0606_0606_0606) & HIGH) ^ ASCII_ZEROS);
+    (bad.trailing_zeros() / 8) as usize
+}
+
+/// The value of the first `n` (1 to 8) bytes of `v`, ASCII digits.
+#[inline]
+fn leading_digits(v: u64, n: usize) -> u64 {
+    if n >= 8 {
+        return eight_digits(v);
+    }
+    // The digits move to the end of an eight-digit number led by zeros.
+    let shift = 8 * (8 - n) as u32;
+    eight_digits((v << shift) | (ASCII_ZEROS >> (64 - shift)))
+}
+
+/// The value of eight ASCII digits (the first in the lowest byte), by three
+/// multiplications that combine pairs, then quadruples.
+#[inline]
+fn eight_digits(v: u64) -> u64 {
+    const MASK: u64 = 0x0000_00FF_0000_00FF;
+    const MUL1: u64 = 100 + (1_000_000 << 32);
+    const MUL2: u64 = 1 + (10_000 << 32);
+    let v = v - ASCII_ZEROS;
+    let v = v.wrapping_mul(10) + (v >> 8);
+    ((v & MASK).wrapping_mul(MUL1)).wrapping_add(((v >> 16) & MASK).wrapping_mul(MUL2)) >> 32
+}
+
+/// Powers of ten that `f64` holds exactly.
+const POW10: [f64; 23] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+];
+
+/// The largest `k` with `5^k < 2^63`.
+const MAX_POW5: usize = 27;
+
+/// `5^k` for `k = 0..=27`.
+const POW5: [u64; MAX_POW5 + 1] = {
+    let mut t = [1u64; MAX_POW5 + 1];
+    let mut k = 1;
+    while k <= MAX_POW5 {
+        t[k] = t[k - 1] * 5;
+        k += 1;
+    }
+    t
+};
+
+/// `floor(2^128 / 5^k)` for `k = 0..=27` (`u128::MAX` for `k = 0`; for `k ≥ 1`,
+/// `5^k` does not divide `2^128`, so `u128::MAX / 5^k` is that floor).
+const RECIP5: [u128; MAX_POW5 + 1] = {
+    let mut t = [u128::MAX; MAX_POW5 + 1];
+    let mut k = 1;
+    while k <= MAX_POW5 {
+        t[k] = u128::MAX / POW5[k] as u128;
+        k += 1;
+    }
+    t
+};
+
+/// `(n / 5^k, n mod 5^k)` exactly, for `1 ≤ k ≤ 27`, by a multiplication with the
+/// reciprocal instead of a (software) 128-bit division.
+///
+/// With `R = floor(2^128 / d)`: `n/d − 1 < n·R / 2^128 ≤ n/d` (as `n < 2^128`), so
+/// `q̂ = floor(n·R / 2^128)` is the quotient or one less, and one correction step
+/// makes it exact.
+#[inline]
+fn div_pow5(n: u128, k: usize) -> (u128, u128) {
+    let d = u128::from(POW5[k]);
+    let r = RECIP5[k];
+    let (n1, n0) = (n >> 64, n & u128::from(u64::MAX));
+    let (r1, r0) = (r >> 64, r & u128::from(u64::MAX));
+    // The high 128 bits of the 256-bit product n·R, from four 64×64-bit products.
+    let (p00, p01, p10, p11) = (n0 * r0, n0 * r1, n1 * r0, n1 * r1);
+    let mid = (p00 >> 64) + (p01 & u128::from(u64::MAX)) + (p10 & u128::from(u64::MAX));
+    let mut q = p11 + (p01 >> 64) + (p10 >> 64) + (mid >> 64);
+    let mut rem = n - q * d;
+    if rem >= d {
+        q += 1;
+        rem -= d;
+    }
+    (q, rem)
+}
+
+/// `w · 10^e` correctly rounded (to nearest, ties to even), for `w < 2^64` and the
+/// exponents handled exactly here; `None` for others.
+///
+/// With `w ≤ 2^53` and `|e| ≤ 22` both factors are exact and one multiplication or
+/// division rounds correctly (Clinger's fast path). Otherwise, for `−27 ≤ e < 0`,
+/// `w / 10^k = (w·2^s / 5^k) · 2^−(s+k)`: the integer quotient `q` (64 bits) and its
+/// remainder decide the rounding of the top 53 bits exactly.
+fn decimal_to_f64(w: u64, e: i64) -> Option<f64> {
+    if w == 0 {
+        return Some(0.0);
+    }
+    if w <= 1 << 53 && (-22..=22).contains(&e) {
+        let x = w as f64;
+        let k = e.unsigned_abs() as usize;
+        return Some(if e >= 0 { x * POW10[k] } else { x / POW10[k] });
+    }
+    if !(-(MAX_POW5 as i64)..0).contains(&e) {
+        return None;
+    }
+    let k = e.unsigned_abs() as usize;
+    let d = POW5[k];
+    let (lw, ld) = (64 - w.leading_zeros(), 64 - d.leading_zeros());
+    // w ∈ [2^(lw−1), 2^lw), d ∈ [2^(ld−1), 2^ld): the quotient lies in [2^62, 2^64),
+    // and the shifted numerator below 2^126.
+    let s = 63 + ld - lw;
+    let n = u128::from(w) << s;
+    let (q, r) = div_pow5(n, k);
+    let q = q as u64;
+    let drop = 64 - q.leading_zeros() - 53;
+    let m = q >> drop;
+    let rest = q & ((1u64 << drop) - 1);
+    let half = 1u64 << (drop - 1);
+    let up = rest > half || (rest == half && (r != 0 || m & 1 == 1));
+    let m = m + u64::from(up);
+    // m ≤ 2^53 is exact in f64, and 2^p (p ≥ −143) is a normal power of two.
+    let p = i64::from(drop) - i64::from(s) - k as i64;
+    Some(m as f64 * f64::from_bits(((p + 1023) as u64) << 52))
 }
 
 /// Resolves an OBJ index (1-based, or negative relative to the `defined` entries so
@@ -640,6 +1286,364 @@ pub fn write_obj(mesh: &Mesh) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// `parse_f64` must give exactly what the standard library gives, `None` included.
+    fn same_as_std(tok: &str) -> std::result::Result<(), String> {
+        let ours = parse_f64(tok.as_bytes());
+        let std = tok.parse::<f64>().ok();
+        let bits = |v: Option<f64>| v.map(|x| if x.is_nan() { u64::MAX } else { x.to_bits() });
+        if bits(ours) == bits(std) {
+            Ok(())
+        } else {
+            Err(format!("{tok:?}: {ours:?} vs std {std:?}"))
+        }
+    }
+
+    #[test]
+    fn decimal_edge_cases_match_the_standard_parser() {
+        let cases = [
+            "0",
+            "-0",
+            "+0",
+            "0.0",
+            "-0.0",
+            "00",
+            "000.000",
+            ".5",
+            "-.5",
+            "+.5",
+            "5.",
+            "-5.",
+            ".",
+            "-",
+            "+",
+            "",
+            "e5",
+            ".e5",
+            "1e",
+            "1e+",
+            "1e-",
+            "1e5",
+            "1E5",
+            "1e+5",
+            "1e-5",
+            "-1e-5",
+            "1e0",
+            "1e-0",
+            "0e999",
+            "-0e-999",
+            "1e22",
+            "1e23",
+            "1e-22",
+            "1e-23",
+            "1e-27",
+            "1e-28",
+            "9007199254740992",
+            "9007199254740993",
+            "9007199254740994",
+            "9007199254740993e-1",
+            "4503599627370496.5",
+            "4503599627370497.5",
+            "2251799813685248.25",
+            "2251799813685248.75",
+            "1125899906842624.125",
+            "1125899906842624.375",
+            "9999999999999999999",
+            "99999999999999999999",
+            "9999999999999999999e-27",
+            "18446744073709551615",
+            "18446744073709551616",
+            "0.1",
+            "0.2",
+            "0.3",
+            "1.1",
+            "2.2",
+            "3.3",
+            "0.0020943947195996774",
+            "-0.000013159383543951245",
+            "1.2490009027033009e-16",
+            "123456789012345678e-20",
+            "1.7976931348623157e308",
+            "1.7976931348623159e308",
+            "1e309",
+            "4.9e-324",
+            "2.4703282292062327e-324",
+            "2.2250738585072014e-308",
+            "inf",
+            "-inf",
+            "+inf",
+            "infinity",
+            "Infinity",
+            "nan",
+            "NaN",
+            "-nan",
+            "1.2.3",
+            "1e2e3",
+            "0x10",
+            "1_0",
+            "1,5",
+            "١",
+            "1e99999999999999999999",
+            "1e-99999999999999999999",
+            "0.00000000000000000000000000000000000001",
+        ];
+        for tok in cases {
+            same_as_std(tok).unwrap();
+        }
+    }
+
+    proptest! {
+        /// The reciprocal division by `5^k` gives the quotient and remainder of `/`
+        /// and `%`, for numerators of every size up to the 126 bits the parser forms.
+        #[test]
+        fn reciprocal_division_matches_integer_division(
+            hi in any::<u64>(),
+            lo in any::<u64>(),
+            bits in 1u32..=126,
+            k in 1usize..=MAX_POW5,
+        ) {
+            let n = ((u128::from(hi) << 64) | u128::from(lo)) >> (128 - bits);
+            let d = u128::from(POW5[k]);
+            prop_assert_eq!(div_pow5(n, k), (n / d, n % d));
+            // Neighbours of multiples of d, where a truncated quotient would be off.
+            let m = (n / d) * d;
+            for x in [m, m.wrapping_sub(1), m + d - 1] {
+                if x < 1 << 126 {
+                    prop_assert_eq!(div_pow5(x, k), (x / d, x % d));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn fast_digit_steps_match_one_digit_at_a_time() {
+        for text in [
+            &b"12345678"[..],
+            b"1234567x",
+            b"0000000009",
+            b"9/2",
+            b"\xff9999999",
+            b"99:99",
+            b"/0123456",
+            b"8765432109876543210",
+        ] {
+            let mut fast = 0u64;
+            let (n, end) = digit_run(text, 0, &mut fast);
+            let digits: Vec<u8> = text
+                .iter()
+                .take_while(|b| b.is_ascii_digit())
+                .copied()
+                .collect();
+            let slow = digits.iter().fold(0u64, |w, &d| {
+                w.wrapping_mul(10).wrapping_add(u64::from(d - b'0'))
+            });
+            assert_eq!(
+                (n, end, fast),
+                (digits.len(), digits.len(), slow),
+                "{text:?}"
+            );
+        }
+    }
+
+    /// One OBJ statement from a small grammar of the usual forms and their malformed
+    /// neighbours.
+    fn obj_line() -> impl Strategy<Value = String> {
+        let number = prop_oneof![
+            any::<f64>().prop_map(|v| format!("{v}")),
+            any::<f64>().prop_map(|v| format!("{v:e}")),
+            (-1e3f64..1e3, 0usize..12).prop_map(|(v, d)| format!("{v:.d$}")),
+            "[-+]?[0-9]{0,3}(\\.[0-9]{0,4})?([eE][-+]?[0-9]{1,3})?",
+            Just("nan".to_string()),
+            Just("inf".to_string()),
+            Just("1.2.3".to_string()),
+            Just("x".to_string()),
+        ];
+        let corner = prop_oneof![
+            (1u32..12).prop_map(|i| i.to_string()),
+            (1u32..12).prop_map(|i| format!("-{i}")),
+            (1u32..12).prop_map(|i| format!("+{i}")),
+            (1u32..12, 1u32..4).prop_map(|(i, t)| format!("{i}/{t}")),
+            (1u32..12, 1u32..4).prop_map(|(i, n)| format!("{i}//{n}")),
+            (1u32..12, 1u32..4, 1u32..4).prop_map(|(i, t, n)| format!("{i}/{t}/{n}")),
+            (1u32..12, 1u32..4).prop_map(|(i, n)| format!("-{i}//-{n}")),
+            Just("0".to_string()),
+            Just("1/2/3/4".to_string()),
+            Just("99999999999999999999".to_string()),
+            Just("1x".to_string()),
+            Just("/1".to_string()),
+            Just("1/".to_string()),
+            Just("1//".to_string()),
+        ];
+        let sep = prop_oneof![Just(" "), Just("  "), Just("\t"), Just(" \r ")];
+        let tail = prop_oneof![
+            Just(""),
+            Just(" "),
+            Just("\r"),
+            Just(" # note"),
+            Just(" 1.0"),
+            Just("#"),
+            Just("\\ x"),
+        ];
+        let coords = (
+            prop_oneof![Just("v"), Just("vn"), Just(" v"), Just("\tvn")],
+            proptest::collection::vec((sep.clone(), number), 0..5),
+            tail.clone(),
+        )
+            .prop_map(|(kw, xs, tail)| {
+                let body: String = xs.into_iter().map(|(s, x)| format!("{s}{x}")).collect();
+                format!("{kw}{body}{tail}")
+            });
+        let face = (
+            prop_oneof![Just("f"), Just(" f"), Just("f\t")],
+            proptest::collection::vec((sep, corner), 0..6),
+            tail,
+        )
+            .prop_map(|(kw, cs, tail)| {
+                let body: String = cs.into_iter().map(|(s, c)| format!("{s}{c}")).collect();
+                format!("{kw}{body}{tail}")
+            });
+        let other = prop_oneof![
+            Just(String::new()),
+            Just("# comment".to_string()),
+            Just("vt 0.5 0.5".to_string()),
+            Just("g group".to_string()),
+            Just("s off".to_string()),
+            Just("usemtl m".to_string()),
+            Just("v".to_string()),
+            Just("f".to_string()),
+            Just("vn".to_string()),
+            Just("vx 1 2 3".to_string()),
+            Just("\u{1}bad".to_string()),
+        ];
+        prop_oneof![4 => coords, 4 => face, 1 => other]
+    }
+
+    /// Everything a chunk parse produces (or its error), read in place (`plain`) or
+    /// through the general line reader; coordinates as bit patterns, so that a `nan`
+    /// read the same way by both compares equal.
+    #[allow(clippy::type_complexity)]
+    fn parse_as(
+        text: &[u8],
+        plain: bool,
+    ) -> std::result::Result<
+        (
+            Vec<[u64; 3]>,
+            Vec<[u64; 3]>,
+            Vec<[u32; 3]>,
+            Vec<[u32; 3]>,
+            [usize; 2],
+        ),
+        String,
+    > {
+        let bits = |vs: Vec<Vec3>| -> Vec<[u64; 3]> {
+            vs.iter()
+                .map(|v| [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()])
+                .collect()
+        };
+        let (_, counts) = count_chunk(text);
+        let chunk = Chunk { text, plain };
+        let totals = Totals {
+            v: counts.v,
+            vn: counts.vn,
+        };
+        let mut positions = vec![Vec3::zeros(); counts.v];
+        let mut normals = vec![Vec3::zeros(); counts.vn];
+        let mut tris = vec![[0u32; 3]; counts.f];
+        let targets = Targets {
+            positions: &mut positions,
+            normals: &mut normals,
+            triangles: &mut tris,
+        };
+        match parse_chunk(&chunk, &Counts::default(), &totals, targets) {
+            Ok(out) => {
+                tris.truncate(out.tris);
+                tris.extend(out.extra);
+                Ok((
+                    bits(positions),
+                    bits(normals),
+                    tris,
+                    out.tri_vn,
+                    [out.corners_with_vn, out.corners_without_vn],
+                ))
+            }
+            Err(ChunkError::Line { line, message }) => Err(format!("line {line}: {message}")),
+            Err(ChunkError::Index { local_tri, index }) => {
+                Err(format!("triangle {local_tri}: index {index}"))
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+
+        #[test]
+        fn shortest_and_fixed_decimals_match_the_standard_parser(
+            v in any::<f64>(),
+            digits in 0usize..25,
+        ) {
+            for tok in [format!("{v}"), format!("{v:e}"), format!("{v:.digits$}"), format!("{v:.digits$e}")] {
+                prop_assert!(same_as_std(&tok).is_ok(), "{}", same_as_std(&tok).unwrap_err());
+            }
+        }
+
+        #[test]
+        fn random_digit_strings_match_the_standard_parser(
+            tok in "[-+]?[0-9]{0,21}(\\.[0-9]{0,24})?([eE][-+]?[0-9]{1,3})?",
+        ) {
+            prop_assert!(same_as_std(&tok).is_ok(), "{}", same_as_std(&tok).unwrap_err());
+        }
+
+        /// Halfway cases between neighbouring doubles near 2^52, 2^51 and 2^50 (17 to 19
+        /// significant digits, one to three decimals): ties go to even, and one unit in
+        /// the last place either side of a tie decides it.
+        #[test]
+        fn halfway_decimals_round_to_even(m in 0u64..(1 << 52), k in 1u32..4, nudge in 0usize..3) {
+            // (2^55 + 2m + 1) / 2^(k+2) lies halfway between two doubles of [2^(53-k), 2^(54-k)).
+            let num = (1u64 << 55) + 2 * m + 1;
+            let den = 1u64 << (k + 2);
+            let int = num / den;
+            let frac = num % den;
+            // frac / den as an exact decimal of k + 2 digits ... trimmed.
+            let scale = 10u64.pow(k + 2);
+            let mut dec = format!("{int}.{:0width$}", frac * scale / den, width = (k + 2) as usize);
+            while dec.ends_with('0') {
+                dec.pop();
+            }
+            let tok = match nudge {
+                0 => dec,
+                1 => format!("{dec}1"),
+                _ => format!("{}9", &dec[..dec.len() - 1]),
+            };
+            prop_assert!(same_as_std(&tok).is_ok(), "{}", same_as_std(&tok).unwrap_err());
+        }
+
+        #[test]
+        fn statements_read_from_the_first_bytes_match_the_keyword(
+            line in proptest::collection::vec(prop::sample::select(b"vnf \t\rx1#\x0b".to_vec()), 0..6),
+        ) {
+            let expected = Statement::of_keyword(keyword(strip_cr(&line)).0);
+            prop_assert_eq!(Statement::of_line(&line), expected);
+        }
+
+        /// The in-place readers of `v`, `vn` and `f` lines and the general line reader give
+        /// the same points, triangles, normal indices and errors.
+        #[test]
+        fn lines_read_in_place_match_the_general_reader(
+            lines in proptest::collection::vec(obj_line(), 0..12),
+            crlf in any::<bool>(),
+            final_newline in any::<bool>(),
+        ) {
+            let mut text = lines.join(if crlf { "\r\n" } else { "\n" });
+            if final_newline {
+                text.push('\n');
+            }
+            let (chunk, _) = count_chunk(text.as_bytes());
+            if chunk.plain {
+                prop_assert_eq!(parse_as(text.as_bytes(), true), parse_as(text.as_bytes(), false));
+            }
+        }
+    }
 
     #[test]
     fn chunks_end_at_lines_and_skip_continuations() {
@@ -684,6 +1688,196 @@ mod tests {
         assert!(resolve(b"99999999999999999999999", 5).is_err());
     }
 
+    /// Positions (as bits), normals (as bits), triangles and per-corner normal indices
+    /// of `bytes` parsed in chunks of about `target` bytes, or the first error (with
+    /// its file line or file-wide triangle number).
+    #[allow(clippy::type_complexity)]
+    fn parse_whole(
+        bytes: &[u8],
+        target: usize,
+    ) -> std::result::Result<(Vec<[u64; 3]>, Vec<[u64; 3]>, Vec<[u32; 3]>, Vec<[u32; 3]>), String>
+    {
+        let bits = |vs: &[Vec3]| -> Vec<[u64; 3]> {
+            vs.iter()
+                .map(|v| [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()])
+                .collect()
+        };
+        let ranges = split_chunks(bytes, target);
+        let (chunks, counts): (Vec<Chunk<'_>>, Vec<Counts>) = ranges
+            .iter()
+            .map(|&(s, e)| count_chunk(&bytes[s..e]))
+            .unzip();
+        let mut before = Counts::default();
+        let totals = Totals {
+            v: counts.iter().map(|c| c.v).sum(),
+            vn: counts.iter().map(|c| c.vn).sum(),
+        };
+        let (mut ps, mut ns, mut ts, mut tvn) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for (chunk, c) in chunks.iter().zip(&counts) {
+            let mut p = vec![Vec3::zeros(); c.v];
+            let mut n = vec![Vec3::zeros(); c.vn];
+            let mut t = vec![[0u32; 3]; c.f];
+            let targets = Targets {
+                positions: &mut p,
+                normals: &mut n,
+                triangles: &mut t,
+            };
+            let out = match parse_chunk(chunk, &before, &totals, targets) {
+                Ok(out) => out,
+                Err(ChunkError::Line { line, message }) => {
+                    return Err(format!("line {line}: {message}"));
+                }
+                Err(ChunkError::Index { local_tri, index }) => {
+                    return Err(format!("triangle {}: index {index}", ts.len() + local_tri));
+                }
+            };
+            t.truncate(out.tris);
+            t.extend(out.extra);
+            ps.extend(bits(&p));
+            ns.extend(bits(&n));
+            ts.extend(t);
+            tvn.extend(out.tri_vn);
+            before.lines += c.lines;
+            before.v += c.v;
+            before.vn += c.vn;
+            before.f += c.f;
+        }
+        Ok((ps, ns, ts, tvn))
+    }
+
+    /// Continued lines (also across where a chunk would end), CRLF, comments, n-gons,
+    /// relative and absolute indices with normals: every chunk size gives what one
+    /// chunk gives, which is the hand-resolved mesh.
+    #[test]
+    fn chunked_files_with_continuations_match_one_chunk() {
+        let text = concat!(
+            "# header \\ inside\r\n",
+            "v 0 0 0\r\n",
+            "v 1 0 \\\r\n",
+            "0\r\n",
+            "v 1 1 0 # corner \\ not a continuation\n",
+            "v 0 1 0\n",
+            "vn 0 0 1\n",
+            "f -4//1 -3//1 \\\n",
+            "-2//1 \\\n",
+            "-1//1\n",
+            "v 2 0 0\n",
+            "v 2 1 0 \\\n",
+            "\n",
+            "f 2//1 5//1 6//1 3//1\r\n",
+            "f -1//-1 -4//1 \\\n",
+            "2//1",
+        );
+        let bytes = text.as_bytes();
+        let one = parse_whole(bytes, usize::MAX).unwrap();
+        let p = |x: f64, y: f64| [x.to_bits(), y.to_bits(), 0f64.to_bits()];
+        assert_eq!(
+            one.0,
+            vec![
+                p(0., 0.),
+                p(1., 0.),
+                p(1., 1.),
+                p(0., 1.),
+                p(2., 0.),
+                p(2., 1.)
+            ]
+        );
+        assert_eq!(
+            one.1,
+            vec![[0f64.to_bits(), 0f64.to_bits(), 1f64.to_bits()]]
+        );
+        assert_eq!(
+            one.2,
+            vec![[0, 1, 2], [0, 2, 3], [1, 4, 5], [1, 5, 2], [5, 2, 1]]
+        );
+        assert_eq!(one.3, vec![[0, 0, 0]; 5]);
+        for target in 1..bytes.len() + 2 {
+            assert_eq!(
+                parse_whole(bytes, target),
+                Ok(one.clone()),
+                "target {target}"
+            );
+        }
+        // An error names the same file line whatever the chunking.
+        let bad = format!(
+            "{text}
+v 1 \
+2 x
+"
+        );
+        let err = parse_whole(bad.as_bytes(), usize::MAX).unwrap_err();
+        assert!(err.starts_with("line 17:"), "{err}");
+        for target in 1..bad.len() + 2 {
+            assert_eq!(parse_whole(bad.as_bytes(), target), Err(err.clone()));
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+
+        /// Random statements, some continued over several physical lines, cut into random
+        /// chunks: the same mesh, or the same error, as one chunk.
+        #[test]
+        fn random_chunking_matches_one_chunk(
+            lines in proptest::collection::vec((obj_line(), 0usize..3), 1..24),
+            crlf in any::<bool>(),
+            target in 1usize..200,
+        ) {
+            let eol = if crlf { "\r\n" } else { "\n" };
+            let mut text = String::new();
+            for (line, breaks) in &lines {
+                // Continue the line after its first `breaks` spaces.
+                let mut rest = line.as_str();
+                for _ in 0..*breaks {
+                    if let Some(i) = rest.find(' ') {
+                        text.push_str(&rest[..i]);
+                        text.push_str(" \\");
+                        text.push_str(eol);
+                        rest = &rest[i + 1..];
+                    }
+                }
+                text.push_str(rest);
+                text.push_str(eol);
+            }
+            let bytes = text.as_bytes();
+            prop_assert_eq!(parse_whole(bytes, target), parse_whole(bytes, usize::MAX));
+        }
+    }
+
+    /// The chunk size follows the number of threads; the mesh does not.
+    #[test]
+    fn loads_are_identical_on_any_number_of_threads() {
+        let spec = crate::mesh::r#gen::LensSpec {
+            rho1: 0.5,
+            rho2: -0.4,
+            thickness: 0.7,
+            aperture: 1.0,
+        };
+        let text = write_obj(&crate::mesh::r#gen::lens(&spec, 40, 400).unwrap());
+        // Several chunks of at least MIN_CHUNK bytes on one thread already.
+        assert!(text.len() > 4 * MIN_CHUNK);
+        let on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let mesh = pool
+                .install(|| load_bytes(text.as_bytes(), &LoadLimits::UNLIMITED))
+                .unwrap();
+            let bits: Vec<[u64; 3]> = mesh
+                .positions()
+                .iter()
+                .map(|p| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()])
+                .collect();
+            (bits, mesh.triangles().to_vec())
+        };
+        let one = on(1);
+        assert!(one.1.len() > 2 * 40 * 400 * 2);
+        for threads in [2, 3, 8] {
+            assert_eq!(on(threads), one, "{threads} threads");
+        }
+    }
+
     #[test]
     fn parallel_chunks_match_one_chunk() {
         // Relative indices across chunk boundaries resolve the same as in one piece.
@@ -696,33 +1890,10 @@ mod tests {
             ));
         }
         let bytes = text.as_bytes();
-        let one = parse_whole(bytes, usize::MAX);
-        let many = parse_whole(bytes, 100);
-        assert_eq!(one.0, many.0);
-        assert_eq!(one.1, many.1);
-        assert_eq!(one.1.len(), 3000);
-        assert_eq!(one.1[2999], [8997, 8998, 8999]);
-    }
-
-    fn parse_whole(bytes: &[u8], target: usize) -> (Vec<Vec3>, Vec<[u32; 3]>) {
-        let ranges = split_chunks(bytes, target);
-        let chunks: Vec<&[u8]> = ranges.iter().map(|&(s, e)| &bytes[s..e]).collect();
-        let counts: Vec<Counts> = chunks.iter().map(|c| count_chunk(c)).collect();
-        let mut before = Counts::default();
-        let total_v: usize = counts.iter().map(|c| c.v).sum();
-        let totals = Totals { v: total_v, vn: 0 };
-        let (mut ps, mut ts) = (Vec::new(), Vec::new());
-        for (chunk, c) in chunks.iter().zip(&counts) {
-            let mut p = vec![Vec3::zeros(); c.v];
-            let out = match parse_chunk(chunk, &before, c.f, &totals, &mut p, &mut []) {
-                Ok(out) => out,
-                Err(_) => panic!("chunk failed to parse"),
-            };
-            ps.extend(p);
-            ts.extend(out.tris);
-            before.lines += c.lines;
-            before.v += c.v;
-        }
-        (ps, ts)
+        let one = parse_whole(bytes, usize::MAX).unwrap();
+        let many = parse_whole(bytes, 100).unwrap();
+        assert_eq!(one, many);
+        assert_eq!(one.2.len(), 3000);
+        assert_eq!(one.2[2999], [8997, 8998, 8999]);
     }
 }
