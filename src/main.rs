@@ -1,10 +1,11 @@
 //! The `lensfit` command line: a thin shell that parses arguments, calls the library
 //! and prints JSON on stdout, messages on stderr.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Result;
-use clap::{Parser, Subcommand};
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
 
 /// Approximate translucent meshes as thick spherical lenses and render their refractions.
 #[derive(Parser)]
@@ -15,7 +16,57 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Write an analytic mesh (a lens or a sphere) as OBJ or GLB.
+    #[command(subcommand)]
+    Gen(GenCommand),
+}
+
+#[derive(Subcommand)]
+enum GenCommand {
+    /// A lens: two spherical caps and a rim cylinder of radius `aperture`, axis +z,
+    /// centred midway between the vertices.
+    Lens {
+        /// Curvature of surface 1 (the cap at −z, met first), 1/R1.
+        #[arg(long, allow_negative_numbers = true)]
+        rho1: f64,
+        /// Curvature of surface 2 (the cap at +z), 1/R2.
+        #[arg(long, allow_negative_numbers = true)]
+        rho2: f64,
+        /// Distance between the vertices.
+        #[arg(long)]
+        thickness: f64,
+        /// Radius of the rim cylinder.
+        #[arg(long)]
+        aperture: f64,
+        #[command(flatten)]
+        out: GenOut,
+    },
+    /// A sphere about the origin (the ball lens of that radius).
+    Sphere {
+        /// Radius.
+        #[arg(long)]
+        radius: f64,
+        #[command(flatten)]
+        out: GenOut,
+    },
+}
+
+#[derive(Args)]
+struct GenOut {
+    /// Rings per cap, from the vertex to the rim (per hemisphere for a sphere).
+    #[arg(long, default_value_t = 32)]
+    rings: u32,
+    /// Vertices per ring.
+    #[arg(long, default_value_t = 64)]
+    segments: u32,
+    /// Index of refraction recorded in a GLB file (KHR_materials_ior).
+    #[arg(long)]
+    ior: Option<f64>,
+    /// Output file: `.obj` or `.glb`.
+    #[arg(short, long)]
+    output: PathBuf,
+}
 
 fn main() -> ExitCode {
     init_tracing();
@@ -30,7 +81,55 @@ fn main() -> ExitCode {
 
 fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
-    match cli.command {}
+    match cli.command {
+        Command::Gen(cmd) => generate(cmd),
+    }
+}
+
+fn generate(cmd: GenCommand) -> Result<ExitCode> {
+    use lensfit::mesh::{r#gen, write};
+    let (mesh, out) = match cmd {
+        GenCommand::Lens {
+            rho1,
+            rho2,
+            thickness,
+            aperture,
+            out,
+        } => {
+            let spec = r#gen::LensSpec {
+                rho1,
+                rho2,
+                thickness,
+                aperture,
+            };
+            (r#gen::lens(&spec, out.rings, out.segments)?, out)
+        }
+        GenCommand::Sphere { radius, out } => {
+            (r#gen::sphere(radius, out.rings, out.segments)?, out)
+        }
+    };
+    if let Some(ior) = out.ior {
+        if !(ior.is_finite() && ior > 0.0) {
+            anyhow::bail!("invalid ior: must be finite and positive, got {ior}");
+        }
+    }
+    let mesh = mesh.with_ior(out.ior);
+    let ext = out
+        .output
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    let bytes = match ext.as_deref() {
+        Some("obj") => write::write_obj(&mesh).into_bytes(),
+        Some("glb") => write::write_glb(&mesh),
+        _ => anyhow::bail!(
+            "cannot write {}: the output must end in .obj or .glb",
+            out.output.display()
+        ),
+    };
+    std::fs::write(&out.output, bytes)
+        .with_context(|| format!("cannot write {}", out.output.display()))?;
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Logs go to stderr through `tracing`; `RUST_LOG` (e.g. `info`, `lensfit=debug`) filters them.
