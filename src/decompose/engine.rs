@@ -2,44 +2,52 @@
 //! graph over an abstract per-region model ([`RegionModel`]).
 //!
 //! The engine knows nothing of lenses: a model fits a proxy to a set of faces, prices
-//! one face against a proxy, and scores a region against the budget (a score `≤ 1`
-//! meets it). [`super::LensModel`] is the lens model; the tests also drive the engine
-//! with a planar model to check its invariants on shapes whose answer is obvious.
+//! one face against a proxy, sorts faces into seed classes (the two surfaces of a
+//! lens), and scores a region against the budget (a score `≤ 1` meets it).
+//! `super::LensModel` is the lens model; the tests also drive the engine with a planar
+//! model, on shapes whose answer is obvious.
 //!
 //! Invariants, checked by the tests: every face ends in exactly one region; every
-//! region is edge-connected (it is grown from one seed face through the graph); the
-//! result is a pure function of the input (no hashing order, no thread-count
-//! dependence: parallel maps are collected in order and every tie is broken by face or
-//! region index).
+//! region is edge-connected; the result is a pure function of the input (no hashing
+//! order, no thread-count dependence: parallel maps are collected in order, sums are
+//! taken in face order, every tie is broken by face or region index).
 //!
 //! # The sequence of partitions
 //!
 //! The engine builds a sequence of partitions `P₀, P₁, …` with one region more at each
 //! step, and stops at the first one whose worst splittable region meets the budget, or
 //! at the region limit. How `P_{k+1}` is made from `P_k` does not depend on the
-//! tolerance's value (only on the ordering of region scores, which a change of the
-//! tolerance scales uniformly), so a larger tolerance stops the same sequence earlier:
+//! tolerance's value — only on the ordering of region scores, which a change of the
+//! tolerance scales uniformly — so a larger tolerance stops the same sequence earlier:
 //! the number of regions falls monotonically as the tolerance grows, by construction.
 //!
 //! One step:
-//! 1. **Split** the worst region (highest score) along the best of five cuts in its
-//!    proxy's plane: perpendicular to the two principal directions of its faces and the
-//!    two diagonals between them, each at the area-weighted median, and one radial cut
-//!    (inside/outside the median distance from the axis). Each cut only seeds two
-//!    proxies; the two regions are then grown from their best-fitting faces by a
-//!    priority flood, so the boundary follows the faces' costs (creases, curvature
-//!    changes), not the cut.
+//! 1. **Split** the worst region (highest score) along the best of four cuts:
+//!    perpendicular to the two principal directions of its faces in its proxy's plane,
+//!    each at the area-weighted median, a radial cut (inside/outside the median
+//!    distance from the axis), and an error-driven cut (its worse-fitting half against
+//!    the rest). A cut only seeds two proxies: the two regions are grown from the
+//!    proxies' best-fitting faces by a priority flood, so the boundary follows the
+//!    faces' costs (creases, curvature changes), not the cut.
 //! 2. **Refine** the two new regions together with their neighbours by Lloyd
 //!    iterations in the manner of Variational Shape Approximation (Cohen-Steiner,
-//!    Alliez & Desbrun 2004): refit every proxy, reseed each region at its
-//!    best-fitting face, regrow all of them at once by the flood.
+//!    Alliez & Desbrun 2004): reseed each region at its best-fitting face of each seed
+//!    class, regrow all of them at once by the flood, refit the ones that changed.
 //! 3. **Merge pass** (VSA's teleportation): if the two adjacent regions whose union
 //!    fits best would, merged, still score below the worst region, merge them and
 //!    spend the freed region on splitting the worst one; keep the result only when the
-//!    worst score drops. The count stays the same; earlier poor splits are undone.
+//!    ranked scores improve. The count stays the same; earlier poor splits are undone.
+//!
+//! # The flood
+//!
+//! Regions grow from their seeds through the face graph, cheapest (face, region) pair
+//! first. A region seeded on both surfaces of a lens grows from both; where two growths
+//! of one region end up apart (a neighbour took the faces between them), the smaller
+//! piece is handed to its neighbours by a second flood, so that every region stays
+//! edge-connected.
 
 use std::cmp::{Ordering, Reverse};
-use std::collections::{BinaryHeap, HashMap};
+use std::collections::{BinaryHeap, HashMap, HashSet};
 
 use rayon::prelude::*;
 
@@ -49,16 +57,25 @@ use crate::error::Result;
 pub(crate) trait FaceGraph: Sync {
     /// Number of faces.
     fn face_count(&self) -> usize;
-    /// The faces sharing an edge with `face`.
+    /// The faces sharing an edge with `face` (repeats allowed).
     fn neighbors(&self, face: u32) -> &[u32];
 }
+
+/// Seed classes a model may sort faces into ([`RegionModel::seed_class`]).
+pub(crate) const SEED_CLASSES: usize = 2;
 
 /// What the engine needs from a model of one region.
 pub(crate) trait RegionModel: Sync {
     /// A fitted description of one region.
     type Proxy: Clone + Send + Sync;
-    /// Fits a proxy to a non-empty set of faces.
-    fn fit(&self, faces: &[u32]) -> Result<Self::Proxy>;
+    /// Fits a proxy to a non-empty set of faces; `hint` is the proxy of the region the
+    /// faces come from, if any (a lens model keeps its axis when that fits better).
+    fn fit(&self, faces: &[u32], hint: Option<&Self::Proxy>) -> Result<Self::Proxy>;
+    /// A more thorough [`RegionModel::fit`], for the regions a split or a merge makes
+    /// (a lens model also tries its fitter's own choice of axis there).
+    fn refit(&self, faces: &[u32], hint: Option<&Self::Proxy>) -> Result<Self::Proxy> {
+        self.fit(faces, hint)
+    }
     /// The cost of giving `face` to `proxy` (finite, `≥ 0`); the flood grows regions in
     /// order of increasing cost.
     fn cost(&self, proxy: &Self::Proxy, face: u32) -> f64;
@@ -68,6 +85,9 @@ pub(crate) trait RegionModel: Sync {
     fn plane_coords(&self, proxy: &Self::Proxy, face: u32) -> [f64; 2];
     /// The weight of `face` in medians and moments (its area).
     fn weight(&self, face: u32) -> f64;
+    /// The seed class of `face` under `proxy` (`< SEED_CLASSES`), or `None` when it
+    /// should not seed: a region is regrown from its best face of each class.
+    fn seed_class(&self, proxy: &Self::Proxy, face: u32) -> Option<usize>;
 }
 
 /// Knobs of the engine.
@@ -81,6 +101,9 @@ pub(crate) struct EngineConfig {
     pub min_region_faces: usize,
     /// Merge-and-resplit attempts after each split.
     pub merge_attempts: usize,
+    /// Refine the neighbours of a split region with its two halves (better boundaries
+    /// between old regions, at a cost that grows with the regions' size).
+    pub refine_neighbours: bool,
 }
 
 /// One region of a finished partition.
@@ -88,10 +111,11 @@ pub(crate) struct EngineConfig {
 pub(crate) struct Region<P> {
     /// Faces, ascending.
     pub faces: Vec<u32>,
-    /// The proxy fitted to exactly these faces (or, if that fit failed, the last proxy
-    /// that fitted them approximately).
+    /// The proxy fitted to these faces (or, if that fit failed, the last proxy that
+    /// fitted them approximately).
     pub proxy: P,
-    /// [`RegionModel::score`] of the proxy over the faces.
+    /// [`RegionModel::score`] of the proxy over the faces (as the search sampled them).
+    #[cfg_attr(not(test), allow(dead_code))]
     pub score: f64,
 }
 
@@ -107,7 +131,12 @@ pub(crate) struct Partition<P> {
 const FREE: u32 = u32::MAX;
 
 /// Grow-and-refit rounds spent on each candidate cut before the cuts are compared.
-const TRIAL_ITERATIONS: usize = 3;
+const TRIAL_ROUNDS: usize = 2;
+/// A union explained by one proxy with at most this many times the energy of its two
+/// regions apart is a candidate for the merge pass.
+const MERGE_ENERGY: f64 = 2.0;
+/// How many of the best-ranked cuts are grown and compared.
+const TRIAL_GROWS: usize = 2;
 
 #[derive(Clone)]
 struct Slot<P> {
@@ -125,9 +154,15 @@ struct Engine<'a, M: RegionModel, G: FaceGraph> {
     graph: &'a G,
     cfg: EngineConfig,
     labels: Vec<u32>,
+    /// Scratch for [`grow`] and [`flood`], one entry per face.
+    scratch: Scratch,
     slots: Vec<Slot<M::Proxy>>,
     next_version: u64,
-    merge_cache: HashMap<(u64, u64), Option<f64>>,
+    /// Estimated scores of merged pairs, by the pair's versions.
+    merge_cache: HashMap<(u64, u64), f64>,
+    /// Merge-and-resplit attempts that did not pay, by the versions of the pair and
+    /// of the region to split: not tried again.
+    merge_rejected: HashSet<(u64, u64, u64)>,
 }
 
 /// Partitions the faces, starting from `initial` (disjoint, edge-connected, covering
@@ -148,7 +183,7 @@ pub(crate) fn partition<M: RegionModel, G: FaceGraph>(
     let fitted: Vec<Result<(M::Proxy, f64, f64)>> = initial
         .par_iter()
         .map(|faces| {
-            let p = model.fit(faces)?;
+            let p = model.refit(faces, None)?;
             let (s, e) = evaluate(model, &p, faces);
             Ok((p, s, e))
         })
@@ -171,16 +206,133 @@ pub(crate) fn partition<M: RegionModel, G: FaceGraph>(
         graph,
         cfg,
         labels,
+        scratch: Scratch {
+            piece: vec![u32::MAX; n],
+            pushed: vec![0; n],
+            stamp: 0,
+        },
         next_version: slots.len() as u64,
         slots,
         merge_cache: HashMap::new(),
+        merge_rejected: HashSet::new(),
     };
     engine.run();
     Ok(engine.finish())
 }
 
+/// Refines given regions (disjoint, edge-connected, covering every face) with their
+/// proxies by `iterations` Lloyd iterations over all of them at once; the count stays.
+pub(crate) fn refine<M: RegionModel, G: FaceGraph>(
+    model: &M,
+    graph: &G,
+    regions: Vec<(Vec<u32>, M::Proxy)>,
+    iterations: usize,
+) -> Partition<M::Proxy> {
+    let n = graph.face_count();
+    let mut labels = vec![FREE; n];
+    for (r, (faces, _)) in regions.iter().enumerate() {
+        for &f in faces {
+            labels[f as usize] = r as u32;
+        }
+    }
+    let slots: Vec<Slot<M::Proxy>> = regions
+        .into_par_iter()
+        .enumerate()
+        .map(|(version, (mut faces, proxy))| {
+            faces.sort_unstable();
+            let (score, energy) = evaluate(model, &proxy, &faces);
+            Slot {
+                faces,
+                proxy,
+                score,
+                energy,
+                splittable: true,
+                version: version as u64,
+            }
+        })
+        .collect();
+    let count = slots.len();
+    let mut engine = Engine {
+        model,
+        graph,
+        cfg: EngineConfig {
+            max_regions: count,
+            lloyd_iterations: iterations,
+            min_region_faces: 1,
+            merge_attempts: 0,
+            refine_neighbours: false,
+        },
+        labels,
+        scratch: Scratch {
+            piece: vec![u32::MAX; n],
+            pushed: vec![0; n],
+            stamp: 0,
+        },
+        next_version: count as u64,
+        slots,
+        merge_cache: HashMap::new(),
+        merge_rejected: HashSet::new(),
+    };
+    if count > 1 {
+        let all: Vec<usize> = (0..count).collect();
+        engine.lloyd(&all);
+    }
+    engine.finish()
+}
+
 fn cmp_f64(a: f64, b: f64) -> Ordering {
     a.total_cmp(&b)
+}
+
+/// A proxy's score over `faces` and its energy (the sum of the faces' costs, added in
+/// face order so that the sum does not depend on the thread count). Regions of more
+/// than [`EVAL_SAMPLE`] faces are judged on an evenly spread sample of that many (the
+/// energy scaled up to the whole region): the search compares regions, it does not
+/// report them.
+fn evaluate<M: RegionModel>(model: &M, proxy: &M::Proxy, faces: &[u32]) -> (f64, f64) {
+    let step = faces.len().div_ceil(EVAL_SAMPLE).max(1);
+    let sample: Vec<u32>;
+    let faces = if step > 1 {
+        sample = faces.iter().step_by(step).copied().collect();
+        &sample[..]
+    } else {
+        faces
+    };
+    let costs: Vec<f64> = faces.par_iter().map(|&f| model.cost(proxy, f)).collect();
+    (
+        model.score(proxy, faces),
+        costs.iter().sum::<f64>() * step as f64,
+    )
+}
+
+/// The most faces [`evaluate`] looks at.
+const EVAL_SAMPLE: usize = 1024;
+
+/// The best-fitting face of each seed class of `faces` under `proxy` (ties: the
+/// smaller face); the best face overall when no face has a class.
+fn seeds<M: RegionModel>(model: &M, proxy: &M::Proxy, faces: &[u32]) -> Vec<u32> {
+    let costs: Vec<(f64, Option<usize>)> = faces
+        .par_iter()
+        .map(|&f| (model.cost(proxy, f), model.seed_class(proxy, f)))
+        .collect();
+    let mut best: [Option<usize>; SEED_CLASSES] = [None; SEED_CLASSES];
+    let mut overall: Option<usize> = None;
+    for (i, &(c, class)) in costs.iter().enumerate() {
+        let better = |b: Option<usize>| b.is_none_or(|b| cmp_f64(c, costs[b].0) == Ordering::Less);
+        if better(overall) {
+            overall = Some(i);
+        }
+        if let Some(k) = class.filter(|&k| k < SEED_CLASSES) {
+            if better(best[k]) {
+                best[k] = Some(i);
+            }
+        }
+    }
+    let mut out: Vec<u32> = best.iter().flatten().map(|&i| faces[i]).collect();
+    if out.is_empty() {
+        out.extend(overall.map(|i| faces[i]));
+    }
+    out
 }
 
 impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
@@ -195,9 +347,10 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
             let old_faces = self.slots[w].faces.clone();
             match self.split(w) {
                 Some(new) => {
-                    let mut active = self.neighbours_of(&old_faces);
-                    active.push(w);
-                    active.push(new);
+                    let mut active = vec![w, new];
+                    if self.cfg.refine_neighbours {
+                        active.extend(self.neighbours_of(&old_faces));
+                    }
                     active.sort_unstable();
                     active.dedup();
                     self.lloyd(&active);
@@ -210,12 +363,18 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
 
     /// The splittable region with the highest score; ties go to the smaller first face.
     fn worst_splittable(&self) -> Option<usize> {
-        (0..self.slots.len())
-            .filter(|&r| self.slots[r].splittable)
-            .max_by(|&a, &b| {
-                cmp_f64(self.slots[a].score, self.slots[b].score)
-                    .then_with(|| self.slots[b].faces[0].cmp(&self.slots[a].faces[0]))
-            })
+        self.worst_among(|r| self.slots[r].splittable)
+    }
+
+    /// The region with the highest score among those `keep` accepts; at equal scores
+    /// the one with the higher energy (the larger misfit), then the smaller first face.
+    fn worst_among(&self, keep: impl Fn(usize) -> bool) -> Option<usize> {
+        (0..self.slots.len()).filter(|&r| keep(r)).max_by(|&a, &b| {
+            let (x, y) = (&self.slots[a], &self.slots[b]);
+            cmp_f64(x.score, y.score)
+                .then_with(|| cmp_f64(x.energy, y.energy))
+                .then_with(|| y.faces[0].cmp(&x.faces[0]))
+        })
     }
 
     /// Region scores, worst first, then the total energy: partitions with the same
@@ -235,12 +394,9 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
 
     /// Regions (other than the owners of `faces`) sharing an edge with `faces`.
     fn neighbours_of(&self, faces: &[u32]) -> Vec<usize> {
-        let own: Vec<u32> = {
-            let mut v: Vec<u32> = faces.iter().map(|&f| self.labels[f as usize]).collect();
-            v.sort_unstable();
-            v.dedup();
-            v
-        };
+        let mut own: Vec<u32> = faces.iter().map(|&f| self.labels[f as usize]).collect();
+        own.sort_unstable();
+        own.dedup();
         let mut out: Vec<usize> = faces
             .iter()
             .flat_map(|&f| self.graph.neighbors(f).iter())
@@ -251,21 +407,6 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
         out.sort_unstable();
         out.dedup();
         out
-    }
-
-    /// The face of `faces` that costs least against `proxy` (ties: the smaller face).
-    fn best_face(&self, proxy: &M::Proxy, faces: &[u32]) -> u32 {
-        let costs: Vec<f64> = faces
-            .par_iter()
-            .map(|&f| self.model.cost(proxy, f))
-            .collect();
-        let mut best = 0usize;
-        for i in 1..faces.len() {
-            if cmp_f64(costs[i], costs[best]) == Ordering::Less {
-                best = i;
-            }
-        }
-        faces[best]
     }
 
     /// Splits region `w` in two; the second half gets a new index, returned.
@@ -296,23 +437,66 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
         );
         let new_label = self.slots.len() as u32;
         let mut best: Option<(f64, f64, Trial<M::Proxy>)> = None;
-        for key in keys {
-            let Some(trial) = self.trial_split(w, new_label, &faces, &key, &weights, min) else {
+        // Rank the cuts by their two sides as cut, then grow the most promising ones.
+        let mut ranked: Vec<(f64, f64, usize, Vec<u32>, Vec<u32>, M::Proxy, M::Proxy)> = keys
+            .iter()
+            .enumerate()
+            .filter_map(|(k, key)| {
+                let (a, b) = median_cut(&faces, key, &weights, min);
+                let parent = &self.slots[w].proxy;
+                let (pa, pb) = rayon::join(
+                    || self.model.fit(&a, Some(parent)),
+                    || self.model.fit(&b, Some(parent)),
+                );
+                let (pa, pb) = (pa.ok()?, pb.ok()?);
+                let ((sa, ea), (sb, eb)) = rayon::join(
+                    || evaluate(self.model, &pa, &a),
+                    || evaluate(self.model, &pb, &b),
+                );
+                Some((sa.max(sb), ea + eb, k, a, b, pa, pb))
+            })
+            .collect();
+        ranked.sort_by(|x, y| {
+            cmp_f64(x.0, y.0)
+                .then(cmp_f64(x.1, y.1))
+                .then(x.2.cmp(&y.2))
+        });
+        ranked.truncate(TRIAL_GROWS);
+        for (_, _, _, side_a, side_b, pa, pb) in ranked {
+            let Some(trial) = self.trial_split(w, new_label, &faces, side_a, side_b, pa, pb) else {
                 continue;
             };
             let worst = trial.score_a.max(trial.score_b);
-            let sum = trial.energy_a + trial.energy_b;
-            let better = match &best {
-                None => true,
-                Some((bw, bs, _)) => {
-                    cmp_f64(worst, *bw).then_with(|| cmp_f64(sum, *bs)) == Ordering::Less
-                }
-            };
+            let energy = trial.energy_a + trial.energy_b;
+            let better = best.as_ref().is_none_or(|(bw, be, _)| {
+                cmp_f64(worst, *bw).then_with(|| cmp_f64(energy, *be)) == Ordering::Less
+            });
             if better {
-                best = Some((worst, sum, trial));
+                best = Some((worst, energy, trial));
             }
         }
-        let (_, _, t) = best?;
+        // A cut that leaves a region no proxy describes is no split at all.
+        let (_, _, t) = best.filter(|(worst, _, _)| worst.is_finite())?;
+        // Refit the winner on the regions it grew; keep the cut's proxy where that is
+        // better.
+        let refit = |faces: &[u32], proxy: M::Proxy, score: f64, energy: f64| match self
+            .model
+            .refit(faces, Some(&proxy))
+        {
+            Ok(p) => {
+                let (s, e) = evaluate(self.model, &p, faces);
+                if cmp_f64(s, score).then(cmp_f64(e, energy)) == Ordering::Greater {
+                    (proxy, score, energy)
+                } else {
+                    (p, s, e)
+                }
+            }
+            Err(_) => (proxy, score, energy),
+        };
+        let ((proxy_a, score_a, energy_a), (proxy_b, score_b, energy_b)) = rayon::join(
+            || refit(&t.faces_a, t.proxy_a, t.score_a, t.energy_a),
+            || refit(&t.faces_b, t.proxy_b, t.score_b, t.energy_b),
+        );
         for &f in &t.faces_b {
             self.labels[f as usize] = new_label;
         }
@@ -320,71 +504,68 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
         let vb = self.bump();
         self.slots[w] = Slot {
             faces: t.faces_a,
-            proxy: t.proxy_a,
-            score: t.score_a,
-            energy: t.energy_a,
+            proxy: proxy_a,
+            score: score_a,
+            energy: energy_a,
             splittable: true,
             version: va,
         };
         self.slots.push(Slot {
             faces: t.faces_b,
-            proxy: t.proxy_b,
-            score: t.score_b,
-            energy: t.energy_b,
+            proxy: proxy_b,
+            score: score_b,
+            energy: energy_b,
             splittable: true,
             version: vb,
         });
         Some(new_label as usize)
     }
 
-    /// Cuts `faces` (region `w`) by `key` at the weighted median, fits both sides, grows
-    /// the two regions from their best faces and refits them. Labels are restored.
+    /// Grows the two sides of a cut of `faces` (region `w`) from their proxies' seeds
+    /// and scores them with those proxies. Labels are restored.
+    #[allow(clippy::too_many_arguments)]
     fn trial_split(
         &mut self,
         w: usize,
         new_label: u32,
         faces: &[u32],
-        key: &[f64],
-        weights: &[f64],
-        min: usize,
+        side_a: Vec<u32>,
+        side_b: Vec<u32>,
+        pa: M::Proxy,
+        pb: M::Proxy,
     ) -> Option<Trial<M::Proxy>> {
-        let mut order: Vec<usize> = (0..faces.len()).collect();
-        order.sort_by(|&a, &b| cmp_f64(key[a], key[b]).then(a.cmp(&b)));
-        let total: f64 = weights.iter().sum();
-        let mut acc = 0.0;
-        let mut cut = order.len();
-        for (i, &k) in order.iter().enumerate() {
-            acc += weights[k];
-            if acc >= 0.5 * total {
-                cut = i + 1;
-                break;
-            }
-        }
-        let cut = cut.clamp(min, faces.len() - min);
-        let mut side_a: Vec<u32> = order[..cut].iter().map(|&k| faces[k]).collect();
-        let mut side_b: Vec<u32> = order[cut..].iter().map(|&k| faces[k]).collect();
-        side_a.sort_unstable();
-        side_b.sort_unstable();
-        let (pa, pb) = rayon::join(|| self.model.fit(&side_a), || self.model.fit(&side_b));
-        let (mut proxy_a, mut proxy_b) = (pa.ok()?, pb.ok()?);
+        let (mut proxy_a, mut proxy_b) = (pa, pb);
         let (mut faces_a, mut faces_b) = (side_a, side_b);
-        for _ in 0..TRIAL_ITERATIONS {
-            let seed_a = self.best_face(&proxy_a, &faces_a);
-            let seed_b = self.best_face(&proxy_b, &faces_b);
-            for &f in faces {
-                self.labels[f as usize] = FREE;
+        for round in 0..TRIAL_ROUNDS {
+            if round > 0 {
+                // Refit both on what they grew, and grow again.
+                let (fa, fb) = rayon::join(
+                    || self.model.fit(&faces_a, Some(&proxy_a)),
+                    || self.model.fit(&faces_b, Some(&proxy_b)),
+                );
+                match (fa, fb) {
+                    (Ok(a), Ok(b)) => (proxy_a, proxy_b) = (a, b),
+                    _ => break,
+                }
             }
-            flood(
+            let mut sources: Vec<(u32, &M::Proxy, u32)> = Vec::new();
+            for s in seeds(self.model, &proxy_a, &faces_a) {
+                sources.push((w as u32, &proxy_a, s));
+            }
+            for s in seeds(self.model, &proxy_b, &faces_b) {
+                sources.push((new_label, &proxy_b, s));
+            }
+            grow(
                 self.model,
                 self.graph,
                 &mut self.labels,
-                &[(w as u32, &proxy_a, seed_a), (new_label, &proxy_b, seed_b)],
+                &mut self.scratch,
+                faces,
+                &sources,
             );
             let mut grown_a = Vec::with_capacity(faces.len());
             let mut grown_b = Vec::with_capacity(faces.len());
             for &f in faces {
-                // A face neither seed reached (impossible in a connected region) stays
-                // with the first half rather than being lost.
                 if self.labels[f as usize] == new_label {
                     grown_b.push(f);
                 } else {
@@ -392,16 +573,11 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
                 }
                 self.labels[f as usize] = w as u32;
             }
+            if grown_a.is_empty() || grown_b.is_empty() {
+                return None;
+            }
             let unchanged = grown_a == faces_a;
-            faces_a = grown_a;
-            faces_b = grown_b;
-            let (fa, fb) = rayon::join(|| self.model.fit(&faces_a), || self.model.fit(&faces_b));
-            if let Ok(p) = fa {
-                proxy_a = p;
-            }
-            if let Ok(p) = fb {
-                proxy_b = p;
-            }
+            (faces_a, faces_b) = (grown_a, grown_b);
             if unchanged {
                 break;
             }
@@ -423,65 +599,83 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
     }
 
     /// Lloyd refinement of the regions in `active` (sorted, distinct): reseed each at
-    /// its best face, regrow them together, refit the ones that changed.
+    /// its best faces, regrow them together, refit the ones that changed.
     fn lloyd(&mut self, active: &[usize]) {
         let mut pool: Vec<u32> = active
             .iter()
             .flat_map(|&r| self.slots[r].faces.iter().copied())
             .collect();
         pool.sort_unstable();
-        for _ in 0..self.cfg.lloyd_iterations {
-            let seeds: Vec<u32> = active
+        let worst_of = |e: &Self| {
+            active
                 .iter()
-                .map(|&r| self.best_face(&self.slots[r].proxy, &self.slots[r].faces))
+                .map(|&r| e.slots[r].score)
+                .fold(f64::NEG_INFINITY, f64::max)
+        };
+        for _ in 0..self.cfg.lloyd_iterations {
+            let worst_before = worst_of(self);
+            let saved: Vec<Slot<M::Proxy>> =
+                active.iter().map(|&r| self.slots[r].clone()).collect();
+            let seed_lists: Vec<Vec<u32>> = active
+                .par_iter()
+                .map(|&r| seeds(self.model, &self.slots[r].proxy, &self.slots[r].faces))
                 .collect();
             let before: Vec<u32> = pool.iter().map(|&f| self.labels[f as usize]).collect();
-            for &f in &pool {
-                self.labels[f as usize] = FREE;
-            }
             let sources: Vec<(u32, &M::Proxy, u32)> = active
                 .iter()
-                .zip(&seeds)
-                .map(|(&r, &s)| (r as u32, &self.slots[r].proxy, s))
+                .zip(&seed_lists)
+                .flat_map(|(&r, list)| list.iter().map(move |&s| (r as u32, r, s)))
+                .map(|(l, r, s)| (l, &self.slots[r].proxy, s))
                 .collect();
-            flood(self.model, self.graph, &mut self.labels, &sources);
-            // A face no seed reached (impossible when each region is connected and holds
-            // its seed) goes back to its previous region.
+            grow(
+                self.model,
+                self.graph,
+                &mut self.labels,
+                &mut self.scratch,
+                &pool,
+                &sources,
+            );
+            // A face left unreached (impossible in a connected pool) keeps its region.
             for (&f, &b) in pool.iter().zip(&before) {
                 if self.labels[f as usize] == FREE {
                     self.labels[f as usize] = b;
                 }
             }
-            let mut changed_regions: Vec<usize> = pool
+            let mut changed: Vec<usize> = pool
                 .iter()
                 .zip(&before)
                 .filter(|(f, b)| self.labels[**f as usize] != **b)
                 .flat_map(|(f, b)| [self.labels[*f as usize] as usize, *b as usize])
                 .collect();
-            changed_regions.sort_unstable();
-            changed_regions.dedup();
-            if changed_regions.is_empty() {
+            changed.sort_unstable();
+            changed.dedup();
+            if changed.is_empty() {
                 break;
             }
-            for &r in &changed_regions {
+            for &r in &changed {
                 self.slots[r].faces.clear();
             }
             for &f in &pool {
                 let l = self.labels[f as usize] as usize;
-                if changed_regions.binary_search(&l).is_ok() {
+                if changed.binary_search(&l).is_ok() {
                     self.slots[l].faces.push(f);
                 }
             }
-            let refits: Vec<(M::Proxy, f64, f64)> = changed_regions
+            let refits: Vec<(M::Proxy, f64, f64)> = changed
                 .par_iter()
                 .map(|&r| {
                     let s = &self.slots[r];
-                    let proxy = self.model.fit(&s.faces).unwrap_or_else(|_| s.proxy.clone());
-                    let (score, energy) = evaluate(self.model, &proxy, &s.faces);
-                    (proxy, score, energy)
+                    match self.model.fit(&s.faces, Some(&s.proxy)) {
+                        Ok(proxy) => {
+                            let (score, energy) = evaluate(self.model, &proxy, &s.faces);
+                            (proxy, score, energy)
+                        }
+                        // No proxy fits the new region: this iteration made it worse.
+                        Err(_) => (s.proxy.clone(), f64::INFINITY, f64::INFINITY),
+                    }
                 })
                 .collect();
-            for (&r, (proxy, score, energy)) in changed_regions.iter().zip(refits) {
+            for (&r, (proxy, score, energy)) in changed.iter().zip(refits) {
                 let v = self.bump();
                 let s = &mut self.slots[r];
                 s.proxy = proxy;
@@ -489,6 +683,20 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
                 s.energy = energy;
                 s.splittable = true;
                 s.version = v;
+            }
+            // Lloyd iterations with fitted proxies need not improve: undo one that makes
+            // the worst region worse, and stop.
+            let worst_after = worst_of(self);
+            if cmp_f64(worst_after, worst_before) == Ordering::Greater
+                && !(worst_after - worst_before <= 1e-9 * worst_before.abs())
+            {
+                for (&f, &b) in pool.iter().zip(&before) {
+                    self.labels[f as usize] = b;
+                }
+                for (&r, slot) in active.iter().zip(saved) {
+                    self.slots[r] = slot;
+                }
+                break;
             }
         }
     }
@@ -510,91 +718,103 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
         pairs
     }
 
-    /// The score of the union of regions `a` and `b` under one proxy (cached by the
-    /// regions' versions); `None` when the union cannot be fitted.
-    fn merged_scores(&mut self, pairs: &[(usize, usize)]) -> Vec<Option<f64>> {
+    /// An estimate of the score of the union of regions `a` and `b`, without fitting:
+    /// the better of the two regions' proxies over the union, when the union is
+    /// redundant — one proxy explains it with at most [`MERGE_ENERGY`] times the two
+    /// regions' energy — and infinity otherwise. Cached by versions.
+    fn merge_estimates(&mut self, pairs: &[(usize, usize)]) -> Vec<f64> {
+        let key = |s: &Self, a: usize, b: usize| (s.slots[a].version, s.slots[b].version);
         let todo: Vec<(usize, usize)> = pairs
             .iter()
             .copied()
-            .filter(|&(a, b)| {
-                !self
-                    .merge_cache
-                    .contains_key(&(self.slots[a].version, self.slots[b].version))
-            })
+            .filter(|&(a, b)| !self.merge_cache.contains_key(&key(self, a, b)))
             .collect();
-        let computed: Vec<Option<f64>> = todo
+        let computed: Vec<f64> = todo
             .par_iter()
             .map(|&(a, b)| {
                 let faces = merged(&self.slots[a].faces, &self.slots[b].faces);
-                let proxy = self.model.fit(&faces).ok()?;
-                Some(self.model.score(&proxy, &faces))
+                let (sa, ea) = evaluate(self.model, &self.slots[a].proxy, &faces);
+                let (sb, eb) = evaluate(self.model, &self.slots[b].proxy, &faces);
+                let apart = self.slots[a].energy + self.slots[b].energy;
+                if ea.min(eb) <= MERGE_ENERGY * apart {
+                    sa.min(sb)
+                } else {
+                    f64::INFINITY
+                }
             })
             .collect();
         for (&(a, b), s) in todo.iter().zip(computed) {
-            self.merge_cache
-                .insert((self.slots[a].version, self.slots[b].version), s);
+            let k = key(self, a, b);
+            self.merge_cache.insert(k, s);
         }
         pairs
             .iter()
             .map(|&(a, b)| {
                 self.merge_cache
-                    .get(&(self.slots[a].version, self.slots[b].version))
+                    .get(&key(self, a, b))
                     .copied()
-                    .flatten()
+                    .unwrap_or(f64::INFINITY)
             })
             .collect()
     }
 
-    /// Merge-and-resplit at constant count, kept only when the worst score drops.
+    /// Merge-and-resplit at constant count, kept only when the ranked scores improve.
     fn merge_pass(&mut self) {
         for _ in 0..self.cfg.merge_attempts {
             if self.slots.len() < 3 {
                 return;
             }
             let pairs = self.adjacent_pairs();
-            let scores = self.merged_scores(&pairs);
-            let Some((k, merged_score)) = scores
+            let estimates = self.merge_estimates(&pairs);
+            let Some((k, estimate)) = estimates
                 .iter()
+                .copied()
                 .enumerate()
-                .filter_map(|(k, s)| s.map(|s| (k, s)))
                 .min_by(|x, y| cmp_f64(x.1, y.1).then(x.0.cmp(&y.0)))
             else {
                 return;
             };
             let (a, b) = pairs[k];
-            let Some(w) = (0..self.slots.len())
-                .filter(|&r| r != a && r != b && self.slots[r].splittable)
-                .max_by(|&x, &y| {
-                    cmp_f64(self.slots[x].score, self.slots[y].score)
-                        .then_with(|| self.slots[y].faces[0].cmp(&self.slots[x].faces[0]))
-                })
-            else {
+            let Some(w) = self.worst_among(|r| r != a && r != b && self.slots[r].splittable) else {
                 return;
             };
             let before = self.ranked_scores();
-            if merged_score >= self.slots[w].score || self.slots[w].score < before[0] {
+            let worst = self.slots[w].score;
+            if !estimate.is_finite() || estimate >= worst || worst < before[0] {
+                return;
+            }
+            let attempt = (
+                self.slots[a].version,
+                self.slots[b].version,
+                self.slots[w].version,
+            );
+            if self.merge_rejected.contains(&attempt) {
                 return;
             }
             let saved_labels = self.labels.clone();
             let saved_slots = self.slots.clone();
             let w = self.merge(a, b, w);
-            let old_faces = self.slots[w].faces.clone();
-            let accepted = match self.split(w) {
-                Some(new) => {
-                    let mut active = self.neighbours_of(&old_faces);
-                    active.push(w);
-                    active.push(new);
-                    active.push(a);
-                    active.sort_unstable();
-                    active.dedup();
-                    self.lloyd(&active);
-                    lexicographically_lower(&self.ranked_scores(), &before)
+            let accepted = self.slots[a].score < worst && {
+                let mut active = Vec::new();
+                if self.cfg.refine_neighbours {
+                    active.extend(self.neighbours_of(&self.slots[w].faces));
+                    active.extend(self.neighbours_of(&self.slots[a].faces));
                 }
-                None => false,
+                match self.split(w) {
+                    Some(new) => {
+                        active.extend([w, new, a]);
+                        active.sort_unstable();
+                        active.dedup();
+                        self.lloyd(&active);
+                        lexicographically_lower(&self.ranked_scores(), &before)
+                    }
+                    None => false,
+                }
             };
             if !accepted {
                 self.labels = saved_labels;
                 self.slots = saved_slots;
+                self.merge_rejected.insert(attempt);
                 return;
             }
         }
@@ -603,7 +823,7 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
     /// Merges region `b` into `a` (`a < b`); returns the new index of region `w`.
     fn merge(&mut self, a: usize, b: usize, w: usize) -> usize {
         let faces = merged(&self.slots[a].faces, &self.slots[b].faces);
-        let (proxy, score, energy) = match self.model.fit(&faces) {
+        let (proxy, score, energy) = match self.model.refit(&faces, Some(&self.slots[a].proxy)) {
             Ok(p) => {
                 let (s, e) = evaluate(self.model, &p, &faces);
                 (p, s, e)
@@ -666,13 +886,6 @@ struct Trial<P> {
     energy_b: f64,
 }
 
-/// A proxy's score over `faces` and its energy (the sum of the faces' costs, added in
-/// face order so that the sum does not depend on the thread count).
-fn evaluate<M: RegionModel>(model: &M, proxy: &M::Proxy, faces: &[u32]) -> (f64, f64) {
-    let costs: Vec<f64> = faces.par_iter().map(|&f| model.cost(proxy, f)).collect();
-    (model.score(proxy, faces), costs.iter().sum())
-}
-
 /// Whether score vector `a` (worst first) beats `b`: at the first entry where they
 /// differ by more than a relative `1e-9`, `a`'s is lower.
 fn lexicographically_lower(a: &[f64], b: &[f64]) -> bool {
@@ -684,6 +897,29 @@ fn lexicographically_lower(a: &[f64], b: &[f64]) -> bool {
     false
 }
 
+/// Cuts `faces` by `key` at the weighted median (each side keeping at least `min`
+/// faces); both sides ascending.
+fn median_cut(faces: &[u32], key: &[f64], weights: &[f64], min: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut order: Vec<usize> = (0..faces.len()).collect();
+    order.sort_by(|&a, &b| cmp_f64(key[a], key[b]).then(a.cmp(&b)));
+    let total: f64 = weights.iter().sum();
+    let mut acc = 0.0;
+    let mut cut = order.len();
+    for (i, &k) in order.iter().enumerate() {
+        acc += weights[k];
+        if acc >= 0.5 * total {
+            cut = i + 1;
+            break;
+        }
+    }
+    let cut = cut.clamp(min, faces.len() - min);
+    let mut a: Vec<u32> = order[..cut].iter().map(|&k| faces[k]).collect();
+    let mut b: Vec<u32> = order[cut..].iter().map(|&k| faces[k]).collect();
+    a.sort_unstable();
+    b.sort_unstable();
+    (a, b)
+}
+
 /// The sorted union of two sorted disjoint face lists.
 fn merged(a: &[u32], b: &[u32]) -> Vec<u32> {
     let mut v = Vec::with_capacity(a.len() + b.len());
@@ -693,9 +929,9 @@ fn merged(a: &[u32], b: &[u32]) -> Vec<u32> {
     v
 }
 
-/// The five cut keys of a region (see the module docs): projections on the two
-/// principal directions of the weighted plane coordinates and their diagonals, and
-/// the distance from the axis.
+/// The geometric cut keys of a region (see the module docs): projections on the two
+/// principal directions of the weighted plane coordinates, and the distance from the
+/// axis.
 fn cut_keys(coords: &[[f64; 2]], weights: &[f64]) -> Vec<Vec<f64>> {
     let total: f64 = weights.iter().sum();
     let total = if total > 0.0 { total } else { 1.0 };
@@ -717,14 +953,7 @@ fn cut_keys(coords: &[[f64; 2]], weights: &[f64]) -> Vec<Vec<f64>> {
     let theta = 0.5 * (2.0 * sxy).atan2(sxx - syy);
     let e1 = [theta.cos(), theta.sin()];
     let e2 = [-e1[1], e1[0]];
-    let s = std::f64::consts::FRAC_1_SQRT_2;
-    let dirs = [
-        e1,
-        e2,
-        [s * (e1[0] + e2[0]), s * (e1[1] + e2[1])],
-        [s * (e1[0] - e2[0]), s * (e1[1] - e2[1])],
-    ];
-    let mut keys: Vec<Vec<f64>> = dirs
+    let mut keys: Vec<Vec<f64>> = [e1, e2]
         .iter()
         .map(|d| {
             coords
@@ -735,6 +964,16 @@ fn cut_keys(coords: &[[f64; 2]], weights: &[f64]) -> Vec<Vec<f64>> {
         .collect();
     keys.push(coords.iter().map(|c| c[0].hypot(c[1])).collect());
     keys
+}
+
+/// Per-face scratch space of [`grow`] and [`flood`].
+struct Scratch {
+    /// Piece of each face during [`grow`]; `u32::MAX` between calls.
+    piece: Vec<u32>,
+    /// `stamp << 32 | label` of the last push of each face by a region in [`flood`].
+    pushed: Vec<u64>,
+    /// Counts floods, so that `pushed` needs no clearing.
+    stamp: u64,
 }
 
 #[derive(PartialEq)]
@@ -761,20 +1000,27 @@ impl Ord for Entry {
 
 /// Grows regions from seed faces through the graph, claiming only faces labelled
 /// [`FREE`], cheapest (face, region) first; ties go to the earlier push. Each source is
-/// `(label, proxy, seed)`.
+/// `(label, proxy, seed)`; a seed is (re)labelled and grown from.
 fn flood<M: RegionModel, G: FaceGraph>(
     model: &M,
     graph: &G,
     labels: &mut [u32],
+    scratch: &mut Scratch,
     sources: &[(u32, &M::Proxy, u32)],
 ) {
     let mut heap = BinaryHeap::new();
     let mut seq = 0u64;
+    scratch.stamp += 1;
+    let stamp = scratch.stamp << 32;
+    let marks = &mut scratch.pushed;
     let mut push_neighbours =
         |heap: &mut BinaryHeap<Reverse<Entry>>, labels: &[u32], face: u32, source: u32| {
-            let proxy = sources[source as usize].1;
+            let (label, proxy, _) = sources[source as usize];
+            // A face's cost depends on its region only: push it once per region.
+            let key = stamp | u64::from(label);
             for &g in graph.neighbors(face) {
-                if labels[g as usize] == FREE {
+                if labels[g as usize] == FREE && marks[g as usize] != key {
+                    marks[g as usize] = key;
                     heap.push(Reverse(Entry {
                         cost: model.cost(proxy, g),
                         seq,
@@ -785,8 +1031,10 @@ fn flood<M: RegionModel, G: FaceGraph>(
                 }
             }
         };
-    for (k, &(label, _, seed)) in sources.iter().enumerate() {
+    for &(label, _, seed) in sources {
         labels[seed as usize] = label;
+    }
+    for (k, &(_, _, seed)) in sources.iter().enumerate() {
         push_neighbours(&mut heap, labels, seed, k as u32);
     }
     while let Some(Reverse(e)) = heap.pop() {
@@ -798,14 +1046,136 @@ fn flood<M: RegionModel, G: FaceGraph>(
     }
 }
 
+/// Regrows the faces of `pool` (sorted) from `sources` and makes every region of the
+/// pool edge-connected: of each label's pieces the heaviest stays (ties: the one with
+/// the smaller first face), the others are freed and grown again from the faces
+/// around them.
+/// `scratch` has one entry per face of the mesh.
+fn grow<M: RegionModel, G: FaceGraph>(
+    model: &M,
+    graph: &G,
+    labels: &mut [u32],
+    scratch: &mut Scratch,
+    pool: &[u32],
+    sources: &[(u32, &M::Proxy, u32)],
+) {
+    for &f in pool {
+        labels[f as usize] = FREE;
+    }
+    flood(model, graph, labels, scratch, sources);
+    let piece = &mut scratch.piece;
+    // The proxy of each label of the pool.
+    let mut proxies: Vec<(u32, &M::Proxy)> = sources.iter().map(|&(l, p, _)| (l, p)).collect();
+    proxies.sort_by_key(|&(l, _)| l);
+    proxies.dedup_by_key(|&mut (l, _)| l);
+    let proxy_of = |l: u32| {
+        proxies
+            .binary_search_by_key(&l, |&(k, _)| k)
+            .ok()
+            .map(|i| proxies[i].1)
+    };
+    // Pieces of each label, by a search inside the label (a label of the pool is on
+    // no face outside it).
+    let mut pieces: Vec<(u32, f64, u32)> = Vec::new(); // (label, weight, first face)
+    let mut stack = Vec::new();
+    for &f in pool {
+        if piece[f as usize] != u32::MAX || labels[f as usize] == FREE {
+            continue;
+        }
+        let label = labels[f as usize];
+        let id = pieces.len() as u32;
+        piece[f as usize] = id;
+        stack.push(f);
+        let mut weight = 0.0;
+        while let Some(g) = stack.pop() {
+            weight += model.weight(g);
+            for &h in graph.neighbors(g) {
+                if labels[h as usize] == label && piece[h as usize] == u32::MAX {
+                    piece[h as usize] = id;
+                    stack.push(h);
+                }
+            }
+        }
+        pieces.push((label, weight, f));
+    }
+    // The piece each label keeps.
+    let mut keep: Vec<(u32, u32)> = Vec::new(); // (label, piece)
+    for (id, &(label, weight, first)) in pieces.iter().enumerate() {
+        match keep.iter_mut().find(|(l, _)| *l == label) {
+            Some(slot) => {
+                let (_, w0, f0) = pieces[slot.1 as usize];
+                if cmp_f64(weight, w0).then(f0.cmp(&first)) == Ordering::Greater {
+                    slot.1 = id as u32;
+                }
+            }
+            None => keep.push((label, id as u32)),
+        }
+    }
+    let kept = |id: u32| keep.iter().any(|&(_, k)| k == id);
+    let mut orphans = false;
+    for &f in pool {
+        let id = std::mem::replace(&mut piece[f as usize], u32::MAX);
+        if id != u32::MAX && !kept(id) {
+            labels[f as usize] = FREE;
+            orphans = true;
+        }
+        if labels[f as usize] == FREE {
+            orphans = true;
+        }
+    }
+    if !orphans {
+        return;
+    }
+    // Grow the freed faces again from the kept faces around them.
+    let mut again: Vec<(u32, &M::Proxy, u32)> = Vec::new();
+    for &f in pool {
+        if labels[f as usize] != FREE {
+            continue;
+        }
+        for &g in graph.neighbors(f) {
+            let l = labels[g as usize];
+            if l != FREE {
+                if let Some(p) = proxy_of(l) {
+                    again.push((l, p, g));
+                }
+            }
+        }
+    }
+    again.sort_by_key(|&(l, _, g)| (g, l));
+    again.dedup_by_key(|&mut (l, _, g)| (g, l));
+    flood(model, graph, labels, scratch, &again);
+    // Anything still free (cut off from every kept piece) joins the first label of the
+    // pool next to it, repeatedly; a connected pool always gets there.
+    loop {
+        let mut moved = false;
+        let mut left = false;
+        for &f in pool {
+            if labels[f as usize] != FREE {
+                continue;
+            }
+            left = true;
+            if let Some(&g) = graph.neighbors(f).iter().find(|&&g| {
+                let l = labels[g as usize];
+                l != FREE && proxy_of(l).is_some()
+            }) {
+                labels[f as usize] = labels[g as usize];
+                moved = true;
+            }
+        }
+        if !left || !moved {
+            break;
+        }
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     //! The engine driven by a planar model (VSA's `L^{2,1}` normal metric), on shapes
     //! whose best partition is known.
     use super::*;
-    use crate::decompose::graph::EdgeGraph;
     use crate::error::Error;
     use crate::math::Vec3;
+    use crate::mesh::{Adjacency, Mesh, adjacency, components};
     use proptest::prelude::*;
 
     /// Per-face normals, areas and centroids; proxies are unit normals.
@@ -840,7 +1210,7 @@ pub(crate) mod tests {
 
     impl RegionModel for PlaneModel {
         type Proxy = Vec3;
-        fn fit(&self, faces: &[u32]) -> Result<Vec3> {
+        fn fit(&self, faces: &[u32], _: Option<&Vec3>) -> Result<Vec3> {
             // The area-weighted mean normal; on a closed part the normals cancel, and the
             // first face's normal stands in.
             let s: Vec3 = faces
@@ -874,6 +1244,9 @@ pub(crate) mod tests {
         }
         fn weight(&self, f: u32) -> f64 {
             self.areas[f as usize]
+        }
+        fn seed_class(&self, _: &Vec3, _: u32) -> Option<usize> {
+            Some(0)
         }
     }
 
@@ -971,11 +1344,12 @@ pub(crate) mod tests {
             lloyd_iterations: 8,
             min_region_faces: 2,
             merge_attempts: 8,
+            refine_neighbours: true,
         }
     }
 
     /// Every face in exactly one region, labels consistent, every region connected.
-    pub(crate) fn check_invariants<P>(graph: &EdgeGraph, part: &Partition<P>) {
+    pub(crate) fn check_invariants<P, G: FaceGraph>(graph: &G, part: &Partition<P>) {
         let n = graph.face_count();
         assert_eq!(part.labels.len(), n);
         let mut count = vec![0usize; n];
@@ -1016,10 +1390,12 @@ pub(crate) mod tests {
         );
     }
 
-    fn run(p: &[Vec3], t: &[[u32; 3]], tol: f64, max: usize) -> (EdgeGraph, Partition<Vec3>) {
+    fn run(p: &[Vec3], t: &[[u32; 3]], tol: f64, max: usize) -> (Adjacency, Partition<Vec3>) {
         let model = PlaneModel::new(p, t, tol);
-        let graph = EdgeGraph::new(t);
-        let comps = graph.components();
+        let mesh = Mesh::new(p.to_vec(), t.to_vec()).unwrap();
+        assert_eq!(mesh.triangles().len(), t.len());
+        let graph = adjacency(&mesh);
+        let comps = components(&mesh);
         let part = partition(&model, &graph, comps, cfg(max)).unwrap();
         (graph, part)
     }
@@ -1068,7 +1444,13 @@ pub(crate) mod tests {
             let n = part.regions.len();
             counts.push(n);
             assert!(n <= last, "counts {counts:?} rise at tolerance {tol}");
-            assert!(part.regions.iter().all(|r| r.score <= 1.0) || n == 200);
+            // Stopped by the budget, the limit, or regions too small to split.
+            assert!(
+                part.regions
+                    .iter()
+                    .all(|r| r.score <= 1.0 || r.faces.len() < 4)
+                    || n == 200
+            );
             last = n;
         }
         assert!(counts[0] > 10 && *counts.last().unwrap() <= 6, "{counts:?}");

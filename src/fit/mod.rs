@@ -322,6 +322,47 @@ pub fn fit_faces(mesh: &Mesh, faces: &[u32], cfg: &FitConfig) -> Result<LensFit>
     fit_set(&Faces::subset(mesh, faces)?, cfg)
 }
 
+/// Fits one lens to the triangles of `mesh` listed in `faces`, with its optical axis
+/// along `axis` (any finite non-zero length; oriented as every fitted axis is) instead
+/// of the axis the fit would choose. The lens domains of [`crate::decompose`] keep a
+/// parent domain's axis for its parts this way.
+///
+/// Errors: as [`fit_faces`], and [`Error::InvalidParameter`] for a zero or non-finite
+/// `axis`.
+pub fn fit_faces_along(
+    mesh: &Mesh,
+    faces: &[u32],
+    axis: &Vec3,
+    cfg: &FitConfig,
+) -> Result<LensFit> {
+    let faces = Faces::subset(mesh, faces)?;
+    if faces.len() == 0 {
+        return Err(Error::NoTriangles(" to fit"));
+    }
+    let m = axis.amax();
+    let unit = (m.is_finite() && m > 0.0)
+        .then(|| (axis / m).normalize())
+        .ok_or_else(|| Error::invalid("axis", "must be finite and non-zero"))?;
+    let norm = Normalizer::of_faces(&faces)?;
+    let moments = SurfaceMoments::of_faces(&faces, &norm)?;
+    let axes = PrincipalAxes::of_covariance(&moments.covariance)?;
+    axes.check_solid()?;
+    let chosen = Candidate {
+        axis: orient_axis(unit, cfg.incident.as_ref()),
+        degenerate: false,
+        from_incident: false,
+    };
+    fit_along(
+        &faces,
+        &norm,
+        &moments,
+        &axes,
+        chosen,
+        moments.enclosed < 0.0,
+        cfg,
+    )
+}
+
 /// A candidate optical axis.
 #[derive(Clone, Copy, Debug)]
 struct Candidate {
