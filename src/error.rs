@@ -29,6 +29,16 @@ pub enum Error {
     /// The format could not be recognised from the extension or the bytes.
     #[error("unsupported format: {0}")]
     UnsupportedFormat(String),
+    /// An image (an environment map face, an equirectangular map) could not be
+    /// decoded, or its shape does not fit its use (non-square or mismatched cube
+    /// faces, zero size).
+    #[error("{what}: {message}")]
+    Image {
+        /// Which image (`face px`, `equirect`, …).
+        what: String,
+        /// What is wrong with it.
+        message: String,
+    },
     /// A file refers to another file lensfit may not read: an external glTF buffer in
     /// bytes given without a folder (uploads), or a URI that leaves the file's folder.
     #[error("external reference refused: {0}")]
@@ -116,6 +126,7 @@ impl Error {
         match self {
             Error::Io { .. } => ErrorClass::Internal,
             Error::Parse { .. }
+            | Error::Image { .. }
             | Error::InvalidParameter { .. }
             | Error::NonFiniteVertex { .. }
             | Error::IndexOutOfRange { .. } => ErrorClass::Malformed,

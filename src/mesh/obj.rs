@@ -29,10 +29,45 @@ use crate::mesh::{LoadLimits, Mesh, PAR_MIN_LEN};
 /// Statement keywords of the OBJ specification (geometry, grouping, display and
 /// free-form statements); used to recognise OBJ text.
 const KEYWORDS: &[&[u8]] = &[
-    b"v", b"vt", b"vn", b"vp", b"f", b"fo", b"l", b"p", b"o", b"g", b"s", b"mg", b"usemtl",
-    b"mtllib", b"usemap", b"maplib", b"cstype", b"deg", b"bmat", b"step", b"curv", b"curv2",
-    b"surf", b"parm", b"trim", b"hole", b"scrv", b"sp", b"end", b"con", b"shadow_obj",
-    b"trace_obj", b"ctech", b"stech", b"bevel", b"c_interp", b"d_interp", b"lod", b"call",
+    b"v",
+    b"vt",
+    b"vn",
+    b"vp",
+    b"f",
+    b"fo",
+    b"l",
+    b"p",
+    b"o",
+    b"g",
+    b"s",
+    b"mg",
+    b"usemtl",
+    b"mtllib",
+    b"usemap",
+    b"maplib",
+    b"cstype",
+    b"deg",
+    b"bmat",
+    b"step",
+    b"curv",
+    b"curv2",
+    b"surf",
+    b"parm",
+    b"trim",
+    b"hole",
+    b"scrv",
+    b"sp",
+    b"end",
+    b"con",
+    b"shadow_obj",
+    b"trace_obj",
+    b"ctech",
+    b"stech",
+    b"bevel",
+    b"c_interp",
+    b"d_interp",
+    b"lod",
+    b"call",
     b"csh",
 ];
 
@@ -78,11 +113,22 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
         v: total.v,
         vn: total.vn,
     };
+    // Every chunk writes its `v` and `vn` straight into its share of the final buffers.
+    let mut positions = vec![Vec3::zeros(); total.v];
+    let mut normals = vec![Vec3::zeros(); total.vn];
+    let mut targets = Vec::with_capacity(chunks.len());
+    let (mut p_rest, mut n_rest) = (positions.as_mut_slice(), normals.as_mut_slice());
+    for c in &counts {
+        let (p, p_tail) = p_rest.split_at_mut(c.v);
+        let (n, n_tail) = n_rest.split_at_mut(c.vn);
+        targets.push((p, n));
+        (p_rest, n_rest) = (p_tail, n_tail);
+    }
     let outs: Vec<std::result::Result<ChunkOut, ChunkError>> = chunks
         .par_iter()
-        .zip(counts.par_iter())
-        .zip(ctx.par_iter())
-        .map(|((chunk, counts), before)| parse_chunk(chunk, counts, before, &totals))
+        .zip(targets.into_par_iter())
+        .zip(ctx.par_iter().zip(counts.par_iter()))
+        .map(|((chunk, (p, n)), (before, own))| parse_chunk(chunk, before, own.f, &totals, p, n))
         .collect();
 
     let mut tri_base = 0usize;
@@ -110,16 +156,12 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
     }
     limits.check_triangles(tri_base as u64)?;
 
-    let mut positions = Vec::with_capacity(total.v);
-    let mut normals = Vec::with_capacity(total.vn);
     let mut triangles = Vec::with_capacity(tri_base);
     let with_vn: usize = parsed.iter().map(|c| c.corners_with_vn).sum();
     let without_vn: usize = parsed.iter().map(|c| c.corners_without_vn).sum();
     let corner_vn = with_vn > 0 && without_vn == 0;
     let mut tri_vn = Vec::with_capacity(if corner_vn { tri_base } else { 0 });
     for c in parsed {
-        positions.extend_from_slice(&c.positions);
-        normals.extend_from_slice(&c.normals);
         triangles.extend_from_slice(&c.tris);
         if corner_vn {
             tri_vn.extend_from_slice(&c.tri_vn);
@@ -195,8 +237,6 @@ struct Totals {
 }
 
 struct ChunkOut {
-    positions: Vec<Vec3>,
-    normals: Vec<Vec3>,
     tris: Vec<[u32; 3]>,
     tri_vn: Vec<[u32; 3]>,
     corners_with_vn: usize,
@@ -250,29 +290,33 @@ fn for_each_line<E>(
     buf: &[u8],
     mut f: impl FnMut(usize, &[u8]) -> std::result::Result<(), E>,
 ) -> std::result::Result<usize, E> {
-    fn next<'a>(buf: &'a [u8], pos: &mut usize) -> &'a [u8] {
-        let end = memchr::memchr(b'\n', &buf[*pos..]).map_or(buf.len(), |i| *pos + i);
-        let line = strip_cr(&buf[*pos..end]);
-        *pos = end + 1;
-        line
-    }
+    // One SIMD scan for all line ends (a `memchr` call per line costs more than the
+    // search on lines this short).
+    let mut ends = memchr::memchr_iter(b'\n', buf);
     let mut pos = 0;
     let mut line_no = 0;
     let mut joined = Vec::new();
+    let mut next = |pos: &mut usize| -> (usize, usize) {
+        let start = *pos;
+        let end = ends.next().unwrap_or(buf.len());
+        *pos = end + 1;
+        (start, end)
+    };
     while pos < buf.len() {
         let first = line_no;
-        let mut line = next(buf, &mut pos);
+        let (s, e) = next(&mut pos);
+        let mut line = strip_cr(&buf[s..e]);
         line_no += 1;
         if line.ends_with(b"\\") {
             joined.clear();
             loop {
-                let body = &line[..line.len() - 1];
-                joined.extend_from_slice(body);
+                joined.extend_from_slice(&line[..line.len() - 1]);
                 joined.push(b' ');
                 if pos >= buf.len() {
                     break;
                 }
-                line = next(buf, &mut pos);
+                let (s, e) = next(&mut pos);
+                line = strip_cr(&buf[s..e]);
                 line_no += 1;
                 if !line.ends_with(b"\\") {
                     joined.extend_from_slice(line);
@@ -293,17 +337,38 @@ fn is_space(b: u8) -> bool {
 
 /// The statement keyword of a line and the rest of it.
 fn keyword(line: &[u8]) -> (&[u8], &[u8]) {
-    let start = line.iter().position(|&b| !is_space(b)).unwrap_or(line.len());
+    let start = line
+        .iter()
+        .position(|&b| !is_space(b))
+        .unwrap_or(line.len());
     let line = &line[start..];
     let end = line.iter().position(|&b| is_space(b)).unwrap_or(line.len());
     (&line[..end], &line[end..])
 }
 
 /// The whitespace-separated tokens of a statement's arguments, up to a `#` comment.
-fn tokens(rest: &[u8]) -> impl Iterator<Item = &[u8]> {
-    rest.split(|&b| is_space(b))
-        .filter(|t| !t.is_empty())
-        .take_while(|t| t[0] != b'#')
+fn tokens(rest: &[u8]) -> Tokens<'_> {
+    Tokens { rest }
+}
+
+struct Tokens<'a> {
+    rest: &'a [u8],
+}
+
+impl<'a> Iterator for Tokens<'a> {
+    type Item = &'a [u8];
+
+    fn next(&mut self) -> Option<&'a [u8]> {
+        let start = self.rest.iter().position(|&b| !is_space(b))?;
+        let r = &self.rest[start..];
+        if r[0] == b'#' {
+            self.rest = &[];
+            return None;
+        }
+        let end = r.iter().position(|&b| is_space(b)).unwrap_or(r.len());
+        self.rest = &r[end..];
+        Some(&r[..end])
+    }
 }
 
 fn count_chunk(chunk: &[u8]) -> Counts {
@@ -321,16 +386,19 @@ fn count_chunk(chunk: &[u8]) -> Counts {
     c
 }
 
+/// Parses one chunk, writing its `v` and `vn` into `positions` and `normals` (sized by
+/// the counting pass) and returning its triangles.
 fn parse_chunk(
     chunk: &[u8],
-    counts: &Counts,
     before: &Counts,
+    faces: usize,
     totals: &Totals,
+    positions: &mut [Vec3],
+    normals: &mut [Vec3],
 ) -> std::result::Result<ChunkOut, ChunkError> {
+    let (mut nv, mut nvn) = (0usize, 0usize);
     let mut out = ChunkOut {
-        positions: Vec::with_capacity(counts.v),
-        normals: Vec::with_capacity(counts.vn),
-        tris: Vec::with_capacity(counts.f),
+        tris: Vec::with_capacity(faces),
         tri_vn: Vec::new(),
         corners_with_vn: 0,
         corners_without_vn: 0,
@@ -362,16 +430,21 @@ fn parse_chunk(
                     })?;
                 }
                 let p = Vec3::new(xyz[0], xyz[1], xyz[2]);
-                if kw == b"v" {
-                    out.positions.push(p);
+                // The counting pass saw the same statements, so the slots exist.
+                let (slots, next) = if kw == b"v" {
+                    (&mut *positions, &mut nv)
                 } else {
-                    out.normals.push(p);
+                    (&mut *normals, &mut nvn)
+                };
+                if let Some(slot) = slots.get_mut(*next) {
+                    *slot = p;
                 }
+                *next += 1;
             }
             b"f" => {
                 corners.clear();
-                let v_defined = before.v + out.positions.len();
-                let vn_defined = before.vn + out.normals.len();
+                let v_defined = before.v + nv;
+                let vn_defined = before.vn + nvn;
                 for tok in tokens(rest) {
                     let mut parts = tok.split(|&b| b == b'/');
                     let v_tok = parts.next().unwrap_or_default();
@@ -453,16 +526,22 @@ fn resolve(tok: &[u8], defined: usize) -> std::result::Result<u64, String> {
     if digits.is_empty() {
         return Err(bad());
     }
-    let mut value: u64 = 0;
-    for &d in digits {
-        if !d.is_ascii_digit() {
-            return Err(bad());
-        }
-        value = value
-            .checked_mul(10)
-            .and_then(|v| v.checked_add(u64::from(d - b'0')))
-            .ok_or_else(bad)?;
+    if !digits.iter().all(u8::is_ascii_digit) {
+        return Err(bad());
     }
+    // Up to 19 digits cannot overflow a u64; longer runs are checked.
+    let value = if digits.len() <= 19 {
+        digits
+            .iter()
+            .fold(0u64, |v, &d| v * 10 + u64::from(d - b'0'))
+    } else {
+        digits
+            .iter()
+            .try_fold(0u64, |v, &d| {
+                v.checked_mul(10)?.checked_add(u64::from(d - b'0'))
+            })
+            .ok_or_else(bad)?
+    };
     match (value, negative) {
         (0, _) => Err("index 0: OBJ indices start at 1".to_string()),
         (v, false) => Ok(v - 1),
@@ -545,7 +624,12 @@ pub fn write_obj(mesh: &Mesh) -> String {
             s
         })
         .collect();
-    let len = positions.iter().chain(&normals).chain(&faces).map(String::len).sum();
+    let len = positions
+        .iter()
+        .chain(&normals)
+        .chain(&faces)
+        .map(String::len)
+        .sum();
     let mut out = String::with_capacity(len);
     for s in positions.iter().chain(&normals).chain(&faces) {
         out.push_str(s);
@@ -606,7 +690,10 @@ mod tests {
         let mut text = String::new();
         for i in 0..3000 {
             let x = f64::from(i) * 0.001;
-            text.push_str(&format!("v {x} {} 0\nv {x} 0 1\nv 0 {x} 2\nf -3 -2 -1\n", x * x));
+            text.push_str(&format!(
+                "v {x} {} 0\nv {x} 0 1\nv 0 {x} 2\nf -3 -2 -1\n",
+                x * x
+            ));
         }
         let bytes = text.as_bytes();
         let one = parse_whole(bytes, usize::MAX);
@@ -626,11 +713,12 @@ mod tests {
         let totals = Totals { v: total_v, vn: 0 };
         let (mut ps, mut ts) = (Vec::new(), Vec::new());
         for (chunk, c) in chunks.iter().zip(&counts) {
-            let out = match parse_chunk(chunk, c, &before, &totals) {
+            let mut p = vec![Vec3::zeros(); c.v];
+            let out = match parse_chunk(chunk, &before, c.f, &totals, &mut p, &mut []) {
                 Ok(out) => out,
                 Err(_) => panic!("chunk failed to parse"),
             };
-            ps.extend(out.positions);
+            ps.extend(p);
             ts.extend(out.tris);
             before.lines += c.lines;
             before.v += c.v;

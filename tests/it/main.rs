@@ -2,5 +2,8 @@
 
 mod common;
 mod decompose;
+mod envmap;
 mod fit;
+mod fit_cli;
+mod mesh;
 mod optics;
