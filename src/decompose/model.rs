@@ -92,6 +92,10 @@ pub(crate) struct Elements {
     size: Vec<f64>,
     /// The element's part of the mesh is closed (no boundary edge).
     closed: Vec<bool>,
+    /// For triangles: each corner's position and unit shading normal, where the
+    /// smooth surface the mesh samples is known best (a facet's centroid lies inside
+    /// a convex surface by the tessellation's sag).
+    corners: Option<Vec<[(Vec3, Vec3); 3]>>,
     /// The triangles of each element, `None` when the elements are the triangles.
     members: Option<Members>,
 }
@@ -146,14 +150,20 @@ impl Elements {
             crease_angle_deg: CREASE_ANGLE_DEG,
             ..NormalOptions::default()
         };
-        let shading = match shading_normals(mesh, &options) {
-            Ok(corners) => corners
-                .par_iter()
-                .zip(&normal)
-                .map(|(c, n)| (c[0] + c[1] + c[2]).try_normalize(1e-12).unwrap_or(*n))
-                .collect(),
-            Err(_) => normal.clone(),
+        let corner_normals: Vec<[Vec3; 3]> = match shading_normals(mesh, &options) {
+            Ok(c) => c,
+            Err(_) => normal.iter().map(|n| [*n; 3]).collect(),
         };
+        let shading = corner_normals
+            .par_iter()
+            .zip(&normal)
+            .map(|(c, n)| (c[0] + c[1] + c[2]).try_normalize(1e-12).unwrap_or(*n))
+            .collect();
+        let corners = tris
+            .par_iter()
+            .zip(&corner_normals)
+            .map(|(t, c)| [0, 1, 2].map(|k| (p[t[k] as usize], c[k])))
+            .collect();
         Elements {
             centroid,
             normal,
@@ -161,6 +171,7 @@ impl Elements {
             area: triangle_areas(mesh),
             size,
             closed,
+            corners: Some(corners),
             members: None,
         }
     }
@@ -175,6 +186,7 @@ impl Elements {
             area: Vec::with_capacity(n),
             size: Vec::with_capacity(n),
             closed: Vec::with_capacity(n),
+            corners: None,
             members: None,
         };
         for e in 0..n as u32 {
@@ -367,10 +379,32 @@ impl<'a> LensModel<'a> {
         (POSITION_SCALE * self.el.size[e as usize]).max(f64::MIN_POSITIVE)
     }
 
+    /// The element against `proxy`: at a triangle's corners (their mean), at a
+    /// patch's centroid.
     #[inline]
     fn residual(&self, proxy: &Proxy, e: u32) -> optical::FaceResidual {
-        let (q, n) = self.in_frame(&proxy.fit.lens, e);
-        compare(&proxy.shape, &q, &n, self.scale(e))
+        let lens = &proxy.fit.lens;
+        let scale = self.scale(e);
+        match &self.el.corners {
+            Some(c) => {
+                let at = c[e as usize].map(|(p, n)| {
+                    let q = lens.rotation * (p - lens.center);
+                    compare(&proxy.shape, &q, &(lens.rotation * n), scale)
+                });
+                let mean = |f: fn(&optical::FaceResidual) -> f64| at.iter().map(f).sum::<f64>() / 3.0;
+                optical::FaceResidual {
+                    distance: mean(|r| r.distance),
+                    normal_angle: mean(|r| r.normal_angle),
+                    deviation: mean(|r| r.deviation),
+                    transmittance: mean(|r| r.transmittance),
+                    ..at[0]
+                }
+            }
+            None => {
+                let (q, n) = self.in_frame(lens, e);
+                compare(&proxy.shape, &q, &n, scale)
+            }
+        }
     }
 
     #[inline]
@@ -382,21 +416,23 @@ impl<'a> LensModel<'a> {
     /// The errors of `proxy` over `elements`.
     pub(crate) fn errors(&self, proxy: &Proxy, elements: &[u32]) -> DomainError {
         let axis = proxy.fit.lens.axis();
-        let per: Vec<(f64, f64, f64, f64, f64)> = elements
+        let per: Vec<(f64, f64, f64, f64, f64, f64)> = elements
             .par_iter()
             .map(|&e| {
                 let r = self.residual(proxy, e);
                 let a = self.el.area[e as usize];
                 let c = self.el.normal[e as usize].dot(&axis).abs();
                 let rel = r.distance / self.el.size[e as usize].max(f64::MIN_POSITIVE);
-                (a, c, r.deviation, r.distance, rel)
+                (a, c, r.deviation, r.distance, rel, r.transmittance)
             })
             .collect();
         let (mut flux, mut dev2, mut area, mut dist2) = (0.0, 0.0, 0.0, 0.0);
         let (mut dev_max, mut dist_max) = (0.0f64, 0.0f64);
-        for &(a, c, dev, dist, _) in &per {
-            flux += a * c;
-            dev2 += a * c * dev * dev;
+        // The light through each element: its projected area times what the lens lets
+        // through there.
+        for &(a, c, dev, dist, _, t) in &per {
+            flux += a * c * t;
+            dev2 += a * c * t * dev * dev;
             area += a;
             dist2 += a * dist * dist;
             if c >= MAX_FLUX_COS {
@@ -405,7 +441,7 @@ impl<'a> LensModel<'a> {
             dist_max = dist_max.max(dist);
         }
         let mean = |s: f64, w: f64| if w > 0.0 { (s / w).sqrt() } else { 0.0 };
-        let mut optical: Vec<(f64, f64)> = per.iter().map(|p| (p.2, p.0 * p.1)).collect();
+        let mut optical: Vec<(f64, f64)> = per.iter().map(|p| (p.2, p.0 * p.1 * p.5)).collect();
         let mut geometric: Vec<(f64, f64)> = per.iter().map(|p| (p.4, p.0)).collect();
         DomainError {
             optical: weighted_quantile(&mut optical, ERROR_QUANTILE),

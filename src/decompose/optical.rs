@@ -51,8 +51,10 @@
 //! with perturbed curvatures, thickness and tilt.
 
 use crate::fit::surface::geometric_distance;
-use crate::math::Vec3;
-use crate::optics::snell::{Refraction, refract};
+use crate::math::{Vec2, Vec3};
+use crate::optics::ThickLens;
+use crate::optics::snell::{Refraction, fresnel_dielectric, refract};
+use crate::optics::trace::{Ray, Status, TraceOptions, TraceResult, trace_exact};
 
 /// The part of a lens a face is compared with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -99,6 +101,10 @@ pub struct FaceResidual {
     pub normal_angle: f64,
     /// Estimated deviation of the axial rays through the face, in radians (`0..=π/2`).
     pub deviation: f64,
+    /// The fraction of the axial light at the face that the fitted lens lets through
+    /// (unpolarised Fresnel transmittance at both of its surfaces, 0 beyond total
+    /// internal reflection; 0 on the rim): near-grazing rays carry little light.
+    pub transmittance: f64,
 }
 
 /// `z` of the cap `(z0, ρ)` at distance `r` from the axis, on the sheet through its
@@ -236,18 +242,17 @@ pub fn compare(lens: &LensShape, q: &Vec3, n: &Vec3, scale: f64) -> FaceResidual
     let at_height = |z0: f64, rho: f64| {
         cap_z(z0, rho, r).map_or(m, |zc| cap_normal(z0, rho, &Vec3::new(q.x, q.y, zc)).0)
     };
-    let deviation = match at.part {
-        Part::Rim => 0.0,
+    let (deviation, transmittance) = match at.part {
+        Part::Rim => (0.0, 0.0),
         Part::Front if lens.shell => {
-            let (from, to) = if lens.exit {
-                (lens.ior, 1.0)
-            } else {
-                (1.0, lens.ior)
-            };
+            let (from, to) = if lens.exit { (lens.ior, 1.0) } else { (1.0, lens.ior) };
             single_interface(n, &at_height(lens.v1, lens.rho1), from, to)
         }
-        Part::Front => front_deviation(lens, q, n, &at_height(lens.v1, lens.rho1), r),
-        Part::Back => back_deviation(lens, q, n, &at_height(lens.v2, lens.rho2), r),
+        Part::Front => {
+            let o = Vec3::new(q.x, q.y, q.z - lens.v1);
+            front_deviation(lens, &o, n, &at_height(lens.v1, lens.rho1))
+        }
+        Part::Back => back_deviation(lens, q, n, &at_height(lens.v2, lens.rho2)),
     };
     let normal_angle = if at.sin2 >= 1.0 {
         std::f64::consts::FRAC_PI_2
@@ -259,19 +264,29 @@ pub fn compare(lens: &LensShape, q: &Vec3, n: &Vec3, scale: f64) -> FaceResidual
         distance: at.distance,
         normal_angle,
         deviation: deviation.min(std::f64::consts::FRAC_PI_2),
+        transmittance,
     }
 }
 
-/// Deviation of `+z` refracted from index `from` into `to` at `n` rather than `m`.
-fn single_interface(n: &Vec3, m: &Vec3, from: f64, to: f64) -> f64 {
+/// Unpolarised Fresnel transmittance of the unit direction `t` at unit normal `m`,
+/// from index `from` into `to`.
+fn transmit(t: &Vec3, m: &Vec3, from: f64, to: f64) -> f64 {
+    1.0 - fresnel_dielectric(t.dot(m), from, to)
+}
+
+/// Deviation of `+z` refracted from index `from` into `to` at `n` rather than `m`,
+/// and the transmittance at `m`.
+fn single_interface(n: &Vec3, m: &Vec3, from: f64, to: f64) -> (f64, f64) {
     let z = Vec3::z();
-    match (refract(&z, n, from, to), refract(&z, m, from, to)) {
+    let t = transmit(&z, m, from, to);
+    let d = match (refract(&z, n, from, to), refract(&z, m, from, to)) {
         (Refraction::Refracted(a), Refraction::Refracted(b)) => dir_angle(&a, &b),
         (Refraction::TotalInternalReflection(a), Refraction::TotalInternalReflection(b)) => {
             dir_angle(&a, &b)
         }
         _ => std::f64::consts::FRAC_PI_2,
-    }
+    };
+    (d, t)
 }
 
 /// Glass→air angular magnification `ν cos θ / cos θ'` of the unit internal direction
@@ -286,54 +301,71 @@ fn exit_gain(t: &Vec3, m: &Vec3, nu: f64) -> Option<f64> {
     Some(nu * cos_in / ((1.0 - sin_out) * (1.0 + sin_out)).sqrt())
 }
 
-/// Where the ray from `p` along unit `t` (`t.z > 0`) meets the cap `(z0, ρ)`: the
-/// path length to it and the cap's normal there, by fixed-point iteration on the
-/// cap's height (the ray runs near the axis, so it converges in a few steps).
-fn meet_cap(p: &Vec3, t: &Vec3, z0: f64, rho: f64) -> Option<(f64, Vec3)> {
-    let mut s = 0.0;
-    for _ in 0..6 {
-        let x = p + t * s;
-        let zc = cap_z(z0, rho, x.xy().norm())?;
-        s = (zc - p.z) / t.z;
+impl LensShape {
+    /// The prescription in the optics frame (vertex 1 at `z = 0`), without aperture:
+    /// the estimate follows the fitted caps wherever the faces are.
+    fn optics(&self) -> ThickLens {
+        ThickLens {
+            rho1: self.rho1,
+            rho2: self.rho2,
+            thickness: (self.v2 - self.v1).max(0.0),
+            ior: self.ior,
+            aperture: None,
+        }
     }
-    let x = p + t * s;
-    let zc = cap_z(z0, rho, x.xy().norm())?;
-    Some((s.max(0.0), cap_normal(z0, rho, &Vec3::new(x.x, x.y, zc)).0))
 }
 
-/// Steps 1–3 of the module docs for a face on surface 1.
-fn front_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3, r: f64) -> f64 {
+/// The fitted lens's exact trace of the axial ray at lens-frame height `(x, y)`.
+fn axial_trace(lens: &ThickLens, x: f64, y: f64) -> TraceResult {
+    let ray = Ray {
+        height: Vec2::new(x, y),
+        direction: Vec3::z(),
+    };
+    trace_exact(lens, &ray, &TraceOptions::default())
+}
+
+/// Steps 1–3 of the module docs for a face on surface 1; `q` in the optics frame
+/// (vertex 1 at `z = 0`).
+fn front_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3) -> (f64, f64) {
     let half_pi = std::f64::consts::FRAC_PI_2;
     let nu = lens.ior;
     let z = Vec3::z();
+    let t_in = transmit(&z, m, 1.0, nu);
     let (t_true, t_fit) = match (refract(&z, n, 1.0, nu), refract(&z, m, 1.0, nu)) {
         (Refraction::Refracted(a), Refraction::Refracted(b)) if b.z > 0.0 => (a, b),
-        _ => return half_pi,
+        _ => return (half_pi, t_in),
     };
     let delta = dir_angle(&t_true, &t_fit);
-    // The fitted exit: where the fitted internal ray meets surface 2 (a plane through
-    // vertex 2 if it misses the sphere).
-    let (path, m2) =
-        meet_cap(q, &t_fit, lens.v2, lens.rho2).unwrap_or(((lens.v2 - q.z).max(0.0) / t_fit.z, z));
+    // The fitted exit: the exact trace of the fitted lens at the face's height.
+    let optics = lens.optics();
+    let trace = axial_trace(&optics, q.x, q.y);
+    let (path, m2) = match trace.status {
+        Status::Ok | Status::Tir => {
+            let p2 = trace.exit_point;
+            let m2 = cap_normal(optics.thickness, optics.rho2, &p2).0;
+            ((p2 - trace.entry_point).norm(), m2)
+        }
+        // The fitted ray leaves by the rim: only the internal error is known.
+        Status::Miss => return (delta, t_in),
+    };
+    let t = t_in * transmit(&t_fit, &m2, nu, 1.0);
     // The exact exit of both internal rays through the same fitted exit surface gives
     // the gain actually applied to this error (g itself for small errors).
-    let gain = match (
-        refract(&t_true, &m2, nu, 1.0),
-        refract(&t_fit, &m2, nu, 1.0),
-    ) {
+    let gain = match (refract(&t_true, &m2, nu, 1.0), refract(&t_fit, &m2, nu, 1.0)) {
         (Refraction::Refracted(a), Refraction::Refracted(b)) if delta > 0.0 => {
             dir_angle(&a, &b) / delta
         }
         (Refraction::Refracted(_), Refraction::Refracted(_)) => 0.0,
         // Both rays are reflected back into the glass by the exit surface: the lens
         // traps them as the true surface does, off by the reflected rays' angle.
-        (Refraction::TotalInternalReflection(a), Refraction::TotalInternalReflection(b)) => {
-            return dir_angle(&a, &b);
-        }
-        _ => return half_pi,
+        (
+            Refraction::TotalInternalReflection(a),
+            Refraction::TotalInternalReflection(b),
+        ) => return (dir_angle(&a, &b), t),
+        _ => return (half_pi, t),
     };
     let Some(g) = exit_gain(&t_fit, &m2, nu) else {
-        return half_pi;
+        return (half_pi, t);
     };
     let gain = if delta > 0.0 { gain } else { g };
     // A shift across the ray meets the (tilted) exit surface 1/cos θ₂ farther along it.
@@ -341,57 +373,103 @@ fn front_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3, r: f64) -> f6
     let turn = (g - 1.0) * lens.rho2 / cos_in;
     let normal_term = (gain + turn * path).abs() * delta;
     let slope = t_fit.xy().norm() / t_fit.z;
-    let dz = cap_z(lens.v1, lens.rho1, r).map_or(0.0, |z1| q.z - z1);
-    normal_term + turn.abs() * slope * dz.abs()
+    let dz = cap_z(0.0, lens.rho1, q.xy().norm()).map_or(0.0, |z1| q.z - z1);
+    (normal_term + turn.abs() * slope * dz.abs(), t)
 }
 
-/// The fitted internal ray that reaches height `r` at `z = qz`: `+z` refracted by
-/// surface 1 at the entry height found by fixed-point iteration (the ray's radial
-/// drift is small), in the meridional plane of `e` (unit, radial).
-fn internal_ray(lens: &LensShape, e: &Vec3, r: f64, qz: f64) -> Vec3 {
-    let z = Vec3::z();
-    let ray_at = |h: f64| -> Option<(Vec3, f64)> {
-        let z1 = cap_z(lens.v1, lens.rho1, h)?;
-        let p = e * h + z * z1;
-        let m1 = cap_normal(lens.v1, lens.rho1, &p).0;
-        match refract(&z, &m1, 1.0, lens.ior) {
-            Refraction::Refracted(t) if t.z > 0.0 => Some((t, h + t.dot(e) / t.z * (qz - z1))),
-            _ => None,
+/// The fitted internal ray that leaves surface 2 at distance `r` from the axis, in
+/// the meridional plane of the unit radial `e`: the axial ray whose exact trace
+/// through the fitted lens exits there, its entry height found by a safeguarded
+/// secant search, and its entry point (optics frame). `None` when no axial ray gets
+/// there.
+fn internal_ray(lens: &ThickLens, e: &Vec3, r: f64) -> Option<(Vec3, Vec3)> {
+    let exit_at = |h: f64| -> Option<(f64, (Vec3, Vec3))> {
+        let t = axial_trace(lens, e.x * h, e.y * h);
+        if t.status == Status::Miss {
+            return None;
         }
+        let d = (t.exit_point - t.entry_point).try_normalize(0.0)?;
+        Some((t.exit_point.xy().dot(&e.xy()), (d, t.entry_point)))
     };
-    let mut h = r;
-    let mut best = z;
-    for _ in 0..6 {
-        let Some((t, arrival)) = ray_at(h) else {
-            break;
-        };
-        best = t;
-        h += r - arrival;
+    // Bracket the entry height: from the axis out to where the traces stop.
+    let (mut lo, mut hi) = (0.0f64, r.max(f64::MIN_POSITIVE));
+    let (mut f_lo, mut d) = exit_at(lo).map(|(x, d)| (x - r, d))?;
+    let mut f_hi = match exit_at(hi) {
+        Some((x, dh)) => {
+            d = dh;
+            x - r
+        }
+        None => f64::NAN,
+    };
+    // Widen until the exit passes `r` (diverging lenses), within reason.
+    let mut tries = 0;
+    while f_hi.is_finite() && f_hi < 0.0 && tries < 8 {
+        lo = hi;
+        f_lo = f_hi;
+        hi *= 1.5;
+        f_hi = exit_at(hi).map_or(f64::NAN, |(x, _)| x - r);
+        tries += 1;
     }
-    best
+    for _ in 0..40 {
+        let mid = if f_hi.is_finite() && f_hi > f_lo {
+            // Secant, kept inside the bracket.
+            let s = lo - f_lo * (hi - lo) / (f_hi - f_lo);
+            if s > lo && s < hi { s } else { 0.5 * (lo + hi) }
+        } else {
+            0.5 * (lo + hi)
+        };
+        match exit_at(mid) {
+            Some((x, dm)) => {
+                d = dm;
+                let f = x - r;
+                if f.abs() <= 1e-9 * r.max(1e-300) {
+                    break;
+                }
+                if f < 0.0 {
+                    (lo, f_lo) = (mid, f);
+                } else {
+                    (hi, f_hi) = (mid, f);
+                }
+            }
+            // Past the last height that gets through: the bracket shrinks from above.
+            None => (hi, f_hi) = (mid, f64::NAN),
+        }
+        if hi - lo <= 1e-12 * hi {
+            break;
+        }
+    }
+    Some(d)
 }
 
 /// The module docs' estimate for a face on surface 2.
-fn back_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3, r: f64) -> f64 {
+fn back_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3) -> (f64, f64) {
     let half_pi = std::f64::consts::FRAC_PI_2;
     let nu = lens.ior;
-    let t_int = if r > 0.0 {
-        internal_ray(lens, &Vec3::new(q.x / r, q.y / r, 0.0), r, q.z)
-    } else {
-        Vec3::z()
+    let r = q.xy().norm();
+    let inside = (r > 0.0)
+        .then(|| internal_ray(&lens.optics(), &Vec3::new(q.x / r, q.y / r, 0.0), r))
+        .flatten()
+        .filter(|(t, _)| t.z > 0.0);
+    let (t_int, t_in) = match inside {
+        Some((t, entry)) => {
+            let m1 = cap_normal(0.0, lens.rho1, &entry).0;
+            (t, transmit(&Vec3::z(), &m1, 1.0, nu))
+        }
+        None => (Vec3::z(), 1.0 - fresnel_dielectric(1.0, 1.0, nu)),
     };
+    let t = t_in * transmit(&t_int, m, nu, 1.0);
     let normal_term = match (refract(&t_int, n, nu, 1.0), refract(&t_int, m, nu, 1.0)) {
         (Refraction::Refracted(a), Refraction::Refracted(b)) => dir_angle(&a, &b),
         (Refraction::TotalInternalReflection(a), Refraction::TotalInternalReflection(b)) => {
             dir_angle(&a, &b)
         }
-        _ => return half_pi,
+        _ => return (half_pi, t),
     };
     let g = exit_gain(&t_int, m, nu).unwrap_or(nu);
     let turn = (g - 1.0) * lens.rho2;
     let slope = t_int.xy().norm() / t_int.z;
     let dz = cap_z(lens.v2, lens.rho2, r).map_or(0.0, |z2| q.z - z2);
-    normal_term + turn.abs() * slope * dz.abs()
+    (normal_term + turn.abs() * slope * dz.abs(), t)
 }
 
 #[cfg(test)]
