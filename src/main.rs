@@ -68,6 +68,26 @@ struct FitArgs {
     /// round objects whose axis is not unique, chosen by it.
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
     incident: Option<lensfit::math::Vec3>,
+    /// Largest optical error of a lens domain, radians: how differently (95% of the
+    /// light through it) the domain's lens bends the rays along its axis from the
+    /// surfaces it stands for. The mesh is split into as few domains as this allows.
+    /// Default 0.01 rad (0.57°, about a texel of a 160-pixel cube-map face).
+    #[arg(long, default_value_t = lensfit::decompose::Budget::DEFAULT_TOLERANCE, allow_negative_numbers = true)]
+    tolerance: f64,
+    /// Largest geometric error of a domain as well, a fraction of the object's size
+    /// (distance to the lens over the bounding-box diagonal). Default: none.
+    #[arg(long, allow_negative_numbers = true)]
+    geometric_tolerance: Option<f64>,
+    /// At most this many lens domains (at least the number of separate parts of the
+    /// mesh); domains still outside the tolerance are flagged `"meets_budget": false`.
+    #[arg(long, default_value_t = lensfit::decompose::Budget::DEFAULT_MAX_DOMAINS)]
+    max_domains: usize,
+    /// Also print, as `"assignments"`, the domain id of every triangle.
+    #[arg(long)]
+    assignments: bool,
+    /// Also draw the domains, each in its own colour with its axis, to this PNG.
+    #[arg(long)]
+    preview: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -219,9 +239,24 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
     let mesh = lensfit::mesh::load_path(&args.mesh)?;
     let ior = args.ior.or(mesh.ior()).unwrap_or(1.5);
     let cfg = fit::FitConfig::new(ior, args.incident)?;
-    // Statistics and fit read the mesh independently: run them side by side.
-    let (stats, lens) = rayon::join(|| mesh.stats(), || fit::fit_lens(&mesh, &cfg));
-    let response = FitResponse::new(&stats, ior, &[lens?]);
+    let budget = lensfit::decompose::Budget {
+        tolerance: args.tolerance,
+        geometric: args.geometric_tolerance,
+        max_domains: args.max_domains,
+    };
+    // Statistics and decomposition read the mesh independently: run them side by side.
+    let (stats, domains) = rayon::join(
+        || mesh.stats(),
+        || lensfit::decompose::decompose_with(&mesh, &budget, &cfg),
+    );
+    let domains = domains?;
+    if let Some(path) = &args.preview {
+        let frame = lensfit::render::preview::domain_preview(&mesh, &domains, 768, 576)?;
+        std::fs::write(path, frame.png()?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let response =
+        FitResponse::from_decomposition(&stats, ior, &domains, &budget, args.assignments);
     println!("{}", serde_json::to_string_pretty(&response)?);
     Ok(ExitCode::SUCCESS)
 }

@@ -7,6 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::decompose::{Budget, Decomposition, Domain, DomainError, DomainKind};
 use crate::fit::{LensFit, SurfaceFit};
 use crate::math::Vec3;
 use crate::mesh::MeshStats;
@@ -20,6 +21,53 @@ pub struct FitResponse {
     pub ior: f64,
     /// The lens domains, in order.
     pub domains: Vec<DomainDto>,
+    /// The error budget the mesh was split under; absent for a single fitted lens
+    /// (extra).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub budget: Option<BudgetDto>,
+    /// Every domain meets the budget (extra).
+    #[serde(default = "yes")]
+    pub meets_budget: bool,
+    /// `max_domains` stopped the splitting while some domain was outside the budget
+    /// (extra).
+    #[serde(default)]
+    pub limited: bool,
+    /// For each triangle of the mesh, the id of its domain; present on request
+    /// (`--assignments`) (extra).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub assignments: Option<Vec<u32>>,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// The error budget of a decomposition (extra).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BudgetDto {
+    /// Optical tolerance, radians.
+    pub tolerance: f64,
+    /// Geometric tolerance, a fraction of the object's size; `null` for none.
+    pub geometric_tolerance: Option<f64>,
+    /// Most domains allowed.
+    pub max_domains: usize,
+}
+
+/// How far a domain's lens is from its faces (extra; see [`DomainError`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DomainErrorDto {
+    /// The optical error the tolerance bounds (95% of the flux), radians.
+    pub optical: f64,
+    /// Flux-weighted RMS ray deviation, radians.
+    pub optical_rms: f64,
+    /// Largest ray deviation of a face the axial bundle meets, radians.
+    pub optical_max: f64,
+    /// The geometric error the geometric tolerance bounds, a fraction of the size.
+    pub geometric: f64,
+    /// Area-weighted RMS distance to the lens, world units.
+    pub geometric_rms: f64,
+    /// Largest distance to the lens, world units.
+    pub geometric_max: f64,
 }
 
 /// Mesh counts and bounds.
@@ -66,6 +114,33 @@ pub struct DomainDto {
     pub axis_from_incident: bool,
     /// Eigenvalues of the area covariance, ascending, world units² (extra).
     pub eigenvalues: [f64; 3],
+    /// `"lens"` (two surfaces) or `"shell"` (one surface: an open sheet or one side
+    /// of a thin shell, `rho1 = rho2`, `thickness = 0`) (extra).
+    #[serde(default = "lens_kind")]
+    pub kind: String,
+    /// The domain's errors are within the budget (extra).
+    #[serde(default = "yes")]
+    pub meets_budget: bool,
+    /// The domain's errors; absent for a single fitted lens (extra).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<DomainErrorDto>,
+}
+
+fn lens_kind() -> String {
+    DomainKind::Lens.name().to_string()
+}
+
+impl From<&DomainError> for DomainErrorDto {
+    fn from(e: &DomainError) -> DomainErrorDto {
+        DomainErrorDto {
+            optical: e.optical,
+            optical_rms: e.optical_rms,
+            optical_max: e.optical_max,
+            geometric: e.geometric,
+            geometric_rms: e.geometric_rms,
+            geometric_max: e.geometric_max,
+        }
+    }
 }
 
 /// A lens placed in the world.
@@ -228,6 +303,20 @@ impl DomainDto {
             axis_ambiguous: fit.axis_ambiguous,
             axis_from_incident: fit.axis_from_incident,
             eigenvalues: fit.eigenvalues,
+            kind: lens_kind(),
+            meets_budget: true,
+            error: None,
+        }
+    }
+
+    /// The DTO of a lens domain of a decomposition.
+    pub fn from_domain(d: &Domain) -> DomainDto {
+        DomainDto {
+            triangles: d.faces.len(),
+            kind: d.kind.name().to_string(),
+            meets_budget: d.meets_budget,
+            error: Some((&d.error).into()),
+            ..DomainDto::new(d.id, &d.fit)
         }
     }
 }
@@ -243,6 +332,34 @@ impl FitResponse {
                 .enumerate()
                 .map(|(id, f)| DomainDto::new(id, f))
                 .collect(),
+            budget: None,
+            meets_budget: true,
+            limited: false,
+            assignments: None,
+        }
+    }
+
+    /// The answer for a mesh with `stats` split into the domains of `d` under
+    /// `budget`, lenses of index `ior`; with `assignments`, the face → domain map too.
+    pub fn from_decomposition(
+        stats: &MeshStats,
+        ior: f64,
+        d: &Decomposition,
+        budget: &Budget,
+        assignments: bool,
+    ) -> FitResponse {
+        FitResponse {
+            mesh: stats.into(),
+            ior,
+            domains: d.domains.iter().map(DomainDto::from_domain).collect(),
+            budget: Some(BudgetDto {
+                tolerance: budget.tolerance,
+                geometric_tolerance: budget.geometric,
+                max_domains: budget.max_domains,
+            }),
+            meets_budget: d.meets_budget(),
+            limited: d.limited,
+            assignments: assignments.then(|| d.assignment.clone()),
         }
     }
 }

@@ -5,9 +5,9 @@
 //! Owns: the [`Budget`] (an optical tolerance in radians, an optional geometric one,
 //! a limit on the count), [`decompose`] and its [`Decomposition`] (one [`Domain`] per
 //! region with its lens, kind, errors and whether it meets the budget, and the
-//! face → domain assignment), the optical error estimate ([`optical`]), the multi-lens
-//! refraction through the domains ([`refract`]) and the preview image ([`preview`]).
-//! Does no IO except [`preview`]'s PNG encoding into bytes.
+//! face → domain assignment), the optical error estimate ([`optical`]) and the
+//! multi-lens refraction through the domains ([`refract`]). Does no IO; the preview
+//! image of the domains is drawn by [`crate::render::preview`].
 //!
 //! Contact points: [`crate::fit::fit_faces`] fits each domain; [`crate::mesh::adjacency`]
 //! and [`crate::mesh::components`] give the face graph; [`crate::optics`] refracts
@@ -62,6 +62,7 @@
 mod engine;
 mod model;
 pub mod optical;
+pub mod refract;
 
 use rayon::prelude::*;
 
@@ -92,8 +93,9 @@ impl Budget {
     /// 160-pixel cube-map face (90° / 160 ≈ 0.0098 rad): a refraction error below what
     /// an environment-map lookup resolves.
     pub const DEFAULT_TOLERANCE: f64 = 0.01;
-    /// The default limit on the number of domains.
-    pub const DEFAULT_MAX_DOMAINS: usize = 64;
+    /// The default limit on the number of domains: room for the separate solids of a
+    /// scene export (a vase of flowers holds 72) and a few domains each.
+    pub const DEFAULT_MAX_DOMAINS: usize = 256;
 
     /// Checks every field; the error names the offending one.
     ///
@@ -279,6 +281,19 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
             regions[coarse.labels[p as usize] as usize].0.push(f as u32);
         }
         let part = engine::refine(&face_model, &graph, regions, REFINE_ITERATIONS);
+        // The search over patches judged the patches' centroids; judged face by face,
+        // some domain may still be outside the budget: go on splitting from there,
+        // face by face.
+        let over = part
+            .regions
+            .par_iter()
+            .any(|r| !face_model.judge(&r.proxy, &r.faces).1);
+        let part = if over && part.regions.len() < budget.max_domains {
+            let initial = part.regions.into_iter().map(|r| r.faces).collect();
+            engine::partition(&face_model, &graph, initial, engine_cfg)?
+        } else {
+            part
+        };
         (face_model, part)
     } else {
         let face_model = LensModel::new(mesh, cfg, budget, faces);

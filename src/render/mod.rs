@@ -26,6 +26,7 @@ pub mod cubecam;
 pub mod demo;
 pub mod models;
 pub mod npy;
+pub mod preview;
 pub mod raster;
 pub mod raytrace;
 pub mod scene;

@@ -1,10 +1,18 @@
 //! Lens domains: analytic lenses alone, fused and side by side, the budget's
 //! monotonicity and limits, the shared meshes, and the multi-lens refraction.
 
-use lensfit::decompose::{Budget, Decomposition, DomainKind, decompose};
+use std::path::{Path, PathBuf};
+
+use lensfit::decompose::refract::DomainLenses;
+use lensfit::decompose::{Budget, Decomposition, Domain, DomainKind, decompose};
+use lensfit::fit::Lens;
 use lensfit::math::{Mat3, Vec3};
 use lensfit::mesh::r#gen::{self, LensSpec};
 use lensfit::mesh::{Mesh, adjacency, triangle_normals};
+use lensfit::optics::mirror::{PlacedLens, procedure1_chain};
+use lensfit::optics::trace::{Model, Status, TraceOptions};
+
+use crate::common;
 
 /// A generated lens moved so that its centre sits at `at`.
 fn lens_at(spec: &LensSpec, at: Vec3, rings: u32, segments: u32) -> Mesh {
@@ -107,9 +115,11 @@ fn fused_pair(a: &LensSpec, b: &LensSpec, gap: f64) -> Mesh {
     mesh
 }
 
-/// Relative error of `got` against `want`.
+/// Relative error of `got` against `want`; for a true value of 0 (a flat surface),
+/// the absolute error over 0.1 (a curvature of 1e-3 is 1% of 0.1, flat to 1e-3 over a
+/// unit aperture).
 fn rel(got: f64, want: f64) -> f64 {
-    ((got - want) / want).abs()
+    (got - want).abs() / want.abs().max(if want == 0.0 { 0.1 } else { 0.0 })
 }
 
 /// The domain whose lens centre is nearest `at`.
@@ -179,4 +189,281 @@ fn fused_pair_gives_two_lenses() {
     assert_recovers(a, &LENS_A, "left lens");
     assert_recovers(b, &LENS_B, "right lens");
     assert!(d.meets_budget());
+}
+
+/// `spec` with its surfaces met in the other order (the same solid seen along `−axis`).
+fn reversed(spec: &LensSpec) -> LensSpec {
+    LensSpec {
+        rho1: -spec.rho2,
+        rho2: -spec.rho1,
+        ..*spec
+    }
+}
+
+/// Like [`assert_recovers`] for a lens whose true axis is `axis` (either sign: the fit
+/// orients it by convention), its aperture within 1% too.
+fn assert_recovers_along(dom: &Domain, spec: &LensSpec, axis: &Vec3, what: &str) {
+    let l = &dom.fit.lens;
+    let along = l.axis().dot(axis);
+    assert!(along.abs() > 0.9999, "{what}: axis {:?}", l.axis());
+    let want = if along > 0.0 { *spec } else { reversed(spec) };
+    assert_recovers(dom, &want, what);
+    assert!(
+        rel(l.aperture, spec.aperture) < 0.01,
+        "{what}: aperture {} true {}",
+        l.aperture,
+        spec.aperture
+    );
+}
+
+/// Every triangle in exactly one domain, the domains' face lists and the assignment
+/// agreeing, each domain edge-connected, ids in order.
+fn assert_partition(mesh: &Mesh, d: &Decomposition, what: &str) {
+    let n = mesh.triangles().len();
+    assert_eq!(d.assignment.len(), n, "{what}");
+    let mut seen = vec![false; n];
+    let adj = adjacency(mesh);
+    for (i, dom) in d.domains.iter().enumerate() {
+        assert_eq!(dom.id, i, "{what}");
+        assert!(!dom.faces.is_empty(), "{what}: domain {i} is empty");
+        for &f in &dom.faces {
+            assert!(!seen[f as usize], "{what}: face {f} twice");
+            seen[f as usize] = true;
+            assert_eq!(d.assignment[f as usize] as usize, i, "{what}: face {f}");
+        }
+        // Flood from the first face within the domain: it must reach all of them.
+        let mut reached = vec![false; n];
+        let mut stack = vec![dom.faces[0] as usize];
+        reached[dom.faces[0] as usize] = true;
+        let mut count = 0;
+        while let Some(t) = stack.pop() {
+            count += 1;
+            for &u in adj.neighbors(t) {
+                let u = u as usize;
+                if !reached[u] && d.assignment[u] as usize == i {
+                    reached[u] = true;
+                    stack.push(u);
+                }
+            }
+        }
+        assert_eq!(count, dom.faces.len(), "{what}: domain {i} is not connected");
+    }
+    assert!(seen.iter().all(|&s| s), "{what}: a face has no domain");
+}
+
+/// The flags say which domains are within the budget: the optical error against the
+/// tolerance (no geometric limit here), and `limited` only when the count limit was
+/// reached with some domain outside.
+fn assert_flags(d: &Decomposition, budget: &Budget, what: &str) {
+    for dom in &d.domains {
+        if dom.error.optical > budget.tolerance {
+            assert!(!dom.meets_budget, "{what}: domain {} {:?}", dom.id, dom.error);
+        }
+    }
+    if d.limited {
+        assert!(d.domains.len() >= budget.max_domains && !d.meets_budget(), "{what}");
+    }
+}
+
+const LENS_C: LensSpec = LensSpec {
+    rho1: 0.0,
+    rho2: -0.6,
+    thickness: 0.4,
+    aperture: 0.7,
+};
+
+#[test]
+fn a_single_lens_is_one_domain_at_any_reasonable_tolerance() {
+    // Biconvex, plano-convex, meniscus, biconcave.
+    let specs = [
+        LENS_A,
+        LENS_C,
+        LensSpec {
+            rho1: 0.6,
+            rho2: 0.3,
+            thickness: 0.3,
+            aperture: 0.9,
+        },
+        LensSpec {
+            rho1: -0.4,
+            rho2: 0.4,
+            thickness: 0.2,
+            aperture: 0.8,
+        },
+    ];
+    for spec in &specs {
+        let mesh = lens_at(spec, Vec3::zeros(), 24, 64);
+        for tolerance in [0.005, 0.01, 0.05, 0.2] {
+            let budget = Budget {
+                tolerance,
+                ..Budget::default()
+            };
+            let what = format!("{spec:?} at {tolerance} rad");
+            let d = decompose(&mesh, &budget).unwrap();
+            assert_eq!(d.domains.len(), 1, "{what}");
+            assert!(d.meets_budget() && !d.limited, "{what}: {:?}", d.domains[0].error);
+            assert_recovers_along(&d.domains[0], spec, &Vec3::z(), &what);
+            assert_partition(&mesh, &d, &what);
+        }
+    }
+}
+
+#[test]
+fn separate_solids_get_their_own_domains() {
+    // Three lenses, one turned to look along y, as a scene export would hold them.
+    let turn = Mat3::new(1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0);
+    let a = lens_at(&LENS_A, Vec3::zeros(), 24, 64);
+    let b = lens_at(&LENS_B, Vec3::new(3.0, 0.0, 0.0), 24, 64);
+    let c = r#gen::lens(&LENS_C, 24, 64)
+        .unwrap()
+        .transformed(&turn, &Vec3::new(0.0, 3.0, 1.0), 1.0)
+        .unwrap();
+    let mesh = Mesh::merge(&[a, b, c]).unwrap();
+    let budget = Budget::default();
+    let d = decompose(&mesh, &budget).unwrap();
+    assert_partition(&mesh, &d, "three solids");
+    assert_eq!(d.domains.len(), 3);
+    assert!(d.meets_budget());
+    let cases = [
+        (Vec3::zeros(), &LENS_A, Vec3::z()),
+        (Vec3::new(3.0, 0.0, 0.0), &LENS_B, Vec3::z()),
+        (Vec3::new(0.0, 3.0, 1.0), &LENS_C, turn * Vec3::z()),
+    ];
+    for (at, spec, axis) in cases {
+        let dom = nearest(&d, &at);
+        assert!((dom.fit.lens.center - at).norm() < 0.5, "{:?}", dom.fit.lens.center);
+        assert_recovers_along(dom, spec, &axis, &format!("lens at {at:?}"));
+    }
+    // The budget's floor on the count: three parts cannot be two domains.
+    let two = Budget {
+        max_domains: 2,
+        ..Budget::default()
+    };
+    let err = decompose(&mesh, &two).unwrap_err();
+    assert!(err.to_string().contains("max_domains"), "{err}");
+}
+
+#[test]
+fn the_count_falls_as_the_tolerance_grows_and_respects_the_limit() {
+    let mesh = fused_pair(&LENS_A, &LENS_B, 0.05);
+    let mut last = usize::MAX;
+    for tolerance in [0.002, 0.005, 0.01, 0.03, 0.1, 0.3, 1.0] {
+        let budget = Budget {
+            tolerance,
+            ..Budget::default()
+        };
+        let d = decompose(&mesh, &budget).unwrap();
+        let what = format!("fused pair at {tolerance}");
+        assert_partition(&mesh, &d, &what);
+        assert_flags(&d, &budget, &what);
+        assert!(d.domains.len() <= last, "{what}: {} after {last}", d.domains.len());
+        last = d.domains.len();
+    }
+    // At a loose tolerance the pair is one lens; never more than the tight count.
+    assert_eq!(last, 1);
+    // A limit of one keeps one domain and says it is over budget.
+    let one = Budget {
+        tolerance: 0.002,
+        max_domains: 1,
+        ..Budget::default()
+    };
+    let d = decompose(&mesh, &one).unwrap();
+    assert_eq!(d.domains.len(), 1);
+    assert!(d.limited && !d.domains[0].meets_budget);
+}
+
+/// Mesh files under the shared `meshes/` folder, recursively.
+fn mesh_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    entries.sort();
+    for p in entries {
+        if p.is_dir() {
+            mesh_files(&p, out);
+        } else if let Some(ext) = p.extension().and_then(|e| e.to_str()) {
+            if ["obj", "ply", "glb", "gltf"].contains(&ext.to_ascii_lowercase().as_str()) {
+                out.push(p);
+            }
+        }
+    }
+}
+
+#[test]
+fn every_shared_mesh_decomposes() {
+    let Some(dir) = common::shared_file("meshes") else {
+        return;
+    };
+    let mut files = Vec::new();
+    mesh_files(&dir, &mut files);
+    assert!(files.len() >= 10, "{files:?}");
+    let budget = Budget::default();
+    for path in &files {
+        let what = path.display().to_string();
+        let mesh = lensfit::mesh::load_path(path).unwrap_or_else(|e| panic!("{what}: {e}"));
+        let d = decompose(&mesh, &budget).unwrap_or_else(|e| panic!("{what}: {e}"));
+        assert_partition(&mesh, &d, &what);
+        assert_flags(&d, &budget, &what);
+        assert!(d.domains.len() <= budget.max_domains, "{what}");
+        let over = d.domains.iter().filter(|x| !x.meets_budget).count();
+        let worst = d.domains.iter().map(|x| x.error.optical).fold(0.0, f64::max);
+        eprintln!(
+            "{what}: {} triangles, {} domains, {over} over budget (worst {worst:.4} rad), limited {}",
+            mesh.triangles().len(),
+            d.domains.len(),
+            d.limited
+        );
+    }
+}
+
+/// Two separate lenses one behind the other on the z axis: a ray through both crosses
+/// both fitted lenses in order and leaves as it leaves the true pair (exact traces), to
+/// within what 1% parameter errors allow.
+#[test]
+fn a_ray_crosses_the_domains_it_meets_in_order() {
+    let a = lens_at(&LENS_A, Vec3::zeros(), 24, 64);
+    let b = lens_at(&LENS_B, Vec3::new(0.0, 0.0, 2.5), 24, 64);
+    let mesh = Mesh::merge(&[a, b]).unwrap();
+    let d = decompose(&mesh, &Budget::default()).unwrap();
+    assert_eq!(d.domains.len(), 2);
+    let lenses = DomainLenses::new(&d);
+    let truth = |spec: &LensSpec, z: f64| Lens {
+        center: Vec3::new(0.0, 0.0, z),
+        rotation: Mat3::identity(),
+        rho1: spec.rho1,
+        rho2: spec.rho2,
+        v1: -0.5 * spec.thickness,
+        thickness: spec.thickness,
+        aperture: spec.aperture,
+        ior: 1.5,
+    };
+    let placed = |l: &Lens| PlacedLens {
+        rotation: l.rotation,
+        origin: l.vertex1(),
+        lens: l.prescription(),
+    };
+    let true_pair = [placed(&truth(&LENS_A, 0.0)), placed(&truth(&LENS_B, 2.5))];
+    let opts = TraceOptions::default();
+    let first = d.assignment[0] as usize;
+    for (x, y) in [(0.0, 0.0), (0.1, 0.05), (-0.2, 0.15), (0.3, -0.1)] {
+        let start = Vec3::new(x, y, -3.0);
+        let dir = Vec3::new(0.01, -0.02, 1.0).normalize();
+        let got = lenses.refract(&start, &dir, Model::Exact, &opts);
+        assert_eq!(got.status, Status::Ok);
+        assert_eq!(got.crossed.len(), 2, "({x}, {y})");
+        // The first lens crossed is the one at z = 0 (faces of the first part).
+        assert_eq!(got.crossed[0], first);
+        let want = procedure1_chain(&true_pair, &start, &dir, Model::Exact, &opts);
+        assert_eq!(want.status, Status::Ok);
+        let angle = got.direction.dot(&want.direction).clamp(-1.0, 1.0).acos();
+        // Both lenses bend the ray: the chain differs from the first lens alone.
+        let alone = procedure1_chain(&true_pair[..1], &start, &dir, Model::Exact, &opts);
+        let bend = got.direction.dot(&alone.direction).clamp(-1.0, 1.0).acos();
+        assert!(angle < 2e-3, "({x}, {y}): {angle} rad from the true pair");
+        assert!(
+            x == 0.0 && y == 0.0 || bend > 10.0 * angle,
+            "({x}, {y}): bend {bend}, error {angle}"
+        );
+    }
 }
