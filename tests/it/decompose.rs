@@ -467,3 +467,187 @@ fn a_ray_crosses_the_domains_it_meets_in_order() {
         );
     }
 }
+
+/// An open sheet (the front cap of a lens alone) is a shell, not a lens with an
+/// invented second face.
+#[test]
+fn an_open_sheet_is_a_shell() {
+    let mesh = lens_at(&LENS_A, Vec3::zeros(), 24, 64);
+    let normals = triangle_normals(&mesh);
+    let front: Vec<[u32; 3]> = mesh
+        .triangles()
+        .iter()
+        .zip(&normals)
+        .filter(|(_, n)| n.z < -0.2)
+        .map(|(t, _)| *t)
+        .collect();
+    let sheet = Mesh::new(mesh.positions().to_vec(), front).unwrap();
+    let d = decompose(&sheet, &Budget::default()).unwrap();
+    assert_partition(&sheet, &d, "sheet");
+    assert_eq!(d.domains.len(), 1);
+    let dom = &d.domains[0];
+    assert_eq!(dom.kind, DomainKind::Shell);
+    assert_eq!(dom.fit.lens.thickness, 0.0);
+    assert_eq!(dom.fit.lens.rho1, dom.fit.lens.rho2);
+    // The sheet is the cap of curvature 0.5 met first along +z (its normals face −z).
+    let rho = if dom.fit.lens.axis().z > 0.0 {
+        dom.fit.lens.rho1
+    } else {
+        -dom.fit.lens.rho1
+    };
+    assert!(rel(rho, LENS_A.rho1) < 0.01, "rho {rho}");
+}
+
+fn temp_path(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("lensfit-decompose-{}-{name}", std::process::id()))
+}
+
+/// `lensfit fit` on the fused pair: one entry per domain with its kind and budget flag,
+/// the assignments on request, the preview PNG; bad budgets fail naming the flag.
+#[test]
+fn fit_cli_reports_domains_assignments_and_preview() {
+    let mesh = fused_pair(&LENS_A, &LENS_B, 0.05);
+    let obj = temp_path("pair.obj");
+    let png = temp_path("pair.png");
+    std::fs::write(&obj, lensfit::mesh::write::write_obj(&mesh)).unwrap();
+    let run = |args: &[&str]| {
+        std::process::Command::new(common::lensfit_bin())
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let o = obj.to_str().unwrap();
+    let out = run(&[
+        "fit",
+        o,
+        "--assignments",
+        "--max-domains",
+        "4",
+        "--preview",
+        png.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let domains = v["domains"].as_array().unwrap();
+    assert_eq!(domains.len(), 2, "{v}");
+    let n = mesh.triangles().len();
+    let mut total = 0;
+    for (i, dom) in domains.iter().enumerate() {
+        assert_eq!(dom["id"], i);
+        assert_eq!(dom["kind"], "lens");
+        assert_eq!(dom["meets_budget"], true);
+        assert!(dom["error"]["optical"].as_f64().unwrap() <= 0.01);
+        // The contract's fields are all there.
+        for key in ["center", "axis", "plane", "rotation", "rho1", "rho2", "thickness"] {
+            assert!(!dom["lens"][key].is_null(), "lens.{key}");
+        }
+        total += dom["triangles"].as_u64().unwrap() as usize;
+    }
+    assert_eq!(total, n);
+    let a = v["assignments"].as_array().unwrap();
+    assert_eq!(a.len(), n);
+    for (i, dom) in domains.iter().enumerate() {
+        let count = a.iter().filter(|x| x.as_u64() == Some(i as u64)).count();
+        assert_eq!(count as u64, dom["triangles"].as_u64().unwrap());
+    }
+    assert_eq!(v["budget"]["tolerance"], 0.01);
+    assert_eq!(v["budget"]["max_domains"], 4);
+    assert_eq!(v["meets_budget"], true);
+    assert_eq!(v["limited"], false);
+    let img = image::open(&png).unwrap();
+    assert_eq!((img.width(), img.height()), (768, 576));
+    // Without the flag there are no assignments.
+    let out = run(&["fit", o]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v.get("assignments").is_none());
+    for (args, phrase) in [
+        (vec!["--tolerance", "-1"], "tolerance"),
+        (vec!["--tolerance", "0"], "tolerance"),
+        (vec!["--max-domains", "0"], "max_domains"),
+        (vec!["--geometric-tolerance", "-0.1"], "geometric_tolerance"),
+    ] {
+        let mut all = vec!["fit", o];
+        all.extend(args.iter().copied());
+        let out = run(&all);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && out.stdout.is_empty(), "{args:?}");
+        assert!(stderr.contains(phrase), "{args:?}: {stderr}");
+    }
+    let _ = std::fs::remove_file(&obj);
+    let _ = std::fs::remove_file(&png);
+}
+
+/// The renderer's rasterizer takes the decomposition's face → domain map as its
+/// per-triangle domain ids: rendering the fused pair, each pixel's fragment names the
+/// domain under it, and the camera ray there refracts first through that domain's lens
+/// (both domains are seen, both lenses bend rays).
+#[test]
+fn a_two_domain_object_renders_through_both_lenses() {
+    use lensfit::render::camera::Camera;
+    use lensfit::render::raster::{Geometry, RasterOptions, rasterize};
+    let mesh = fused_pair(&LENS_A, &LENS_B, 0.05);
+    let d = decompose(&mesh, &Budget::default()).unwrap();
+    assert_eq!(d.domains.len(), 2);
+    let flat: Vec<[Vec3; 3]> = triangle_normals(&mesh).iter().map(|n| [*n; 3]).collect();
+    let mut geometry = Geometry::new();
+    geometry
+        .add(mesh.positions(), mesh.triangles(), &flat, 0, &d.assignment)
+        .unwrap();
+    let (w, h) = (64u32, 32u32);
+    let camera = Camera::from_basis(
+        Vec3::new(-0.1, 0.0, -8.0),
+        Vec3::z(),
+        -Vec3::x(),
+        Vec3::y(),
+        0.3,
+        0.15,
+        w,
+        h,
+    );
+    let lenses = DomainLenses::new(&d);
+    let opts = TraceOptions::default();
+    // Per pixel: the fragment's domain, the domains the camera ray crosses, and its
+    // exit direction.
+    type Px = Option<(u32, Vec<usize>, Vec3)>;
+    let mut out: Vec<Px> = vec![None; (w * h) as usize];
+    rasterize(
+        &geometry,
+        &camera,
+        &[(0.5, 0.5)],
+        &RasterOptions::default(),
+        &mut out,
+        |px, s, frag| {
+            if let Some(f) = frag {
+                let dir = camera.pixel_direction(s.film.0, s.film.1);
+                let r = lenses.refract(&camera.origin, &dir, Model::Exact, &opts);
+                *px = Some((f.domain, r.crossed, r.direction));
+            }
+        },
+    )
+    .unwrap();
+    for id in 0..2u32 {
+        // (pixel, crossed, exit) of the pixels whose fragment is in domain `id`.
+        let mine: Vec<(u32, &Vec<usize>, &Vec3)> = out
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| p.as_ref().map(|p| (i as u32, p)))
+            .filter(|(_, p)| p.0 == id)
+            .map(|(i, p)| (i, &p.1, &p.2))
+            .collect();
+        assert!(mine.len() > 50, "domain {id}: {} pixels", mine.len());
+        // Where the ray enters a lens, it is the lens of the fragment's domain.
+        let through: Vec<_> = mine.iter().filter(|p| !p.1.is_empty()).collect();
+        assert!(through.len() * 10 > mine.len() * 8, "domain {id}");
+        assert!(through.iter().all(|p| p.1[0] == id as usize), "domain {id}");
+        // The lens bends the rays through it.
+        let bent = through
+            .iter()
+            .filter(|(i, _, exit)| {
+                let dir = camera.pixel_direction(f64::from(i % w) + 0.5, f64::from(i / w) + 0.5);
+                exit.dot(&dir) < 1.0 - 1e-6
+            })
+            .count();
+        assert!(bent * 2 > through.len(), "domain {id}: {bent} bent");
+    }
+}
