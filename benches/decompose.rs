@@ -67,5 +67,6 @@ fn decompose_100k_triangles(bencher: Bencher) {
         .build()
         .expect("a one-thread pool");
     let budget = Budget::default();
-    bencher.bench(|| pool.install(|| decompose(divan::black_box(mesh), &budget).expect("decomposes")));
+    bencher
+        .bench(|| pool.install(|| decompose(divan::black_box(mesh), &budget).expect("decomposes")));
 }

@@ -68,24 +68,30 @@ struct FitArgs {
     /// round objects whose axis is not unique, chosen by it.
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
     incident: Option<lensfit::math::Vec3>,
-    /// Largest optical error of a lens domain, radians: how differently (95% of the
-    /// light through it) the domain's lens bends the rays along its axis from the
-    /// surfaces it stands for. The mesh is split into as few domains as this allows.
-    /// Default 0.01 rad (0.57°, about a texel of a 160-pixel cube-map face).
-    #[arg(long, default_value_t = lensfit::decompose::Budget::DEFAULT_TOLERANCE, allow_negative_numbers = true)]
-    tolerance: f64,
-    /// Largest geometric error of a domain as well, a fraction of the object's size
-    /// (distance to the lens over the bounding-box diagonal). Default: none.
+    /// Split the mesh into lens domains, as few as this allows: the largest optical
+    /// error of a domain, radians (how differently, for 95% of the light through it,
+    /// the domain's lens bends the rays along its axis from the surfaces it stands
+    /// for). Default 0.01 rad (0.57°, about a texel of a 160-pixel cube-map face).
+    /// Without any of --tolerance, --geometric-tolerance, --max-domains, --assignments
+    /// and --preview the whole mesh is fitted as one lens.
+    #[arg(long, allow_negative_numbers = true)]
+    tolerance: Option<f64>,
+    /// Split into lens domains (see --tolerance) with a geometric limit as well: a
+    /// fraction of the object's size (distance to the lens over the bounding-box
+    /// diagonal). Default: none.
     #[arg(long, allow_negative_numbers = true)]
     geometric_tolerance: Option<f64>,
-    /// At most this many lens domains (at least the number of separate parts of the
-    /// mesh); domains still outside the tolerance are flagged `"meets_budget": false`.
-    #[arg(long, default_value_t = lensfit::decompose::Budget::DEFAULT_MAX_DOMAINS)]
-    max_domains: usize,
-    /// Also print, as `"assignments"`, the domain id of every triangle.
+    /// Split into lens domains (see --tolerance), at most this many (at least the
+    /// number of separate parts of the mesh; default 256); domains still outside the
+    /// tolerance are flagged `"meets_budget": false`.
+    #[arg(long)]
+    max_domains: Option<usize>,
+    /// Split into lens domains (see --tolerance) and also print, as `"assignments"`,
+    /// the domain id of every triangle.
     #[arg(long)]
     assignments: bool,
-    /// Also draw the domains, each in its own colour with its axis, to this PNG.
+    /// Split into lens domains (see --tolerance) and draw them, each in its own colour
+    /// with its axis, to this PNG.
     #[arg(long)]
     preview: Option<PathBuf>,
 }
@@ -239,12 +245,24 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
     let mesh = lensfit::mesh::load_path(&args.mesh)?;
     let ior = args.ior.or(mesh.ior()).unwrap_or(1.5);
     let cfg = fit::FitConfig::new(ior, args.incident)?;
+    let split = args.tolerance.is_some()
+        || args.geometric_tolerance.is_some()
+        || args.max_domains.is_some()
+        || args.assignments
+        || args.preview.is_some();
+    if !split {
+        // Statistics and fit read the mesh independently: run them side by side.
+        let (stats, lens) = rayon::join(|| mesh.stats(), || fit::fit_lens(&mesh, &cfg));
+        let response = FitResponse::new(&stats, ior, &[lens?]);
+        println!("{}", serde_json::to_string_pretty(&response)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    let defaults = lensfit::decompose::Budget::default();
     let budget = lensfit::decompose::Budget {
-        tolerance: args.tolerance,
+        tolerance: args.tolerance.unwrap_or(defaults.tolerance),
         geometric: args.geometric_tolerance,
-        max_domains: args.max_domains,
+        max_domains: args.max_domains.unwrap_or(defaults.max_domains),
     };
-    // Statistics and decomposition read the mesh independently: run them side by side.
     let (stats, domains) = rayon::join(
         || mesh.stats(),
         || lensfit::decompose::decompose_with(&mesh, &budget, &cfg),

@@ -391,7 +391,8 @@ impl<'a> LensModel<'a> {
                     let q = lens.rotation * (p - lens.center);
                     compare(&proxy.shape, &q, &(lens.rotation * n), scale)
                 });
-                let mean = |f: fn(&optical::FaceResidual) -> f64| at.iter().map(f).sum::<f64>() / 3.0;
+                let mean =
+                    |f: fn(&optical::FaceResidual) -> f64| at.iter().map(f).sum::<f64>() / 3.0;
                 optical::FaceResidual {
                     distance: mean(|r| r.distance),
                     normal_angle: mean(|r| r.normal_angle),

@@ -245,7 +245,11 @@ pub fn compare(lens: &LensShape, q: &Vec3, n: &Vec3, scale: f64) -> FaceResidual
     let (deviation, transmittance) = match at.part {
         Part::Rim => (0.0, 0.0),
         Part::Front if lens.shell => {
-            let (from, to) = if lens.exit { (lens.ior, 1.0) } else { (1.0, lens.ior) };
+            let (from, to) = if lens.exit {
+                (lens.ior, 1.0)
+            } else {
+                (1.0, lens.ior)
+            };
             single_interface(n, &at_height(lens.v1, lens.rho1), from, to)
         }
         Part::Front => {
@@ -351,17 +355,19 @@ fn front_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3) -> (f64, f64)
     let t = t_in * transmit(&t_fit, &m2, nu, 1.0);
     // The exact exit of both internal rays through the same fitted exit surface gives
     // the gain actually applied to this error (g itself for small errors).
-    let gain = match (refract(&t_true, &m2, nu, 1.0), refract(&t_fit, &m2, nu, 1.0)) {
+    let gain = match (
+        refract(&t_true, &m2, nu, 1.0),
+        refract(&t_fit, &m2, nu, 1.0),
+    ) {
         (Refraction::Refracted(a), Refraction::Refracted(b)) if delta > 0.0 => {
             dir_angle(&a, &b) / delta
         }
         (Refraction::Refracted(_), Refraction::Refracted(_)) => 0.0,
         // Both rays are reflected back into the glass by the exit surface: the lens
         // traps them as the true surface does, off by the reflected rays' angle.
-        (
-            Refraction::TotalInternalReflection(a),
-            Refraction::TotalInternalReflection(b),
-        ) => return (dir_angle(&a, &b), t),
+        (Refraction::TotalInternalReflection(a), Refraction::TotalInternalReflection(b)) => {
+            return (dir_angle(&a, &b), t);
+        }
         _ => return (half_pi, t),
     };
     let Some(g) = exit_gain(&t_fit, &m2, nu) else {

@@ -92,8 +92,7 @@ impl DomainLenses {
         };
         let mut done = vec![false; self.placed.len()];
         for _ in 0..self.placed.len() {
-            let Some((i, step)) = self.next(&out.point, &out.direction, &done, model, opts)
-            else {
+            let Some((i, step)) = self.next(&out.point, &out.direction, &done, model, opts) else {
                 break;
             };
             done[i] = true;

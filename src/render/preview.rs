@@ -24,7 +24,11 @@ pub const MAX_PREVIEW_SIZE: u32 = 8192;
 /// neighbouring ids differ clearly, at two alternating lightnesses.
 pub fn domain_color(id: u32) -> [f32; 3] {
     let h = (f64::from(id) * 0.618_033_988_749_895).fract() * 6.0;
-    let (s, v) = if id % 2 == 0 { (0.65, 0.9) } else { (0.8, 0.65) };
+    let (s, v) = if id % 2 == 0 {
+        (0.65, 0.9)
+    } else {
+        (0.8, 0.65)
+    };
     let c = v * s;
     let x = c * (1.0 - ((h % 2.0) - 1.0).abs());
     // `h` lies in [0, 6): its sextant picks the order of the channels.
@@ -70,8 +74,14 @@ fn preview_camera(lo: &Vec3, hi: &Vec3, width: u32, height: u32) -> Camera {
 
 /// Paints a disc of radius `r` pixels at `(x, y)`.
 fn disc(out: &mut [[f32; 3]], w: u32, h: u32, x: f64, y: f64, r: f64, color: [f32; 3]) {
-    let (x0, x1) = ((x - r).floor().max(0.0), (x + r).ceil().min(f64::from(w) - 1.0));
-    let (y0, y1) = ((y - r).floor().max(0.0), (y + r).ceil().min(f64::from(h) - 1.0));
+    let (x0, x1) = (
+        (x - r).floor().max(0.0),
+        (x + r).ceil().min(f64::from(w) - 1.0),
+    );
+    let (y0, y1) = (
+        (y - r).floor().max(0.0),
+        (y + r).ceil().min(f64::from(h) - 1.0),
+    );
     if !(x0 <= x1 && y0 <= y1) {
         return;
     }
@@ -89,14 +99,30 @@ fn disc(out: &mut [[f32; 3]], w: u32, h: u32, x: f64, y: f64, r: f64, color: [f3
 
 /// Draws the segment `a..b` (pixels) `r` pixels wide.
 #[allow(clippy::too_many_arguments)]
-fn segment(out: &mut [[f32; 3]], w: u32, h: u32, a: (f64, f64), b: (f64, f64), r: f64, c: [f32; 3]) {
+fn segment(
+    out: &mut [[f32; 3]],
+    w: u32,
+    h: u32,
+    a: (f64, f64),
+    b: (f64, f64),
+    r: f64,
+    c: [f32; 3],
+) {
     let len = (b.0 - a.0).hypot(b.1 - a.1);
     // Pixels off the frame are clipped by `disc`; a very long segment (an axis seen
     // end-on from near its vanishing point) is cut to a sane number of steps.
     let steps = (2.0 * len).ceil().clamp(1.0, 8.0 * f64::from(w.max(h)));
     for k in 0..=steps as u32 {
         let t = f64::from(k) / steps;
-        disc(out, w, h, a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1), r, c);
+        disc(
+            out,
+            w,
+            h,
+            a.0 + t * (b.0 - a.0),
+            a.1 + t * (b.1 - a.1),
+            r,
+            c,
+        );
     }
 }
 
@@ -193,7 +219,15 @@ pub fn domain_preview(mesh: &Mesh, d: &Decomposition, width: u32, height: u32) -
         }
         if let Some(c) = screen[1] {
             disc(&mut color, width, height, c.0, c.1, 2.5 * r, [0.0; 3]);
-            disc(&mut color, width, height, c.0, c.1, 1.5 * r, domain_color(id));
+            disc(
+                &mut color,
+                width,
+                height,
+                c.0,
+                c.1,
+                1.5 * r,
+                domain_color(id),
+            );
         }
     }
     Ok(Frame {

@@ -246,7 +246,11 @@ fn assert_partition(mesh: &Mesh, d: &Decomposition, what: &str) {
                 }
             }
         }
-        assert_eq!(count, dom.faces.len(), "{what}: domain {i} is not connected");
+        assert_eq!(
+            count,
+            dom.faces.len(),
+            "{what}: domain {i} is not connected"
+        );
     }
     assert!(seen.iter().all(|&s| s), "{what}: a face has no domain");
 }
@@ -257,11 +261,18 @@ fn assert_partition(mesh: &Mesh, d: &Decomposition, what: &str) {
 fn assert_flags(d: &Decomposition, budget: &Budget, what: &str) {
     for dom in &d.domains {
         if dom.error.optical > budget.tolerance {
-            assert!(!dom.meets_budget, "{what}: domain {} {:?}", dom.id, dom.error);
+            assert!(
+                !dom.meets_budget,
+                "{what}: domain {} {:?}",
+                dom.id, dom.error
+            );
         }
     }
     if d.limited {
-        assert!(d.domains.len() >= budget.max_domains && !d.meets_budget(), "{what}");
+        assert!(
+            d.domains.len() >= budget.max_domains && !d.meets_budget(),
+            "{what}"
+        );
     }
 }
 
@@ -301,7 +312,11 @@ fn a_single_lens_is_one_domain_at_any_reasonable_tolerance() {
             let what = format!("{spec:?} at {tolerance} rad");
             let d = decompose(&mesh, &budget).unwrap();
             assert_eq!(d.domains.len(), 1, "{what}");
-            assert!(d.meets_budget() && !d.limited, "{what}: {:?}", d.domains[0].error);
+            assert!(
+                d.meets_budget() && !d.limited,
+                "{what}: {:?}",
+                d.domains[0].error
+            );
             assert_recovers_along(&d.domains[0], spec, &Vec3::z(), &what);
             assert_partition(&mesh, &d, &what);
         }
@@ -331,7 +346,11 @@ fn separate_solids_get_their_own_domains() {
     ];
     for (at, spec, axis) in cases {
         let dom = nearest(&d, &at);
-        assert!((dom.fit.lens.center - at).norm() < 0.5, "{:?}", dom.fit.lens.center);
+        assert!(
+            (dom.fit.lens.center - at).norm() < 0.5,
+            "{:?}",
+            dom.fit.lens.center
+        );
         assert_recovers_along(dom, spec, &axis, &format!("lens at {at:?}"));
     }
     // The budget's floor on the count: three parts cannot be two domains.
@@ -356,7 +375,11 @@ fn the_count_falls_as_the_tolerance_grows_and_respects_the_limit() {
         let what = format!("fused pair at {tolerance}");
         assert_partition(&mesh, &d, &what);
         assert_flags(&d, &budget, &what);
-        assert!(d.domains.len() <= last, "{what}: {} after {last}", d.domains.len());
+        assert!(
+            d.domains.len() <= last,
+            "{what}: {} after {last}",
+            d.domains.len()
+        );
         last = d.domains.len();
     }
     // At a loose tolerance the pair is one lens; never more than the tight count.
@@ -407,7 +430,11 @@ fn every_shared_mesh_decomposes() {
         assert_flags(&d, &budget, &what);
         assert!(d.domains.len() <= budget.max_domains, "{what}");
         let over = d.domains.iter().filter(|x| !x.meets_budget).count();
-        let worst = d.domains.iter().map(|x| x.error.optical).fold(0.0, f64::max);
+        let worst = d
+            .domains
+            .iter()
+            .map(|x| x.error.optical)
+            .fold(0.0, f64::max);
         eprintln!(
             "{what}: {} triangles, {} domains, {over} over budget (worst {worst:.4} rad), limited {}",
             mesh.triangles().len(),
@@ -539,7 +566,15 @@ fn fit_cli_reports_domains_assignments_and_preview() {
         assert_eq!(dom["meets_budget"], true);
         assert!(dom["error"]["optical"].as_f64().unwrap() <= 0.01);
         // The contract's fields are all there.
-        for key in ["center", "axis", "plane", "rotation", "rho1", "rho2", "thickness"] {
+        for key in [
+            "center",
+            "axis",
+            "plane",
+            "rotation",
+            "rho1",
+            "rho2",
+            "thickness",
+        ] {
             assert!(!dom["lens"][key].is_null(), "lens.{key}");
         }
         total += dom["triangles"].as_u64().unwrap() as usize;
@@ -557,10 +592,18 @@ fn fit_cli_reports_domains_assignments_and_preview() {
     assert_eq!(v["limited"], false);
     let img = image::open(&png).unwrap();
     assert_eq!((img.width(), img.height()), (768, 576));
-    // Without the flag there are no assignments.
+    // The tolerance alone splits too, without assignments.
+    let out = run(&["fit", o, "--tolerance", "0.01"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["domains"].as_array().unwrap().len(), 2);
+    assert!(v.get("assignments").is_none());
+    // Without any budget flag, the whole mesh is one lens, as DESIGN.md's contract has
+    // it.
     let out = run(&["fit", o]);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert!(v.get("assignments").is_none());
+    assert_eq!(v["domains"].as_array().unwrap().len(), 1);
+    assert_eq!(v["domains"][0]["triangles"].as_u64(), Some(n as u64));
+    assert!(v.get("budget").is_none() && v.get("assignments").is_none());
     for (args, phrase) in [
         (vec!["--tolerance", "-1"], "tolerance"),
         (vec!["--tolerance", "0"], "tolerance"),
