@@ -22,11 +22,12 @@
 //! bundle along its axis) — how differently the fitted lens bends them from the true
 //! face, from the face's normal and position residuals (the derivation is in
 //! [`optical`]'s docs, checked there against exact traces). A domain's optical error
-//! is the RMS of `δ` over the bundle's flux, each face weighted by its area projected
-//! on the lens plane (`A·|n·axis|`: faces along the axis let no axial light through);
-//! its geometric error is the area-weighted RMS distance of its faces to the lens,
+//! is the deviation `δ` that 95% of the bundle's flux stays within, each face weighted
+//! by its area projected on the lens plane (`A·|n·axis|`: faces along the axis let no
+//! axial light through) times the Fresnel transmittance of the fitted lens there; its
+//! geometric error is the distance to the lens that 95% of its area stays within,
 //! relative to the size (bounding-box diagonal) of the connected part of the mesh it
-//! belongs to. [`DomainError`] also reports the largest values.
+//! belongs to. [`DomainError`] also reports the RMS and largest values.
 //!
 //! # The algorithm
 //!
@@ -75,12 +76,12 @@ use model::{Elements, LensModel, PatchGraph, Proxy, patches};
 /// How much error a domain may have, and how many domains there may be.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Budget {
-    /// The largest optical error of a domain, in radians: the flux-weighted RMS
-    /// deviation of the axial rays (see the module docs). `> 0`; `f64::INFINITY`
-    /// sets no optical limit. Default [`Budget::DEFAULT_TOLERANCE`].
+    /// The largest optical error of a domain, in radians: the deviation of the axial
+    /// rays that 95% of the flux through it stays within (see the module docs). `> 0`;
+    /// `f64::INFINITY` sets no optical limit. Default [`Budget::DEFAULT_TOLERANCE`].
     pub tolerance: f64,
     /// The largest geometric error of a domain, as a fraction of the size of its part
-    /// of the mesh (the area-weighted RMS distance of its faces to its lens over the
+    /// of the mesh (the distance to its lens that 95% of its area stays within, over the
     /// part's bounding-box diagonal); `None` sets no geometric limit (the default).
     pub geometric: Option<f64>,
     /// At most this many domains (`≥ 1`, and at least the number of connected parts

@@ -46,15 +46,16 @@
 //! single interface: its deviation is `Δ`, the difference of the refracted directions.
 //!
 //! Domains aggregate `δ` over the flux of the axial bundle, each face weighted by its
-//! area projected on the lens plane, `A·|n·z|` (see [`super::DomainError`]). The tests
+//! area projected on the lens plane, `A·|n·z|`, times the light the fitted lens lets
+//! through there ([`FaceResidual::transmittance`]: unpolarised Fresnel at both
+//! surfaces, so near-grazing faces, which pass little light, count little) (see
+//! [`super::DomainError`]). The tests
 //! check `δ` against exact traces ([`crate::optics::trace::trace_exact`]) through lenses
 //! with perturbed curvatures, thickness and tilt.
 
 use crate::fit::surface::geometric_distance;
-use crate::math::{Vec2, Vec3};
-use crate::optics::ThickLens;
+use crate::math::Vec3;
 use crate::optics::snell::{Refraction, fresnel_dielectric, refract};
-use crate::optics::trace::{Ray, Status, TraceOptions, TraceResult, trace_exact};
 
 /// The part of a lens a face is compared with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -305,29 +306,6 @@ fn exit_gain(t: &Vec3, m: &Vec3, nu: f64) -> Option<f64> {
     Some(nu * cos_in / ((1.0 - sin_out) * (1.0 + sin_out)).sqrt())
 }
 
-impl LensShape {
-    /// The prescription in the optics frame (vertex 1 at `z = 0`), without aperture:
-    /// the estimate follows the fitted caps wherever the faces are.
-    fn optics(&self) -> ThickLens {
-        ThickLens {
-            rho1: self.rho1,
-            rho2: self.rho2,
-            thickness: (self.v2 - self.v1).max(0.0),
-            ior: self.ior,
-            aperture: None,
-        }
-    }
-}
-
-/// The fitted lens's exact trace of the axial ray at lens-frame height `(x, y)`.
-fn axial_trace(lens: &ThickLens, x: f64, y: f64) -> TraceResult {
-    let ray = Ray {
-        height: Vec2::new(x, y),
-        direction: Vec3::z(),
-    };
-    trace_exact(lens, &ray, &TraceOptions::default())
-}
-
 /// Steps 1–3 of the module docs for a face on surface 1; `q` in the optics frame
 /// (vertex 1 at `z = 0`).
 fn front_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3) -> (f64, f64) {
@@ -340,18 +318,11 @@ fn front_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3) -> (f64, f64)
         _ => return (half_pi, t_in),
     };
     let delta = dir_angle(&t_true, &t_fit);
-    // The fitted exit: the exact trace of the fitted lens at the face's height.
-    let optics = lens.optics();
-    let trace = axial_trace(&optics, q.x, q.y);
-    let (path, m2) = match trace.status {
-        Status::Ok | Status::Tir => {
-            let p2 = trace.exit_point;
-            let m2 = cap_normal(optics.thickness, optics.rho2, &p2).0;
-            ((p2 - trace.entry_point).norm(), m2)
-        }
-        // The fitted ray leaves by the rim: only the internal error is known.
-        Status::Miss => return (delta, t_in),
-    };
+    // The fitted exit: where the fitted internal ray meets surface 2 (a plane through
+    // vertex 2 if it misses the sphere).
+    let d = (lens.v2 - lens.v1).max(0.0);
+    let (path, m2) =
+        meet_cap(q, &t_fit, d, lens.rho2).unwrap_or(((d - q.z).max(0.0) / t_fit.z, z));
     let t = t_in * transmit(&t_fit, &m2, nu, 1.0);
     // The exact exit of both internal rays through the same fitted exit surface gives
     // the gain actually applied to this error (g itself for small errors).
@@ -383,68 +354,48 @@ fn front_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3) -> (f64, f64)
     (normal_term + turn.abs() * slope * dz.abs(), t)
 }
 
-/// The fitted internal ray that leaves surface 2 at distance `r` from the axis, in
-/// the meridional plane of the unit radial `e`: the axial ray whose exact trace
-/// through the fitted lens exits there, its entry height found by a safeguarded
-/// secant search, and its entry point (optics frame). `None` when no axial ray gets
-/// there.
-fn internal_ray(lens: &ThickLens, e: &Vec3, r: f64) -> Option<(Vec3, Vec3)> {
-    let exit_at = |h: f64| -> Option<(f64, (Vec3, Vec3))> {
-        let t = axial_trace(lens, e.x * h, e.y * h);
-        if t.status == Status::Miss {
-            return None;
-        }
-        let d = (t.exit_point - t.entry_point).try_normalize(0.0)?;
-        Some((t.exit_point.xy().dot(&e.xy()), (d, t.entry_point)))
-    };
-    // Bracket the entry height: from the axis out to where the traces stop.
-    let (mut lo, mut hi) = (0.0f64, r.max(f64::MIN_POSITIVE));
-    let (mut f_lo, mut d) = exit_at(lo).map(|(x, d)| (x - r, d))?;
-    let mut f_hi = match exit_at(hi) {
-        Some((x, dh)) => {
-            d = dh;
-            x - r
-        }
-        None => f64::NAN,
-    };
-    // Widen until the exit passes `r` (diverging lenses), within reason.
-    let mut tries = 0;
-    while f_hi.is_finite() && f_hi < 0.0 && tries < 8 {
-        lo = hi;
-        f_lo = f_hi;
-        hi *= 1.5;
-        f_hi = exit_at(hi).map_or(f64::NAN, |(x, _)| x - r);
-        tries += 1;
-    }
-    for _ in 0..40 {
-        let mid = if f_hi.is_finite() && f_hi > f_lo {
-            // Secant, kept inside the bracket.
-            let s = lo - f_lo * (hi - lo) / (f_hi - f_lo);
-            if s > lo && s < hi { s } else { 0.5 * (lo + hi) }
-        } else {
-            0.5 * (lo + hi)
-        };
-        match exit_at(mid) {
-            Some((x, dm)) => {
-                d = dm;
-                let f = x - r;
-                if f.abs() <= 1e-9 * r.max(1e-300) {
-                    break;
-                }
-                if f < 0.0 {
-                    (lo, f_lo) = (mid, f);
-                } else {
-                    (hi, f_hi) = (mid, f);
-                }
+/// The fitted internal ray that reaches distance `r` from the axis at height `qz`
+/// (lens frame): `+z` refracted by surface 1 at the entry height found by fixed-point
+/// iteration (the ray's radial drift is small), in the meridional plane of `e` (unit,
+/// radial); with its entry point. `None` when surface 1 does not let it in.
+fn internal_ray(lens: &LensShape, e: &Vec3, r: f64, qz: f64) -> Option<(Vec3, Vec3)> {
+    let z = Vec3::z();
+    let ray_at = |h: f64| -> Option<(Vec3, Vec3, f64)> {
+        let z1 = cap_z(lens.v1, lens.rho1, h)?;
+        let p = e * h + z * z1;
+        let m1 = cap_normal(lens.v1, lens.rho1, &p).0;
+        match refract(&z, &m1, 1.0, lens.ior) {
+            Refraction::Refracted(t) if t.z > 0.0 => {
+                Some((t, p, h + t.dot(e) / t.z * (qz - z1)))
             }
-            // Past the last height that gets through: the bracket shrinks from above.
-            None => (hi, f_hi) = (mid, f64::NAN),
+            _ => None,
         }
-        if hi - lo <= 1e-12 * hi {
+    };
+    let mut h = r;
+    let mut best = None;
+    for _ in 0..6 {
+        let Some((t, p, arrival)) = ray_at(h) else {
             break;
-        }
+        };
+        best = Some((t, p));
+        h += r - arrival;
     }
-    Some(d)
+    best
+}
+
+/// Where the ray from `p` along unit `t` (`t.z > 0`) meets the cap `(z0, ρ)`: the
+/// path length to it and the cap's normal there, by fixed-point iteration on the
+/// cap's height (the ray runs near the axis, so it converges in a few steps).
+fn meet_cap(p: &Vec3, t: &Vec3, z0: f64, rho: f64) -> Option<(f64, Vec3)> {
+    let mut s = 0.0;
+    for _ in 0..6 {
+        let x = p + t * s;
+        let zc = cap_z(z0, rho, x.xy().norm())?;
+        s = (zc - p.z) / t.z;
+    }
+    let x = p + t * s;
+    let zc = cap_z(z0, rho, x.xy().norm())?;
+    Some((s.max(0.0), cap_normal(z0, rho, &Vec3::new(x.x, x.y, zc)).0))
 }
 
 /// The module docs' estimate for a face on surface 2.
@@ -453,12 +404,11 @@ fn back_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3) -> (f64, f64) 
     let nu = lens.ior;
     let r = q.xy().norm();
     let inside = (r > 0.0)
-        .then(|| internal_ray(&lens.optics(), &Vec3::new(q.x / r, q.y / r, 0.0), r))
-        .flatten()
-        .filter(|(t, _)| t.z > 0.0);
+        .then(|| internal_ray(lens, &Vec3::new(q.x / r, q.y / r, 0.0), r, q.z))
+        .flatten();
     let (t_int, t_in) = match inside {
         Some((t, entry)) => {
-            let m1 = cap_normal(0.0, lens.rho1, &entry).0;
+            let m1 = cap_normal(lens.v1, lens.rho1, &entry).0;
             (t, transmit(&Vec3::z(), &m1, 1.0, nu))
         }
         None => (Vec3::z(), 1.0 - fresnel_dielectric(1.0, 1.0, nu)),
