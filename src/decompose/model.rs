@@ -44,6 +44,8 @@ const OUTLIER_RMS: f64 = 3.0;
 const FIT_SAMPLE: usize = 256;
 /// The search scores candidate fits on at most this many elements.
 const SCORE_SAMPLE: usize = 512;
+/// The final fits compare their candidates on at most this many elements.
+const FINAL_SAMPLE: usize = 8192;
 
 /// A fitted domain, as the engine carries it.
 #[derive(Clone, Debug)]
@@ -501,10 +503,13 @@ impl<'a> LensModel<'a> {
         self.fit_with(&fit_on, &judge_on, hint, own_axis)
     }
 
-    /// The final fit of a domain: every face, every candidate, judged on every element.
+    /// The final fit of a domain: every face, every candidate, the candidates compared
+    /// on an evenly spread sample of [`FINAL_SAMPLE`] elements (all of them in smaller
+    /// domains; the chosen one is then judged on all of them by [`LensModel::judge`]).
     pub(crate) fn fit_all(&self, elements: &[u32], hint: Option<&Proxy>) -> Result<Proxy> {
         let faces = self.faces_of(elements);
-        self.fit_with(&faces, elements, hint, true)
+        let judge_on = sample(elements, FINAL_SAMPLE);
+        self.fit_with(&faces, &judge_on, hint, true)
     }
 
     /// The proxy of a region with the lowest ratio to the budget over the elements
