@@ -130,6 +130,10 @@ pub(crate) struct Partition<P> {
 
 const FREE: u32 = u32::MAX;
 
+/// A candidate cut as ranked before growing: its two sides' scores, the cut's index,
+/// the two sides' faces and their proxies.
+type RankedCut<P> = (f64, f64, usize, Vec<u32>, Vec<u32>, P, P);
+
 /// Grow-and-refit rounds spent on each candidate cut before the cuts are compared.
 const TRIAL_ROUNDS: usize = 2;
 /// A union explained by one proxy with at most this many times the energy of its two
@@ -438,7 +442,7 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
         let new_label = self.slots.len() as u32;
         let mut best: Option<(f64, f64, Trial<M::Proxy>)> = None;
         // Rank the cuts by their two sides as cut, then grow the most promising ones.
-        let mut ranked: Vec<(f64, f64, usize, Vec<u32>, Vec<u32>, M::Proxy, M::Proxy)> = keys
+        let mut ranked: Vec<RankedCut<M::Proxy>> = keys
             .iter()
             .enumerate()
             .filter_map(|(k, key)| {
@@ -688,7 +692,8 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
             // the worst region worse, and stop.
             let worst_after = worst_of(self);
             if cmp_f64(worst_after, worst_before) == Ordering::Greater
-                && !(worst_after - worst_before <= 1e-9 * worst_before.abs())
+                && cmp_f64(worst_after - worst_before, 1e-9 * worst_before.abs())
+                    == Ordering::Greater
             {
                 for (&f, &b) in pool.iter().zip(&before) {
                     self.labels[f as usize] = b;

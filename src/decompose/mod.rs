@@ -107,7 +107,7 @@ impl Budget {
     /// assert!(bad.validate().unwrap_err().to_string().contains("tolerance"));
     /// ```
     pub fn validate(&self) -> Result<()> {
-        if !(self.tolerance > 0.0) {
+        if self.tolerance.is_nan() || self.tolerance <= 0.0 {
             return Err(Error::invalid(
                 "tolerance",
                 format!(
@@ -117,7 +117,7 @@ impl Budget {
             ));
         }
         if let Some(g) = self.geometric {
-            if !(g > 0.0) {
+            if g.is_nan() || g <= 0.0 {
                 return Err(Error::invalid(
                     "geometric_tolerance",
                     format!("must be a positive fraction of the object's size, got {g}"),

@@ -534,7 +534,8 @@ impl<'a> LensModel<'a> {
             let Ok(fit) = fit else {
                 return;
             };
-            if !(fit.lens.thickness >= 0.0)
+            if fit.lens.thickness.is_nan()
+                || fit.lens.thickness < 0.0
                 || self.one_sidedness(&fit.lens.axis(), judge_on) > SHELL_FLUX
             {
                 return;
@@ -677,7 +678,7 @@ impl<'a> LensModel<'a> {
                 + g * g.transpose() * 9.0)
                 * (a / 12.0);
         }
-        if !(area > 0.0) {
+        if area.is_nan() || area <= 0.0 {
             return Err(Error::Unfittable("the faces have no area".into()));
         }
         let mean = sum / area;
@@ -774,7 +775,7 @@ impl<'a> LensModel<'a> {
 /// 0 when there is no weight.
 fn weighted_quantile(pairs: &mut [(f64, f64)], q: f64) -> f64 {
     let total: f64 = pairs.iter().map(|p| p.1).sum();
-    if !(total > 0.0) {
+    if total.is_nan() || total <= 0.0 {
         return 0.0;
     }
     pairs.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));

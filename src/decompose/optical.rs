@@ -321,8 +321,7 @@ fn front_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3) -> (f64, f64)
     // The fitted exit: where the fitted internal ray meets surface 2 (a plane through
     // vertex 2 if it misses the sphere).
     let d = (lens.v2 - lens.v1).max(0.0);
-    let (path, m2) =
-        meet_cap(q, &t_fit, d, lens.rho2).unwrap_or(((d - q.z).max(0.0) / t_fit.z, z));
+    let (path, m2) = meet_cap(q, &t_fit, d, lens.rho2).unwrap_or(((d - q.z).max(0.0) / t_fit.z, z));
     let t = t_in * transmit(&t_fit, &m2, nu, 1.0);
     // The exact exit of both internal rays through the same fitted exit surface gives
     // the gain actually applied to this error (g itself for small errors).
@@ -365,9 +364,7 @@ fn internal_ray(lens: &LensShape, e: &Vec3, r: f64, qz: f64) -> Option<(Vec3, Ve
         let p = e * h + z * z1;
         let m1 = cap_normal(lens.v1, lens.rho1, &p).0;
         match refract(&z, &m1, 1.0, lens.ior) {
-            Refraction::Refracted(t) if t.z > 0.0 => {
-                Some((t, p, h + t.dot(e) / t.z * (qz - z1)))
-            }
+            Refraction::Refracted(t) if t.z > 0.0 => Some((t, p, h + t.dot(e) / t.z * (qz - z1))),
             _ => None,
         }
     };

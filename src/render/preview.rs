@@ -82,7 +82,7 @@ fn disc(out: &mut [[f32; 3]], w: u32, h: u32, x: f64, y: f64, r: f64, color: [f3
         (y - r).floor().max(0.0),
         (y + r).ceil().min(f64::from(h) - 1.0),
     );
-    if !(x0 <= x1 && y0 <= y1) {
+    if x0 > x1 || y0 > y1 || x0.is_nan() || y0.is_nan() {
         return;
     }
     for py in y0 as u32..=y1 as u32 {
@@ -157,7 +157,7 @@ pub fn domain_preview(mesh: &Mesh, d: &Decomposition, width: u32, height: u32) -
         lo = lo.inf(v);
         hi = hi.sup(v);
     }
-    if !(lo.x <= hi.x) {
+    if lo.x > hi.x || lo.x.is_nan() {
         lo = Vec3::zeros();
         hi = Vec3::zeros();
     }
