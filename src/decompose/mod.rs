@@ -57,7 +57,9 @@
 //! let d = decompose(&mesh, &Budget::default()).unwrap();
 //! assert_eq!(d.domains.len(), 1);
 //! assert!(d.domains[0].meets_budget);
-//! assert!((d.domains[0].fit.lens.rho1 - 0.5).abs() < 1e-6);
+//! // Within 1% of the true curvature (the lens is tessellated: 16 rings, 32 segments).
+//! let rho1 = d.domains[0].fit.lens.rho1;
+//! assert!((rho1 - 0.5).abs() < 0.005, "rho1 = {rho1}");
 //! ```
 
 mod engine;
