@@ -694,3 +694,23 @@ fn a_two_domain_object_renders_through_both_lenses() {
         assert!(bent * 2 > through.len(), "domain {id}: {bent} bent");
     }
 }
+
+/// The same mesh gives the same decomposition on one thread and on three (the fused
+/// pair has more than 8192 triangles: the patch search, its face-by-face refinement
+/// and the final fits all run).
+#[test]
+fn the_result_does_not_depend_on_the_thread_count() {
+    let mesh = fused_pair(&LENS_A, &LENS_B, 0.05);
+    assert!(mesh.triangles().len() > 8192);
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| decompose(&mesh, &Budget::default()).unwrap())
+    };
+    let one = run(1);
+    let three = run(3);
+    assert_eq!(one.assignment, three.assignment);
+    assert_eq!(one, three);
+}
