@@ -210,7 +210,10 @@ pub struct Decomposition {
     /// For each triangle of the mesh, the index of its domain.
     pub assignment: Vec<u32>,
     /// The budget's [`Budget::max_domains`] stopped the splitting while some domain was
-    /// still outside the budget.
+    /// still outside the budget. A domain can also be outside the budget without this:
+    /// when no cut of it gives two fitted domains (it has fewer than 16 elements, or no
+    /// trial cut fits on both sides), the search leaves it as it is; its
+    /// [`Domain::meets_budget`] says so.
     pub limited: bool,
 }
 
@@ -284,19 +287,6 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
             regions[coarse.labels[p as usize] as usize].0.push(f as u32);
         }
         let part = engine::refine(&face_model, &graph, regions, REFINE_ITERATIONS);
-        // The search over patches judged the patches' centroids; judged face by face,
-        // some domain may still be outside the budget: go on splitting from there,
-        // face by face.
-        let over = part
-            .regions
-            .par_iter()
-            .any(|r| !face_model.judge(&r.proxy, &r.faces).1);
-        let part = if over && part.regions.len() < budget.max_domains {
-            let initial = part.regions.into_iter().map(|r| r.faces).collect();
-            engine::partition(&face_model, &graph, initial, engine_cfg)?
-        } else {
-            part
-        };
         (face_model, part)
     } else {
         let face_model = LensModel::new(mesh, cfg, budget, faces);
