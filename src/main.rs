@@ -68,6 +68,32 @@ struct FitArgs {
     /// round objects whose axis is not unique, chosen by it.
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
     incident: Option<lensfit::math::Vec3>,
+    /// Split the mesh into lens domains, as few as this allows: the largest optical
+    /// error of a domain, radians (how differently, for 95% of the light through it,
+    /// the domain's lens bends the rays along its axis from the surfaces it stands
+    /// for). Default 0.01 rad (0.57°, about a texel of a 160-pixel cube-map face).
+    /// Without any of --tolerance, --geometric-tolerance, --max-domains, --assignments
+    /// and --preview the whole mesh is fitted as one lens.
+    #[arg(long, allow_negative_numbers = true)]
+    tolerance: Option<f64>,
+    /// Split into lens domains (see --tolerance) with a geometric limit as well: a
+    /// fraction of the object's size (distance to the lens over the bounding-box
+    /// diagonal). Default: none.
+    #[arg(long, allow_negative_numbers = true)]
+    geometric_tolerance: Option<f64>,
+    /// Split into lens domains (see --tolerance), at most this many (at least the
+    /// number of separate parts of the mesh; default 256); domains still outside the
+    /// tolerance are flagged `"meets_budget": false`.
+    #[arg(long)]
+    max_domains: Option<usize>,
+    /// Split into lens domains (see --tolerance) and also print, as `"assignments"`,
+    /// the domain id of every triangle.
+    #[arg(long)]
+    assignments: bool,
+    /// Split into lens domains (see --tolerance) and draw them, each in its own colour
+    /// with its axis, to this PNG.
+    #[arg(long)]
+    preview: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -221,12 +247,39 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
     let mesh = mesh?;
     let ior = args.ior.or(mesh.ior()).unwrap_or(1.5);
     let cfg = fit::FitConfig::new(ior, args.incident)?;
-    // Statistics and fit read the mesh independently: run them side by side.
-    let ((stats, stats_ms), (lens, fit_ms)) = rayon::join(
-        || timed(|| mesh.stats()),
-        || timed(|| fit::fit_lens(&mesh, &cfg)),
-    );
-    let response = FitResponse::new(&stats, ior, &[lens?]);
+    let split = args.tolerance.is_some()
+        || args.geometric_tolerance.is_some()
+        || args.max_domains.is_some()
+        || args.assignments
+        || args.preview.is_some();
+    let (response, stats_ms, fit_ms) = if split {
+        let defaults = lensfit::decompose::Budget::default();
+        let budget = lensfit::decompose::Budget {
+            tolerance: args.tolerance.unwrap_or(defaults.tolerance),
+            geometric: args.geometric_tolerance,
+            max_domains: args.max_domains.unwrap_or(defaults.max_domains),
+        };
+        let ((stats, stats_ms), (domains, fit_ms)) = rayon::join(
+            || timed(|| mesh.stats()),
+            || timed(|| lensfit::decompose::decompose_with(&mesh, &budget, &cfg)),
+        );
+        let domains = domains?;
+        if let Some(path) = &args.preview {
+            let frame = lensfit::render::preview::domain_preview(&mesh, &domains, 768, 576)?;
+            std::fs::write(path, frame.png()?)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+        }
+        let response =
+            FitResponse::from_decomposition(&stats, ior, &domains, &budget, args.assignments);
+        (response, stats_ms, fit_ms)
+    } else {
+        // Statistics and fit read the mesh independently: run them side by side.
+        let ((stats, stats_ms), (lens, fit_ms)) = rayon::join(
+            || timed(|| mesh.stats()),
+            || timed(|| fit::fit_lens(&mesh, &cfg)),
+        );
+        (FitResponse::new(&stats, ior, &[lens?]), stats_ms, fit_ms)
+    };
     println!("{}", serde_json::to_string_pretty(&response)?);
     let total_ms = start.elapsed().as_secs_f64() * 1e3;
     tracing::debug!(load_ms, stats_ms, fit_ms, total_ms, "fit timings");

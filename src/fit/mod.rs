@@ -381,6 +381,61 @@ pub fn fit_faces(mesh: &Mesh, faces: &[u32], cfg: &FitConfig) -> Result<LensFit>
     fit_set(&Faces::subset(mesh, faces)?, cfg)
 }
 
+/// Fits one lens to the triangles of `mesh` listed in `faces`, with its optical axis
+/// along `axis` (any finite non-zero length; oriented as every fitted axis is) instead
+/// of the axis the fit would choose. The lens domains of [`crate::decompose`] keep a
+/// parent domain's axis for its parts this way.
+///
+/// Errors: as [`fit_faces`], and [`Error::InvalidParameter`] for a zero or non-finite
+/// `axis`.
+pub fn fit_faces_along(
+    mesh: &Mesh,
+    faces: &[u32],
+    axis: &Vec3,
+    cfg: &FitConfig,
+) -> Result<LensFit> {
+    let faces = Faces::subset(mesh, faces)?;
+    if faces.len() == 0 {
+        return Err(Error::NoTriangles(" to fit"));
+    }
+    let m = axis.amax();
+    let unit = (m.is_finite() && m > 0.0)
+        .then(|| (axis / m).normalize())
+        .ok_or_else(|| Error::invalid("axis", "must be finite and non-zero"))?;
+    // The frame and moments exactly as `fit_set` makes them.
+    let provisional = Normalizer::provisional(&faces)?;
+    let mut crosses = Vec::new();
+    let raw = SurfaceMoments::of_faces(&faces, &provisional, Some(&mut crosses))?;
+    let axes = PrincipalAxes::of_covariance(&raw.covariance)?;
+    axes.check_solid()?;
+    let rms_radius = axes.values.iter().sum::<f64>().sqrt() * provisional.scale;
+    let norm =
+        Normalizer::new(provisional.to_world(&raw.centroid), rms_radius).ok_or_else(|| {
+            Error::Unfittable(format!(
+                "the surface's size {rms_radius} is outside f64 range"
+            ))
+        })?;
+    let moments = raw.reframed(&provisional, &norm);
+    let ratio = provisional.scale / norm.scale;
+    let axes = PrincipalAxes {
+        values: axes.values.map(|l| l * ratio * ratio),
+        ..axes
+    };
+    let chosen = Candidate {
+        axis: orient_axis(unit, cfg.incident.as_ref()),
+        degenerate: false,
+        from_incident: false,
+    };
+    let along = Along {
+        norm: &norm,
+        moments: &moments,
+        axes: &axes,
+        crosses: &crosses,
+        cross_scale: ratio * ratio,
+    };
+    fit_along(&faces, &along, chosen, moments.enclosed < 0.0, cfg)
+}
+
 /// A candidate optical axis.
 #[derive(Clone, Copy, Debug)]
 struct Candidate {
