@@ -404,8 +404,7 @@ pub fn fit_faces_along(
         .ok_or_else(|| Error::invalid("axis", "must be finite and non-zero"))?;
     // The frame and moments exactly as `fit_set` makes them.
     let provisional = Normalizer::provisional(&faces)?;
-    let mut crosses = Vec::new();
-    let raw = SurfaceMoments::of_faces(&faces, &provisional, Some(&mut crosses))?;
+    let raw = SurfaceMoments::of_faces(&faces, &provisional, None)?;
     let axes = PrincipalAxes::of_covariance(&raw.covariance)?;
     axes.check_solid()?;
     let rms_radius = axes.values.iter().sum::<f64>().sqrt() * provisional.scale;
@@ -430,7 +429,7 @@ pub fn fit_faces_along(
         norm: &norm,
         moments: &moments,
         axes: &axes,
-        crosses: &crosses,
+        provisional: &provisional,
         cross_scale: ratio * ratio,
     };
     fit_along(&faces, &along, chosen, moments.enclosed < 0.0, cfg)
