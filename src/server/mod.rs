@@ -1,1 +1,336 @@
-//! (module under construction)
+//! The HTTP service: a thin axum layer that parses requests, calls the library and
+//! serialises its answers.
+//!
+//! Routes (documented by the repository's `openapi.yaml`, served at `/openapi.yaml`):
+//! `POST /v1/lenses` (a mesh → the `fit` JSON), `POST /v1/render` (a scene → PNG),
+//! `GET /healthz`, `GET /openapi.yaml`.
+//!
+//! Owns: the router and its layers ([`app`]), the error shape ([`error`]), the body
+//! and query extractors ([`extract`]), the limits and load-shedding gates
+//! ([`limits`]), the fit cache ([`cache`]), and the process around it ([`serve`],
+//! [`run`]: binding, signals, graceful shutdown). It holds no geometry or optics:
+//! parsing, fitting and rendering are the library's, reached through
+//! [`crate::mesh`], [`crate::fit`], [`crate::api`] and [`crate::render`].
+//!
+//! Layers, outermost first: request log (one line per request with status and
+//! duration) → error normaliser (every error response gets the JSON shape) → panic
+//! catcher (500 in JSON; the server stays up) → request timeout (503, so graceful
+//! shutdown cannot hang) → body limit (413) → routes. CPU-bound work runs on the
+//! blocking pool behind bounded [`limits::Gate`]s that answer 503 rather than queue
+//! without bound.
+
+pub mod cache;
+pub mod error;
+pub mod extract;
+pub mod limits;
+
+use std::any::Any;
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::Router;
+use axum::body::{Body, Bytes, HttpBody};
+use axum::extract::{DefaultBodyLimit, State};
+use axum::http::{HeaderValue, Request, StatusCode, Uri, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use serde::Serialize;
+use tokio::net::TcpListener;
+use tower::ServiceBuilder;
+use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::limit::RequestBodyLimitLayer;
+use tower_http::timeout::TimeoutLayer;
+use tower_http::trace::TraceLayer;
+use tracing::Span;
+
+pub use cache::FitCache;
+pub use error::ApiError;
+pub use limits::{Gate, Limits};
+
+/// The OpenAPI 3.1 description of this service, as committed in the repository.
+pub const OPENAPI_YAML: &str = include_str!("../../openapi.yaml");
+
+/// Everything the service is configured with. `Default` gives the built-in defaults.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ServerConfig {
+    /// Address to listen on.
+    pub addr: SocketAddr,
+    /// Request, mesh, image and concurrency limits.
+    pub limits: Limits,
+    /// Bytes of fit answers kept in the cache (0 disables it).
+    pub cache_bytes: usize,
+    /// Async worker threads and the size of the CPU thread pool; `None` = one per core.
+    pub threads: Option<usize>,
+    /// How long shutdown waits for requests in flight before it gives up on them.
+    pub shutdown_grace: Duration,
+}
+
+impl Default for ServerConfig {
+    fn default() -> ServerConfig {
+        ServerConfig {
+            addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            limits: Limits::default(),
+            cache_bytes: 64 << 20,
+            threads: None,
+            shutdown_grace: Duration::from_secs(5),
+        }
+    }
+}
+
+/// Shared state of the handlers.
+#[derive(Debug)]
+pub struct AppState {
+    limits: Limits,
+    cache: FitCache,
+    fits: Gate,
+    renders: Gate,
+}
+
+impl AppState {
+    /// State for `config`.
+    pub fn new(config: &ServerConfig) -> AppState {
+        let l = &config.limits;
+        AppState {
+            limits: l.clone(),
+            cache: FitCache::new(config.cache_bytes),
+            fits: Gate::new("fits", l.max_fits, l.fit_queue),
+            renders: Gate::new("renders", l.max_renders, l.render_queue),
+        }
+    }
+}
+
+type Shared = Arc<AppState>;
+
+/// The service's router with all its layers, for [`serve`] or for driving in tests
+/// without a socket (`tower::ServiceExt::oneshot`).
+pub fn app(config: &ServerConfig) -> Router {
+    let state = Arc::new(AppState::new(config));
+    let limits = &config.limits;
+    let middleware = ServiceBuilder::new()
+        .layer(
+            TraceLayer::new_for_http()
+                .make_span_with(|req: &Request<Body>| {
+                    tracing::info_span!("http", method = %req.method(), path = %req.uri().path())
+                })
+                .on_request(())
+                .on_response(log_response)
+                .on_failure(()),
+        )
+        .layer(axum::middleware::map_response(normalise_error))
+        .layer(CatchPanicLayer::custom(panic_response))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::SERVICE_UNAVAILABLE,
+            limits.request_timeout,
+        ))
+        .layer(RequestBodyLimitLayer::new(limits.max_body_bytes))
+        .layer(DefaultBodyLimit::disable());
+    Router::new()
+        .route("/healthz", get(healthz))
+        .route("/openapi.yaml", get(openapi))
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .with_state(state)
+        .layer(middleware)
+}
+
+/// The request log: one line per request with status and duration, plus the
+/// server-side detail of a 5xx.
+fn log_response(response: &Response, latency: Duration, _span: &Span) {
+    let status = response.status().as_u16();
+    let ms = latency.as_secs_f64() * 1e3;
+    match response.extensions().get::<error::ErrorDetail>() {
+        Some(detail) => tracing::error!(status, ms, detail = %detail.0, "request failed"),
+        None => tracing::info!(status, ms, "request"),
+    }
+}
+
+/// Gives every error response the JSON error shape, whichever layer produced it
+/// (the body limit's 413, the timeout's 503, …). Our own errors pass unchanged.
+async fn normalise_error<B>(response: Response<B>) -> Response
+where
+    B: HttpBody<Data = Bytes> + Send + 'static,
+    B::Error: Into<axum::BoxError>,
+{
+    let response = response.map(Body::new);
+    let status = response.status();
+    let is_json = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
+    if !(status.is_client_error() || status.is_server_error()) || is_json {
+        return response;
+    }
+    let message = match status {
+        StatusCode::PAYLOAD_TOO_LARGE => "request body is larger than this server accepts",
+        StatusCode::SERVICE_UNAVAILABLE => "the request took longer than this server allows",
+        _ => status.canonical_reason().unwrap_or("error"),
+    };
+    let (mut parts, _) = response.into_parts();
+    parts.headers.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/json"),
+    );
+    parts.headers.remove(header::CONTENT_LENGTH);
+    Response::from_parts(parts, Body::from(error::error_body(status, message)))
+}
+
+/// A panic that escaped a handler: 500 in JSON, detail to the log.
+fn panic_response(err: Box<dyn Any + Send + 'static>) -> Response {
+    let detail = err
+        .downcast_ref::<String>()
+        .map(String::as_str)
+        .or_else(|| err.downcast_ref::<&str>().copied())
+        .unwrap_or("(non-string panic payload)");
+    ApiError::internal(format!("handler panicked: {detail}")).into_response()
+}
+
+async fn not_found(uri: Uri) -> ApiError {
+    ApiError::new(
+        StatusCode::NOT_FOUND,
+        format!("no route for {}", uri.path()),
+    )
+}
+
+async fn method_not_allowed() -> ApiError {
+    ApiError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method not allowed on this route",
+    )
+}
+
+#[derive(Serialize)]
+struct Health {
+    status: &'static str,
+    version: &'static str,
+    fits_in_flight: usize,
+    renders_in_flight: usize,
+    cache: CacheHealth,
+}
+
+#[derive(Serialize)]
+struct CacheHealth {
+    entries: usize,
+    bytes: usize,
+    hits: u64,
+    misses: u64,
+}
+
+async fn healthz(State(app): State<Shared>) -> Response {
+    let c = app.cache.stats();
+    let body = Health {
+        status: "ok",
+        version: env!("CARGO_PKG_VERSION"),
+        fits_in_flight: app.fits.in_flight(),
+        renders_in_flight: app.renders.in_flight(),
+        cache: CacheHealth {
+            entries: c.entries,
+            bytes: c.bytes,
+            hits: c.hits,
+            misses: c.misses,
+        },
+    };
+    axum::Json(body).into_response()
+}
+
+async fn openapi() -> Response {
+    (
+        [(header::CONTENT_TYPE, HeaderValue::from_static("application/yaml"))],
+        OPENAPI_YAML,
+    )
+        .into_response()
+}
+
+/// Serves `config` on `listener` until `shutdown` resolves, then stops accepting,
+/// lets requests in flight finish for up to [`ServerConfig::shutdown_grace`], and
+/// returns.
+pub async fn serve(
+    listener: TcpListener,
+    config: &ServerConfig,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let router = app(config);
+    let grace = config.shutdown_grace;
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    let server = axum::serve(listener, router).with_graceful_shutdown({
+        let mut rx = rx.clone();
+        async move {
+            let _ = rx.wait_for(|stop| *stop).await;
+        }
+    });
+    let mut rx = rx;
+    let deadline = async move {
+        let _ = rx.wait_for(|stop| *stop).await;
+        tokio::time::sleep(grace).await;
+    };
+    tokio::spawn(async move {
+        shutdown.await;
+        tracing::info!("shutting down");
+        let _ = tx.send(true);
+    });
+    tokio::select! {
+        result = server.into_future() => result,
+        () = deadline => {
+            tracing::warn!(grace_s = grace.as_secs_f64(), "requests still in flight after the grace period; stopping anyway");
+            Ok(())
+        }
+    }
+}
+
+/// Resolves on SIGINT (Ctrl-C) or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        if let Err(err) = tokio::signal::ctrl_c().await {
+            tracing::error!(%err, "cannot listen for Ctrl-C");
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(err) => {
+                tracing::error!(%err, "cannot listen for SIGTERM");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {},
+        () = terminate => {},
+    }
+}
+
+/// Runs the service in the foreground: builds the runtime, binds
+/// [`ServerConfig::addr`], prints `lensfit listening on http://ADDR` to stderr, and
+/// serves until SIGINT or SIGTERM.
+pub fn run(config: &ServerConfig) -> std::io::Result<()> {
+    let threads = config
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()))
+        .max(1);
+    // The CPU pool the library's parallel loops use; already built is fine.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global();
+    let blocking = config.limits.max_fits + config.limits.max_renders + 4;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(threads)
+        .max_blocking_threads(blocking)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let listener = TcpListener::bind(config.addr).await.map_err(|err| {
+            std::io::Error::new(err.kind(), format!("cannot listen on {}: {err}", config.addr))
+        })?;
+        let addr = listener.local_addr()?;
+        eprintln!("lensfit listening on http://{addr}");
+        serve(listener, config, shutdown_signal()).await
+    })
+}
