@@ -1,1 +1,730 @@
 openapi: 3.1.0
+info:
+  title: lensfit
+  version: 0.1.0
+  summary: Thick spherical lenses fitted to translucent meshes, and their refractions rendered.
+  description: |
+    lensfit approximates a translucent triangle mesh as thick spherical lenses (Patow &
+    Delrieux, "Shape Approximation for Low-Cost Refraction Models") and renders its
+    refractions from environment maps.
+
+    Every error is JSON `{"error": {"code": "…", "message": "…"}}`: 400 the request cannot
+    be read, 413 it is larger than this server accepts, 415 the body's type is not one the
+    route reads, 422 it is well formed but cannot be served (e.g. a flat or degenerate mesh),
+    503 the server is shedding load or the work ran out of time (retry after `Retry-After`
+    seconds), 500 a server bug (the detail is logged, not sent).
+
+    Limits are set when the server starts (`lensfit serve --help`); the defaults are a
+    32 MiB body, 2,000,000 triangles and vertices per mesh, 4096 × 4096 pixels and 10 s per
+    render, and bounded queues of fits and renders.
+  license:
+    name: MIT OR Apache-2.0
+    identifier: MIT OR Apache-2.0
+servers:
+  - url: http://127.0.0.1:8080
+paths:
+  /v1/lenses:
+    post:
+      operationId: fitLenses
+      summary: Fit a mesh with thick spherical lenses.
+      description: |
+        The body is the mesh file itself; its `Content-Type` names the format
+        (`application/octet-stream`, or no type at all, means: recognise it from the bytes).
+        glTF must embed its buffers (GLB `BIN` chunk or `data:` URIs): no request can make the
+        server read a file. Answers are cached by content: the same body with the same
+        parameters is fitted once.
+      parameters:
+        - name: ior
+          in: query
+          description: Index of refraction of the glass; the mesh file's own (glTF `KHR_materials_ior`) when absent, else 1.5.
+          schema:
+            type: number
+            exclusiveMinimum: 0
+        - name: tolerance
+          in: query
+          description: Error budget of the lens-domain decomposition, in radians of exit direction.
+          schema:
+            type: number
+            exclusiveMinimum: 0
+        - name: max_domains
+          in: query
+          description: Most lens domains to split the mesh into.
+          schema:
+            type: integer
+            minimum: 1
+            maximum: 1024
+        - name: incident
+          in: query
+          description: |
+            Direction the light travels, `x,y,z` (any non-zero length). The lens axis is oriented
+            along it, and it picks the axis of round objects whose principal plane is not unique.
+          schema:
+            type: string
+            pattern: '^\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*,\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*,\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*$'
+          example: 0,0,1
+      requestBody:
+        required: true
+        description: The mesh file.
+        content:
+          model/obj:
+            schema:
+              type: string
+            example: |
+              v 0 0 0
+              v 1 0 0
+              v 0 1 0
+              f 1 2 3
+          text/plain:
+            schema:
+              type: string
+            description: OBJ text.
+          model/gltf+json:
+            schema:
+              type: object
+            description: glTF 2.0 JSON with `data:` URI buffers.
+          application/json:
+            schema:
+              type: object
+            description: glTF 2.0 JSON with `data:` URI buffers.
+          model/gltf-binary:
+            schema:
+              type: string
+              format: binary
+          model/ply:
+            schema:
+              type: string
+              format: binary
+          application/ply:
+            schema:
+              type: string
+              format: binary
+          application/octet-stream:
+            schema:
+              type: string
+              format: binary
+            description: Any of the formats above, recognised from its bytes.
+      responses:
+        '200':
+          description: The fitted lens domains.
+          headers:
+            x-lensfit-cache:
+              description: '`hit` when the answer came from the cache (or a concurrent identical request), `miss` when computed for this request.'
+              schema:
+                type: string
+                enum: [hit, miss]
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/FitResponse'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '415':
+          $ref: '#/components/responses/UnsupportedMediaType'
+        '422':
+          $ref: '#/components/responses/Unprocessable'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
+  /v1/render:
+    post:
+      operationId: render
+      summary: Render a scene to PNG.
+      description: |
+        The body is the scene JSON of `lensfit render`. Meshes are inline (`obj` text or
+        `gltf_base64`), cube faces and equirect images base64; a file `path` anywhere in the
+        scene is refused with 400 naming the field.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/Scene'
+      responses:
+        '200':
+          description: The image, 8-bit sRGB.
+          content:
+            image/png:
+              schema:
+                type: string
+                format: binary
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '415':
+          $ref: '#/components/responses/UnsupportedMediaType'
+        '422':
+          $ref: '#/components/responses/Unprocessable'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
+  /healthz:
+    get:
+      operationId: health
+      summary: Liveness, load and cache counters.
+      responses:
+        '200':
+          description: The server is up.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Health'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
+  /openapi.yaml:
+    get:
+      operationId: openapi
+      summary: This document.
+      responses:
+        '200':
+          description: The OpenAPI 3.1 description of this service.
+          content:
+            application/yaml:
+              schema:
+                type: string
+        '500':
+          $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
+components:
+  responses:
+    BadRequest:
+      description: The request cannot be read (syntax, a bad parameter or field, a file path in a scene).
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
+    TooLarge:
+      description: The body, mesh or image is larger than this server accepts.
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
+    UnsupportedMediaType:
+      description: The body's Content-Type is not one this route reads.
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
+    Unprocessable:
+      description: Well formed, but cannot be served (an empty, flat, degenerate or unfittable mesh).
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
+    Internal:
+      description: A server bug; the detail is in the server's log.
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
+    Unavailable:
+      description: The server is shedding load, shutting down, or the work ran out of time; retry later.
+      headers:
+        Retry-After:
+          description: Seconds after which a retry may succeed.
+          schema:
+            type: integer
+            minimum: 0
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
+  schemas:
+    Error:
+      type: object
+      additionalProperties: false
+      required: [error]
+      properties:
+        error:
+          type: object
+          additionalProperties: false
+          required: [code, message]
+          properties:
+            code:
+              type: string
+              enum:
+                - bad_request
+                - not_found
+                - method_not_allowed
+                - payload_too_large
+                - unsupported_media_type
+                - unprocessable
+                - internal
+                - unavailable
+                - error
+            message:
+              type: string
+    Health:
+      type: object
+      additionalProperties: false
+      required: [status, version, fits_in_flight, renders_in_flight, cache]
+      properties:
+        status:
+          const: ok
+        version:
+          type: string
+        fits_in_flight:
+          type: integer
+          minimum: 0
+        renders_in_flight:
+          type: integer
+          minimum: 0
+        cache:
+          type: object
+          additionalProperties: false
+          required: [entries, bytes, hits, misses]
+          properties:
+            entries:
+              type: integer
+              minimum: 0
+            bytes:
+              type: integer
+              minimum: 0
+            hits:
+              type: integer
+              minimum: 0
+            misses:
+              type: integer
+              minimum: 0
+    Vec3:
+      type: array
+      items:
+        type: number
+      minItems: 3
+      maxItems: 3
+    Rgb:
+      type: array
+      items:
+        type: number
+        minimum: 0
+      minItems: 3
+      maxItems: 3
+    FitResponse:
+      type: object
+      additionalProperties: false
+      required: [mesh, ior, domains]
+      properties:
+        mesh:
+          type: object
+          additionalProperties: false
+          required: [vertices, triangles, watertight, bounds, oriented, dropped_degenerate]
+          properties:
+            vertices:
+              type: integer
+              minimum: 0
+            triangles:
+              type: integer
+              minimum: 0
+            watertight:
+              type: boolean
+              description: Closed and edge-manifold.
+            bounds:
+              type: object
+              additionalProperties: false
+              required: [min, max]
+              properties:
+                min:
+                  $ref: '#/components/schemas/Vec3'
+                max:
+                  $ref: '#/components/schemas/Vec3'
+            oriented:
+              type: boolean
+              description: Watertight and consistently wound.
+            dropped_degenerate:
+              type: integer
+              minimum: 0
+              description: Zero-area triangles dropped by validation.
+        ior:
+          type: number
+          description: The index of refraction given to every lens.
+        domains:
+          type: array
+          items:
+            $ref: '#/components/schemas/Domain'
+    Domain:
+      type: object
+      additionalProperties: false
+      required: [id, triangles, lens, fit, axis_ambiguous, axis_from_incident, eigenvalues]
+      properties:
+        id:
+          type: integer
+          minimum: 0
+        triangles:
+          type: integer
+          minimum: 0
+        lens:
+          $ref: '#/components/schemas/Lens'
+        fit:
+          type: object
+          additionalProperties: false
+          required: [rms, max, points, surface_triangles, rim_triangles, surfaces]
+          properties:
+            rms:
+              type: number
+              description: Area-weighted RMS distance of the surface points to their spheres.
+            max:
+              type: number
+            points:
+              type: array
+              description: Points fitted on surface 1 and surface 2.
+              items:
+                type: integer
+                minimum: 0
+              minItems: 2
+              maxItems: 2
+            surface_triangles:
+              type: array
+              items:
+                type: integer
+                minimum: 0
+              minItems: 2
+              maxItems: 2
+            rim_triangles:
+              type: integer
+              minimum: 0
+            surfaces:
+              type: array
+              items:
+                $ref: '#/components/schemas/Surface'
+              minItems: 2
+              maxItems: 2
+        axis_ambiguous:
+          type: boolean
+          description: The axis was chosen by convention (a round object and no `incident` to resolve it).
+        axis_from_incident:
+          type: boolean
+        eigenvalues:
+          type: array
+          description: Eigenvalues of the area covariance, ascending.
+          items:
+            type: number
+          minItems: 3
+          maxItems: 3
+    Lens:
+      type: object
+      additionalProperties: false
+      required: [center, axis, plane, rotation, rho1, rho2, thickness, aperture, vertex1, vertex2,
+                 paraxial, focal_length, v1, v2, ior]
+      properties:
+        center:
+          $ref: '#/components/schemas/Vec3'
+        axis:
+          $ref: '#/components/schemas/Vec3'
+        plane:
+          type: array
+          description: The principal plane `[a, b, c, d]`, `ax + by + cz + d = 0`.
+          items:
+            type: number
+          minItems: 4
+          maxItems: 4
+        rotation:
+          type: array
+          description: World → lens frame; rows are the lens axes in world coordinates.
+          items:
+            $ref: '#/components/schemas/Vec3'
+          minItems: 3
+          maxItems: 3
+        rho1:
+          type: number
+          description: Curvature of surface 1 (met first), 1/R, R > 0 when the centre lies downstream.
+        rho2:
+          type: number
+        thickness:
+          type: number
+        aperture:
+          type: number
+        vertex1:
+          $ref: '#/components/schemas/Vec3'
+        vertex2:
+          $ref: '#/components/schemas/Vec3'
+        paraxial:
+          type: object
+          additionalProperties: false
+          required: [alpha, beta, gamma, delta]
+          properties:
+            alpha:
+              type: number
+            beta:
+              type: number
+            gamma:
+              type: number
+            delta:
+              type: number
+        focal_length:
+          type: [number, 'null']
+          description: Effective focal length; null for an afocal lens.
+        v1:
+          type: number
+        v2:
+          type: number
+        ior:
+          type: number
+    Surface:
+      type: object
+      additionalProperties: false
+      required: [rho, z0, rms, max, points, area, iterations]
+      properties:
+        rho:
+          type: number
+        z0:
+          type: number
+        rms:
+          type: number
+        max:
+          type: number
+        points:
+          type: integer
+          minimum: 0
+        area:
+          type: number
+        iterations:
+          type: integer
+          minimum: 0
+    Scene:
+      type: object
+      additionalProperties: false
+      required: [camera]
+      properties:
+        camera:
+          type: object
+          additionalProperties: false
+          required: [position, look_at, fov_y_deg, width, height]
+          properties:
+            position:
+              $ref: '#/components/schemas/Vec3'
+            look_at:
+              $ref: '#/components/schemas/Vec3'
+            up:
+              $ref: '#/components/schemas/Vec3'
+            fov_y_deg:
+              type: number
+              exclusiveMinimum: 0
+              exclusiveMaximum: 180
+            width:
+              type: integer
+              minimum: 1
+              maximum: 4294967295
+            height:
+              type: integer
+              minimum: 1
+              maximum: 4294967295
+        environment:
+          $ref: '#/components/schemas/Environment'
+        objects:
+          type: array
+          items:
+            $ref: '#/components/schemas/Object'
+        refraction:
+          type: string
+          enum: [none, kay-greenberg, single-interface, paraxial-lens, exact-lens, ray-traced]
+          default: paraxial-lens
+        fresnel:
+          type: boolean
+          default: false
+          description: '`false`: always refract, reflect only under total internal reflection.'
+        spp:
+          type: integer
+          minimum: 1
+          description: Samples per pixel (stratified, deterministic).
+        lights:
+          type: array
+          items:
+            type: object
+            additionalProperties: false
+            required: [direction]
+            properties:
+              direction:
+                $ref: '#/components/schemas/Vec3'
+              color:
+                $ref: '#/components/schemas/Rgb'
+        ambient:
+          $ref: '#/components/schemas/Rgb'
+        max_depth:
+          type: integer
+          minimum: 1
+          description: Bound on the surface interactions of a `ray-traced` path.
+    Environment:
+      oneOf:
+        - type: object
+          additionalProperties: false
+          required: [kind]
+          properties:
+            kind:
+              const: grid
+            resolution:
+              type: integer
+              minimum: 1
+        - type: object
+          additionalProperties: false
+          required: [kind, faces]
+          properties:
+            kind:
+              const: cube
+            faces:
+              type: object
+              additionalProperties: false
+              description: Each face a base64 PNG, HDR or JPEG (optionally a `data:` URI), OpenGL order and orientation.
+              required: [px, nx, py, ny, pz, nz]
+              properties:
+                px:
+                  type: string
+                nx:
+                  type: string
+                py:
+                  type: string
+                ny:
+                  type: string
+                pz:
+                  type: string
+                nz:
+                  type: string
+        - type: object
+          additionalProperties: false
+          required: [kind, image]
+          properties:
+            kind:
+              const: equirect
+            image:
+              type: string
+              description: A latitude–longitude image, base64.
+        - type: object
+          additionalProperties: false
+          required: [kind]
+          properties:
+            kind:
+              const: scene
+            resolution:
+              type: integer
+              minimum: 1
+            background:
+              $ref: '#/components/schemas/Environment'
+    Object:
+      type: object
+      additionalProperties: false
+      required: [shape]
+      properties:
+        shape:
+          oneOf:
+            - type: object
+              additionalProperties: false
+              required: [sphere]
+              properties:
+                sphere:
+                  type: object
+                  additionalProperties: false
+                  required: [center, radius]
+                  properties:
+                    center:
+                      $ref: '#/components/schemas/Vec3'
+                    radius:
+                      type: number
+                      exclusiveMinimum: 0
+            - type: object
+              additionalProperties: false
+              required: [lens]
+              properties:
+                lens:
+                  type: object
+                  additionalProperties: false
+                  required: [rho1, rho2, thickness, aperture, center, axis]
+                  properties:
+                    rho1:
+                      type: number
+                    rho2:
+                      type: number
+                    thickness:
+                      type: number
+                      exclusiveMinimum: 0
+                    aperture:
+                      type: number
+                      exclusiveMinimum: 0
+                    center:
+                      $ref: '#/components/schemas/Vec3'
+                    axis:
+                      $ref: '#/components/schemas/Vec3'
+            - type: object
+              additionalProperties: false
+              required: [mesh]
+              properties:
+                mesh:
+                  type: object
+                  additionalProperties: false
+                  description: Exactly one of `obj` and `gltf_base64` (`path` is refused over HTTP).
+                  properties:
+                    obj:
+                      type: string
+                      description: OBJ text.
+                    gltf_base64:
+                      type: string
+                      description: A glTF (embedded buffers) or GLB file, base64.
+                    path:
+                      type: string
+                      description: Refused over HTTP (400); the CLI reads it relative to the scene file.
+                    scale:
+                      type: number
+                      exclusiveMinimum: 0
+                    translate:
+                      $ref: '#/components/schemas/Vec3'
+                    normals:
+                      type: string
+                      enum: [smooth, faceted]
+        material:
+          oneOf:
+            - type: object
+              additionalProperties: false
+              required: [glass]
+              properties:
+                glass:
+                  type: object
+                  additionalProperties: false
+                  properties:
+                    ior:
+                      type: number
+                      exclusiveMinimum: 0
+                    tint:
+                      $ref: '#/components/schemas/Rgb'
+                    diffuse:
+                      type: number
+                    color:
+                      $ref: '#/components/schemas/Rgb'
+                    specular:
+                      type: number
+                    shininess:
+                      type: number
+                    kay_greenberg:
+                      type: object
+                      additionalProperties: false
+                      properties:
+                        kmin:
+                          type: number
+                          minimum: 0
+                          maximum: 1
+                        kmax:
+                          type: number
+                          minimum: 0
+                          maximum: 1
+                        m:
+                          type: number
+                          exclusiveMinimum: 0
+            - type: object
+              additionalProperties: false
+              required: [opaque]
+              properties:
+                opaque:
+                  type: object
+                  additionalProperties: false
+                  required: [color]
+                  properties:
+                    color:
+                      $ref: '#/components/schemas/Rgb'
+                    specular:
+                      type: number
+                    shininess:
+                      type: number

@@ -111,7 +111,7 @@ struct FitArgs {
     ior: Option<f64>,
     /// Direction the light travels, `x,y,z`: the axis is oriented along it and, for
     /// round objects whose axis is not unique, chosen by it.
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    #[arg(long, value_parser = lensfit::api::request::parse_vec3, allow_hyphen_values = true)]
     incident: Option<lensfit::math::Vec3>,
 }
 
@@ -186,12 +186,14 @@ fn run() -> Result<ExitCode> {
 }
 
 fn fit(args: &FitArgs) -> Result<ExitCode> {
-    use lensfit::{api::fit::FitResponse, fit};
+    let request = lensfit::api::request::FitRequest {
+        ior: args.ior,
+        incident: args.incident,
+        ..Default::default()
+    };
+    request.validate()?;
     let mesh = lensfit::mesh::load_path(&args.mesh)?;
-    let ior = args.ior.or(mesh.ior()).unwrap_or(1.5);
-    let cfg = fit::FitConfig::new(ior, args.incident)?;
-    let lens = fit::fit_lens(&mesh, &cfg)?;
-    let response = FitResponse::new(&mesh.stats(), ior, &[lens]);
+    let response = request.fit(&mesh)?;
     println!("{}", serde_json::to_string_pretty(&response)?);
     Ok(ExitCode::SUCCESS)
 }
@@ -238,16 +240,6 @@ fn generate(cmd: GenCommand) -> Result<ExitCode> {
     std::fs::write(&out.output, bytes)
         .with_context(|| format!("cannot write {}", out.output.display()))?;
     Ok(ExitCode::SUCCESS)
-}
-
-/// Parses `x,y,z` into a vector.
-fn parse_vec3(s: &str) -> Result<lensfit::math::Vec3, String> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    let [x, y, z] = parts.as_slice() else {
-        return Err(format!("expected three comma-separated numbers x,y,z, got {s:?}"));
-    };
-    let num = |t: &str| t.parse::<f64>().map_err(|e| format!("{t:?}: {e}"));
-    Ok(lensfit::math::Vec3::new(num(x)?, num(y)?, num(z)?))
 }
 
 /// Logs go to stderr through `tracing`; `RUST_LOG` (e.g. `info`, `lensfit=debug`) filters them.

@@ -22,6 +22,7 @@
 pub mod cache;
 pub mod error;
 pub mod extract;
+pub mod handlers;
 pub mod limits;
 
 use std::any::Any;
@@ -35,7 +36,7 @@ use axum::body::{Body, Bytes, HttpBody};
 use axum::extract::{DefaultBodyLimit, State};
 use axum::http::{HeaderValue, Request, StatusCode, Uri, header};
 use axum::response::{IntoResponse, Response};
-use axum::routing::get;
+use axum::routing::{get, post};
 use serde::Serialize;
 use tokio::net::TcpListener;
 use tower::ServiceBuilder;
@@ -107,7 +108,18 @@ type Shared = Arc<AppState>;
 /// without a socket (`tower::ServiceExt::oneshot`).
 pub fn app(config: &ServerConfig) -> Router {
     let state = Arc::new(AppState::new(config));
-    let limits = &config.limits;
+    let routes = Router::new()
+        .route("/healthz", get(healthz))
+        .route("/openapi.yaml", get(openapi))
+        .route("/v1/lenses", post(handlers::fit_lenses))
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .with_state(state);
+    with_layers(routes, &config.limits)
+}
+
+/// Wraps routes in the service's layers (see the module docs for their order).
+fn with_layers(routes: Router, limits: &Limits) -> Router {
     let middleware = ServiceBuilder::new()
         .layer(
             TraceLayer::new_for_http()
@@ -126,13 +138,7 @@ pub fn app(config: &ServerConfig) -> Router {
         ))
         .layer(RequestBodyLimitLayer::new(limits.max_body_bytes))
         .layer(DefaultBodyLimit::disable());
-    Router::new()
-        .route("/healthz", get(healthz))
-        .route("/openapi.yaml", get(openapi))
-        .fallback(not_found)
-        .method_not_allowed_fallback(method_not_allowed)
-        .with_state(state)
-        .layer(middleware)
+    routes.layer(middleware)
 }
 
 /// The request log: one line per request with status and duration, plus the
@@ -333,4 +339,71 @@ pub fn run(config: &ServerConfig) -> std::io::Result<()> {
         eprintln!("lensfit listening on http://{addr}");
         serve(listener, config, shutdown_signal()).await
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use http_body_util::BodyExt;
+    use tower::ServiceExt;
+
+    async fn send(router: &Router, path: &str) -> (StatusCode, serde_json::Value, Response) {
+        let req = Request::builder().uri(path).body(Body::empty()).unwrap();
+        let response = router.clone().oneshot(req).await.unwrap();
+        let status = response.status();
+        let (parts, body) = response.into_parts();
+        let bytes = body.collect().await.unwrap().to_bytes();
+        let json = serde_json::from_slice(&bytes).unwrap_or(serde_json::Value::Null);
+        (status, json, Response::from_parts(parts, Body::empty()))
+    }
+
+    #[tokio::test]
+    async fn a_panic_is_a_json_500_and_the_service_stays_up() {
+        let routes = Router::new()
+            .route("/boom", get(|| async { panic!("boom in a handler") }))
+            .route("/ok", get(|| async { "fine" }));
+        let router = with_layers(routes, &Limits::default());
+        let (status, json, response) = send(&router, "/boom").await;
+        assert_eq!(status, StatusCode::INTERNAL_SERVER_ERROR);
+        assert_eq!(json["error"]["code"], "internal");
+        assert_eq!(json["error"]["message"], "internal server error");
+        let detail = response.extensions().get::<error::ErrorDetail>();
+        assert!(detail.is_some_and(|d| d.0.contains("boom in a handler")));
+        let (status, _, _) = send(&router, "/ok").await;
+        assert_eq!(status, StatusCode::OK);
+    }
+
+    #[tokio::test]
+    async fn errors_from_layers_get_the_json_shape() {
+        // A 413 produced by the body-limit layer, and a 503 by the timeout layer.
+        let limits = Limits {
+            max_body_bytes: 8,
+            request_timeout: Duration::from_millis(20),
+            ..Limits::default()
+        };
+        let routes = Router::new()
+            .route("/echo", post(|body: Bytes| async move { body }))
+            .route(
+                "/slow",
+                get(|| async {
+                    tokio::time::sleep(Duration::from_secs(5)).await;
+                    "late"
+                }),
+            );
+        let router = with_layers(routes, &limits);
+        let req = Request::builder()
+            .method("POST")
+            .uri("/echo")
+            .header(header::CONTENT_LENGTH, "100")
+            .body(Body::from(vec![0u8; 100]))
+            .unwrap();
+        let response = router.clone().oneshot(req).await.unwrap();
+        assert_eq!(response.status(), StatusCode::PAYLOAD_TOO_LARGE);
+        let bytes = response.into_body().collect().await.unwrap().to_bytes();
+        let json: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+        assert_eq!(json["error"]["code"], "payload_too_large");
+        let (status, json, _) = send(&router, "/slow").await;
+        assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
+        assert_eq!(json["error"]["code"], "unavailable");
+    }
 }

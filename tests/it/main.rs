@@ -1,3 +1,4 @@
 //! lensfit's one integration-test binary (one binary links once).
 
 mod common;
+mod server;

@@ -1,0 +1,191 @@
+//! The fit request as the `lensfit fit` flags and the `POST /v1/lenses` query spell
+//! it, and its one lift into a validated [`FitConfig`]: the CLI and the HTTP service
+//! share these rules rather than keeping two copies.
+
+use crate::api::fit::FitResponse;
+use crate::error::{Error, Result};
+use crate::fit::{self, FitConfig};
+use crate::math::Vec3;
+use crate::mesh::Mesh;
+
+/// Index of refraction used when neither the request nor the mesh file names one.
+pub const DEFAULT_IOR: f64 = 1.5;
+
+/// The most lens domains a request may ask for.
+pub const MAX_DOMAINS: usize = 1024;
+
+/// A fit request as given: every field optional, nothing validated yet.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FitRequest {
+    /// Index of refraction; the mesh file's own, else [`DEFAULT_IOR`], when absent.
+    pub ior: Option<f64>,
+    /// Direction the light travels (any non-zero length).
+    pub incident: Option<Vec3>,
+    /// Error budget of the lens-domain decomposition, in radians of exit direction.
+    pub tolerance: Option<f64>,
+    /// Most lens domains to split the mesh into.
+    pub max_domains: Option<usize>,
+}
+
+impl FitRequest {
+    /// Checks every parameter that does not depend on the mesh, so a bad request is
+    /// refused before its mesh is parsed. Errors name the parameter.
+    ///
+    /// ```
+    /// use lensfit::api::request::FitRequest;
+    /// assert!(FitRequest::default().validate().is_ok());
+    /// let bad = FitRequest { ior: Some(-1.0), ..FitRequest::default() };
+    /// assert!(bad.validate().unwrap_err().to_string().contains("ior"));
+    /// ```
+    pub fn validate(&self) -> Result<()> {
+        FitConfig::new(self.ior.unwrap_or(DEFAULT_IOR), self.incident)?;
+        if let Some(t) = self.tolerance
+            && !(t.is_finite() && t > 0.0)
+        {
+            return Err(Error::invalid(
+                "tolerance",
+                format!("must be finite and positive (radians), got {t}"),
+            ));
+        }
+        if let Some(k) = self.max_domains
+            && !(1..=MAX_DOMAINS).contains(&k)
+        {
+            return Err(Error::invalid(
+                "max_domains",
+                format!("must lie in 1..={MAX_DOMAINS}, got {k}"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The validated fit settings for `mesh` (whose file may name the index).
+    pub fn config(&self, mesh: &Mesh) -> Result<FitConfig> {
+        self.validate()?;
+        FitConfig::new(
+            self.ior.or(mesh.ior()).unwrap_or(DEFAULT_IOR),
+            self.incident,
+        )
+    }
+
+    /// Fits `mesh` and builds the `fit` JSON answer.
+    pub fn fit(&self, mesh: &Mesh) -> Result<FitResponse> {
+        let cfg = self.config(mesh)?;
+        let lens = fit::fit_lens(mesh, &cfg)?;
+        Ok(FitResponse::new(&mesh.stats(), cfg.ior(), &[lens]))
+    }
+}
+
+/// Parses `x,y,z` (three finite or non-finite decimal numbers, spaces allowed around
+/// each) into a vector; whether the vector is usable is [`FitConfig`]'s to judge.
+///
+/// ```
+/// use lensfit::api::request::parse_vec3;
+/// assert_eq!(parse_vec3("0, 0,-1").unwrap(), lensfit::math::Vec3::new(0.0, 0.0, -1.0));
+/// assert!(parse_vec3("1,2").is_err());
+/// ```
+pub fn parse_vec3(s: &str) -> Result<Vec3> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [x, y, z] = parts.as_slice() else {
+        return Err(Error::invalid(
+            "incident",
+            format!("expected three comma-separated numbers x,y,z, got {s:?}"),
+        ));
+    };
+    let num = |t: &str| {
+        t.parse::<f64>()
+            .map_err(|e| Error::invalid("incident", format!("{t:?}: {e}")))
+    };
+    Ok(Vec3::new(num(x)?, num(y)?, num(z)?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_bad_parameter_is_named() {
+        let cases = [
+            (
+                FitRequest {
+                    ior: Some(f64::NAN),
+                    ..FitRequest::default()
+                },
+                "ior",
+            ),
+            (
+                FitRequest {
+                    ior: Some(0.0),
+                    ..FitRequest::default()
+                },
+                "ior",
+            ),
+            (
+                FitRequest {
+                    incident: Some(Vec3::zeros()),
+                    ..FitRequest::default()
+                },
+                "incident",
+            ),
+            (
+                FitRequest {
+                    incident: Some(Vec3::new(f64::INFINITY, 0.0, 0.0)),
+                    ..FitRequest::default()
+                },
+                "incident",
+            ),
+            (
+                FitRequest {
+                    tolerance: Some(0.0),
+                    ..FitRequest::default()
+                },
+                "tolerance",
+            ),
+            (
+                FitRequest {
+                    tolerance: Some(f64::INFINITY),
+                    ..FitRequest::default()
+                },
+                "tolerance",
+            ),
+            (
+                FitRequest {
+                    max_domains: Some(0),
+                    ..FitRequest::default()
+                },
+                "max_domains",
+            ),
+            (
+                FitRequest {
+                    max_domains: Some(MAX_DOMAINS + 1),
+                    ..FitRequest::default()
+                },
+                "max_domains",
+            ),
+        ];
+        for (req, name) in cases {
+            let err = req.validate().unwrap_err();
+            assert!(
+                matches!(err, Error::InvalidParameter { name: n, .. } if n == name),
+                "{req:?}: {err}"
+            );
+        }
+        let good = FitRequest {
+            ior: Some(1.33),
+            incident: Some(Vec3::new(0.0, 0.0, -3.0)),
+            tolerance: Some(1e-3),
+            max_domains: Some(MAX_DOMAINS),
+        };
+        assert!(good.validate().is_ok());
+    }
+
+    #[test]
+    fn vec3_parsing() {
+        assert_eq!(
+            parse_vec3(" 1e-3 ,2,  -0 ").unwrap(),
+            Vec3::new(1e-3, 2.0, 0.0)
+        );
+        for bad in ["", "1,2", "1,2,3,4", "a,b,c", "1,,3"] {
+            assert!(parse_vec3(bad).is_err(), "{bad:?}");
+        }
+    }
+}

@@ -1,0 +1,228 @@
+//! The route handlers: parse, admit, run the library on the blocking pool, serialise.
+
+use std::sync::Arc;
+
+use axum::body::{Body, Bytes};
+use axum::extract::{FromRequestParts, Query, State};
+use axum::http::request::Parts;
+use axum::http::{HeaderMap, HeaderValue, header};
+use axum::response::{IntoResponse, Response};
+use serde::Deserialize;
+
+use super::cache::Lookup;
+use super::error::ApiError;
+use super::extract::read_body;
+use super::limits::Ticket;
+use super::AppState;
+use crate::api::request::{FitRequest, parse_vec3};
+use crate::mesh::{self, Format, LoadLimits};
+
+/// The response header saying whether a fit came from the cache (`hit`) or was
+/// computed for this request (`miss`).
+pub const CACHE_HEADER: &str = "x-lensfit-cache";
+
+/// `POST /v1/lenses` query parameters, as sent. Unknown parameters are refused, so a
+/// misspelt one is not silently ignored.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FitQuery {
+    ior: Option<f64>,
+    tolerance: Option<f64>,
+    max_domains: Option<usize>,
+    incident: Option<String>,
+}
+
+/// The validated fit parameters of a request.
+#[derive(Debug)]
+pub struct FitParams(pub FitRequest);
+
+impl<S: Send + Sync> FromRequestParts<S> for FitParams {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<FitParams, ApiError> {
+        let Query(q) = Query::<FitQuery>::try_from_uri(&parts.uri)
+            .map_err(|e| ApiError::bad_request(format!("invalid query: {}", e.body_text())))?;
+        let request = FitRequest {
+            ior: q.ior,
+            incident: q.incident.as_deref().map(parse_vec3).transpose()?,
+            tolerance: q.tolerance,
+            max_domains: q.max_domains,
+        };
+        request.validate()?;
+        Ok(FitParams(request))
+    }
+}
+
+/// Admission of a fit (503 when the fit queue is full).
+#[derive(Debug)]
+pub struct FitTicket(Ticket);
+
+impl FromRequestParts<Arc<AppState>> for FitTicket {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        _: &mut Parts,
+        app: &Arc<AppState>,
+    ) -> Result<FitTicket, ApiError> {
+        app.fits.admit().map(FitTicket)
+    }
+}
+
+/// The bytes that identify a request's answer besides its body: the format and
+/// every parameter that changes the fit, exactly as given (defaults not filled in).
+fn fit_key_parts(format: Format, r: &FitRequest) -> Vec<u8> {
+    let mut out = Vec::with_capacity(64);
+    out.extend_from_slice(format.name().as_bytes());
+    let mut opt = |tag: u8, bits: Option<u64>| {
+        out.push(tag);
+        match bits {
+            None => out.push(0),
+            Some(b) => {
+                out.push(1);
+                out.extend_from_slice(&b.to_le_bytes());
+            }
+        }
+    };
+    opt(b'i', r.ior.map(f64::to_bits));
+    opt(b't', r.tolerance.map(f64::to_bits));
+    opt(b'k', r.max_domains.map(|k| k as u64));
+    let inc = r.incident;
+    opt(b'x', inc.map(|v| v.x.to_bits()));
+    opt(b'y', inc.map(|v| v.y.to_bits()));
+    opt(b'z', inc.map(|v| v.z.to_bits()));
+    out
+}
+
+/// Runs CPU-bound work on the blocking pool; a panic in it becomes a 500.
+pub async fn run_blocking<T, F>(work: F) -> Result<T, ApiError>
+where
+    F: FnOnce() -> Result<T, ApiError> + Send + 'static,
+    T: Send + 'static,
+{
+    match tokio::task::spawn_blocking(work).await {
+        Ok(result) => result,
+        Err(join) => {
+            let detail = if join.is_panic() {
+                let payload = join.into_panic();
+                payload
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_else(|| "(non-string panic payload)".to_string())
+            } else {
+                "blocking task cancelled".to_string()
+            };
+            Err(ApiError::internal(format!("worker panicked: {detail}")))
+        }
+    }
+}
+
+/// `POST /v1/lenses`: a mesh in the body → the `fit` JSON.
+pub async fn fit_lenses(
+    State(app): State<Arc<AppState>>,
+    FitTicket(ticket): FitTicket,
+    FitParams(request): FitParams,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, ApiError> {
+    let content_type = match headers.get(header::CONTENT_TYPE) {
+        None => None,
+        Some(v) => Some(v.to_str().map_err(|_| {
+            ApiError::unsupported("the Content-Type header is not readable text")
+        })?),
+    };
+    let bytes = read_body(body, app.limits.max_body_bytes).await?;
+    let format = Format::detect(content_type, &bytes)?;
+    let key = app
+        .cache
+        .key(&[&fit_key_parts(format, &request), &bytes]);
+    let load_limits = LoadLimits {
+        max_vertices: app.limits.max_vertices,
+        max_triangles: app.limits.max_triangles,
+    };
+    let (json, lookup) = app
+        .cache
+        .get_or_try_insert(key, || async move {
+            let (slot, _ticket) = ticket.run().await?;
+            run_blocking(move || {
+                let _slot = slot;
+                let mesh = mesh::load_bytes_with(&bytes, format, &load_limits)?;
+                let response = request.fit(&mesh)?;
+                let json = serde_json::to_vec(&response)
+                    .map_err(|e| ApiError::internal(format!("serialising the fit: {e}")))?;
+                Ok(Bytes::from(json))
+            })
+            .await
+        })
+        .await?;
+    let cache = match lookup {
+        Lookup::Hit => "hit",
+        Lookup::Miss => "miss",
+    };
+    Ok((
+        [
+            (header::CONTENT_TYPE, HeaderValue::from_static("application/json")),
+            (
+                header::HeaderName::from_static(CACHE_HEADER),
+                HeaderValue::from_static(cache),
+            ),
+        ],
+        json,
+    )
+        .into_response())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::Vec3;
+
+    #[test]
+    fn key_parts_tell_parameters_apart() {
+        let base = FitRequest::default();
+        let variants = [
+            FitRequest {
+                ior: Some(1.5),
+                ..base
+            },
+            FitRequest {
+                tolerance: Some(1.5),
+                ..base
+            },
+            FitRequest {
+                max_domains: Some(2),
+                ..base
+            },
+            FitRequest {
+                incident: Some(Vec3::new(0.0, 0.0, 1.0)),
+                ..base
+            },
+            FitRequest {
+                incident: Some(Vec3::new(0.0, 1.0, 0.0)),
+                ..base
+            },
+        ];
+        let mut seen = vec![fit_key_parts(Format::Obj, &base)];
+        seen.push(fit_key_parts(Format::Ply, &base));
+        for v in &variants {
+            seen.push(fit_key_parts(Format::Obj, v));
+        }
+        for (i, a) in seen.iter().enumerate() {
+            for b in &seen[i + 1..] {
+                assert_ne!(a, b);
+            }
+        }
+    }
+
+    #[tokio::test]
+    async fn a_panicking_worker_is_a_500() {
+        let err = run_blocking::<(), _>(|| panic!("boom at the worker"))
+            .await
+            .unwrap_err();
+        assert_eq!(err.status().as_u16(), 500);
+        assert_eq!(err.message(), "internal server error");
+        let response = err.into_response();
+        let detail = response.extensions().get::<super::super::error::ErrorDetail>();
+        assert!(detail.is_some_and(|d| d.0.contains("boom at the worker")));
+    }
+}

@@ -1,0 +1,649 @@
+//! The HTTP service, tested over real loopback sockets: the server runs in-process on an
+//! ephemeral port (and, once, as the `lensfit` binary), and every response is checked
+//! against `openapi.yaml` by [`spec::Spec`].
+
+mod spec;
+
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use axum::body::Bytes;
+use axum::http::{HeaderMap, Method, Request, header};
+use http_body_util::{BodyExt, Full};
+use hyper_util::client::legacy::Client;
+use hyper_util::client::legacy::connect::HttpConnector;
+use hyper_util::rt::TokioExecutor;
+use lensfit::mesh::r#gen::{self, LensSpec};
+use lensfit::mesh::write;
+use lensfit::server::{Limits, ServerConfig};
+use serde_json::Value;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream};
+
+use spec::Spec;
+
+/// The lens the tests fit: biconvex, exactly representable by the fitter's model.
+const LENS: LensSpec = LensSpec {
+    rho1: 0.5,
+    rho2: -0.25,
+    thickness: 0.6,
+    aperture: 1.0,
+};
+
+fn lens_mesh(rings: u32, segments: u32) -> lensfit::mesh::Mesh {
+    r#gen::lens(&LENS, rings, segments).expect("the test lens tessellates")
+}
+
+fn lens_obj() -> String {
+    write::write_obj(&lens_mesh(8, 16))
+}
+
+/// A server running in this process on an ephemeral loopback port.
+struct TestServer {
+    api: Api,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    task: tokio::task::JoinHandle<std::io::Result<()>>,
+}
+
+/// A client of one server (cheap to clone into tasks).
+#[derive(Clone)]
+struct Api {
+    addr: SocketAddr,
+    client: Client<HttpConnector, Full<Bytes>>,
+}
+
+impl std::ops::Deref for TestServer {
+    type Target = Api;
+    fn deref(&self) -> &Api {
+        &self.api
+    }
+}
+
+/// A response, read whole.
+struct Reply {
+    status: u16,
+    headers: HeaderMap,
+    body: Bytes,
+}
+
+impl Reply {
+    fn json(&self) -> Value {
+        serde_json::from_slice(&self.body).unwrap_or_else(|e| {
+            panic!(
+                "status {}: body is not JSON ({e}): {}",
+                self.status,
+                String::from_utf8_lossy(&self.body)
+            )
+        })
+    }
+
+    /// `(code, message)` of a JSON error body.
+    fn error(&self) -> (String, String) {
+        let v = self.json();
+        let code = v["error"]["code"].as_str().unwrap_or_default().to_string();
+        let message = v["error"]["message"].as_str().unwrap_or_default().to_string();
+        assert!(!code.is_empty() && !message.is_empty(), "not an error body: {v}");
+        (code, message)
+    }
+
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers.get(name).and_then(|v| v.to_str().ok())
+    }
+}
+
+fn test_config() -> ServerConfig {
+    ServerConfig {
+        addr: SocketAddr::from(([127, 0, 0, 1], 0)),
+        limits: Limits {
+            max_body_bytes: 4 << 20,
+            max_triangles: 200_000,
+            max_vertices: 200_000,
+            max_pixels: 512 * 512,
+            render_timeout: Duration::from_secs(20),
+            max_renders: 2,
+            render_queue: 4,
+            max_fits: 2,
+            fit_queue: 64,
+            request_timeout: Duration::from_secs(30),
+        },
+        cache_bytes: 1 << 20,
+        threads: Some(2),
+        shutdown_grace: Duration::from_secs(2),
+    }
+}
+
+impl TestServer {
+    async fn start(config: ServerConfig) -> TestServer {
+        let listener = TcpListener::bind(config.addr).await.expect("bind loopback");
+        let addr = listener.local_addr().expect("local address");
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let task = tokio::spawn(async move {
+            lensfit::server::serve(listener, &config, async {
+                let _ = rx.await;
+            })
+            .await
+        });
+        let client = Client::builder(TokioExecutor::new()).build_http();
+        TestServer {
+            api: Api { addr, client },
+            stop: Some(tx),
+            task,
+        }
+    }
+
+    /// Stops the server; returns how long `serve` took to return.
+    async fn stop(mut self) -> Duration {
+        let t = Instant::now();
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        let result = tokio::time::timeout(Duration::from_secs(20), &mut self.task)
+            .await
+            .expect("serve returns after shutdown");
+        result.expect("serve task").expect("serve result");
+        t.elapsed()
+    }
+}
+
+impl Api {
+    /// Sends a request and reads the whole answer; checks it against the spec when the
+    /// route is one the spec declares.
+    async fn call(
+        &self,
+        method: Method,
+        path_and_query: &str,
+        content_type: Option<&str>,
+        body: impl Into<Bytes>,
+    ) -> Reply {
+        let mut req = Request::builder()
+            .method(method.clone())
+            .uri(format!("http://{}{}", self.addr, path_and_query));
+        if let Some(ct) = content_type {
+            req = req.header(header::CONTENT_TYPE, ct);
+        }
+        let req = req.body(Full::new(body.into())).expect("a valid request");
+        let response = self.client.request(req).await.expect("the server answers");
+        let status = response.status().as_u16();
+        let headers = response.headers().clone();
+        let body = response
+            .into_body()
+            .collect()
+            .await
+            .expect("a whole body")
+            .to_bytes();
+        let path = path_and_query.split('?').next().unwrap_or_default();
+        let spec = Spec::get();
+        if spec.operation(method.as_str(), path).is_some() {
+            if let Err(e) = spec.check_response(method.as_str(), path, status, &headers, &body) {
+                panic!(
+                    "response disagrees with openapi.yaml: {e}\nbody: {}",
+                    String::from_utf8_lossy(&body[..body.len().min(2000)])
+                );
+            }
+        }
+        Reply {
+            status,
+            headers,
+            body,
+        }
+    }
+
+    async fn fit(&self, query: &str, content_type: &str, body: impl Into<Bytes>) -> Reply {
+        self.call(
+            Method::POST,
+            &format!("/v1/lenses{query}"),
+            Some(content_type),
+            body,
+        )
+        .await
+    }
+
+    async fn health(&self) -> Value {
+        let r = self.call(Method::GET, "/healthz", None, Bytes::new()).await;
+        assert_eq!(r.status, 200);
+        r.json()
+    }
+
+    /// The server still answers `/healthz` and fits a good mesh correctly.
+    async fn assert_healthy(&self) {
+        assert_eq!(self.health().await["status"], "ok");
+        let r = self.fit("", "model/obj", lens_obj()).await;
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        assert_lens(&r.json());
+    }
+}
+
+/// The fit of [`LENS`]: its curvatures and thickness, recovered to the fitter's precision
+/// on exact sphere points (1e-6 relative, far above the 1e-9 the fitter reaches).
+fn assert_lens(fit: &Value) {
+    let lens = &fit["domains"][0]["lens"];
+    let close = |got: &Value, want: f64| {
+        let got = got.as_f64().unwrap_or(f64::NAN);
+        assert!(
+            (got - want).abs() <= 1e-6 * want.abs().max(1.0),
+            "got {got}, want {want}"
+        );
+    };
+    close(&lens["rho1"], LENS.rho1);
+    close(&lens["rho2"], LENS.rho2);
+    close(&lens["thickness"], LENS.thickness);
+    close(&fit["ior"], 1.5);
+    assert_eq!(fit["mesh"]["watertight"], true);
+}
+
+/// Writes raw bytes to the server and returns the connection (for slow or stuck clients).
+async fn raw(addr: SocketAddr, bytes: &[u8]) -> TcpStream {
+    let mut s = TcpStream::connect(addr).await.expect("connect");
+    s.write_all(bytes).await.expect("write");
+    s
+}
+
+/// Reads an HTTP/1.1 response from a raw connection until the server closes it or the
+/// declared body is complete: `(status, body)`.
+async fn read_raw(s: &mut TcpStream) -> (u16, String) {
+    let mut buf = Vec::new();
+    let mut chunk = [0u8; 4096];
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let n = match tokio::time::timeout(left, s.read(&mut chunk)).await {
+            Ok(Ok(n)) => n,
+            Ok(Err(_)) | Err(_) => 0,
+        };
+        if n == 0 {
+            break;
+        }
+        buf.extend_from_slice(&chunk[..n]);
+        let text = String::from_utf8_lossy(&buf);
+        if let Some((head, body)) = text.split_once("\r\n\r\n") {
+            let len = head.lines().find_map(|l| {
+                let (k, v) = l.split_once(':')?;
+                k.eq_ignore_ascii_case("content-length")
+                    .then(|| v.trim().parse::<usize>().ok())?
+            });
+            if len.is_some_and(|len| body.len() >= len) {
+                break;
+            }
+        }
+    }
+    let text = String::from_utf8_lossy(&buf).into_owned();
+    let status = text
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let body = text
+        .split_once("\r\n\r\n")
+        .map(|(_, b)| b.to_string())
+        .unwrap_or_default();
+    (status, body)
+}
+
+/// Polls `/healthz` until `pred` holds (at most 10 s).
+async fn wait_for_health(server: &Api, pred: impl Fn(&Value) -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let h = server.health().await;
+        if pred(&h) {
+            return;
+        }
+        assert!(Instant::now() < deadline, "health never reached the state: {h}");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
+fn base64(bytes: &[u8]) -> String {
+    const ALPHABET: &[u8; 64] =
+        b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for chunk in bytes.chunks(3) {
+        let b = [
+            chunk[0],
+            chunk.get(1).copied().unwrap_or(0),
+            chunk.get(2).copied().unwrap_or(0),
+        ];
+        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
+        for i in 0..4 {
+            if i <= chunk.len() {
+                out.push(ALPHABET[(n >> (18 - 6 * i)) as usize & 63] as char);
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
+}
+
+/// The GLB's JSON with its `BIN` chunk moved into a `data:` URI: a self-contained `.gltf`.
+fn glb_to_gltf_json(glb: &[u8]) -> Vec<u8> {
+    let u32_at = |i: usize| u32::from_le_bytes(glb[i..i + 4].try_into().unwrap()) as usize;
+    let json_len = u32_at(12);
+    let json = &glb[20..20 + json_len];
+    let bin_start = 20 + json_len;
+    let bin_len = u32_at(bin_start);
+    let bin = &glb[bin_start + 8..bin_start + 8 + bin_len];
+    let mut doc: Value = serde_json::from_slice(json).unwrap();
+    doc["buffers"][0]["uri"] =
+        Value::from(format!("data:application/octet-stream;base64,{}", base64(bin)));
+    serde_json::to_vec(&doc).unwrap()
+}
+
+/// ASCII PLY of a mesh.
+fn ply_ascii(mesh: &lensfit::mesh::Mesh) -> String {
+    let mut s = format!(
+        "ply\nformat ascii 1.0\nelement vertex {}\nproperty double x\nproperty double y\n\
+         property double z\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n",
+        mesh.positions().len(),
+        mesh.triangles().len()
+    );
+    for p in mesh.positions() {
+        s += &format!("{:e} {:e} {:e}\n", p.x, p.y, p.z);
+    }
+    for t in mesh.triangles() {
+        s += &format!("3 {} {} {}\n", t[0], t[1], t[2]);
+    }
+    s
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_and_spec_are_served() {
+    let server = TestServer::start(test_config()).await;
+    let h = server.health().await;
+    assert_eq!(h["status"], "ok");
+    assert_eq!(h["version"], env!("CARGO_PKG_VERSION"));
+
+    let r = server
+        .call(Method::GET, "/openapi.yaml", None, Bytes::new())
+        .await;
+    assert_eq!(r.status, 200);
+    assert_eq!(r.body, lensfit::server::OPENAPI_YAML.as_bytes());
+    let served = Spec::parse(std::str::from_utf8(&r.body).unwrap()).unwrap();
+    assert_eq!(served.doc()["openapi"], "3.1.0");
+    // Every operation the spec declares is routed (none answers 404 or 405).
+    for (method, path) in served.operations() {
+        let method = Method::from_bytes(method.as_bytes()).unwrap();
+        let r = server.call(method.clone(), &path, None, Bytes::new()).await;
+        assert!(
+            r.status != 404 && r.status != 405,
+            "{method} {path} is in the spec but not routed ({})",
+            r.status
+        );
+    }
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unknown_routes_and_methods_answer_json() {
+    let server = TestServer::start(test_config()).await;
+    let r = server.call(Method::GET, "/v2/nothing", None, Bytes::new()).await;
+    assert_eq!(r.status, 404);
+    assert_eq!(r.error().0, "not_found");
+    let r = server.call(Method::GET, "/v1/lenses", None, Bytes::new()).await;
+    assert_eq!(r.status, 405);
+    assert_eq!(r.error().0, "method_not_allowed");
+    assert_eq!(r.header("allow"), Some("POST"));
+    server.assert_healthy().await;
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fits_a_lens_in_every_format() {
+    let server = TestServer::start(test_config()).await;
+    let mesh = lens_mesh(8, 16);
+    let obj = write::write_obj(&mesh);
+    let glb = write::write_glb(&mesh);
+    let bodies: Vec<(&str, Vec<u8>)> = vec![
+        ("model/obj", obj.clone().into_bytes()),
+        ("text/plain; charset=utf-8", obj.clone().into_bytes()),
+        ("model/gltf-binary", glb.clone()),
+        ("model/gltf+json", glb_to_gltf_json(&glb)),
+        ("model/ply", ply_ascii(&mesh).into_bytes()),
+        ("application/octet-stream", glb.clone()),
+        ("application/octet-stream", obj.clone().into_bytes()),
+    ];
+    for (ct, body) in bodies {
+        let r = server.fit("", ct, body).await;
+        assert_eq!(r.status, 200, "{ct}: {}", String::from_utf8_lossy(&r.body));
+        let fit = r.json();
+        assert_lens(&fit);
+        assert_eq!(fit["mesh"]["triangles"], mesh.triangles().len());
+    }
+    // Parameters reach the fit: the index, and the incident direction orients the axis.
+    let r = server.fit("?ior=1.33&incident=0,0,-2", "model/obj", obj.clone()).await;
+    assert_eq!(r.status, 200);
+    let fit = r.json();
+    assert_eq!(fit["ior"], 1.33);
+    assert_eq!(fit["domains"][0]["lens"]["ior"], 1.33);
+    let axis_z = fit["domains"][0]["lens"]["axis"][2].as_f64().unwrap();
+    assert!((axis_z + 1.0).abs() < 1e-9, "axis must follow the incident light: {axis_z}");
+    // The lens met from the other side swaps and negates the curvatures.
+    let lens = &fit["domains"][0]["lens"];
+    assert!((lens["rho1"].as_f64().unwrap() - 0.25).abs() < 1e-6, "{lens}");
+    assert!((lens["rho2"].as_f64().unwrap() + 0.5).abs() < 1e-6, "{lens}");
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_same_mesh_twice_is_fitted_once() {
+    let server = TestServer::start(test_config()).await;
+    let obj = lens_obj();
+    let first = server.fit("?ior=1.5&incident=0,0,1", "model/obj", obj.clone()).await;
+    assert_eq!(first.status, 200);
+    assert_eq!(first.header("x-lensfit-cache"), Some("miss"));
+    // Same body, same parameters in another order: the cached answer, byte for byte.
+    let second = server.fit("?incident=0,0,1&ior=1.5", "model/obj", obj.clone()).await;
+    assert_eq!(second.header("x-lensfit-cache"), Some("hit"));
+    assert_eq!(first.body, second.body);
+    let h = server.health().await;
+    assert_eq!((h["cache"]["misses"].as_u64(), h["cache"]["hits"].as_u64()), (Some(1), Some(1)));
+    // A parameter that changes the answer, or one more byte of body, is another entry.
+    let other = server.fit("?ior=1.6&incident=0,0,1", "model/obj", obj.clone()).await;
+    assert_eq!(other.header("x-lensfit-cache"), Some("miss"));
+    assert_eq!(other.json()["ior"], 1.6);
+    let longer = server.fit("?ior=1.5&incident=0,0,1", "model/obj", obj + "\n").await;
+    assert_eq!(longer.header("x-lensfit-cache"), Some("miss"));
+    // Concurrent identical requests are computed once.
+    let body = write::write_obj(&lens_mesh(12, 24));
+    let tasks: Vec<_> = (0..8)
+        .map(|_| {
+            let (api, body) = (server.api.clone(), body.clone());
+            tokio::spawn(async move { api.fit("", "model/obj", body).await })
+        })
+        .collect();
+    let mut replies = Vec::new();
+    for t in tasks {
+        replies.push(t.await.expect("a fit task"));
+    }
+    let misses = replies.iter().filter(|r| r.header("x-lensfit-cache") == Some("miss")).count();
+    assert_eq!(misses, 1);
+    assert!(replies.iter().all(|r| r.status == 200 && r.body == replies[0].body));
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_meshes_and_parameters_are_4xx_naming_the_problem() {
+    let server = TestServer::start(test_config()).await;
+    let obj = lens_obj();
+    let garbage: Vec<u8> = (0..4096u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
+    let tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
+    let cases: Vec<(&str, &str, Vec<u8>, u16, &str)> = vec![
+        ("", "model/obj", format!("v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").into_bytes(), 400, "non-finite"),
+        ("", "model/obj", format!("{tri}f 1 2 9\n").into_bytes(), 400, "9"),
+        ("", "application/octet-stream", garbage.clone(), 415, ""),
+        ("", "model/gltf-binary", garbage.clone(), 400, ""),
+        ("", "model/ply", garbage.clone(), 400, ""),
+        ("", "model/gltf+json", b"{\"asset\": 12}".to_vec(), 400, ""),
+        ("", "image/png", obj.clone().into_bytes(), 415, "image/png"),
+        ("", "model/obj", Vec::new(), 422, ""),
+        ("", "model/obj", format!("{tri}f 1 2 3\n").into_bytes(), 422, ""),
+        ("", "model/obj", format!("{tri}v 1 1 0\nf 1 2 3\nf 2 4 3\n").into_bytes(), 422, ""),
+        ("?ior=-1", "model/obj", obj.clone().into_bytes(), 400, "ior"),
+        ("?ior=abc", "model/obj", obj.clone().into_bytes(), 400, "ior"),
+        ("?ior=1e999", "model/obj", obj.clone().into_bytes(), 400, "ior"),
+        ("?ior=NaN", "model/obj", obj.clone().into_bytes(), 400, "ior"),
+        ("?ior=1.5&ior=1.6", "model/obj", obj.clone().into_bytes(), 400, "ior"),
+        ("?incident=0,0,0", "model/obj", obj.clone().into_bytes(), 400, "incident"),
+        ("?incident=1,2", "model/obj", obj.clone().into_bytes(), 400, "incident"),
+        ("?max_domains=0", "model/obj", obj.clone().into_bytes(), 400, "max_domains"),
+        ("?max_domains=-3", "model/obj", obj.clone().into_bytes(), 400, "max_domains"),
+        ("?tolerance=0", "model/obj", obj.clone().into_bytes(), 400, "tolerance"),
+        ("?iorr=1.5", "model/obj", obj.clone().into_bytes(), 400, "iorr"),
+    ];
+    for (query, ct, body, status, needle) in cases {
+        let r = server.fit(query, ct, body).await;
+        let (code, message) = r.error();
+        assert_eq!(r.status, status, "{query} {ct}: {code}: {message}");
+        assert!(message.contains(needle), "{query} {ct}: {message:?} does not name {needle:?}");
+    }
+    server.assert_healthy().await;
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn oversized_requests_are_413_before_the_work() {
+    let mut config = test_config();
+    config.limits.max_body_bytes = 64 << 10;
+    config.limits.max_triangles = 100;
+    let server = TestServer::start(config).await;
+    // Declared length over the limit: refused from the header.
+    let big = vec![b'#'; 200 << 10];
+    let r = server.fit("", "model/obj", big.clone()).await;
+    assert_eq!(r.status, 413);
+    assert_eq!(r.error().0, "payload_too_large");
+    // Chunked, no length given: refused once the stream passes the limit.
+    let mut head = format!(
+        "POST /v1/lenses HTTP/1.1\r\nhost: x\r\ncontent-type: model/obj\r\n\
+         transfer-encoding: chunked\r\nconnection: close\r\n\r\n"
+    )
+    .into_bytes();
+    for chunk in big.chunks(16 << 10) {
+        head.extend_from_slice(format!("{:x}\r\n", chunk.len()).as_bytes());
+        head.extend_from_slice(chunk);
+        head.extend_from_slice(b"\r\n");
+    }
+    head.extend_from_slice(b"0\r\n\r\n");
+    let mut s = raw(server.addr, &head).await;
+    let (status, body) = read_raw(&mut s).await;
+    assert_eq!(status, 413, "{body}");
+    assert!(body.contains("payload_too_large"), "{body}");
+    // More triangles than the limit: refused by the loader, naming the count.
+    let r = server.fit("", "model/obj", lens_obj()).await;
+    assert_eq!(r.status, 413);
+    assert!(r.error().1.contains("triangles"), "{}", r.error().1);
+    assert_eq!(server.health().await["status"], "ok");
+    let small = write::write_obj(&lens_mesh(2, 8));
+    let r = server.fit("", "model/obj", small).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    server.stop().await;
+}
+
+/// Opens a fit whose body never finishes: it holds its admission until the connection drops.
+async fn stuck_fit(addr: SocketAddr) -> TcpStream {
+    raw(
+        addr,
+        b"POST /v1/lenses HTTP/1.1\r\nhost: x\r\ncontent-type: model/obj\r\ncontent-length: 1000\r\n\r\nv 0 0 0\n",
+    )
+    .await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_queue_answers_503_at_once() {
+    let mut config = test_config();
+    config.limits.max_fits = 1;
+    config.limits.fit_queue = 0;
+    let server = TestServer::start(config).await;
+    let stuck = stuck_fit(server.addr).await;
+    wait_for_health(&server, |h| h["fits_in_flight"] == 1).await;
+    let t = Instant::now();
+    let r = server.fit("", "model/obj", lens_obj()).await;
+    assert_eq!(r.status, 503);
+    assert_eq!(r.error().0, "unavailable");
+    assert_eq!(r.header("retry-after"), Some("1"));
+    assert!(t.elapsed() < Duration::from_secs(5), "shedding must not wait");
+    drop(stuck);
+    wait_for_health(&server, |h| h["fits_in_flight"] == 0).await;
+    server.assert_healthy().await;
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_request_over_its_time_is_503_json() {
+    let mut config = test_config();
+    config.limits.request_timeout = Duration::from_millis(300);
+    let server = TestServer::start(config).await;
+    let mut stuck = stuck_fit(server.addr).await;
+    let (status, body) = read_raw(&mut stuck).await;
+    assert_eq!(status, 503, "{body}");
+    let v: Value = serde_json::from_str(&body).expect("JSON");
+    assert_eq!(v["error"]["code"], "unavailable");
+    server.assert_healthy().await;
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_is_graceful_and_bounded() {
+    let mut config = test_config();
+    config.shutdown_grace = Duration::from_millis(500);
+    let server = TestServer::start(config).await;
+    server.assert_healthy().await;
+    let _stuck = stuck_fit(server.addr).await;
+    wait_for_health(&server, |h| h["fits_in_flight"] == 1).await;
+    let took = server.stop().await;
+    // A client that never finishes cannot hold the server past the grace period.
+    assert!(took >= Duration::from_millis(400), "{took:?}: shutdown did not wait for the request");
+    assert!(took < Duration::from_secs(5), "{took:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_binary_serves_and_stops_on_sigterm() {
+    use std::io::BufRead;
+    use std::process::{Command, Stdio};
+    for args in [&["serve", "--addr", "127.0.0.1:0"][..], &[][..]] {
+        let mut child = Command::new(common_bin())
+            .args(args)
+            .env("LENSFIT_ADDR", "127.0.0.1:0")
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("lensfit starts");
+        let stderr = child.stderr.take().expect("stderr");
+        let mut lines = std::io::BufReader::new(stderr).lines();
+        let first = lines.next().expect("a line").expect("text");
+        let url = first
+            .strip_prefix("lensfit listening on http://")
+            .unwrap_or_else(|| panic!("unexpected first line {first:?}"));
+        let addr: SocketAddr = url.parse().expect("an address");
+        // Keep reading the log so the child never blocks on a full pipe.
+        let log = std::thread::spawn(move || lines.map_while(Result::ok).collect::<Vec<_>>());
+        let client: Client<HttpConnector, Full<Bytes>> =
+            Client::builder(TokioExecutor::new()).build_http();
+        let resp = client
+            .get(format!("http://{addr}/healthz").parse().unwrap())
+            .await
+            .expect("healthz answers");
+        assert_eq!(resp.status(), 200);
+        drop(client);
+        let status = Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status()
+            .expect("kill runs");
+        assert!(status.success());
+        let t = Instant::now();
+        let code = loop {
+            if let Some(code) = child.try_wait().expect("wait") {
+                break code;
+            }
+            assert!(t.elapsed() < Duration::from_secs(10), "no exit after SIGTERM");
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        assert!(code.success(), "exit status {code}");
+        let log = log.join().expect("log reader");
+        assert!(
+            log.iter().any(|l| l.contains("/healthz") && l.contains("status=200")),
+            "one log line per request with its status: {log:?}"
+        );
+    }
+}
+
+fn common_bin() -> std::path::PathBuf {
+    super::common::lensfit_bin()
+}
