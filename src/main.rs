@@ -30,6 +30,9 @@ enum Command {
     /// Write an analytic mesh (a lens or a sphere) as OBJ or GLB.
     #[command(subcommand)]
     Gen(GenCommand),
+    /// Trace rays through thick lenses: JSON lines on stdin, one JSON line per input
+    /// line on stdout (see DESIGN.md, `lensfit trace`).
+    Trace,
 }
 
 /// `lensfit serve` flags; each also reads an environment variable.
@@ -182,6 +185,7 @@ fn run() -> Result<ExitCode> {
         }
         Command::Fit(args) => fit(&args),
         Command::Gen(cmd) => generate(cmd),
+        Command::Trace => trace(),
     }
 }
 
@@ -240,6 +244,21 @@ fn generate(cmd: GenCommand) -> Result<ExitCode> {
     std::fs::write(&out.output, bytes)
         .with_context(|| format!("cannot write {}", out.output.display()))?;
     Ok(ExitCode::SUCCESS)
+}
+
+fn trace() -> Result<ExitCode> {
+    use std::io::{BufReader, BufWriter, ErrorKind};
+    let input = BufReader::with_capacity(1 << 20, std::io::stdin().lock());
+    let output = BufWriter::with_capacity(1 << 20, std::io::stdout().lock());
+    match lensfit::api::trace::stream(input, output) {
+        Ok(summary) => {
+            tracing::info!(lines = summary.lines, errors = summary.errors, "trace done");
+            Ok(ExitCode::SUCCESS)
+        }
+        // The reader of our output went away (`| head`): not an error of ours.
+        Err(e) if e.kind() == ErrorKind::BrokenPipe => Ok(ExitCode::SUCCESS),
+        Err(e) => Err(anyhow::Error::new(e).context("trace: reading stdin or writing stdout")),
+    }
 }
 
 /// Logs go to stderr through `tracing`; `RUST_LOG` (e.g. `info`, `lensfit=debug`) filters them.
