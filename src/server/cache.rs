@@ -261,12 +261,17 @@ mod tests {
             .unwrap()
     }
 
-    async fn put(cache: &FitCache, k: &[u8], v: &[u8]) -> Lookup {
+    /// Looks `k` up, computing `v` on a miss; returns what came back and how.
+    async fn get(cache: &FitCache, k: &[u8], v: &[u8]) -> (Bytes, Lookup) {
         let value = Bytes::copy_from_slice(v);
-        let (got, lookup) = cache
+        cache
             .get_or_try_insert(cache.key(&[k]), || async { Ok::<_, ()>(value) })
             .await
-            .unwrap();
+            .unwrap()
+    }
+
+    async fn put(cache: &FitCache, k: &[u8], v: &[u8]) -> Lookup {
+        let (got, lookup) = get(cache, k, v).await;
         assert_eq!(&got[..], v);
         lookup
     }
@@ -287,7 +292,8 @@ mod tests {
         rt().block_on(async {
             let c = FitCache::new(1 << 20);
             assert_eq!(put(&c, b"k", b"v").await, Lookup::Miss);
-            assert_eq!(put(&c, b"k", b"other").await, Lookup::Hit);
+            let (got, lookup) = get(&c, b"k", b"other").await;
+            assert_eq!((&got[..], lookup), (&b"v"[..], Lookup::Hit));
             let s = c.stats();
             assert_eq!((s.entries, s.hits, s.misses), (1, 1, 1));
             assert_eq!(s.bytes, 1 + ENTRY_OVERHEAD);

@@ -357,10 +357,14 @@ mod tests {
         (status, json, Response::from_parts(parts, Body::empty()))
     }
 
+    async fn boom() -> &'static str {
+        panic!("boom in a handler")
+    }
+
     #[tokio::test]
     async fn a_panic_is_a_json_500_and_the_service_stays_up() {
         let routes = Router::new()
-            .route("/boom", get(|| async { panic!("boom in a handler") }))
+            .route("/boom", get(boom))
             .route("/ok", get(|| async { "fine" }));
         let router = with_layers(routes, &Limits::default());
         let (status, json, response) = send(&router, "/boom").await;

@@ -17,7 +17,6 @@ use lensfit::mesh::r#gen::{self, LensSpec};
 use lensfit::mesh::write;
 use lensfit::server::{Limits, ServerConfig};
 use serde_json::Value;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 
 use spec::Spec;
@@ -232,22 +231,37 @@ fn assert_lens(fit: &Value) {
 }
 
 /// Writes raw bytes to the server and returns the connection (for slow or stuck clients).
+/// A write the server cuts short (it may answer and close early) is not an error here.
 async fn raw(addr: SocketAddr, bytes: &[u8]) -> TcpStream {
-    let mut s = TcpStream::connect(addr).await.expect("connect");
-    s.write_all(bytes).await.expect("write");
+    let s = TcpStream::connect(addr).await.expect("connect");
+    let mut rest = bytes;
+    while !rest.is_empty() {
+        if s.writable().await.is_err() {
+            break;
+        }
+        match s.try_write(rest) {
+            Ok(n) => rest = &rest[n..],
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+            Err(_) => break,
+        }
+    }
     s
 }
 
 /// Reads an HTTP/1.1 response from a raw connection until the server closes it or the
 /// declared body is complete: `(status, body)`.
-async fn read_raw(s: &mut TcpStream) -> (u16, String) {
+async fn read_raw(s: &TcpStream) -> (u16, String) {
     let mut buf = Vec::new();
     let mut chunk = [0u8; 4096];
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
         let left = deadline.saturating_duration_since(Instant::now());
-        let n = match tokio::time::timeout(left, s.read(&mut chunk)).await {
-            Ok(Ok(n)) => n,
+        let n = match tokio::time::timeout(left, s.readable()).await {
+            Ok(Ok(())) => match s.try_read(&mut chunk) {
+                Ok(n) => n,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => continue,
+                Err(_) => 0,
+            },
             Ok(Err(_)) | Err(_) => 0,
         };
         if n == 0 {
@@ -468,7 +482,7 @@ async fn bad_meshes_and_parameters_are_4xx_naming_the_problem() {
     let tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
     let cases: Vec<(&str, &str, Vec<u8>, u16, &str)> = vec![
         ("", "model/obj", format!("v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").into_bytes(), 400, "non-finite"),
-        ("", "model/obj", format!("{tri}f 1 2 9\n").into_bytes(), 400, "9"),
+        ("", "model/obj", format!("{tri}f 1 2 9\n").into_bytes(), 400, "refers to vertex 8"),
         ("", "application/octet-stream", garbage.clone(), 415, ""),
         ("", "model/gltf-binary", garbage.clone(), 400, ""),
         ("", "model/ply", garbage.clone(), 400, ""),
@@ -522,8 +536,8 @@ async fn oversized_requests_are_413_before_the_work() {
         head.extend_from_slice(b"\r\n");
     }
     head.extend_from_slice(b"0\r\n\r\n");
-    let mut s = raw(server.addr, &head).await;
-    let (status, body) = read_raw(&mut s).await;
+    let s = raw(server.addr, &head).await;
+    let (status, body) = read_raw(&s).await;
     assert_eq!(status, 413, "{body}");
     assert!(body.contains("payload_too_large"), "{body}");
     // More triangles than the limit: refused by the loader, naming the count.
@@ -571,8 +585,8 @@ async fn a_request_over_its_time_is_503_json() {
     let mut config = test_config();
     config.limits.request_timeout = Duration::from_millis(300);
     let server = TestServer::start(config).await;
-    let mut stuck = stuck_fit(server.addr).await;
-    let (status, body) = read_raw(&mut stuck).await;
+    let stuck = stuck_fit(server.addr).await;
+    let (status, body) = read_raw(&stuck).await;
     assert_eq!(status, 503, "{body}");
     let v: Value = serde_json::from_str(&body).expect("JSON");
     assert_eq!(v["error"]["code"], "unavailable");
