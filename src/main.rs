@@ -25,7 +25,7 @@ struct Cli {
 enum Command {
     /// Serve the HTTP API (the default): POST /v1/lenses, POST /v1/render, GET /healthz.
     Serve(ServeArgs),
-    /// Fit a thick spherical lens to a mesh and print it as JSON.
+    /// Fit a thick spherical lens to a mesh and print it as JSON (see DESIGN.md, `lensfit fit`).
     Fit(FitArgs),
     /// Write an analytic mesh (a lens or a sphere) as OBJ or GLB.
     #[command(subcommand)]
@@ -110,7 +110,7 @@ struct FitArgs {
     mesh: PathBuf,
     /// Index of refraction of the glass. Default: the mesh's own (glTF
     /// KHR_materials_ior) when it has one, else 1.5.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     ior: Option<f64>,
     /// Direction the light travels, `x,y,z`: the axis is oriented along it and, for
     /// round objects whose axis is not unique, chosen by it.
@@ -220,7 +220,9 @@ fn generate(cmd: GenCommand) -> Result<ExitCode> {
             };
             (r#gen::lens(&spec, out.rings, out.segments)?, out)
         }
-        GenCommand::Sphere { radius, out } => (r#gen::sphere(radius, out.rings, out.segments)?, out),
+        GenCommand::Sphere { radius, out } => {
+            (r#gen::sphere(radius, out.rings, out.segments)?, out)
+        }
     };
     if let Some(ior) = out.ior {
         if !(ior.is_finite() && ior > 0.0) {

@@ -7,7 +7,8 @@
 //! zero-area triangles are counted and dropped); statistics ([`stats`]); shading
 //! normals for the renderer ([`normals`]); topology (welding by position, connected
 //! components, face adjacency: [`topology`]); rigid motions, scaling and merging
-//! ([`Mesh::transformed`], [`Mesh::merge`]); and writing OBJ ([`write_obj`]).
+//! ([`Mesh::transformed`], [`Mesh::merge`]); writing OBJ ([`write_obj`]) and GLB
+//! ([`write::write_glb`]); analytic lens and sphere meshes ([`r#gen`]).
 //!
 //! Loaders take bytes and never touch the file system; [`load_path`] is the only
 //! place that reads files (the mesh file itself and, for `.gltf`, its side-car
@@ -26,8 +27,8 @@ pub mod obj;
 mod ops;
 pub mod ply;
 pub mod stats;
-pub mod write;
 pub mod topology;
+pub mod write;
 
 pub use normals::{NormalMode, NormalOptions, NormalWeighting, shading_normals};
 pub use obj::write_obj;

@@ -1,5 +1,7 @@
 //! lensfit's one integration-test binary (one binary links once).
 
 mod common;
+mod fit;
+mod fit_cli;
 mod optics;
 mod server;
