@@ -1,7 +1,9 @@
 //! lensfit's one integration-test binary (one binary links once).
 
 mod common;
+mod envmap;
 mod fit;
 mod fit_cli;
 mod optics;
+mod raytrace;
 mod server;
