@@ -70,7 +70,7 @@ pub enum Error {
         count: usize,
     },
     /// The mesh is larger than a configured limit.
-    #[error("mesh too large: {what} is {got}, the limit is {limit}")]
+    #[error("too large: {what} is {got}, the limit is {limit}")]
     TooLarge {
         /// What was counted (`triangles`, `vertices`, `pixels`, …).
         what: &'static str,
@@ -127,6 +127,12 @@ pub enum Error {
         /// The path the scene named.
         path: String,
     },
+
+    // --- running ---------------------------------------------------------------------------------
+    /// Work stopped before it finished because its deadline passed or its caller
+    /// cancelled it (what stopped it is the message).
+    #[error("stopped before finishing: {0}")]
+    Interrupted(&'static str),
 }
 
 /// Coarse classes of [`Error`], for mapping to exit codes and HTTP status codes.
@@ -142,6 +148,8 @@ pub enum ErrorClass {
     Unprocessable,
     /// Something failed on the server's side (HTTP 500).
     Internal,
+    /// The work was stopped by its deadline or its caller; it may succeed later (HTTP 503).
+    Unavailable,
 }
 
 impl Error {
@@ -163,6 +171,7 @@ impl Error {
             | Error::ExternalReference(_)
             | Error::Unfittable(_)
             | Error::NoConvergence { .. } => ErrorClass::Unprocessable,
+            Error::Interrupted(_) => ErrorClass::Unavailable,
         }
     }
 

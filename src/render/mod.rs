@@ -32,6 +32,8 @@ pub mod score;
 pub mod shade;
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
 
 use glam::Vec3 as V3;
 
@@ -67,6 +69,10 @@ pub struct RenderOptions {
     pub tile: u32,
     /// Called as rows complete.
     pub progress: Option<Progress>,
+    /// Stop with [`Error::Interrupted`] once this instant has passed.
+    pub deadline: Option<Instant>,
+    /// Stop with [`Error::Interrupted`] once this flag is set (e.g. the client went away).
+    pub cancel: Option<Arc<AtomicBool>>,
 }
 
 impl Default for RenderOptions {
@@ -77,6 +83,8 @@ impl Default for RenderOptions {
             tessellation: (48, 128),
             tile: 32,
             progress: None,
+            deadline: None,
+            cancel: None,
         }
     }
 }
@@ -89,6 +97,8 @@ impl std::fmt::Debug for RenderOptions {
             .field("tessellation", &self.tessellation)
             .field("tile", &self.tile)
             .field("progress", &self.progress.is_some())
+            .field("deadline", &self.deadline)
+            .field("cancel", &self.cancel)
             .finish()
     }
 }
@@ -158,7 +168,59 @@ impl Frame {
 /// assert!(frame.png().unwrap().starts_with(b"\x89PNG"));
 /// ```
 pub fn render(scene: &Scene, options: &RenderOptions) -> Result<Frame> {
-    Prepared::new(scene, options)?.render(options)
+    let prepared = Prepared::new(scene, options)?;
+    Stop::new(options).check()?;
+    prepared.render(options)
+}
+
+/// The deadline and cancel flag of a frame, checked while it is shaded: once either
+/// fires, the remaining samples are skipped and the frame ends in [`Error::Interrupted`].
+struct Stop<'a> {
+    deadline: Option<Instant>,
+    cancel: Option<&'a AtomicBool>,
+    stopped: AtomicBool,
+}
+
+impl<'a> Stop<'a> {
+    fn new(options: &'a RenderOptions) -> Stop<'a> {
+        Stop {
+            deadline: options.deadline,
+            cancel: options.cancel.as_deref(),
+            stopped: AtomicBool::new(false),
+        }
+    }
+
+    /// Whether to stop; reads the clock only when `probe` (the caller thins the probes out).
+    fn now(&self, probe: bool) -> bool {
+        if self.stopped.load(Ordering::Relaxed) {
+            return true;
+        }
+        let fired = self.cancel.is_some_and(|c| c.load(Ordering::Relaxed))
+            || (probe && self.deadline.is_some_and(|d| Instant::now() >= d));
+        if fired {
+            self.stopped.store(true, Ordering::Relaxed);
+        }
+        fired
+    }
+
+    /// `Err` when the frame must stop now.
+    fn check(&self) -> Result<()> {
+        self.now(true);
+        self.finish()
+    }
+
+    /// `Err` when samples were skipped.
+    fn finish(&self) -> Result<()> {
+        if self.stopped.load(Ordering::Relaxed) {
+            let why = if self.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+                "the render was cancelled"
+            } else {
+                "the render passed its deadline"
+            };
+            return Err(Error::Interrupted(why));
+        }
+        Ok(())
+    }
 }
 
 /// One object made ready for frames.
@@ -389,6 +451,8 @@ impl Prepared {
             None
         };
         let weight = 1.0 / spp as f32;
+        let stop = Stop::new(options);
+        stop.check()?;
         let mut px = vec![(V3::ZERO, V3::ZERO); w * h];
         let progress = options.progress.clone();
         let total = h as u64;
@@ -425,6 +489,9 @@ impl Prepared {
                 &raster,
                 &mut px,
                 |acc, s, frag| {
+                    if stop.now(s.x % 16 == 0) {
+                        return;
+                    }
                     let (c, d) = self.shade_sample(s, frag, &frame_domains, options.via_reflection);
                     if s.sample < spp {
                         acc.0 += c * weight;
@@ -436,6 +503,7 @@ impl Prepared {
                 &|rows| report(rows as u64),
             )?;
         }
+        stop.finish()?;
         Ok(Frame {
             width: self.camera.width,
             height: self.camera.height,

@@ -124,6 +124,7 @@ impl From<Error> for ApiError {
                 ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, message)
             }
             ErrorClass::Internal => ApiError::internal(message),
+            ErrorClass::Unavailable => ApiError::unavailable(message),
         }
     }
 }

@@ -1,6 +1,8 @@
 //! The route handlers: parse, admit, run the library on the blocking pool, serialise.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
 
 use axum::body::{Body, Bytes};
 use axum::extract::{FromRequestParts, Query, State};
@@ -11,11 +13,14 @@ use serde::Deserialize;
 
 use super::cache::Lookup;
 use super::error::ApiError;
-use super::extract::read_body;
-use super::limits::Ticket;
 use super::AppState;
+use super::extract::{read_body, require_json};
+use super::limits::{Limits, Ticket};
 use crate::api::request::{FitRequest, parse_vec3};
+use crate::error::Error;
 use crate::mesh::{self, Format, LoadLimits};
+use crate::render::scene::{RefuseFiles, Scene, SceneLimits};
+use crate::render::{self, RenderOptions};
 
 /// The response header saying whether a fit came from the cache (`hit`) or was
 /// computed for this request (`miss`).
@@ -65,6 +70,21 @@ impl FromRequestParts<Arc<AppState>> for FitTicket {
         app: &Arc<AppState>,
     ) -> Result<FitTicket, ApiError> {
         app.fits.admit().map(FitTicket)
+    }
+}
+
+/// Admission of a render (503 when the render queue is full).
+#[derive(Debug)]
+pub struct RenderTicket(Ticket);
+
+impl FromRequestParts<Arc<AppState>> for RenderTicket {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        _: &mut Parts,
+        app: &Arc<AppState>,
+    ) -> Result<RenderTicket, ApiError> {
+        app.renders.admit().map(RenderTicket)
     }
 }
 
@@ -225,4 +245,66 @@ mod tests {
         let detail = response.extensions().get::<super::super::error::ErrorDetail>();
         assert!(detail.is_some_and(|d| d.0.contains("boom at the worker")));
     }
+}
+
+/// What a posted scene may ask for, from the server's limits.
+pub fn scene_limits(limits: &Limits) -> SceneLimits {
+    SceneLimits {
+        max_pixels: limits.max_pixels,
+        max_spp: 256,
+        max_samples: limits.max_pixels.saturating_mul(16),
+        max_objects: 256,
+        max_triangles: limits.max_triangles,
+        max_env_resolution: 1024,
+        max_depth: 64,
+    }
+}
+
+/// Sets a render's cancel flag when the request goes away (client gone, request
+/// timeout), so the renderer stops instead of finishing a frame nobody will read.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
+/// `POST /v1/render`: the scene JSON → PNG. File references in the scene are refused.
+pub async fn render_scene(
+    State(app): State<Arc<AppState>>,
+    RenderTicket(ticket): RenderTicket,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, ApiError> {
+    require_json(&headers)?;
+    let bytes = read_body(body, app.limits.max_body_bytes).await?;
+    let (slot, _ticket) = ticket.run().await?;
+    let cancel = Arc::new(AtomicBool::new(false));
+    let _cancel_on_drop = CancelOnDrop(cancel.clone());
+    let limits = scene_limits(&app.limits);
+    let budget = app.limits.render_timeout;
+    let png = run_blocking(move || {
+        let _slot = slot;
+        let options = RenderOptions {
+            deadline: Some(Instant::now() + budget),
+            cancel: Some(cancel),
+            ..RenderOptions::default()
+        };
+        let scene = Scene::from_json(&bytes, &limits, &RefuseFiles)?;
+        let frame = render::render(&scene, &options).map_err(|e| match e {
+            Error::Interrupted(_) => ApiError::unavailable(format!(
+                "the render did not finish within its time limit of {} ms",
+                budget.as_millis()
+            )),
+            e => e.into(),
+        })?;
+        Ok(frame.png()?)
+    })
+    .await?;
+    Ok((
+        [(header::CONTENT_TYPE, HeaderValue::from_static("image/png"))],
+        png,
+    )
+        .into_response())
 }

@@ -112,6 +112,7 @@ pub fn app(config: &ServerConfig) -> Router {
         .route("/healthz", get(healthz))
         .route("/openapi.yaml", get(openapi))
         .route("/v1/lenses", post(handlers::fit_lenses))
+        .route("/v1/render", post(handlers::render_scene))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .with_state(state);

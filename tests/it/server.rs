@@ -661,3 +661,300 @@ async fn the_binary_serves_and_stops_on_sigterm() {
 fn common_bin() -> std::path::PathBuf {
     super::common::lensfit_bin()
 }
+
+fn demo_scene() -> Value {
+    let path = super::common::fixture("demo-scene.json");
+    serde_json::from_slice(&std::fs::read(path).expect("the demo scene")).expect("JSON")
+}
+
+/// A small scene: a lens over the grid, `width × height`, with `refraction`.
+fn small_scene(width: u64, height: u64, refraction: &str) -> Value {
+    let mut scene = demo_scene();
+    scene["camera"]["width"] = width.into();
+    scene["camera"]["height"] = height.into();
+    scene["refraction"] = refraction.into();
+    scene
+}
+
+async fn post_scene(api: &Api, scene: &Value) -> Reply {
+    api.call(
+        Method::POST,
+        "/v1/render",
+        Some("application/json"),
+        serde_json::to_vec(scene).unwrap(),
+    )
+    .await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn renders_exactly_what_the_library_renders() {
+    use lensfit::render::scene::{RefuseFiles, Scene, SceneLimits};
+    let server = TestServer::start(test_config()).await;
+    for model in ["none", "paraxial-lens", "exact-lens"] {
+        let scene = small_scene(64, 48, model);
+        let r = post_scene(&server, &scene).await;
+        assert_eq!(r.status, 200, "{model}: {}", String::from_utf8_lossy(&r.body));
+        assert_eq!(r.header("content-type"), Some("image/png"));
+        let img = image::load_from_memory(&r.body).expect("a PNG").to_rgb8();
+        assert_eq!(img.dimensions(), (64, 48));
+        // The service is a thin shell: the same bytes as the library's own render.
+        let bytes = serde_json::to_vec(&scene).unwrap();
+        let parsed = Scene::from_json(&bytes, &SceneLimits::default(), &RefuseFiles).unwrap();
+        let frame = lensfit::render::render(&parsed, &Default::default()).unwrap();
+        assert_eq!(r.body, frame.png().unwrap(), "{model}");
+    }
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_scenes_are_4xx_naming_the_field() {
+    let server = TestServer::start(test_config()).await;
+    let mut with_path = small_scene(32, 32, "paraxial-lens");
+    with_path["objects"][0]["shape"] = serde_json::json!({"mesh": {"path": "/etc/passwd"}});
+    let mut with_face_path = small_scene(32, 32, "paraxial-lens");
+    with_face_path["environment"] = serde_json::json!({"kind": "cube", "faces": {
+        "px": "../../etc/passwd", "nx": "a", "py": "a", "ny": "a", "pz": "a", "nz": "a"}});
+    let mut empty_mesh = small_scene(32, 32, "paraxial-lens");
+    empty_mesh["objects"][0]["shape"] = serde_json::json!({"mesh": {"obj": "# nothing\n"}});
+    let mut nan_mesh = small_scene(32, 32, "paraxial-lens");
+    nan_mesh["objects"][0]["shape"] =
+        serde_json::json!({"mesh": {"obj": "v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"}});
+    let cases: Vec<(Value, u16, &str)> = vec![
+        (small_scene(100_000, 100_000, "paraxial-lens"), 413, "pixels"),
+        (small_scene(1 << 33, 1, "paraxial-lens"), 400, "camera.width"),
+        (small_scene(0, 10, "paraxial-lens"), 400, "camera.width"),
+        (small_scene(32, 32, "wobbly"), 400, "refraction"),
+        (with_path, 400, "objects[0].shape.mesh.path"),
+        (with_face_path, 400, "environment.faces.px"),
+        (empty_mesh, 422, "objects[0].shape.mesh.obj"),
+        (nan_mesh, 400, "non-finite"),
+        (serde_json::json!({"camera": 3}), 400, "Camera"),
+        (serde_json::json!([]), 400, ""),
+    ];
+    for (scene, status, needle) in cases {
+        let r = post_scene(&server, &scene).await;
+        let (_, message) = r.error();
+        assert_eq!(r.status, status, "{message}");
+        assert!(message.contains(needle), "{message:?} does not name {needle:?}");
+    }
+    let raw_cases: Vec<(Option<&str>, &[u8], u16)> = vec![
+        (Some("application/json"), b"{\"camera\": ", 400),
+        (Some("application/json"), b"\xff\xfe\x00garbage", 400),
+        (Some("application/json"), b"{\"camera\": {\"width\": 1e999}}", 400),
+        (Some("text/plain"), b"{}", 415),
+        (None, b"{}", 415),
+    ];
+    for (ct, body, status) in raw_cases {
+        let r = server
+            .call(Method::POST, "/v1/render", ct, body.to_vec())
+            .await;
+        assert_eq!(r.status, status, "{:?}", r.error());
+    }
+    server.assert_healthy().await;
+    let r = post_scene(&server, &small_scene(16, 16, "paraxial-lens")).await;
+    assert_eq!(r.status, 200);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_render_past_its_deadline_is_503_and_frees_its_slot() {
+    let mut config = test_config();
+    config.limits.render_timeout = Duration::from_millis(1);
+    config.limits.max_renders = 1;
+    let server = TestServer::start(config).await;
+    let mut scene = small_scene(512, 512, "exact-lens");
+    scene["spp"] = 16.into();
+    let t = Instant::now();
+    let r = post_scene(&server, &scene).await;
+    assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
+    assert!(r.error().1.contains("time limit"), "{:?}", r.error());
+    // Stopped, not finished late: a full frame takes far longer than this in any build.
+    assert!(t.elapsed() < Duration::from_secs(10), "{:?}", t.elapsed());
+    wait_for_health(&server, |h| h["renders_in_flight"] == 0).await;
+    server.assert_healthy().await;
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_render_queue_answers_503_at_once() {
+    let mut config = test_config();
+    config.limits.max_renders = 1;
+    config.limits.render_queue = 0;
+    let server = TestServer::start(config).await;
+    let stuck = raw(
+        server.addr,
+        b"POST /v1/render HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\ncontent-length: 1000\r\n\r\n{",
+    )
+    .await;
+    wait_for_health(&server, |h| h["renders_in_flight"] == 1).await;
+    let r = post_scene(&server, &small_scene(16, 16, "none")).await;
+    assert_eq!(r.status, 503);
+    assert_eq!(r.header("retry-after"), Some("1"));
+    drop(stuck);
+    wait_for_health(&server, |h| h["renders_in_flight"] == 0).await;
+    let r = post_scene(&server, &small_scene(16, 16, "none")).await;
+    assert_eq!(r.status, 200);
+    server.stop().await;
+}
+
+#[test]
+fn the_renderer_stops_at_its_deadline_or_cancel_flag() {
+    use lensfit::render::scene::{RefuseFiles, Scene, SceneLimits};
+    use lensfit::render::{RenderOptions, render};
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+    let bytes = serde_json::to_vec(&small_scene(32, 32, "paraxial-lens")).unwrap();
+    let scene = Scene::from_json(&bytes, &SceneLimits::default(), &RefuseFiles).unwrap();
+    let past = RenderOptions {
+        deadline: Some(Instant::now()),
+        ..RenderOptions::default()
+    };
+    assert!(matches!(render(&scene, &past), Err(lensfit::Error::Interrupted(_))));
+    let cancelled = RenderOptions {
+        cancel: Some(Arc::new(AtomicBool::new(true))),
+        ..RenderOptions::default()
+    };
+    assert!(matches!(render(&scene, &cancelled), Err(lensfit::Error::Interrupted(_))));
+    let generous = RenderOptions {
+        deadline: Some(Instant::now() + Duration::from_secs(600)),
+        cancel: Some(Arc::new(AtomicBool::new(false))),
+        ..RenderOptions::default()
+    };
+    let with = render(&scene, &generous).unwrap();
+    let without = render(&scene, &RenderOptions::default()).unwrap();
+    assert_eq!(with, without, "an unexpired deadline changes nothing");
+}
+
+/// The field names serde lists in "unknown field `x`, expected one of `a`, `b`": the
+/// fields the server reads at that spot.
+fn expected_names(message: &str) -> Vec<String> {
+    let Some((_, rest)) = message.split_once("expected") else {
+        return Vec::new();
+    };
+    let rest = rest.split(" at line ").next().unwrap_or(rest);
+    let mut names: Vec<String> = rest.split('`').skip(1).step_by(2).map(str::to_string).collect();
+    names.sort();
+    names
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_scene_schema_lists_exactly_the_fields_the_server_reads() {
+    use serde_json::json;
+    let server = TestServer::start(test_config()).await;
+    let spec = Spec::get();
+    let base = small_scene(8, 8, "none");
+    let faces = json!({"px": "a", "nx": "a", "py": "a", "ny": "a", "pz": "a", "nz": "a"});
+    // (where in the spec, the scene with an unknown field `zz_probe` at that spot)
+    let mut probes: Vec<(&str, Value)> = Vec::new();
+    let mut at = |pointer: &'static str, f: &dyn Fn(&mut Value)| {
+        let mut s = base.clone();
+        f(&mut s);
+        probes.push((pointer, s));
+    };
+    at("/components/schemas/Scene", &|s| s["zz_probe"] = 1.into());
+    at("/components/schemas/Scene/properties/camera", &|s| s["camera"]["zz_probe"] = 1.into());
+    at("/components/schemas/Scene/properties/lights/items", &|s| {
+        s["lights"] = json!([{"direction": [0, 1, 0], "zz_probe": 1}])
+    });
+    at("/components/schemas/Environment/oneOf/0", &|s| {
+        s["environment"] = json!({"kind": "grid", "zz_probe": 1})
+    });
+    at("/components/schemas/Environment/oneOf/1", &|s| {
+        s["environment"] = json!({"kind": "cube", "faces": faces.clone(), "zz_probe": 1})
+    });
+    at("/components/schemas/Environment/oneOf/1/properties/faces", &|s| {
+        let mut f = faces.clone();
+        f["zz_probe"] = 1.into();
+        s["environment"] = json!({"kind": "cube", "faces": f})
+    });
+    at("/components/schemas/Environment/oneOf/2", &|s| {
+        s["environment"] = json!({"kind": "equirect", "image": "a", "zz_probe": 1})
+    });
+    at("/components/schemas/Environment/oneOf/3", &|s| {
+        s["environment"] = json!({"kind": "scene", "zz_probe": 1})
+    });
+    at("/components/schemas/Object", &|s| s["objects"][0]["zz_probe"] = 1.into());
+    at("/components/schemas/Object/properties/shape/oneOf/0/properties/sphere", &|s| {
+        s["objects"][0]["shape"] = json!({"sphere": {"center": [0, 0, 0], "radius": 1, "zz_probe": 1}})
+    });
+    at("/components/schemas/Object/properties/shape/oneOf/1/properties/lens", &|s| {
+        s["objects"][0]["shape"]["lens"]["zz_probe"] = 1.into()
+    });
+    at("/components/schemas/Object/properties/shape/oneOf/2/properties/mesh", &|s| {
+        s["objects"][0]["shape"] = json!({"mesh": {"obj": "", "zz_probe": 1}})
+    });
+    at("/components/schemas/Object/properties/material/oneOf/0/properties/glass", &|s| {
+        s["objects"][0]["material"]["glass"]["zz_probe"] = 1.into()
+    });
+    at(
+        "/components/schemas/Object/properties/material/oneOf/0/properties/glass/properties/kay_greenberg",
+        &|s| s["objects"][0]["material"]["glass"]["kay_greenberg"] = json!({"zz_probe": 1}),
+    );
+    at("/components/schemas/Object/properties/material/oneOf/1/properties/opaque", &|s| {
+        s["objects"][0]["material"] = json!({"opaque": {"color": [1, 1, 1], "zz_probe": 1}})
+    });
+    for (pointer, scene) in probes {
+        let r = post_scene(&server, &scene).await;
+        assert_eq!(r.status, 400, "{pointer}");
+        let read = expected_names(&r.error().1);
+        let schema = spec.doc().pointer(pointer).unwrap_or_else(|| panic!("{pointer} not in spec"));
+        let mut documented: Vec<String> = schema["properties"]
+            .as_object()
+            .unwrap_or_else(|| panic!("{pointer} has no properties"))
+            .keys()
+            .filter(|k| *k != "kind")
+            .cloned()
+            .collect();
+        documented.sort();
+        assert_eq!(read, documented, "{pointer}: the server reads {read:?}, the spec lists {documented:?}");
+    }
+    // The tags of the tagged unions, and the refraction models.
+    let variants = |pointer: &str, key: Option<&str>| -> Vec<String> {
+        let mut v: Vec<String> = spec.doc().pointer(pointer).unwrap()["oneOf"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|o| match key {
+                Some(k) => o["properties"][k]["const"].as_str().unwrap().to_string(),
+                None => o["required"][0].as_str().unwrap().to_string(),
+            })
+            .collect();
+        v.sort();
+        v
+    };
+    let mut s = base.clone();
+    s["environment"] = json!({"kind": "zz_probe"});
+    let r = post_scene(&server, &s).await;
+    assert_eq!(expected_names(&r.error().1), variants("/components/schemas/Environment", Some("kind")));
+    let mut s = base.clone();
+    s["objects"][0]["shape"] = json!({"zz_probe": {}});
+    let r = post_scene(&server, &s).await;
+    assert_eq!(
+        expected_names(&r.error().1),
+        variants("/components/schemas/Object/properties/shape", None)
+    );
+    let mut s = base.clone();
+    s["objects"][0]["material"] = json!({"zz_probe": {}});
+    let r = post_scene(&server, &s).await;
+    assert_eq!(
+        expected_names(&r.error().1),
+        variants("/components/schemas/Object/properties/material", None)
+    );
+    let r = post_scene(&server, &small_scene(8, 8, "zz_probe")).await;
+    let message = r.error().1;
+    let known = message.split("known models: ").nth(1).unwrap_or_default();
+    let mut read: Vec<&str> = known.split(", ").collect();
+    read.sort();
+    let mut documented: Vec<&str> = spec
+        .doc()
+        .pointer("/components/schemas/Scene/properties/refraction/enum")
+        .unwrap()
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_str)
+        .collect();
+    documented.sort();
+    assert_eq!(read, documented, "{message}");
+    server.stop().await;
+}
