@@ -13,7 +13,12 @@ use clap::{Args, Parser, Subcommand};
 #[derive(Parser)]
 ///
 /// Without a subcommand, serves HTTP (as `lensfit serve`).
-#[command(name = "lensfit", version, about, args_conflicts_with_subcommands = true)]
+#[command(
+    name = "lensfit",
+    version,
+    about,
+    args_conflicts_with_subcommands = true
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,

@@ -195,7 +195,11 @@ impl FitCache {
         st.misses += 1;
         let cost = value.len() + ENTRY_OVERHEAD;
         if cost > self.capacity {
-            if st.slots.get(&key).is_some_and(|s| Arc::ptr_eq(&s.cell, &cell)) {
+            if st
+                .slots
+                .get(&key)
+                .is_some_and(|s| Arc::ptr_eq(&s.cell, &cell))
+            {
                 st.slots.remove(&key);
             }
             return Ok((value, Lookup::Miss));

@@ -120,9 +120,7 @@ impl From<Error> for ApiError {
             ErrorClass::Malformed => ApiError::bad_request(message),
             ErrorClass::TooLarge => ApiError::too_large(message),
             ErrorClass::Unsupported => ApiError::unsupported(message),
-            ErrorClass::Unprocessable => {
-                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, message)
-            }
+            ErrorClass::Unprocessable => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, message),
             ErrorClass::Internal => ApiError::internal(message),
             ErrorClass::Unavailable => ApiError::unavailable(message),
         }
@@ -173,7 +171,10 @@ mod tests {
     #[test]
     fn library_classes_map_to_statuses() {
         let cases = [
-            (Error::invalid("ior", "must be > 1"), StatusCode::BAD_REQUEST),
+            (
+                Error::invalid("ior", "must be > 1"),
+                StatusCode::BAD_REQUEST,
+            ),
             (
                 Error::TooLarge {
                     what: "triangles",

@@ -90,7 +90,13 @@ mod tests {
         let err = require_json(&headers("text/plain")).unwrap_err();
         assert_eq!(err.status().as_u16(), 415);
         assert!(err.message().contains("text/plain"));
-        assert_eq!(require_json(&HeaderMap::new()).unwrap_err().status().as_u16(), 415);
+        assert_eq!(
+            require_json(&HeaderMap::new())
+                .unwrap_err()
+                .status()
+                .as_u16(),
+            415
+        );
     }
 
     #[tokio::test]

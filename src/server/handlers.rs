@@ -11,9 +11,9 @@ use axum::http::{HeaderMap, HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 
+use super::AppState;
 use super::cache::Lookup;
 use super::error::ApiError;
-use super::AppState;
 use super::extract::{read_body, require_json};
 use super::limits::{Limits, Ticket};
 use crate::api::request::{FitRequest, parse_vec3};
@@ -65,10 +65,7 @@ pub struct FitTicket(Ticket);
 impl FromRequestParts<Arc<AppState>> for FitTicket {
     type Rejection = ApiError;
 
-    async fn from_request_parts(
-        _: &mut Parts,
-        app: &Arc<AppState>,
-    ) -> Result<FitTicket, ApiError> {
+    async fn from_request_parts(_: &mut Parts, app: &Arc<AppState>) -> Result<FitTicket, ApiError> {
         app.fits.admit().map(FitTicket)
     }
 }
@@ -145,17 +142,16 @@ pub async fn fit_lenses(
     headers: HeaderMap,
     body: Body,
 ) -> Result<Response, ApiError> {
-    let content_type = match headers.get(header::CONTENT_TYPE) {
-        None => None,
-        Some(v) => Some(v.to_str().map_err(|_| {
-            ApiError::unsupported("the Content-Type header is not readable text")
-        })?),
-    };
+    let content_type =
+        match headers.get(header::CONTENT_TYPE) {
+            None => None,
+            Some(v) => Some(v.to_str().map_err(|_| {
+                ApiError::unsupported("the Content-Type header is not readable text")
+            })?),
+        };
     let bytes = read_body(body, app.limits.max_body_bytes).await?;
     let format = Format::detect(content_type, &bytes)?;
-    let key = app
-        .cache
-        .key(&[&fit_key_parts(format, &request), &bytes]);
+    let key = app.cache.key(&[&fit_key_parts(format, &request), &bytes]);
     let load_limits = LoadLimits {
         max_vertices: app.limits.max_vertices,
         max_triangles: app.limits.max_triangles,
@@ -181,7 +177,10 @@ pub async fn fit_lenses(
     };
     Ok((
         [
-            (header::CONTENT_TYPE, HeaderValue::from_static("application/json")),
+            (
+                header::CONTENT_TYPE,
+                HeaderValue::from_static("application/json"),
+            ),
             (
                 header::HeaderName::from_static(CACHE_HEADER),
                 HeaderValue::from_static(cache),
@@ -242,7 +241,9 @@ mod tests {
         assert_eq!(err.status().as_u16(), 500);
         assert_eq!(err.message(), "internal server error");
         let response = err.into_response();
-        let detail = response.extensions().get::<super::super::error::ErrorDetail>();
+        let detail = response
+            .extensions()
+            .get::<super::super::error::ErrorDetail>();
         assert!(detail.is_some_and(|d| d.0.contains("boom at the worker")));
     }
 }

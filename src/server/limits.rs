@@ -94,10 +94,7 @@ impl Gate {
     /// Admits a request, or refuses it at once with 503 when the queue is full.
     pub fn admit(&self) -> Result<Ticket, ApiError> {
         let admitted = self.admitted.clone().try_acquire_owned().map_err(|_| {
-            ApiError::unavailable(format!(
-                "too many {} in progress; retry shortly",
-                self.what
-            ))
+            ApiError::unavailable(format!("too many {} in progress; retry shortly", self.what))
         })?;
         Ok(Ticket {
             _admitted: admitted,
@@ -135,7 +132,10 @@ mod tests {
         let a = gate.admit().unwrap();
         let b = gate.admit().unwrap();
         let refused = gate.admit().unwrap_err();
-        assert_eq!(refused.status(), axum::http::StatusCode::SERVICE_UNAVAILABLE);
+        assert_eq!(
+            refused.status(),
+            axum::http::StatusCode::SERVICE_UNAVAILABLE
+        );
         assert!(refused.message().contains("renders"));
         assert_eq!(gate.in_flight(), 2);
         drop(b);
@@ -149,7 +149,10 @@ mod tests {
         let (slot, _t1) = gate.admit().unwrap().run().await.unwrap();
         let second = gate.admit().unwrap().run();
         let waited = tokio::time::timeout(Duration::from_millis(20), second).await;
-        assert!(waited.is_err(), "a second slot was granted while the first is held");
+        assert!(
+            waited.is_err(),
+            "a second slot was granted while the first is held"
+        );
         drop(slot);
         let third = gate.admit().unwrap().run();
         let got = tokio::time::timeout(Duration::from_millis(200), third).await;

@@ -243,7 +243,10 @@ async fn healthz(State(app): State<Shared>) -> Response {
 
 async fn openapi() -> Response {
     (
-        [(header::CONTENT_TYPE, HeaderValue::from_static("application/yaml"))],
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/yaml"),
+        )],
         OPENAPI_YAML,
     )
         .into_response()
@@ -334,7 +337,10 @@ pub fn run(config: &ServerConfig) -> std::io::Result<()> {
         .build()?;
     runtime.block_on(async {
         let listener = TcpListener::bind(config.addr).await.map_err(|err| {
-            std::io::Error::new(err.kind(), format!("cannot listen on {}: {err}", config.addr))
+            std::io::Error::new(
+                err.kind(),
+                format!("cannot listen on {}: {err}", config.addr),
+            )
         })?;
         let addr = listener.local_addr()?;
         eprintln!("lensfit listening on http://{addr}");

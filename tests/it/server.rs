@@ -80,8 +80,14 @@ impl Reply {
     fn error(&self) -> (String, String) {
         let v = self.json();
         let code = v["error"]["code"].as_str().unwrap_or_default().to_string();
-        let message = v["error"]["message"].as_str().unwrap_or_default().to_string();
-        assert!(!code.is_empty() && !message.is_empty(), "not an error body: {v}");
+        let message = v["error"]["message"]
+            .as_str()
+            .unwrap_or_default()
+            .to_string();
+        assert!(
+            !code.is_empty() && !message.is_empty(),
+            "not an error body: {v}"
+        );
         (code, message)
     }
 
@@ -301,14 +307,16 @@ async fn wait_for_health(server: &Api, pred: impl Fn(&Value) -> bool) {
         if pred(&h) {
             return;
         }
-        assert!(Instant::now() < deadline, "health never reached the state: {h}");
+        assert!(
+            Instant::now() < deadline,
+            "health never reached the state: {h}"
+        );
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
 }
 
 fn base64(bytes: &[u8]) -> String {
-    const ALPHABET: &[u8; 64] =
-        b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
     let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
     for chunk in bytes.chunks(3) {
         let b = [
@@ -337,8 +345,10 @@ fn glb_to_gltf_json(glb: &[u8]) -> Vec<u8> {
     let bin_len = u32_at(bin_start);
     let bin = &glb[bin_start + 8..bin_start + 8 + bin_len];
     let mut doc: Value = serde_json::from_slice(json).unwrap();
-    doc["buffers"][0]["uri"] =
-        Value::from(format!("data:application/octet-stream;base64,{}", base64(bin)));
+    doc["buffers"][0]["uri"] = Value::from(format!(
+        "data:application/octet-stream;base64,{}",
+        base64(bin)
+    ));
     serde_json::to_vec(&doc).unwrap()
 }
 
@@ -389,10 +399,14 @@ async fn health_and_spec_are_served() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unknown_routes_and_methods_answer_json() {
     let server = TestServer::start(test_config()).await;
-    let r = server.call(Method::GET, "/v2/nothing", None, Bytes::new()).await;
+    let r = server
+        .call(Method::GET, "/v2/nothing", None, Bytes::new())
+        .await;
     assert_eq!(r.status, 404);
     assert_eq!(r.error().0, "not_found");
-    let r = server.call(Method::GET, "/v1/lenses", None, Bytes::new()).await;
+    let r = server
+        .call(Method::GET, "/v1/lenses", None, Bytes::new())
+        .await;
     assert_eq!(r.status, 405);
     assert_eq!(r.error().0, "method_not_allowed");
     assert_eq!(r.header("allow"), Some("POST"));
@@ -423,17 +437,28 @@ async fn fits_a_lens_in_every_format() {
         assert_eq!(fit["mesh"]["triangles"], mesh.triangles().len());
     }
     // Parameters reach the fit: the index, and the incident direction orients the axis.
-    let r = server.fit("?ior=1.33&incident=0,0,-2", "model/obj", obj.clone()).await;
+    let r = server
+        .fit("?ior=1.33&incident=0,0,-2", "model/obj", obj.clone())
+        .await;
     assert_eq!(r.status, 200);
     let fit = r.json();
     assert_eq!(fit["ior"], 1.33);
     assert_eq!(fit["domains"][0]["lens"]["ior"], 1.33);
     let axis_z = fit["domains"][0]["lens"]["axis"][2].as_f64().unwrap();
-    assert!((axis_z + 1.0).abs() < 1e-9, "axis must follow the incident light: {axis_z}");
+    assert!(
+        (axis_z + 1.0).abs() < 1e-9,
+        "axis must follow the incident light: {axis_z}"
+    );
     // The lens met from the other side swaps and negates the curvatures.
     let lens = &fit["domains"][0]["lens"];
-    assert!((lens["rho1"].as_f64().unwrap() - 0.25).abs() < 1e-6, "{lens}");
-    assert!((lens["rho2"].as_f64().unwrap() + 0.5).abs() < 1e-6, "{lens}");
+    assert!(
+        (lens["rho1"].as_f64().unwrap() - 0.25).abs() < 1e-6,
+        "{lens}"
+    );
+    assert!(
+        (lens["rho2"].as_f64().unwrap() + 0.5).abs() < 1e-6,
+        "{lens}"
+    );
     server.stop().await;
 }
 
@@ -441,20 +466,31 @@ async fn fits_a_lens_in_every_format() {
 async fn the_same_mesh_twice_is_fitted_once() {
     let server = TestServer::start(test_config()).await;
     let obj = lens_obj();
-    let first = server.fit("?ior=1.5&incident=0,0,1", "model/obj", obj.clone()).await;
+    let first = server
+        .fit("?ior=1.5&incident=0,0,1", "model/obj", obj.clone())
+        .await;
     assert_eq!(first.status, 200);
     assert_eq!(first.header("x-lensfit-cache"), Some("miss"));
     // Same body, same parameters in another order: the cached answer, byte for byte.
-    let second = server.fit("?incident=0,0,1&ior=1.5", "model/obj", obj.clone()).await;
+    let second = server
+        .fit("?incident=0,0,1&ior=1.5", "model/obj", obj.clone())
+        .await;
     assert_eq!(second.header("x-lensfit-cache"), Some("hit"));
     assert_eq!(first.body, second.body);
     let h = server.health().await;
-    assert_eq!((h["cache"]["misses"].as_u64(), h["cache"]["hits"].as_u64()), (Some(1), Some(1)));
+    assert_eq!(
+        (h["cache"]["misses"].as_u64(), h["cache"]["hits"].as_u64()),
+        (Some(1), Some(1))
+    );
     // A parameter that changes the answer, or one more byte of body, is another entry.
-    let other = server.fit("?ior=1.6&incident=0,0,1", "model/obj", obj.clone()).await;
+    let other = server
+        .fit("?ior=1.6&incident=0,0,1", "model/obj", obj.clone())
+        .await;
     assert_eq!(other.header("x-lensfit-cache"), Some("miss"));
     assert_eq!(other.json()["ior"], 1.6);
-    let longer = server.fit("?ior=1.5&incident=0,0,1", "model/obj", obj + "\n").await;
+    let longer = server
+        .fit("?ior=1.5&incident=0,0,1", "model/obj", obj + "\n")
+        .await;
     assert_eq!(longer.header("x-lensfit-cache"), Some("miss"));
     // Concurrent identical requests are computed once.
     let body = write::write_obj(&lens_mesh(12, 24));
@@ -468,9 +504,16 @@ async fn the_same_mesh_twice_is_fitted_once() {
     for t in tasks {
         replies.push(t.await.expect("a fit task"));
     }
-    let misses = replies.iter().filter(|r| r.header("x-lensfit-cache") == Some("miss")).count();
+    let misses = replies
+        .iter()
+        .filter(|r| r.header("x-lensfit-cache") == Some("miss"))
+        .count();
     assert_eq!(misses, 1);
-    assert!(replies.iter().all(|r| r.status == 200 && r.body == replies[0].body));
+    assert!(
+        replies
+            .iter()
+            .all(|r| r.status == 200 && r.body == replies[0].body)
+    );
     server.stop().await;
 }
 
@@ -478,36 +521,125 @@ async fn the_same_mesh_twice_is_fitted_once() {
 async fn bad_meshes_and_parameters_are_4xx_naming_the_problem() {
     let server = TestServer::start(test_config()).await;
     let obj = lens_obj();
-    let garbage: Vec<u8> = (0..4096u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
+    let garbage: Vec<u8> = (0..4096u32)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+        .collect();
     let tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
     let cases: Vec<(&str, &str, Vec<u8>, u16, &str)> = vec![
-        ("", "model/obj", format!("v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").into_bytes(), 400, "non-finite"),
-        ("", "model/obj", format!("{tri}f 1 2 9\n").into_bytes(), 400, "refers to vertex 8"),
+        (
+            "",
+            "model/obj",
+            format!("v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").into_bytes(),
+            400,
+            "non-finite",
+        ),
+        (
+            "",
+            "model/obj",
+            format!("{tri}f 1 2 9\n").into_bytes(),
+            400,
+            "refers to vertex 8",
+        ),
         ("", "application/octet-stream", garbage.clone(), 415, ""),
         ("", "model/gltf-binary", garbage.clone(), 400, ""),
         ("", "model/ply", garbage.clone(), 400, ""),
         ("", "model/gltf+json", b"{\"asset\": 12}".to_vec(), 400, ""),
         ("", "image/png", obj.clone().into_bytes(), 415, "image/png"),
         ("", "model/obj", Vec::new(), 422, ""),
-        ("", "model/obj", format!("{tri}f 1 2 3\n").into_bytes(), 422, ""),
-        ("", "model/obj", format!("{tri}v 1 1 0\nf 1 2 3\nf 2 4 3\n").into_bytes(), 422, ""),
+        (
+            "",
+            "model/obj",
+            format!("{tri}f 1 2 3\n").into_bytes(),
+            422,
+            "",
+        ),
+        (
+            "",
+            "model/obj",
+            format!("{tri}v 1 1 0\nf 1 2 3\nf 2 4 3\n").into_bytes(),
+            422,
+            "",
+        ),
         ("?ior=-1", "model/obj", obj.clone().into_bytes(), 400, "ior"),
-        ("?ior=abc", "model/obj", obj.clone().into_bytes(), 400, "ior"),
-        ("?ior=1e999", "model/obj", obj.clone().into_bytes(), 400, "ior"),
-        ("?ior=NaN", "model/obj", obj.clone().into_bytes(), 400, "ior"),
-        ("?ior=1.5&ior=1.6", "model/obj", obj.clone().into_bytes(), 400, "ior"),
-        ("?incident=0,0,0", "model/obj", obj.clone().into_bytes(), 400, "incident"),
-        ("?incident=1,2", "model/obj", obj.clone().into_bytes(), 400, "incident"),
-        ("?max_domains=0", "model/obj", obj.clone().into_bytes(), 400, "max_domains"),
-        ("?max_domains=-3", "model/obj", obj.clone().into_bytes(), 400, "max_domains"),
-        ("?tolerance=0", "model/obj", obj.clone().into_bytes(), 400, "tolerance"),
-        ("?iorr=1.5", "model/obj", obj.clone().into_bytes(), 400, "iorr"),
+        (
+            "?ior=abc",
+            "model/obj",
+            obj.clone().into_bytes(),
+            400,
+            "ior",
+        ),
+        (
+            "?ior=1e999",
+            "model/obj",
+            obj.clone().into_bytes(),
+            400,
+            "ior",
+        ),
+        (
+            "?ior=NaN",
+            "model/obj",
+            obj.clone().into_bytes(),
+            400,
+            "ior",
+        ),
+        (
+            "?ior=1.5&ior=1.6",
+            "model/obj",
+            obj.clone().into_bytes(),
+            400,
+            "ior",
+        ),
+        (
+            "?incident=0,0,0",
+            "model/obj",
+            obj.clone().into_bytes(),
+            400,
+            "incident",
+        ),
+        (
+            "?incident=1,2",
+            "model/obj",
+            obj.clone().into_bytes(),
+            400,
+            "incident",
+        ),
+        (
+            "?max_domains=0",
+            "model/obj",
+            obj.clone().into_bytes(),
+            400,
+            "max_domains",
+        ),
+        (
+            "?max_domains=-3",
+            "model/obj",
+            obj.clone().into_bytes(),
+            400,
+            "max_domains",
+        ),
+        (
+            "?tolerance=0",
+            "model/obj",
+            obj.clone().into_bytes(),
+            400,
+            "tolerance",
+        ),
+        (
+            "?iorr=1.5",
+            "model/obj",
+            obj.clone().into_bytes(),
+            400,
+            "iorr",
+        ),
     ];
     for (query, ct, body, status, needle) in cases {
         let r = server.fit(query, ct, body).await;
         let (code, message) = r.error();
         assert_eq!(r.status, status, "{query} {ct}: {code}: {message}");
-        assert!(message.contains(needle), "{query} {ct}: {message:?} does not name {needle:?}");
+        assert!(
+            message.contains(needle),
+            "{query} {ct}: {message:?} does not name {needle:?}"
+        );
     }
     server.assert_healthy().await;
     server.stop().await;
@@ -573,7 +705,10 @@ async fn a_full_queue_answers_503_at_once() {
     assert_eq!(r.status, 503);
     assert_eq!(r.error().0, "unavailable");
     assert_eq!(r.header("retry-after"), Some("1"));
-    assert!(t.elapsed() < Duration::from_secs(5), "shedding must not wait");
+    assert!(
+        t.elapsed() < Duration::from_secs(5),
+        "shedding must not wait"
+    );
     drop(stuck);
     wait_for_health(&server, |h| h["fits_in_flight"] == 0).await;
     server.assert_healthy().await;
@@ -604,7 +739,10 @@ async fn shutdown_is_graceful_and_bounded() {
     wait_for_health(&server, |h| h["fits_in_flight"] == 1).await;
     let took = server.stop().await;
     // A client that never finishes cannot hold the server past the grace period.
-    assert!(took >= Duration::from_millis(400), "{took:?}: shutdown did not wait for the request");
+    assert!(
+        took >= Duration::from_millis(400),
+        "{took:?}: shutdown did not wait for the request"
+    );
     assert!(took < Duration::from_secs(5), "{took:?}");
 }
 
@@ -646,13 +784,17 @@ async fn the_binary_serves_and_stops_on_sigterm() {
             if let Some(code) = child.try_wait().expect("wait") {
                 break code;
             }
-            assert!(t.elapsed() < Duration::from_secs(10), "no exit after SIGTERM");
+            assert!(
+                t.elapsed() < Duration::from_secs(10),
+                "no exit after SIGTERM"
+            );
             std::thread::sleep(Duration::from_millis(20));
         };
         assert!(code.success(), "exit status {code}");
         let log = log.join().expect("log reader");
         assert!(
-            log.iter().any(|l| l.contains("/healthz") && l.contains("status=200")),
+            log.iter()
+                .any(|l| l.contains("/healthz") && l.contains("status=200")),
             "one log line per request with its status: {log:?}"
         );
     }
@@ -693,7 +835,12 @@ async fn renders_exactly_what_the_library_renders() {
     for model in ["none", "paraxial-lens", "exact-lens"] {
         let scene = small_scene(64, 48, model);
         let r = post_scene(&server, &scene).await;
-        assert_eq!(r.status, 200, "{model}: {}", String::from_utf8_lossy(&r.body));
+        assert_eq!(
+            r.status,
+            200,
+            "{model}: {}",
+            String::from_utf8_lossy(&r.body)
+        );
         assert_eq!(r.header("content-type"), Some("image/png"));
         let img = image::load_from_memory(&r.body).expect("a PNG").to_rgb8();
         assert_eq!(img.dimensions(), (64, 48));
@@ -720,8 +867,16 @@ async fn bad_scenes_are_4xx_naming_the_field() {
     nan_mesh["objects"][0]["shape"] =
         serde_json::json!({"mesh": {"obj": "v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"}});
     let cases: Vec<(Value, u16, &str)> = vec![
-        (small_scene(100_000, 100_000, "paraxial-lens"), 413, "pixels"),
-        (small_scene(1 << 33, 1, "paraxial-lens"), 400, "camera.width"),
+        (
+            small_scene(100_000, 100_000, "paraxial-lens"),
+            413,
+            "pixels",
+        ),
+        (
+            small_scene(1 << 33, 1, "paraxial-lens"),
+            400,
+            "camera.width",
+        ),
         (small_scene(0, 10, "paraxial-lens"), 400, "camera.width"),
         (small_scene(32, 32, "wobbly"), 400, "refraction"),
         (with_path, 400, "objects[0].shape.mesh.path"),
@@ -735,12 +890,19 @@ async fn bad_scenes_are_4xx_naming_the_field() {
         let r = post_scene(&server, &scene).await;
         let (_, message) = r.error();
         assert_eq!(r.status, status, "{message}");
-        assert!(message.contains(needle), "{message:?} does not name {needle:?}");
+        assert!(
+            message.contains(needle),
+            "{message:?} does not name {needle:?}"
+        );
     }
     let raw_cases: Vec<(Option<&str>, &[u8], u16)> = vec![
         (Some("application/json"), b"{\"camera\": ", 400),
         (Some("application/json"), b"\xff\xfe\x00garbage", 400),
-        (Some("application/json"), b"{\"camera\": {\"width\": 1e999}}", 400),
+        (
+            Some("application/json"),
+            b"{\"camera\": {\"width\": 1e999}}",
+            400,
+        ),
         (Some("text/plain"), b"{}", 415),
         (None, b"{}", 415),
     ];
@@ -809,12 +971,18 @@ fn the_renderer_stops_at_its_deadline_or_cancel_flag() {
         deadline: Some(Instant::now()),
         ..RenderOptions::default()
     };
-    assert!(matches!(render(&scene, &past), Err(lensfit::Error::Interrupted(_))));
+    assert!(matches!(
+        render(&scene, &past),
+        Err(lensfit::Error::Interrupted(_))
+    ));
     let cancelled = RenderOptions {
         cancel: Some(Arc::new(AtomicBool::new(true))),
         ..RenderOptions::default()
     };
-    assert!(matches!(render(&scene, &cancelled), Err(lensfit::Error::Interrupted(_))));
+    assert!(matches!(
+        render(&scene, &cancelled),
+        Err(lensfit::Error::Interrupted(_))
+    ));
     let generous = RenderOptions {
         deadline: Some(Instant::now() + Duration::from_secs(600)),
         cancel: Some(Arc::new(AtomicBool::new(false))),
@@ -832,7 +1000,12 @@ fn expected_names(message: &str) -> Vec<String> {
         return Vec::new();
     };
     let rest = rest.split(" at line ").next().unwrap_or(rest);
-    let mut names: Vec<String> = rest.split('`').skip(1).step_by(2).map(str::to_string).collect();
+    let mut names: Vec<String> = rest
+        .split('`')
+        .skip(1)
+        .step_by(2)
+        .map(str::to_string)
+        .collect();
     names.sort();
     names
 }
@@ -852,7 +1025,9 @@ async fn the_scene_schema_lists_exactly_the_fields_the_server_reads() {
         probes.push((pointer, s));
     };
     at("/components/schemas/Scene", &|s| s["zz_probe"] = 1.into());
-    at("/components/schemas/Scene/properties/camera", &|s| s["camera"]["zz_probe"] = 1.into());
+    at("/components/schemas/Scene/properties/camera", &|s| {
+        s["camera"]["zz_probe"] = 1.into()
+    });
     at("/components/schemas/Scene/properties/lights/items", &|s| {
         s["lights"] = json!([{"direction": [0, 1, 0], "zz_probe": 1}])
     });
@@ -862,42 +1037,58 @@ async fn the_scene_schema_lists_exactly_the_fields_the_server_reads() {
     at("/components/schemas/Environment/oneOf/1", &|s| {
         s["environment"] = json!({"kind": "cube", "faces": faces.clone(), "zz_probe": 1})
     });
-    at("/components/schemas/Environment/oneOf/1/properties/faces", &|s| {
-        let mut f = faces.clone();
-        f["zz_probe"] = 1.into();
-        s["environment"] = json!({"kind": "cube", "faces": f})
-    });
+    at(
+        "/components/schemas/Environment/oneOf/1/properties/faces",
+        &|s| {
+            let mut f = faces.clone();
+            f["zz_probe"] = 1.into();
+            s["environment"] = json!({"kind": "cube", "faces": f})
+        },
+    );
     at("/components/schemas/Environment/oneOf/2", &|s| {
         s["environment"] = json!({"kind": "equirect", "image": "a", "zz_probe": 1})
     });
     at("/components/schemas/Environment/oneOf/3", &|s| {
         s["environment"] = json!({"kind": "scene", "zz_probe": 1})
     });
-    at("/components/schemas/Object", &|s| s["objects"][0]["zz_probe"] = 1.into());
-    at("/components/schemas/Object/properties/shape/oneOf/0/properties/sphere", &|s| {
-        s["objects"][0]["shape"] = json!({"sphere": {"center": [0, 0, 0], "radius": 1, "zz_probe": 1}})
+    at("/components/schemas/Object", &|s| {
+        s["objects"][0]["zz_probe"] = 1.into()
     });
-    at("/components/schemas/Object/properties/shape/oneOf/1/properties/lens", &|s| {
-        s["objects"][0]["shape"]["lens"]["zz_probe"] = 1.into()
-    });
-    at("/components/schemas/Object/properties/shape/oneOf/2/properties/mesh", &|s| {
-        s["objects"][0]["shape"] = json!({"mesh": {"obj": "", "zz_probe": 1}})
-    });
-    at("/components/schemas/Object/properties/material/oneOf/0/properties/glass", &|s| {
-        s["objects"][0]["material"]["glass"]["zz_probe"] = 1.into()
-    });
+    at(
+        "/components/schemas/Object/properties/shape/oneOf/0/properties/sphere",
+        &|s| {
+            s["objects"][0]["shape"] =
+                json!({"sphere": {"center": [0, 0, 0], "radius": 1, "zz_probe": 1}})
+        },
+    );
+    at(
+        "/components/schemas/Object/properties/shape/oneOf/1/properties/lens",
+        &|s| s["objects"][0]["shape"]["lens"]["zz_probe"] = 1.into(),
+    );
+    at(
+        "/components/schemas/Object/properties/shape/oneOf/2/properties/mesh",
+        &|s| s["objects"][0]["shape"] = json!({"mesh": {"obj": "", "zz_probe": 1}}),
+    );
+    at(
+        "/components/schemas/Object/properties/material/oneOf/0/properties/glass",
+        &|s| s["objects"][0]["material"]["glass"]["zz_probe"] = 1.into(),
+    );
     at(
         "/components/schemas/Object/properties/material/oneOf/0/properties/glass/properties/kay_greenberg",
         &|s| s["objects"][0]["material"]["glass"]["kay_greenberg"] = json!({"zz_probe": 1}),
     );
-    at("/components/schemas/Object/properties/material/oneOf/1/properties/opaque", &|s| {
-        s["objects"][0]["material"] = json!({"opaque": {"color": [1, 1, 1], "zz_probe": 1}})
-    });
+    at(
+        "/components/schemas/Object/properties/material/oneOf/1/properties/opaque",
+        &|s| s["objects"][0]["material"] = json!({"opaque": {"color": [1, 1, 1], "zz_probe": 1}}),
+    );
     for (pointer, scene) in probes {
         let r = post_scene(&server, &scene).await;
         assert_eq!(r.status, 400, "{pointer}");
         let read = expected_names(&r.error().1);
-        let schema = spec.doc().pointer(pointer).unwrap_or_else(|| panic!("{pointer} not in spec"));
+        let schema = spec
+            .doc()
+            .pointer(pointer)
+            .unwrap_or_else(|| panic!("{pointer} not in spec"));
         let mut documented: Vec<String> = schema["properties"]
             .as_object()
             .unwrap_or_else(|| panic!("{pointer} has no properties"))
@@ -906,7 +1097,10 @@ async fn the_scene_schema_lists_exactly_the_fields_the_server_reads() {
             .cloned()
             .collect();
         documented.sort();
-        assert_eq!(read, documented, "{pointer}: the server reads {read:?}, the spec lists {documented:?}");
+        assert_eq!(
+            read, documented,
+            "{pointer}: the server reads {read:?}, the spec lists {documented:?}"
+        );
     }
     // The tags of the tagged unions, and the refraction models.
     let variants = |pointer: &str, key: Option<&str>| -> Vec<String> {
@@ -925,7 +1119,10 @@ async fn the_scene_schema_lists_exactly_the_fields_the_server_reads() {
     let mut s = base.clone();
     s["environment"] = json!({"kind": "zz_probe"});
     let r = post_scene(&server, &s).await;
-    assert_eq!(expected_names(&r.error().1), variants("/components/schemas/Environment", Some("kind")));
+    assert_eq!(
+        expected_names(&r.error().1),
+        variants("/components/schemas/Environment", Some("kind"))
+    );
     let mut s = base.clone();
     s["objects"][0]["shape"] = json!({"zz_probe": {}});
     let r = post_scene(&server, &s).await;
