@@ -191,63 +191,6 @@ pub async fn fit_lenses(
         .into_response())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::math::Vec3;
-
-    #[test]
-    fn key_parts_tell_parameters_apart() {
-        let base = FitRequest::default();
-        let variants = [
-            FitRequest {
-                ior: Some(1.5),
-                ..base
-            },
-            FitRequest {
-                tolerance: Some(1.5),
-                ..base
-            },
-            FitRequest {
-                max_domains: Some(2),
-                ..base
-            },
-            FitRequest {
-                incident: Some(Vec3::new(0.0, 0.0, 1.0)),
-                ..base
-            },
-            FitRequest {
-                incident: Some(Vec3::new(0.0, 1.0, 0.0)),
-                ..base
-            },
-        ];
-        let mut seen = vec![fit_key_parts(Format::Obj, &base)];
-        seen.push(fit_key_parts(Format::Ply, &base));
-        for v in &variants {
-            seen.push(fit_key_parts(Format::Obj, v));
-        }
-        for (i, a) in seen.iter().enumerate() {
-            for b in &seen[i + 1..] {
-                assert_ne!(a, b);
-            }
-        }
-    }
-
-    #[tokio::test]
-    async fn a_panicking_worker_is_a_500() {
-        let err = run_blocking::<(), _>(|| panic!("boom at the worker"))
-            .await
-            .unwrap_err();
-        assert_eq!(err.status().as_u16(), 500);
-        assert_eq!(err.message(), "internal server error");
-        let response = err.into_response();
-        let detail = response
-            .extensions()
-            .get::<super::super::error::ErrorDetail>();
-        assert!(detail.is_some_and(|d| d.0.contains("boom at the worker")));
-    }
-}
-
 /// What a posted scene may ask for, from the server's limits.
 pub fn scene_limits(limits: &Limits) -> SceneLimits {
     SceneLimits {
@@ -308,4 +251,61 @@ pub async fn render_scene(
         png,
     )
         .into_response())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::Vec3;
+
+    #[test]
+    fn key_parts_tell_parameters_apart() {
+        let base = FitRequest::default();
+        let variants = [
+            FitRequest {
+                ior: Some(1.5),
+                ..base
+            },
+            FitRequest {
+                tolerance: Some(1.5),
+                ..base
+            },
+            FitRequest {
+                max_domains: Some(2),
+                ..base
+            },
+            FitRequest {
+                incident: Some(Vec3::new(0.0, 0.0, 1.0)),
+                ..base
+            },
+            FitRequest {
+                incident: Some(Vec3::new(0.0, 1.0, 0.0)),
+                ..base
+            },
+        ];
+        let mut seen = vec![fit_key_parts(Format::Obj, &base)];
+        seen.push(fit_key_parts(Format::Ply, &base));
+        for v in &variants {
+            seen.push(fit_key_parts(Format::Obj, v));
+        }
+        for (i, a) in seen.iter().enumerate() {
+            for b in &seen[i + 1..] {
+                assert_ne!(a, b);
+            }
+        }
+    }
+
+    #[tokio::test]
+    async fn a_panicking_worker_is_a_500() {
+        let err = run_blocking::<(), _>(|| panic!("boom at the worker"))
+            .await
+            .unwrap_err();
+        assert_eq!(err.status().as_u16(), 500);
+        assert_eq!(err.message(), "internal server error");
+        let response = err.into_response();
+        let detail = response
+            .extensions()
+            .get::<super::super::error::ErrorDetail>();
+        assert!(detail.is_some_and(|d| d.0.contains("boom at the worker")));
+    }
 }
