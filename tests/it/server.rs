@@ -1155,3 +1155,43 @@ async fn the_scene_schema_lists_exactly_the_fields_the_server_reads() {
     assert_eq!(read, documented, "{message}");
     server.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_readme_curl_lines_work_as_pasted() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let readme = std::fs::read_to_string(root.join("README.md")).expect("README.md");
+    let lines: Vec<&str> = readme.lines().filter(|l| l.starts_with("curl ")).collect();
+    assert_eq!(lines.len(), 3, "{lines:?}");
+    let server = TestServer::start(test_config()).await;
+    let between = |line: &str, start: &str, end: char| -> String {
+        let from = line.find(start).map(|i| i + start.len()).expect(start);
+        line[from..]
+            .split(end)
+            .next()
+            .unwrap_or_default()
+            .to_string()
+    };
+    for (line, status) in lines.iter().zip([200, 200, 400]) {
+        let content_type = between(line, "Content-Type: ", '\'');
+        let file = between(line, "--data-binary @", ' ');
+        let path = between(line, "http://127.0.0.1:8080", '\'');
+        let body = std::fs::read(root.join(&file)).unwrap_or_else(|e| panic!("{file}: {e}"));
+        let r = server
+            .call(Method::POST, &path, Some(&content_type), body)
+            .await;
+        assert_eq!(
+            r.status,
+            status,
+            "{line}: {}",
+            String::from_utf8_lossy(&r.body)
+        );
+        if status == 400 {
+            let quoted = between(&readme, "`{\"error\"", '`');
+            assert_eq!(
+                format!("{{\"error\"{quoted}"),
+                String::from_utf8_lossy(&r.body)
+            );
+        }
+    }
+    server.stop().await;
+}

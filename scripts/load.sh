@@ -1,0 +1,115 @@
+#!/usr/bin/env bash
+# Load test of lensfit's HTTP service on loopback: concurrent fits and renders with wrk
+# for DURATION seconds against the release binary, then requests per second, p50/p99
+# latency, errors, and the server's memory (VmRSS over time, VmHWM at the end).
+#
+#   scripts/load.sh                      # 30 s, 32 fit connections, 2 render connections
+#   DURATION=10 FIT_CONNECTIONS=8 scripts/load.sh
+#   UNIQUE=0 scripts/load.sh             # the same mesh every time: cache hits after the first
+#
+# By default every fit request carries a distinct trailing comment, so each one is a real
+# fit of the mesh rather than a cache hit. Exits non-zero if any request failed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+DURATION=${DURATION:-30}
+FIT_CONNECTIONS=${FIT_CONNECTIONS:-32}
+RENDER_CONNECTIONS=${RENDER_CONNECTIONS:-2}
+UNIQUE=${UNIQUE:-1}
+# A lens of about 3,000 triangles: 2 caps × segments × (2 × rings − 1) plus the rim bands.
+RINGS=${RINGS:-16}
+SEGMENTS=${SEGMENTS:-46}
+SCENE=${SCENE:-fixtures/demo-scene.json}
+# A small cache, so that it fills (and must evict) within the run when every fit is new.
+CACHE_BYTES=${CACHE_BYTES:-$((8 << 20))}
+
+if ! command -v wrk >/dev/null 2>&1; then
+  echo "load: installing wrk from the distribution's packages" >&2
+  sudo=""
+  [ "$(id -u)" -eq 0 ] || sudo=sudo
+  $sudo apt-get install -y wrk >/dev/null 2>&1 ||
+    { $sudo apt-get update >/dev/null && $sudo apt-get install -y wrk >/dev/null; }
+fi
+
+cargo build --release --quiet
+bin=target/release/lensfit
+work=$(mktemp -d)
+server=""
+sampler=""
+cleanup() {
+  [ -n "$sampler" ] && kill "$sampler" 2>/dev/null || true
+  [ -n "$server" ] && kill "$server" 2>/dev/null || true
+  rm -rf "$work"
+}
+trap cleanup EXIT
+
+"$bin" gen lens --rho1 0.5 --rho2 -0.25 --thickness 0.6 --aperture 1 \
+  --rings "$RINGS" --segments "$SEGMENTS" -o "$work/lens.obj"
+triangles=$(grep -c '^f ' "$work/lens.obj")
+
+LENSFIT_CACHE_BYTES=$CACHE_BYTES "$bin" serve --addr 127.0.0.1:0 2>"$work/server.log" &
+server=$!
+url=""
+for _ in $(seq 1 100); do
+  url=$(sed -n 's/^lensfit listening on \(http:[^ ]*\)$/\1/p' "$work/server.log")
+  [ -n "$url" ] && break
+  sleep 0.1
+done
+[ -n "$url" ] || { cat "$work/server.log" >&2; echo "load: the server did not start" >&2; exit 1; }
+
+rss_kib() { awk '/^VmRSS:/ { print $2 }' "/proc/$server/status"; }
+hwm_kib() { awk '/^VmHWM:/ { print $2 }' "/proc/$server/status"; }
+
+# Warm-up: the first fit and render of a process pay for page faults and pool start-up.
+LOAD_MESH="$work/lens.obj" LOAD_UNIQUE=1 wrk -t1 -c2 -d2s -s scripts/load/fit.lua "$url" >/dev/null
+LOAD_SCENE="$SCENE" wrk -t1 -c1 -d2s -s scripts/load/render.lua "$url" >/dev/null
+rss_start=$(rss_kib)
+
+(
+  while kill -0 "$server" 2>/dev/null; do
+    rss_kib >>"$work/rss.txt"
+    sleep 1
+  done
+) &
+sampler=$!
+
+LOAD_MESH="$work/lens.obj" LOAD_UNIQUE=$UNIQUE \
+  wrk -t2 -c"$FIT_CONNECTIONS" -d"${DURATION}s" --timeout 10s -s scripts/load/fit.lua "$url" \
+  >"$work/fit.txt" &
+fits=$!
+LOAD_SCENE="$SCENE" \
+  wrk -t1 -c"$RENDER_CONNECTIONS" -d"${DURATION}s" --timeout 30s -s scripts/load/render.lua "$url" \
+  >"$work/render.txt" &
+renders=$!
+wait "$fits" "$renders"
+
+hwm=$(hwm_kib)
+rss_end=$(rss_kib)
+kill "$sampler" 2>/dev/null || true
+sampler=""
+samples=$(tr '\n' ' ' <"$work/rss.txt")
+n=$(wc -l <"$work/rss.txt")
+third=$(sed -n "$((n / 3 > 0 ? n / 3 : 1))p" "$work/rss.txt")
+fit=$(grep '^RESULT' "$work/fit.txt" | sed 's/^RESULT //')
+render=$(grep '^RESULT' "$work/render.txt" | sed 's/^RESULT //')
+logged=$(grep -c 'status=' "$work/server.log" || true)
+
+cores=$(nproc)
+cat <<REPORT
+lensfit load test: ${DURATION} s on ${cores} cores, loopback, release build
+  mesh:    ${triangles}-triangle lens (OBJ, $(wc -c <"$work/lens.obj") bytes), $([ "$UNIQUE" = 1 ] && echo "every fit a cache miss" || echo "the same body: cache hits")
+  fits:    ${FIT_CONNECTIONS} connections: ${fit}
+  renders: ${RENDER_CONNECTIONS} connections, ${SCENE}: ${render}
+  memory:  VmRSS ${rss_start} KiB after warm-up, ${third} KiB at a third, ${rss_end} KiB at the end; VmHWM ${hwm} KiB
+  rss/s:   ${samples}
+  log:     ${logged} request lines
+REPORT
+
+errors=0
+for line in "$fit" "$render"; do
+  for key in non2xx connect read write timeout; do
+    v=$(sed -n "s/.*\b$key=\([0-9]*\).*/\1/p" <<<"$line")
+    [ "${v:-1}" = 0 ] || errors=1
+  done
+done
+[ "$errors" = 0 ] || { echo "load: some requests failed" >&2; exit 1; }
