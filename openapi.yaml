@@ -519,6 +519,7 @@ components:
           $ref: '#/components/schemas/Environment'
         objects:
           type: array
+          maxItems: 256
           items:
             $ref: '#/components/schemas/Object'
         refraction:
@@ -532,7 +533,8 @@ components:
         spp:
           type: integer
           minimum: 1
-          description: Samples per pixel (stratified, deterministic).
+          maximum: 256
+          description: Samples per pixel (stratified, deterministic); `width × height × spp` is limited to 16 × the pixel limit (413 above).
         lights:
           type: array
           items:
@@ -549,6 +551,7 @@ components:
         max_depth:
           type: integer
           minimum: 1
+          maximum: 64
           description: Bound on the surface interactions of a `ray-traced` path.
     Environment:
       oneOf:
@@ -561,6 +564,7 @@ components:
             resolution:
               type: integer
               minimum: 1
+              maximum: 1024
         - type: object
           additionalProperties: false
           required: [kind, faces]
@@ -603,6 +607,7 @@ components:
             resolution:
               type: integer
               minimum: 1
+              maximum: 1024
             background:
               $ref: '#/components/schemas/Environment'
     Object:

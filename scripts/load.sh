@@ -18,7 +18,7 @@ RENDER_CONNECTIONS=${RENDER_CONNECTIONS:-2}
 UNIQUE=${UNIQUE:-1}
 # A lens of about 3,000 triangles: 2 caps × segments × (2 × rings − 1) plus the rim bands.
 RINGS=${RINGS:-16}
-SEGMENTS=${SEGMENTS:-46}
+SEGMENTS=${SEGMENTS:-43}
 SCENE=${SCENE:-fixtures/demo-scene.json}
 # A small cache, so that it fills (and must evict) within the run when every fit is new.
 CACHE_BYTES=${CACHE_BYTES:-$((8 << 20))}
@@ -77,11 +77,16 @@ LOAD_MESH="$work/lens.obj" LOAD_UNIQUE=$UNIQUE \
   wrk -t2 -c"$FIT_CONNECTIONS" -d"${DURATION}s" --timeout 10s -s scripts/load/fit.lua "$url" \
   >"$work/fit.txt" &
 fits=$!
-LOAD_SCENE="$SCENE" \
-  wrk -t1 -c"$RENDER_CONNECTIONS" -d"${DURATION}s" --timeout 30s -s scripts/load/render.lua "$url" \
-  >"$work/render.txt" &
-renders=$!
-wait "$fits" "$renders"
+if [ "$RENDER_CONNECTIONS" -gt 0 ]; then
+  LOAD_SCENE="$SCENE" \
+    wrk -t1 -c"$RENDER_CONNECTIONS" -d"${DURATION}s" --timeout 30s -s scripts/load/render.lua "$url" \
+    >"$work/render.txt" &
+  renders=$!
+  wait "$renders"
+else
+  echo "RESULT none" >"$work/render.txt"
+fi
+wait "$fits"
 
 hwm=$(hwm_kib)
 rss_end=$(rss_kib)
@@ -106,7 +111,9 @@ lensfit load test: ${DURATION} s on ${cores} cores, loopback, release build
 REPORT
 
 errors=0
-for line in "$fit" "$render"; do
+checked=("$fit")
+[ "$RENDER_CONNECTIONS" -gt 0 ] && checked+=("$render")
+for line in "${checked[@]}"; do
   for key in non2xx connect read write timeout; do
     v=$(sed -n "s/.*\b$key=\([0-9]*\).*/\1/p" <<<"$line")
     [ "${v:-1}" = 0 ] || errors=1

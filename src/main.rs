@@ -67,6 +67,9 @@ struct ServeArgs {
     /// Renders running at once [default: half the cores, at least 1].
     #[arg(long, env = "LENSFIT_MAX_RENDERS")]
     max_renders: Option<usize>,
+    /// Threads the renders share [default: half the cores, at least 1].
+    #[arg(long, env = "LENSFIT_RENDER_THREADS")]
+    render_threads: Option<usize>,
     /// Renders waiting for a slot before more are refused with 503.
     #[arg(long, env = "LENSFIT_RENDER_QUEUE", default_value_t = lensfit::server::Limits::default().render_queue)]
     render_queue: usize,
@@ -99,6 +102,7 @@ impl ServeArgs {
                 request_timeout: Duration::from_millis(self.request_timeout_ms),
                 max_renders: self.max_renders.unwrap_or(defaults.max_renders),
                 render_queue: self.render_queue,
+                render_threads: self.render_threads.unwrap_or(defaults.render_threads),
                 max_fits: self.max_fits.unwrap_or(defaults.max_fits),
                 fit_queue: self.fit_queue,
             },

@@ -2,6 +2,7 @@
 local path = assert(os.getenv("LOAD_SCENE"), "set LOAD_SCENE")
 local f = assert(io.open(path, "rb"))
 wrk.method = "POST"
+wrk.path = "/v1/render"
 wrk.body = f:read("*a")
 f:close()
 wrk.headers["Content-Type"] = "application/json"

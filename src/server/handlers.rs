@@ -228,7 +228,9 @@ pub async fn render_scene(
     let _cancel_on_drop = CancelOnDrop(cancel.clone());
     let limits = scene_limits(&app.limits);
     let budget = app.limits.render_timeout;
+    let state = app.clone();
     let png = run_blocking(move || {
+        let app = state;
         let _slot = slot;
         let options = RenderOptions {
             deadline: Some(Instant::now() + budget),
@@ -236,7 +238,12 @@ pub async fn render_scene(
             ..RenderOptions::default()
         };
         let scene = Scene::from_json(&bytes, &limits, &RefuseFiles)?;
-        let frame = render::render(&scene, &options).map_err(|e| match e {
+        let draw = || render::render(&scene, &options);
+        let frame = match &app.render_pool {
+            Some(pool) => pool.install(draw),
+            None => draw(),
+        };
+        let frame = frame.map_err(|e| match e {
             Error::Interrupted(_) => ApiError::unavailable(format!(
                 "the render did not finish within its time limit of {} ms",
                 budget.as_millis()

@@ -27,6 +27,9 @@ pub struct Limits {
     pub render_timeout: Duration,
     /// Renders working at once.
     pub max_renders: usize,
+    /// Threads the renders share (a pool of their own, so that renders cannot take
+    /// every core from the fits).
+    pub render_threads: usize,
     /// Renders waiting for a slot before more are refused with 503.
     pub render_queue: usize,
     /// Fits working at once.
@@ -47,6 +50,7 @@ impl Default for Limits {
             max_pixels: 4096 * 4096,
             render_timeout: Duration::from_secs(10),
             max_renders: cpus.div_ceil(2).max(1),
+            render_threads: cpus.div_ceil(2).max(1),
             render_queue: 8,
             max_fits: cpus,
             fit_queue: 256,

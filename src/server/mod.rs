@@ -87,6 +87,8 @@ pub struct AppState {
     cache: FitCache,
     fits: Gate,
     renders: Gate,
+    /// The renders' own thread pool (`None`: it could not be built; the global pool serves).
+    render_pool: Option<rayon::ThreadPool>,
 }
 
 impl AppState {
@@ -98,6 +100,12 @@ impl AppState {
             cache: FitCache::new(config.cache_bytes),
             fits: Gate::new("fits", l.max_fits, l.fit_queue),
             renders: Gate::new("renders", l.max_renders, l.render_queue),
+            render_pool: rayon::ThreadPoolBuilder::new()
+                .num_threads(l.render_threads.max(1))
+                .thread_name(|i| format!("lensfit-render-{i}"))
+                .build()
+                .map_err(|err| tracing::warn!(%err, "no render thread pool; renders share the global one"))
+                .ok(),
         }
     }
 }
@@ -335,7 +343,7 @@ pub fn run(config: &ServerConfig) -> std::io::Result<()> {
         .max_blocking_threads(blocking)
         .enable_all()
         .build()?;
-    runtime.block_on(async {
+    let result = runtime.block_on(async {
         let listener = TcpListener::bind(config.addr).await.map_err(|err| {
             std::io::Error::new(
                 err.kind(),
@@ -345,7 +353,10 @@ pub fn run(config: &ServerConfig) -> std::io::Result<()> {
         let addr = listener.local_addr()?;
         eprintln!("lensfit listening on http://{addr}");
         serve(listener, config, shutdown_signal()).await
-    })
+    });
+    // Work cut off by the grace period has been cancelled; do not wait on it again.
+    runtime.shutdown_timeout(Duration::from_secs(1));
+    result
 }
 
 #[cfg(test)]

@@ -106,6 +106,7 @@ fn test_config() -> ServerConfig {
             max_pixels: 512 * 512,
             render_timeout: Duration::from_secs(20),
             max_renders: 2,
+            render_threads: 2,
             render_queue: 4,
             max_fits: 2,
             fit_queue: 64,
