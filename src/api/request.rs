@@ -70,8 +70,9 @@ impl FitRequest {
     /// Fits `mesh` and builds the `fit` JSON answer.
     pub fn fit(&self, mesh: &Mesh) -> Result<FitResponse> {
         let cfg = self.config(mesh)?;
-        let lens = fit::fit_lens(mesh, &cfg)?;
-        Ok(FitResponse::new(&mesh.stats(), cfg.ior(), &[lens]))
+        // Statistics and fit read the mesh independently: run them side by side.
+        let (stats, lens) = rayon::join(|| mesh.stats(), || fit::fit_lens(mesh, &cfg));
+        Ok(FitResponse::new(&stats, cfg.ior(), &[lens?]))
     }
 }
 

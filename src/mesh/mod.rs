@@ -8,7 +8,8 @@
 //! normals for the renderer ([`normals`]); topology (welding by position, connected
 //! components, face adjacency: [`topology`]); rigid motions, scaling and merging
 //! ([`Mesh::transformed`], [`Mesh::merge`]); writing OBJ ([`write_obj`]) and GLB
-//! ([`write::write_glb`]); analytic lens and sphere meshes ([`r#gen`]).
+//! ([`write::write_glb`]); analytic lens and sphere meshes (`gen.rs`,
+//! named `r#gen` in paths because `gen` is reserved in Rust 2024).
 //!
 //! Loaders take bytes and never touch the file system; [`load_path`] is the only
 //! place that reads files (the mesh file itself and, for `.gltf`, its side-car
@@ -290,7 +291,9 @@ fn is_degenerate(positions: &[Vec3], [a, b, c]: [u32; 3]) -> bool {
     );
     let (e1, e2) = (pb - pa, pc - pa);
     let cross = e1.cross(&e2).norm();
-    !(cross > f64::EPSILON * e1.norm() * e2.norm())
+    let bound = f64::EPSILON * e1.norm() * e2.norm();
+    // Not `cross <= bound`: a NaN on either side must also count as degenerate.
+    cross.partial_cmp(&bound) != Some(std::cmp::Ordering::Greater)
 }
 
 /// Caps on what a loader accepts, checked against the counts a file declares before
