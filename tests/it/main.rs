@@ -7,4 +7,6 @@ mod fit_cli;
 mod mesh;
 mod optics;
 mod raytrace;
+mod references;
+mod render;
 mod server;
