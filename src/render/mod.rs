@@ -435,7 +435,11 @@ impl Prepared {
     /// Renders a frame.
     pub fn render(&self, options: &RenderOptions) -> Result<Frame> {
         if let Some(trace) = &self.trace {
-            return Ok(self.render_traced(trace, options));
+            let stop = Stop::new(options);
+            stop.check()?;
+            let frame = self.render_traced(trace, options, &stop);
+            stop.finish()?;
+            return Ok(frame);
         }
         let w = self.camera.width as usize;
         let h = self.camera.height as usize;
@@ -617,7 +621,12 @@ impl Prepared {
 
     /// `ray-traced`: every sample through the ground-truth tracer (which lays out its own
     /// tiles and samples: the same stratified pattern and pixel-centre directions).
-    fn render_traced(&self, trace: &raytrace::TraceScene, options: &RenderOptions) -> Frame {
+    fn render_traced(
+        &self,
+        trace: &raytrace::TraceScene,
+        options: &RenderOptions,
+        stop: &Stop<'_>,
+    ) -> Frame {
         let settings = raytrace::RenderSettings {
             spp: self.spp,
             trace: raytrace::TraceOptions {
@@ -634,12 +643,13 @@ impl Prepared {
                 p(now, total);
             }
         };
-        let img = raytrace::render_with_progress(
+        let img = raytrace::render_until(
             trace,
             &self.environment,
             &self.camera,
             &settings,
             &report,
+            &|| stop.now(true),
         );
         Frame {
             width: img.width,

@@ -643,6 +643,20 @@ pub fn render_with_progress(
     settings: &RenderSettings,
     progress: &(dyn Fn(u64) + Sync),
 ) -> TracedImage {
+    render_until(scene, env, camera, settings, progress, &|| false)
+}
+
+/// [`render_with_progress`] that leaves the remaining pixels black once `stop` returns
+/// `true` (asked before each pixel): the caller, who decides when to stop, knows the
+/// image is then incomplete.
+pub fn render_until(
+    scene: &TraceScene,
+    env: &Environment,
+    camera: &Camera,
+    settings: &RenderSettings,
+    progress: &(dyn Fn(u64) + Sync),
+    stop: &(dyn Fn() -> bool + Sync),
+) -> TracedImage {
     use rayon::prelude::*;
     let (w, h) = (camera.width, camera.height);
     let offsets = sample_offsets(settings.spp.max(1));
@@ -654,8 +668,11 @@ pub fn render_with_progress(
             let (x0, y0) = ((tile % tiles_x) * TILE, (tile / tiles_x) * TILE);
             let (x1, y1) = ((x0 + TILE).min(w), (y0 + TILE).min(h));
             let mut out = Vec::with_capacity(((x1 - x0) * (y1 - y0)) as usize);
-            for y in y0..y1 {
+            'tile: for y in y0..y1 {
                 for x in x0..x1 {
+                    if stop() {
+                        break 'tile;
+                    }
                     out.push(render_pixel(scene, env, camera, settings, &offsets, x, y));
                 }
             }

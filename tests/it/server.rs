@@ -963,17 +963,23 @@ async fn a_full_render_queue_answers_503_at_once() {
 #[test]
 fn the_renderer_stops_at_its_deadline_or_cancel_flag() {
     use lensfit::render::scene::{RefuseFiles, Scene, SceneLimits};
+    for model in ["paraxial-lens", "ray-traced"] {
+        let bytes = serde_json::to_vec(&small_scene(32, 32, model)).unwrap();
+        let scene = Scene::from_json(&bytes, &SceneLimits::default(), &RefuseFiles).unwrap();
+        stops(&scene);
+    }
+}
+
+fn stops(scene: &lensfit::render::scene::Scene) {
     use lensfit::render::{RenderOptions, render};
     use std::sync::Arc;
     use std::sync::atomic::AtomicBool;
-    let bytes = serde_json::to_vec(&small_scene(32, 32, "paraxial-lens")).unwrap();
-    let scene = Scene::from_json(&bytes, &SceneLimits::default(), &RefuseFiles).unwrap();
     let past = RenderOptions {
         deadline: Some(Instant::now()),
         ..RenderOptions::default()
     };
     assert!(matches!(
-        render(&scene, &past),
+        render(scene, &past),
         Err(lensfit::Error::Interrupted(_))
     ));
     let cancelled = RenderOptions {
@@ -981,7 +987,7 @@ fn the_renderer_stops_at_its_deadline_or_cancel_flag() {
         ..RenderOptions::default()
     };
     assert!(matches!(
-        render(&scene, &cancelled),
+        render(scene, &cancelled),
         Err(lensfit::Error::Interrupted(_))
     ));
     let generous = RenderOptions {
@@ -989,9 +995,35 @@ fn the_renderer_stops_at_its_deadline_or_cancel_flag() {
         cancel: Some(Arc::new(AtomicBool::new(false))),
         ..RenderOptions::default()
     };
-    let with = render(&scene, &generous).unwrap();
-    let without = render(&scene, &RenderOptions::default()).unwrap();
+    let with = render(scene, &generous).unwrap();
+    let without = render(scene, &RenderOptions::default()).unwrap();
     assert_eq!(with, without, "an unexpired deadline changes nothing");
+}
+
+#[test]
+fn the_renderer_stops_mid_frame_when_cancelled() {
+    use lensfit::render::scene::{RefuseFiles, Scene, SceneLimits};
+    use lensfit::render::{RenderOptions, render};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    // 512 rows: many more bands (raster) and tiles (ray tracer) than threads, so work is
+    // still to start when the first piece reports done and the flag goes up.
+    for model in ["paraxial-lens", "ray-traced"] {
+        let bytes = serde_json::to_vec(&small_scene(64, 512, model)).unwrap();
+        let scene = Scene::from_json(&bytes, &SceneLimits::default(), &RefuseFiles).unwrap();
+        let cancel = Arc::new(AtomicBool::new(false));
+        let flag = cancel.clone();
+        let options = RenderOptions {
+            cancel: Some(cancel),
+            progress: Some(Arc::new(move |_, _| flag.store(true, Ordering::Relaxed))),
+            ..RenderOptions::default()
+        };
+        let result = render(&scene, &options);
+        assert!(
+            matches!(result, Err(lensfit::Error::Interrupted(_))),
+            "{model}: a frame cancelled midway must not come back as a finished one"
+        );
+    }
 }
 
 /// The field names serde lists in "unknown field `x`, expected one of `a`, `b`": the
