@@ -526,6 +526,11 @@ async fn bad_meshes_and_parameters_are_4xx_naming_the_problem() {
         .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
         .collect();
     let tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
+    // A glTF whose buffer names a file: refused, never opened.
+    let mut gltf: Value =
+        serde_json::from_slice(&glb_to_gltf_json(&write::write_glb(&lens_mesh(2, 8)))).unwrap();
+    gltf["buffers"][0]["uri"] = "../../../../etc/passwd".into();
+    let external = serde_json::to_vec(&gltf).unwrap();
     let cases: Vec<(&str, &str, Vec<u8>, u16, &str)> = vec![
         (
             "",
@@ -545,6 +550,14 @@ async fn bad_meshes_and_parameters_are_4xx_naming_the_problem() {
         ("", "model/gltf-binary", garbage.clone(), 400, ""),
         ("", "model/ply", garbage.clone(), 400, ""),
         ("", "model/gltf+json", b"{\"asset\": 12}".to_vec(), 400, ""),
+        ("", "model/gltf+json", external, 422, "external reference"),
+        (
+            "",
+            "model/obj",
+            format!("mtllib /etc/passwd\n{obj}").into_bytes(),
+            200,
+            "",
+        ),
         ("", "image/png", obj.clone().into_bytes(), 415, "image/png"),
         ("", "model/obj", Vec::new(), 422, ""),
         (
@@ -635,6 +648,11 @@ async fn bad_meshes_and_parameters_are_4xx_naming_the_problem() {
     ];
     for (query, ct, body, status, needle) in cases {
         let r = server.fit(query, ct, body).await;
+        if status == 200 {
+            // An OBJ naming a material library fits without the library being read.
+            assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+            continue;
+        }
         let (code, message) = r.error();
         assert_eq!(r.status, status, "{query} {ct}: {code}: {message}");
         assert!(
