@@ -127,6 +127,15 @@ impl From<Error> for ApiError {
     }
 }
 
+/// The message a panic carried (`panic!` with a literal or a formatted string).
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> &str {
+    payload
+        .downcast_ref::<String>()
+        .map(String::as_str)
+        .or_else(|| payload.downcast_ref::<&str>().copied())
+        .unwrap_or("(non-string panic payload)")
+}
+
 /// The JSON error body for `status` and `message`.
 pub fn error_body(status: StatusCode, message: &str) -> Vec<u8> {
     let body = Body {

@@ -120,12 +120,7 @@ where
         Ok(result) => result,
         Err(join) => {
             let detail = if join.is_panic() {
-                let payload = join.into_panic();
-                payload
-                    .downcast_ref::<String>()
-                    .cloned()
-                    .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
-                    .unwrap_or_else(|| "(non-string panic payload)".to_string())
+                super::error::panic_message(&*join.into_panic()).to_string()
             } else {
                 "blocking task cancelled".to_string()
             };

@@ -139,7 +139,10 @@ fn with_layers(routes: Router, limits: &Limits) -> Router {
                 .on_response(log_response)
                 .on_failure(()),
         )
-        .layer(axum::middleware::map_response(normalise_error))
+        .layer(axum::middleware::map_response_with_state(
+            limits.clone(),
+            normalise_error,
+        ))
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(TimeoutLayer::with_status_code(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -163,7 +166,7 @@ fn log_response(response: &Response, latency: Duration, _span: &Span) {
 
 /// Gives every error response the JSON error shape, whichever layer produced it
 /// (the body limit's 413, the timeout's 503, …). Our own errors pass unchanged.
-async fn normalise_error<B>(response: Response<B>) -> Response
+async fn normalise_error<B>(State(limits): State<Limits>, response: Response<B>) -> Response
 where
     B: HttpBody<Data = Bytes> + Send + 'static,
     B::Error: Into<axum::BoxError>,
@@ -178,26 +181,33 @@ where
         return response;
     }
     let message = match status {
-        StatusCode::PAYLOAD_TOO_LARGE => "request body is larger than this server accepts",
-        StatusCode::SERVICE_UNAVAILABLE => "the request took longer than this server allows",
-        _ => status.canonical_reason().unwrap_or("error"),
+        StatusCode::PAYLOAD_TOO_LARGE => format!(
+            "request body is larger than the limit of {} bytes",
+            limits.max_body_bytes
+        ),
+        StatusCode::SERVICE_UNAVAILABLE => format!(
+            "the request took longer than the limit of {} ms",
+            limits.request_timeout.as_millis()
+        ),
+        _ => status.canonical_reason().unwrap_or("error").to_string(),
     };
     let (mut parts, _) = response.into_parts();
     parts.headers.insert(
         header::CONTENT_TYPE,
         HeaderValue::from_static("application/json"),
     );
+    if status == StatusCode::SERVICE_UNAVAILABLE {
+        parts
+            .headers
+            .insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+    }
     parts.headers.remove(header::CONTENT_LENGTH);
-    Response::from_parts(parts, Body::from(error::error_body(status, message)))
+    Response::from_parts(parts, Body::from(error::error_body(status, &message)))
 }
 
 /// A panic that escaped a handler: 500 in JSON, detail to the log.
 fn panic_response(err: Box<dyn Any + Send + 'static>) -> Response {
-    let detail = err
-        .downcast_ref::<String>()
-        .map(String::as_str)
-        .or_else(|| err.downcast_ref::<&str>().copied())
-        .unwrap_or("(non-string panic payload)");
+    let detail = error::panic_message(&*err);
     ApiError::internal(format!("handler panicked: {detail}")).into_response()
 }
 
@@ -424,8 +434,14 @@ mod tests {
         let bytes = response.into_body().collect().await.unwrap().to_bytes();
         let json: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
         assert_eq!(json["error"]["code"], "payload_too_large");
-        let (status, json, _) = send(&router, "/slow").await;
+        assert_eq!(
+            json["error"]["message"],
+            "request body is larger than the limit of 8 bytes"
+        );
+        let (status, json, response) = send(&router, "/slow").await;
         assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
         assert_eq!(json["error"]["code"], "unavailable");
+        assert!(json["error"]["message"].as_str().unwrap().contains("20 ms"));
+        assert_eq!(response.headers()[header::RETRY_AFTER], "1");
     }
 }
