@@ -170,9 +170,7 @@ impl Frame {
 /// assert!(frame.png().unwrap().starts_with(b"\x89PNG"));
 /// ```
 pub fn render(scene: &Scene, options: &RenderOptions) -> Result<Frame> {
-    let prepared = Prepared::new(scene, options)?;
-    Stop::new(options).check()?;
-    prepared.render(options)
+    Prepared::new(scene, options)?.render(options)
 }
 
 /// The deadline and cancel flag of a frame, checked while it is shaded: once either
