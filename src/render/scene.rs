@@ -611,7 +611,6 @@ impl KayGreenberg {
     }
 }
 
-
 /// A validated glass material. The defaults render pure refraction (eq. 9 with `dc = 0`
 /// and no specular term), which is what the reference renders show.
 #[derive(Clone, Copy, Debug, PartialEq)]

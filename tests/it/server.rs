@@ -535,7 +535,7 @@ async fn bad_meshes_and_parameters_are_4xx_naming_the_problem() {
         (
             "",
             "model/obj",
-            format!("v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").into_bytes(),
+            b"v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n".to_vec(),
             400,
             "non-finite",
         ),
@@ -676,11 +676,9 @@ async fn oversized_requests_are_413_before_the_work() {
     assert_eq!(r.status, 413);
     assert_eq!(r.error().0, "payload_too_large");
     // Chunked, no length given: refused once the stream passes the limit.
-    let mut head = format!(
-        "POST /v1/lenses HTTP/1.1\r\nhost: x\r\ncontent-type: model/obj\r\n\
+    let mut head = b"POST /v1/lenses HTTP/1.1\r\nhost: x\r\ncontent-type: model/obj\r\n\
          transfer-encoding: chunked\r\nconnection: close\r\n\r\n"
-    )
-    .into_bytes();
+        .to_vec();
     for chunk in big.chunks(16 << 10) {
         head.extend_from_slice(format!("{:x}\r\n", chunk.len()).as_bytes());
         head.extend_from_slice(chunk);
