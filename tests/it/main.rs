@@ -1,6 +1,7 @@
 //! lensfit's one integration-test binary (one binary links once).
 
 mod common;
+mod decompose;
 mod envmap;
 mod fit;
 mod fit_cli;
