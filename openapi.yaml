@@ -42,13 +42,18 @@ paths:
             exclusiveMinimum: 0
         - name: tolerance
           in: query
-          description: Error budget of the lens-domain decomposition, in radians of exit direction.
+          description: |
+            Split the mesh into lens domains, each within this optical error (the flux-weighted
+            RMS deviation of the axial rays, radians; default 0.01 when only `max_domains` is
+            given). Without `tolerance` and `max_domains` the mesh is fitted with one lens.
           schema:
             type: number
             exclusiveMinimum: 0
         - name: max_domains
           in: query
-          description: Most lens domains to split the mesh into.
+          description: |
+            Split the mesh into at most this many lens domains (default 64 when only `tolerance`
+            is given); fewer than the mesh's connected parts is a 400.
           schema:
             type: integer
             minimum: 1

@@ -154,6 +154,13 @@ struct FitArgs {
     /// round objects whose axis is not unique, chosen by it.
     #[arg(long, value_parser = lensfit::api::request::parse_vec3, allow_hyphen_values = true)]
     incident: Option<lensfit::math::Vec3>,
+    /// Split the mesh into lens domains, each within this optical error (radians of
+    /// exit direction). Without it and --max-domains, the mesh is one lens.
+    #[arg(long)]
+    tolerance: Option<f64>,
+    /// Split the mesh into at most this many lens domains.
+    #[arg(long)]
+    max_domains: Option<usize>,
 }
 
 #[derive(Subcommand)]
@@ -309,7 +316,8 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
     let request = lensfit::api::request::FitRequest {
         ior: args.ior,
         incident: args.incident,
-        ..Default::default()
+        tolerance: args.tolerance,
+        max_domains: args.max_domains,
     };
     request.validate()?;
     let mesh = lensfit::mesh::load_path(&args.mesh)?;

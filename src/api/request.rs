@@ -1,8 +1,13 @@
 //! The fit request as the `lensfit fit` flags and the `POST /v1/lenses` query spell
-//! it, and its one lift into a validated [`FitConfig`]: the CLI and the HTTP service
-//! share these rules rather than keeping two copies.
+//! it, and its one lift into a validated [`FitConfig`] and decomposition [`Budget`]:
+//! the CLI and the HTTP service share these rules rather than keeping two copies.
+//!
+//! Without `tolerance` and `max_domains` the mesh is fitted with one lens (the paper's
+//! base case); with either, it is split into lens domains under that budget (the other
+//! taking its [`Budget`] default).
 
 use crate::api::fit::FitResponse;
+use crate::decompose::{self, Budget};
 use crate::error::{Error, Result};
 use crate::fit::{self, FitConfig};
 use crate::math::Vec3;
@@ -11,7 +16,8 @@ use crate::mesh::Mesh;
 /// Index of refraction used when neither the request nor the mesh file names one.
 pub const DEFAULT_IOR: f64 = 1.5;
 
-/// The most lens domains a request may ask for.
+/// The most lens domains a request may ask for (a bound on the work one request can
+/// cause, beyond the budget's own rules).
 pub const MAX_DOMAINS: usize = 1024;
 
 /// A fit request as given: every field optional, nothing validated yet.
@@ -21,9 +27,10 @@ pub struct FitRequest {
     pub ior: Option<f64>,
     /// Direction the light travels (any non-zero length).
     pub incident: Option<Vec3>,
-    /// Error budget of the lens-domain decomposition, in radians of exit direction.
+    /// Error budget of the lens-domain decomposition, in radians of exit direction
+    /// ([`Budget::tolerance`]).
     pub tolerance: Option<f64>,
-    /// Most lens domains to split the mesh into.
+    /// Most lens domains to split the mesh into ([`Budget::max_domains`]).
     pub max_domains: Option<usize>,
 }
 
@@ -39,23 +46,30 @@ impl FitRequest {
     /// ```
     pub fn validate(&self) -> Result<()> {
         FitConfig::new(self.ior.unwrap_or(DEFAULT_IOR), self.incident)?;
-        if let Some(t) = self.tolerance
-            && !(t.is_finite() && t > 0.0)
-        {
-            return Err(Error::invalid(
-                "tolerance",
-                format!("must be finite and positive (radians), got {t}"),
-            ));
+        if let Some(budget) = self.budget() {
+            budget.validate()?;
         }
         if let Some(k) = self.max_domains
-            && !(1..=MAX_DOMAINS).contains(&k)
+            && k > MAX_DOMAINS
         {
             return Err(Error::invalid(
                 "max_domains",
-                format!("must lie in 1..={MAX_DOMAINS}, got {k}"),
+                format!("must be at most {MAX_DOMAINS}, got {k}"),
             ));
         }
         Ok(())
+    }
+
+    /// The decomposition budget, if the request asks for lens domains.
+    pub fn budget(&self) -> Option<Budget> {
+        (self.tolerance.is_some() || self.max_domains.is_some()).then(|| {
+            let d = Budget::default();
+            Budget {
+                tolerance: self.tolerance.unwrap_or(d.tolerance),
+                max_domains: self.max_domains.unwrap_or(d.max_domains),
+                ..d
+            }
+        })
     }
 
     /// The validated fit settings for `mesh` (whose file may name the index).
@@ -67,12 +81,18 @@ impl FitRequest {
         )
     }
 
-    /// Fits `mesh` and builds the `fit` JSON answer.
+    /// Fits `mesh` (one lens, or lens domains under the request's budget) and builds
+    /// the `fit` JSON answer.
     pub fn fit(&self, mesh: &Mesh) -> Result<FitResponse> {
         let cfg = self.config(mesh)?;
+        let lenses = || match self.budget() {
+            None => fit::fit_lens(mesh, &cfg).map(|lens| vec![lens]),
+            Some(budget) => decompose::decompose_with(mesh, &budget, &cfg)
+                .map(|d| d.domains.into_iter().map(|domain| domain.fit).collect()),
+        };
         // Statistics and fit read the mesh independently: run them side by side.
-        let (stats, lens) = rayon::join(|| mesh.stats(), || fit::fit_lens(mesh, &cfg));
-        Ok(FitResponse::new(&stats, cfg.ior(), &[lens?]))
+        let (stats, lenses) = rayon::join(|| mesh.stats(), lenses);
+        Ok(FitResponse::new(&stats, cfg.ior(), &lenses?))
     }
 }
 
@@ -143,7 +163,14 @@ mod tests {
             ),
             (
                 FitRequest {
-                    tolerance: Some(f64::INFINITY),
+                    tolerance: Some(f64::NAN),
+                    ..FitRequest::default()
+                },
+                "tolerance",
+            ),
+            (
+                FitRequest {
+                    tolerance: Some(-1e-3),
                     ..FitRequest::default()
                 },
                 "tolerance",
@@ -177,6 +204,34 @@ mod tests {
             max_domains: Some(MAX_DOMAINS),
         };
         assert!(good.validate().is_ok());
+    }
+
+    #[test]
+    fn a_budget_only_when_asked_for() {
+        assert_eq!(FitRequest::default().budget(), None);
+        let d = Budget::default();
+        let by_count = FitRequest {
+            max_domains: Some(3),
+            ..FitRequest::default()
+        };
+        assert_eq!(
+            by_count.budget(),
+            Some(Budget {
+                max_domains: 3,
+                ..d
+            })
+        );
+        let by_tolerance = FitRequest {
+            tolerance: Some(0.2),
+            ..FitRequest::default()
+        };
+        assert_eq!(
+            by_tolerance.budget(),
+            Some(Budget {
+                tolerance: 0.2,
+                ..d
+            })
+        );
     }
 
     #[test]

@@ -1244,3 +1244,47 @@ async fn the_readme_curl_lines_work_as_pasted() {
     }
     server.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_budget_splits_the_mesh_into_lens_domains() {
+    use lensfit::math::{Mat3, Vec3};
+    let server = TestServer::start(test_config()).await;
+    // Two separate lenses side by side: a domain cannot span both.
+    let a = lens_mesh(8, 16);
+    let other = LensSpec {
+        rho1: 0.3,
+        rho2: -0.6,
+        thickness: 0.5,
+        aperture: 1.0,
+    };
+    let b = r#gen::lens(&other, 8, 16)
+        .unwrap()
+        .transformed(&Mat3::identity(), &Vec3::new(5.0, 0.0, 0.0), 1.0)
+        .unwrap();
+    let obj = write::write_obj(&lensfit::mesh::Mesh::merge(&[a, b]).unwrap());
+    let r = server.fit("?max_domains=2", "model/obj", obj.clone()).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let fit = r.json();
+    let domains = fit["domains"].as_array().unwrap();
+    assert_eq!(domains.len(), 2, "{fit}");
+    let mut found: Vec<(f64, f64)> = domains
+        .iter()
+        .map(|d| {
+            let l = &d["lens"];
+            (l["rho1"].as_f64().unwrap(), l["rho2"].as_f64().unwrap())
+        })
+        .collect();
+    found.sort_by(|x, y| x.0.total_cmp(&y.0));
+    for ((r1, r2), spec) in found.iter().zip([other, LENS]) {
+        assert!((r1 - spec.rho1).abs() < 1e-6 && (r2 - spec.rho2).abs() < 1e-6, "{found:?}");
+    }
+    let total: u64 = domains.iter().map(|d| d["triangles"].as_u64().unwrap()).sum();
+    assert_eq!(total, fit["mesh"]["triangles"].as_u64().unwrap());
+    // Fewer domains than separate parts is a bad parameter, named.
+    let r = server.fit("?max_domains=1", "model/obj", obj.clone()).await;
+    assert_eq!(r.status, 400);
+    assert!(r.error().1.contains("max_domains"), "{:?}", r.error());
+    let r = server.fit("?max_domains=1025", "model/obj", obj).await;
+    assert_eq!(r.status, 400);
+    server.stop().await;
+}
