@@ -1276,9 +1276,15 @@ async fn a_budget_splits_the_mesh_into_lens_domains() {
         .collect();
     found.sort_by(|x, y| x.0.total_cmp(&y.0));
     for ((r1, r2), spec) in found.iter().zip([other, LENS]) {
-        assert!((r1 - spec.rho1).abs() < 1e-6 && (r2 - spec.rho2).abs() < 1e-6, "{found:?}");
+        assert!(
+            (r1 - spec.rho1).abs() < 1e-6 && (r2 - spec.rho2).abs() < 1e-6,
+            "{found:?}"
+        );
     }
-    let total: u64 = domains.iter().map(|d| d["triangles"].as_u64().unwrap()).sum();
+    let total: u64 = domains
+        .iter()
+        .map(|d| d["triangles"].as_u64().unwrap())
+        .sum();
     assert_eq!(total, fit["mesh"]["triangles"].as_u64().unwrap());
     // Fewer domains than separate parts is a bad parameter, named.
     let r = server.fit("?max_domains=1", "model/obj", obj.clone()).await;
