@@ -316,27 +316,6 @@ async fn wait_for_health(server: &Api, pred: impl Fn(&Value) -> bool) {
     }
 }
 
-fn base64(bytes: &[u8]) -> String {
-    const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
-    for chunk in bytes.chunks(3) {
-        let b = [
-            chunk[0],
-            chunk.get(1).copied().unwrap_or(0),
-            chunk.get(2).copied().unwrap_or(0),
-        ];
-        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
-        for i in 0..4 {
-            if i <= chunk.len() {
-                out.push(ALPHABET[(n >> (18 - 6 * i)) as usize & 63] as char);
-            } else {
-                out.push('=');
-            }
-        }
-    }
-    out
-}
-
 /// The GLB's JSON with its `BIN` chunk moved into a `data:` URI: a self-contained `.gltf`.
 fn glb_to_gltf_json(glb: &[u8]) -> Vec<u8> {
     let u32_at = |i: usize| u32::from_le_bytes(glb[i..i + 4].try_into().unwrap()) as usize;
@@ -348,7 +327,7 @@ fn glb_to_gltf_json(glb: &[u8]) -> Vec<u8> {
     let mut doc: Value = serde_json::from_slice(json).unwrap();
     doc["buffers"][0]["uri"] = Value::from(format!(
         "data:application/octet-stream;base64,{}",
-        base64(bin)
+        base64::encode(bin)
     ));
     serde_json::to_vec(&doc).unwrap()
 }
