@@ -192,7 +192,12 @@ paths:
           content:
             application/yaml:
               schema:
-                type: string
+                description: This document, as YAML.
+                type: object
+                required: [openapi, info, paths]
+                properties:
+                  openapi:
+                    const: 3.1.0
         '500':
           $ref: '#/components/responses/Internal'
         '503':

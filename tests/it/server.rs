@@ -373,6 +373,18 @@ async fn health_and_spec_are_served() {
             r.status
         );
     }
+    // The spec's schema for its own body is a check that can fail: a YAML document that
+    // is not an OpenAPI 3.1 description (or not YAML at all) is refused.
+    let mut yaml = HeaderMap::new();
+    yaml.insert(header::CONTENT_TYPE, "application/yaml".parse().unwrap());
+    for bad in [
+        &b"just text"[..],
+        b"openapi: 3.0.3\ninfo: {}\npaths: {}\n",
+        b"a: [1",
+    ] {
+        let checked = served.check_response("GET", "/openapi.yaml", 200, &yaml, bad);
+        assert!(checked.is_err(), "{}", String::from_utf8_lossy(bad));
+    }
     server.stop().await;
 }
 

@@ -124,6 +124,14 @@ impl Spec {
                         .map_err(|e| format!("{method} {path} {status}: body is not JSON: {e}"))?;
                     self.validate(&media["schema"], &value, "$")
                         .map_err(|e| format!("{method} {path} {status}: {e}"))?;
+                } else if ct == "application/yaml" {
+                    // As a YAML client (schemathesis among them) reads it: parsed, then checked.
+                    let text = std::str::from_utf8(body)
+                        .map_err(|e| format!("{method} {path} {status}: body is not UTF-8: {e}"))?;
+                    let value: Value = serde_yaml::from_str(text)
+                        .map_err(|e| format!("{method} {path} {status}: body is not YAML: {e}"))?;
+                    self.validate(&media["schema"], &value, "$")
+                        .map_err(|e| format!("{method} {path} {status}: {e}"))?;
                 }
             }
         }
