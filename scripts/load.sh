@@ -20,8 +20,9 @@ UNIQUE=${UNIQUE:-1}
 RINGS=${RINGS:-16}
 SEGMENTS=${SEGMENTS:-43}
 SCENE=${SCENE:-fixtures/demo-scene.json}
-# A small cache, so that it fills (and must evict) within the run when every fit is new.
-CACHE_BYTES=${CACHE_BYTES:-$((8 << 20))}
+# A small cache (about 700 fit answers of this mesh), so that it fills within the first
+# seconds and evicts for the rest of the run when every fit is new: memory must stay flat.
+CACHE_BYTES=${CACHE_BYTES:-$((2 << 20))}
 
 if ! command -v wrk >/dev/null 2>&1; then
   echo "load: installing wrk from the distribution's packages" >&2
@@ -59,11 +60,14 @@ done
 
 rss_kib() { awk '/^VmRSS:/ { print $2 }' "/proc/$server/status"; }
 hwm_kib() { awk '/^VmHWM:/ { print $2 }' "/proc/$server/status"; }
+# CPU time of the server (user + system), in clock ticks: how much of the machine it got.
+cpu_ticks() { awk '{ print $14 + $15 }' "/proc/$server/stat"; }
 
 # Warm-up: the first fit and render of a process pay for page faults and pool start-up.
-LOAD_MESH="$work/lens.obj" LOAD_UNIQUE=1 wrk -t1 -c2 -d2s -s scripts/load/fit.lua "$url" >/dev/null
+LOAD_MESH="$work/lens.obj" LOAD_UNIQUE=1 LOAD_RUN=warmup wrk -t1 -c2 -d2s -s scripts/load/fit.lua "$url" >/dev/null
 LOAD_SCENE="$SCENE" wrk -t1 -c1 -d2s -s scripts/load/render.lua "$url" >/dev/null
 rss_start=$(rss_kib)
+cpu_start=$(cpu_ticks)
 
 (
   while kill -0 "$server" 2>/dev/null; do
@@ -73,7 +77,7 @@ rss_start=$(rss_kib)
 ) &
 sampler=$!
 
-LOAD_MESH="$work/lens.obj" LOAD_UNIQUE=$UNIQUE \
+LOAD_MESH="$work/lens.obj" LOAD_UNIQUE=$UNIQUE LOAD_RUN=measured \
   wrk -t2 -c"$FIT_CONNECTIONS" -d"${DURATION}s" --timeout 10s -s scripts/load/fit.lua "$url" \
   >"$work/fit.txt" &
 fits=$!
@@ -89,6 +93,8 @@ fi
 wait "$fits"
 
 hwm=$(hwm_kib)
+cpu_end=$(cpu_ticks)
+health=$(curl -s "$url/healthz" || echo unavailable)
 rss_end=$(rss_kib)
 kill "$sampler" 2>/dev/null || true
 sampler=""
@@ -100,6 +106,12 @@ render=$(grep '^RESULT' "$work/render.txt" | sed 's/^RESULT //')
 logged=$(grep -c 'status=' "$work/server.log" || true)
 
 cores=$(nproc)
+tck=$(getconf CLK_TCK)
+fit_requests=$(sed -n 's/.*requests=\([0-9]*\).*/\1/p' <<<"$fit")
+render_requests=$(sed -n 's/.*requests=\([0-9]*\).*/\1/p' <<<"$render")
+cpu=$(awk -v a="$cpu_start" -v b="$cpu_end" -v t="$tck" -v d="$DURATION" \
+  -v n="$((fit_requests + ${render_requests:-0}))" \
+  'BEGIN { s = (b - a) / t; printf "%.1f CPU-s, %.2f cores on average, %.2f CPU-ms per request", s, s / d, 1000 * s / n }')
 cat <<REPORT
 lensfit load test: ${DURATION} s on ${cores} cores, loopback, release build
   mesh:    ${triangles}-triangle lens (OBJ, $(wc -c <"$work/lens.obj") bytes), $([ "$UNIQUE" = 1 ] && echo "every fit a cache miss" || echo "the same body: cache hits")
@@ -107,6 +119,8 @@ lensfit load test: ${DURATION} s on ${cores} cores, loopback, release build
   renders: ${RENDER_CONNECTIONS} connections, ${SCENE}: ${render}
   memory:  VmRSS ${rss_start} KiB after warm-up, ${third} KiB at a third, ${rss_end} KiB at the end; VmHWM ${hwm} KiB
   rss/s:   ${samples}
+  cpu:     the server used ${cpu}; load average $(cut -d' ' -f1-3 /proc/loadavg) at the end
+  health:  ${health}
   log:     ${logged} request lines
 REPORT
 

@@ -1,8 +1,10 @@
 -- wrk script: POST a mesh to /v1/lenses.
 -- LOAD_MESH: the OBJ file. LOAD_UNIQUE=1: every request gets its own trailing comment, so
 -- each one is a real fit (no cache hit); otherwise all but the first are cache hits.
+-- LOAD_RUN names the run inside those comments, so that two runs never send the same body.
 local path = assert(os.getenv("LOAD_MESH"), "set LOAD_MESH")
 local unique = os.getenv("LOAD_UNIQUE") == "1"
+local run = os.getenv("LOAD_RUN") or "run"
 local f = assert(io.open(path, "rb"))
 local mesh = f:read("*a")
 f:close()
@@ -21,7 +23,7 @@ function request()
   local body = mesh
   if unique then
     counter = counter + 1
-    body = mesh .. "# request " .. tid .. "-" .. counter .. "\n"
+    body = mesh .. "# request " .. run .. "-" .. tid .. "-" .. counter .. "\n"
   end
   return wrk.format("POST", "/v1/lenses", headers, body)
 end
