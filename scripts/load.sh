@@ -111,7 +111,7 @@ fit_requests=$(sed -n 's/.*requests=\([0-9]*\).*/\1/p' <<<"$fit")
 render_requests=$(sed -n 's/.*requests=\([0-9]*\).*/\1/p' <<<"$render")
 cpu=$(awk -v a="$cpu_start" -v b="$cpu_end" -v t="$tck" -v d="$DURATION" \
   -v n="$((fit_requests + ${render_requests:-0}))" \
-  'BEGIN { s = (b - a) / t; printf "%.1f CPU-s, %.2f cores on average, %.2f CPU-ms per request", s, s / d, 1000 * s / n }')
+  'BEGIN { s = (b - a) / t; printf "%.1f CPU-s, %.2f cores on average, %.2f CPU-ms per request (fits and renders together)", s, s / d, 1000 * s / n }')
 cat <<REPORT
 lensfit load test: ${DURATION} s on ${cores} cores, loopback, release build
   mesh:    ${triangles}-triangle lens (OBJ, $(wc -c <"$work/lens.obj") bytes), $([ "$UNIQUE" = 1 ] && echo "every fit a cache miss" || echo "the same body: cache hits")
