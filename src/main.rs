@@ -1,22 +1,35 @@
 //! The `lensfit` command line: a thin shell that parses arguments, calls the library
 //! and prints JSON on stdout, messages on stderr.
 
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 
 /// Approximate translucent meshes as thick spherical lenses and render their refractions.
 #[derive(Parser)]
-#[command(name = "lensfit", version, about)]
+///
+/// Without a subcommand, serves HTTP (as `lensfit serve`).
+#[command(
+    name = "lensfit",
+    version,
+    about,
+    args_conflicts_with_subcommands = true
+)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    #[command(flatten)]
+    serve: ServeArgs,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    /// Serve the HTTP API (the default): POST /v1/lenses, POST /v1/render, GET /healthz.
+    Serve(ServeArgs),
     /// Fit a thick spherical lens to a mesh and print it as JSON (see DESIGN.md, `lensfit fit`).
     Fit(FitArgs),
     /// Write an analytic mesh (a lens or a sphere) as OBJ or GLB.
@@ -56,6 +69,79 @@ struct RenderArgs {
     demo_size: (u32, u32),
 }
 
+/// `lensfit serve` flags; each also reads an environment variable.
+#[derive(Args, Clone, Debug)]
+struct ServeArgs {
+    /// Address to listen on (port 0 picks a free port).
+    #[arg(long, env = "LENSFIT_ADDR", default_value = "127.0.0.1:8080")]
+    addr: SocketAddr,
+    /// Largest request body, in bytes.
+    #[arg(long, env = "LENSFIT_MAX_BODY_BYTES", default_value_t = lensfit::server::Limits::default().max_body_bytes)]
+    max_body_bytes: usize,
+    /// Most triangles in an uploaded mesh or a scene.
+    #[arg(long, env = "LENSFIT_MAX_TRIANGLES", default_value_t = lensfit::server::Limits::default().max_triangles)]
+    max_triangles: usize,
+    /// Most vertices in an uploaded mesh or a scene.
+    #[arg(long, env = "LENSFIT_MAX_VERTICES", default_value_t = lensfit::server::Limits::default().max_vertices)]
+    max_vertices: usize,
+    /// Most pixels (width × height) per render.
+    #[arg(long, env = "LENSFIT_MAX_PIXELS", default_value_t = lensfit::server::Limits::default().max_pixels)]
+    max_pixels: u64,
+    /// Time budget of one render, in milliseconds; the renderer stops at it.
+    #[arg(long, env = "LENSFIT_RENDER_TIMEOUT_MS", default_value_t = 10_000)]
+    render_timeout_ms: u64,
+    /// Time budget of a whole request (queueing included), in milliseconds.
+    #[arg(long, env = "LENSFIT_REQUEST_TIMEOUT_MS", default_value_t = 30_000)]
+    request_timeout_ms: u64,
+    /// Renders running at once [default: half the cores, at least 1].
+    #[arg(long, env = "LENSFIT_MAX_RENDERS")]
+    max_renders: Option<usize>,
+    /// Threads the renders share [default: half the cores, at least 1].
+    #[arg(long, env = "LENSFIT_RENDER_THREADS")]
+    render_threads: Option<usize>,
+    /// Renders waiting for a slot before more are refused with 503.
+    #[arg(long, env = "LENSFIT_RENDER_QUEUE", default_value_t = lensfit::server::Limits::default().render_queue)]
+    render_queue: usize,
+    /// Fits running at once [default: one per core].
+    #[arg(long, env = "LENSFIT_MAX_FITS")]
+    max_fits: Option<usize>,
+    /// Fits waiting for a slot before more are refused with 503.
+    #[arg(long, env = "LENSFIT_FIT_QUEUE", default_value_t = lensfit::server::Limits::default().fit_queue)]
+    fit_queue: usize,
+    /// Bytes of fit answers to cache (0 disables the cache).
+    #[arg(long, env = "LENSFIT_CACHE_BYTES", default_value_t = lensfit::server::ServerConfig::default().cache_bytes)]
+    cache_bytes: usize,
+    /// Worker threads, async and CPU pool alike [default: one per core].
+    #[arg(long, env = "LENSFIT_THREADS")]
+    threads: Option<usize>,
+}
+
+impl ServeArgs {
+    fn config(&self) -> lensfit::server::ServerConfig {
+        use lensfit::server::{Limits, ServerConfig};
+        let defaults = Limits::default();
+        ServerConfig {
+            addr: self.addr,
+            limits: Limits {
+                max_body_bytes: self.max_body_bytes,
+                max_triangles: self.max_triangles,
+                max_vertices: self.max_vertices,
+                max_pixels: self.max_pixels,
+                render_timeout: Duration::from_millis(self.render_timeout_ms),
+                request_timeout: Duration::from_millis(self.request_timeout_ms),
+                max_renders: self.max_renders.unwrap_or(defaults.max_renders),
+                render_queue: self.render_queue,
+                render_threads: self.render_threads.unwrap_or(defaults.render_threads),
+                max_fits: self.max_fits.unwrap_or(defaults.max_fits),
+                fit_queue: self.fit_queue,
+            },
+            cache_bytes: self.cache_bytes,
+            threads: self.threads,
+            ..ServerConfig::default()
+        }
+    }
+}
+
 #[derive(Args)]
 struct FitArgs {
     /// The mesh file (.obj; other formats as the loaders allow).
@@ -66,7 +152,7 @@ struct FitArgs {
     ior: Option<f64>,
     /// Direction the light travels, `x,y,z`: the axis is oriented along it and, for
     /// round objects whose axis is not unique, chosen by it.
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    #[arg(long, value_parser = lensfit::api::request::parse_vec3, allow_hyphen_values = true)]
     incident: Option<lensfit::math::Vec3>,
     /// Split the mesh into lens domains, as few as this allows: the largest optical
     /// error of a domain, radians (how differently, for 95% of the light through it,
@@ -155,7 +241,12 @@ fn main() -> ExitCode {
 
 fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
-    match cli.command {
+    let command = cli.command.unwrap_or(Command::Serve(cli.serve));
+    match command {
+        Command::Serve(args) => {
+            lensfit::server::run(&args.config())?;
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Fit(args) => fit(&args),
         Command::Gen(cmd) => generate(cmd),
         Command::Trace => trace(),
@@ -241,48 +332,32 @@ fn trace() -> Result<ExitCode> {
 }
 
 fn fit(args: &FitArgs) -> Result<ExitCode> {
-    use lensfit::{api::fit::FitResponse, fit};
     let start = std::time::Instant::now();
+    let mut request = lensfit::api::request::FitRequest {
+        ior: args.ior,
+        incident: args.incident,
+        tolerance: args.tolerance,
+        geometric_tolerance: args.geometric_tolerance,
+        max_domains: args.max_domains,
+        assignments: args.assignments,
+    };
+    if args.preview.is_some() && request.budget().is_none() {
+        // A preview draws lens domains: split under the default budget.
+        request.max_domains = Some(lensfit::decompose::Budget::DEFAULT_MAX_DOMAINS);
+    }
+    request.validate()?;
     let (mesh, load_ms) = timed(|| load_mesh(&args.mesh));
     let mesh = mesh?;
-    let ior = args.ior.or(mesh.ior()).unwrap_or(1.5);
-    let cfg = fit::FitConfig::new(ior, args.incident)?;
-    let split = args.tolerance.is_some()
-        || args.geometric_tolerance.is_some()
-        || args.max_domains.is_some()
-        || args.assignments
-        || args.preview.is_some();
-    let (response, stats_ms, fit_ms) = if split {
-        let defaults = lensfit::decompose::Budget::default();
-        let budget = lensfit::decompose::Budget {
-            tolerance: args.tolerance.unwrap_or(defaults.tolerance),
-            geometric: args.geometric_tolerance,
-            max_domains: args.max_domains.unwrap_or(defaults.max_domains),
-        };
-        let ((stats, stats_ms), (domains, fit_ms)) = rayon::join(
-            || timed(|| mesh.stats()),
-            || timed(|| lensfit::decompose::decompose_with(&mesh, &budget, &cfg)),
-        );
-        let domains = domains?;
-        if let Some(path) = &args.preview {
-            let frame = lensfit::render::preview::domain_preview(&mesh, &domains, 768, 576)?;
-            std::fs::write(path, frame.png()?)
-                .with_context(|| format!("cannot write {}", path.display()))?;
-        }
-        let response =
-            FitResponse::from_decomposition(&stats, ior, &domains, &budget, args.assignments);
-        (response, stats_ms, fit_ms)
-    } else {
-        // Statistics and fit read the mesh independently: run them side by side.
-        let ((stats, stats_ms), (lens, fit_ms)) = rayon::join(
-            || timed(|| mesh.stats()),
-            || timed(|| fit::fit_lens(&mesh, &cfg)),
-        );
-        (FitResponse::new(&stats, ior, &[lens?]), stats_ms, fit_ms)
-    };
+    let (fitted, fit_ms) = timed(|| request.fit_domains(&mesh));
+    let (response, domains) = fitted?;
+    if let (Some(path), Some(domains)) = (&args.preview, &domains) {
+        let frame = lensfit::render::preview::domain_preview(&mesh, domains, 768, 576)?;
+        std::fs::write(path, frame.png()?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
     println!("{}", serde_json::to_string_pretty(&response)?);
     let total_ms = start.elapsed().as_secs_f64() * 1e3;
-    tracing::debug!(load_ms, stats_ms, fit_ms, total_ms, "fit timings");
+    tracing::debug!(load_ms, fit_ms, total_ms, "fit timings");
     Ok(ExitCode::SUCCESS)
 }
 
@@ -366,18 +441,6 @@ fn generate(cmd: GenCommand) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Parses `x,y,z` into a vector.
-fn parse_vec3(s: &str) -> Result<lensfit::math::Vec3, String> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    let [x, y, z] = parts.as_slice() else {
-        return Err(format!(
-            "expected three comma-separated numbers x,y,z, got {s:?}"
-        ));
-    };
-    let num = |t: &str| t.parse::<f64>().map_err(|e| format!("{t:?}: {e}"));
-    Ok(lensfit::math::Vec3::new(num(x)?, num(y)?, num(z)?))
-}
-
 /// Logs go to stderr through `tracing`; `RUST_LOG` (e.g. `info`, `lensfit=debug`) filters them.
 fn init_tracing() {
     use tracing_subscriber::filter::Targets;
@@ -385,9 +448,18 @@ fn init_tracing() {
     let filter = std::env::var("RUST_LOG")
         .ok()
         .and_then(|s| s.parse::<Targets>().ok())
-        .unwrap_or_else(|| Targets::new().with_default(tracing::Level::WARN));
+        .unwrap_or_else(|| {
+            Targets::new()
+                .with_default(tracing::Level::WARN)
+                .with_target("lensfit::server", tracing::Level::INFO)
+        });
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     tracing_subscriber::registry()
-        .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
+        .with(
+            tracing_subscriber::fmt::layer()
+                .with_writer(std::io::stderr)
+                .with_ansi(ansi),
+        )
         .with(filter)
         .init();
 }

@@ -5,4 +5,5 @@
 //! nothing below `api` sees serde.
 
 pub mod fit;
+pub mod request;
 pub mod trace;

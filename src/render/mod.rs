@@ -34,6 +34,8 @@ pub mod score;
 pub mod shade;
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
 
 use glam::Vec3 as V3;
 
@@ -70,6 +72,10 @@ pub struct RenderOptions {
     pub tile: u32,
     /// Called as the frame progresses.
     pub progress: Option<Progress>,
+    /// Stop with [`Error::Interrupted`] once this instant has passed.
+    pub deadline: Option<Instant>,
+    /// Stop with [`Error::Interrupted`] once this flag is set (e.g. the client went away).
+    pub cancel: Option<Arc<AtomicBool>>,
 }
 
 impl Default for RenderOptions {
@@ -80,6 +86,8 @@ impl Default for RenderOptions {
             tessellation: (48, 128),
             tile: 32,
             progress: None,
+            deadline: None,
+            cancel: None,
         }
     }
 }
@@ -92,6 +100,8 @@ impl std::fmt::Debug for RenderOptions {
             .field("tessellation", &self.tessellation)
             .field("tile", &self.tile)
             .field("progress", &self.progress.is_some())
+            .field("deadline", &self.deadline)
+            .field("cancel", &self.cancel)
             .finish()
     }
 }
@@ -162,6 +172,56 @@ impl Frame {
 /// ```
 pub fn render(scene: &Scene, options: &RenderOptions) -> Result<Frame> {
     Prepared::new(scene, options)?.render(options)
+}
+
+/// The deadline and cancel flag of a frame, checked while it is shaded: once either
+/// fires, the remaining samples are skipped and the frame ends in [`Error::Interrupted`].
+struct Stop<'a> {
+    deadline: Option<Instant>,
+    cancel: Option<&'a AtomicBool>,
+    stopped: AtomicBool,
+}
+
+impl<'a> Stop<'a> {
+    fn new(options: &'a RenderOptions) -> Stop<'a> {
+        Stop {
+            deadline: options.deadline,
+            cancel: options.cancel.as_deref(),
+            stopped: AtomicBool::new(false),
+        }
+    }
+
+    /// Whether to stop; reads the clock only when `probe` (the caller thins the probes out).
+    fn now(&self, probe: bool) -> bool {
+        if self.stopped.load(Ordering::Relaxed) {
+            return true;
+        }
+        let fired = self.cancel.is_some_and(|c| c.load(Ordering::Relaxed))
+            || (probe && self.deadline.is_some_and(|d| Instant::now() >= d));
+        if fired {
+            self.stopped.store(true, Ordering::Relaxed);
+        }
+        fired
+    }
+
+    /// `Err` when the frame must stop now.
+    fn check(&self) -> Result<()> {
+        self.now(true);
+        self.finish()
+    }
+
+    /// `Err` when samples were skipped.
+    fn finish(&self) -> Result<()> {
+        if self.stopped.load(Ordering::Relaxed) {
+            let why = if self.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+                "the render was cancelled"
+            } else {
+                "the render passed its deadline"
+            };
+            return Err(Error::Interrupted(why));
+        }
+        Ok(())
+    }
 }
 
 /// One object made ready for frames.
@@ -370,7 +430,11 @@ impl Prepared {
     /// Renders a frame.
     pub fn render(&self, options: &RenderOptions) -> Result<Frame> {
         if let Some(trace) = &self.trace {
-            return Ok(self.render_traced(trace, options));
+            let stop = Stop::new(options);
+            stop.check()?;
+            let frame = self.render_traced(trace, options, &stop);
+            stop.finish()?;
+            return Ok(frame);
         }
         let w = self.camera.width as usize;
         let h = self.camera.height as usize;
@@ -388,6 +452,8 @@ impl Prepared {
             None
         };
         let weight = 1.0 / spp as f32;
+        let stop = Stop::new(options);
+        stop.check()?;
         let mut px = vec![(V3::ZERO, V3::ZERO); w * h];
         let progress = options.progress.clone();
         let total = h as u64;
@@ -422,6 +488,9 @@ impl Prepared {
                 &raster,
                 &mut px,
                 |acc, s, frag| {
+                    if stop.now(s.x % 16 == 0) {
+                        return;
+                    }
                     let (c, d) = self.shade_sample(s, frag, &frame_domains, options.via_reflection);
                     if s.sample < spp {
                         acc.0 += c * weight;
@@ -433,6 +502,7 @@ impl Prepared {
                 &|rows| report(rows as u64),
             )?;
         }
+        stop.finish()?;
         Ok(Frame {
             width: self.camera.width,
             height: self.camera.height,
@@ -565,7 +635,12 @@ impl Prepared {
 
     /// `ray-traced`: every sample through the ground-truth tracer (which lays out its own
     /// tiles and samples: the same stratified pattern and pixel-centre directions).
-    fn render_traced(&self, trace: &raytrace::TraceScene, options: &RenderOptions) -> Frame {
+    fn render_traced(
+        &self,
+        trace: &raytrace::TraceScene,
+        options: &RenderOptions,
+        stop: &Stop<'_>,
+    ) -> Frame {
         let settings = raytrace::RenderSettings {
             spp: self.spp,
             trace: raytrace::TraceOptions {
@@ -582,12 +657,13 @@ impl Prepared {
                 p(now, total);
             }
         };
-        let img = raytrace::render_with_progress(
+        let img = raytrace::render_until(
             trace,
             &self.environment,
             &self.camera,
             &settings,
             &report,
+            &|| stop.now(true),
         );
         Frame {
             width: img.width,

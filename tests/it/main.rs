@@ -11,3 +11,4 @@ mod raytrace;
 mod references;
 mod render;
 mod render_paraxial;
+mod server;
