@@ -137,3 +137,46 @@ fn stats_1m_vertices_one_core(bencher: Bencher) {
     let one = pool(1);
     bencher.bench(|| one.install(|| divan::black_box(mesh).stats()));
 }
+
+/// A service-sized lens (`lensfit gen lens --rho1 0.5 --rho2 -0.4 --thickness 0.6
+/// --aperture 1 --rings 24 --segments N`): 3,200 triangles with 32 segments, 6,400
+/// with 64.
+fn lens_small(segments: u32) -> &'static Mesh {
+    static MESHES: OnceLock<[Mesh; 2]> = OnceLock::new();
+    let meshes = MESHES.get_or_init(|| {
+        let spec = LensSpec {
+            rho1: 0.5,
+            rho2: -0.4,
+            thickness: 0.6,
+            aperture: 1.0,
+        };
+        [32, 64].map(|s| r#gen::lens(&spec, 24, s).expect("valid lens"))
+    });
+    &meshes[usize::from(segments != 32)]
+}
+
+/// `fit_lens` on a service-sized lens on one core (a one-thread pool): one uncached
+/// request's fit in the HTTP service.
+#[divan::bench(args = [32, 64], sample_count = 300)]
+fn fit_small_lens_one_core(bencher: Bencher, segments: u32) {
+    let mesh = lens_small(segments);
+    let cfg = FitConfig::default();
+    let one = pool(1);
+    bencher.bench(|| one.install(|| fit_lens(divan::black_box(mesh), &cfg).expect("fits")));
+}
+
+/// The same lens's OBJ text parsed and fitted on one core, as a request carries it.
+#[divan::bench(args = [32, 64], sample_count = 300)]
+fn load_and_fit_small_lens_one_core(bencher: Bencher, segments: u32) {
+    static TEXTS: OnceLock<[String; 2]> = OnceLock::new();
+    let texts = TEXTS.get_or_init(|| [32, 64].map(|s| write_obj(lens_small(s))));
+    let text = &texts[usize::from(segments != 32)];
+    let cfg = FitConfig::default();
+    let one = pool(1);
+    bencher.bench(|| {
+        one.install(|| {
+            let mesh = load_bytes(divan::black_box(text.as_bytes()), Format::Obj).expect("parses");
+            fit_lens(&mesh, &cfg).expect("fits")
+        })
+    });
+}

@@ -67,6 +67,15 @@ const SCORE_SAMPLE: usize = 4096;
 /// Iteration cap of the surface fits that score candidate axes.
 const SCORE_MAX_ITER: usize = 25;
 
+/// A candidate axis whose two-cap model explains the scoring sample to this RMS
+/// distance (normalised units: the surface's RMS radius is 1) is clearly right when the
+/// eigenvalues single it out as the axis of revolution ([`clear_axis`]).
+const CLEAR_SCORE: f64 = 1e-4;
+
+/// The distinct eigenvalue of a clear axis is at most this times the other two (a disc)
+/// or they are at most this times it (a rod).
+const CLEAR_RATIO: f64 = 0.5;
+
 /// A fitted curvature with `|ρ|·aperture` at most this is rounding noise of a flat side
 /// (a sag of `5e-13` of the aperture) and is reported as exactly 0.
 const FLAT_SAG: f64 = 1e-12;
@@ -389,37 +398,132 @@ struct Candidate {
     from_incident: bool,
 }
 
-fn fit_set(faces: &Faces<'_>, cfg: &FitConfig) -> Result<LensFit> {
-    if faces.len() == 0 {
-        return Err(Error::NoTriangles(" to fit"));
+/// A set's moments in the normalised frame, and the frames that lead there.
+struct Framed {
+    provisional: Normalizer,
+    norm: Normalizer,
+    moments: SurfaceMoments,
+    /// Principal axes of the area covariance, eigenvalues in normalised units².
+    axes: PrincipalAxes,
+    /// Provisional → normalised units for lengths.
+    ratio: f64,
+    /// Inward winding (negative enclosed volume) flips every normal.
+    flip: bool,
+}
+
+impl Framed {
+    fn of(faces: &Faces<'_>) -> Result<Framed> {
+        if faces.len() == 0 {
+            return Err(Error::NoTriangles(" to fit"));
+        }
+        let provisional = Normalizer::provisional(faces)?;
+        let raw = SurfaceMoments::of_faces(faces, &provisional, None)?;
+        let axes = PrincipalAxes::of_covariance(&raw.covariance)?;
+        axes.check_solid()?;
+        // From here on: the centroid at the origin, unit RMS radius.
+        let rms_radius = axes.values.iter().sum::<f64>().sqrt() * provisional.scale;
+        let norm =
+            Normalizer::new(provisional.to_world(&raw.centroid), rms_radius).ok_or_else(|| {
+                Error::Unfittable(format!(
+                    "the surface's size {rms_radius} is outside f64 range"
+                ))
+            })?;
+        let moments = raw.reframed(&provisional, &norm);
+        let ratio = provisional.scale / norm.scale;
+        let axes = PrincipalAxes {
+            values: axes.values.map(|l| l * ratio * ratio),
+            ..axes
+        };
+        let flip = moments.enclosed < 0.0;
+        Ok(Framed {
+            provisional,
+            norm,
+            moments,
+            axes,
+            ratio,
+            flip,
+        })
     }
-    let provisional = Normalizer::provisional(faces)?;
-    let raw = SurfaceMoments::of_faces(faces, &provisional, None)?;
-    let axes = PrincipalAxes::of_covariance(&raw.covariance)?;
-    axes.check_solid()?;
-    // From here on: the centroid at the origin, unit RMS radius.
-    let rms_radius = axes.values.iter().sum::<f64>().sqrt() * provisional.scale;
-    let norm =
-        Normalizer::new(provisional.to_world(&raw.centroid), rms_radius).ok_or_else(|| {
-            Error::Unfittable(format!(
-                "the surface's size {rms_radius} is outside f64 range"
-            ))
-        })?;
-    let moments = raw.reframed(&provisional, &norm);
-    let ratio = provisional.scale / norm.scale;
-    let axes = PrincipalAxes {
-        values: axes.values.map(|l| l * ratio * ratio),
-        ..axes
-    };
-    // Inward winding (negative enclosed volume) flips every normal.
-    let flip = moments.enclosed < 0.0;
+}
+
+fn fit_set(faces: &Faces<'_>, cfg: &FitConfig) -> Result<LensFit> {
+    let f = Framed::of(faces)?;
     let incident = cfg.incident.as_ref();
-    // Score every eigenvector as the axis; ties go to the smaller eigenvalue (the
-    // paper's choice), so a later one must be clearly better to replace it.
+    let (k, ambiguous) = match clear_axis(faces, &f, cfg) {
+        Some(k) => (k, None),
+        None => scored_axis(faces, &f, cfg),
+    };
+    let degenerate = ambiguous.is_some();
+    let (axis, from_incident) = match ambiguous {
+        Some(space) => f.axes.representative(space, incident),
+        None => (f.axes.vectors[k], false),
+    };
+    let chosen = Candidate {
+        axis: orient_axis(axis, incident),
+        degenerate,
+        from_incident,
+    };
+    let along = Along {
+        norm: &f.norm,
+        moments: &f.moments,
+        axes: &f.axes,
+        provisional: &f.provisional,
+        cross_scale: f.ratio * f.ratio,
+    };
+    fit_along(faces, &along, chosen, f.flip, cfg)
+}
+
+/// The axis of a surface of revolution, when it is clear without scoring every
+/// candidate: two eigenvalues form one eigenspace (within [`FitConfig::degenerate_tol`])
+/// and the third, alone in its own, is at most [`CLEAR_RATIO`] times the pair (the
+/// least-dispersion axis of a disc-like lens, candidate 0) or at least `1/CLEAR_RATIO`
+/// times it (the largest-variance axis of a rod-like lens, candidate 2), and the two-cap
+/// model along it explains the sample to [`CLEAR_SCORE`] (normalised units).
+///
+/// Why no other candidate could then win: a candidate replaces another only with a
+/// clearly smaller score, so it would explain the surface to below [`CLEAR_SCORE`] too;
+/// a surface that is a two-cap lens about two perpendicular axes to that accuracy is a
+/// sphere to that accuracy, whose covariance is isotropic to about the same relative
+/// accuracy, not split by a factor [`CLEAR_RATIO`]. Nor can the distinct axis lie in a
+/// degenerate eigenspace, so the choice is not ambiguous. The one outcome of the full
+/// scoring this must still reproduce is the paper's rule that nothing is trusted when
+/// candidate 0 cannot carry two surfaces: for a rod-like lens, candidate 0's sides are
+/// still checked (their algebraic starts, without iterations).
+fn clear_axis(faces: &Faces<'_>, f: &Framed, cfg: &FitConfig) -> Option<usize> {
+    let (axes, norm, centroid, flip) = (&f.axes, &f.norm, &f.moments.centroid, f.flip);
+    let [a, b, c] = axes.values;
+    let spaces = axes.eigenspaces(cfg.degenerate_tol);
+    let k = if spaces == [0..1, 1..3] && a <= CLEAR_RATIO * b {
+        0
+    } else if spaces == [0..2, 2..3] && b <= CLEAR_RATIO * c {
+        2
+    } else {
+        return None;
+    };
+    let v = &axes.vectors;
+    let score = score_axis(faces, norm, centroid, &v[k], flip, cfg, SCORE_MAX_ITER)?;
+    if score > CLEAR_SCORE {
+        return None;
+    }
+    if k == 2 {
+        score_axis(faces, norm, centroid, &v[0], flip, cfg, 0)?;
+    }
+    Some(k)
+}
+
+/// Scores every eigenvector as the axis and returns the winner and, when the axis is
+/// ambiguous, the degenerate eigenspace it lies in (step 3 of the module docs). Ties go to the smaller eigenvalue (the paper's
+/// choice), so a later candidate must be clearly better to replace it.
+fn scored_axis(
+    faces: &Faces<'_>,
+    f: &Framed,
+    cfg: &FitConfig,
+) -> (usize, Option<std::ops::Range<usize>>) {
+    let (axes, norm, centroid, flip) = (&f.axes, &f.norm, &f.moments.centroid, f.flip);
     let scores: Vec<Option<f64>> = axes
         .vectors
         .iter()
-        .map(|v| score_axis(faces, &norm, &moments.centroid, v, flip, cfg))
+        .map(|v| score_axis(faces, norm, centroid, v, flip, cfg, SCORE_MAX_ITER))
         .collect();
     let mut best: Option<(usize, f64)> = None;
     for (k, s) in scores.iter().enumerate() {
@@ -450,24 +554,7 @@ fn fit_set(faces: &Faces<'_>, cfg: &FitConfig) -> Result<LensFit> {
                 .flatten()
                 .is_some_and(|s| s <= 2.0 * best_score + SCORE_SLACK)
         });
-    let (axis, from_incident) = if degenerate {
-        axes.representative(space, incident)
-    } else {
-        (axes.vectors[k], false)
-    };
-    let chosen = Candidate {
-        axis: orient_axis(axis, incident),
-        degenerate,
-        from_incident,
-    };
-    let along = Along {
-        norm: &norm,
-        moments: &moments,
-        axes: &axes,
-        provisional: &provisional,
-        cross_scale: ratio * ratio,
-    };
-    fit_along(faces, &along, chosen, flip, cfg)
+    (k, degenerate.then_some(space))
 }
 
 /// Corners of a triangle in normalised coordinates.
@@ -493,6 +580,7 @@ fn score_axis(
     axis: &Vec3,
     flip: bool,
     cfg: &FitConfig,
+    max_iter: usize,
 ) -> Option<f64> {
     let positions = faces.mesh().positions();
     let rot = lens_rotation(axis);
@@ -515,7 +603,7 @@ fn score_axis(
         }
     }
     let solver = SolverConfig {
-        max_iter: SCORE_MAX_ITER.min(cfg.max_iter),
+        max_iter: max_iter.min(cfg.max_iter),
         ..cfg.solver()
     };
     let f1 = fit_side_best_effort(&s1, &solver).ok()?;
@@ -764,7 +852,82 @@ fn fit_along(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::Mat3;
     use crate::mesh::r#gen::{self, LensSpec};
+
+    fn spec(rho1: f64, rho2: f64, thickness: f64) -> LensSpec {
+        LensSpec {
+            rho1,
+            rho2,
+            thickness,
+            aperture: 1.0,
+        }
+    }
+
+    /// Where the eigenvalues single out an axis of revolution and its model fits,
+    /// `clear_axis` skips scoring the other candidates: it must pick what scoring all
+    /// three picks. Checked on disc- and rod-like lenses (biconvex, meniscus, plano,
+    /// near-ball), tilted off the world axes, wound either way, noise-free and with
+    /// vertex noise (which must send the choice through the full scoring), and on a
+    /// ball (all eigenvalues equal: never clear).
+    #[test]
+    fn the_clear_axis_is_the_axis_full_scoring_picks() {
+        let tilt = Mat3::new(0.36, 0.48, -0.8, -0.8, 0.6, 0.0, 0.48, 0.64, 0.6);
+        let specs = [
+            spec(0.5, -0.4, 0.6),
+            spec(0.3, -0.3, 3.5),
+            spec(0.2, -0.1, 5.0),
+            spec(0.8, 0.3, 0.5),
+            spec(0.0, -0.6, 0.4),
+            spec(0.9, -0.9, 1.6),
+            spec(-0.3, 0.3, 0.8),
+        ];
+        let cfg = FitConfig::default();
+        let mut clear = [0usize; 3];
+        for (i, sp) in specs.iter().enumerate() {
+            let base = r#gen::lens(sp, 12, 40).unwrap();
+            for (noise, inward) in [(0.0, false), (0.0, true), (3e-3, false)] {
+                let positions = base
+                    .positions()
+                    .iter()
+                    .enumerate()
+                    .map(|(k, p)| {
+                        let h = (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11;
+                        let n = noise * ((h as f64) / (1u64 << 53) as f64 - 0.5);
+                        tilt * (p + Vec3::new(n, -n, 0.5 * n)) + Vec3::new(3.0, -1.0, 2.0)
+                    })
+                    .collect();
+                let tris = base
+                    .triangles()
+                    .iter()
+                    .map(|&[a, b, c]| if inward { [a, c, b] } else { [a, b, c] })
+                    .collect();
+                let mesh = Mesh::new(positions, tris).unwrap();
+                let faces = Faces::all(&mesh);
+                let f = Framed::of(&faces).unwrap();
+                let full = scored_axis(&faces, &f, &cfg);
+                match clear_axis(&faces, &f, &cfg) {
+                    Some(k) => {
+                        assert_eq!((k, None), full, "spec {i}, noise {noise}");
+                        clear[k] += 1;
+                    }
+                    None => clear[1] += 1,
+                }
+                // Noise of 3e-3 of the aperture scores well above CLEAR_SCORE.
+                if noise > 0.0 {
+                    assert!(clear_axis(&faces, &f, &cfg).is_none(), "spec {i}");
+                }
+            }
+        }
+        // Both kinds of clear axis were exercised (slot 1 counts the unclear cases: the
+        // noisy ones and near-isotropic lenses).
+        assert!(clear[0] >= 8 && clear[2] >= 4, "{clear:?}");
+        assert!(clear[1] >= specs.len(), "{clear:?}");
+        let ball = r#gen::sphere(1.0, 16, 32).unwrap();
+        let faces = Faces::all(&ball);
+        let f = Framed::of(&faces).unwrap();
+        assert!(clear_axis(&faces, &f, &cfg).is_none());
+    }
 
     /// The fit sums its moments, side weights and samples in fixed blocks and joins
     /// them in block order, so the result is the same to the bit on any number of
