@@ -53,7 +53,8 @@ use crate::math::Vec3;
 use crate::mesh::Mesh;
 use plane::{Normalizer, PrincipalAxes, SurfaceMoments, lens_rotation, orient_axis};
 use surface::{
-    Samples, Side, SolverConfig, classify, fit_side, fit_side_best_effort, geometric_distance,
+    Samples, SamplesMut, Side, SolverConfig, classify, fit_side, fit_side_best_effort,
+    geometric_distance,
 };
 
 /// Triangles (and surface samples) per block of the passes that sum over a whole set:
@@ -71,6 +72,10 @@ const SCORE_MAX_ITER: usize = 25;
 /// distance (normalised units: the surface's RMS radius is 1) is clearly right when the
 /// eigenvalues single it out as the axis of revolution ([`clear_axis`]).
 const CLEAR_SCORE: f64 = 1e-4;
+
+/// How many triangles a clear axis is checked on (a deterministic pseudo-random sample):
+/// only whether its model fits to [`CLEAR_SCORE`] is asked, not a ranking.
+const CLEAR_SAMPLE: usize = 1024;
 
 /// The distinct eigenvalue of a clear axis is at most this times the other two (a disc)
 /// or they are at most this times it (a rod).
@@ -501,12 +506,20 @@ fn clear_axis(faces: &Faces<'_>, f: &Framed, cfg: &FitConfig) -> Option<usize> {
         return None;
     };
     let v = &axes.vectors;
-    let score = score_axis(faces, norm, centroid, &v[k], flip, cfg, SCORE_MAX_ITER)?;
+    let check = Budget {
+        triangles: CLEAR_SAMPLE,
+        max_iter: SCORE_MAX_ITER,
+    };
+    let score = score_axis(faces, norm, centroid, &v[k], flip, cfg, check)?;
     if score > CLEAR_SCORE {
         return None;
     }
     if k == 2 {
-        score_axis(faces, norm, centroid, &v[0], flip, cfg, 0)?;
+        let sides_only = Budget {
+            triangles: CLEAR_SAMPLE,
+            max_iter: 0,
+        };
+        score_axis(faces, norm, centroid, &v[0], flip, cfg, sides_only)?;
     }
     Some(k)
 }
@@ -523,7 +536,7 @@ fn scored_axis(
     let scores: Vec<Option<f64>> = axes
         .vectors
         .iter()
-        .map(|v| score_axis(faces, norm, centroid, v, flip, cfg, SCORE_MAX_ITER))
+        .map(|v| score_axis(faces, norm, centroid, v, flip, cfg, Budget::FULL))
         .collect();
     let mut best: Option<(usize, f64)> = None;
     for (k, s) in scores.iter().enumerate() {
@@ -557,6 +570,23 @@ fn scored_axis(
     (k, degenerate.then_some(space))
 }
 
+/// How much of the surface a candidate axis is scored on, and how hard its sides are fitted.
+#[derive(Clone, Copy, Debug)]
+struct Budget {
+    /// Size of the deterministic triangle sample.
+    triangles: usize,
+    /// Iteration cap of the side fits (0: only their algebraic starts).
+    max_iter: usize,
+}
+
+impl Budget {
+    /// The budget of the full scoring of every candidate.
+    const FULL: Budget = Budget {
+        triangles: SCORE_SAMPLE,
+        max_iter: SCORE_MAX_ITER,
+    };
+}
+
 /// Corners of a triangle in normalised coordinates.
 #[inline]
 fn unit_corners(positions: &[Vec3], norm: &Normalizer, t: [u32; 3]) -> [Vec3; 3] {
@@ -580,7 +610,7 @@ fn score_axis(
     axis: &Vec3,
     flip: bool,
     cfg: &FitConfig,
-    max_iter: usize,
+    budget: Budget,
 ) -> Option<f64> {
     let positions = faces.mesh().positions();
     let rot = lens_rotation(axis);
@@ -588,7 +618,7 @@ fn score_axis(
     let (mut s1, mut s2) = (Samples::default(), Samples::default());
     let mut rim = Samples::default();
     let mut aperture = 0.0f64;
-    for t in faces.sample(SCORE_SAMPLE) {
+    for t in faces.sample(budget.triangles) {
         let q = unit_corners(positions, norm, t).map(|p| rot * (p - centroid));
         let cross = (q[1] - q[0]).cross(&(q[2] - q[0]));
         let len = cross.norm();
@@ -603,7 +633,7 @@ fn score_axis(
         }
     }
     let solver = SolverConfig {
-        max_iter: max_iter.min(cfg.max_iter),
+        max_iter: budget.max_iter.min(cfg.max_iter),
         ..cfg.solver()
     };
     let f1 = fit_side_best_effort(&s1, &solver).ok()?;
@@ -762,20 +792,21 @@ fn fit_along(
         let count = |k: usize| ws.iter().filter(|w| w[k] > 0.0).count();
         [count(0), count(1)]
     };
-    let counts: Vec<[usize; 2]> = acc.par_chunks(BLOCK).map(weighted).collect();
+    // One block (a small set) runs inline: the same blocks, without the pool's overhead.
+    let single = positions.len() <= BLOCK;
+    let counts: Vec<[usize; 2]> = if single {
+        vec![weighted(&acc)]
+    } else {
+        acc.par_chunks(BLOCK).map(weighted).collect()
+    };
     let (mut s1, mut s2) = (
         Samples::zeroed(counts.iter().map(|c| c[0]).sum()),
         Samples::zeroed(counts.iter().map(|c| c[1]).sum()),
     );
-    let shares = s1
-        .split_mut(counts.iter().map(|c| c[0]))
-        .into_par_iter()
-        .zip(s2.split_mut(counts.iter().map(|c| c[1])));
-    let apertures: Vec<f64> = positions
-        .par_chunks(BLOCK)
-        .zip(acc.par_chunks(BLOCK))
-        .zip(shares)
-        .map(|((ps, ws), (mut out1, mut out2))| {
+    let shares1 = s1.split_mut(counts.iter().map(|c| c[0]));
+    let shares2 = s2.split_mut(counts.iter().map(|c| c[1]));
+    let fill =
+        |(ps, ws): (&[Vec3], &[[f64; 2]]), mut out1: SamplesMut<'_>, mut out2: SamplesMut<'_>| {
             let mut aperture = 0.0f64;
             for (p, w) in ps.iter().zip(ws) {
                 if w[0] == 0.0 && w[1] == 0.0 {
@@ -791,8 +822,21 @@ fn fit_along(
                 }
             }
             aperture
-        })
-        .collect();
+        };
+    let apertures: Vec<f64> = if single {
+        shares1
+            .into_iter()
+            .zip(shares2)
+            .map(|(o1, o2)| fill((positions, &acc[..]), o1, o2))
+            .collect()
+    } else {
+        positions
+            .par_chunks(BLOCK)
+            .zip(acc.par_chunks(BLOCK))
+            .zip(shares1.into_par_iter().zip(shares2))
+            .map(|(chunk, (o1, o2))| fill(chunk, o1, o2))
+            .collect()
+    };
     let aperture = apertures.iter().fold(tally.aperture, |a, &b| a.max(b));
     drop(acc);
     let side = |k: usize, s: &Samples| {

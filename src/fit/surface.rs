@@ -357,6 +357,10 @@ pub(crate) fn fit_side_best_effort(s: &Samples, cfg: &SolverConfig) -> Result<Su
     solve(s, cfg, false)
 }
 
+/// Damping under which a Levenberg–Marquardt step is a Gauss–Newton step to within
+/// 0.1% (see [`solve`]).
+const GAUSS_NEWTON_LAMBDA: f64 = 1e-3;
+
 fn solve(s: &Samples, cfg: &SolverConfig, strict: bool) -> Result<SurfaceFit> {
     if s.len() < 3 {
         return Err(Error::Unfittable(format!(
@@ -408,6 +412,18 @@ fn solve(s: &Samples, cfg: &SolverConfig, strict: bool) -> Result<SurfaceFit> {
         } else {
             None
         };
+        // A Gauss–Newton step (negligible damping) already below the threshold is taken
+        // without evaluating it: the cost it would report differs from the current one
+        // at second order in a step of relative size `eps`.
+        if let Some((dz, dr)) = step {
+            let small =
+                dz.abs() <= cfg.eps * (1.0 + z0.abs()) && dr.abs() <= cfg.eps * (1.0 + rho.abs());
+            if small && lambda <= GAUSS_NEWTON_LAMBDA {
+                z0 += dz;
+                rho += dr;
+                break;
+            }
+        }
         let accepted = step.and_then(|(dz, dr)| {
             let trial = evaluate(s, shift, z0 + dz, rho + dr);
             (trial.cost.is_finite() && trial.cost <= cur.cost).then_some((dz, dr, trial))
