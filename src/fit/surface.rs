@@ -241,6 +241,26 @@ fn evaluate(s: &Samples, shift: f64, z0: f64, rho: f64) -> Eval {
         .fold(zero, |sum, b| sum.plus(b))
 }
 
+/// The cost and largest distance of [`evaluate`], without the derivatives.
+fn residuals(s: &Samples, shift: f64, z0: f64, rho: f64) -> (f64, f64) {
+    blocks(s, |us, zs, ws| {
+        let (mut cost, mut max) = (0.0, 0.0f64);
+        for ((&u, &z), &wt) in us.iter().zip(zs).zip(ws) {
+            let w = (z - shift) - z0;
+            let t = u + 0.5 * w * w;
+            let f = w - rho * t;
+            let e = 1.0 - rho * w;
+            let g = (2.0 * u * rho * rho + e * e).sqrt();
+            let d = 2.0 * f * (1.0 / (1.0 + g));
+            cost += wt * d * d;
+            max = max.max(d.abs());
+        }
+        (cost, max)
+    })
+    .iter()
+    .fold((0.0, 0.0f64), |(c, m), b| (c + b.0, m.max(b.1)))
+}
+
 /// [`evaluate`] over one block.
 fn evaluate_block(us: &[f64], zs: &[f64], ws: &[f64], shift: f64, z0: f64, rho: f64) -> Eval {
     let (mut cost, mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
@@ -412,15 +432,16 @@ fn solve(s: &Samples, cfg: &SolverConfig, strict: bool) -> Result<SurfaceFit> {
         } else {
             None
         };
-        // A Gauss–Newton step (negligible damping) already below the threshold is taken
-        // without evaluating it: the cost it would report differs from the current one
-        // at second order in a step of relative size `eps`.
+        // A Gauss–Newton step (negligible damping) already below the threshold is the
+        // last one: it is taken, and only the residuals are evaluated there (no
+        // derivatives; the same arithmetic as `evaluate`, so the same cost and maximum).
         if let Some((dz, dr)) = step {
             let small =
                 dz.abs() <= cfg.eps * (1.0 + z0.abs()) && dr.abs() <= cfg.eps * (1.0 + rho.abs());
             if small && lambda <= GAUSS_NEWTON_LAMBDA {
                 z0 += dz;
                 rho += dr;
+                (cur.cost, cur.max) = residuals(s, shift, z0, rho);
                 break;
             }
         }
