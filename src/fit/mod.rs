@@ -21,7 +21,12 @@
 //!    [`FitConfig::degenerate_tol`] and every axis of that eigenspace explains the surface
 //!    as well (round objects: vases, glasses, balls), the axis is not unique: `incident`
 //!    picks it when given, otherwise a deterministic choice is made and
-//!    [`LensFit::axis_ambiguous`] is set.
+//!    [`LensFit::axis_ambiguous`] is set. Scoring is skipped when it could not change
+//!    the answer: when two eigenvalues are equal and the third stands apart by a factor
+//!    2 (a surface of revolution, disc- or rod-like) and the two-cap model along that
+//!    axis explains a 1024-triangle sample to 1e-4 of the RMS radius, that axis is the
+//!    one the scoring would pick (see `clear_axis`); a generated or CAD lens takes this
+//!    path, a noisy scan or an irregular domain the full one.
 //! 4. Faces are assigned to surface 1, surface 2 or the rim by their outward normal
 //!    against the axis (an inward-wound mesh is recognised by its negative enclosed
 //!    volume); each side is fitted with the vertices of its faces, each weighted by a

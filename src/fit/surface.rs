@@ -12,7 +12,9 @@
 //! distance to the plane `z = z0`. Nothing here divides by `ρ`; a flat side gives `ρ = 0`
 //! to rounding, never a huge radius. The algebraic start regresses `z` on
 //! `u + z²/2` (with `z` measured from the side's mean height, which is never the centre
-//! of curvature of a cap), exact for noise-free spheres and planes.
+//! of curvature of a cap), exact for noise-free spheres and planes. From it,
+//! Levenberg–Marquardt usually needs one step; a Gauss–Newton step already below the
+//! threshold is taken with a residual-only pass instead of a full evaluation.
 
 use rayon::prelude::*;
 
