@@ -12,7 +12,9 @@
 //! distance to the plane `z = z0`. Nothing here divides by `ρ`; a flat side gives `ρ = 0`
 //! to rounding, never a huge radius. The algebraic start regresses `z` on
 //! `u + z²/2` (with `z` measured from the side's mean height, which is never the centre
-//! of curvature of a cap), exact for noise-free spheres and planes.
+//! of curvature of a cap), exact for noise-free spheres and planes. From it,
+//! Levenberg–Marquardt usually needs one step; a Gauss–Newton step already below the
+//! threshold is taken with a residual-only pass instead of a full evaluation.
 
 use rayon::prelude::*;
 
@@ -241,6 +243,26 @@ fn evaluate(s: &Samples, shift: f64, z0: f64, rho: f64) -> Eval {
         .fold(zero, |sum, b| sum.plus(b))
 }
 
+/// The cost and largest distance of [`evaluate`], without the derivatives.
+fn residuals(s: &Samples, shift: f64, z0: f64, rho: f64) -> (f64, f64) {
+    blocks(s, |us, zs, ws| {
+        let (mut cost, mut max) = (0.0, 0.0f64);
+        for ((&u, &z), &wt) in us.iter().zip(zs).zip(ws) {
+            let w = (z - shift) - z0;
+            let t = u + 0.5 * w * w;
+            let f = w - rho * t;
+            let e = 1.0 - rho * w;
+            let g = (2.0 * u * rho * rho + e * e).sqrt();
+            let d = 2.0 * f * (1.0 / (1.0 + g));
+            cost += wt * d * d;
+            max = max.max(d.abs());
+        }
+        (cost, max)
+    })
+    .iter()
+    .fold((0.0, 0.0f64), |(c, m), b| (c + b.0, m.max(b.1)))
+}
+
 /// [`evaluate`] over one block.
 fn evaluate_block(us: &[f64], zs: &[f64], ws: &[f64], shift: f64, z0: f64, rho: f64) -> Eval {
     let (mut cost, mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
@@ -357,6 +379,10 @@ pub(crate) fn fit_side_best_effort(s: &Samples, cfg: &SolverConfig) -> Result<Su
     solve(s, cfg, false)
 }
 
+/// Damping under which a Levenberg–Marquardt step is a Gauss–Newton step to within
+/// 0.1% (see [`solve`]).
+const GAUSS_NEWTON_LAMBDA: f64 = 1e-3;
+
 fn solve(s: &Samples, cfg: &SolverConfig, strict: bool) -> Result<SurfaceFit> {
     if s.len() < 3 {
         return Err(Error::Unfittable(format!(
@@ -408,6 +434,19 @@ fn solve(s: &Samples, cfg: &SolverConfig, strict: bool) -> Result<SurfaceFit> {
         } else {
             None
         };
+        // A Gauss–Newton step (negligible damping) already below the threshold is the
+        // last one: it is taken, and only the residuals are evaluated there (no
+        // derivatives; the same arithmetic as `evaluate`, so the same cost and maximum).
+        if let Some((dz, dr)) = step {
+            let small =
+                dz.abs() <= cfg.eps * (1.0 + z0.abs()) && dr.abs() <= cfg.eps * (1.0 + rho.abs());
+            if small && lambda <= GAUSS_NEWTON_LAMBDA {
+                z0 += dz;
+                rho += dr;
+                (cur.cost, cur.max) = residuals(s, shift, z0, rho);
+                break;
+            }
+        }
         let accepted = step.and_then(|(dz, dr)| {
             let trial = evaluate(s, shift, z0 + dz, rho + dr);
             (trial.cost.is_finite() && trial.cost <= cur.cost).then_some((dz, dr, trial))
