@@ -423,7 +423,7 @@ pub fn fit_faces_along(
         .ok_or_else(|| Error::invalid("axis", "must be finite and non-zero"))?;
     // The frame and moments exactly as `fit_set` makes them.
     let provisional = Normalizer::provisional(&faces)?;
-    let raw = SurfaceMoments::of_faces(&faces, &provisional, None)?;
+    let raw = SurfaceMoments::of_faces(&faces, &provisional)?;
     let axes = PrincipalAxes::of_covariance(&raw.covariance)?;
     axes.check_solid()?;
     let rms_radius = axes.values.iter().sum::<f64>().sqrt() * provisional.scale;
@@ -481,7 +481,7 @@ impl Framed {
             return Err(Error::NoTriangles(" to fit"));
         }
         let provisional = Normalizer::provisional(faces)?;
-        let raw = SurfaceMoments::of_faces(faces, &provisional, None)?;
+        let raw = SurfaceMoments::of_faces(faces, &provisional)?;
         let axes = PrincipalAxes::of_covariance(&raw.covariance)?;
         axes.check_solid()?;
         // From here on: the centroid at the origin, unit RMS radius.

@@ -115,15 +115,12 @@ pub struct SurfaceMoments {
 impl SurfaceMoments {
     /// Exact area moments of `faces` in one pass, in the coordinates of `norm` (whose
     /// origin should lie among the data: the second moments are formed about it and
-    /// moved to the centroid afterwards). When `crosses` is given, each triangle's
-    /// `(b−a)×(c−a)` (twice its vector area, in the coordinates of `norm`) is stored in
-    /// it, in set order, so that a later pass need not read the corners again.
+    /// moved to the centroid afterwards).
     ///
     /// Errors: [`Error::Unfittable`] when the total area is zero or a moment overflows.
     pub(crate) fn of_faces(
         faces: &Faces<'_>,
         norm: &Normalizer,
-        crosses: Option<&mut Vec<Vec3>>,
     ) -> Result<SurfaceMoments> {
         let positions = faces.mesh().positions();
         let corners = |[a, b, c]: [u32; 3]| {
@@ -133,14 +130,6 @@ impl SurfaceMoments {
                 norm.to_unit(&positions[c as usize]),
             ]
         };
-        if let Some(store) = crosses {
-            store.clear();
-            store.reserve(faces.len());
-            faces.for_each(|t| {
-                let [a, b, c] = corners(t);
-                store.push((b - a).cross(&(c - a)));
-            });
-        }
         let sums = faces.sum_blocks(MomentSums::default, |sums, t| sums.add_triangle(corners(t)));
         let MomentSums {
             twice_area,
@@ -423,7 +412,7 @@ mod tests {
         )
         .unwrap();
         let n = Normalizer::new(Vec3::new(0.5, 0.5, 0.5), 2.0).unwrap();
-        let mom = |m: &Mesh| SurfaceMoments::of_faces(&Faces::all(m), &n, None).unwrap();
+        let mom = |m: &Mesh| SurfaceMoments::of_faces(&Faces::all(m), &n).unwrap();
         let (a, b) = (mom(&one), mom(&four));
         assert!((a.area - b.area).abs() < 1e-15);
         assert!((a.centroid - b.centroid).norm() < 1e-15);
@@ -437,7 +426,7 @@ mod tests {
         );
         // The same moments from another provisional origin, moved back: identical.
         let far = Normalizer::new(Vec3::new(-3.0, 7.0, 1.0), 0.5).unwrap();
-        let b = SurfaceMoments::of_faces(&Faces::all(&one), &far, None)
+        let b = SurfaceMoments::of_faces(&Faces::all(&one), &far)
             .unwrap()
             .reframed(&far, &n);
         assert!((a.covariance - b.covariance).norm() < 1e-13);
