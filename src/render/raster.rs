@@ -293,9 +293,17 @@ struct Edge {
 }
 
 impl Edge {
+    /// The row term `dx·(py − ay)` of the edge function at sample row `py`.
     #[inline(always)]
-    fn eval(&self, px: f64, py: f64) -> f64 {
-        self.sign * (self.dx * (py - self.ay) - self.dy * (px - self.ax))
+    fn row(&self, py: f64) -> f64 {
+        self.dx * (py - self.ay)
+    }
+
+    /// The edge function `sign·(dx·(py − ay) − dy·(px − ax))` at column `px` of the row
+    /// whose [`Edge::row`] term is `row`.
+    #[inline(always)]
+    fn at(&self, row: f64, px: f64) -> f64 {
+        self.sign * (row - self.dy * (px - self.ax))
     }
 }
 
@@ -435,9 +443,13 @@ where
         let facing = f64::from(n.x) * a.x + f64::from(n.y) * a.y + f64::from(n.z) * a.z;
         facing * f64::from(sign) <= 0.0
     };
-    let first: Vec<Option<SetupTri>> = (0..n)
+    // The pieces of the triangles the near plane leaves whole, in triangle order (culled
+    // and off-screen ones dropped, so the frame's set-up stays compact), then those of
+    // the few it cuts.
+    let first: Vec<SetupTri> = (0..n)
         .into_par_iter()
-        .map(|t| {
+        .with_min_len(1024)
+        .filter_map(|t| {
             if keep(t) {
                 setup_triangle(geometry, &cam_pos, &screen, camera, options, t)
             } else {
@@ -460,15 +472,11 @@ where
         })
         .collect();
     let setup = Pieces { first, second };
-    let boxes: Vec<[u32; 4]> = (0..setup.len())
-        .into_par_iter()
-        .map(|i| setup.get(i).map_or([0; 4], |(s, _)| s.bbox))
-        .collect();
 
     let tile = options.tile as usize;
     let tiles_x = w.div_ceil(tile);
     let tiles_y = h.div_ceil(tile);
-    let bins = bin(&boxes, tile, tiles_x, tiles_y);
+    let bins = bin(&setup, tile, tiles_x, tiles_y);
 
     out.par_chunks_mut(w * tile)
         .enumerate()
@@ -501,7 +509,7 @@ where
                     zbuf.fill(0.0);
                     hit.fill((u32::MAX, [0.0; 2]));
                     for &i in items {
-                        if let Some((st, _)) = setup.get(i as usize) {
+                        if let Some(st) = setup.tri(i as usize) {
                             raster_one(
                                 st,
                                 i,
@@ -547,12 +555,12 @@ where
     Ok(())
 }
 
-/// The set-up pieces of a frame: one per triangle the near plane does not cut (`first`,
-/// by triangle index, `None` where culled or off screen), then the pieces of the
-/// triangles it cuts (`second`, with their barycentric maps); piece `i` is `first[i]`
-/// for `i < first.len()`, else `second[i − first.len()]`.
+/// The set-up pieces of a frame: those of the triangles the near plane does not cut
+/// (`first`, in triangle order, without the culled and off-screen ones), then the pieces
+/// of the triangles it cuts (`second`, with their barycentric maps); piece `i` is
+/// `first[i]` for `i < first.len()`, else `second[i − first.len()]`.
 struct Pieces {
-    first: Vec<Option<SetupTri>>,
+    first: Vec<SetupTri>,
     second: Vec<(SetupTri, ClipBary)>,
 }
 
@@ -562,9 +570,17 @@ impl Pieces {
     }
 
     #[inline]
+    fn tri(&self, i: usize) -> Option<&SetupTri> {
+        match self.first.get(i) {
+            Some(p) => Some(p),
+            None => self.second.get(i - self.first.len()).map(|(p, _)| p),
+        }
+    }
+
+    #[inline]
     fn get(&self, i: usize) -> Option<(&SetupTri, Option<&ClipBary>)> {
         match self.first.get(i) {
-            Some(p) => p.as_ref().map(|p| (p, None)),
+            Some(p) => Some((p, None)),
             None => self
                 .second
                 .get(i - self.first.len())
@@ -573,8 +589,7 @@ impl Pieces {
     }
 }
 
-/// Piece indices per tile, in piece order (a counting sort on the compact boxes; empty
-/// boxes belong to no tile).
+/// Piece indices per tile, in piece order (empty boxes belong to no tile).
 struct Bins {
     start: Vec<u32>,
     items: Vec<u32>,
@@ -588,9 +603,10 @@ impl Bins {
     }
 }
 
-fn bin(boxes: &[[u32; 4]], tile: usize, tiles_x: usize, tiles_y: usize) -> Bins {
+fn bin(pieces: &Pieces, tile: usize, tiles_x: usize, tiles_y: usize) -> Bins {
     // Tile ranges `(x0, x1, y0, y1)` inclusive, or `None` for an empty box.
-    let range = |b: &[u32; 4]| {
+    let range = |i: usize| {
+        let b = pieces.tri(i)?.bbox;
         (b[2] > b[0] && b[3] > b[1]).then(|| {
             (
                 b[0] as usize / tile,
@@ -601,34 +617,36 @@ fn bin(boxes: &[[u32; 4]], tile: usize, tiles_x: usize, tiles_y: usize) -> Bins 
         })
     };
     let n = tiles_x * tiles_y;
-    let mut count = vec![0u32; n + 1];
-    for (a, b, c, d) in boxes.iter().filter_map(range) {
-        for ty in c..=d {
-            for tx in a..=b {
-                count[ty * tiles_x + tx + 1] += 1;
-            }
-        }
-    }
-    for i in 0..n {
-        count[i + 1] += count[i];
-    }
-    let mut fill = count.clone();
-    let mut items = vec![0u32; count[n] as usize];
-    for (i, b) in boxes.iter().enumerate() {
-        if let Some((a, b, c, d)) = range(b) {
-            for ty in c..=d {
-                for tx in a..=b {
-                    let slot = &mut fill[ty * tiles_x + tx];
-                    items[*slot as usize] = i as u32;
-                    *slot += 1;
+    // Consecutive runs of pieces are binned in parallel, each into its own per-tile lists;
+    // concatenating the runs' lists tile by tile keeps every tile's pieces in piece order.
+    const RUN: usize = 8192;
+    let runs: Vec<Vec<Vec<u32>>> = (0..pieces.len().div_ceil(RUN))
+        .into_par_iter()
+        .map(|r| {
+            let mut lists = vec![Vec::new(); n];
+            for i in r * RUN..((r + 1) * RUN).min(pieces.len()) {
+                if let Some((a, b, c, d)) = range(i) {
+                    for ty in c..=d {
+                        for tx in a..=b {
+                            lists[ty * tiles_x + tx].push(i as u32);
+                        }
+                    }
                 }
             }
+            lists
+        })
+        .collect();
+    let mut start = Vec::with_capacity(n + 1);
+    let total: usize = runs.iter().flatten().map(Vec::len).sum();
+    let mut items = Vec::with_capacity(total);
+    start.push(0);
+    for t in 0..n {
+        for run in &runs {
+            items.extend_from_slice(&run[t]);
         }
+        start.push(items.len() as u32);
     }
-    Bins {
-        start: count,
-        items,
-    }
+    Bins { start, items }
 }
 
 fn raster_one(
@@ -646,30 +664,28 @@ fn raster_one(
     if xa >= xb || ya >= yb {
         return;
     }
-    let edges = s.edges();
+    let [e0, e1, e2] = s.edges();
+    // The three edge functions are tested without early exits: the small triangles of a
+    // dense mesh cover a pixel or two of their box, and data-dependent branches per edge
+    // would mostly mispredict.
+    let ins = |l: f64, e: &Edge| l > 0.0 || (l == 0.0 && e.owns);
     for y in ya..yb {
         let py = y as f64 + oy;
+        let (r0, r1, r2) = (e0.row(py), e1.row(py), e2.row(py));
         let row = (y - y0) * tile;
         for x in xa..xb {
             let px = x as f64 + ox;
-            let mut lam = [0f64; 3];
-            let mut inside = true;
-            for (k, e) in edges.iter().enumerate() {
-                let l = e.eval(px, py);
-                if l < 0.0 || (l == 0.0 && !e.owns) {
-                    inside = false;
-                    break;
-                }
-                lam[k] = l * s.inv_area;
-            }
-            if !inside {
-                continue;
-            }
+            let (l0, l1, l2) = (e0.at(r0, px), e1.at(r1, px), e2.at(r2, px));
+            let inside = ins(l0, &e0) & ins(l1, &e1) & ins(l2, &e2);
+            let lam = [l0 * s.inv_area, l1 * s.inv_area, l2 * s.inv_area];
             let iz = lam[0] * s.inv_z[0] + lam[1] * s.inv_z[1] + lam[2] * s.inv_z[2];
             let l = row + (x - x0);
-            if iz > zbuf[l] {
-                zbuf[l] = iz;
-                hit[l] = (index, [lam[0], lam[1]]);
+            if let (Some(z), Some(h)) = (zbuf.get_mut(l), hit.get_mut(l))
+                && inside
+                && iz > *z
+            {
+                *z = iz;
+                *h = (index, [lam[0], lam[1]]);
             }
         }
     }
