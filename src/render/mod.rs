@@ -46,7 +46,7 @@ use crate::optics::snell::fresnel_dielectric;
 use crate::optics::trace::{Model, Status, TraceOptions};
 use camera::{Camera, sample_offsets};
 use models::{BallLens, Domain, ExitStatus, FixedLens, FrameDomain, Incidence, to_f64, to_v3};
-use raster::{Fragment, Geometry, PixelSample, RasterOptions};
+use raster::{Fragment, Geometry, RasterOptions};
 use scene::{EnvironmentSpec, Material, RefractionModel, Scene, Shape};
 use shade::Lighting;
 
@@ -414,19 +414,34 @@ impl Prepared {
                 near: self.near,
                 exclude_object: None,
             };
-            raster::rasterize_with_progress(
+            raster::rasterize_rows(
                 &self.geometry,
                 &self.camera,
                 &offsets,
                 &raster,
                 &mut px,
-                |acc, s, frag| {
-                    let (c, d) = self.shade_sample(s, frag, &frame_domains, options.via_reflection);
-                    if s.sample < spp {
-                        acc.0 += c * weight;
-                    }
-                    if Some(s.sample) == centre {
-                        acc.1 = d;
+                |span, row, frags| {
+                    // The run's camera rays first, in one vectorisable loop, then its shading.
+                    let mut dirs = [V3::ZERO; RayGen::RUN];
+                    let mut x0 = span.x0;
+                    for (row, frags) in row.chunks_mut(RayGen::RUN).zip(frags.chunks(RayGen::RUN)) {
+                        let dirs = &mut dirs[..row.len()];
+                        self.ray.directions(x0, span.y, span.offset, dirs);
+                        for ((acc, frag), &dir) in row.iter_mut().zip(frags).zip(dirs.iter()) {
+                            let (c, d) = self.shade_sample(
+                                dir,
+                                frag.as_ref(),
+                                &frame_domains,
+                                options.via_reflection,
+                            );
+                            if span.sample < spp {
+                                acc.0 += c * weight;
+                            }
+                            if Some(span.sample) == centre {
+                                acc.1 = d;
+                            }
+                        }
+                        x0 += RayGen::RUN as u32;
                     }
                 },
                 &|rows| report(rows as u64),
@@ -440,15 +455,14 @@ impl Prepared {
         })
     }
 
-    /// Colour and exit direction of one sample.
+    /// Colour and exit direction of one sample, seen along the unit camera ray `dir`.
     fn shade_sample(
         &self,
-        s: PixelSample,
+        dir: V3,
         frag: Option<&Fragment>,
         frame_domains: &[Vec<FrameDomain>],
         via_reflection: bool,
     ) -> (V3, V3) {
-        let dir = self.ray.direction(s.film);
         let Some(f) = frag else {
             return (self.environment.sample(dir), dir);
         };
@@ -621,11 +635,47 @@ impl RayGen {
         }
     }
 
-    #[inline]
+    /// Pixels per batch of [`RayGen::directions`].
+    const RUN: usize = 32;
+
+    /// The unit ray through film position `(x, y)` (pixels from the top-left corner).
+    #[cfg(test)]
     fn direction(&self, (x, y): (f64, f64)) -> V3 {
         let u = 2.0 * x as f32 * self.inv_w - 1.0;
         let v = 1.0 - 2.0 * y as f32 * self.inv_h;
         (self.forward + self.right * u + self.up * v).normalize()
+    }
+
+    /// The rays of pixels `x0, x0 + 1, …` of row `y` at sub-pixel `offset`, into `out`:
+    /// bit for bit [`RayGen::direction`] at `(x + offset.0, y + offset.1)` (the same `f32`
+    /// operations in the same order, component-wise, so the loop vectorises).
+    #[inline]
+    fn directions(&self, x0: u32, y: u32, offset: (f64, f64), out: &mut [V3]) {
+        let v = 1.0 - 2.0 * (f64::from(y) + offset.1) as f32 * self.inv_h;
+        let (f, r, up) = (self.forward, self.right, self.up);
+        // `forward + right·u + up·v` with the row's `forward + up·v` terms split out as
+        // glam evaluates them: `(f + r·u) + up·v` per component.
+        let (uvx, uvy, uvz) = (up.x * v, up.y * v, up.z * v);
+        let mut x = [0f32; Self::RUN];
+        let mut yy = [0f32; Self::RUN];
+        let mut z = [0f32; Self::RUN];
+        let n = out.len().min(Self::RUN);
+        for k in 0..n {
+            let u = 2.0 * (f64::from(x0 + k as u32) + offset.0) as f32 * self.inv_w - 1.0;
+            let (dx, dy, dz) = (
+                (f.x + r.x * u) + uvx,
+                (f.y + r.y * u) + uvy,
+                (f.z + r.z * u) + uvz,
+            );
+            // glam's `normalize`: `self * (1 / sqrt(x·x + y·y + z·z))`.
+            let inv = 1.0 / (dx * dx + dy * dy + dz * dz).sqrt();
+            x[k] = dx * inv;
+            yy[k] = dy * inv;
+            z[k] = dz * inv;
+        }
+        for (k, o) in out.iter_mut().take(n).enumerate() {
+            *o = V3::new(x[k], yy[k], z[k]);
+        }
     }
 }
 
@@ -839,4 +889,39 @@ fn geometry_bounds(scene: &Scene) -> (Vec3, f64) {
 fn near_plane(camera: &Camera, (c, r): &(Vec3, f64)) -> f64 {
     let far = (c - camera.origin).norm() + r;
     (far * 1e-5).max(f64::MIN_POSITIVE)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::scene::CameraSpec;
+
+    /// The batched camera rays are bit for bit the per-sample ones, for runs of every
+    /// length up to and past a batch, at several offsets and on a non-square, oblique
+    /// camera.
+    #[test]
+    fn batched_rays_equal_single_rays() {
+        let cam = Camera::new(&CameraSpec {
+            position: Vec3::new(0.3, -1.2, 4.0),
+            look_at: Vec3::new(0.1, 0.2, -0.3),
+            up: Vec3::new(0.1, 1.0, 0.0),
+            fov_y_deg: 47.0,
+            width: 200,
+            height: 77,
+        });
+        let ray = RayGen::new(&cam);
+        let mut out = [V3::ZERO; RayGen::RUN];
+        for &offset in &[(0.5, 0.5), (0.125, 0.875), (0.0, 0.999)] {
+            for (x0, y) in [(0u32, 0u32), (7, 13), (168, 76), (199, 40)] {
+                for n in 1..=RayGen::RUN {
+                    let out = &mut out[..n];
+                    ray.directions(x0, y, offset, out);
+                    for (k, d) in out.iter().enumerate() {
+                        let film = (f64::from(x0 + k as u32) + offset.0, f64::from(y) + offset.1);
+                        assert_eq!(*d, ray.direction(film), "{x0} {y} {k} {offset:?}");
+                    }
+                }
+            }
+        }
+    }
 }

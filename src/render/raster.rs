@@ -395,6 +395,62 @@ where
     P: Send,
     F: Fn(&mut P, PixelSample, Option<&Fragment>) + Sync,
 {
+    rasterize_rows(
+        geometry,
+        camera,
+        offsets,
+        options,
+        out,
+        |span, row, frags| {
+            let (ox, oy) = span.offset;
+            for (k, (px, f)) in row.iter_mut().zip(frags).enumerate() {
+                let x = span.x0 + k as u32;
+                let ps = PixelSample {
+                    x,
+                    y: span.y,
+                    sample: span.sample,
+                    film: (f64::from(x) + ox, f64::from(span.y) + oy),
+                };
+                shade(px, ps, f.as_ref());
+            }
+        },
+        progress,
+    )
+}
+
+/// A run of consecutive pixels of one row, all at the same sample offset: what
+/// [`rasterize_rows`] hands its shading closure at once.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RowSpan {
+    /// Pixel row (0 at the top).
+    pub y: u32,
+    /// Column of the first pixel of the run.
+    pub x0: u32,
+    /// Index into the offsets given to [`rasterize_rows`].
+    pub sample: usize,
+    /// That sample's sub-pixel offset: pixel `x` of the run is sampled at film position
+    /// `(x + offset.0, y + offset.1)`.
+    pub offset: (f64, f64),
+}
+
+/// [`rasterize_with_progress`], shading a run of pixels at a time:
+/// `shade_row(span, &mut out[y·W + x0 ..][..n], &fragments[..n])` with the nearest surface
+/// of each of the run's `n` pixels at sample `span.sample` (a tile's width at most), so
+/// the caller can compute per-sample quantities such as camera rays for the whole run in
+/// one vectorisable loop.
+pub fn rasterize_rows<P, F>(
+    geometry: &Geometry,
+    camera: &Camera,
+    offsets: &[(f64, f64)],
+    options: &RasterOptions,
+    out: &mut [P],
+    shade_row: F,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<()>
+where
+    P: Send,
+    F: Fn(RowSpan, &mut [P], &[Option<Fragment>]) + Sync,
+{
     let w = camera.width as usize;
     let h = camera.height as usize;
     if out.len() != w * h {
@@ -484,6 +540,7 @@ where
             let band_h = band.len() / w;
             let mut zbuf = vec![0f64; tile * tile];
             let mut hit = vec![(u32::MAX, [0f64; 2]); tile * tile];
+            let mut frags: Vec<Option<Fragment>> = vec![None; tile];
             for tx in 0..tiles_x {
                 let x0 = tx * tile;
                 let x1 = (x0 + tile).min(w);
@@ -491,18 +548,19 @@ where
                 let y1 = y0 + band_h;
                 let items = bins.tile(ty * tiles_x + tx);
                 for (s, &(ox, oy)) in offsets.iter().enumerate() {
+                    let span = |y: usize| RowSpan {
+                        y: y as u32,
+                        x0: x0 as u32,
+                        sample: s,
+                        offset: (ox, oy),
+                    };
+                    let run = x1 - x0;
                     if items.is_empty() {
                         // Nothing covers this tile: every sample sees the background.
+                        frags.fill(None);
                         for y in y0..y1 {
-                            for x in x0..x1 {
-                                let ps = PixelSample {
-                                    x: x as u32,
-                                    y: y as u32,
-                                    sample: s,
-                                    film: (x as f64 + ox, y as f64 + oy),
-                                };
-                                shade(&mut band[(y - y0) * w + x], ps, None);
-                            }
+                            let row = &mut band[(y - y0) * w + x0..(y - y0) * w + x1];
+                            shade_row(span(y), row, &frags[..run]);
                         }
                         continue;
                     }
@@ -522,31 +580,21 @@ where
                         }
                     }
                     for y in y0..y1 {
-                        for x in x0..x1 {
-                            let l = (y - y0) * tile + (x - x0);
+                        for (k, slot) in frags[..run].iter_mut().enumerate() {
+                            let l = (y - y0) * tile + k;
                             let (si, l01) = hit[l];
                             let (l0, l1) = (l01[0], l01[1]);
                             let lam = [l0, l1, 1.0 - l0 - l1];
-                            let film = (x as f64 + ox, y as f64 + oy);
-                            let ps = PixelSample {
-                                x: x as u32,
-                                y: y as u32,
-                                sample: s,
-                                film,
-                            };
-                            let px = &mut band[(y - y0) * w + x];
-                            if si == u32::MAX {
-                                shade(px, ps, None);
+                            *slot = if si == u32::MAX {
+                                None
                             } else {
-                                match setup.get(si as usize) {
-                                    Some((st, clip)) => {
-                                        let frag = fragment(geometry, st, clip, lam, zbuf[l]);
-                                        shade(px, ps, Some(&frag));
-                                    }
-                                    None => shade(px, ps, None),
-                                }
-                            }
+                                setup
+                                    .get(si as usize)
+                                    .map(|(st, clip)| fragment(geometry, st, clip, lam, zbuf[l]))
+                            };
                         }
+                        let row = &mut band[(y - y0) * w + x0..(y - y0) * w + x1];
+                        shade_row(span(y), row, &frags[..run]);
                     }
                 }
             }
