@@ -118,10 +118,7 @@ impl SurfaceMoments {
     /// moved to the centroid afterwards).
     ///
     /// Errors: [`Error::Unfittable`] when the total area is zero or a moment overflows.
-    pub(crate) fn of_faces(
-        faces: &Faces<'_>,
-        norm: &Normalizer,
-    ) -> Result<SurfaceMoments> {
+    pub(crate) fn of_faces(faces: &Faces<'_>, norm: &Normalizer) -> Result<SurfaceMoments> {
         let positions = faces.mesh().positions();
         let corners = |[a, b, c]: [u32; 3]| {
             [
