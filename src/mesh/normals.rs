@@ -146,22 +146,28 @@ fn smooth(mesh: &Mesh, cos_crease: f64, weighting: NormalWeighting) -> Vec<[Vec3
         corners.union(corner_at(t1, hi), corner_at(t2, hi));
     });
 
-    let weight = |t: usize, k: usize| -> Vec3 {
-        match weighting {
-            NormalWeighting::Area => crosses[t],
+    // Each corner's weight (the costly part, an arc cosine per corner) in parallel; the
+    // sums below add them in corner order, so the result does not depend on threads.
+    let weights: Vec<[Vec3; 3]> = (0..tris.len())
+        .into_par_iter()
+        .with_min_len(PAR_MIN_LEN)
+        .map(|t| match weighting {
+            NormalWeighting::Area => [crosses[t]; 3],
             NormalWeighting::Angle => {
                 let tri = tris[t];
-                let p = |j: usize| positions[tri[(k + j) % 3] as usize];
-                let (e1, e2) = (p(1) - p(0), p(2) - p(0));
-                units[t] * e1.angle(&e2)
+                [0, 1, 2].map(|k| {
+                    let p = |j: usize| positions[tri[(k + j) % 3] as usize];
+                    let (e1, e2) = (p(1) - p(0), p(2) - p(0));
+                    units[t] * e1.angle(&e2)
+                })
             }
-        }
-    };
+        })
+        .collect();
     let mut sums = vec![Vec3::zeros(); tris.len() * 3];
     let mut roots = vec![0u32; tris.len() * 3];
     for (c, root) in roots.iter_mut().enumerate() {
         *root = corners.find(c as u32);
-        sums[*root as usize] += weight(c / 3, c % 3);
+        sums[*root as usize] += weights[c / 3][c % 3];
     }
     let sums: Vec<Vec3> = sums.into_par_iter().map(unit).collect();
     (0..tris.len())
