@@ -25,6 +25,5 @@ pub mod mesh;
 pub mod optics;
 pub mod render;
 pub mod server;
-pub mod trade;
 
 pub use error::{Error, ErrorClass, Result};

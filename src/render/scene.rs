@@ -433,7 +433,7 @@ impl RefractionModel {
         }
         let known: Vec<&str> = RefractionModel::ALL.iter().map(|m| m.name()).collect();
         let hint = if name == "auto" {
-            " (`auto` is chosen by `lensfit trade`, not by the renderer)"
+            " (`auto`, the cheapest model within a measured error budget, is not available: name a model)"
         } else {
             ""
         };
