@@ -30,16 +30,17 @@ struct Cli {
 enum Command {
     /// Serve the HTTP API (the default): POST /v1/lenses, POST /v1/render, GET /healthz.
     Serve(ServeArgs),
-    /// Fit a thick spherical lens to a mesh and print it as JSON (see DESIGN.md, `lensfit fit`).
+    /// Fit a thick spherical lens (or, with a budget, lens domains) to a mesh and print it
+    /// as JSON (the `FitResponse` schema of openapi.yaml).
     Fit(FitArgs),
     /// Write an analytic mesh (a lens or a sphere) as OBJ or GLB.
     #[command(subcommand)]
     Gen(GenCommand),
     /// Trace rays through thick lenses: JSON lines on stdin, one JSON line per input
-    /// line on stdout (see DESIGN.md, `lensfit trace`).
+    /// line on stdout (the format is in the README).
     Trace,
-    /// Render a scene (JSON, see DESIGN.md) to an sRGB PNG; without a scene, a built-in
-    /// demo of what lensfit does.
+    /// Render a scene (JSON: the `Scene` schema of openapi.yaml) to an sRGB PNG; without
+    /// a scene, a built-in demo of what lensfit does.
     Render(RenderArgs),
 }
 
