@@ -414,44 +414,17 @@ pub fn fit_faces_along(
     cfg: &FitConfig,
 ) -> Result<LensFit> {
     let faces = Faces::subset(mesh, faces)?;
-    if faces.len() == 0 {
-        return Err(Error::NoTriangles(" to fit"));
-    }
     let m = axis.amax();
     let unit = (m.is_finite() && m > 0.0)
         .then(|| (axis / m).normalize())
         .ok_or_else(|| Error::invalid("axis", "must be finite and non-zero"))?;
-    // The frame and moments exactly as `fit_set` makes them.
-    let provisional = Normalizer::provisional(&faces)?;
-    let raw = SurfaceMoments::of_faces(&faces, &provisional)?;
-    let axes = PrincipalAxes::of_covariance(&raw.covariance)?;
-    axes.check_solid()?;
-    let rms_radius = axes.values.iter().sum::<f64>().sqrt() * provisional.scale;
-    let norm =
-        Normalizer::new(provisional.to_world(&raw.centroid), rms_radius).ok_or_else(|| {
-            Error::Unfittable(format!(
-                "the surface's size {rms_radius} is outside f64 range"
-            ))
-        })?;
-    let moments = raw.reframed(&provisional, &norm);
-    let ratio = provisional.scale / norm.scale;
-    let axes = PrincipalAxes {
-        values: axes.values.map(|l| l * ratio * ratio),
-        ..axes
-    };
+    let f = Framed::of(&faces)?;
     let chosen = Candidate {
         axis: orient_axis(unit, cfg.incident.as_ref()),
         degenerate: false,
         from_incident: false,
     };
-    let along = Along {
-        norm: &norm,
-        moments: &moments,
-        axes: &axes,
-        provisional: &provisional,
-        cross_scale: ratio * ratio,
-    };
-    fit_along(&faces, &along, chosen, moments.enclosed < 0.0, cfg)
+    fit_along(&faces, &f.along(), chosen, f.flip, cfg)
 }
 
 /// A candidate optical axis.
@@ -508,6 +481,17 @@ impl Framed {
             flip,
         })
     }
+
+    /// What the fit along a chosen axis reads of the frame.
+    fn along(&self) -> Along<'_> {
+        Along {
+            norm: &self.norm,
+            moments: &self.moments,
+            axes: &self.axes,
+            provisional: &self.provisional,
+            cross_scale: self.ratio * self.ratio,
+        }
+    }
 }
 
 fn fit_set(faces: &Faces<'_>, cfg: &FitConfig) -> Result<LensFit> {
@@ -527,14 +511,7 @@ fn fit_set(faces: &Faces<'_>, cfg: &FitConfig) -> Result<LensFit> {
         degenerate,
         from_incident,
     };
-    let along = Along {
-        norm: &f.norm,
-        moments: &f.moments,
-        axes: &f.axes,
-        provisional: &f.provisional,
-        cross_scale: f.ratio * f.ratio,
-    };
-    fit_along(faces, &along, chosen, f.flip, cfg)
+    fit_along(faces, &f.along(), chosen, f.flip, cfg)
 }
 
 /// The axis of a surface of revolution, when it is clear without scoring every

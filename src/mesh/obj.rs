@@ -883,6 +883,22 @@ fn parse_f64(tok: &[u8]) -> Option<f64> {
     }
 }
 
+/// Reads an optional `-` or `+` at `p` (moving past it): whether it was `-`.
+#[inline]
+fn sign(text: &[u8], p: &mut usize) -> bool {
+    match text.get(*p) {
+        Some(b'-') => {
+            *p += 1;
+            true
+        }
+        Some(b'+') => {
+            *p += 1;
+            false
+        }
+        _ => false,
+    }
+}
+
 /// A decimal number `[+-]? digits [. digits] [(e|E) [+-]? digits]` starting at `p`
 /// and followed by a space, a line end or the end of the text: its value (exactly as
 /// `str::parse::<f64>` rounds it) and the position after it. `None` when the bytes are
@@ -895,17 +911,7 @@ fn parse_f64(tok: &[u8]) -> Option<f64> {
 #[inline]
 fn scan_f64(text: &[u8], mut p: usize) -> Option<(f64, usize)> {
     let start = p;
-    let negative = match text.get(p) {
-        Some(b'-') => {
-            p += 1;
-            true
-        }
-        Some(b'+') => {
-            p += 1;
-            false
-        }
-        _ => false,
-    };
+    let negative = sign(text, &mut p);
     // Significant digits (leading zeros skipped) accumulate into `w`; beyond 19 of
     // them `w` wraps and is not used.
     let mut w = 0u64;
@@ -931,17 +937,7 @@ fn scan_f64(text: &[u8], mut p: usize) -> Option<(f64, usize)> {
     }
     if let Some(b'e' | b'E') = text.get(p) {
         p += 1;
-        let negative_exp = match text.get(p) {
-            Some(b'-') => {
-                p += 1;
-                true
-            }
-            Some(b'+') => {
-                p += 1;
-                false
-            }
-            _ => false,
-        };
+        let negative_exp = sign(text, &mut p);
         let exp_start = p;
         let mut e = 0i64;
         while let Some(&b) = text.get(p) {
