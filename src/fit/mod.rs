@@ -754,7 +754,12 @@ fn fit_along(
     // set order. The vertex range is cut into parts, one task each; a task reads every
     // triangle and adds only to the corners in its part, so every vertex gets the same
     // sum, in the same order, on any number of threads.
-    let mut acc = vec![[0.0f64; 2]; positions.len()];
+    // Written zeros, not `vec!` (calloc): the pass below reads each slot before writing
+    // it, and a read of a fresh calloc'd page maps the shared zero page, so every page
+    // would fault twice, the second time copying it and flushing the other cores' TLBs
+    // (12% of a 1M-vertex `lensfit fit` in a profile).
+    let mut acc = Vec::with_capacity(positions.len());
+    acc.resize(positions.len(), [0.0f64; 2]);
     let parts = rayon::current_num_threads()
         .min(faces.len().div_ceil(BLOCK))
         .max(1);
