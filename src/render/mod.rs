@@ -315,12 +315,18 @@ impl Prepared {
         let environment = Arc::new(environment?);
         let mut geometry = Geometry::new();
         let mut objects = Vec::with_capacity(scene.objects().len());
+        // The ground truth shades meshes with the same normals: kept for it, not redone.
+        let traced = model == RefractionModel::RayTraced;
+        let mut mesh_normals = Vec::with_capacity(if traced { scene.objects().len() } else { 0 });
         // In object order, so the first bad object is the one reported.
         for (i, (obj, prepared)) in scene.objects().iter().zip(prepared).enumerate() {
             let (tess, domains, closure) = prepared?;
             let id = u32::try_from(i).map_err(|_| Error::invalid("objects", "too many"))?;
             let (positions, triangles, normals) = tess;
             geometry.add(&positions, &triangles, &normals, id, &[])?;
+            if traced {
+                mesh_normals.push(matches!(obj.shape, Shape::Mesh(_)).then_some(normals));
+            }
             geometry.set_closure(id, closure);
             objects.push(PreparedObject {
                 material: obj.material,
@@ -378,8 +384,8 @@ impl Prepared {
             }
         }
 
-        let trace = if model == RefractionModel::RayTraced {
-            Some(raytrace::TraceScene::from_scene(scene)?)
+        let trace = if traced {
+            Some(raytrace::TraceScene::with_normals(scene, mesh_normals)?)
         } else {
             None
         };

@@ -214,7 +214,9 @@ impl Default for TraceScene {
     }
 }
 
-fn trace_object(object: &Object) -> Result<TraceObject> {
+/// `normals`: the mesh's shading normals when the caller has them already (as the
+/// scene asks for them); computed here otherwise.
+fn trace_object(object: &Object, normals: Option<Vec<[Vec3; 3]>>) -> Result<TraceObject> {
     let shape = match &object.shape {
         Shape::Sphere(s) => TraceShape::Sphere(Sphere::new(s.center, s.radius)?),
         Shape::Lens(l) => TraceShape::Lens(LensSolid::new(
@@ -226,11 +228,16 @@ fn trace_object(object: &Object) -> Result<TraceObject> {
             l.axis,
         )?),
         Shape::Mesh(m) => {
-            let options = NormalOptions {
-                mode: m.normals,
-                ..NormalOptions::default()
+            let normals = match normals {
+                Some(n) => n,
+                None => {
+                    let options = NormalOptions {
+                        mode: m.normals,
+                        ..NormalOptions::default()
+                    };
+                    shading_normals(&m.mesh, &options)?
+                }
             };
-            let normals = shading_normals(&m.mesh, &options)?;
             TraceShape::Mesh(TriangleMesh::new(&m.mesh, Some(normals))?)
         }
     };
@@ -286,12 +293,24 @@ impl TraceScene {
     /// its aperture) or a material outside the tracer's ranges, as
     /// [`Error::InvalidParameter`] naming the object.
     pub fn from_scene(scene: &Scene) -> Result<TraceScene> {
+        TraceScene::with_normals(scene, Vec::new())
+    }
+
+    /// [`TraceScene::from_scene`], taking the shading normals of mesh object `i` from
+    /// `normals[i]` where it is `Some` (those the scene asks for, as the z-buffer's
+    /// tessellation made them) instead of computing them again.
+    pub(crate) fn with_normals(
+        scene: &Scene,
+        mut normals: Vec<Option<Vec<[Vec3; 3]>>>,
+    ) -> Result<TraceScene> {
+        normals.resize(scene.objects().len(), None);
         let objects = scene
             .objects()
             .iter()
+            .zip(normals)
             .enumerate()
-            .map(|(i, object)| {
-                trace_object(object).map_err(|e| match e {
+            .map(|(i, (object, normals))| {
+                trace_object(object, normals).map_err(|e| match e {
                     Error::InvalidParameter { name, message } => Error::InvalidParameter {
                         name,
                         message: format!("object {i}: {message}"),
