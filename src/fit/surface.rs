@@ -243,17 +243,52 @@ fn evaluate(s: &Samples, shift: f64, z0: f64, rho: f64) -> Eval {
         .fold(zero, |sum, b| sum.plus(b))
 }
 
+/// The geometric distance of one sample and the terms its derivatives reuse, formed
+/// one way for [`evaluate_block`] and [`residuals`] alike (so both give the same bits).
+struct Terms {
+    /// `z − z0`, from the vertex.
+    w: f64,
+    /// `u + w²/2`.
+    t: f64,
+    /// `F(u, z) = w − ρt`.
+    f: f64,
+    /// `1 − ρw`.
+    e: f64,
+    /// `√(2uρ² + e²)`.
+    g: f64,
+    /// `1 / (1 + g)`.
+    inv_den: f64,
+    /// The signed distance `2F / (1 + g)`.
+    d: f64,
+}
+
+impl Terms {
+    #[inline(always)]
+    fn at(u: f64, z: f64, shift: f64, z0: f64, rho: f64) -> Terms {
+        let w = (z - shift) - z0;
+        let t = u + 0.5 * w * w;
+        let f = w - rho * t;
+        let e = 1.0 - rho * w;
+        let g = (2.0 * u * rho * rho + e * e).sqrt();
+        let inv_den = 1.0 / (1.0 + g);
+        Terms {
+            w,
+            t,
+            f,
+            e,
+            g,
+            inv_den,
+            d: 2.0 * f * inv_den,
+        }
+    }
+}
+
 /// The cost and largest distance of [`evaluate`], without the derivatives.
 fn residuals(s: &Samples, shift: f64, z0: f64, rho: f64) -> (f64, f64) {
     blocks(s, |us, zs, ws| {
         let (mut cost, mut max) = (0.0, 0.0f64);
         for ((&u, &z), &wt) in us.iter().zip(zs).zip(ws) {
-            let w = (z - shift) - z0;
-            let t = u + 0.5 * w * w;
-            let f = w - rho * t;
-            let e = 1.0 - rho * w;
-            let g = (2.0 * u * rho * rho + e * e).sqrt();
-            let d = 2.0 * f * (1.0 / (1.0 + g));
+            let d = Terms::at(u, z, shift, z0, rho).d;
             cost += wt * d * d;
             max = max.max(d.abs());
         }
@@ -268,13 +303,15 @@ fn evaluate_block(us: &[f64], zs: &[f64], ws: &[f64], shift: f64, z0: f64, rho: 
     let (mut cost, mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     let mut max = 0.0f64;
     for ((&u, &z), &wt) in us.iter().zip(zs).zip(ws) {
-        let w = (z - shift) - z0;
-        let t = u + 0.5 * w * w;
-        let f = w - rho * t;
-        let e = 1.0 - rho * w;
-        let g = (2.0 * u * rho * rho + e * e).sqrt();
-        let inv_den = 1.0 / (1.0 + g);
-        let d = 2.0 * f * inv_den;
+        let Terms {
+            w,
+            t,
+            f,
+            e,
+            g,
+            inv_den,
+            d,
+        } = Terms::at(u, z, shift, z0, rho);
         let (dg0, dg1) = if g > 0.0 {
             let inv_g = 1.0 / g;
             (rho * e * inv_g, (2.0 * u * rho - w * e) * inv_g)
