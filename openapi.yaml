@@ -382,6 +382,10 @@ components:
         limited:
           type: boolean
           description: "`max_domains` stopped the splitting while some domain was outside the budget."
+        stopped_by:
+          type: string
+          enum: [budget, max_domains, resolution]
+          description: "Why the splitting stopped: every domain meets the budget, `max_domains` was reached, or the domains outside the budget are too small to split (the mesh is too coarse or noisy for the tolerance). Absent for a single fitted lens."
         assignments:
           type: array
           description: For each triangle, the id of its domain (on request).

@@ -32,6 +32,11 @@ pub struct FitResponse {
     /// (extra).
     #[serde(default)]
     pub limited: bool,
+    /// Why the splitting stopped: `"budget"` (every domain meets it), `"max_domains"`
+    /// or `"resolution"` (the domains outside the budget are too small to split);
+    /// absent for a single fitted lens (extra).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stopped_by: Option<String>,
     /// For each triangle of the mesh, the id of its domain; present on request
     /// (`--assignments`) (extra).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -335,6 +340,7 @@ impl FitResponse {
             budget: None,
             meets_budget: true,
             limited: false,
+            stopped_by: None,
             assignments: None,
         }
     }
@@ -359,6 +365,7 @@ impl FitResponse {
             }),
             meets_budget: d.meets_budget(),
             limited: d.limited,
+            stopped_by: Some(d.stopped.name().to_string()),
             assignments: assignments.then(|| d.assignment.clone()),
         }
     }

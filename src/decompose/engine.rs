@@ -15,14 +15,21 @@
 //! # The sequence of partitions
 //!
 //! The engine builds a sequence of partitions `P₀, P₁, …` with one region more at each
-//! step, and stops at the first one whose worst splittable region meets the budget, or
+//! step, and stops at the first one whose splittable regions all meet the budget, or
 //! at the region limit. How `P_{k+1}` is made from `P_k` does not depend on the
-//! tolerance's value — only on the ordering of region scores, which a change of the
-//! tolerance scales uniformly — so a larger tolerance stops the same sequence earlier:
-//! the number of regions falls monotonically as the tolerance grows, by construction.
+//! tolerance's value — only on the ordering of region scores (and of scores times a
+//! function of the regions' weights), which a change of the tolerance scales
+//! uniformly — so a larger tolerance stops the same sequence earlier: the number of
+//! regions the search ends with falls monotonically as the tolerance grows, by
+//! construction. (The joining pass after the search, below, depends on the tolerance
+//! and can only lower the count further; the tests check the final count is monotone
+//! on their shapes.)
 //!
 //! One step:
-//! 1. **Split** the worst region (highest score) along the best of four cuts:
+//! 1. **Split** the region to split next: of the splittable regions outside the
+//!    budget, the one with the highest score times `√(weight share)` (a large region
+//!    far off its proxy before a sliver only worse by ratio), along the best of four
+//!    cuts:
 //!    perpendicular to the two principal directions of its faces in its proxy's plane,
 //!    each at the area-weighted median, a radial cut (inside/outside the median
 //!    distance from the axis), and an error-driven cut (its worse-fitting half against
@@ -37,6 +44,10 @@
 //!    fits best would, merged, still score below the worst region, merge them and
 //!    spend the freed region on splitting the worst one; keep the result only when the
 //!    ranked scores improve. The count stays the same; earlier poor splits are undone.
+//!
+//! After the search, **joining**: adjacent regions that both meet the budget and whose
+//! refitted union still does join, the best-scoring union first, until none does
+//! (a split may peel off a piece that its neighbour explains within the budget).
 //!
 //! # The flood
 //!
@@ -126,6 +137,9 @@ pub(crate) struct Partition<P> {
     pub regions: Vec<Region<P>>,
     /// `labels[f]` is the index in `regions` of the region holding face `f`.
     pub labels: Vec<u32>,
+    /// The search stopped at [`EngineConfig::max_regions`] with a region still outside
+    /// the budget (joining regions afterwards may have lowered the count).
+    pub limited: bool,
 }
 
 const FREE: u32 = u32::MAX;
@@ -167,6 +181,8 @@ struct Engine<'a, M: RegionModel, G: FaceGraph> {
     /// Merge-and-resplit attempts that did not pay, by the versions of the pair and
     /// of the region to split: not tried again.
     merge_rejected: HashSet<(u64, u64, u64)>,
+    /// See [`Partition::limited`].
+    limited: bool,
 }
 
 /// Partitions the faces, starting from `initial` (disjoint, edge-connected, covering
@@ -219,8 +235,10 @@ pub(crate) fn partition<M: RegionModel, G: FaceGraph>(
         slots,
         merge_cache: HashMap::new(),
         merge_rejected: HashSet::new(),
+        limited: false,
     };
     engine.run();
+    engine.join_within_budget();
     Ok(engine.finish())
 }
 
@@ -276,10 +294,12 @@ pub(crate) fn refine<M: RegionModel, G: FaceGraph>(
         slots,
         merge_cache: HashMap::new(),
         merge_rejected: HashSet::new(),
+        limited: false,
     };
     if count > 1 {
         let all: Vec<usize> = (0..count).collect();
         engine.lloyd(&all);
+        engine.join_within_budget();
     }
     engine.finish()
 }
@@ -341,11 +361,12 @@ fn seeds<M: RegionModel>(model: &M, proxy: &M::Proxy, faces: &[u32]) -> Vec<u32>
 
 impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
     fn run(&mut self) {
-        while self.slots.len() < self.cfg.max_regions {
-            let Some(w) = self.worst_splittable() else {
+        loop {
+            let Some(w) = self.next_to_split() else {
                 break;
             };
-            if self.slots[w].score <= 1.0 {
+            if self.slots.len() >= self.cfg.max_regions {
+                self.limited = true;
                 break;
             }
             let old_faces = self.slots[w].faces.clone();
@@ -365,9 +386,115 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
         }
     }
 
-    /// The splittable region with the highest score; ties go to the smaller first face.
-    fn worst_splittable(&self) -> Option<usize> {
-        self.worst_among(|r| self.slots[r].splittable)
+    /// Joins adjacent regions while their union still meets the budget: of the pairs of
+    /// adjacent regions that both meet it, the one whose union, refitted, scores lowest
+    /// joins, and again, until no union meets the budget. A split can peel off a piece
+    /// that would have met the budget with its neighbour (the search judges regions on
+    /// samples, and a cut is chosen before the regrowth that settles it): this gives
+    /// back the domains the budget does not need. Regions outside the budget are left
+    /// as they are.
+    fn join_within_budget(&mut self) {
+        let mut rejected: HashSet<(u64, u64)> = HashSet::new();
+        loop {
+            let pairs: Vec<(usize, usize)> = self
+                .adjacent_pairs()
+                .into_iter()
+                .filter(|&(a, b)| self.slots[a].score <= 1.0 && self.slots[b].score <= 1.0)
+                .filter(|&(a, b)| {
+                    !rejected.contains(&(self.slots[a].version, self.slots[b].version))
+                })
+                .collect();
+            if pairs.is_empty() {
+                return;
+            }
+            let unions: Vec<Option<(M::Proxy, f64, f64)>> = pairs
+                .par_iter()
+                .map(|&(a, b)| {
+                    let faces = merged(&self.slots[a].faces, &self.slots[b].faces);
+                    let hint = if self.slots[a].faces.len() >= self.slots[b].faces.len() {
+                        &self.slots[a].proxy
+                    } else {
+                        &self.slots[b].proxy
+                    };
+                    let p = self.model.refit(&faces, Some(hint)).ok()?;
+                    let (s, e) = evaluate(self.model, &p, &faces);
+                    (s <= 1.0).then_some((p, s, e))
+                })
+                .collect();
+            let mut best: Option<(usize, f64, f64)> = None;
+            for (k, u) in unions.iter().enumerate() {
+                match u {
+                    Some((_, s, e)) => {
+                        if best.is_none_or(|(_, bs, be)| {
+                            cmp_f64(*s, bs).then(cmp_f64(*e, be)) == Ordering::Less
+                        }) {
+                            best = Some((k, *s, *e));
+                        }
+                    }
+                    None => {
+                        let (a, b) = pairs[k];
+                        rejected.insert((self.slots[a].version, self.slots[b].version));
+                    }
+                }
+            }
+            let Some((k, score, energy)) = best else {
+                return;
+            };
+            let (a, b) = pairs[k];
+            let Some((proxy, _, _)) = unions.into_iter().nth(k).flatten() else {
+                return;
+            };
+            let faces = merged(&self.slots[a].faces, &self.slots[b].faces);
+            let v = self.bump();
+            for &f in &faces {
+                self.labels[f as usize] = a as u32;
+            }
+            self.slots[a] = Slot {
+                faces,
+                proxy,
+                score,
+                energy,
+                splittable: true,
+                version: v,
+            };
+            let last = self.slots.len() - 1;
+            self.slots.swap_remove(b);
+            if b != last {
+                for &f in &self.slots[b].faces {
+                    self.labels[f as usize] = b as u32;
+                }
+            }
+        }
+    }
+
+    /// The region to split next: of the splittable regions outside the budget (score
+    /// `> 1`), the one with the highest score times the square root of its share of
+    /// the total weight — a large region far off its proxy before a sliver that is
+    /// only worse by ratio (a region of a face or two may never meet the budget, and
+    /// splitting it buys little). Ties go to the higher energy, then the smaller first
+    /// face. `None` when every splittable region meets the budget.
+    fn next_to_split(&self) -> Option<usize> {
+        let weights: Vec<f64> = self
+            .slots
+            .iter()
+            .map(|s| s.faces.iter().map(|&f| self.model.weight(f)).sum())
+            .collect();
+        let total: f64 = weights.iter().sum();
+        let priority = |r: usize| {
+            if total > 0.0 {
+                self.slots[r].score * (weights[r] / total).sqrt()
+            } else {
+                self.slots[r].score
+            }
+        };
+        (0..self.slots.len())
+            .filter(|&r| self.slots[r].splittable && self.slots[r].score > 1.0)
+            .max_by(|&a, &b| {
+                let (x, y) = (&self.slots[a], &self.slots[b]);
+                cmp_f64(priority(a), priority(b))
+                    .then_with(|| cmp_f64(x.energy, y.energy))
+                    .then_with(|| y.faces[0].cmp(&x.faces[0]))
+            })
     }
 
     /// The region with the highest score among those `keep` accepts; at equal scores
@@ -876,7 +1003,11 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
                 score: s.score,
             })
             .collect();
-        Partition { regions, labels }
+        Partition {
+            regions,
+            labels,
+            limited: self.limited,
+        }
     }
 }
 

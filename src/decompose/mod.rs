@@ -32,22 +32,40 @@
 //! # The algorithm
 //!
 //! Each connected part of the mesh starts as one domain (domains never join separate
-//! parts: a domain must be edge-connected). Then the worst domain is split in two
-//! along the best of several cuts in its lens plane, the two halves are grown again
-//! from their best-fitting faces by a priority flood over the face graph (so the new
-//! boundary follows creases and curvature changes rather than the cut), the new
-//! domains and their neighbours are refined by Lloyd iterations over lens proxies in
-//! the manner of Variational Shape Approximation (Cohen-Steiner, Alliez & Desbrun
-//! 2004), and a merge pass joins two adjacent domains that fit as one to split the
-//! worst one instead. It stops when every domain meets the budget or at
-//! [`Budget::max_domains`]. The details, and why the count can only fall as the
-//! tolerance grows, are in the engine's docs (`engine.rs`). The result is
-//! deterministic: the same input gives the same output on any number of threads.
+//! parts: a domain must be edge-connected). Then a domain outside the budget is split
+//! in two — the one with the highest error ratio times the square root of its share
+//! of the area, so that a large poorly fitted region goes before a sliver that is
+//! only worse by ratio — along the best of several cuts in its lens plane; the two
+//! halves are grown again from their best-fitting faces by a priority flood over the
+//! face graph (so the new boundary follows creases and curvature changes rather than
+//! the cut), the new domains and their neighbours are refined by Lloyd iterations
+//! over lens proxies in the manner of Variational Shape Approximation
+//! (Cohen-Steiner, Alliez & Desbrun 2004), and a merge pass joins two adjacent
+//! domains that fit as one to split the worst one instead. It stops when every domain
+//! meets the budget, at [`Budget::max_domains`], or when the domains still outside the
+//! budget are too small to split; then adjacent domains whose union still meets the
+//! budget join, so that no more domains are kept than the budget needs.
+//! [`Decomposition::stopped`] says which of these ended it. The details, and why the
+//! search's count can only fall as the tolerance grows, are in the engine's docs
+//! (`engine.rs`). The result is deterministic: the same input gives the same output
+//! on any number of threads.
 //!
-//! A domain whose faces all face one way (an open sheet, or one side of a thin
-//! shell) has no second surface: it is reported as [`DomainKind::Shell`], fitted with
-//! one surface (`rho1 = rho2`, `thickness = 0`: the thin meniscus its sheet is) rather
-//! than with an invented second face.
+//! A domain whose faces all face one way (an open sheet, one side of a thin shell, or
+//! a piece of one side of a closed solid) has no second surface: it is reported as
+//! [`DomainKind::Shell`], fitted with one surface (`rho1 = rho2`, `thickness = 0`)
+//! rather than with an invented second face. Its error is that of the one refraction
+//! the axial light makes there: entering the glass, or leaving it where its outward
+//! normals face downstream ([`optical`]). [`refract`] crosses it as that one surface,
+//! so that the front and back shells of a solid that a ray meets one after the other
+//! refract it as the thick lens they bound. A closed solid split finely has mostly
+//! shells: only a domain that reaches around the solid's rim holds both of its sides.
+//!
+//! Real scanned or coarse meshes often cannot meet a tight tolerance at all: the
+//! shading normals of a single triangle of a 500-triangle model, or the scanning
+//! noise of a face scan, already differ from any sphere by more than 0.01 rad of
+//! refraction. The search then stops at the limit or at domains too small to split,
+//! and says so ([`Stopped::MaxDomains`], [`Stopped::Resolution`]); a looser tolerance
+//! (0.05–0.1 rad) gives such meshes a handful of domains.
 //!
 //! ```
 //! use lensfit::decompose::{decompose, Budget};
@@ -210,11 +228,35 @@ pub struct Decomposition {
     /// For each triangle of the mesh, the index of its domain.
     pub assignment: Vec<u32>,
     /// The budget's [`Budget::max_domains`] stopped the splitting while some domain was
-    /// still outside the budget. A domain can also be outside the budget without this:
-    /// when no cut of it gives two fitted domains (it has fewer than 16 elements, or no
-    /// trial cut fits on both sides), the search leaves it as it is; its
-    /// [`Domain::meets_budget`] says so.
+    /// still outside the budget: `stopped == Stopped::MaxDomains`.
     pub limited: bool,
+    /// Why the search stopped; [`Domain::meets_budget`] says which domains are outside.
+    pub stopped: Stopped,
+}
+
+/// Why a decomposition has the domains it has.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stopped {
+    /// Every domain meets the budget.
+    Budget,
+    /// The search reached [`Budget::max_domains`] with some domain still outside the
+    /// budget: a larger limit (or a looser tolerance) would split further.
+    MaxDomains,
+    /// Every domain still outside the budget is too small to split (fewer than 16
+    /// triangles or patches), or no cut of it fits on both sides: the mesh is too
+    /// coarse or too noisy for the tolerance, whatever the limit.
+    Resolution,
+}
+
+impl Stopped {
+    /// `"budget"`, `"max_domains"` or `"resolution"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stopped::Budget => "budget",
+            Stopped::MaxDomains => "max_domains",
+            Stopped::Resolution => "resolution",
+        }
+    }
 }
 
 impl Decomposition {
@@ -286,7 +328,8 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
         for (f, &p) in patch_of.iter().enumerate() {
             regions[coarse.labels[p as usize] as usize].0.push(f as u32);
         }
-        let part = engine::refine(&face_model, &graph, regions, REFINE_ITERATIONS);
+        let mut part = engine::refine(&face_model, &graph, regions, REFINE_ITERATIONS);
+        part.limited = coarse.limited;
         (face_model, part)
     } else {
         let face_model = LensModel::new(mesh, cfg, budget, faces);
@@ -314,11 +357,18 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
             }
         })
         .collect();
-    let limited = count >= budget.max_domains && domains.iter().any(|d| !d.meets_budget);
+    let stopped = if domains.iter().all(|d| d.meets_budget) {
+        Stopped::Budget
+    } else if part.limited || count >= budget.max_domains {
+        Stopped::MaxDomains
+    } else {
+        Stopped::Resolution
+    };
     Ok(Decomposition {
         domains,
         assignment: part.labels,
-        limited,
+        limited: stopped == Stopped::MaxDomains,
+        stopped,
     })
 }
 

@@ -584,22 +584,11 @@ impl<'a> LensModel<'a> {
                 }
             }
         }
-        // A closed surface is made of lenses; a single surface only where no lens fits
-        // (and such a domain meets no budget).
-        let closed = judge_on
-            .first()
-            .is_some_and(|&e| self.el.closed[e as usize]);
-        if best.is_some() && closed {
-            return best
-                .map(|(_, p)| p)
-                .ok_or_else(|| Error::Unfittable("no lens fits".into()));
-        }
         if let Ok(fit) = self.fit_shell(faces) {
             // The light along the axis leaves the glass at a shell whose outward
             // normals face downstream.
             let exit = self.signed_flux(&fit.lens.axis(), judge_on) > 0.0;
-            let mut shell = Proxy::new(fit, DomainKind::Shell, exit);
-            shell.valid = !closed;
+            let shell = Proxy::new(fit, DomainKind::Shell, exit);
             let ratio = self.ratio(&self.errors(&shell, judge_on));
             if best.as_ref().is_none_or(|(b, _)| ratio < *b) {
                 best = Some((ratio, shell));

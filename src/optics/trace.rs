@@ -32,7 +32,7 @@ use crate::error::{Error, Result};
 use crate::math::{Vec2, Vec3};
 use crate::optics::ThickLens;
 use crate::optics::paraxial::{Transfer, exit_direction};
-use crate::optics::snell::{Snell, snell};
+use crate::optics::snell::{Refraction, Snell, refract, snell};
 
 /// A ray in the lens frame: the line through `(height.x, height.y, 0)` (the plane of
 /// vertex 1) with unit `direction`, `direction.z > 0`.
@@ -322,6 +322,117 @@ pub fn trace_exact_from(
 /// [`ThickLens::reversed`] lens as in [`trace_exact_from`].
 pub fn trace_paraxial_from(lens: &ThickLens, origin: &Vec3, dir: &Vec3) -> TraceResult {
     traced_from(lens, origin, dir, trace_paraxial)
+}
+
+/// What one refracting surface did to a ray ([`refract_surface`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfaceStep {
+    /// [`Status::Ok`] (refracted), [`Status::Tir`] (totally reflected: `direction` is
+    /// the reflected one) or [`Status::Miss`].
+    pub status: Status,
+    /// Why it missed, for [`Status::Miss`].
+    pub miss: Option<Miss>,
+    /// Where the surface acted (lens frame): the hit on the cap for the exact model,
+    /// the crossing of the vertex plane `z = 0` for the paraxial one.
+    pub point: Vec3,
+    /// The unit direction after the surface (the incident one on a miss).
+    pub direction: Vec3,
+    /// Distance along the ray from its origin to `point`.
+    pub distance: f64,
+}
+
+/// One spherical surface `(ρ, vertex at the origin, axis +z)` crossed by the ray from
+/// `origin` along unit `dir` (both in the surface's frame), from index `from` into
+/// `to`: a lone interface, such as one side of a solid split into lens domains.
+///
+/// `Model::Exact` meets the cap (the vertex half of the sphere, ahead of `origin`, from
+/// either side) and applies the exact vector Snell law at its normal. `Model::Paraxial`
+/// applies eq. 7's single refraction, `S' = S − (ν' − ν)ρA`, at the vertex plane, with
+/// `A` where the line crosses `z = 0` and `S` the transverse direction times the index;
+/// a ray travelling toward `−z` sees the surface from behind (curvature `−ρ`), and the
+/// exit direction is `(S'/ν', ±√(1 − |S'/ν'|²))`, total internal reflection when
+/// `|S'| ≥ ν'` (the paraxial model then answers the incident direction mirrored in the
+/// vertex plane). Both miss outside `aperture` (when given) and behind the origin.
+///
+/// ```
+/// use lensfit::math::Vec3;
+/// use lensfit::optics::trace::{refract_surface, Model, Status};
+/// // Straight down the axis of a convex surface into glass: no bending.
+/// let s = refract_surface(0.5, Some(1.0), 1.0, 1.5, &Vec3::new(0.0, 0.0, -2.0), &Vec3::z(), Model::Exact);
+/// assert_eq!(s.status, Status::Ok);
+/// assert!((s.direction - Vec3::z()).norm() < 1e-15 && s.point.norm() < 1e-15);
+/// ```
+pub fn refract_surface(
+    rho: f64,
+    aperture: Option<f64>,
+    from: f64,
+    to: f64,
+    origin: &Vec3,
+    dir: &Vec3,
+    model: Model,
+) -> SurfaceStep {
+    let missed = |why: Miss| SurfaceStep {
+        status: Status::Miss,
+        miss: Some(why),
+        point: *origin,
+        direction: *dir,
+        distance: 0.0,
+    };
+    let beyond = |p: &Vec3| aperture.is_some_and(|a| p.x.hypot(p.y) > a);
+    match model {
+        Model::Exact => {
+            let Some(t) = cap_root(rho, 0.0, origin, dir) else {
+                return missed(Miss::Sphere(Surface::Front));
+            };
+            let p = origin + dir * t;
+            if beyond(&p) {
+                return missed(Miss::Aperture(Surface::Front));
+            }
+            let n = normal(rho, 0.0, &p);
+            let (status, direction) = match refract(dir, &n, from, to) {
+                Refraction::Refracted(d) => (Status::Ok, d),
+                Refraction::TotalInternalReflection(d) => (Status::Tir, d),
+            };
+            SurfaceStep {
+                status,
+                miss: None,
+                point: p,
+                direction,
+                distance: t,
+            }
+        }
+        Model::Paraxial => {
+            if dir.z == 0.0 {
+                return missed(Miss::Parallel);
+            }
+            let t = -origin.z / dir.z;
+            if t.is_nan() || t <= 0.0 {
+                return missed(Miss::Sphere(Surface::Front));
+            }
+            let p = Vec3::new(origin.x + t * dir.x, origin.y + t * dir.y, 0.0);
+            if beyond(&p) {
+                return missed(Miss::Aperture(Surface::Front));
+            }
+            // Seen from behind, the surface's curvature changes sign.
+            let side = dir.z.signum();
+            let s_out = dir.xy() * from - p.xy() * ((to - from) * rho * side);
+            let q = s_out / to;
+            let q2 = q.norm_squared();
+            let (status, direction) = if q2 < 1.0 {
+                let z = ((1.0 - q2.sqrt()) * (1.0 + q2.sqrt())).sqrt();
+                (Status::Ok, Vec3::new(q.x, q.y, side * z))
+            } else {
+                (Status::Tir, Vec3::new(dir.x, dir.y, -dir.z))
+            };
+            SurfaceStep {
+                status,
+                miss: None,
+                point: p,
+                direction,
+                distance: t,
+            }
+        }
+    }
 }
 
 fn traced_from(

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use lensfit::decompose::refract::DomainLenses;
-use lensfit::decompose::{Budget, Decomposition, Domain, DomainKind, decompose};
+use lensfit::decompose::{Budget, Decomposition, Domain, DomainKind, Stopped, decompose};
 use lensfit::fit::Lens;
 use lensfit::math::{Mat3, Vec3};
 use lensfit::mesh::r#gen::{self, LensSpec};
@@ -268,12 +268,18 @@ fn assert_flags(d: &Decomposition, budget: &Budget, what: &str) {
             );
         }
     }
-    if d.limited {
-        assert!(
-            d.domains.len() >= budget.max_domains && !d.meets_budget(),
-            "{what}"
-        );
+    // Why it stopped agrees with the domains: every one meets the budget, or the
+    // search reached the limit (joining domains that fit as one may leave fewer), or
+    // the ones outside cannot be split.
+    match d.stopped {
+        Stopped::Budget => assert!(d.meets_budget() && !d.limited, "{what}"),
+        Stopped::MaxDomains => assert!(!d.meets_budget() && d.limited, "{what}"),
+        Stopped::Resolution => {
+            assert!(!d.meets_budget() && !d.limited, "{what}");
+            assert!(d.domains.len() < budget.max_domains, "{what}");
+        }
     }
+    assert!(d.domains.len() <= budget.max_domains, "{what}");
 }
 
 const LENS_C: LensSpec = LensSpec {
@@ -393,6 +399,7 @@ fn the_count_falls_as_the_tolerance_grows_and_respects_the_limit() {
     let d = decompose(&mesh, &one).unwrap();
     assert_eq!(d.domains.len(), 1);
     assert!(d.limited && !d.domains[0].meets_budget);
+    assert_eq!(d.stopped, Stopped::MaxDomains);
 }
 
 /// Mesh files under the shared `meshes/` folder, recursively.
@@ -436,10 +443,10 @@ fn every_shared_mesh_decomposes() {
             .map(|x| x.error.optical)
             .fold(0.0, f64::max);
         eprintln!(
-            "{what}: {} triangles, {} domains, {over} over budget (worst {worst:.4} rad), limited {}",
+            "{what}: {} triangles, {} domains, {over} over budget (worst {worst:.4} rad), stopped by {}",
             mesh.triangles().len(),
             d.domains.len(),
-            d.limited
+            d.stopped.name()
         );
     }
 }
@@ -590,6 +597,7 @@ fn fit_cli_reports_domains_assignments_and_preview() {
     assert_eq!(v["budget"]["max_domains"], 4);
     assert_eq!(v["meets_budget"], true);
     assert_eq!(v["limited"], false);
+    assert_eq!(v["stopped_by"], "budget");
     let img = image::open(&png).unwrap();
     assert_eq!((img.width(), img.height()), (768, 576));
     // The tolerance alone splits too, without assignments.
