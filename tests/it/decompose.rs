@@ -687,10 +687,30 @@ fn a_two_domain_object_renders_through_both_lenses() {
             .map(|(i, p)| (i, &p.1, &p.2))
             .collect();
         assert!(mine.len() > 50, "domain {id}: {} pixels", mine.len());
-        // Where the ray enters a lens, it is the lens of the fragment's domain.
         let through: Vec<_> = mine.iter().filter(|p| !p.1.is_empty()).collect();
         assert!(through.len() * 10 > mine.len() * 8, "domain {id}");
-        assert!(through.iter().all(|p| p.1[0] == id as usize), "domain {id}");
+        // Where the ray enters a lens, it is the lens of the fragment's domain, except on
+        // the seam, where the two fitted apertures overlap: a pixel whose ray enters the
+        // other lens must touch a pixel of the other domain (8-neighbourhood).
+        let domain_at = |x: i64, y: i64| -> Option<u32> {
+            if x < 0 || y < 0 || x >= i64::from(w) || y >= i64::from(h) {
+                return None;
+            }
+            out[(y * i64::from(w) + x) as usize].as_ref().map(|p| p.0)
+        };
+        let off_seam: Vec<_> = through
+            .iter()
+            .filter(|p| p.1[0] != id as usize)
+            .filter(|p| {
+                let (x, y) = (i64::from(p.0 % w), i64::from(p.0 / w));
+                let touches = (-1..=1).any(|dy| {
+                    (-1..=1).any(|dx| domain_at(x + dx, y + dy).is_some_and(|o| o != id))
+                });
+                !touches
+            })
+            .map(|p| (p.0 % w, p.0 / w))
+            .collect();
+        assert!(off_seam.is_empty(), "domain {id}: {off_seam:?}");
         // The lens bends the rays through it.
         let bent = through
             .iter()
