@@ -1580,13 +1580,15 @@ pub(crate) mod tests {
             let n = part.regions.len();
             counts.push(n);
             assert!(n <= last, "counts {counts:?} rise at tolerance {tol}");
-            // Stopped by the budget, the limit, or regions too small to split.
+            // Stopped by the budget, the limit (joining may have lowered the count
+            // since), or regions too small to split.
             assert!(
                 part.regions
                     .iter()
                     .all(|r| r.score <= 1.0 || r.faces.len() < 4)
-                    || n == 200
+                    || part.limited
             );
+            assert!(n <= 200);
             last = n;
         }
         assert!(counts[0] > 10 && *counts.last().unwrap() <= 6, "{counts:?}");

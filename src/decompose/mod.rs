@@ -343,10 +343,21 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
         .into_par_iter()
         .enumerate()
         .map(|(id, r)| {
-            let proxy = face_model
-                .fit_all(&r.faces, Some(&r.proxy))
-                .unwrap_or(r.proxy);
-            let (error, meets_budget) = face_model.judge(&proxy, &r.faces);
+            // The full fit, or the search's proxy where that is better over every face
+            // (the full fit compares its candidates on a sample).
+            let searched = face_model.judge(&r.proxy, &r.faces);
+            let (proxy, (error, meets_budget)) = match face_model.fit_all(&r.faces, Some(&r.proxy))
+            {
+                Ok(p) => {
+                    let full = face_model.judge(&p, &r.faces);
+                    if face_model.ratio(&full.0) <= face_model.ratio(&searched.0) {
+                        (p, full)
+                    } else {
+                        (r.proxy, searched)
+                    }
+                }
+                Err(_) => (r.proxy, searched),
+            };
             Domain {
                 id,
                 meets_budget,

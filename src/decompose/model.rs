@@ -53,8 +53,9 @@ pub(crate) struct Proxy {
     pub(crate) fit: LensFit,
     pub(crate) kind: DomainKind,
     shape: LensShape,
-    /// `false` for a single surface standing for part of a closed surface: its rays
-    /// leave (or enter) through other domains, so no budget is met by it.
+    /// `false` for a single surface that does not face one way along its axis (a
+    /// band wrapping round a solid): it describes no refraction, so no budget is met
+    /// by it.
     pub(crate) valid: bool,
 }
 
@@ -457,7 +458,7 @@ impl<'a> LensModel<'a> {
     }
 
     /// The errors relative to the budget: `≤ 1` meets it.
-    fn ratio(&self, e: &DomainError) -> f64 {
+    pub(crate) fn ratio(&self, e: &DomainError) -> f64 {
         let optical = e.optical / self.tolerance;
         match self.geometric {
             Some(g) => optical.max(e.geometric / g),
@@ -588,7 +589,16 @@ impl<'a> LensModel<'a> {
             // The light along the axis leaves the glass at a shell whose outward
             // normals face downstream.
             let exit = self.signed_flux(&fit.lens.axis(), judge_on) > 0.0;
-            let shell = Proxy::new(fit, DomainKind::Shell, exit);
+            let mut shell = Proxy::new(fit, DomainKind::Shell, exit);
+            // A single surface must face one way along its axis, as a lens must not;
+            // one that does not stands for the region only where nothing else does,
+            // and meets no budget.
+            shell.valid = self.one_sidedness(&shell.fit.lens.axis(), judge_on) >= SHELL_FLUX;
+            if !shell.valid && best.is_some() {
+                return best
+                    .map(|(_, p)| p)
+                    .ok_or_else(|| Error::Unfittable("no lens fits".into()));
+            }
             let ratio = self.ratio(&self.errors(&shell, judge_on));
             if best.as_ref().is_none_or(|(b, _)| ratio < *b) {
                 best = Some((ratio, shell));

@@ -41,8 +41,12 @@
 //! `δ = δ_n + δ_p` (the two may add in the worst case), capped at `π/2`, which also
 //! stands for a ray that one surface refracts and the other totally reflects.
 //!
-//! Rim faces (the cylinder of radius `aperture` between the caps) carry none of the
-//! axial bundle and deviate nothing. A **shell** (one surface only: an open sheet) is a
+//! Rim faces (those the cylinder of radius `aperture` between the caps explains best)
+//! are passed by the axial rays unrefracted — the fitted lens has no cap there — while
+//! the true face bends them: their deviation is that bending, the angle between `+z`
+//! and `+z` refracted into the glass at `n`. A face truly on the rim is parallel to the
+//! axis and carries no axial flux, so this only counts where a domain's faces are
+//! explained by the rim although light along the axis crosses them. A **shell** (one surface only: an open sheet) is a
 //! single interface: its deviation is `Δ`, the difference of the refracted directions.
 //!
 //! Domains aggregate `δ` over the flux of the axial bundle, each face weighted by its
@@ -102,9 +106,12 @@ pub struct FaceResidual {
     pub normal_angle: f64,
     /// Estimated deviation of the axial rays through the face, in radians (`0..=π/2`).
     pub deviation: f64,
-    /// The fraction of the axial light at the face that the fitted lens lets through
-    /// (unpolarised Fresnel transmittance at both of its surfaces, 0 beyond total
-    /// internal reflection; 0 on the rim): near-grazing rays carry little light.
+    /// The fraction of the axial light at the face that gets through (unpolarised
+    /// Fresnel transmittance at both surfaces, 0 beyond total internal reflection; 1 on
+    /// the rim, which the lens passes unrefracted): near-grazing rays carry little
+    /// light. At the face itself, the larger of what the fitted surface and the true
+    /// face let through, so that neither a fit that reflects where the face transmits
+    /// nor the reverse hides its error.
     pub transmittance: f64,
 }
 
@@ -244,7 +251,12 @@ pub fn compare(lens: &LensShape, q: &Vec3, n: &Vec3, scale: f64) -> FaceResidual
         cap_z(z0, rho, r).map_or(m, |zc| cap_normal(z0, rho, &Vec3::new(q.x, q.y, zc)).0)
     };
     let (deviation, transmittance) = match at.part {
-        Part::Rim => (0.0, 0.0),
+        // The fitted lens lets an axial ray at a rim face through unrefracted (it
+        // passes the rim, outside the caps); the true face bends it.
+        Part::Rim => match refract(&Vec3::z(), n, 1.0, lens.ior) {
+            Refraction::Refracted(t) => (dir_angle(&Vec3::z(), &t), 1.0),
+            Refraction::TotalInternalReflection(_) => (std::f64::consts::FRAC_PI_2, 1.0),
+        },
         Part::Front if lens.shell => {
             let (from, to) = if lens.exit {
                 (lens.ior, 1.0)
@@ -283,7 +295,7 @@ fn transmit(t: &Vec3, m: &Vec3, from: f64, to: f64) -> f64 {
 /// and the transmittance at `m`.
 fn single_interface(n: &Vec3, m: &Vec3, from: f64, to: f64) -> (f64, f64) {
     let z = Vec3::z();
-    let t = transmit(&z, m, from, to);
+    let t = transmit(&z, m, from, to).max(transmit(&z, n, from, to));
     let d = match (refract(&z, n, from, to), refract(&z, m, from, to)) {
         (Refraction::Refracted(a), Refraction::Refracted(b)) => dir_angle(&a, &b),
         (Refraction::TotalInternalReflection(a), Refraction::TotalInternalReflection(b)) => {
@@ -312,7 +324,7 @@ fn front_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3) -> (f64, f64)
     let half_pi = std::f64::consts::FRAC_PI_2;
     let nu = lens.ior;
     let z = Vec3::z();
-    let t_in = transmit(&z, m, 1.0, nu);
+    let t_in = transmit(&z, m, 1.0, nu).max(transmit(&z, n, 1.0, nu));
     let (t_true, t_fit) = match (refract(&z, n, 1.0, nu), refract(&z, m, 1.0, nu)) {
         (Refraction::Refracted(a), Refraction::Refracted(b)) if b.z > 0.0 => (a, b),
         _ => return (half_pi, t_in),
@@ -410,7 +422,7 @@ fn back_deviation(lens: &LensShape, q: &Vec3, n: &Vec3, m: &Vec3) -> (f64, f64) 
         }
         None => (Vec3::z(), 1.0 - fresnel_dielectric(1.0, 1.0, nu)),
     };
-    let t = t_in * transmit(&t_int, m, nu, 1.0);
+    let t = t_in * transmit(&t_int, m, nu, 1.0).max(transmit(&t_int, n, nu, 1.0));
     let normal_term = match (refract(&t_int, n, nu, 1.0), refract(&t_int, m, nu, 1.0)) {
         (Refraction::Refracted(a), Refraction::Refracted(b)) => dir_angle(&a, &b),
         (Refraction::TotalInternalReflection(a), Refraction::TotalInternalReflection(b)) => {
@@ -614,7 +626,12 @@ mod tests {
             1.0,
         );
         assert_eq!(rim.part, Part::Rim);
-        assert_eq!(rim.deviation, 0.0);
+        // The lens passes the axial ray there unrefracted; the face, parallel to the
+        // axis, would bend it (at grazing incidence, to the critical angle) but carries
+        // no axial flux: its weight `A·|n·z|` is zero.
+        let critical = (1.0 / BASE.ior).asin();
+        assert!((rim.deviation - (std::f64::consts::FRAC_PI_2 - critical)).abs() < 1e-12);
+        assert_eq!(rim.transmittance, 1.0);
         // A face upside down is the same line: orientation does not matter.
         let flipped = compare(&s, &q, &(-n), 1.0);
         assert_eq!(flipped.deviation, r.deviation);
