@@ -13,8 +13,13 @@
 //! to rounding, never a huge radius. The algebraic start regresses `z` on
 //! `u + z²/2` (with `z` measured from the side's mean height, which is never the centre
 //! of curvature of a cap), exact for noise-free spheres and planes. From it,
-//! Levenberg–Marquardt usually needs one step; a Gauss–Newton step already below the
-//! threshold is taken with a residual-only pass instead of a full evaluation.
+//! Levenberg–Marquardt usually needs one step on a sphere. Its steps use the full Hessian
+//! of the cost (residuals times their second derivatives included) whenever that is
+//! positive definite, and the Gauss–Newton matrix otherwise: on a side that is not quite
+//! a sphere (a squashed or scanned lens) the residuals stay large at the minimum, where
+//! Gauss–Newton converges only linearly (20 steps to 1e-12 on a lens squashed by 12%)
+//! and Newton quadratically (a handful). An undamped step already below the threshold
+//! is taken with a residual-only pass instead of a full evaluation.
 
 use rayon::prelude::*;
 
@@ -196,12 +201,14 @@ pub struct SurfaceFit {
     pub iterations: usize,
 }
 
-/// Cost, gradient and Gauss–Newton matrix of the weighted geometric residuals.
+/// Cost, gradient, Gauss–Newton matrix and full Hessian of the weighted geometric
+/// residuals (the last two halved: `Σ w JᵀJ` and `Σ w (JᵀJ + d ∇²d)`).
 #[derive(Clone, Copy, Debug)]
 struct Eval {
     cost: f64,
     max: f64,
     jtj: [f64; 3],
+    hess: [f64; 3],
     jtr: [f64; 2],
 }
 
@@ -211,7 +218,22 @@ impl Eval {
             cost: self.cost + o.cost,
             max: self.max.max(o.max),
             jtj: [0, 1, 2].map(|k| self.jtj[k] + o.jtj[k]),
+            hess: [0, 1, 2].map(|k| self.hess[k] + o.hess[k]),
             jtr: [0, 1].map(|k| self.jtr[k] + o.jtr[k]),
+        }
+    }
+
+    /// The matrix of the next step: the full Hessian when it is positive definite
+    /// (Newton: quadratic convergence, also on the large residuals of a shape that is
+    /// not quite a sphere, where Gauss–Newton converges only linearly), otherwise the
+    /// Gauss–Newton matrix (always positive semi-definite).
+    fn step_matrix(&self) -> [f64; 3] {
+        let [h11, h12, h22] = self.hess;
+        let pd = h11 > 0.0 && h22 > 0.0 && h11 * h22 - h12 * h12 > 0.0;
+        if pd && self.hess.iter().all(|h| h.is_finite()) {
+            self.hess
+        } else {
+            self.jtj
         }
     }
 }
@@ -236,6 +258,7 @@ fn evaluate(s: &Samples, shift: f64, z0: f64, rho: f64) -> Eval {
         cost: 0.0,
         max: 0.0,
         jtj: [0.0; 3],
+        hess: [0.0; 3],
         jtr: [0.0; 2],
     };
     blocks(s, |u, z, w| evaluate_block(u, z, w, shift, z0, rho))
@@ -299,8 +322,17 @@ fn residuals(s: &Samples, shift: f64, z0: f64, rho: f64) -> (f64, f64) {
 }
 
 /// [`evaluate`] over one block.
+///
+/// Derivatives in `p = (z0, ρ)`, with `D = 1 + g` and `d = 2F/D`:
+/// `∂F = (−e, −t)`, `∂²F = [[−ρ, w], [w, 0]]`; `q = g² = 2uρ² + e²` has
+/// `∂q = (2eρ, 4uρ − 2ew)`, `∂²q = [[2ρ², 2(e − ρw)], [2(e − ρw), 4u + 2w²]]`, so
+/// `∂g = ∂q/2g` and `∂²g = (∂²q − 2 ∂g ∂gᵀ)/2g`; then
+/// `∂d = 2(∂F − F ∂g/D)/D` and
+/// `∂ᵢⱼd = 2(∂ᵢⱼF − (∂ᵢF ∂ⱼg + ∂ⱼF ∂ᵢg)/D − F ∂ᵢⱼg/D + 2F ∂ᵢg ∂ⱼg/D²)/D`.
+/// Where `g = 0` (a point at the centre of curvature) its derivatives are taken as 0.
 fn evaluate_block(us: &[f64], zs: &[f64], ws: &[f64], shift: f64, z0: f64, rho: f64) -> Eval {
     let (mut cost, mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut c11, mut c12, mut c22) = (0.0, 0.0, 0.0);
     let mut max = 0.0f64;
     for ((&u, &z), &wt) in us.iter().zip(zs).zip(ws) {
         let Terms {
@@ -312,20 +344,36 @@ fn evaluate_block(us: &[f64], zs: &[f64], ws: &[f64], shift: f64, z0: f64, rho: 
             inv_den,
             d,
         } = Terms::at(u, z, shift, z0, rho);
-        let (dg0, dg1) = if g > 0.0 {
+        let (dg0, dg1, g00, g01, g11) = if g > 0.0 {
             let inv_g = 1.0 / g;
-            (rho * e * inv_g, (2.0 * u * rho - w * e) * inv_g)
+            let (dg0, dg1) = (rho * e * inv_g, (2.0 * u * rho - w * e) * inv_g);
+            let half = 0.5 * inv_g;
+            (
+                dg0,
+                dg1,
+                (2.0 * rho * rho - 2.0 * dg0 * dg0) * half,
+                (2.0 * (e - rho * w) - 2.0 * dg0 * dg1) * half,
+                (4.0 * u + 2.0 * w * w - 2.0 * dg1 * dg1) * half,
+            )
         } else {
-            (0.0, 0.0)
+            (0.0, 0.0, 0.0, 0.0, 0.0)
         };
         // ∂F/∂z0 = −e, ∂F/∂ρ = −t; ∂d = 2(∂F − F ∂g/den)/den.
         let j0 = 2.0 * (-e - f * dg0 * inv_den) * inv_den;
         let j1 = 2.0 * (-t - f * dg1 * inv_den) * inv_den;
+        let fd = f * inv_den;
+        let fd2 = 2.0 * fd * inv_den;
+        let d00 = 2.0 * inv_den * (-rho + 2.0 * e * dg0 * inv_den - fd * g00 + fd2 * dg0 * dg0);
+        let d01 = 2.0 * inv_den * (w + (e * dg1 + t * dg0) * inv_den - fd * g01 + fd2 * dg0 * dg1);
+        let d11 = 2.0 * inv_den * (2.0 * t * dg1 * inv_den - fd * g11 + fd2 * dg1 * dg1);
         cost += wt * d * d;
         max = max.max(d.abs());
         a11 += wt * j0 * j0;
         a12 += wt * j0 * j1;
         a22 += wt * j1 * j1;
+        c11 += wt * d * d00;
+        c12 += wt * d * d01;
+        c22 += wt * d * d11;
         b1 += wt * j0 * d;
         b2 += wt * j1 * d;
     }
@@ -333,6 +381,7 @@ fn evaluate_block(us: &[f64], zs: &[f64], ws: &[f64], shift: f64, z0: f64, rho: 
         cost,
         max,
         jtj: [a11, a12, a22],
+        hess: [a11 + c11, a12 + c12, a22 + c22],
         jtr: [b1, b2],
     }
 }
@@ -416,9 +465,9 @@ pub(crate) fn fit_side_best_effort(s: &Samples, cfg: &SolverConfig) -> Result<Su
     solve(s, cfg, false)
 }
 
-/// Damping under which a Levenberg–Marquardt step is a Gauss–Newton step to within
-/// 0.1% (see [`solve`]).
-const GAUSS_NEWTON_LAMBDA: f64 = 1e-3;
+/// Damping under which a Levenberg–Marquardt step is the undamped (Newton or
+/// Gauss–Newton) step to within 0.1% (see [`solve`]).
+const UNDAMPED_LAMBDA: f64 = 1e-3;
 
 fn solve(s: &Samples, cfg: &SolverConfig, strict: bool) -> Result<SurfaceFit> {
     if s.len() < 3 {
@@ -460,7 +509,7 @@ fn solve(s: &Samples, cfg: &SolverConfig, strict: bool) -> Result<SurfaceFit> {
             });
         }
         iterations += 1;
-        let [a11, a12, a22] = cur.jtj;
+        let [a11, a12, a22] = cur.step_matrix();
         let [b1, b2] = cur.jtr;
         let (d11, d22) = (a11 * (1.0 + lambda), a22 * (1.0 + lambda));
         let floor = f64::MIN_POSITIVE.max(1e-300 * (a11 + a22));
@@ -471,13 +520,13 @@ fn solve(s: &Samples, cfg: &SolverConfig, strict: bool) -> Result<SurfaceFit> {
         } else {
             None
         };
-        // A Gauss–Newton step (negligible damping) already below the threshold is the
+        // An undamped step (negligible damping) already below the threshold is the
         // last one: it is taken, and only the residuals are evaluated there (no
         // derivatives; the same arithmetic as `evaluate`, so the same cost and maximum).
         if let Some((dz, dr)) = step {
             let small =
                 dz.abs() <= cfg.eps * (1.0 + z0.abs()) && dr.abs() <= cfg.eps * (1.0 + rho.abs());
-            if small && lambda <= GAUSS_NEWTON_LAMBDA {
+            if small && lambda <= UNDAMPED_LAMBDA {
                 z0 += dz;
                 rho += dr;
                 (cur.cost, cur.max) = residuals(s, shift, z0, rho);
@@ -603,6 +652,71 @@ mod tests {
             fit_side(&weightless, &CFG),
             Err(Error::Unfittable(_))
         ));
+    }
+
+    /// Samples of the squashed cap `z = z0 + ρ(x² + (y/0.88)²)/2` (a paraboloid that is
+    /// no sphere: large residuals at the minimum).
+    fn squashed(n: usize) -> Samples {
+        let mut s = Samples::default();
+        for i in 0..n {
+            for k in 0..24 {
+                let r = 0.9 * (i + 1) as f64 / n as f64;
+                let phi = std::f64::consts::TAU * k as f64 / 24.0 + 0.1 * i as f64;
+                let (x, y) = (r * phi.cos(), 0.88 * r * phi.sin());
+                let z = 0.2 + 0.6 * 0.5 * (x * x + (y / 0.88) * (y / 0.88));
+                s.push(&Vec3::new(x, y, z), 1.0 + r);
+            }
+        }
+        s
+    }
+
+    /// The full Hessian and gradient of [`evaluate`] are those of its cost: central
+    /// differences of the gradient (step 1e-6) agree to 1e-6 relative, at a start away
+    /// from the minimum and on both signs of curvature.
+    #[test]
+    fn hessian_matches_finite_differences_of_the_gradient() {
+        let s = squashed(30);
+        let shift = 0.3;
+        for (z0, rho) in [(-0.05, 0.45), (0.02, -0.3), (-0.1, 1.2), (0.0, 1e-9)] {
+            let at = evaluate(&s, shift, z0, rho);
+            let h = 1e-6;
+            let g = |z0: f64, rho: f64| evaluate(&s, shift, z0, rho).jtr;
+            let (gp, gm) = (g(z0 + h, rho), g(z0 - h, rho));
+            let (rp, rm) = (g(z0, rho + h), g(z0, rho - h));
+            let fd = [
+                (gp[0] - gm[0]) / (2.0 * h),
+                (rp[0] - rm[0]) / (2.0 * h),
+                (rp[1] - rm[1]) / (2.0 * h),
+            ];
+            // The mixed term both ways.
+            let fd_mixed = (gp[1] - gm[1]) / (2.0 * h);
+            let scale = at.hess.iter().map(|v| v.abs()).fold(0.0, f64::max);
+            for (k, (a, b)) in at.hess.iter().zip(fd).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-6 * scale,
+                    "{z0} {rho} [{k}]: {a} vs {b}"
+                );
+            }
+            assert!((at.hess[1] - fd_mixed).abs() <= 1e-6 * scale);
+            // And the gradient is that of the (halved) cost.
+            let c = |z0: f64, rho: f64| 0.5 * evaluate(&s, shift, z0, rho).cost;
+            let dc = (c(z0 + h, rho) - c(z0 - h, rho)) / (2.0 * h);
+            assert!((at.jtr[0] - dc).abs() <= 1e-6 * at.jtr[0].abs().max(1e-3));
+        }
+    }
+
+    /// On a side that is no sphere, the Newton steps converge quadratically: a handful of
+    /// iterations to 1e-12 (Gauss–Newton took about 20 on such shapes), to the point
+    /// where the gradient of the cost vanishes.
+    #[test]
+    fn converges_quadratically_on_a_side_that_is_no_sphere() {
+        let s = squashed(40);
+        let f = fit_side(&s, &CFG).unwrap();
+        assert!(f.iterations <= 8, "{f:?}");
+        assert!(f.rms > 1e-3, "not a sphere: {f:?}");
+        let at = evaluate(&s, 0.0, f.z0, f.rho);
+        let scale = at.jtj[0].max(at.jtj[2]).sqrt() * at.cost.sqrt();
+        assert!(at.jtr.iter().all(|g| g.abs() <= 1e-10 * scale), "{at:?}");
     }
 
     #[test]
