@@ -2,9 +2,10 @@
 //!
 //! `cargo bench --bench decompose` (release). The mesh is a closed peanut-shaped solid
 //! of revolution generated in memory (two round bulbs joined by a waist, 250 rings ×
-//! 200 segments: 100,000 triangles), which the default budget splits into several
-//! domains. The decomposition runs in a one-thread rayon pool: the target is under 1 s
-//! on one core.
+//! 200 segments: 100,000 triangles). At the default budget (0.01 rad, 256 domains) the
+//! search runs to the limit — the waist's saddle fits no sphere to 0.01 rad — and the
+//! joining pass leaves about 245 domains: the bench times the whole search. The
+//! decomposition runs in a one-thread rayon pool: the target is under 1 s on one core.
 
 use std::sync::OnceLock;
 

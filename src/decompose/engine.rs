@@ -361,10 +361,7 @@ fn seeds<M: RegionModel>(model: &M, proxy: &M::Proxy, faces: &[u32]) -> Vec<u32>
 
 impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
     fn run(&mut self) {
-        loop {
-            let Some(w) = self.next_to_split() else {
-                break;
-            };
+        while let Some(w) = self.next_to_split() {
             if self.slots.len() >= self.cfg.max_regions {
                 self.limited = true;
                 break;
@@ -394,20 +391,22 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
     /// back the domains the budget does not need. Regions outside the budget are left
     /// as they are.
     fn join_within_budget(&mut self) {
-        let mut rejected: HashSet<(u64, u64)> = HashSet::new();
+        // Unions tried, by the two regions' versions: a region keeps its version until
+        // it changes, so each pair is fitted once.
+        let mut tried: HashMap<(u64, u64), Option<(M::Proxy, f64, f64)>> = HashMap::new();
         loop {
+            let key = |s: &Self, a: usize, b: usize| (s.slots[a].version, s.slots[b].version);
             let pairs: Vec<(usize, usize)> = self
                 .adjacent_pairs()
                 .into_iter()
                 .filter(|&(a, b)| self.slots[a].score <= 1.0 && self.slots[b].score <= 1.0)
-                .filter(|&(a, b)| {
-                    !rejected.contains(&(self.slots[a].version, self.slots[b].version))
-                })
                 .collect();
-            if pairs.is_empty() {
-                return;
-            }
-            let unions: Vec<Option<(M::Proxy, f64, f64)>> = pairs
+            let todo: Vec<(usize, usize)> = pairs
+                .iter()
+                .copied()
+                .filter(|&(a, b)| !tried.contains_key(&key(self, a, b)))
+                .collect();
+            let unions: Vec<Option<(M::Proxy, f64, f64)>> = todo
                 .par_iter()
                 .map(|&(a, b)| {
                     let faces = merged(&self.slots[a].faces, &self.slots[b].faces);
@@ -421,27 +420,23 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
                     (s <= 1.0).then_some((p, s, e))
                 })
                 .collect();
-            let mut best: Option<(usize, f64, f64)> = None;
-            for (k, u) in unions.iter().enumerate() {
-                match u {
-                    Some((_, s, e)) => {
-                        if best.is_none_or(|(_, bs, be)| {
-                            cmp_f64(*s, bs).then(cmp_f64(*e, be)) == Ordering::Less
-                        }) {
-                            best = Some((k, *s, *e));
-                        }
-                    }
-                    None => {
-                        let (a, b) = pairs[k];
-                        rejected.insert((self.slots[a].version, self.slots[b].version));
+            for (&(a, b), u) in todo.iter().zip(unions) {
+                tried.insert(key(self, a, b), u);
+            }
+            let mut best: Option<(usize, usize, f64, f64)> = None;
+            for &(a, b) in &pairs {
+                if let Some(Some((_, s, e))) = tried.get(&key(self, a, b)) {
+                    if best.is_none_or(|(_, _, bs, be)| {
+                        cmp_f64(*s, bs).then(cmp_f64(*e, be)) == Ordering::Less
+                    }) {
+                        best = Some((a, b, *s, *e));
                     }
                 }
             }
-            let Some((k, score, energy)) = best else {
+            let Some((a, b, score, energy)) = best else {
                 return;
             };
-            let (a, b) = pairs[k];
-            let Some((proxy, _, _)) = unions.into_iter().nth(k).flatten() else {
+            let Some(Some((proxy, _, _))) = tried.remove(&key(self, a, b)) else {
                 return;
             };
             let faces = merged(&self.slots[a].faces, &self.slots[b].faces);

@@ -390,7 +390,7 @@ const REFINE_ITERATIONS: usize = 2;
 /// Domains with fewer than twice this many elements are not split.
 const MIN_DOMAIN_FACES: usize = 8;
 /// Merge-and-resplit attempts after each split.
-const MERGE_ATTEMPTS: usize = 1;
+const MERGE_ATTEMPTS: usize = 0;
 /// Meshes of more than `PATCH_FACES × PATCHES` triangles are searched over about
 /// `PATCHES` patches.
 const PATCHES: usize = 4096;

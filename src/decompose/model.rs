@@ -547,27 +547,34 @@ impl<'a> LensModel<'a> {
                 *best = Some((ratio, proxy));
             }
         };
-        if own_axis {
+        // A lens along an axis the faces all face along is rejected once fitted: do not
+        // fit it. The fitter's own axis is, but for rods, the least-dispersion axis.
+        let moments = self.moments(faces).ok();
+        let paper_axis = moments.as_ref().map(|(axes, _)| axes.vectors[0]);
+        let two_sided = |axis: &Vec3| self.one_sidedness(axis, judge_on) <= SHELL_FLUX;
+        let own_worth = paper_axis.as_ref().is_none_or(two_sided);
+        if own_axis && own_worth {
             consider(&mut best, fit_faces(self.mesh, faces, &self.cfg));
         }
         if let Some(h) = lens_hint {
             let axis = h.fit.lens.axis();
-            consider(
-                &mut best,
-                fit_faces_along(self.mesh, faces, &axis, &self.cfg),
-            );
-        }
-        // Without a lens yet, the paper's axis (least dispersion), then the fitter's.
-        if best.is_none() {
-            if let Ok((axes, _)) = self.moments(faces) {
-                let axis = axes.vectors[0];
+            if two_sided(&axis) {
                 consider(
                     &mut best,
                     fit_faces_along(self.mesh, faces, &axis, &self.cfg),
                 );
             }
         }
-        if best.is_none() && !own_axis {
+        // Without a lens yet, the paper's axis (least dispersion), then the fitter's.
+        if best.is_none() {
+            if let Some(axis) = paper_axis.filter(two_sided) {
+                consider(
+                    &mut best,
+                    fit_faces_along(self.mesh, faces, &axis, &self.cfg),
+                );
+            }
+        }
+        if best.is_none() && !own_axis && own_worth {
             consider(&mut best, fit_faces(self.mesh, faces, &self.cfg));
         }
         // Faces far off the lens (a bridge to a neighbour, a stray sliver) pull a
