@@ -148,6 +148,10 @@ const FREE: u32 = u32::MAX;
 /// the two sides' faces and their proxies.
 type RankedCut<P> = (f64, f64, usize, Vec<u32>, Vec<u32>, P, P);
 
+/// A union of two regions as [`Engine::join_within_budget`] tried it: its proxy, score
+/// and energy when it meets the budget.
+type Union<P> = Option<(P, f64, f64)>;
+
 /// Grow-and-refit rounds spent on each candidate cut before the cuts are compared.
 const TRIAL_ROUNDS: usize = 2;
 /// A union explained by one proxy with at most this many times the energy of its two
@@ -393,7 +397,7 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
     fn join_within_budget(&mut self) {
         // Unions tried, by the two regions' versions: a region keeps its version until
         // it changes, so each pair is fitted once.
-        let mut tried: HashMap<(u64, u64), Option<(M::Proxy, f64, f64)>> = HashMap::new();
+        let mut tried: HashMap<(u64, u64), Union<M::Proxy>> = HashMap::new();
         loop {
             let key = |s: &Self, a: usize, b: usize| (s.slots[a].version, s.slots[b].version);
             let pairs: Vec<(usize, usize)> = self
@@ -406,7 +410,7 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
                 .copied()
                 .filter(|&(a, b)| !tried.contains_key(&key(self, a, b)))
                 .collect();
-            let unions: Vec<Option<(M::Proxy, f64, f64)>> = todo
+            let unions: Vec<Union<M::Proxy>> = todo
                 .par_iter()
                 .map(|&(a, b)| {
                     let faces = merged(&self.slots[a].faces, &self.slots[b].faces);
