@@ -60,12 +60,13 @@
 //! refract it as the thick lens they bound. A closed solid split finely has mostly
 //! shells: only a domain that reaches around the solid's rim holds both of its sides.
 //!
-//! Real scanned or coarse meshes often cannot meet a tight tolerance at all: the
-//! shading normals of a single triangle of a 500-triangle model, or the scanning
-//! noise of a face scan, already differ from any sphere by more than 0.01 rad of
-//! refraction. The search then stops at the limit or at domains too small to split,
-//! and says so ([`Stopped::MaxDomains`], [`Stopped::Resolution`]); a looser tolerance
-//! (0.05–0.1 rad) gives such meshes a handful of domains.
+//! Real scanned or coarse meshes often cannot meet a tight tolerance with a few
+//! hundred domains: the shading normals of the triangles of a 1000-triangle model, or
+//! the noise of a face scan, already differ from any sphere by more than the
+//! tolerance allows, and where the light leaves the glass steeply (near total internal
+//! reflection) a small normal error turns the ray a long way. The search then stops at
+//! the limit or at domains too small to split and says so ([`Stopped::MaxDomains`],
+//! [`Stopped::Resolution`]), with each domain's own error.
 //!
 //! ```
 //! use lensfit::decompose::{decompose, Budget};
