@@ -752,6 +752,21 @@ components:
                     normals:
                       type: string
                       enum: [smooth, faceted]
+                    domains:
+                      type: object
+                      additionalProperties: false
+                      description: Under paraxial-lens and exact-lens, split the mesh into lens domains under this budget (the `POST /v1/lenses` parameters of the same names and defaults) and refract through the lenses and shells each ray meets; one fitted lens when absent.
+                      properties:
+                        tolerance:
+                          type: number
+                          exclusiveMinimum: 0
+                        geometric_tolerance:
+                          type: number
+                          exclusiveMinimum: 0
+                        max_domains:
+                          type: integer
+                          minimum: 1
+                          maximum: 256
         material:
           oneOf:
             - type: object

@@ -65,6 +65,7 @@ fn scene(model: RefractionModel) -> Scene {
             shape: Shape::Mesh(MeshShape {
                 mesh,
                 normals: NormalMode::Auto,
+                domains: None,
             }),
             material: Material::Glass(Glass::clear(1.5)),
         }],

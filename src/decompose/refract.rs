@@ -29,6 +29,32 @@ pub struct DomainLenses {
     placed: Vec<PlacedLens>,
     /// Per domain, lens or shell.
     kinds: Vec<DomainKind>,
+    /// Per domain, a sphere (centre, radius) around its caps: a ray that misses it
+    /// misses the domain, without a trace.
+    bounds: Vec<(Vec3, f64)>,
+}
+
+/// A sphere around the caps of `lens` (within its aperture): centred midway between the
+/// vertices, its radius the aperture plus the half-thickness plus both sags (a cap
+/// beyond its sphere's equator bulges by at most the sphere's radius).
+fn bounds(lens: &Lens) -> (Vec3, f64) {
+    let a = lens.aperture.abs();
+    let sag = |rho: f64| {
+        let r = 1.0 / rho.abs();
+        if a < r { r - (r * r - a * a).sqrt() } else { r }
+    };
+    let mid = lens.center + lens.axis() * (lens.v1 + 0.5 * lens.thickness);
+    let radius = a + 0.5 * lens.thickness.abs() + sag(lens.rho1) + sag(lens.rho2);
+    (mid, radius * (1.0 + 1e-9))
+}
+
+/// Whether the ray from `p` along unit `d` meets the ball `(c, r)` ahead of `p` (or
+/// starts in it).
+fn meets(p: &Vec3, d: &Vec3, (c, r): &(Vec3, f64)) -> bool {
+    let o = c - p;
+    let along = o.dot(d);
+    let miss2 = (o - d * along).norm_squared();
+    miss2 <= r * r && (along >= 0.0 || o.norm_squared() <= r * r)
 }
 
 /// What a ray did through the domains.
@@ -95,6 +121,7 @@ impl DomainLenses {
         DomainLenses {
             placed: parts.iter().map(|(l, _)| placed(l)).collect(),
             kinds: parts.iter().map(|(_, k)| *k).collect(),
+            bounds: parts.iter().map(|(l, _)| bounds(l)).collect(),
         }
     }
 
@@ -186,7 +213,9 @@ impl DomainLenses {
         let eps = 1e-9 * (1.0 + point.norm());
         let mut best: Option<(f64, usize, Step)> = None;
         for (i, p) in self.placed.iter().enumerate() {
-            if done.get(i).copied().unwrap_or(true) {
+            if done.get(i).copied().unwrap_or(true)
+                || self.bounds.get(i).is_some_and(|b| !meets(point, dir, b))
+            {
                 continue;
             }
             let (t, step) = match self.kinds.get(i) {

@@ -64,6 +64,7 @@ pub fn scene(width: u32, height: u32) -> Result<Scene> {
             shape: Shape::Mesh(MeshShape {
                 mesh: Arc::new(lens),
                 normals: NormalMode::Auto,
+                domains: None,
             }),
             material: shiny(1.5, [0.92, 0.97, 1.0]),
         },

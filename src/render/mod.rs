@@ -39,6 +39,7 @@ use std::time::Instant;
 
 use glam::Vec3 as V3;
 
+use crate::decompose::{self, refract::DomainLenses};
 use crate::envmap::{self, Environment};
 use crate::error::{Error, Result};
 use crate::fit::{self, FitConfig};
@@ -367,6 +368,8 @@ impl Prepared {
                 let mut inverted = Vec::with_capacity(o.domains.len());
                 for d in &o.domains {
                     let u = match d {
+                        // Several planes along one ray: sampled directly.
+                        Domain::Split(_) => continue,
                         Domain::Fixed(l) => l.lens.axis(),
                         Domain::Ball(b) => {
                             let v = b.center - camera.origin;
@@ -651,6 +654,7 @@ impl Prepared {
                 let w = mirror(u) * to_f64(*exit);
                 Some(inverted.sample(to_v3(&w)))
             }
+            Domain::Split(_) => None,
         }
     }
 
@@ -783,11 +787,25 @@ fn prepare_object(
             Shape::Mesh(m) => {
                 let incident = obj.center() - camera.origin;
                 let cfg = FitConfig::new(g.ior, Some(incident).filter(|v| v.norm() > 0.0))?;
-                let fitted = fit::fit_lens(&m.mesh, &cfg).map_err(|e| Error::SceneResource {
+                let wrap = |e: Error| Error::SceneResource {
                     field: field("shape.mesh"),
                     source: Box::new(e),
-                })?;
-                Domain::Fixed(FixedLens::new(fitted.lens))
+                };
+                match &m.domains {
+                    None => {
+                        let fitted = fit::fit_lens(&m.mesh, &cfg).map_err(wrap)?;
+                        Domain::Fixed(FixedLens::new(fitted.lens))
+                    }
+                    Some(budget) => {
+                        let d = decompose::decompose_with(&m.mesh, budget, &cfg).map_err(wrap)?;
+                        match d.domains.as_slice() {
+                            [one] if one.kind == decompose::DomainKind::Lens => {
+                                Domain::Fixed(FixedLens::new(one.fit.lens))
+                            }
+                            _ => Domain::Split(Arc::new(DomainLenses::new(&d))),
+                        }
+                    }
+                }
             }
         }])
     };

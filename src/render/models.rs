@@ -46,11 +46,14 @@
 
 use glam::Vec3 as V3;
 
+use std::sync::Arc;
+
+use crate::decompose::refract::DomainLenses;
 use crate::fit::Lens;
 use crate::math::{Mat3, Vec2, Vec3};
 use crate::optics::ThickLens;
 use crate::optics::snell::{Refraction, refract};
-use crate::optics::trace::{Ray, Status, TraceOptions, trace_exact, trace_exact_from};
+use crate::optics::trace::{Model, Ray, Status, TraceOptions, trace_exact, trace_exact_from};
 use crate::render::scene::{LensShape, RefractionModel, SphereShape};
 
 /// How a ray fared through a model.
@@ -99,12 +102,15 @@ impl BallLens {
 }
 
 /// One lens domain of a translucent object.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum Domain {
     /// A lens fixed in the world (a `lens` shape, or fitted to a mesh domain).
     Fixed(FixedLens),
     /// A sphere's ball lens, oriented per ray.
     Ball(BallLens),
+    /// A mesh split into several lens domains ([`crate::decompose`]): a ray crosses
+    /// the lenses and shells it meets in order ([`DomainLenses::refract`]).
+    Split(Arc<DomainLenses>),
 }
 
 /// A lens fixed in the world with its prescription and eq. 8 coefficients for both
@@ -197,6 +203,9 @@ pub enum FrameDomain {
         /// `γ`.
         gamma: f32,
     },
+    /// Several domains: traced per ray in `f64` ([`through_domains`]), nothing to
+    /// prepare.
+    Split,
 }
 
 impl FrameDomain {
@@ -230,6 +239,7 @@ impl FrameDomain {
                 radius: f(b.radius),
                 gamma: f(b.gamma),
             },
+            Domain::Split(_) => FrameDomain::Split,
         }
     }
 
@@ -292,6 +302,8 @@ impl FrameDomain {
                 // S' ⟂ dir, so this is unit by construction.
                 (s + dir * (1.0 - m2).sqrt(), ExitStatus::Ok)
             }
+            // Answered from the domain itself ([`exit_direction`]).
+            FrameDomain::Split => (dir, ExitStatus::Miss),
         }
     }
 }
@@ -344,6 +356,30 @@ pub fn paraxial_f64(domain: &Domain, origin: &Vec3, dir: &Vec3) -> (Vec3, ExitSt
         Domain::Ball(b) => ball_trace(b, origin, dir, |lens, ray| {
             crate::optics::trace::trace_paraxial(lens, ray)
         }),
+        Domain::Split(d) => through_domains(d, origin, dir, Model::Paraxial, 0),
+    }
+}
+
+/// The camera ray from `origin` along unit `dir` (world) through the domains of a split
+/// mesh, by `model`: `Ok` with the final direction when it left every domain it met,
+/// `Tir` when total internal reflection stopped it or it ended inside the glass (the
+/// shells it met do not close around it), `Miss` when it met none.
+pub fn through_domains(
+    d: &DomainLenses,
+    origin: &Vec3,
+    dir: &Vec3,
+    model: Model,
+    max_bounces: u32,
+) -> (Vec3, ExitStatus) {
+    let opts = TraceOptions {
+        max_internal_reflections: max_bounces,
+        ..TraceOptions::default()
+    };
+    let r = d.refract(origin, dir, model, &opts);
+    match r.status {
+        _ if r.crossed.is_empty() => (*dir, ExitStatus::Miss),
+        Status::Ok if !r.inside => (r.direction.normalize(), ExitStatus::Ok),
+        _ => (*dir, ExitStatus::Tir),
     }
 }
 
@@ -369,6 +405,7 @@ pub fn exact(domain: &Domain, origin: &Vec3, dir: &Vec3, max_bounces: u32) -> (V
             }
         }
         Domain::Ball(b) => ball_trace(b, origin, dir, |lens, ray| trace_exact(lens, ray, &opts)),
+        Domain::Split(d) => through_domains(d, origin, dir, Model::Exact, max_bounces),
     }
 }
 
@@ -443,6 +480,10 @@ pub fn exit_direction(
             }
         }
         RefractionModel::ParaxialLens => match domain {
+            Some((Domain::Split(d), _)) => {
+                let (d, s) = through_domains(d, inc.origin, &to_f64(inc.dir), Model::Paraxial, 0);
+                (to_v3(&d), s)
+            }
             Some((_, fd)) => fd.paraxial(inc.dir),
             None => (inc.dir, ExitStatus::Miss),
         },

@@ -22,6 +22,7 @@ use std::sync::Arc;
 
 use serde::Deserialize;
 
+use crate::decompose::Budget;
 use crate::error::{Error, Result};
 use crate::math::Mat3;
 use crate::math::Vec3;
@@ -199,6 +200,26 @@ pub struct MeshDto {
     /// creases) or `"faceted"`.
     #[serde(default)]
     pub normals: Option<String>,
+    /// Split the mesh into lens domains under this budget for the lens models (one
+    /// fitted lens when absent).
+    #[serde(default)]
+    pub domains: Option<DomainsDto>,
+}
+
+/// A lens-domain budget as written: the `lensfit fit` flags of the same names, each
+/// defaulting as there.
+#[derive(Clone, Copy, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DomainsDto {
+    /// Optical tolerance, radians.
+    #[serde(default)]
+    pub tolerance: Option<f64>,
+    /// Geometric tolerance, a fraction of the mesh's size.
+    #[serde(default)]
+    pub geometric_tolerance: Option<f64>,
+    /// Most domains.
+    #[serde(default)]
+    pub max_domains: Option<usize>,
 }
 
 /// A material as written: `{"glass": {…}}` or `{"opaque": {…}}`.
@@ -301,11 +322,14 @@ pub struct SceneLimits {
     pub max_env_resolution: u32,
     /// Largest `max_depth`.
     pub max_depth: u32,
+    /// Largest `max_domains` of a mesh's lens domains.
+    pub max_domains: usize,
 }
 
 impl Default for SceneLimits {
     /// Generous limits for the command line: 16384² pixels, 4096 spp, 2³⁴ samples,
-    /// 4096 objects, 2²⁶ triangles, 4096² cube faces, depth 64.
+    /// 4096 objects, 2²⁶ triangles, 4096² cube faces, depth 64, 1024 lens domains per
+    /// mesh.
     fn default() -> Self {
         SceneLimits {
             max_pixels: 16_384 * 16_384,
@@ -315,6 +339,7 @@ impl Default for SceneLimits {
             max_triangles: 1 << 26,
             max_env_resolution: 4096,
             max_depth: 64,
+            max_domains: 1024,
         }
     }
 }
@@ -569,6 +594,9 @@ pub struct MeshShape {
     pub mesh: Arc<Mesh>,
     /// How its shading normals are made ([`NormalMode::Auto`] or [`NormalMode::Faceted`]).
     pub normals: NormalMode,
+    /// Under the lens models, split it into lens domains under this budget
+    /// ([`crate::decompose`]); `None` fits it with one lens.
+    pub domains: Option<Budget>,
 }
 
 /// A validated shape.
@@ -847,6 +875,7 @@ impl Scene {
                 i,
                 resolver,
                 limits.max_triangles.saturating_sub(triangles),
+                limits.max_domains,
             )?;
             if let Shape::Mesh(m) = &obj.shape {
                 triangles = triangles.saturating_add(m.mesh.triangles().len());
@@ -1278,6 +1307,7 @@ fn lift_object(
     i: usize,
     resolver: &dyn Resolver,
     triangle_budget: usize,
+    max_domains: usize,
 ) -> Result<Object> {
     let base = format!("objects[{i}]");
     let shape = match &o.shape {
@@ -1308,6 +1338,7 @@ fn lift_object(
             &format!("{base}.shape.mesh"),
             resolver,
             triangle_budget,
+            max_domains,
         )?),
     };
     let file_ior = match &shape {
@@ -1446,7 +1477,13 @@ fn check_lens(l: &LensShape, f: &str) -> Result<()> {
     }
 }
 
-fn lift_mesh(m: &MeshDto, f: &str, resolver: &dyn Resolver, budget: usize) -> Result<MeshShape> {
+fn lift_mesh(
+    m: &MeshDto,
+    f: &str,
+    resolver: &dyn Resolver,
+    budget: usize,
+    max_domains: usize,
+) -> Result<MeshShape> {
     let given = [m.obj.is_some(), m.gltf_base64.is_some(), m.path.is_some()]
         .iter()
         .filter(|b| **b)
@@ -1507,9 +1544,29 @@ fn lift_mesh(m: &MeshDto, f: &str, resolver: &dyn Resolver, budget: usize) -> Re
     } else {
         mesh
     };
+    let domains = match m.domains {
+        None => None,
+        Some(d) => {
+            let defaults = Budget::default();
+            let budget = Budget {
+                tolerance: d.tolerance.unwrap_or(defaults.tolerance),
+                geometric: d.geometric_tolerance,
+                max_domains: d.max_domains.unwrap_or(defaults.max_domains),
+            };
+            budget.validate().map_err(wrap(format!("{f}.domains")))?;
+            if budget.max_domains > max_domains {
+                return Err(field_err(
+                    format!("{f}.domains.max_domains"),
+                    format!("must be at most {max_domains}, got {}", budget.max_domains),
+                ));
+            }
+            Some(budget)
+        }
+    };
     Ok(MeshShape {
         mesh: Arc::new(mesh),
         normals,
+        domains,
     })
 }
 

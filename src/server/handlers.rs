@@ -199,6 +199,7 @@ pub fn scene_limits(limits: &Limits) -> SceneLimits {
         max_triangles: limits.max_triangles,
         max_env_resolution: 1024,
         max_depth: 64,
+        max_domains: 256,
     }
 }
 

@@ -742,3 +742,75 @@ fn the_result_does_not_depend_on_the_thread_count() {
     assert_eq!(one.assignment, three.assignment);
     assert_eq!(one, three);
 }
+
+/// `exact-lens` and `paraxial-lens` through a mesh's lens domains (`"domains"` on the
+/// mesh): the fused pair rendered through its two fitted lenses bends the rays as the
+/// ray-traced mesh does, far closer than one lens fitted to the whole pair.
+#[test]
+fn the_lens_models_render_a_mesh_through_its_domains() {
+    use lensfit::render::scene::{RefuseFiles, Scene, SceneLimits};
+    use lensfit::render::{RenderOptions, render};
+    let mesh = fused_pair(&LENS_A, &LENS_B, 0.05);
+    let obj = lensfit::mesh::obj::write_obj(&mesh);
+    let scene = |model: &str, domains: &str| {
+        let json = serde_json::json!({
+            "camera": {"position": [-0.1, 0.0, -8.0], "look_at": [-0.1, 0.0, 0.0],
+                       "up": [0, 1, 0], "fov_y_deg": 16, "width": 96, "height": 48},
+            "environment": {"kind": "grid", "resolution": 64},
+            "objects": [{"shape": {"mesh": serde_json::from_str::<serde_json::Value>(
+                &format!(r#"{{"obj": {}{domains}}}"#, serde_json::to_string(&obj).unwrap())
+            ).unwrap()}, "material": {"glass": {"ior": 1.5}}}],
+            "refraction": model
+        });
+        Scene::from_json(
+            json.to_string().as_bytes(),
+            &SceneLimits::default(),
+            &RefuseFiles,
+        )
+        .unwrap()
+    };
+    let options = RenderOptions {
+        directions: true,
+        ..RenderOptions::default()
+    };
+    let dirs = |s: &Scene| render(s, &options).unwrap().directions.unwrap();
+    let truth = dirs(&scene("ray-traced", ""));
+    // The pixels where the ray-traced mesh bends the ray: the glass.
+    let plain = dirs(&scene("none", ""));
+    let glass: Vec<usize> = (0..truth.len())
+        .filter(|&i| {
+            let (a, b) = (truth[i], plain[i]);
+            (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f32::max) > 1e-4
+        })
+        .collect();
+    assert!(glass.len() > 1000, "{} glass pixels", glass.len());
+    let angle = |a: [f32; 3], b: [f32; 3]| {
+        let a = Vec3::new(a[0].into(), a[1].into(), a[2].into());
+        let b = Vec3::new(b[0].into(), b[1].into(), b[2].into());
+        a.cross(&b).norm().atan2(a.dot(&b))
+    };
+    // The median angle to the ray-traced directions over the glass pixels.
+    let median_error = |frame: &[[f32; 3]]| {
+        let mut e: Vec<f64> = glass.iter().map(|&i| angle(frame[i], truth[i])).collect();
+        e.sort_by(f64::total_cmp);
+        e[e.len() / 2]
+    };
+    let split = r#", "domains": {"tolerance": 0.01, "max_domains": 4}"#;
+    let one = median_error(&dirs(&scene("exact-lens", "")));
+    let two = median_error(&dirs(&scene("exact-lens", split)));
+    let paraxial = median_error(&dirs(&scene("paraxial-lens", split)));
+    eprintln!(
+        "median angle to ray-traced: one lens {one:.4}, two domains {two:.4}, paraxial {paraxial:.4}"
+    );
+    // One lens cannot stand for two different ones; the two domains do, up to the
+    // tessellation (24 rings × 64 segments) and the seam between them.
+    assert!(two < 2e-3, "{two}");
+    assert!(one > 10.0 * two, "{one} vs {two}");
+    // Paraxial through the same domains: its own error, small for this narrow view.
+    assert!(paraxial < 0.05 && paraxial < one, "{paraxial}");
+    // A budget over the scene's limit is refused, naming the field.
+    let json = r#"{"camera": {"position": [0,0,5], "look_at": [0,0,0], "up": [0,1,0], "fov_y_deg": 30, "width": 8, "height": 8},
+        "objects": [{"shape": {"mesh": {"obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "domains": {"max_domains": 5000}}}}]}"#;
+    let err = Scene::from_json(json.as_bytes(), &SceneLimits::default(), &RefuseFiles).unwrap_err();
+    assert!(err.to_string().contains("max_domains"), "{err}");
+}
