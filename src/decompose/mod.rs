@@ -344,14 +344,15 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
         .into_par_iter()
         .enumerate()
         .map(|(id, r)| {
-            // The full fit, or the search's proxy where that is better over every face
-            // (the full fit compares its candidates on a sample).
+            // The full fit, or the search's proxy (fitted on a sample) where the full fit
+            // misses the budget and that is better over every face (the full fit
+            // compares its candidates on a sample).
             let searched = face_model.judge(&r.proxy, &r.faces);
             let (proxy, (error, meets_budget)) = match face_model.fit_all(&r.faces, Some(&r.proxy))
             {
                 Ok(p) => {
                     let full = face_model.judge(&p, &r.faces);
-                    if face_model.ratio(&full.0) <= face_model.ratio(&searched.0) {
+                    if full.1 || face_model.ratio(&full.0) <= face_model.ratio(&searched.0) {
                         (p, full)
                     } else {
                         (r.proxy, searched)
