@@ -197,6 +197,19 @@ pub(crate) fn partition<M: RegionModel, G: FaceGraph>(
     initial: Vec<Vec<u32>>,
     cfg: EngineConfig,
 ) -> Result<Partition<M::Proxy>> {
+    let frozen = vec![false; initial.len()];
+    partition_frozen(model, graph, initial, &frozen, cfg)
+}
+
+/// [`partition`], leaving the initial regions marked in `frozen` as they are (never
+/// split: the caller knows they meet the budget better than the model's estimate).
+pub(crate) fn partition_frozen<M: RegionModel, G: FaceGraph>(
+    model: &M,
+    graph: &G,
+    initial: Vec<Vec<u32>>,
+    frozen: &[bool],
+    cfg: EngineConfig,
+) -> Result<Partition<M::Proxy>> {
     let n = graph.face_count();
     let mut labels = vec![FREE; n];
     for (r, faces) in initial.iter().enumerate() {
@@ -221,7 +234,7 @@ pub(crate) fn partition<M: RegionModel, G: FaceGraph>(
             proxy,
             score,
             energy,
-            splittable: true,
+            splittable: !frozen.get(version).copied().unwrap_or(false),
             version: version as u64,
         });
     }

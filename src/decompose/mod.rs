@@ -90,7 +90,7 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::fit::{FitConfig, LensFit};
-use crate::mesh::{Mesh, adjacency, components};
+use crate::mesh::{Mesh, adjacency, components, triangle_areas, triangle_normals};
 use engine::EngineConfig;
 use model::{Elements, LensModel, PatchGraph, Proxy, patches};
 
@@ -219,6 +219,10 @@ pub struct Domain {
     pub error: DomainError,
     /// Whether the errors are within the budget.
     pub meets_budget: bool,
+    /// The outward normals of its faces (by their winding) point along its lens's
+    /// axis, on the whole (area-weighted): for a shell of a solid, light along the axis
+    /// leaves the glass there rather than entering it.
+    pub outward_along_axis: bool,
 }
 
 /// A mesh split into lens domains.
@@ -307,20 +311,37 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
         // Search over patches, then refine the boundaries face by face.
         let (patch_of, members) = patches(&graph, &faces, n.div_ceil(PATCHES));
         let patch_graph = PatchGraph::new(&graph, &patch_of, &members);
-        let mut initial: Vec<Vec<u32>> = parts
+        // The parts as patches, in the order of their first patch, with their index.
+        let mut initial: Vec<(Vec<u32>, usize)> = parts
             .iter()
-            .map(|p| {
+            .enumerate()
+            .map(|(k, p)| {
                 let mut v: Vec<u32> = p.iter().map(|&f| patch_of[f as usize]).collect();
                 v.sort_unstable();
                 v.dedup();
-                v
+                (v, k)
             })
             .collect();
-        initial.sort_by_key(|v| v[0]);
+        initial.sort_by_key(|v| v.0[0]);
         let patch_el = faces.patches(members);
         let patch_model = LensModel::new(mesh, cfg, budget, patch_el);
-        let coarse = engine::partition(&patch_model, &patch_graph, initial, engine_cfg)?;
         let face_model = LensModel::new(mesh, cfg, budget, faces);
+        // A patch stands for its faces by its centroid, which lies off a curved surface
+        // by the faces' sag: the patches overestimate a smooth part's error. A part
+        // whose one lens meets the budget face by face is not searched at all.
+        let frozen: Vec<bool> = initial
+            .par_iter()
+            .map(|&(_, k)| {
+                let mut tris = parts[k].clone();
+                tris.sort_unstable();
+                face_model
+                    .fit_all(&tris, None)
+                    .is_ok_and(|p| face_model.judge(&p, &tris).1)
+            })
+            .collect();
+        let initial: Vec<Vec<u32>> = initial.into_iter().map(|(v, _)| v).collect();
+        let coarse =
+            engine::partition_frozen(&patch_model, &patch_graph, initial, &frozen, engine_cfg)?;
         let mut regions: Vec<(Vec<u32>, Proxy)> = coarse
             .regions
             .into_iter()
@@ -337,6 +358,7 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
         let part = engine::partition(&face_model, &graph, parts, engine_cfg)?;
         (face_model, part)
     };
+    let (normals, areas) = (triangle_normals(mesh), triangle_areas(mesh));
     // The search's proxies were fitted on samples: fit every domain in full.
     let count = part.regions.len();
     let domains: Vec<Domain> = part
@@ -360,6 +382,12 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
                 }
                 Err(_) => (r.proxy, searched),
             };
+            let axis = proxy.fit.lens.axis();
+            let flux: f64 = r
+                .faces
+                .iter()
+                .filter_map(|&f| Some(areas.get(f as usize)? * normals.get(f as usize)?.dot(&axis)))
+                .sum();
             Domain {
                 id,
                 meets_budget,
@@ -367,6 +395,7 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
                 kind: proxy.kind,
                 error,
                 faces: r.faces,
+                outward_along_axis: flux > 0.0,
             }
         })
         .collect();

@@ -704,6 +704,46 @@ fn cap_root(c: f64, v: f64, p: &Vec3, u: &Vec3) -> Option<f64> {
     best
 }
 
+/// Both distances `t` along the line `p + t u` (unit `u`, in the frame of a surface with
+/// its vertex at the origin and its axis `+z`) to the sphere of curvature `rho` (the
+/// plane `z = 0` for `rho = 0`), ascending, `NaN` where there is none: the vertex-form
+/// quadratic `ρt² − 2Bt + C = 0` solved from the foot of the perpendicular from the
+/// vertex, without cancellation as `ρ → 0`. Either root may lie behind `p` or beyond
+/// the sphere's equator; the caller picks.
+///
+/// ```
+/// use lensfit::math::Vec3;
+/// use lensfit::optics::trace::sphere_roots;
+/// // The unit sphere through the origin, centre (0, 0, 1), crossed along its axis.
+/// let t = sphere_roots(1.0, &Vec3::new(0.0, 0.0, -1.0), &Vec3::z());
+/// assert!((t[0] - 1.0).abs() < 1e-15 && (t[1] - 3.0).abs() < 1e-15);
+/// ```
+pub fn sphere_roots(rho: f64, p: &Vec3, u: &Vec3) -> [f64; 2] {
+    let (s, q) = foot(0.0, p, u);
+    let b = u.z - rho * q.dot(u);
+    let cc = rho * q.norm_squared() - 2.0 * q.z;
+    let disc = b * b - rho * cc;
+    let mut roots = [f64::NAN; 2];
+    if disc.is_nan() || disc < 0.0 {
+        return roots;
+    }
+    if rho == 0.0 {
+        if b != 0.0 {
+            roots[0] = s + cc / (2.0 * b);
+        }
+        return roots;
+    }
+    let big = b + disc.sqrt().copysign(b);
+    roots[0] = s + big / rho;
+    if big != 0.0 {
+        roots[1] = s + cc / big;
+    }
+    if roots[1] < roots[0] {
+        roots.swap(0, 1);
+    }
+    roots
+}
+
 fn parallel_miss(origin: &Vec3, dir: &Vec3) -> TraceResult {
     TraceResult {
         status: Status::Miss,

@@ -802,7 +802,9 @@ fn prepare_object(
                             [one] if one.kind == decompose::DomainKind::Lens => {
                                 Domain::Fixed(FixedLens::new(one.fit.lens))
                             }
-                            _ => Domain::Split(Arc::new(DomainLenses::new(&d))),
+                            _ => {
+                                Domain::Split(Arc::new(DomainLenses::with_footprints(&d, &m.mesh)))
+                            }
                         }
                     }
                 }
