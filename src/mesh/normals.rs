@@ -14,7 +14,9 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::math::Vec3;
-use crate::mesh::topology::{EdgeGroups, UnionFind, cross, slot, unit, weld_by_position};
+#[cfg(test)]
+use crate::mesh::topology::{EdgeGroups, UnionFind, slot};
+use crate::mesh::topology::{cross, unit, weld_by_position};
 use crate::mesh::{Mesh, PAR_MIN_LEN};
 
 /// Where shading normals come from.
@@ -116,7 +118,185 @@ pub fn shading_normals(mesh: &Mesh, options: &NormalOptions) -> Result<Vec<[Vec3
     }
 }
 
+/// Smooth normals, one vertex fan at a time.
+///
+/// The corners around each welded vertex (its fan, listed in increasing corner index by
+/// a counting sort) are joined across the fan's smooth edges: an edge from the vertex to
+/// `x` lies in exactly the fan's corners whose triangle holds `x`, so whether it has
+/// exactly two triangles, and whether their normals are within the crease angle, is
+/// known inside the fan. A small union–find per fan (the smallest corner the root) then
+/// sums each group's corner weights in increasing corner order. This is the same
+/// relation and the same sums, bit for bit, as one union–find over all corners of the
+/// mesh joined edge by edge (the test below checks it against that), with all the work
+/// in cache-sized, independent pieces that run in parallel.
 fn smooth(mesh: &Mesh, cos_crease: f64, weighting: NormalWeighting) -> Vec<[Vec3; 3]> {
+    let tris = mesh.triangles();
+    let positions = mesh.positions();
+    let weld = weld_by_position(mesh);
+    let units: Vec<Vec3> = tris
+        .par_iter()
+        .with_min_len(PAR_MIN_LEN)
+        .map(|&t| unit(cross(mesh, t)))
+        .collect();
+
+    // Corners by welded vertex: `fan[start[v]..start[v + 1]]`, increasing; `pos[c]` is
+    // where corner `c` sits in `fan`.
+    let nv = weld.len();
+    let mut start = vec![0u32; nv + 1];
+    for t in tris {
+        for &i in t {
+            start[weld[i as usize] as usize + 1] += 1;
+        }
+    }
+    for v in 0..nv {
+        start[v + 1] += start[v];
+    }
+    let mut fill = start.clone();
+    let mut fan = vec![0u32; tris.len() * 3];
+    let mut pos = vec![0u32; tris.len() * 3];
+    for (c, &i) in tris.iter().flatten().enumerate() {
+        let at = &mut fill[weld[i as usize] as usize];
+        fan[*at as usize] = c as u32;
+        pos[c] = *at;
+        *at += 1;
+    }
+    drop(fill);
+
+    let angles: Vec<[f64; 3]> = match weighting {
+        NormalWeighting::Area => Vec::new(),
+        NormalWeighting::Angle => tris
+            .par_iter()
+            .with_min_len(PAR_MIN_LEN)
+            .map(|&t| corner_angles(positions, t))
+            .collect(),
+    };
+    // The weight of corner c = 3t + k.
+    let weight = |c: usize| -> Vec3 {
+        let t = c / 3;
+        match weighting {
+            NormalWeighting::Area => cross(mesh, tris[t]),
+            NormalWeighting::Angle => units[t] * angles.get(t).map_or(0.0, |a| a[c % 3]),
+        }
+    };
+
+    // Per fan position, its corner's normal; fans are cut into runs of vertices, each
+    // run a contiguous share of `fan`.
+    const RUN: usize = 2048;
+    let mut normals = vec![Vec3::zeros(); fan.len()];
+    let mut shares: Vec<(usize, &mut [Vec3])> = Vec::with_capacity(nv.div_ceil(RUN));
+    let mut rest: &mut [Vec3] = &mut normals;
+    for v0 in (0..nv).step_by(RUN) {
+        let v1 = (v0 + RUN).min(nv);
+        let len = (start[v1] - start[v0]) as usize;
+        let (share, tail) = rest.split_at_mut(len);
+        shares.push((v0, share));
+        rest = tail;
+    }
+    let run = |(v0, share): (usize, &mut [Vec3])| {
+        let v1 = (v0 + RUN).min(nv);
+        let base = start[v0] as usize;
+        // Reused per fan: (other vertex, fan index) pairs, union–find parents, sums.
+        let mut ends: Vec<(u32, u32)> = Vec::new();
+        let mut parent: Vec<u32> = Vec::new();
+        let mut sums: Vec<Vec3> = Vec::new();
+        for v in v0..v1 {
+            let (lo, hi) = (start[v] as usize, start[v + 1] as usize);
+            let corners = &fan[lo..hi];
+            let m = corners.len();
+            ends.clear();
+            for (i, &c) in corners.iter().enumerate() {
+                let (t, k) = (c as usize / 3, c as usize % 3);
+                let tri = tris[t];
+                ends.push((weld[tri[(k + 1) % 3] as usize], i as u32));
+                ends.push((weld[tri[(k + 2) % 3] as usize], i as u32));
+            }
+            ends.sort_unstable();
+            parent.clear();
+            parent.extend(0..m as u32);
+            let find = |parent: &mut Vec<u32>, mut x: u32| {
+                while parent[x as usize] != x {
+                    let grand = parent[parent[x as usize] as usize];
+                    parent[x as usize] = grand;
+                    x = grand;
+                }
+                x
+            };
+            let mut j = 0;
+            while j < ends.len() {
+                let x = ends[j].0;
+                let mut e = j + 1;
+                while e < ends.len() && ends[e].0 == x {
+                    e += 1;
+                }
+                // The edge (v, x) is smooth when exactly two triangles share it and
+                // their normals lie within the crease angle.
+                if e - j == 2 {
+                    let (a, b) = (ends[j].1, ends[j + 1].1);
+                    let (ta, tb) = (corners[a as usize] / 3, corners[b as usize] / 3);
+                    if units[ta as usize].dot(&units[tb as usize]) >= cos_crease {
+                        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+                        if ra != rb {
+                            parent[ra.max(rb) as usize] = ra.min(rb);
+                        }
+                    }
+                }
+                j = e;
+            }
+            sums.clear();
+            sums.resize(m, Vec3::zeros());
+            for (i, &c) in corners.iter().enumerate() {
+                let r = find(&mut parent, i as u32) as usize;
+                sums[r] += weight(c as usize);
+            }
+            for s in sums.iter_mut() {
+                *s = unit(*s);
+            }
+            for (i, &c) in corners.iter().enumerate() {
+                let s = sums[find(&mut parent, i as u32) as usize];
+                // A group whose weights cancel (a needle fan) falls back to the face normal.
+                share[lo - base + i] = if s == Vec3::zeros() {
+                    units[c as usize / 3]
+                } else {
+                    s
+                };
+            }
+        }
+    };
+    if shares.len() == 1 {
+        shares.into_iter().for_each(run);
+    } else {
+        shares.into_par_iter().for_each(run);
+    }
+    pos.par_chunks(3)
+        .with_min_len(PAR_MIN_LEN)
+        .map(|p| [0, 1, 2].map(|k| normals[p[k] as usize]))
+        .collect()
+}
+
+/// The interior angles of triangle `t` at its three corners: two by the arc cosine of
+/// their edges' cosine (three edge lengths per triangle, each shared by two corners), the
+/// third as what is left of π (never below 0).
+#[inline]
+fn corner_angles(positions: &[Vec3], t: [u32; 3]) -> [f64; 3] {
+    let [a, b, c] = t.map(|i| positions[i as usize]);
+    let (ab, bc, ca) = (b - a, c - b, a - c);
+    let (lab, lbc, lca) = (ab.norm(), bc.norm(), ca.norm());
+    let angle = |dot: f64, l: f64| {
+        if l > 0.0 {
+            (dot / l).clamp(-1.0, 1.0).acos()
+        } else {
+            0.0
+        }
+    };
+    let at_a = angle(-ab.dot(&ca), lab * lca);
+    let at_b = angle(-bc.dot(&ab), lbc * lab);
+    [at_a, at_b, (std::f64::consts::PI - at_a - at_b).max(0.0)]
+}
+
+/// The smooth normals by one union–find over every corner of the mesh, joined edge by
+/// edge: the definition [`smooth`] is checked against.
+#[cfg(test)]
+fn smooth_by_edges(mesh: &Mesh, cos_crease: f64, weighting: NormalWeighting) -> Vec<[Vec3; 3]> {
     let tris = mesh.triangles();
     let positions = mesh.positions();
     let weld = weld_by_position(mesh);
@@ -153,14 +333,7 @@ fn smooth(mesh: &Mesh, cos_crease: f64, weighting: NormalWeighting) -> Vec<[Vec3
         .with_min_len(PAR_MIN_LEN)
         .map(|t| match weighting {
             NormalWeighting::Area => [crosses[t]; 3],
-            NormalWeighting::Angle => {
-                let tri = tris[t];
-                [0, 1, 2].map(|k| {
-                    let p = |j: usize| positions[tri[(k + j) % 3] as usize];
-                    let (e1, e2) = (p(1) - p(0), p(2) - p(0));
-                    units[t] * e1.angle(&e2)
-                })
-            }
+            NormalWeighting::Angle => corner_angles(positions, tris[t]).map(|a| units[t] * a),
         })
         .collect();
     let mut sums = vec![Vec3::zeros(); tris.len() * 3];
@@ -182,4 +355,164 @@ fn smooth(mesh: &Mesh, cos_crease: f64, weighting: NormalWeighting) -> Vec<[Vec3
             [n(0), n(1), n(2)]
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::r#gen::{self, LensSpec};
+
+    /// Meshes that exercise every branch of the grouping: a closed UV sphere (poles with
+    /// long fans), a lens (rim creases), a cube split at its seams (welding), a
+    /// non-manifold fin (three triangles on an edge), a pair wound against each other,
+    /// an open fan and a jittered sheet.
+    fn meshes() -> Vec<Mesh> {
+        let p = Vec3::new;
+        let mut out = vec![
+            r#gen::sphere(1.3, 12, 40).unwrap(),
+            r#gen::lens(
+                &LensSpec {
+                    rho1: 0.5,
+                    rho2: -0.3,
+                    thickness: 0.6,
+                    aperture: 1.0,
+                },
+                6,
+                24,
+            )
+            .unwrap(),
+        ];
+        // A unit cube, each face with its own four vertices.
+        let mut pos = Vec::new();
+        let mut tri = Vec::new();
+        for axis in 0..3 {
+            for side in [0.0, 1.0] {
+                let b = pos.len() as u32;
+                for (u, v) in [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)] {
+                    let mut c = [0.0; 3];
+                    c[axis] = side;
+                    c[(axis + 1) % 3] = u;
+                    c[(axis + 2) % 3] = v;
+                    pos.push(p(c[0], c[1], c[2]));
+                }
+                if side == 0.0 {
+                    tri.extend([[b, b + 2, b + 1], [b, b + 3, b + 2]]);
+                } else {
+                    tri.extend([[b, b + 1, b + 2], [b, b + 2, b + 3]]);
+                }
+            }
+        }
+        out.push(Mesh::new(pos, tri).unwrap());
+        // A fin: three triangles on the edge 0–1, plus a neighbour of one of them.
+        out.push(
+            Mesh::new(
+                vec![
+                    p(0.0, 0.0, 0.0),
+                    p(1.0, 0.0, 0.0),
+                    p(0.5, 1.0, 0.0),
+                    p(0.5, -1.0, 0.1),
+                    p(0.5, 0.0, 1.0),
+                    p(1.5, 1.0, 0.05),
+                ],
+                vec![[0, 1, 2], [1, 0, 3], [0, 1, 4], [1, 5, 2]],
+            )
+            .unwrap(),
+        );
+        // Two triangles sharing an edge but wound against each other.
+        out.push(
+            Mesh::new(
+                vec![
+                    p(0.0, 0.0, 0.0),
+                    p(1.0, 0.0, 0.0),
+                    p(0.0, 1.0, 0.0),
+                    p(1.0, 1.0, 0.2),
+                ],
+                vec![[0, 1, 2], [1, 2, 3]],
+            )
+            .unwrap(),
+        );
+        // A jittered 9 × 9 sheet with a fold along one row.
+        let n = 9;
+        let mut pos = Vec::new();
+        for j in 0..n {
+            for i in 0..n {
+                let h = ((i * 7 + j * 13) % 5) as f64 * 0.03;
+                let fold = if j > 4 { (j - 4) as f64 * 0.9 } else { 0.0 };
+                pos.push(p(i as f64, j as f64, h + fold));
+            }
+        }
+        let mut tri = Vec::new();
+        for j in 0..n - 1 {
+            for i in 0..n - 1 {
+                let a = (j * n + i) as u32;
+                tri.extend([
+                    [a, a + 1, a + n as u32 + 1],
+                    [a, a + n as u32 + 1, a + n as u32],
+                ]);
+            }
+        }
+        out.push(Mesh::new(pos, tri).unwrap());
+        out
+    }
+
+    /// The fan-by-fan grouping gives the normals of the edge-by-edge definition bit for
+    /// bit, for every weighting and crease angle from 0 (every edge a crease) to 180.
+    #[test]
+    fn fans_give_the_edge_union_find_normals_bit_for_bit() {
+        for (k, m) in meshes().iter().enumerate() {
+            for weighting in [NormalWeighting::Angle, NormalWeighting::Area] {
+                for deg in [0.0, 10.0, 45.0, 60.0, 89.0, 120.0, 180.0] {
+                    let cos = f64::to_radians(deg).cos();
+                    assert_eq!(
+                        smooth(m, cos, weighting),
+                        smooth_by_edges(m, cos, weighting),
+                        "mesh {k}, {weighting:?}, {deg}°"
+                    );
+                }
+            }
+        }
+    }
+
+    /// The corner angles are the angles between each corner's edges (nalgebra's
+    /// `angle`, to 1e-7 rad at the needle's tiny corner where an arc cosine near 1 has
+    /// few digits, 1e-14 elsewhere) and add up to π.
+    #[test]
+    fn corner_angles_are_the_interior_angles() {
+        let p = Vec3::new;
+        let pts = vec![
+            p(0.0, 0.0, 0.0),
+            p(1.0, 0.0, 0.0),
+            p(0.0, 1.0, 0.0),
+            p(0.3, -0.2, 2.0),
+            p(1e3, 1e-3, 0.0),
+            p(-4.0, 2.5, 1.0),
+        ];
+        for (t, tol) in [
+            ([0, 1, 2], 1e-14),
+            ([1, 3, 5], 1e-14),
+            ([0, 4, 1], 1e-7),
+            ([5, 2, 3], 1e-14),
+        ] {
+            let a = corner_angles(&pts, t);
+            for k in 0..3 {
+                let q = |j: usize| pts[t[(k + j) % 3] as usize];
+                let want = (q(1) - q(0)).angle(&(q(2) - q(0)));
+                assert!((a[k] - want).abs() <= tol, "{t:?} {k}: {} vs {want}", a[k]);
+            }
+            assert!((a.iter().sum::<f64>() - std::f64::consts::PI).abs() < 1e-15);
+        }
+    }
+
+    /// A mesh large enough to be cut into several runs of fans (and to run in parallel)
+    /// gives the same normals too.
+    #[test]
+    fn many_runs_of_fans_agree_with_the_definition() {
+        let m = r#gen::sphere(2.0, 60, 200).unwrap();
+        let cos = 60f64.to_radians().cos();
+        assert!(m.positions().len() > 4 * 2048);
+        assert_eq!(
+            smooth(&m, cos, NormalWeighting::Angle),
+            smooth_by_edges(&m, cos, NormalWeighting::Angle)
+        );
+    }
 }
