@@ -258,11 +258,13 @@ fn run() -> Result<ExitCode> {
 fn render(args: &RenderArgs) -> Result<ExitCode> {
     use lensfit::render::{self, scene};
     use std::io::IsTerminal;
+    let start = std::time::Instant::now();
     let limits = scene::SceneLimits::default();
-    let mut scene = match &args.scene {
-        Some(path) => scene::Scene::load_path(path, &limits)?,
-        None => render::demo::scene(args.demo_size.0, args.demo_size.1)?,
-    };
+    let (scene, load_ms) = timed(|| match &args.scene {
+        Some(path) => scene::Scene::load_path(path, &limits),
+        None => render::demo::scene(args.demo_size.0, args.demo_size.1),
+    });
+    let mut scene = scene?;
     if let Some(model) = args.refraction {
         scene = scene.with_refraction(model);
     }
@@ -289,13 +291,25 @@ fn render(args: &RenderArgs) -> Result<ExitCode> {
         })),
         ..render::RenderOptions::default()
     };
-    let frame = render::render(&scene, &options)?;
+    let (prepared, prepare_ms) = timed(|| render::Prepared::new(&scene, &options));
+    let (frame, frame_ms) = timed(|| prepared?.render(&options));
+    let frame = frame?;
     bar.finish_and_clear();
-    std::fs::write(&args.output, frame.png()?)
+    let (png, png_ms) = timed(|| frame.png());
+    std::fs::write(&args.output, png?)
         .with_context(|| format!("cannot write {}", args.output.display()))?;
     if let (Some(path), Some(npy)) = (&args.directions, frame.directions_npy()) {
         std::fs::write(path, npy?).with_context(|| format!("cannot write {}", path.display()))?;
     }
+    let total_ms = start.elapsed().as_secs_f64() * 1e3;
+    tracing::debug!(
+        load_ms,
+        prepare_ms,
+        frame_ms,
+        png_ms,
+        total_ms,
+        "render timings"
+    );
     Ok(ExitCode::SUCCESS)
 }
 

@@ -339,7 +339,7 @@ fn area_weights(n: usize, m: usize) -> Vec<Vec<(usize, f64)>> {
 }
 
 /// A cube map: six square faces (`px nx py ny pz nz`, OpenGL table) of linear RGB, with
-/// a mip chain down to 1×1 per face.
+/// a mip chain down to 1×1 per face (built on first use, see [`CubeMap::prepare`]).
 ///
 /// ```
 /// use lensfit::envmap::CubeMap;
@@ -354,8 +354,10 @@ fn area_weights(n: usize, m: usize) -> Vec<Vec<(usize, f64)>> {
 pub struct CubeMap {
     /// Level 0.
     base: Level,
-    /// Levels 1.. (each `max(1, n/2)` of the previous), down to 1×1.
-    mips: Vec<Level>,
+    /// Levels 1.. (each `max(1, n/2)` of the previous), down to 1×1, built on first use:
+    /// only the prefiltered look-ups read them, and a frame that makes none (every
+    /// refraction model's hot loop samples level 0) does not pay for them.
+    mips: std::sync::OnceLock<Vec<Level>>,
 }
 
 impl Default for CubeMap {
@@ -432,17 +434,32 @@ impl CubeMap {
     }
 
     fn build(n: usize, interior: Vec<Vec3>) -> CubeMap {
-        let base = Level::from_interior(n, &interior);
-        let mut mips: Vec<Level> = Vec::new();
-        loop {
-            let prev = mips.last().unwrap_or(&base);
-            if prev.n <= 1 {
-                break;
-            }
-            let next = prev.downsampled();
-            mips.push(next);
+        CubeMap {
+            base: Level::from_interior(n, &interior),
+            mips: std::sync::OnceLock::new(),
         }
-        CubeMap { base, mips }
+    }
+
+    /// Builds the mip chain now (it is otherwise built by the first look-up that needs
+    /// it: [`CubeMap::sample_level`], [`CubeMap::sample_cone`], [`CubeMap::levels`]).
+    pub fn prepare(&self) {
+        self.mips();
+    }
+
+    /// Levels 1.., built on first use.
+    fn mips(&self) -> &[Level] {
+        self.mips.get_or_init(|| {
+            let mut mips: Vec<Level> = Vec::new();
+            loop {
+                let prev = mips.last().unwrap_or(&self.base);
+                if prev.n <= 1 {
+                    break;
+                }
+                let next = prev.downsampled();
+                mips.push(next);
+            }
+            mips
+        })
     }
 
     /// Texels per face side at level 0.
@@ -452,7 +469,7 @@ impl CubeMap {
 
     /// Number of mip levels, level 0 included.
     pub fn levels(&self) -> usize {
-        1 + self.mips.len()
+        1 + self.mips().len()
     }
 
     /// Texels per face side at `level`, or `None` past the last level.
@@ -463,12 +480,12 @@ impl CubeMap {
     fn level(&self, level: usize) -> Option<&Level> {
         match level {
             0 => Some(&self.base),
-            k => self.mips.get(k - 1),
+            k => self.mips().get(k - 1),
         }
     }
 
     fn coarsest(&self) -> &Level {
-        self.mips.last().unwrap_or(&self.base)
+        self.mips().last().unwrap_or(&self.base)
     }
 
     /// Texel `(i, j)` (column, row) of `face` at level 0, or `None` out of range.
@@ -540,7 +557,7 @@ impl CubeMap {
         if lod.is_nan() || lod <= 0.0 {
             return self.base.bilinear(f, a, b);
         }
-        let top = self.mips.len() as f32;
+        let top = self.mips().len() as f32;
         if lod >= top {
             return self.coarsest().bilinear(f, a, b);
         }
@@ -656,7 +673,7 @@ impl CubeMap {
             };
             return Ok(CubeMap {
                 base: permute(&self.base),
-                mips: self.mips.iter().map(permute).collect(),
+                mips: self.mips().iter().map(permute).collect::<Vec<_>>().into(),
             });
         }
         let n = self.base.n;

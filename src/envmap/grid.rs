@@ -107,7 +107,25 @@ pub(super) fn grid_faces(n: usize) -> Vec<Vec3> {
             .any(|a| (a.x - dot_t).abs() <= 1.01 * DOT_RADIUS);
         (first.filter(|_| uniform), glyph, dots)
     };
-    let columns: Vec<(Option<i64>, bool, bool)> = (0..n).map(|i| plain(i, 0.36)).collect();
+    // Per column, the first dot (k: centred on s = (k + 1.5)/CELLS) any of its samples
+    // may touch, if any: face f draws dots 0..=f.
+    let first_dot = |i: usize| -> usize {
+        let samples = axis.get(i * k..(i + 1) * k).unwrap_or(&[]);
+        (0..6)
+            .find(|&d| {
+                let dot_s = (d as f32 + 1.5) / CELLS;
+                samples
+                    .iter()
+                    .any(|a| (a.x - dot_s).abs() <= 1.01 * DOT_RADIUS)
+            })
+            .unwrap_or(usize::MAX)
+    };
+    let columns: Vec<(Option<i64>, bool, usize)> = (0..n)
+        .map(|i| {
+            let (cell, glyph, _) = plain(i, 0.36);
+            (cell, glyph, first_dot(i))
+        })
+        .collect();
     let mut out = vec![Vec3::ZERO; 6 * n * n];
     out.par_chunks_mut(n.max(1))
         .enumerate()
@@ -121,11 +139,16 @@ pub(super) fn grid_faces(n: usize) -> Vec<Vec3> {
             let plain_colours = [sum(base), sum(base * 0.45)];
             let (row_cell, row_glyph, row_dots) = plain(j, 0.46);
             let ts = axis.get(j * k..(j + 1) * k).unwrap_or(&[]);
+            let checker = [base, base * 0.45];
             for (i, texel) in texels.iter_mut().enumerate() {
-                if let (Some(tc), false, Some(&(Some(sc), col_glyph, _))) =
-                    (row_cell, row_dots, columns.get(i))
-                    && !(row_glyph && col_glyph)
-                {
+                let Some(&(col_cell, col_glyph, col_dot)) = columns.get(i) else {
+                    continue;
+                };
+                // The glyph and the dots can reach a sample only where both its row and
+                // its column come near them.
+                let glyph = row_glyph && col_glyph;
+                let dots = row_dots && col_dot <= face;
+                if let (Some(tc), Some(sc), false, false) = (row_cell, col_cell, glyph, dots) {
                     let parity = usize::from((sc + tc) % 2 != 0);
                     *texel = plain_colours[parity];
                     continue;
@@ -135,17 +158,13 @@ pub(super) fn grid_faces(n: usize) -> Vec<Vec3> {
                 for t in ts {
                     // The dots are discs of radius DOT_RADIUS about t = dot_t: rows clearly
                     // farther away cannot reach them.
-                    let dots = (t.x - dot_t).abs() <= 1.01 * DOT_RADIUS;
+                    let dots = dots && (t.x - dot_t).abs() <= 1.01 * DOT_RADIUS;
                     for s in ss {
-                        let mut c = if (s.cell + t.cell) % 2 == 0 {
-                            base
-                        } else {
-                            base * 0.45
-                        };
+                        let mut c = checker[usize::from((s.cell + t.cell) % 2 != 0)];
                         if s.line || t.line {
                             c = LINE_COLOUR;
                         }
-                        if in_f_glyph(s.x, t.x) {
+                        if glyph && in_f_glyph(s.x, t.x) {
                             c = GLYPH_COLOUR;
                         }
                         if dots && dot_at(face, s.x, t.x) {

@@ -330,12 +330,15 @@ impl Environment {
         }
     }
 
-    /// Builds whatever [`Environment::sample_cone`] builds on first use (an equirect's
-    /// prefiltered cube map), so that the first look-ups of a parallel render do not wait
-    /// on it. A no-op for cube maps.
+    /// Builds whatever [`Environment::sample_cone`] builds on first use (a cube map's mip
+    /// chain, an equirect's prefiltered cube map), so that the first look-ups of a
+    /// parallel render do not wait on it.
     pub fn prepare(&self) {
-        if let Environment::Equirect(e) = self {
-            e.prefilter();
+        match self {
+            Environment::Cube(c) => c.prepare(),
+            Environment::Equirect(e) => {
+                e.prefilter().prepare();
+            }
         }
     }
 
