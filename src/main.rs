@@ -292,7 +292,8 @@ fn render(args: &RenderArgs) -> Result<ExitCode> {
         ..render::RenderOptions::default()
     };
     let (prepared, prepare_ms) = timed(|| render::Prepared::new(&scene, &options));
-    let (frame, frame_ms) = timed(|| prepared?.render(&options));
+    let prepared = prepared?;
+    let (frame, frame_ms) = timed(|| prepared.render(&options));
     let frame = frame?;
     bar.finish_and_clear();
     let (png, png_ms) = timed(|| frame.png());
@@ -310,6 +311,11 @@ fn render(args: &RenderArgs) -> Result<ExitCode> {
         total_ms,
         "render timings"
     );
+    // The process ends here: its memory goes back to the system at exit, so the tens of
+    // megabytes of geometry, maps and pixels are not freed piece by piece first.
+    std::mem::forget(prepared);
+    std::mem::forget(scene);
+    std::mem::forget(frame);
     Ok(ExitCode::SUCCESS)
 }
 

@@ -125,10 +125,16 @@ pub struct Frame {
 impl Frame {
     /// 8-bit sRGB, interleaved RGB (the exact piecewise curve, values clamped to [0, 1]).
     pub fn srgb8(&self) -> Vec<u8> {
-        self.color
-            .iter()
-            .flat_map(|c| envmap::color::encode_rgb8(V3::from_array(*c)))
-            .collect()
+        use rayon::prelude::*;
+        let mut out = vec![0u8; 3 * self.color.len()];
+        out.par_chunks_mut(3 * 4096)
+            .zip(self.color.par_chunks(4096))
+            .for_each(|(bytes, colors)| {
+                for (b, c) in bytes.chunks_exact_mut(3).zip(colors) {
+                    b.copy_from_slice(&envmap::color::encode_rgb8(V3::from_array(*c)));
+                }
+            });
+        out
     }
 
     /// The frame as an sRGB 8-bit PNG.
