@@ -315,7 +315,10 @@ impl Prepared {
                     .objects()
                     .par_iter()
                     .enumerate()
-                    .map(|(i, obj)| prepare_object(i, obj, &camera, options, needs_lens))
+                    .map(|(i, obj)| {
+                        let deferred = deferred_normals(obj, model, settings.fresnel).is_some();
+                        prepare_object(i, obj, &camera, options, needs_lens, deferred)
+                    })
                     .collect::<Vec<_>>()
             },
         );
@@ -330,7 +333,13 @@ impl Prepared {
             let (tess, domains, closure) = prepared?;
             let id = u32::try_from(i).map_err(|_| Error::invalid("objects", "too many"))?;
             let (positions, triangles, normals) = tess;
-            geometry.add(&positions, &triangles, &normals, id, &[])?;
+            match (deferred_normals(obj, model, settings.fresnel), &obj.shape) {
+                (Some(opts), Shape::Mesh(ms)) => {
+                    let m = &ms.mesh;
+                    geometry.add_deferred(m.positions(), m.triangles(), &opts, id, &[])?;
+                }
+                _ => geometry.add(&positions, &triangles, &normals, id, &[])?,
+            }
             if traced {
                 mesh_normals.push(matches!(obj.shape, Shape::Mesh(_)).then_some(normals));
             }
@@ -567,13 +576,7 @@ impl Prepared {
         let env: &Environment = obj.env.as_deref().unwrap_or(&self.environment);
         // The shading normal, when the shading needs it; the lens models alone need it
         // only for their front-face fallback, on demand.
-        let eager = self.fresnel
-            || glass.diffuse > 0.0
-            || glass.specular > 0.0
-            || matches!(
-                self.model,
-                RefractionModel::KayGreenberg | RefractionModel::SingleInterface
-            );
+        let eager = normals_everywhere(self.model, self.fresnel, glass);
         let n = if eager {
             facing(self.geometry.shading_normal(f))
         } else {
@@ -773,7 +776,55 @@ impl RayGen {
     }
 }
 
-/// One object's per-scene work: its tessellation, its lens domains (under the lens
+/// Whether shading glass under `model` needs the shading normal at every sample (not only
+/// to mirror the rays that a lens model cannot let leave).
+#[inline]
+fn normals_everywhere(model: RefractionModel, fresnel: bool, glass: &scene::Glass) -> bool {
+    fresnel
+        || glass.diffuse > 0.0
+        || glass.specular > 0.0
+        || matches!(
+            model,
+            RefractionModel::KayGreenberg | RefractionModel::SingleInterface
+        )
+}
+
+/// The normal options of a mesh object whose computed shading normals a frame needs at
+/// few samples or none, so that they are computed on first use
+/// ([`Geometry::add_deferred`]): glass under a lens model that needs a normal only to
+/// mirror a ray that cannot leave, on a mesh without normals of its own (which cost
+/// nothing to take). `None` for every other object.
+fn deferred_normals(
+    obj: &scene::Object,
+    model: RefractionModel,
+    fresnel: bool,
+) -> Option<NormalOptions> {
+    let lens_model = matches!(
+        model,
+        RefractionModel::ParaxialLens | RefractionModel::ExactLens
+    );
+    match (&obj.material, &obj.shape) {
+        (Material::Glass(g), Shape::Mesh(ms))
+            if lens_model
+                && !normals_everywhere(model, fresnel, g)
+                && ms.mesh.normals().is_none()
+                && ms.mesh.corner_normals().is_none()
+                && matches!(
+                    ms.normals,
+                    mesh::NormalMode::Auto | mesh::NormalMode::Smooth
+                ) =>
+        {
+            Some(NormalOptions {
+                mode: ms.normals,
+                ..NormalOptions::default()
+            })
+        }
+        _ => None,
+    }
+}
+
+/// One object's per-scene work: its tessellation (none for a mesh whose normals are
+/// deferred: it goes into the geometry as it is), its lens domains (under the lens
 /// models) and its closure, the three concurrently.
 fn prepare_object(
     i: usize,
@@ -781,6 +832,7 @@ fn prepare_object(
     camera: &Camera,
     options: &RenderOptions,
     needs_lens: bool,
+    deferred: bool,
 ) -> Result<(Tessellation, Vec<Domain>, raster::Closure)> {
     let field = |what: &str| format!("objects[{i}].{what}");
     let domains = || -> Result<Vec<Domain>> {
@@ -819,6 +871,9 @@ fn prepare_object(
     };
     let (tess, (domains, closure)) = rayon::join(
         || {
+            if deferred {
+                return Ok((Vec::new(), Vec::new(), Vec::new()));
+            }
             tessellate(&obj.shape, options.tessellation).map_err(|e| Error::SceneResource {
                 field: field("shape"),
                 source: Box::new(e),

@@ -22,6 +22,7 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::math::Vec3;
+use crate::mesh::{Mesh, NormalOptions, shading_normals};
 use crate::render::camera::Camera;
 
 /// All triangles of a frame, in world coordinates.
@@ -35,6 +36,40 @@ pub struct Geometry {
     tri_domain: Vec<u32>,
     /// By object id: whether it is closed (for back-face culling) and its bounds.
     objects: Vec<ObjectInfo>,
+    /// Runs of triangles added by [`Geometry::add_deferred`], whose shading normals are
+    /// computed on first use; `normals` holds the others' only, and `runs` says where.
+    deferred: Vec<Deferred>,
+    /// Every added run of triangles in order, once any is deferred (empty otherwise:
+    /// then `normals[t]` belongs to triangle `t`).
+    runs: Vec<Run>,
+}
+
+/// Where one added run of triangles keeps its shading normals.
+#[derive(Clone, Copy, Debug)]
+struct Run {
+    /// Its first triangle.
+    start: usize,
+    /// Its first triangle's normals in `normals`, or its index in `deferred`.
+    normals: RunNormals,
+}
+
+#[derive(Clone, Copy, Debug)]
+enum RunNormals {
+    Stored(usize),
+    Deferred(usize),
+}
+
+/// The shading normals of one object's triangles, computed on first use: those that
+/// [`crate::mesh::shading_normals`] gives the mesh of its positions and triangles.
+#[derive(Clone, Debug)]
+struct Deferred {
+    /// The object's triangles in the geometry.
+    triangles: std::ops::Range<usize>,
+    /// Its vertices in the geometry (the whole vertex list it was added with).
+    vertices: std::ops::Range<usize>,
+    options: NormalOptions,
+    /// Per triangle of the object, as [`Geometry::add`] would have stored them.
+    normals: std::sync::OnceLock<Vec<[V3; 3]>>,
 }
 
 /// Whether an object's triangles bound a solid, and which way they are wound.
@@ -87,15 +122,106 @@ impl Geometry {
         object: u32,
         domains: &[u32],
     ) -> Result<()> {
-        if corner_normals.len() != triangles.len()
-            || !(domains.is_empty() || domains.len() == triangles.len())
-        {
+        if corner_normals.len() != triangles.len() {
             return Err(Error::invalid(
                 "geometry",
                 format!(
-                    "{} triangles with {} normal triples and {} domain ids",
+                    "{} triangles with {} normal triples",
                     triangles.len(),
                     corner_normals.len(),
+                ),
+            ));
+        }
+        self.push(positions, triangles, Some(corner_normals), object, domains)
+    }
+
+    /// Adds one object's triangles as [`Geometry::add`] does, with the shading normals
+    /// that [`crate::mesh::shading_normals`] under `options` gives the mesh of
+    /// `positions` and `triangles` (a validated mesh's own, so the same normals to the
+    /// bit), computed only when [`Geometry::shading_normal`] first asks for one of them.
+    /// For a frame that needs them at a few samples or none (the lens models, which need
+    /// a normal only to mirror a ray that cannot leave), this saves the whole mesh's
+    /// normals. An object may be added once this way.
+    ///
+    /// Errors: as [`Geometry::add`].
+    pub fn add_deferred(
+        &mut self,
+        positions: &[Vec3],
+        triangles: &[[u32; 3]],
+        options: &NormalOptions,
+        object: u32,
+        domains: &[u32],
+    ) -> Result<()> {
+        let (v0, t0) = (self.positions.len(), self.triangles.len());
+        self.push(positions, triangles, None, object, domains)?;
+        let d = Deferred {
+            triangles: t0..self.triangles.len(),
+            vertices: v0..self.positions.len(),
+            options: *options,
+            normals: std::sync::OnceLock::new(),
+        };
+        if self.runs.is_empty() {
+            // Until now every run's normals were stored, aligned with the triangles.
+            self.runs.push(Run {
+                start: 0,
+                normals: RunNormals::Stored(0),
+            });
+        }
+        self.runs.push(Run {
+            start: t0,
+            normals: RunNormals::Deferred(self.deferred.len()),
+        });
+        self.deferred.push(d);
+        Ok(())
+    }
+
+    /// The shading normals of a deferred object.
+    fn deferred_normals<'a>(&'a self, d: &'a Deferred) -> &'a [[V3; 3]] {
+        d.normals.get_or_init(|| {
+            let faces = self.face_normals.get(d.triangles.clone()).unwrap_or(&[]);
+            let base = d.vertices.start as u32;
+            let mesh = Mesh::new(
+                self.positions
+                    .get(d.vertices.clone())
+                    .unwrap_or(&[])
+                    .to_vec(),
+                self.triangles
+                    .get(d.triangles.clone())
+                    .unwrap_or(&[])
+                    .iter()
+                    .map(|t| t.map(|i| i - base))
+                    .collect(),
+            );
+            let corners = mesh.and_then(|m| shading_normals(&m, &d.options));
+            match corners {
+                // The mesh's own triangles, none of them degenerate: one triple each.
+                Ok(c) if c.len() == faces.len() => c
+                    .par_iter()
+                    .zip(faces.par_iter())
+                    .with_min_len(4096)
+                    .map(|(corners, &f)| shading_triple(corners, f))
+                    .collect(),
+                // Unreachable for a mesh that was validated before: faceted shading.
+                _ => faces.iter().map(|&f| [f; 3]).collect(),
+            }
+        })
+    }
+    /// [`Geometry::add`] with the corner normals checked, or with the face normals for
+    /// now (`None`: a deferred object).
+    fn push(
+        &mut self,
+        positions: &[Vec3],
+        triangles: &[[u32; 3]],
+        corner_normals: Option<&[[Vec3; 3]]>,
+        object: u32,
+        domains: &[u32],
+    ) -> Result<()> {
+        if !(domains.is_empty() || domains.len() == triangles.len()) {
+            return Err(Error::invalid(
+                "geometry",
+                format!(
+                    "{} triangles with {} domain ids",
+                    triangles.len(),
                     domains.len()
                 ),
             ));
@@ -124,22 +250,36 @@ impl Geometry {
         }
         // Face normals and f32 shading normals, per triangle in parallel (indices were
         // checked above).
-        let (face, shading): (Vec<V3>, Vec<[V3; 3]>) = triangles
-            .par_iter()
-            .zip(corner_normals.par_iter())
-            .with_min_len(4096)
-            .map(|(tri, corners)| {
-                let [a, b, c] = tri.map(|i| positions[i as usize]);
-                let n = (b - a).cross(&(c - a));
-                let n = n.try_normalize(0.0).unwrap_or_else(Vec3::z);
-                let fnrm = to_v3(&n);
-                let normals = corners.map(|m| {
-                    let v = to_v3(&m).normalize_or_zero();
-                    if v == V3::ZERO { fnrm } else { v }
-                });
-                (fnrm, normals)
-            })
-            .unzip();
+        let face_normal = |tri: &[u32; 3]| {
+            let [a, b, c] = tri.map(|i| positions[i as usize]);
+            let n = (b - a).cross(&(c - a));
+            to_v3(&n.try_normalize(0.0).unwrap_or_else(Vec3::z))
+        };
+        let (face, shading): (Vec<V3>, Vec<[V3; 3]>) = match corner_normals {
+            Some(corner_normals) => triangles
+                .par_iter()
+                .zip(corner_normals.par_iter())
+                .with_min_len(4096)
+                .map(|(tri, corners)| {
+                    let fnrm = face_normal(tri);
+                    (fnrm, shading_triple(corners, fnrm))
+                })
+                .unzip(),
+            None => (
+                triangles
+                    .par_iter()
+                    .with_min_len(4096)
+                    .map(face_normal)
+                    .collect(),
+                Vec::new(),
+            ),
+        };
+        if !self.runs.is_empty() && corner_normals.is_some() {
+            self.runs.push(Run {
+                start: self.triangles.len(),
+                normals: RunNormals::Stored(self.normals.len()),
+            });
+        }
         self.triangles
             .extend(triangles.iter().map(|tri| tri.map(|i| i + base)));
         self.face_normals.extend(face);
@@ -197,11 +337,36 @@ impl Geometry {
     #[inline]
     pub fn shading_normal(&self, f: &Fragment) -> V3 {
         let t = f.triangle as usize;
-        let n = self.normals[t];
+        let n = if self.runs.is_empty() {
+            self.normals[t]
+        } else {
+            self.corner_normals(t)
+        };
         let b = f.bary;
         (n[0] * b[0] + n[1] * b[1] + n[2] * b[2])
             .try_normalize()
             .unwrap_or(self.face_normals[t])
+    }
+
+    /// The shading normals of triangle `t` when some run's are deferred (its face
+    /// normal at each corner for an index out of range).
+    fn corner_normals(&self, t: usize) -> [V3; 3] {
+        let face = self.face_normals.get(t).copied().unwrap_or(V3::Z);
+        let Some(run) = self
+            .runs
+            .get(self.runs.partition_point(|r| r.start <= t).wrapping_sub(1))
+        else {
+            return [face; 3];
+        };
+        let k = t - run.start;
+        match run.normals {
+            RunNormals::Stored(first) => self.normals.get(first + k).copied(),
+            RunNormals::Deferred(d) => self
+                .deferred
+                .get(d)
+                .and_then(|d| self.deferred_normals(d).get(k).copied()),
+        }
+        .unwrap_or([face; 3])
     }
 
     /// The unit geometric normal of a fragment's triangle (world, from its winding).
@@ -222,6 +387,16 @@ impl Geometry {
 
 fn to_v3(v: &Vec3) -> V3 {
     V3::new(v.x as f32, v.y as f32, v.z as f32)
+}
+
+/// A triangle's stored shading normals: its unit corner normals in `f32`, the face
+/// normal `face` where a corner's vanishes.
+#[inline]
+fn shading_triple(corners: &[Vec3; 3], face: V3) -> [V3; 3] {
+    corners.map(|m| {
+        let v = to_v3(&m).normalize_or_zero();
+        if v == V3::ZERO { face } else { v }
+    })
 }
 
 /// The nearest surface at one sample. Its entry point and normals are derived on demand
@@ -896,6 +1071,69 @@ fn setup_screen(camera: &Camera, p: [(f64, f64); 3], c: [Vec3; 3], tri: u32) -> 
 mod tests {
     use super::*;
     use crate::render::scene::CameraSpec;
+
+    /// Deferred shading normals are those of an eagerly added object, bit for bit, for
+    /// deferred runs first, last and between stored ones, and the stored runs around them
+    /// keep theirs.
+    #[test]
+    fn deferred_normals_equal_the_eager_ones() {
+        use crate::mesh::r#gen::{self, LensSpec};
+        let lens = r#gen::lens(
+            &LensSpec {
+                rho1: 0.6,
+                rho2: -0.4,
+                thickness: 0.8,
+                aperture: 1.0,
+            },
+            8,
+            24,
+        )
+        .unwrap();
+        let ball = r#gen::sphere(0.7, 10, 20).unwrap();
+        let opts = NormalOptions::default();
+        let normals = |m: &Mesh| shading_normals(m, &opts).unwrap();
+        let fragments = |g: &Geometry| -> Vec<V3> {
+            (0..g.triangle_count() as u32)
+                .flat_map(|t| {
+                    [[1.0, 0.0, 0.0], [0.2, 0.3, 0.5], [0.0, 0.0, 1.0]].map(|bary| {
+                        g.shading_normal(&Fragment {
+                            triangle: t,
+                            object: 0,
+                            domain: 0,
+                            bary,
+                            depth: 1.0,
+                        })
+                    })
+                })
+                .collect()
+        };
+        let meshes = [&lens, &ball, &lens];
+        let mut eager = Geometry::new();
+        for (i, m) in meshes.iter().enumerate() {
+            eager
+                .add(m.positions(), m.triangles(), &normals(m), i as u32, &[])
+                .unwrap();
+        }
+        let want = fragments(&eager);
+        for deferred in [
+            [true, false, false],
+            [false, true, false],
+            [false, true, true],
+        ] {
+            let mut g = Geometry::new();
+            for (i, (m, d)) in meshes.iter().zip(deferred).enumerate() {
+                if d {
+                    g.add_deferred(m.positions(), m.triangles(), &opts, i as u32, &[])
+                        .unwrap();
+                } else {
+                    g.add(m.positions(), m.triangles(), &normals(m), i as u32, &[])
+                        .unwrap();
+                }
+            }
+            assert_eq!(fragments(&g), want, "{deferred:?}");
+            assert_eq!(g.face_normals, eager.face_normals);
+        }
+    }
 
     fn camera(w: u32, h: u32) -> Camera {
         Camera::new(&CameraSpec {
