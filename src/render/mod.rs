@@ -475,12 +475,51 @@ impl Prepared {
         } else {
             None
         };
-        let weight = 1.0 / spp as f32;
         let stop = Stop::new(options);
         stop.check()?;
-        let mut px = vec![(V3::ZERO, V3::ZERO); w * h];
+        let pass = FramePass {
+            offsets: &offsets,
+            spp,
+            centre,
+            stop: &stop,
+        };
+        // Colour alone unless the exit directions are asked for: the frame's pixels are
+        // then the colours the `Frame` returns, with no second buffer to fill and copy.
+        let (color, directions) = if centre.is_some() {
+            let mut px = vec![([0f32; 3], [0f32; 3]); w * h];
+            self.frame_pass(&pass, options, &mut px)?;
+            let (c, d): (Vec<[f32; 3]>, Vec<[f32; 3]>) = px.into_iter().unzip();
+            (c, Some(d))
+        } else {
+            let mut px = vec![[0f32; 3]; w * h];
+            self.frame_pass(&pass, options, &mut px)?;
+            (px, None)
+        };
+        stop.finish()?;
+        Ok(Frame {
+            width: self.camera.width,
+            height: self.camera.height,
+            color,
+            directions,
+        })
+    }
+
+    /// Rasterizes and shades every sample of the frame into `px` (one per pixel).
+    fn frame_pass<P: PixelAcc>(
+        &self,
+        pass: &FramePass<'_>,
+        options: &RenderOptions,
+        px: &mut [P],
+    ) -> Result<()> {
+        let FramePass {
+            offsets,
+            spp,
+            centre,
+            stop,
+        } = *pass;
+        let weight = 1.0 / spp as f32;
         let progress = options.progress.clone();
-        let total = h as u64;
+        let total = u64::from(self.camera.height);
         let done = std::sync::atomic::AtomicU64::new(0);
         let report = |rows: u64| {
             if let Some(p) = &progress {
@@ -488,67 +527,57 @@ impl Prepared {
                 p(now, total);
             }
         };
-
-        {
-            let frame_domains: Vec<Vec<FrameDomain>> = self
-                .objects
-                .iter()
-                .map(|o| {
-                    o.domains
-                        .iter()
-                        .map(|d| FrameDomain::new(d, &self.camera.origin))
-                        .collect()
-                })
-                .collect();
-            let raster = RasterOptions {
-                tile: options.tile.max(1),
-                near: self.near,
-                exclude_object: None,
-            };
-            raster::rasterize_rows(
-                &self.geometry,
-                &self.camera,
-                &offsets,
-                &raster,
-                &mut px,
-                |span, row, frags| {
-                    // One clock probe per run of a row (at most a tile's width of pixels).
-                    if stop.now(true) {
-                        return;
-                    }
-                    // The run's camera rays first, in one vectorisable loop, then its shading.
-                    let mut dirs = [V3::ZERO; RayGen::RUN];
-                    let mut x0 = span.x0;
-                    for (row, frags) in row.chunks_mut(RayGen::RUN).zip(frags.chunks(RayGen::RUN)) {
-                        let dirs = &mut dirs[..row.len()];
-                        self.ray.directions(x0, span.y, span.offset, dirs);
-                        for ((acc, frag), &dir) in row.iter_mut().zip(frags).zip(dirs.iter()) {
-                            let (c, d) = self.shade_sample(
-                                dir,
-                                frag.as_ref(),
-                                &frame_domains,
-                                options.via_reflection,
-                            );
-                            if span.sample < spp {
-                                acc.0 += c * weight;
-                            }
-                            if Some(span.sample) == centre {
-                                acc.1 = d;
-                            }
+        let frame_domains: Vec<Vec<FrameDomain>> = self
+            .objects
+            .iter()
+            .map(|o| {
+                o.domains
+                    .iter()
+                    .map(|d| FrameDomain::new(d, &self.camera.origin))
+                    .collect()
+            })
+            .collect();
+        let raster = RasterOptions {
+            tile: options.tile.max(1),
+            near: self.near,
+            exclude_object: None,
+        };
+        raster::rasterize_rows(
+            &self.geometry,
+            &self.camera,
+            offsets,
+            &raster,
+            px,
+            |span, row, frags| {
+                // One clock probe per run of a row (at most a tile's width of pixels).
+                if stop.now(true) {
+                    return;
+                }
+                // The run's camera rays first, in one vectorisable loop, then its shading.
+                let mut dirs = [V3::ZERO; RayGen::RUN];
+                let mut x0 = span.x0;
+                for (row, frags) in row.chunks_mut(RayGen::RUN).zip(frags.chunks(RayGen::RUN)) {
+                    let dirs = &mut dirs[..row.len()];
+                    self.ray.directions(x0, span.y, span.offset, dirs);
+                    for ((acc, frag), &dir) in row.iter_mut().zip(frags).zip(dirs.iter()) {
+                        let (c, d) = self.shade_sample(
+                            dir,
+                            frag.as_ref(),
+                            &frame_domains,
+                            options.via_reflection,
+                        );
+                        if span.sample < spp {
+                            acc.add(c * weight);
                         }
-                        x0 += RayGen::RUN as u32;
+                        if Some(span.sample) == centre {
+                            acc.set_direction(d);
+                        }
                     }
-                },
-                &|rows| report(rows as u64),
-            )?;
-        }
-        stop.finish()?;
-        Ok(Frame {
-            width: self.camera.width,
-            height: self.camera.height,
-            color: px.iter().map(|p| p.0.to_array()).collect(),
-            directions: centre.map(|_| px.iter().map(|p| p.1.to_array()).collect()),
-        })
+                    x0 += RayGen::RUN as u32;
+                }
+            },
+            &|rows| report(rows as u64),
+        )
     }
 
     /// Colour and exit direction of one sample, seen along the unit camera ray `dir`.
@@ -707,6 +736,47 @@ impl Prepared {
                 .directions
                 .then(|| img.directions.iter().map(|d| to_v3(d).to_array()).collect()),
         }
+    }
+}
+
+/// What one frame's pass over its samples shares.
+#[derive(Clone, Copy)]
+struct FramePass<'a> {
+    offsets: &'a [(f64, f64)],
+    /// The samples averaged into the colour (the first `spp` offsets).
+    spp: usize,
+    /// The offset whose exit directions are kept, if they are asked for.
+    centre: Option<usize>,
+    stop: &'a Stop<'a>,
+}
+
+/// A pixel of a frame being shaded: its colour sum, and where asked its exit direction.
+trait PixelAcc: Send {
+    /// Adds a weighted sample colour.
+    fn add(&mut self, c: V3);
+    /// Keeps the exit direction of the pixel-centre sample.
+    fn set_direction(&mut self, d: V3);
+}
+
+impl PixelAcc for [f32; 3] {
+    #[inline]
+    fn add(&mut self, c: V3) {
+        *self = (V3::from_array(*self) + c).to_array();
+    }
+
+    #[inline]
+    fn set_direction(&mut self, _: V3) {}
+}
+
+impl PixelAcc for ([f32; 3], [f32; 3]) {
+    #[inline]
+    fn add(&mut self, c: V3) {
+        self.0.add(c);
+    }
+
+    #[inline]
+    fn set_direction(&mut self, d: V3) {
+        self.1 = d.to_array();
     }
 }
 
