@@ -10,7 +10,9 @@
 //! in [`npy`].
 //!
 //! A frame: every object is tessellated into one [`raster::Geometry`] (spheres and lenses
-//! with their analytic normals, meshes with [`crate::mesh::shading_normals`]); the
+//! with their analytic normals, meshes with [`crate::mesh::shading_normals`], computed on
+//! first use for a glass mesh under the lens models, which need a normal only to mirror
+//! a ray that cannot leave); the
 //! rasterizer yields the nearest surface per sample; opaque surfaces are Phong-shaded,
 //! glass ones ask the refraction model for the exit direction through the fragment's lens
 //! domain and look it up in the environment (the object's own `scene` map when the scene
