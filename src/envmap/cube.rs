@@ -154,6 +154,24 @@ struct Level {
 }
 
 impl Level {
+    /// The procedural grid ([`grid::grid_fill`]) written straight between the borders,
+    /// borders filled: [`Level::from_interior`] of the grid's faces, without the
+    /// intermediate faces.
+    fn grid(n: usize) -> Level {
+        let s = n + 2;
+        let mut texels = vec![Vec3A::ZERO; 6 * s * s];
+        let rows: Vec<&mut [Vec3A]> = texels
+            .chunks_mut(s)
+            .enumerate()
+            .filter(|(r, _)| (1..=n).contains(&(r % s)))
+            .filter_map(|(_, row)| row.get_mut(1..=n))
+            .collect();
+        grid::grid_fill(n, rows);
+        let mut level = Level { n, texels };
+        level.fill_borders();
+        level
+    }
+
     /// A level from six interior faces (`6·n·n` texels, face-major, row-major), borders filled.
     fn from_interior(n: usize, interior: &[Vec3]) -> Level {
         let s = n + 2;
@@ -363,7 +381,10 @@ pub struct CubeMap {
 impl Default for CubeMap {
     /// The procedural [`CubeMap::grid`] at 256×256 per face.
     fn default() -> Self {
-        CubeMap::build(256, grid::grid_faces(256))
+        CubeMap {
+            base: Level::grid(256),
+            mips: std::sync::OnceLock::new(),
+        }
     }
 }
 
@@ -430,7 +451,10 @@ impl CubeMap {
     /// Errors: as [`CubeMap::from_fn`].
     pub fn grid(resolution: usize) -> Result<CubeMap> {
         let n = check_resolution(resolution)?;
-        Ok(CubeMap::build(n, grid::grid_faces(n)))
+        Ok(CubeMap {
+            base: Level::grid(n),
+            mips: std::sync::OnceLock::new(),
+        })
     }
 
     fn build(n: usize, interior: Vec<Vec3>) -> CubeMap {
@@ -753,6 +777,17 @@ pub(super) fn check_faces(sizes: &[(usize, usize)], limits: &Limits) -> Result<u
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The grid written in place is the grid's faces put between borders, bit for bit.
+    #[test]
+    fn grid_level_in_place_equals_grid_faces() {
+        for n in [1, 2, 5, 64, 256] {
+            let direct = Level::grid(n);
+            let copied = Level::from_interior(n, &grid::grid_faces(n));
+            assert_eq!(direct.n, copied.n);
+            assert!(direct.texels == copied.texels, "n = {n}");
+        }
+    }
 
     #[test]
     fn area_weights_partition_unity() {

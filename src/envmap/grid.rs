@@ -76,7 +76,16 @@ struct AxisSample {
 ///
 /// Exactly the mean of [`pattern`] at the `k×k` sample positions (the test below checks
 /// it bit for bit against that brute-force definition); the rows are built in parallel.
+#[cfg(test)]
 pub(super) fn grid_faces(n: usize) -> Vec<Vec3> {
+    let mut out = vec![Vec3::ZERO; 6 * n * n];
+    grid_fill(n, out.chunks_mut(n.max(1)).collect());
+    out
+}
+
+/// [`grid_faces`] written into `rows`: the `6n` rows of `n` texels each, face-major (so a
+/// cube map's level can be filled in place, between its borders).
+pub(super) fn grid_fill<T: From<Vec3> + Send>(n: usize, rows: Vec<&mut [T]>) {
     use rayon::prelude::*;
     let k = if n <= 1024 { 4 } else { 2 };
     let inv = 1.0 / (k * k) as f32;
@@ -126,57 +135,53 @@ pub(super) fn grid_faces(n: usize) -> Vec<Vec3> {
             (cell, glyph, first_dot(i))
         })
         .collect();
-    let mut out = vec![Vec3::ZERO; 6 * n * n];
-    out.par_chunks_mut(n.max(1))
-        .enumerate()
-        .for_each(|(row, texels)| {
-            let face = row / n;
-            let j = row % n;
-            let base = Vec3::from_array(FACE_COLOURS.get(face).copied().unwrap_or([0.5; 3]));
-            // The k² samples of a texel inside one cell, summed in the same order as below
-            // (so a plain texel is bit for bit what the general path would give).
-            let sum = |c: Vec3| (0..k * k).fold(Vec3::ZERO, |acc, _| acc + c) * inv;
-            let plain_colours = [sum(base), sum(base * 0.45)];
-            let (row_cell, row_glyph, row_dots) = plain(j, 0.46);
-            let ts = axis.get(j * k..(j + 1) * k).unwrap_or(&[]);
-            let checker = [base, base * 0.45];
-            for (i, texel) in texels.iter_mut().enumerate() {
-                let Some(&(col_cell, col_glyph, col_dot)) = columns.get(i) else {
-                    continue;
-                };
-                // The glyph and the dots can reach a sample only where both its row and
-                // its column come near them.
-                let glyph = row_glyph && col_glyph;
-                let dots = row_dots && col_dot <= face;
-                if let (Some(tc), Some(sc), false, false) = (row_cell, col_cell, glyph, dots) {
-                    let parity = usize::from((sc + tc) % 2 != 0);
-                    *texel = plain_colours[parity];
-                    continue;
-                }
-                let ss = axis.get(i * k..(i + 1) * k).unwrap_or(&[]);
-                let mut acc = Vec3::ZERO;
-                for t in ts {
-                    // The dots are discs of radius DOT_RADIUS about t = dot_t: rows clearly
-                    // farther away cannot reach them.
-                    let dots = dots && (t.x - dot_t).abs() <= 1.01 * DOT_RADIUS;
-                    for s in ss {
-                        let mut c = checker[usize::from((s.cell + t.cell) % 2 != 0)];
-                        if s.line || t.line {
-                            c = LINE_COLOUR;
-                        }
-                        if glyph && in_f_glyph(s.x, t.x) {
-                            c = GLYPH_COLOUR;
-                        }
-                        if dots && dot_at(face, s.x, t.x) {
-                            c = DOT_COLOUR;
-                        }
-                        acc += c;
-                    }
-                }
-                *texel = acc * inv;
+    rows.into_par_iter().enumerate().for_each(|(row, texels)| {
+        let face = row / n;
+        let j = row % n;
+        let base = Vec3::from_array(FACE_COLOURS.get(face).copied().unwrap_or([0.5; 3]));
+        // The k² samples of a texel inside one cell, summed in the same order as below
+        // (so a plain texel is bit for bit what the general path would give).
+        let sum = |c: Vec3| (0..k * k).fold(Vec3::ZERO, |acc, _| acc + c) * inv;
+        let plain_colours = [sum(base), sum(base * 0.45)];
+        let (row_cell, row_glyph, row_dots) = plain(j, 0.46);
+        let ts = axis.get(j * k..(j + 1) * k).unwrap_or(&[]);
+        let checker = [base, base * 0.45];
+        for (i, texel) in texels.iter_mut().enumerate() {
+            let Some(&(col_cell, col_glyph, col_dot)) = columns.get(i) else {
+                continue;
+            };
+            // The glyph and the dots can reach a sample only where both its row and
+            // its column come near them.
+            let glyph = row_glyph && col_glyph;
+            let dots = row_dots && col_dot <= face;
+            if let (Some(tc), Some(sc), false, false) = (row_cell, col_cell, glyph, dots) {
+                let parity = usize::from((sc + tc) % 2 != 0);
+                *texel = plain_colours[parity].into();
+                continue;
             }
-        });
-    out
+            let ss = axis.get(i * k..(i + 1) * k).unwrap_or(&[]);
+            let mut acc = Vec3::ZERO;
+            for t in ts {
+                // The dots are discs of radius DOT_RADIUS about t = dot_t: rows clearly
+                // farther away cannot reach them.
+                let dots = dots && (t.x - dot_t).abs() <= 1.01 * DOT_RADIUS;
+                for s in ss {
+                    let mut c = checker[usize::from((s.cell + t.cell) % 2 != 0)];
+                    if s.line || t.line {
+                        c = LINE_COLOUR;
+                    }
+                    if glyph && in_f_glyph(s.x, t.x) {
+                        c = GLYPH_COLOUR;
+                    }
+                    if dots && dot_at(face, s.x, t.x) {
+                        c = DOT_COLOUR;
+                    }
+                    acc += c;
+                }
+            }
+            *texel = (acc * inv).into();
+        }
+    });
 }
 
 /// Whether `(s, t)` lies in one of the `face + 1` dots along row 6 (cells 1..=6).
