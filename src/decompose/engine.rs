@@ -457,25 +457,7 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
                 return;
             };
             let faces = merged(&self.slots[a].faces, &self.slots[b].faces);
-            let v = self.bump();
-            for &f in &faces {
-                self.labels[f as usize] = a as u32;
-            }
-            self.slots[a] = Slot {
-                faces,
-                proxy,
-                score,
-                energy,
-                splittable: true,
-                version: v,
-            };
-            let last = self.slots.len() - 1;
-            self.slots.swap_remove(b);
-            if b != last {
-                for &f in &self.slots[b].faces {
-                    self.labels[f as usize] = b as u32;
-                }
-            }
+            self.replace_pair(a, b, faces, proxy, score, energy);
         }
     }
 
@@ -974,6 +956,22 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
             }
             Err(_) => (self.slots[a].proxy.clone(), f64::INFINITY, f64::INFINITY),
         };
+        let last = self.slots.len() - 1;
+        self.replace_pair(a, b, faces, proxy, score, energy);
+        if w == last { b } else { w }
+    }
+
+    /// Regions `a` and `b` (`a < b`) become one, region `a`, holding `faces` (their
+    /// union) with `proxy`; the last region takes `b`'s index.
+    fn replace_pair(
+        &mut self,
+        a: usize,
+        b: usize,
+        faces: Vec<u32>,
+        proxy: M::Proxy,
+        score: f64,
+        energy: f64,
+    ) {
         let v = self.bump();
         self.slots[a] = Slot {
             faces,
@@ -994,7 +992,6 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
                 self.labels[f as usize] = b as u32;
             }
         }
-        if w == last { b } else { w }
     }
 
     fn finish(self) -> Partition<M::Proxy> {

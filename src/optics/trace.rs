@@ -379,7 +379,7 @@ pub fn refract_surface(
         distance: 0.0,
     };
     let beyond = |p: &Vec3| aperture.is_some_and(|a| p.x.hypot(p.y) > a);
-    match model {
+    let (status, direction, point, distance) = match model {
         Model::Exact => {
             let Some(t) = cap_root(rho, 0.0, origin, dir) else {
                 return missed(Miss::Sphere(Surface::Front));
@@ -393,13 +393,7 @@ pub fn refract_surface(
                 Refraction::Refracted(d) => (Status::Ok, d),
                 Refraction::TotalInternalReflection(d) => (Status::Tir, d),
             };
-            SurfaceStep {
-                status,
-                miss: None,
-                point: p,
-                direction,
-                distance: t,
-            }
+            (status, direction, p, t)
         }
         Model::Paraxial => {
             if dir.z == 0.0 {
@@ -424,14 +418,15 @@ pub fn refract_surface(
             } else {
                 (Status::Tir, Vec3::new(dir.x, dir.y, -dir.z))
             };
-            SurfaceStep {
-                status,
-                miss: None,
-                point: p,
-                direction,
-                distance: t,
-            }
+            (status, direction, p, t)
         }
+    };
+    SurfaceStep {
+        status,
+        miss: None,
+        point,
+        direction,
+        distance,
     }
 }
 
