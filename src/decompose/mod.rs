@@ -91,8 +91,8 @@ use rayon::prelude::*;
 use crate::error::{Error, Result};
 use crate::fit::{FitConfig, LensFit};
 use crate::mesh::{Mesh, adjacency, components, triangle_areas, triangle_normals};
-use engine::EngineConfig;
-use model::{Elements, LensModel, PatchGraph, Proxy, patches};
+use engine::{EngineConfig, RegionModel};
+use model::{Elements, FINAL_SAMPLE, LensModel, PatchGraph, Proxy, patches};
 
 /// How much error a domain may have, and how many domains there may be.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -334,9 +334,17 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
             .map(|&(_, k)| {
                 let mut tris = parts[k].clone();
                 tris.sort_unstable();
-                face_model
-                    .fit_all(&tris, None)
-                    .is_ok_and(|p| face_model.judge(&p, &tris).1)
+                // The search's own fit (on a sample of the faces), judged on a sample of
+                // them; the full fit, judged on every face, where that comes close.
+                let Ok(quick) = face_model.refit(&tris, None) else {
+                    return false;
+                };
+                let (e, meets) = face_model.judge(&quick, &model::sample(&tris, FINAL_SAMPLE));
+                meets
+                    || (face_model.ratio(&e) < FULL_FIT_RATIO
+                        && face_model
+                            .fit_all(&tris, Some(&quick))
+                            .is_ok_and(|p| face_model.judge(&p, &tris).1))
             })
             .collect();
         let initial: Vec<Vec<u32>> = initial.into_iter().map(|(v, _)| v).collect();
@@ -414,6 +422,9 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
     })
 }
 
+/// A part whose sampled fit is within this factor of the budget is fitted in full to
+/// see whether one lens meets it.
+const FULL_FIT_RATIO: f64 = 4.0;
 /// Lloyd iterations after each split.
 const LLOYD_ITERATIONS: usize = 3;
 /// Lloyd iterations of the face-by-face refinement after a search over patches.

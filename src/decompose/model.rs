@@ -45,7 +45,7 @@ const FIT_SAMPLE: usize = 256;
 /// The search scores candidate fits on at most this many elements.
 const SCORE_SAMPLE: usize = 512;
 /// The final fits compare their candidates on at most this many elements.
-const FINAL_SAMPLE: usize = 8192;
+pub(crate) const FINAL_SAMPLE: usize = 8192;
 
 /// A fitted domain, as the engine carries it.
 #[derive(Clone, Debug)]
@@ -337,7 +337,7 @@ pub(crate) struct LensModel<'a> {
 }
 
 /// An evenly spread sample of at most `max` of `items`.
-fn sample(items: &[u32], max: usize) -> Cow<'_, [u32]> {
+pub(crate) fn sample(items: &[u32], max: usize) -> Cow<'_, [u32]> {
     let step = items.len().div_ceil(max.max(1)).max(1);
     if step > 1 {
         Cow::Owned(items.iter().step_by(step).copied().collect())
