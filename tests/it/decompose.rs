@@ -814,3 +814,30 @@ fn the_lens_models_render_a_mesh_through_its_domains() {
     let err = Scene::from_json(json.as_bytes(), &SceneLimits::default(), &RefuseFiles).unwrap_err();
     assert!(err.to_string().contains("max_domains"), "{err}");
 }
+
+/// A finely tessellated analytic lens (17,280 triangles: the search runs over patches
+/// there) is still one domain at tight tolerances: the part is judged as one lens face
+/// by face before any patch-level search (a patch's centroid lies off the curved
+/// surface by its faces' sag, which the patches would count as error).
+#[test]
+fn a_finely_tessellated_lens_is_one_domain() {
+    let spec = LensSpec {
+        rho1: 0.5,
+        rho2: -0.5,
+        thickness: 0.8,
+        aperture: 1.0,
+    };
+    let mesh = r#gen::lens(&spec, 40, 96).unwrap();
+    assert!(mesh.triangles().len() > 16_384);
+    for tolerance in [0.001, 0.002, 0.01] {
+        let budget = Budget {
+            tolerance,
+            ..Budget::default()
+        };
+        let d = decompose(&mesh, &budget).unwrap();
+        let what = format!("fine lens at {tolerance}");
+        assert_eq!(d.domains.len(), 1, "{what}");
+        assert_eq!(d.stopped, Stopped::Budget, "{what}");
+        assert_recovers(&d.domains[0], &spec, &what);
+    }
+}
