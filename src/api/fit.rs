@@ -364,7 +364,7 @@ impl FitResponse {
                 max_domains: budget.max_domains,
             }),
             meets_budget: d.meets_budget(),
-            limited: d.limited,
+            limited: d.limited(),
             stopped_by: Some(d.stopped.name().to_string()),
             assignments: assignments.then(|| d.assignment.clone()),
         }

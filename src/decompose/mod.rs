@@ -232,9 +232,6 @@ pub struct Decomposition {
     pub domains: Vec<Domain>,
     /// For each triangle of the mesh, the index of its domain.
     pub assignment: Vec<u32>,
-    /// The budget's [`Budget::max_domains`] stopped the splitting while some domain was
-    /// still outside the budget: `stopped == Stopped::MaxDomains`.
-    pub limited: bool,
     /// Why the search stopped; [`Domain::meets_budget`] says which domains are outside.
     pub stopped: Stopped,
 }
@@ -268,6 +265,12 @@ impl Decomposition {
     /// Whether every domain meets the budget.
     pub fn meets_budget(&self) -> bool {
         self.domains.iter().all(|d| d.meets_budget)
+    }
+
+    /// The budget's [`Budget::max_domains`] stopped the splitting while some domain was
+    /// still outside the budget ([`Stopped::MaxDomains`]).
+    pub fn limited(&self) -> bool {
+        self.stopped == Stopped::MaxDomains
     }
 }
 
@@ -417,7 +420,6 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
     Ok(Decomposition {
         domains,
         assignment: part.labels,
-        limited: stopped == Stopped::MaxDomains,
         stopped,
     })
 }

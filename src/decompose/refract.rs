@@ -82,41 +82,16 @@ impl Footprint {
         let reach = 0.5 * std::f64::consts::SQRT_2 * cell;
         let mut flux = vec![0.0f64; 2 * n * n];
         let mut cells = vec![0i8; 2 * n * n];
-        let (p, t) = (mesh.positions(), mesh.triangles());
         let to_grid = |v: f64| ((v + a) / cell).floor();
         for &f in faces {
-            let Some(tri) = t.get(f as usize) else {
+            let Some(corners) = corners_in_frame(mesh, f, lens) else {
                 continue;
             };
-            let q: Vec<Vec2> = tri
-                .iter()
-                .filter_map(|&i| p.get(i as usize))
-                .map(|v| (lens.rotation * (v - lens.center)).xy())
-                .collect();
-            let [q0, q1, q2] = q.as_slice() else {
-                continue;
-            };
-            let centroid: Vec3 = tri
-                .iter()
-                .filter_map(|&i| p.get(i as usize))
-                .map(|v| lens.rotation * (v - lens.center))
-                .sum::<Vec3>()
-                / 3.0;
+            let [q0, q1, q2] = corners.map(|c| c.xy());
+            let (q0, q1, q2) = (&q0, &q1, &q2);
+            let centroid = (corners[0] + corners[1] + corners[2]) / 3.0;
             let half = usize::from(beyond_equator(lens.rho1, centroid.z - lens.v1)) * n * n;
-            let (Some(&va), Some(&vb), Some(&vc)) = (
-                tri.first().and_then(|&i| p.get(i as usize)),
-                tri.get(1).and_then(|&i| p.get(i as usize)),
-                tri.get(2).and_then(|&i| p.get(i as usize)),
-            ) else {
-                continue;
-            };
-            let rho = lens.rho1;
-            let m = Vec3::new(
-                -rho * centroid.x,
-                -rho * centroid.y,
-                1.0 - rho * (centroid.z - lens.v1),
-            );
-            let facing = (lens.rotation * (vb - va).cross(&(vc - va))).dot(&m);
+            let facing = facing_on_sphere(&corners, lens);
             let lo = |k: usize| q0[k].min(q1[k]).min(q2[k]) - reach;
             let hi = |k: usize| q0[k].max(q1[k]).max(q2[k]) + reach;
             let clamp = |v: f64| v.clamp(0.0, (n - 1) as f64) as usize;
@@ -174,20 +149,31 @@ fn beyond_equator(rho: f64, w: f64) -> bool {
 /// Whether the faces' outward normals (by their winding, area-weighted) point along the
 /// normal field `(−ρx, −ρy, 1 − ρw)` of the sphere of `lens`'s surface 1 at them.
 fn outward_on_sphere(mesh: &Mesh, faces: &[u32], lens: &Lens) -> bool {
-    let (p, t) = (mesh.positions(), mesh.triangles());
-    let rho = lens.rho1;
     let flux: f64 = faces
         .iter()
-        .filter_map(|&f| {
-            let [a, b, c] = t.get(f as usize)?.map(|i| p.get(i as usize).copied());
-            let (a, b, c) = (a?, b?, c?);
-            let n = lens.rotation * (b - a).cross(&(c - a));
-            let g = lens.rotation * ((a + b + c) / 3.0 - lens.center);
-            let m = Vec3::new(-rho * g.x, -rho * g.y, 1.0 - rho * (g.z - lens.v1));
-            Some(n.dot(&m))
-        })
+        .filter_map(|&f| corners_in_frame(mesh, f, lens))
+        .map(|c| facing_on_sphere(&c, lens))
         .sum();
     flux > 0.0
+}
+
+/// The corners of triangle `f` of `mesh` in the frame of `lens`; `None` for an index
+/// out of range.
+fn corners_in_frame(mesh: &Mesh, f: u32, lens: &Lens) -> Option<[Vec3; 3]> {
+    let (p, t) = (mesh.positions(), mesh.triangles());
+    let [a, b, c] = t.get(f as usize)?.map(|i| p.get(i as usize).copied());
+    Some([a?, b?, c?].map(|v| lens.rotation * (v - lens.center)))
+}
+
+/// How much the triangle with lens-frame `corners` faces along the normal field
+/// `(−ρx, −ρy, 1 − ρw)` of the sphere of `lens`'s surface 1 at its centroid: twice its
+/// area times the cosine, by its winding.
+fn facing_on_sphere(corners: &[Vec3; 3], lens: &Lens) -> f64 {
+    let [a, b, c] = corners;
+    let g = (a + b + c) / 3.0;
+    let rho = lens.rho1;
+    let m = Vec3::new(-rho * g.x, -rho * g.y, 1.0 - rho * (g.z - lens.v1));
+    (b - a).cross(&(c - a)).dot(&m)
 }
 
 /// Distance from `c` to the triangle `(a, b, d)` in the plane (0 inside).

@@ -29,6 +29,29 @@ pub fn shared_file(rel: &str) -> Option<PathBuf> {
     shared().map(|d| d.join(rel))
 }
 
+/// Every mesh file lensfit reads (by its extension) under `dir`, recursively, sorted.
+pub fn mesh_files_under(dir: &std::path::Path) -> Vec<PathBuf> {
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().path())
+        .collect();
+    entries.sort();
+    let mut out = Vec::new();
+    for p in entries {
+        if p.is_dir() {
+            out.extend(mesh_files_under(&p));
+        } else if p
+            .extension()
+            .and_then(|e| e.to_str())
+            .and_then(lensfit::mesh::Format::from_extension)
+            .is_some()
+        {
+            out.push(p);
+        }
+    }
+    out
+}
+
 /// Path of a file under the repository's `fixtures/`.
 pub fn fixture(rel: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

@@ -1,7 +1,7 @@
 //! Lens domains: analytic lenses alone, fused and side by side, the budget's
 //! monotonicity and limits, the shared meshes, and the multi-lens refraction.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use lensfit::decompose::refract::DomainLenses;
 use lensfit::decompose::{Budget, Decomposition, Domain, DomainKind, Stopped, decompose};
@@ -272,10 +272,10 @@ fn assert_flags(d: &Decomposition, budget: &Budget, what: &str) {
     // search reached the limit (joining domains that fit as one may leave fewer), or
     // the ones outside cannot be split.
     match d.stopped {
-        Stopped::Budget => assert!(d.meets_budget() && !d.limited, "{what}"),
-        Stopped::MaxDomains => assert!(!d.meets_budget() && d.limited, "{what}"),
+        Stopped::Budget => assert!(d.meets_budget() && !d.limited(), "{what}"),
+        Stopped::MaxDomains => assert!(!d.meets_budget() && d.limited(), "{what}"),
         Stopped::Resolution => {
-            assert!(!d.meets_budget() && !d.limited, "{what}");
+            assert!(!d.meets_budget() && !d.limited(), "{what}");
             assert!(d.domains.len() < budget.max_domains, "{what}");
         }
     }
@@ -319,7 +319,7 @@ fn a_single_lens_is_one_domain_at_any_reasonable_tolerance() {
             let d = decompose(&mesh, &budget).unwrap();
             assert_eq!(d.domains.len(), 1, "{what}");
             assert!(
-                d.meets_budget() && !d.limited,
+                d.meets_budget() && !d.limited(),
                 "{what}: {:?}",
                 d.domains[0].error
             );
@@ -398,26 +398,8 @@ fn the_count_falls_as_the_tolerance_grows_and_respects_the_limit() {
     };
     let d = decompose(&mesh, &one).unwrap();
     assert_eq!(d.domains.len(), 1);
-    assert!(d.limited && !d.domains[0].meets_budget);
+    assert!(d.limited() && !d.domains[0].meets_budget);
     assert_eq!(d.stopped, Stopped::MaxDomains);
-}
-
-/// Mesh files under the shared `meshes/` folder, recursively.
-fn mesh_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    entries.sort();
-    for p in entries {
-        if p.is_dir() {
-            mesh_files(&p, out);
-        } else if let Some(ext) = p.extension().and_then(|e| e.to_str()) {
-            if ["obj", "ply", "glb", "gltf"].contains(&ext.to_ascii_lowercase().as_str()) {
-                out.push(p);
-            }
-        }
-    }
 }
 
 #[test]
@@ -425,8 +407,7 @@ fn every_shared_mesh_decomposes() {
     let Some(dir) = common::shared_file("meshes") else {
         return;
     };
-    let mut files = Vec::new();
-    mesh_files(&dir, &mut files);
+    let files = common::mesh_files_under(&dir);
     assert!(files.len() >= 10, "{files:?}");
     let budget = Budget::default();
     for path in &files {

@@ -2,7 +2,7 @@
 //! counts trimesh/libigl measured on the shared meshes (`meshes/LICENSES.md`), an
 //! independent OBJ parser (`tobj`), analytic constructions, and property tests.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::OnceLock;
 
 use lensfit::Error;
@@ -243,8 +243,7 @@ fn every_shared_mesh_loads_the_same_from_bytes_and_path() {
     let Some(dir) = mesh_file("") else {
         return;
     };
-    let mut files = Vec::new();
-    collect_meshes(&dir, &mut files);
+    let files = common::mesh_files_under(&dir);
     assert!(files.len() >= 13, "{files:?}");
     for path in files {
         let from_path = load_path(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
@@ -266,26 +265,6 @@ fn every_shared_mesh_loads_the_same_from_bytes_and_path() {
                 assert!(msg.contains("TransmissionTest_binary.bin"), "{msg}");
             }
             Err(e) => panic!("{}: {e}", path.display()),
-        }
-    }
-}
-
-fn collect_meshes(dir: &Path, out: &mut Vec<PathBuf>) {
-    let mut entries: Vec<_> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    entries.sort();
-    for p in entries {
-        if p.is_dir() {
-            collect_meshes(&p, out);
-        } else if p
-            .extension()
-            .and_then(|e| e.to_str())
-            .and_then(Format::from_extension)
-            .is_some()
-        {
-            out.push(p);
         }
     }
 }
