@@ -488,12 +488,12 @@ impl Prepared {
         // Colour alone unless the exit directions are asked for: the frame's pixels are
         // then the colours the `Frame` returns, with no second buffer to fill and copy.
         let (color, directions) = if centre.is_some() {
-            let mut px = vec![([0f32; 3], [0f32; 3]); w * h];
+            let mut px = written(w * h, ([0f32; 3], [0f32; 3]));
             self.frame_pass(&pass, options, &mut px)?;
             let (c, d): (Vec<[f32; 3]>, Vec<[f32; 3]>) = px.into_iter().unzip();
             (c, Some(d))
         } else {
-            let mut px = vec![[0f32; 3]; w * h];
+            let mut px = written(w * h, [0f32; 3]);
             self.frame_pass(&pass, options, &mut px)?;
             (px, None)
         };
@@ -739,6 +739,16 @@ impl Prepared {
                 .then(|| img.directions.iter().map(|d| to_v3(d).to_array()).collect()),
         }
     }
+}
+
+/// `n` copies of `value`, written rather than allocated zeroed. The frame adds into
+/// every pixel (a read, then a write): a fresh zeroed (calloc'd) buffer maps the shared
+/// zero page on the read, so each of its pages would fault twice, the second time copying
+/// and flushing the other cores' TLBs.
+fn written<T: Clone>(n: usize, value: T) -> Vec<T> {
+    let mut v = Vec::with_capacity(n);
+    v.resize(n, value);
+    v
 }
 
 /// What one frame's pass over its samples shares.
