@@ -602,6 +602,10 @@ components:
           type: boolean
           default: false
           description: '`false`: always refract, reflect only under total internal reflection.'
+        prefilter:
+          type: boolean
+          default: true
+          description: Filter each environment look-up over its sample's footprint (the spread of the looked-up directions between neighbouring pixels, read from the map's mip levels), so that a minifying lens does not alias. `ray-traced` never filters (its samples are exact; `spp` averages them).
         spp:
           type: integer
           minimum: 1

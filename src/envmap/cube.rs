@@ -84,6 +84,26 @@ pub fn face_direction(face: Face, s: f32, t: f32) -> Vec3 {
     plane_point(face.index(), 2.0 * s - 1.0, 2.0 * t - 1.0)
 }
 
+/// `N` × the half-angle of the narrowest cone that reads a coarser level than 0 anywhere
+/// on a face: where the level is `log2(half_angle · N · (1 + a² + b²)^{3/4})`, largest at
+/// a face's corners (`a² + b² = 2`), `3^{-3/4}`.
+pub(super) const NARROWEST_TEXEL: f32 = 0.438_691_34;
+
+/// The fractional mip level [`CubeMap::sample_cone`] uses for a cone about `dir` on a map
+/// of `n`² texels per face (≤ 0: level 0), without the map.
+pub(super) fn cone_lod_at(n: usize, dir: Vec3, half_angle: f32) -> f32 {
+    let (_, a, b) = project(dir);
+    lod_at(n, half_angle, a, b)
+}
+
+/// `log2(half_angle · N · (1 + a² + b²)^{3/4})`: the cone's diameter in level-0 texels
+/// at face-plane point `(a, b)` of a map of `N`² texels per face.
+#[inline(always)]
+fn lod_at(n: usize, half_angle: f32, a: f32, b: f32) -> f32 {
+    let r = (1.0 + a * a + b * b).sqrt();
+    fastmath::log2(half_angle * n as f32 * r * r.sqrt())
+}
+
 /// `(face, sc/|ma|, tc/|ma|)` of a direction. A zero or NaN direction gives NaN
 /// coordinates, which the samplers clamp to a valid texel.
 #[inline(always)]
@@ -569,7 +589,9 @@ impl CubeMap {
     #[inline]
     pub fn sample_cone(&self, dir: Vec3, half_angle: f32) -> Vec3 {
         let (f, a, b) = project(dir);
-        if half_angle.is_nan() || half_angle <= 0.0 {
+        // A cone this narrow reads level 0 wherever it points (a NaN one too): its level
+        // is not worked out.
+        if half_angle.is_nan() || half_angle * self.base.n as f32 <= NARROWEST_TEXEL {
             return self.base.bilinear(f, a, b);
         }
         let lod = self.lod(half_angle, a, b);
@@ -648,18 +670,9 @@ impl CubeMap {
         plane_point(f, a, b)
     }
 
-    /// The fractional mip level [`CubeMap::sample_cone`] uses for this cone (≤ 0: level 0).
-    pub(super) fn cone_lod(&self, dir: Vec3, half_angle: f32) -> f32 {
-        let (_, a, b) = project(dir);
-        self.lod(half_angle, a, b)
-    }
-
-    /// `log2(half_angle · N · (1 + a² + b²)^{3/4})`: the cone's diameter in level-0 texels
-    /// at face-plane point `(a, b)`.
     #[inline(always)]
     fn lod(&self, half_angle: f32, a: f32, b: f32) -> f32 {
-        let r = (1.0 + a * a + b * b).sqrt();
-        fastmath::log2(half_angle * self.base.n as f32 * r * r.sqrt())
+        lod_at(self.base.n, half_angle, a, b)
     }
 
     /// The pre-inverted map `E'(d) = E(M_u d)`, `M_u = I − 2uuᵀ` (Sec. 6 of the paper), so

@@ -140,14 +140,17 @@ impl Equirect {
     /// [`Equirect::prefilter`]).
     #[inline]
     pub fn sample_cone(&self, dir: Vec3, half_angle: f32) -> Vec3 {
-        if half_angle.is_nan() || half_angle <= 0.0 {
+        // The level is known before the cube map is: a cone this narrow never builds it
+        // (below level −1 everywhere, or NaN).
+        if half_angle.is_nan() || half_angle <= self.unfiltered_below() {
+            return self.sample(dir);
+        }
+        let lod = super::cube::cone_lod_at(self.prefilter_resolution(), dir, half_angle);
+        if lod.is_nan() || lod <= -1.0 {
             return self.sample(dir);
         }
         let cube = self.prefilter();
-        let lod = cube.cone_lod(dir, half_angle);
-        if lod.is_nan() || lod <= -1.0 {
-            self.sample(dir)
-        } else if lod < 0.0 {
+        if lod < 0.0 {
             self.sample(dir).lerp(cube.sample(dir), lod + 1.0)
         } else {
             cube.sample_level(dir, lod)
@@ -159,10 +162,19 @@ impl Equirect {
     /// about 1.3 image rows), each texel the mean of 2×2 image samples (4×4 on the polar
     /// faces, where the image's columns crowd together).
     pub fn prefilter(&self) -> &CubeMap {
-        self.prefiltered.get_or_init(|| {
-            let n = ((self.height - 1) / 2).max(1).next_power_of_two();
-            self.cube(n, 2, 4)
-        })
+        self.prefiltered
+            .get_or_init(|| self.cube(self.prefilter_resolution(), 2, 4))
+    }
+
+    /// The half-angle at or below which [`Equirect::sample_cone`] is [`Equirect::sample`]
+    /// wherever the cone points.
+    pub fn unfiltered_below(&self) -> f32 {
+        0.5 * super::cube::NARROWEST_TEXEL / self.prefilter_resolution() as f32
+    }
+
+    /// Texels per face of [`Equirect::prefilter`]'s map.
+    fn prefilter_resolution(&self) -> usize {
+        ((self.height - 1) / 2).max(1).next_power_of_two()
     }
 
     /// This map resampled onto a cube map of `resolution`² texels per face, each texel the

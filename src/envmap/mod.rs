@@ -330,6 +330,15 @@ impl Environment {
         }
     }
 
+    /// The half-angle at or below which [`Environment::sample_cone`] reads the finest
+    /// level wherever the cone points (it is then [`Environment::sample`], bit for bit).
+    pub fn unfiltered_below(&self) -> f32 {
+        match self {
+            Environment::Cube(c) => cube::NARROWEST_TEXEL / c.resolution() as f32,
+            Environment::Equirect(e) => e.unfiltered_below(),
+        }
+    }
+
     /// Builds whatever [`Environment::sample_cone`] builds on first use (a cube map's mip
     /// chain, an equirect's prefiltered cube map), so that the first look-ups of a
     /// parallel render do not wait on it.

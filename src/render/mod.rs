@@ -16,7 +16,10 @@
 //! rasterizer yields the nearest surface per sample; opaque surfaces are Phong-shaded,
 //! glass ones ask the refraction model for the exit direction through the fragment's lens
 //! domain and look it up in the environment (the object's own `scene` map when the scene
-//! asks for one), combined by eq. 9 ([`shade::glass`]). `ray-traced` traces every sample
+//! asks for one), combined by eq. 9 ([`shade::glass`]). The rasterizer hands over a tile
+//! at a time: its samples are refracted first, then looked up, each filtered over its
+//! footprint (the spread of the looked-up directions to its neighbours picks the map's
+//! mip level) unless the scene says `"prefilter": false`. `ray-traced` traces every sample
 //! through [`raytrace`] instead. Colour is linear `f32` RGB until [`Frame::png`] encodes
 //! sRGB.
 //!
@@ -254,6 +257,8 @@ pub struct Prepared {
     ray: RayGen,
     model: RefractionModel,
     fresnel: bool,
+    /// Look-ups filtered over each sample's footprint.
+    prefilter: bool,
     spp: u32,
     max_depth: u32,
     geometry: Geometry,
@@ -415,6 +420,7 @@ impl Prepared {
             camera,
             model,
             fresnel: settings.fresnel,
+            prefilter: settings.prefilter && model != RefractionModel::RayTraced,
             spp: settings.spp,
             max_depth: settings.max_depth,
             geometry,
@@ -544,67 +550,117 @@ impl Prepared {
             near: self.near,
             exclude_object: None,
         };
-        raster::rasterize_rows(
+        // A sample's look-ups are filtered over its footprint: one pixel's spread of the
+        // looked-up directions (to its neighbours at the same sample offset), shared by the
+        // √spp × √spp strata of the pixel. The trilinear look-up blends bilinear (tent)
+        // filters two texels wide, so the level whose texel spans half the footprint
+        // gives a filter about as wide as the stratum's box: a cone of half-angle a
+        // quarter of the spread. (On a minified ball lens and a thick lens at 1 spp, that
+        // choice came closest to the 64-spp unfiltered image; half or twice it blurred
+        // or aliased more.)
+        let scale = if self.prefilter {
+            0.25 / (spp as f32).sqrt()
+        } else {
+            0.0
+        };
+        // The background's footprint is the camera's, at most a pixel's angle at the
+        // centre of the film: worth working out only where that can reach a texel.
+        let pixel = 2.0
+            * (self.camera.tan_half_x / f64::from(self.camera.width))
+                .max(self.camera.tan_half_y / f64::from(self.camera.height)) as f32;
+        let filter_background = scale * pixel > self.environment.unfiltered_below();
+        raster::rasterize_tiles(
             &self.geometry,
             &self.camera,
             offsets,
             &raster,
             px,
-            |span, row, frags| {
-                // One clock probe per run of a row (at most a tile's width of pixels).
+            |tile, mut pixels, frags| {
+                // One clock probe per tile.
                 if stop.now(true) {
                     return;
                 }
-                // The run's camera rays first, in one vectorisable loop, then its shading.
+                let w = tile.width as usize;
+                // Every sample refracted first (each row's camera rays in one vectorisable
+                // loop), so that its look-ups can see its neighbours' directions.
+                let mut refracted = Vec::with_capacity(frags.len());
                 let mut dirs = [V3::ZERO; RayGen::RUN];
-                let mut x0 = span.x0;
-                for (row, frags) in row.chunks_mut(RayGen::RUN).zip(frags.chunks(RayGen::RUN)) {
-                    let dirs = &mut dirs[..row.len()];
-                    self.ray.directions(x0, span.y, span.offset, dirs);
-                    for ((acc, frag), &dir) in row.iter_mut().zip(frags).zip(dirs.iter()) {
-                        let (c, d) = self.shade_sample(
-                            dir,
-                            frag.as_ref(),
-                            &frame_domains,
-                            options.via_reflection,
-                        );
-                        if span.sample < spp {
-                            acc.add(c * weight);
+                for (k, row) in frags.chunks(w.max(1)).enumerate() {
+                    let mut x0 = tile.x0;
+                    for frags in row.chunks(RayGen::RUN) {
+                        let dirs = &mut dirs[..frags.len()];
+                        self.ray
+                            .directions(x0, tile.y0 + k as u32, tile.offset, dirs);
+                        for (frag, &dir) in frags.iter().zip(dirs.iter()) {
+                            refracted.push(self.refract_sample(dir, frag.as_ref(), &frame_domains));
                         }
-                        if Some(span.sample) == centre {
-                            acc.set_direction(d);
+                        x0 += RayGen::RUN as u32;
+                    }
+                }
+                let grid = SampleGrid {
+                    samples: &refracted,
+                    width: w,
+                };
+                for k in 0..tile.height {
+                    let row = pixels.row(k);
+                    for (i, acc) in row.iter_mut().enumerate() {
+                        let at = k as usize * w + i;
+                        let Some(r) = refracted.get(at) else {
+                            continue;
+                        };
+                        let cones = if scale > 0.0 {
+                            grid.footprint(at, self.fresnel, filter_background)
+                                .map(|c| c * scale)
+                        } else {
+                            [0.0; 2]
+                        };
+                        if tile.sample < spp {
+                            acc.add(self.finish_sample(r, cones, options.via_reflection) * weight);
+                        }
+                        if Some(tile.sample) == centre {
+                            acc.set_direction(r.exit);
                         }
                     }
-                    x0 += RayGen::RUN as u32;
                 }
             },
             &|rows| report(rows as u64),
         )
     }
 
-    /// Colour and exit direction of one sample, seen along the unit camera ray `dir`.
-    fn shade_sample(
+    /// One sample seen along the unit camera ray `dir`, refracted but not yet looked up.
+    fn refract_sample(
         &self,
         dir: V3,
         frag: Option<&Fragment>,
         frame_domains: &[Vec<FrameDomain>],
-        via_reflection: bool,
-    ) -> (V3, V3) {
+    ) -> Refracted {
+        let background = Refracted {
+            surface: Surface::Background,
+            dir,
+            exit: dir,
+            normal: V3::ZERO,
+            reflected: V3::ZERO,
+            status: ExitStatus::Ok,
+            color: V3::ZERO,
+        };
         let Some(f) = frag else {
-            return (self.environment.sample(dir), dir);
+            return background;
         };
         let Some(obj) = self.objects.get(f.object as usize) else {
-            return (self.environment.sample(dir), dir);
+            return background;
         };
         let facing = |n: V3| if n.dot(dir) > 0.0 { -n } else { n };
         let glass = match &obj.material {
             Material::Opaque(m) => {
                 let n = self.geometry.shading_normal(f);
-                return (shade::phong(m, &self.lighting, n, -dir), dir);
+                return Refracted {
+                    surface: Surface::Opaque,
+                    color: shade::phong(m, &self.lighting, n, -dir),
+                    ..background
+                };
             }
             Material::Glass(g) => g,
         };
-        let env: &Environment = obj.env.as_deref().unwrap_or(&self.environment);
         // The shading normal, when the shading needs it; the lens models alone need it
         // only for their front-face fallback, on demand.
         let eager = normals_everywhere(self.model, self.fresnel, glass);
@@ -632,44 +688,77 @@ impl Prepared {
             ior: glass.ior,
         };
         let (exit, status) = models::exit_direction(self.model, domain, &inc, self.max_depth);
-        let looked_up = match (via_reflection, status, obj.inverted.get(f.domain as usize)) {
+        Refracted {
+            surface: Surface::Glass {
+                object: f.object,
+                domain: f.domain,
+            },
+            exit,
+            normal: n,
+            reflected: if self.fresnel {
+                dir - n * (2.0 * dir.dot(n))
+            } else {
+                V3::ZERO
+            },
+            status,
+            ..background
+        }
+    }
+
+    /// The colour of a refracted sample, its look-ups filtered over cones of half-angles
+    /// `cones` (transmitted, reflected; 0: unfiltered).
+    fn finish_sample(&self, r: &Refracted, cones: [f32; 2], via_reflection: bool) -> V3 {
+        let (object, domain) = match r.surface {
+            Surface::Background => return self.environment.sample_cone(r.dir, cones[0]),
+            Surface::Opaque => return r.color,
+            Surface::Glass { object, domain } => (object, domain),
+        };
+        let Some(obj) = self.objects.get(object as usize) else {
+            return self.environment.sample_cone(r.dir, cones[0]);
+        };
+        let Material::Glass(glass) = &obj.material else {
+            return r.color;
+        };
+        let env: &Environment = obj.env.as_deref().unwrap_or(&self.environment);
+        let (dir, exit, n) = (r.dir, r.exit, r.normal);
+        let looked_up = match (via_reflection, r.status, obj.inverted.get(domain as usize)) {
             (true, ExitStatus::Ok, Some((u, inv))) => self
-                .via_reflection(obj, f.domain as usize, &to_f64(dir), &exit, u, inv)
-                .unwrap_or_else(|| env.sample(exit)),
-            _ => env.sample(exit),
+                .via_reflection(obj, domain as usize, r, (u, inv), cones[0])
+                .unwrap_or_else(|| env.sample_cone(exit, cones[0])),
+            _ => env.sample_cone(exit, cones[0]),
         };
         let transmitted = shade::rgb(glass.tint) * looked_up;
         let view = -dir;
-        let color = if self.model == RefractionModel::KayGreenberg {
+        if self.model == RefractionModel::KayGreenberg {
             let k = shade::kay_greenberg(&glass.kay_greenberg, n.dot(view));
             transmitted * k + shade::glass_surface(glass, &self.lighting, n, view) * (1.0 - k)
         } else {
             let (fr, reflected) = if self.fresnel {
                 let cos = f64::from(n.dot(view));
                 let fr = fresnel_dielectric(cos, 1.0, glass.ior) as f32;
-                (fr, env.sample(dir - n * (2.0 * dir.dot(n))))
+                (fr, env.sample_cone(r.reflected, cones[1]))
             } else {
                 (0.0, V3::ZERO)
             };
             shade::glass(glass, &self.lighting, n, view, transmitted, reflected, fr)
-        };
-        (color, exit)
+        }
     }
 
     /// Sec. 6: the reflection-style direction looked up in the pre-inverted environment.
     /// For a fixed lens, Procedure 1 gives `s'_r` in the lens frame and
     /// `E'(R⁻¹ s'_r) = E(M_u R⁻¹ s'_r) = E(s')`; for a ball lens (oriented per ray) the
     /// mirror is the fixed plane `u` of the object: `E'(M_u s') = E(s')`. `None` when
-    /// Procedure 1 does not let the ray leave.
+    /// Procedure 1 does not let the ray leave. The look-up is filtered over a cone of
+    /// half-angle `cone` (a mirror is an isometry: the footprint is the direct one's).
     fn via_reflection(
         &self,
         obj: &PreparedObject,
         domain: usize,
-        dir: &Vec3,
-        exit: &V3,
-        u: &Vec3,
-        inverted: &Environment,
+        r: &Refracted,
+        (u, inverted): (&Vec3, &Environment),
+        cone: f32,
     ) -> Option<V3> {
+        let dir = &to_f64(r.dir);
         match obj.domains.get(domain)? {
             Domain::Fixed(l) => {
                 let placed = PlacedLens {
@@ -687,12 +776,13 @@ impl Prepared {
                     ..TraceOptions::default()
                 };
                 let p = procedure1(&placed, &self.camera.origin, dir, model, &opts);
-                (p.status == Status::Ok)
-                    .then(|| inverted.sample(to_v3(&(l.lens.rotation.transpose() * p.reflected))))
+                (p.status == Status::Ok).then(|| {
+                    inverted.sample_cone(to_v3(&(l.lens.rotation.transpose() * p.reflected)), cone)
+                })
             }
             Domain::Ball(_) => {
-                let w = mirror(u) * to_f64(*exit);
-                Some(inverted.sample(to_v3(&w)))
+                let w = mirror(u) * to_f64(r.exit);
+                Some(inverted.sample_cone(to_v3(&w), cone))
             }
             Domain::Split(_) => None,
         }
@@ -749,6 +839,98 @@ fn written<T: Clone>(n: usize, value: T) -> Vec<T> {
     let mut v = Vec::with_capacity(n);
     v.resize(n, value);
     v
+}
+
+/// What a sample hit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Surface {
+    /// Nothing: the camera ray reaches the environment.
+    Background,
+    /// An opaque surface (its colour needs no look-up).
+    Opaque,
+    /// Glass: the object and the lens domain the sample entered.
+    Glass { object: u32, domain: u32 },
+}
+
+/// A sample after its refraction, before its environment look-ups.
+#[derive(Clone, Copy, Debug)]
+struct Refracted {
+    surface: Surface,
+    /// The unit camera ray.
+    dir: V3,
+    /// The direction looked up (the camera ray for the background), as the model gave it.
+    exit: V3,
+    /// The shading normal facing the camera, where the shading needs it (else zero).
+    normal: V3,
+    /// The mirrored camera ray, under Fresnel (else zero).
+    reflected: V3,
+    status: ExitStatus,
+    /// An opaque surface's colour.
+    color: V3,
+}
+
+impl Refracted {
+    /// Whether `other`'s look-ups continue this sample's smoothly: the same surface,
+    /// leaving the same way.
+    #[inline]
+    fn continues(&self, other: &Refracted) -> bool {
+        self.surface == other.surface && self.status == other.status
+    }
+}
+
+/// A tile's refracted samples, row-major, `width` per row.
+struct SampleGrid<'a> {
+    samples: &'a [Refracted],
+    width: usize,
+}
+
+impl SampleGrid<'_> {
+    /// The spread (radians, about the chord length) of the transmitted and reflected
+    /// look-up directions across the sample at `at`: the larger of the changes to its
+    /// horizontal and vertical neighbours (the right one, else the left; the lower one,
+    /// else the upper), counting only neighbours on the same surface that leave the same
+    /// way (so a silhouette or a total internal reflection's edge does not blur). Zero
+    /// where no neighbour qualifies, for an opaque surface, and for the background unless
+    /// `background`. The reflected spread only `with_reflection`.
+    #[inline]
+    fn footprint(&self, at: usize, with_reflection: bool, background: bool) -> [f32; 2] {
+        let Some(here) = self.samples.get(at) else {
+            return [0.0; 2];
+        };
+        match here.surface {
+            Surface::Opaque => return [0.0; 2],
+            Surface::Background if !background => return [0.0; 2],
+            _ => {}
+        }
+        let w = self.width;
+        let i = at % w.max(1);
+        let neighbour = |a: Option<usize>, b: Option<usize>| {
+            [a, b]
+                .into_iter()
+                .flatten()
+                .filter_map(|j| self.samples.get(j))
+                .find(|n| here.continues(n))
+        };
+        let x = neighbour(
+            (i + 1 < w).then_some(at + 1),
+            (i > 0).then(|| at.wrapping_sub(1)),
+        );
+        let y = neighbour(Some(at + w), at.checked_sub(w));
+        let spread = |f: fn(&Refracted) -> V3| {
+            [x, y]
+                .into_iter()
+                .flatten()
+                .map(|n| (f(n) - f(here)).length())
+                .fold(0.0f32, f32::max)
+        };
+        let transmitted = spread(|r| r.exit);
+        let reflected = if with_reflection {
+            spread(|r| r.reflected)
+        } else {
+            0.0
+        };
+        [transmitted, reflected]
+    }
 }
 
 /// What one frame's pass over its samples shares.

@@ -626,6 +626,82 @@ where
     P: Send,
     F: Fn(RowSpan, &mut [P], &[Option<Fragment>]) + Sync,
 {
+    rasterize_tiles(
+        geometry,
+        camera,
+        offsets,
+        options,
+        out,
+        |tile, mut pixels, frags| {
+            for k in 0..tile.height {
+                let span = RowSpan {
+                    y: tile.y0 + k,
+                    x0: tile.x0,
+                    sample: tile.sample,
+                    offset: tile.offset,
+                };
+                let w = tile.width as usize;
+                let lo = k as usize * w;
+                shade_row(span, pixels.row(k), frags.get(lo..lo + w).unwrap_or(&[]));
+            }
+        },
+        progress,
+    )
+}
+
+/// A tile of pixels, all at the same sample offset: what [`rasterize_tiles`] hands its
+/// shading closure at once.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TileSpan {
+    /// Column of the tile's first pixel.
+    pub x0: u32,
+    /// Row of the tile's first pixel (0 at the top).
+    pub y0: u32,
+    /// Pixels per row of the tile (the frame's edge tiles are narrower).
+    pub width: u32,
+    /// Rows of the tile (the frame's bottom tiles are shorter).
+    pub height: u32,
+    /// Index into the offsets given to [`rasterize_tiles`].
+    pub sample: usize,
+    /// That sample's sub-pixel offset: pixel `(x, y)` of the tile is sampled at film
+    /// position `(x + offset.0, y + offset.1)`.
+    pub offset: (f64, f64),
+}
+
+/// The output pixels of one tile, row by row (a view into the frame's band of rows).
+pub struct TilePixels<'a, P> {
+    band: &'a mut [P],
+    stride: usize,
+    x0: usize,
+    width: usize,
+}
+
+impl<P> TilePixels<'_, P> {
+    /// Row `k` of the tile (`k` < its height; an empty slice past it).
+    #[inline]
+    pub fn row(&mut self, k: u32) -> &mut [P] {
+        let lo = k as usize * self.stride + self.x0;
+        self.band.get_mut(lo..lo + self.width).unwrap_or(&mut [])
+    }
+}
+
+/// [`rasterize_rows`], shading a tile at a time: `shade_tile(tile, pixels, fragments)`
+/// with the nearest surface of each of the tile's pixels at sample `tile.sample`,
+/// row-major (`fragments[k·width + i]` is pixel `(x0 + i, y0 + k)`), so the caller can
+/// compare neighbouring pixels in both directions (screen-space derivatives).
+pub fn rasterize_tiles<P, F>(
+    geometry: &Geometry,
+    camera: &Camera,
+    offsets: &[(f64, f64)],
+    options: &RasterOptions,
+    out: &mut [P],
+    shade_tile: F,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<()>
+where
+    P: Send,
+    F: Fn(TileSpan, TilePixels<'_, P>, &[Option<Fragment>]) + Sync,
+{
     let w = camera.width as usize;
     let h = camera.height as usize;
     if out.len() != w * h {
@@ -715,28 +791,34 @@ where
             let band_h = band.len() / w;
             let mut zbuf = vec![0f64; tile * tile];
             let mut hit = vec![(u32::MAX, [0f64; 2]); tile * tile];
-            let mut frags: Vec<Option<Fragment>> = vec![None; tile];
+            let mut frags: Vec<Option<Fragment>> = vec![None; tile * tile];
             for tx in 0..tiles_x {
                 let x0 = tx * tile;
                 let x1 = (x0 + tile).min(w);
                 let y0 = ty * tile;
                 let y1 = y0 + band_h;
+                let run = x1 - x0;
                 let items = bins.tile(ty * tiles_x + tx);
                 for (s, &(ox, oy)) in offsets.iter().enumerate() {
-                    let span = |y: usize| RowSpan {
-                        y: y as u32,
+                    let span = TileSpan {
                         x0: x0 as u32,
+                        y0: y0 as u32,
+                        width: run as u32,
+                        height: band_h as u32,
                         sample: s,
                         offset: (ox, oy),
                     };
-                    let run = x1 - x0;
+                    let pixels = TilePixels {
+                        band: &mut *band,
+                        stride: w,
+                        x0,
+                        width: run,
+                    };
+                    let frags = &mut frags[..run * band_h];
                     if items.is_empty() {
                         // Nothing covers this tile: every sample sees the background.
                         frags.fill(None);
-                        for y in y0..y1 {
-                            let row = &mut band[(y - y0) * w + x0..(y - y0) * w + x1];
-                            shade_row(span(y), row, &frags[..run]);
-                        }
+                        shade_tile(span, pixels, frags);
                         continue;
                     }
                     zbuf.fill(0.0);
@@ -754,9 +836,9 @@ where
                             );
                         }
                     }
-                    for y in y0..y1 {
-                        for (k, slot) in frags[..run].iter_mut().enumerate() {
-                            let l = (y - y0) * tile + k;
+                    for (k, row) in frags.chunks_mut(run).enumerate() {
+                        for (i, slot) in row.iter_mut().enumerate() {
+                            let l = k * tile + i;
                             let (si, l01) = hit[l];
                             let (l0, l1) = (l01[0], l01[1]);
                             let lam = [l0, l1, 1.0 - l0 - l1];
@@ -768,9 +850,8 @@ where
                                     .map(|(st, clip)| fragment(geometry, st, clip, lam, zbuf[l]))
                             };
                         }
-                        let row = &mut band[(y - y0) * w + x0..(y - y0) * w + x1];
-                        shade_row(span(y), row, &frags[..run]);
                     }
+                    shade_tile(span, pixels, frags);
                 }
             }
             progress(band_h);

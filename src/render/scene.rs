@@ -53,6 +53,10 @@ pub struct SceneDto {
     /// internal reflection).
     #[serde(default)]
     pub fresnel: Option<bool>,
+    /// Filter environment look-ups over each sample's footprint (mip levels), so that a
+    /// minifying lens does not alias; `true` when absent. `ray-traced` never filters.
+    #[serde(default)]
+    pub prefilter: Option<bool>,
     /// Samples per pixel (stratified, deterministic); 1 when absent.
     #[serde(default)]
     pub spp: Option<i64>,
@@ -739,6 +743,8 @@ pub struct SceneSettings {
     pub refraction: RefractionModel,
     /// Fresnel reflection at the glass.
     pub fresnel: bool,
+    /// Environment look-ups filtered over each sample's footprint (not under `ray-traced`).
+    pub prefilter: bool,
     /// Samples per pixel, ≥ 1.
     pub spp: u32,
     /// Directional lights; empty means the default key light of [`default_lights`].
@@ -754,6 +760,7 @@ impl Default for SceneSettings {
         SceneSettings {
             refraction: RefractionModel::ParaxialLens,
             fresnel: false,
+            prefilter: true,
             spp: 1,
             lights: Vec::new(),
             ambient: [0.1; 3],
@@ -1118,6 +1125,7 @@ fn lift_settings(dto: &SceneDto) -> Result<SceneSettings> {
     Ok(SceneSettings {
         refraction,
         fresnel: dto.fresnel.unwrap_or(false),
+        prefilter: dto.prefilter.unwrap_or(true),
         spp,
         lights,
         ambient,

@@ -203,7 +203,7 @@ fn paraxial_converges_to_exact_as_the_lens_shrinks() {
 /// fitted mesh the inverted map is resampled with a
 /// texel-sized prefilter, so the images agree within that interpolation error: it must
 /// shrink as the map gets finer (≥ 2 dB from 128² to 512² faces; measured 3–4) and stay
-/// ≥ 30 dB at 128² (measured 32–41).
+/// ≥ 30 dB at 128² (measured 32–41). Filtered look-ups (the default) stay above 30 dB too.
 #[test]
 fn via_reflection_equals_the_direct_path() {
     let tilted = LENS
@@ -218,9 +218,10 @@ fn via_reflection_equals_the_direct_path() {
             .replace("[0,0,0]", "[0.5,0.3,0]"),
         mesh_object(1.5, [0.0, 0.0, 0.0]),
     ];
-    let db = |object: &str, model: RefractionModel, res: u32| {
+    let db_with = |object: &str, model: RefractionModel, res: u32, prefilter: bool| {
         let json = scene_json(64, object, model, false, 1)
-            .replace("\"resolution\": 128", &format!("\"resolution\": {res}"));
+            .replace("\"resolution\": 128", &format!("\"resolution\": {res}"))
+            .replace("\"spp\"", &format!("\"prefilter\": {prefilter}, \"spp\""));
         let s = scene(&json);
         let direct = frame(&s, false);
         let via = render(
@@ -233,17 +234,36 @@ fn via_reflection_equals_the_direct_path() {
         .unwrap();
         frame_psnr(&direct, &via)
     };
+    let db = |object: &str, model: RefractionModel, res: u32| db_with(object, model, res, false);
     for model in [RefractionModel::ParaxialLens, RefractionModel::ExactLens] {
         for object in &exact_cases {
-            let exact = db(object, model, 128);
-            assert!(exact >= 55.0, "{model}, axis-aligned mirror: {exact:.1} dB");
+            for prefilter in [false, true] {
+                let exact = db_with(object, model, 128, prefilter);
+                assert!(
+                    exact >= 55.0,
+                    "{model}, axis-aligned mirror, prefilter {prefilter}: {exact:.1} dB"
+                );
+            }
         }
         for object in &resampled {
+            // The inversion's own interpolation error, on unfiltered look-ups.
             let coarse = db(object, model, 128);
             let fine = db(object, model, 512);
             eprintln!("{model}: via-reflection {coarse:.1} dB at 128², {fine:.1} dB at 512²");
             assert!(coarse >= 30.0, "{model}: {coarse:.1} dB at 128²");
             assert!(fine >= coarse + 2.0, "{model}: {coarse:.1} → {fine:.1} dB");
+            // Filtered look-ups read the inverted map's own mip levels (rebuilt from its
+            // resampled finest level). On this 64-pixel frame they read a level about as
+            // coarse whatever the finest one, so their agreement does not grow with it
+            // (measured 33–43 dB); it stays above the same bound.
+            for res in [128, 512] {
+                let filtered = db_with(object, model, res, true);
+                eprintln!("{model}: filtered via-reflection {filtered:.1} dB at {res}²");
+                assert!(
+                    filtered >= 30.0,
+                    "{model}, filtered: {filtered:.1} dB at {res}²"
+                );
+            }
         }
     }
     // Models without a lens have no lens plane to mirror about.
@@ -307,6 +327,70 @@ fn fig4_psnr_grows_with_map_resolution() {
         );
     }
     assert!(psnrs[3] > 25.0, "{psnrs:?}");
+}
+
+/// Prefiltering: a glass ball minifies the environment behind it (and its rim most), so
+/// at 1 sample per pixel unfiltered look-ups alias. Filtered over each sample's footprint
+/// (the spread of the looked-up directions to its neighbours), the 1-spp frame comes close
+/// to the 64-spp unfiltered one, the box-filtered truth, inside the ball: at least 8 dB
+/// closer than the unfiltered 1-spp frame under each lens model (measured 33.9 against
+/// 21.6 dB under `exact-lens`, 44.9 against 24.3 under `paraxial-lens`, 96² frame, 512²
+/// map).
+#[test]
+fn prefiltering_keeps_a_minifying_ball_from_aliasing() {
+    let ball = r#"{"shape": {"sphere": {"center": [0,0,0], "radius": 1}},
+                   "material": {"glass": {"ior": 1.5}}}"#;
+    // Pixels well inside the ball's silhouette (about 30 pixels in radius).
+    let size = 96usize;
+    let inside: Vec<bool> = (0..size * size)
+        .flat_map(|i| {
+            let (x, y) = ((i % size) as f64 + 0.5, (i / size) as f64 + 0.5);
+            let r2 = (x - 48.0).powi(2) + (y - 48.0).powi(2);
+            [r2 < 23.0 * 23.0; 3]
+        })
+        .collect();
+    let disc_db = |a: &Frame, b: &Frame| {
+        let (ra, rb) = (
+            unit_rgb8(&a.srgb8()).unwrap(),
+            unit_rgb8(&b.srgb8()).unwrap(),
+        );
+        let mask = Mask::new(size, size, inside.iter().step_by(3).copied().collect()).unwrap();
+        psnr(&ra, &rb, &mask).unwrap().db
+    };
+    for model in [RefractionModel::ExactLens, RefractionModel::ParaxialLens] {
+        let json = |prefilter: bool, spp: u32| {
+            scene_json(size as u32, ball, model, false, spp)
+                .replace("[0,0,5]", "[0,0,6]")
+                .replace("\"resolution\": 128", "\"resolution\": 512")
+                .replace("\"spp\"", &format!("\"prefilter\": {prefilter}, \"spp\""))
+        };
+        let truth = frame(&scene(&json(false, 64)), false);
+        let unfiltered = disc_db(&truth, &frame(&scene(&json(false, 1)), false));
+        let filtered = disc_db(&truth, &frame(&scene(&json(true, 1)), false));
+        eprintln!(
+            "{model}: 1 spp against 64 spp: {unfiltered:.1} dB unfiltered, {filtered:.1} filtered"
+        );
+        assert!(
+            filtered > unfiltered + 8.0 && filtered > 30.0,
+            "{model}: {unfiltered:.1} dB unfiltered, {filtered:.1} dB filtered"
+        );
+    }
+}
+
+/// Where every footprint is narrower than a texel (a coarse map seen through a
+/// magnifying lens), filtered look-ups are the finest level's bilinear ones, bit for bit.
+#[test]
+fn prefiltering_leaves_a_magnified_view_unchanged() {
+    for model in RASTER_MODELS {
+        let json = |prefilter: bool| {
+            scene_json(64, &LENS.replace("IOR", "1.5"), model, true, 1)
+                .replace("\"resolution\": 128", "\"resolution\": 16")
+                .replace("\"spp\"", &format!("\"prefilter\": {prefilter}, \"spp\""))
+        };
+        let on = frame(&scene(&json(true)), false);
+        let off = frame(&scene(&json(false)), false);
+        assert_eq!(on, off, "{model}");
+    }
 }
 
 /// The `scene` environment shows an opaque object behind the glass through the glass:
