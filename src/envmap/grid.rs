@@ -74,8 +74,8 @@ struct AxisSample {
 /// The six faces at `n`² texels each, face-major, row-major; each texel the mean of
 /// `k×k` pattern samples (`k` = 4 up to 1024², 2 above).
 ///
-/// Exactly the mean of [`pattern`] at the `k×k` sample positions (the test below checks
-/// it bit for bit against that brute-force definition); the rows are built in parallel.
+/// The mean of [`pattern`] at the `k×k` sample positions, to `f32` rounding (the test
+/// below checks it against that brute-force definition); the rows are built in parallel.
 #[cfg(test)]
 pub(super) fn grid_faces(n: usize) -> Vec<Vec3> {
     let mut out = vec![Vec3::ZERO; 6 * n * n];
@@ -129,10 +129,25 @@ pub(super) fn grid_fill<T: From<Vec3> + Send>(n: usize, rows: Vec<&mut [T]>) {
             })
             .unwrap_or(usize::MAX)
     };
-    let columns: Vec<(Option<i64>, bool, usize)> = (0..n)
+    // Per texel column (or row): how many of its samples lie on a line, and how many of
+    // the others in even and in odd cells. Where neither the glyph nor a dot can reach a
+    // texel, its k² samples are lines or checker squares, separably: a sample is a line
+    // where its column or its row sample is, else the checker colour of the parity of
+    // the sum of their cells.
+    let counts = |i: usize| -> [f32; 3] {
+        let samples = axis.get(i * k..(i + 1) * k).unwrap_or(&[]);
+        samples
+            .iter()
+            .fold([0.0; 3], |[l, e, o], a| match (a.line, a.cell % 2 == 0) {
+                (true, _) => [l + 1.0, e, o],
+                (false, true) => [l, e + 1.0, o],
+                (false, false) => [l, e, o + 1.0],
+            })
+    };
+    let columns: Vec<(Option<i64>, bool, usize, [f32; 3])> = (0..n)
         .map(|i| {
             let (cell, glyph, _) = plain(i, 0.36);
-            (cell, glyph, first_dot(i))
+            (cell, glyph, first_dot(i), counts(i))
         })
         .collect();
     rows.into_par_iter().enumerate().for_each(|(row, texels)| {
@@ -144,10 +159,12 @@ pub(super) fn grid_fill<T: From<Vec3> + Send>(n: usize, rows: Vec<&mut [T]>) {
         let sum = |c: Vec3| (0..k * k).fold(Vec3::ZERO, |acc, _| acc + c) * inv;
         let plain_colours = [sum(base), sum(base * 0.45)];
         let (row_cell, row_glyph, row_dots) = plain(j, 0.46);
+        let [tl, te, to] = counts(j);
         let ts = axis.get(j * k..(j + 1) * k).unwrap_or(&[]);
         let checker = [base, base * 0.45];
+        let kf = k as f32;
         for (i, texel) in texels.iter_mut().enumerate() {
-            let Some(&(col_cell, col_glyph, col_dot)) = columns.get(i) else {
+            let Some(&(col_cell, col_glyph, col_dot, [sl, se, so])) = columns.get(i) else {
                 continue;
             };
             // The glyph and the dots can reach a sample only where both its row and
@@ -157,6 +174,15 @@ pub(super) fn grid_fill<T: From<Vec3> + Send>(n: usize, rows: Vec<&mut [T]>) {
             if let (Some(tc), Some(sc), false, false) = (row_cell, col_cell, glyph, dots) {
                 let parity = usize::from((sc + tc) % 2 != 0);
                 *texel = plain_colours[parity].into();
+                continue;
+            }
+            if !(glyph || dots) {
+                // Counted, not summed: the same mean to rounding.
+                let lines = kf * kf - (kf - sl) * (kf - tl);
+                let even = se * te + so * to;
+                let odd = se * to + so * te;
+                *texel =
+                    ((LINE_COLOUR * lines + checker[0] * even + checker[1] * odd) * inv).into();
                 continue;
             }
             let ss = axis.get(i * k..(i + 1) * k).unwrap_or(&[]);
@@ -256,15 +282,22 @@ mod tests {
     }
 
     #[test]
-    fn separable_build_equals_the_definition_bit_for_bit() {
+    fn separable_build_equals_the_definition() {
         // Resolutions where lines, glyph edges and dot rims fall at every sub-texel phase,
-        // and the smallest faces.
+        // and the smallest faces. Plain texels and those the glyph or a dot reaches are
+        // summed in the definition's order (bit for bit); texels of lines and checker
+        // squares alone are counted, so they agree to `f32` rounding (colours ≤ 1: a few
+        // units in the last place).
         for n in [1, 2, 3, 7, 50, 64, 100, 256] {
             let fast = grid_faces(n);
             let slow = brute_force(n);
             assert_eq!(fast.len(), slow.len(), "n = {n}");
-            let differing = fast.iter().zip(&slow).filter(|(a, b)| a != b).count();
-            assert_eq!(differing, 0, "n = {n}: {differing} texels differ");
+            let worst = fast
+                .iter()
+                .zip(&slow)
+                .map(|(a, b)| (*a - *b).abs().max_element())
+                .fold(0.0f32, f32::max);
+            assert!(worst <= 4.0 * f32::EPSILON, "n = {n}: off by {worst}");
         }
     }
 

@@ -230,24 +230,35 @@ impl Geometry {
             .ok()
             .filter(|b| b.checked_add(positions.len() as u32).is_some())
             .ok_or_else(|| Error::invalid("geometry", "more than 2³² vertices"))?;
-        for (t, tri) in triangles.iter().enumerate() {
-            if let Some(&i) = tri.iter().find(|&&i| i as usize >= positions.len()) {
-                return Err(Error::IndexOutOfRange {
-                    triangle: t,
-                    index: u64::from(i),
-                    count: positions.len(),
-                });
-            }
+        let count = positions.len();
+        let out_of_range = |tri: &[u32; 3]| tri.iter().find(|&&i| i as usize >= count).copied();
+        if let Some(t) = triangles
+            .par_iter()
+            .with_min_len(4096)
+            .position_first(|tri| out_of_range(tri).is_some())
+        {
+            return Err(Error::IndexOutOfRange {
+                triangle: t,
+                index: triangles.get(t).and_then(out_of_range).map_or(0, u64::from),
+                count,
+            });
         }
         self.positions.extend_from_slice(positions);
+        // The bounds of the corners (indices checked above), in parallel.
+        let empty = || (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
+        let (lo, hi) = triangles
+            .par_iter()
+            .with_min_len(4096)
+            .fold(empty, |(lo, hi), tri| {
+                tri.iter().fold((lo, hi), |(lo, hi), &i| {
+                    let p = &positions[i as usize];
+                    (lo.inf(p), hi.sup(p))
+                })
+            })
+            .reduce(empty, |a, b| (a.0.inf(&b.0), a.1.sup(&b.1)));
         let info = self.info_mut(object);
-        for tri in triangles {
-            for &i in tri {
-                let p = positions[i as usize];
-                info.lo = info.lo.inf(&p);
-                info.hi = info.hi.sup(&p);
-            }
-        }
+        info.lo = info.lo.inf(&lo);
+        info.hi = info.hi.sup(&hi);
         // Face normals and f32 shading normals, per triangle in parallel (indices were
         // checked above).
         let face_normal = |tri: &[u32; 3]| {

@@ -1591,11 +1591,15 @@ fn load_mesh_bytes(bytes: &[u8], ext: Option<&str>, limits: &mesh::LoadLimits) -
 
 /// Axis-aligned bounds of a non-empty point set (zeros when empty).
 fn bounds(points: &[Vec3]) -> (Vec3, Vec3) {
-    let mut it = points.iter();
-    let Some(first) = it.next() else {
+    use rayon::prelude::*;
+    let Some(first) = points.first() else {
         return (Vec3::zeros(), Vec3::zeros());
     };
-    it.fold((*first, *first), |(lo, hi), p| (lo.inf(p), hi.sup(p)))
+    points
+        .par_iter()
+        .with_min_len(8192)
+        .fold(|| (*first, *first), |(lo, hi), p| (lo.inf(p), hi.sup(p)))
+        .reduce(|| (*first, *first), |a, b| (a.0.inf(&b.0), a.1.sup(&b.1)))
 }
 
 #[cfg(test)]
