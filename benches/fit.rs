@@ -3,6 +3,7 @@
 //! `cargo bench --bench fit` (release). The mesh is a biconvex lens generated in
 //! memory (500 rings × 1000 segments per cap: 1,000,002 vertices on the caps plus the
 //! rim cylinder's rings); the load benchmark parses the same mesh written as OBJ text.
+//! A squashed, tilted 108k-triangle lens (every candidate axis scored) is fitted too.
 
 use std::sync::OnceLock;
 
@@ -136,6 +137,51 @@ fn stats_1m_vertices_one_core(bencher: Bencher) {
     let mesh = lens_1m();
     let one = pool(1);
     bencher.bench(|| one.install(|| divan::black_box(mesh).stats()));
+}
+
+/// The bench mesh of `lensfit render` under the paraxial model: a biconvex lens of
+/// 108,192 triangles (74 rings × 336 segments per cap), squashed 12% across and tilted,
+/// so its axis is not clear from the eigenvalues and every candidate axis is scored.
+fn lens_squashed_108k() -> &'static Mesh {
+    static MESH: OnceLock<Mesh> = OnceLock::new();
+    MESH.get_or_init(|| {
+        let spec = LensSpec {
+            rho1: 0.5,
+            rho2: -0.45,
+            thickness: 0.7,
+            aperture: 1.0,
+        };
+        let lens = r#gen::lens(&spec, 74, 336).expect("valid lens");
+        let (cr, sr, cp, sp) = (0.25f64.cos(), 0.25f64.sin(), 0.35f64.cos(), 0.35f64.sin());
+        let positions = lens
+            .positions()
+            .iter()
+            .map(|p| {
+                let (x, y, z) = (p.x, 0.88 * p.y, p.z);
+                let (y1, z1) = (cr * y - sr * z, sr * y + cr * z);
+                lensfit::math::Vec3::new(cp * x + sp * z1, y1, -sp * x + cp * z1)
+            })
+            .collect();
+        Mesh::new(positions, lens.triangles().to_vec()).expect("valid mesh")
+    })
+}
+
+/// `fit_lens` on the squashed, tilted 108k-triangle lens, on every core.
+#[divan::bench(sample_count = 200)]
+fn fit_squashed_108k_all_cores(bencher: Bencher) {
+    let mesh = lens_squashed_108k();
+    let cfg = FitConfig::default();
+    let all = pool(0);
+    bencher.bench(|| all.install(|| fit_lens(divan::black_box(mesh), &cfg).expect("fits")));
+}
+
+/// The same fit on one core: its CPU time.
+#[divan::bench(sample_count = 100)]
+fn fit_squashed_108k_one_core(bencher: Bencher) {
+    let mesh = lens_squashed_108k();
+    let cfg = FitConfig::default();
+    let one = pool(1);
+    bencher.bench(|| one.install(|| fit_lens(divan::black_box(mesh), &cfg).expect("fits")));
 }
 
 /// A service-sized lens (`lensfit gen lens --rho1 0.5 --rho2 -0.4 --thickness 0.6
