@@ -19,7 +19,10 @@
 //! a sphere (a squashed or scanned lens) the residuals stay large at the minimum, where
 //! Gauss–Newton converges only linearly (20 steps to 1e-12 on a lens squashed by 12%)
 //! and Newton quadratically (a handful). An undamped step already below the threshold
-//! is taken with a residual-only pass instead of a full evaluation.
+//! is taken with a residual-only pass instead of a full evaluation; a rejected step
+//! whose predicted decrease of the cost is below the cost's rounding ends the iteration
+//! where it stands (a minimum to rounding), rather than after a dozen more passes that
+//! grow the damping until some step no longer raises the cost.
 
 use rayon::prelude::*;
 
@@ -549,9 +552,17 @@ fn solve(s: &Samples, cfg: &SolverConfig, strict: bool) -> Result<SurfaceFit> {
                 converged = small || (stalled && lambda <= 1e-12) || cur.cost == 0.0;
             }
             None => {
+                // The quadratic model's decrease for the rejected step (the step
+                // matrix is positive semi-definite, so it is not negative): when it is
+                // below the rounding of the cost, no shorter step can lower the cost
+                // measurably either, and growing the damping would only repeat passes.
+                let negligible = step.is_some_and(|(dz, dr)| {
+                    let curvature = a11 * dz * dz + 2.0 * a12 * dz * dr + a22 * dr * dr;
+                    -(2.0 * (b1 * dz + b2 * dr) + curvature) <= f64::EPSILON * cur.cost
+                });
                 lambda *= 10.0;
                 // No step of any length lowers the cost: a minimum to rounding.
-                converged = lambda > 1e16;
+                converged = negligible || lambda > 1e16;
             }
         }
     }
