@@ -309,35 +309,118 @@ impl Terms {
     }
 }
 
-/// The cost and largest distance of [`evaluate`], without the derivatives.
+/// Samples processed side by side in the sums over a block: sample `k` of a block adds
+/// to partial sums of its own lane, `k mod LANES`, and the lanes are added in a fixed
+/// order at the end of the block ([`add_lanes`]). The samples of one step are thus
+/// independent, which lets them run in SIMD registers, and the sums stay a fixed
+/// function of the block's samples.
+const LANES: usize = 4;
+
+/// The partial sums of the lanes, added in a fixed order.
+#[inline(always)]
+fn add_lanes(a: [f64; LANES]) -> f64 {
+    (a[0] + a[1]) + (a[2] + a[3])
+}
+
+/// The largest of the lanes' maxima.
+#[inline(always)]
+fn max_lanes(a: [f64; LANES]) -> f64 {
+    a[0].max(a[1]).max(a[2].max(a[3]))
+}
+
+/// Per-lane sums over the samples of a block (see [`LANES`]).
+trait LaneSums {
+    /// Adds the sample `(u, z)` of weight `weight` to the sums of lane `lane`.
+    fn add(&mut self, lane: usize, u: f64, z: f64, weight: f64);
+}
+
+/// Adds every sample of a block to `sums`, in order, sample `k` on lane `k mod LANES`:
+/// in steps of [`LANES`] samples (unrolled, so that a step's lanes can share SIMD
+/// registers), then the remainder.
+#[inline(always)]
+fn sum_lanes<S: LaneSums>(sums: &mut S, us: &[f64], zs: &[f64], ws: &[f64]) {
+    let n = us.len().min(zs.len()).min(ws.len());
+    let (us, zs, ws) = (&us[..n], &zs[..n], &ws[..n]);
+    let (u4, z4, w4) = (
+        us.chunks_exact(LANES),
+        zs.chunks_exact(LANES),
+        ws.chunks_exact(LANES),
+    );
+    let (ur, zr, wr) = (u4.remainder(), z4.remainder(), w4.remainder());
+    for ((u, z), w) in u4.zip(z4).zip(w4) {
+        for l in 0..LANES {
+            sums.add(l, u[l], z[l], w[l]);
+        }
+    }
+    for (l, ((&u, &z), &w)) in ur.iter().zip(zr).zip(wr).enumerate() {
+        sums.add(l, u, z, w);
+    }
+}
+
+/// The lanes of [`residuals`]: cost and largest distance at `(z0, ρ)`, `z` shifted by
+/// `-shift`.
+struct ResidualLanes {
+    shift: f64,
+    z0: f64,
+    rho: f64,
+    cost: [f64; LANES],
+    max: [f64; LANES],
+}
+
+impl LaneSums for ResidualLanes {
+    #[inline(always)]
+    fn add(&mut self, l: usize, u: f64, z: f64, wt: f64) {
+        let d = Terms::at(u, z, self.shift, self.z0, self.rho).d;
+        self.cost[l] += wt * d * d;
+        self.max[l] = self.max[l].max(d.abs());
+    }
+}
+
+/// The cost and largest distance of [`evaluate`], without the derivatives (summed in
+/// the same lanes and order, so with the same bits).
 fn residuals(s: &Samples, shift: f64, z0: f64, rho: f64) -> (f64, f64) {
     blocks(s, |us, zs, ws| {
-        let (mut cost, mut max) = (0.0, 0.0f64);
-        for ((&u, &z), &wt) in us.iter().zip(zs).zip(ws) {
-            let d = Terms::at(u, z, shift, z0, rho).d;
-            cost += wt * d * d;
-            max = max.max(d.abs());
-        }
-        (cost, max)
+        let mut sums = ResidualLanes {
+            shift,
+            z0,
+            rho,
+            cost: [0.0; LANES],
+            max: [0.0; LANES],
+        };
+        sum_lanes(&mut sums, us, zs, ws);
+        (add_lanes(sums.cost), max_lanes(sums.max))
     })
     .iter()
     .fold((0.0, 0.0f64), |(c, m), b| (c + b.0, m.max(b.1)))
 }
 
-/// [`evaluate`] over one block.
-///
-/// Derivatives in `p = (z0, ρ)`, with `D = 1 + g` and `d = 2F/D`:
-/// `∂F = (−e, −t)`, `∂²F = [[−ρ, w], [w, 0]]`; `q = g² = 2uρ² + e²` has
-/// `∂q = (2eρ, 4uρ − 2ew)`, `∂²q = [[2ρ², 2(e − ρw)], [2(e − ρw), 4u + 2w²]]`, so
-/// `∂g = ∂q/2g` and `∂²g = (∂²q − 2 ∂g ∂gᵀ)/2g`; then
-/// `∂d = 2(∂F − F ∂g/D)/D` and
-/// `∂ᵢⱼd = 2(∂ᵢⱼF − (∂ᵢF ∂ⱼg + ∂ⱼF ∂ᵢg)/D − F ∂ᵢⱼg/D + 2F ∂ᵢg ∂ⱼg/D²)/D`.
-/// Where `g = 0` (a point at the centre of curvature) its derivatives are taken as 0.
-fn evaluate_block(us: &[f64], zs: &[f64], ws: &[f64], shift: f64, z0: f64, rho: f64) -> Eval {
-    let (mut cost, mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    let (mut c11, mut c12, mut c22) = (0.0, 0.0, 0.0);
-    let mut max = 0.0f64;
-    for ((&u, &z), &wt) in us.iter().zip(zs).zip(ws) {
+/// The lanes of [`evaluate_block`].
+struct EvalLanes {
+    shift: f64,
+    z0: f64,
+    rho: f64,
+    cost: [f64; LANES],
+    max: [f64; LANES],
+    /// `Σ w JᵀJ`: 11, 12, 22.
+    jtj: [[f64; LANES]; 3],
+    /// `Σ w d ∇²d`: 11, 12, 22.
+    second: [[f64; LANES]; 3],
+    /// `Σ w Jᵀd`.
+    jtr: [[f64; LANES]; 2],
+}
+
+impl LaneSums for EvalLanes {
+    /// Derivatives in `p = (z0, ρ)`, with `D = 1 + g` and `d = 2F/D`:
+    /// `∂F = (−e, −t)`, `∂²F = [[−ρ, w], [w, 0]]`; `q = g² = 2uρ² + e²` has
+    /// `∂q = (2eρ, 4uρ − 2ew)`, `∂²q = [[2ρ², 2(e − ρw)], [2(e − ρw), 4u + 2w²]]`, so
+    /// `∂g = ∂q/2g` and `∂²g = (∂²q − 2 ∂g ∂gᵀ)/2g`; then
+    /// `∂d = 2(∂F − F ∂g/D)/D` and
+    /// `∂ᵢⱼd = 2(∂ᵢⱼF − (∂ᵢF ∂ⱼg + ∂ⱼF ∂ᵢg)/D − F ∂ᵢⱼg/D + 2F ∂ᵢg ∂ⱼg/D²)/D`.
+    /// Where `g = 0` (a point at the centre of curvature) its derivatives are taken as
+    /// 0 (selected, not branched on, so that the lanes stay in step).
+    #[inline(always)]
+    fn add(&mut self, l: usize, u: f64, z: f64, wt: f64) {
+        let rho = self.rho;
         let Terms {
             w,
             t,
@@ -346,21 +429,13 @@ fn evaluate_block(us: &[f64], zs: &[f64], ws: &[f64], shift: f64, z0: f64, rho: 
             g,
             inv_den,
             d,
-        } = Terms::at(u, z, shift, z0, rho);
-        let (dg0, dg1, g00, g01, g11) = if g > 0.0 {
-            let inv_g = 1.0 / g;
-            let (dg0, dg1) = (rho * e * inv_g, (2.0 * u * rho - w * e) * inv_g);
-            let half = 0.5 * inv_g;
-            (
-                dg0,
-                dg1,
-                (2.0 * rho * rho - 2.0 * dg0 * dg0) * half,
-                (2.0 * (e - rho * w) - 2.0 * dg0 * dg1) * half,
-                (4.0 * u + 2.0 * w * w - 2.0 * dg1 * dg1) * half,
-            )
-        } else {
-            (0.0, 0.0, 0.0, 0.0, 0.0)
-        };
+        } = Terms::at(u, z, self.shift, self.z0, rho);
+        let inv_g = if g > 0.0 { 1.0 / g } else { 0.0 };
+        let (dg0, dg1) = (rho * e * inv_g, (2.0 * u * rho - w * e) * inv_g);
+        let half = 0.5 * inv_g;
+        let g00 = (2.0 * rho * rho - 2.0 * dg0 * dg0) * half;
+        let g01 = (2.0 * (e - rho * w) - 2.0 * dg0 * dg1) * half;
+        let g11 = (4.0 * u + 2.0 * w * w - 2.0 * dg1 * dg1) * half;
         // ∂F/∂z0 = −e, ∂F/∂ρ = −t; ∂d = 2(∂F − F ∂g/den)/den.
         let j0 = 2.0 * (-e - f * dg0 * inv_den) * inv_den;
         let j1 = 2.0 * (-t - f * dg1 * inv_den) * inv_den;
@@ -369,23 +444,41 @@ fn evaluate_block(us: &[f64], zs: &[f64], ws: &[f64], shift: f64, z0: f64, rho: 
         let d00 = 2.0 * inv_den * (-rho + 2.0 * e * dg0 * inv_den - fd * g00 + fd2 * dg0 * dg0);
         let d01 = 2.0 * inv_den * (w + (e * dg1 + t * dg0) * inv_den - fd * g01 + fd2 * dg0 * dg1);
         let d11 = 2.0 * inv_den * (2.0 * t * dg1 * inv_den - fd * g11 + fd2 * dg1 * dg1);
-        cost += wt * d * d;
-        max = max.max(d.abs());
-        a11 += wt * j0 * j0;
-        a12 += wt * j0 * j1;
-        a22 += wt * j1 * j1;
-        c11 += wt * d * d00;
-        c12 += wt * d * d01;
-        c22 += wt * d * d11;
-        b1 += wt * j0 * d;
-        b2 += wt * j1 * d;
+        self.cost[l] += wt * d * d;
+        self.max[l] = self.max[l].max(d.abs());
+        self.jtj[0][l] += wt * j0 * j0;
+        self.jtj[1][l] += wt * j0 * j1;
+        self.jtj[2][l] += wt * j1 * j1;
+        self.second[0][l] += wt * d * d00;
+        self.second[1][l] += wt * d * d01;
+        self.second[2][l] += wt * d * d11;
+        self.jtr[0][l] += wt * j0 * d;
+        self.jtr[1][l] += wt * j1 * d;
     }
+}
+
+/// [`evaluate`] over one block (the derivatives are those of [`EvalLanes::add`]).
+fn evaluate_block(us: &[f64], zs: &[f64], ws: &[f64], shift: f64, z0: f64, rho: f64) -> Eval {
+    let zero = [0.0f64; LANES];
+    let mut sums = EvalLanes {
+        shift,
+        z0,
+        rho,
+        cost: zero,
+        max: zero,
+        jtj: [zero; 3],
+        second: [zero; 3],
+        jtr: [zero; 2],
+    };
+    sum_lanes(&mut sums, us, zs, ws);
+    let [a11, a12, a22] = sums.jtj.map(add_lanes);
+    let [c11, c12, c22] = sums.second.map(add_lanes);
     Eval {
-        cost,
-        max,
+        cost: add_lanes(sums.cost),
+        max: max_lanes(sums.max),
         jtj: [a11, a12, a22],
         hess: [a11 + c11, a12 + c12, a22 + c22],
-        jtr: [b1, b2],
+        jtr: sums.jtr.map(add_lanes),
     }
 }
 
