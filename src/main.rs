@@ -2,12 +2,13 @@
 //! and prints JSON on stdout, messages on stderr.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
+use lensfit::render::scene::{DirResolver, FileBytes, Resolver};
 
 /// Approximate translucent meshes as thick spherical lenses and render their refractions.
 #[derive(Parser)]
@@ -261,7 +262,10 @@ fn render(args: &RenderArgs) -> Result<ExitCode> {
     let start = std::time::Instant::now();
     let limits = scene::SceneLimits::default();
     let (scene, load_ms) = timed(|| match &args.scene {
-        Some(path) => scene::Scene::load_path(path, &limits),
+        Some(path) => {
+            let files = SceneFiles(DirResolver::for_scene(path));
+            scene::Scene::load_path_with(path, &limits, &files)
+        }
         None => render::demo::scene(args.demo_size.0, args.demo_size.1),
     });
     let mut scene = scene?;
@@ -383,30 +387,55 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
 }
 
 /// Loads a mesh file as [`lensfit::mesh::load_path`] does, except that an `.obj` file
-/// is memory-mapped rather than read: on the 115 MB benchmark OBJ, reading it into a
-/// fresh buffer (a copy, and a page fault per 4 KiB of the buffer) cost about 0.06 s
-/// more system time than the mapping and 0.04 s more CPU time in all, some 7% of the
-/// whole process (0.58 s against 0.54 s user + sys, 5 alternating runs). Whatever cannot
-/// be mapped (an empty file, a pipe) goes through `load_path`, which reports the error
-/// if there is one.
-fn load_mesh(path: &std::path::Path) -> lensfit::Result<lensfit::mesh::Mesh> {
+/// is memory-mapped rather than read ([`map_obj`]). Whatever cannot be mapped goes
+/// through `load_path`, which reports the error if there is one.
+fn load_mesh(path: &Path) -> lensfit::Result<lensfit::mesh::Mesh> {
     use lensfit::mesh::{Format, load_bytes, load_path};
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
-    if Format::from_extension(ext) == Some(Format::Obj) {
-        if let Ok(file) = std::fs::File::open(path) {
-            // SAFETY: the map is only read, and only while this function runs; the
-            // bytes are never assumed to be UTF-8 or to stay the same between reads.
-            // What another process can do meanwhile: rewrite the file in place (the
-            // parse then sees some mix of old and new bytes, as a concurrent `read`
-            // could, and reports a parse error or a different mesh), or truncate it
-            // (touching the lost pages raises SIGBUS and ends the process, the one
-            // outcome a read would not have).
-            if let Ok(map) = unsafe { memmap2::Mmap::map(&file) } {
-                return load_bytes(&map, Format::Obj);
-            }
+    match map_obj(path) {
+        Some(map) => load_bytes(&map, Format::Obj),
+        None => load_path(path),
+    }
+}
+
+/// The files named in a scene, for `lensfit render`: relative to the scene file's folder,
+/// read as [`DirResolver`] reads them, except that `.obj` meshes are memory-mapped
+/// ([`map_obj`]).
+struct SceneFiles(DirResolver);
+
+impl Resolver for SceneFiles {
+    fn resolve(&self, path: &str) -> lensfit::Result<FileBytes> {
+        match map_obj(&self.0.file(path)) {
+            Some(map) => Ok(FileBytes::held(map)),
+            None => self.0.resolve(path),
         }
     }
-    load_path(path)
+}
+
+/// The file at `path` memory-mapped, when its extension names OBJ; `None` for any other
+/// file and for one that cannot be opened or mapped (an empty file, a pipe), which the
+/// caller then reads the usual way (reporting the error, if there is one).
+///
+/// On the 115 MB benchmark OBJ, reading it into a fresh buffer (a copy, and a page fault
+/// per 4 KiB of the buffer) cost about 0.06 s more system time than the mapping and
+/// 0.04 s more CPU time in all, some 7% of the whole process (0.58 s against 0.54 s
+/// user + sys, 5 alternating runs).
+fn map_obj(path: &Path) -> Option<memmap2::Mmap> {
+    use lensfit::mesh::Format;
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if Format::from_extension(ext) != Some(Format::Obj) {
+        return None;
+    }
+    let file = std::fs::File::open(path).ok()?;
+    // SAFETY: the map is only ever read, by the OBJ parser: in `load_mesh`, or in the
+    // scene loader, which holds it (as the `FileBytes` of `SceneFiles`) only while it
+    // parses the mesh (a scene naming an `.obj` file as an image gets a copy of it). The
+    // parser never assumes the bytes to be UTF-8 or to stay the
+    // same between reads. What another process can do meanwhile: rewrite the file in
+    // place (the parse then sees some mix of old and new bytes, as a concurrent `read`
+    // could, and reports a parse error or a different mesh), or truncate it (touching
+    // the lost pages raises SIGBUS and ends the process, the one outcome a read would
+    // not have).
+    unsafe { memmap2::Mmap::map(&file) }.ok()
 }
 
 /// `f()` and the wall time it took, in milliseconds.

@@ -8,10 +8,12 @@
 //! [`Scene`] reaches the renderer; its fields are private so that it cannot be built
 //! without the checks ([`Scene::new`] runs them on hand-built parts).
 //!
-//! File references (cube faces, equirect images, mesh paths) are never opened here: the
-//! caller decides what a path means. The CLI passes a [`DirResolver`] rooted at the scene
-//! file's folder; the HTTP server passes [`RefuseFiles`], so no request can read the
-//! server's files. Embedded data (`obj` text, base64 images and glTF) needs no resolver.
+//! File references (cube faces, equirect images, mesh paths) are resolved by the caller's
+//! [`Resolver`]: the caller decides what a path means. [`Scene::load_path`] passes a
+//! [`DirResolver`] rooted at the scene file's folder (the CLI passes its own resolver over
+//! one, which memory-maps OBJ files); the HTTP server passes [`RefuseFiles`], so no request
+//! can read the server's files. Embedded data (`obj` text, base64 images and glTF) needs
+//! no resolver.
 //!
 //! Contact points: [`crate::render`] renders a [`Scene`]; the ground-truth tracer builds its
 //! own scene from [`Scene::objects`]; the environment images stay encoded bytes here and are
@@ -354,16 +356,78 @@ impl Default for SceneLimits {
 /// let refuse = RefuseFiles;
 /// assert!(refuse.resolve("/etc/passwd").is_err());
 /// let fixed = |path: &str| -> lensfit::Result<Vec<u8>> { Ok(path.as_bytes().to_vec()) };
-/// assert_eq!(fixed.resolve("ab").unwrap(), b"ab");
+/// assert_eq!(&*fixed.resolve("ab").unwrap(), b"ab");
 /// ```
 pub trait Resolver {
     /// The bytes of the file `path` names.
-    fn resolve(&self, path: &str) -> Result<Vec<u8>>;
+    fn resolve(&self, path: &str) -> Result<FileBytes>;
 }
 
 impl<F: Fn(&str) -> Result<Vec<u8>>> Resolver for F {
-    fn resolve(&self, path: &str) -> Result<Vec<u8>> {
-        self(path)
+    fn resolve(&self, path: &str) -> Result<FileBytes> {
+        self(path).map(FileBytes::from)
+    }
+}
+
+/// The bytes of a file a [`Resolver`] found: a buffer it read, or bytes held by something
+/// else for as long as this value lives (the CLI hands back OBJ files memory-mapped, so
+/// that a mesh is parsed without being copied first). Dereferences to `[u8]`.
+///
+/// ```
+/// use lensfit::render::scene::FileBytes;
+/// let read = FileBytes::from(b"v 0 0 0".to_vec());
+/// let held = FileBytes::held(b"v 0 0 0");
+/// assert_eq!(&*read, &*held);
+/// assert_eq!(held.into_vec(), b"v 0 0 0");
+/// ```
+pub struct FileBytes(Repr);
+
+enum Repr {
+    Owned(Vec<u8>),
+    Held(Box<dyn AsRef<[u8]>>),
+}
+
+impl FileBytes {
+    /// Bytes that `owner` holds (a memory map, a shared buffer), kept until this value is
+    /// dropped.
+    pub fn held(owner: impl AsRef<[u8]> + 'static) -> FileBytes {
+        FileBytes(Repr::Held(Box::new(owner)))
+    }
+
+    /// The bytes as a buffer of their own: the buffer itself when they were read, a copy
+    /// when they are held elsewhere.
+    pub fn into_vec(self) -> Vec<u8> {
+        match self.0 {
+            Repr::Owned(v) => v,
+            Repr::Held(owner) => (*owner).as_ref().to_vec(),
+        }
+    }
+}
+
+impl From<Vec<u8>> for FileBytes {
+    fn from(bytes: Vec<u8>) -> FileBytes {
+        FileBytes(Repr::Owned(bytes))
+    }
+}
+
+impl std::ops::Deref for FileBytes {
+    type Target = [u8];
+
+    fn deref(&self) -> &[u8] {
+        match &self.0 {
+            Repr::Owned(v) => v,
+            Repr::Held(owner) => (**owner).as_ref(),
+        }
+    }
+}
+
+impl std::fmt::Debug for FileBytes {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let how = match self.0 {
+            Repr::Owned(_) => "read",
+            Repr::Held(_) => "held",
+        };
+        write!(f, "FileBytes({} bytes, {how})", self.len())
     }
 }
 
@@ -372,15 +436,16 @@ impl<F: Fn(&str) -> Result<Vec<u8>>> Resolver for F {
 pub struct RefuseFiles;
 
 impl Resolver for RefuseFiles {
-    fn resolve(&self, path: &str) -> Result<Vec<u8>> {
+    fn resolve(&self, path: &str) -> Result<FileBytes> {
         Err(Error::FileRefused {
             path: path.to_owned(),
         })
     }
 }
 
-/// A resolver that reads files relative to a folder (absolute paths as given): what the
-/// CLI passes, rooted at the scene file's folder. This is the only place in the scene
+/// A resolver that reads files relative to a folder (absolute paths as given): what
+/// [`Scene::load_path`] passes, rooted at the scene file's folder. Besides the read of the
+/// scene file itself ([`Scene::load_path_with`]), this is the only place in the scene
 /// module that touches the file system.
 #[derive(Clone, Debug)]
 pub struct DirResolver {
@@ -392,12 +457,25 @@ impl DirResolver {
     pub fn new(base: impl Into<PathBuf>) -> DirResolver {
         DirResolver { base: base.into() }
     }
+
+    /// Resolves the paths in the scene file `scene` against its folder.
+    pub fn for_scene(scene: &Path) -> DirResolver {
+        DirResolver::new(scene.parent().unwrap_or_else(|| Path::new(".")))
+    }
+
+    /// The file `path` names: `path` under the base folder, or `path` itself when absolute.
+    pub fn file(&self, path: &str) -> PathBuf {
+        self.base.join(path)
+    }
 }
 
 impl Resolver for DirResolver {
-    fn resolve(&self, path: &str) -> Result<Vec<u8>> {
-        let full = self.base.join(path);
-        std::fs::read(&full).map_err(|source| Error::Io { path: full, source })
+    fn resolve(&self, path: &str) -> Result<FileBytes> {
+        let full = self.file(path);
+        match std::fs::read(&full) {
+            Ok(bytes) => Ok(bytes.into()),
+            Err(source) => Err(Error::Io { path: full, source }),
+        }
     }
 }
 
@@ -839,14 +917,23 @@ impl Scene {
         Scene::from_dto(&dto, limits, resolver)
     }
 
-    /// Reads a scene file; its file references are resolved relative to its folder.
+    /// Reads a scene file; its file references are resolved relative to its folder (by
+    /// [`DirResolver::for_scene`]).
     pub fn load_path(path: &Path, limits: &SceneLimits) -> Result<Scene> {
+        Scene::load_path_with(path, limits, &DirResolver::for_scene(path))
+    }
+
+    /// Reads a scene file; its file references go through `resolver`.
+    pub fn load_path_with(
+        path: &Path,
+        limits: &SceneLimits,
+        resolver: &dyn Resolver,
+    ) -> Result<Scene> {
         let bytes = std::fs::read(path).map_err(|source| Error::Io {
             path: path.to_path_buf(),
             source,
         })?;
-        let base = path.parent().unwrap_or_else(|| Path::new("."));
-        Scene::from_json(&bytes, limits, &DirResolver::new(base))
+        Scene::from_json(&bytes, limits, resolver)
     }
 
     /// Lifts a parsed DTO into a validated scene.
@@ -1274,10 +1361,13 @@ fn image_ref(s: &str, field: &str, resolver: &dyn Resolver) -> Result<Vec<u8>> {
     if let Some(bytes) = sniff_base64_image(s) {
         return Ok(bytes);
     }
-    resolver.resolve(s).map_err(|e| Error::SceneResource {
-        field: field.to_owned(),
-        source: Box::new(e),
-    })
+    resolver
+        .resolve(s)
+        .map(FileBytes::into_vec)
+        .map_err(|e| Error::SceneResource {
+            field: field.to_owned(),
+            source: Box::new(e),
+        })
 }
 
 fn decode_base64(s: &str, field: &str) -> Result<Vec<u8>> {
