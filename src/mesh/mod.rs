@@ -128,11 +128,7 @@ impl Mesh {
                 limit: u64::from(u32::MAX),
             });
         }
-        if let Some(index) = positions
-            .par_iter()
-            .with_min_len(PAR_MIN_LEN)
-            .position_first(|p| !p.iter().all(|c| c.is_finite()))
-        {
+        if let Some(index) = par_position_first(&positions, |p| !p.iter().all(|c| c.is_finite())) {
             let value = positions[index]
                 .iter()
                 .copied()
@@ -144,10 +140,8 @@ impl Mesh {
             return Err(Error::NoTriangles(""));
         }
         let count = positions.len();
-        if let Some(triangle) = triangles
-            .par_iter()
-            .with_min_len(PAR_MIN_LEN)
-            .position_first(|t| t.iter().any(|&i| i as usize >= count))
+        if let Some(triangle) =
+            par_position_first(&triangles, |t| t.iter().any(|&i| i as usize >= count))
         {
             let index = triangles[triangle]
                 .iter()
@@ -160,18 +154,26 @@ impl Mesh {
                 count,
             });
         }
-        let degenerate: Vec<bool> = triangles
-            .par_iter()
-            .with_min_len(PAR_MIN_LEN)
-            .map(|&t| is_degenerate(&positions, t))
-            .collect();
-        let dropped = degenerate.iter().filter(|&&d| d).count();
+        let dropped: usize = triangles
+            .par_chunks(PAR_MIN_LEN)
+            .map(|block| {
+                block
+                    .iter()
+                    .filter(|&&t| is_degenerate(&positions, t))
+                    .count()
+            })
+            .sum();
         if dropped == triangles.len() {
             return Err(Error::NoTriangles(" with a non-zero area"));
         }
         let (triangles, corner_normals) = if dropped == 0 {
             (triangles, corner_normals)
         } else {
+            let degenerate: Vec<bool> = triangles
+                .par_iter()
+                .with_min_len(PAR_MIN_LEN)
+                .map(|&t| is_degenerate(&positions, t))
+                .collect();
             fn keep<T>(v: Vec<T>, degenerate: &[bool]) -> Vec<T> {
                 v.into_iter()
                     .zip(degenerate)
@@ -185,11 +187,7 @@ impl Mesh {
             )
         };
         let corner_normals = corner_normals.and_then(|c| {
-            let ok = c.par_iter().with_min_len(PAR_MIN_LEN).all(|corners| {
-                corners
-                    .iter()
-                    .all(|n| n.iter().all(|x| x.is_finite()) && n.norm_squared() > 0.0)
-            });
+            let ok = par_position_first(&c, |corners| !corners.iter().all(usable_normal)).is_none();
             ok.then(|| {
                 c.into_par_iter()
                     .map(|corners| corners.map(|n| n.normalize()))
@@ -212,10 +210,7 @@ impl Mesh {
     /// set cannot be trusted.
     pub fn with_normals(mut self, normals: Vec<Vec3>) -> Mesh {
         let ok = normals.len() == self.positions.len()
-            && normals
-                .par_iter()
-                .with_min_len(PAR_MIN_LEN)
-                .all(|n| n.iter().all(|c| c.is_finite()) && n.norm_squared() > 0.0);
+            && par_position_first(&normals, |n| !usable_normal(n)).is_none();
         if ok {
             self.normals = Some(normals.into_par_iter().map(|n| n.normalize()).collect());
             self.corner_normals = None;
@@ -277,9 +272,30 @@ impl Mesh {
     }
 }
 
+/// A file normal that can be normalised: finite and not zero.
+fn usable_normal(n: &Vec3) -> bool {
+    n.iter().all(|c| c.is_finite()) && n.norm_squared() > 0.0
+}
+
+/// The index of the first item for which `bad` holds. Blocks of [`PAR_MIN_LEN`] items
+/// are searched in parallel, each by a plain loop: rayon's own `position_first` steps
+/// its search state through every item, which made the checks of [`Mesh::new`] take
+/// about five times as long as the loops themselves (2.7 ms of a 108k-triangle mesh).
+fn par_position_first<T: Sync>(items: &[T], bad: impl Fn(&T) -> bool + Sync) -> Option<usize> {
+    items
+        .par_chunks(PAR_MIN_LEN)
+        .enumerate()
+        .find_map_first(|(k, block)| block.iter().position(&bad).map(|i| k * PAR_MIN_LEN + i))
+}
+
 /// A triangle is degenerate when two indices coincide or its corners are collinear to
 /// the last bit: `|e1 × e2|` does not exceed `ε·|e1|·|e2|`. Written so that a NaN or
 /// an overflow (corners near `f64::MAX`) also counts as degenerate.
+///
+/// Most triangles are far from the bound, and are told apart by the squares alone
+/// (no square root): when `|e1 × e2|²` exceeds `4ε²·|e1|²·|e2|²`, a normal number (so
+/// computed to within one rounding), the two sides of the test differ by a factor of
+/// about 2, far beyond the few roundings of the test itself.
 fn is_degenerate(positions: &[Vec3], [a, b, c]: [u32; 3]) -> bool {
     if a == b || b == c || a == c {
         return true;
@@ -290,8 +306,20 @@ fn is_degenerate(positions: &[Vec3], [a, b, c]: [u32; 3]) -> bool {
         positions[c as usize],
     );
     let (e1, e2) = (pb - pa, pc - pa);
-    let cross = e1.cross(&e2).norm();
-    let bound = f64::EPSILON * e1.norm() * e2.norm();
+    let (cross2, n1, n2) = (
+        e1.cross(&e2).norm_squared(),
+        e1.norm_squared(),
+        e2.norm_squared(),
+    );
+    // `(n1·n2)·2^−102`: below the smallest normal number when `n1·n2` underflows, and
+    // `inf` (never exceeded) when it overflows; a NaN anywhere fails the comparison.
+    let clear = n1 * n2 * (4.0 * f64::EPSILON * f64::EPSILON);
+    if cross2.is_finite() && clear >= f64::MIN_POSITIVE && cross2 > clear {
+        return false;
+    }
+    // `norm()` is the square root of `norm_squared()`.
+    let cross = cross2.sqrt();
+    let bound = f64::EPSILON * n1.sqrt() * n2.sqrt();
     // Not `cross <= bound`: a NaN on either side must also count as degenerate.
     cross.partial_cmp(&bound) != Some(std::cmp::Ordering::Greater)
 }
