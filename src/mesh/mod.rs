@@ -599,3 +599,68 @@ pub fn load_path_with(path: &Path, limits: &LoadLimits) -> Result<Mesh> {
         _ => load_bytes_with(&bytes, format, limits),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The test as written before the squares were compared first.
+    fn degenerate_by_norms(positions: &[Vec3], [a, b, c]: [u32; 3]) -> bool {
+        if a == b || b == c || a == c {
+            return true;
+        }
+        let (pa, pb, pc) = (
+            positions[a as usize],
+            positions[b as usize],
+            positions[c as usize],
+        );
+        let (e1, e2) = (pb - pa, pc - pa);
+        let cross = e1.cross(&e2).norm();
+        let bound = f64::EPSILON * e1.norm() * e2.norm();
+        cross.partial_cmp(&bound) != Some(std::cmp::Ordering::Greater)
+    }
+
+    /// A coordinate of any magnitude: tiny, huge, non-finite, or a plain number.
+    fn coordinate() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            -1e3..1e3f64,
+            any::<f64>(),
+            (-1.0..1.0f64, -330i32..310).prop_map(|(m, e)| m * 10f64.powi(e)),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(4000))]
+
+        /// Comparing the squares first changes no verdict: on corners of any magnitude,
+        /// and on nearly collinear ones (the third corner on the line through the first
+        /// two, moved by a few units in the last place).
+        #[test]
+        fn squares_first_give_the_same_verdict(
+            p in proptest::array::uniform3(proptest::array::uniform3(coordinate())),
+            t in -2.0..3.0f64,
+            ulps in proptest::array::uniform3(-4i64..=4),
+        ) {
+            let [a, b, c] = p.map(Vec3::from);
+            let on_line = a + (b - a) * t;
+            let nudged = Vec3::from(std::array::from_fn::<f64, 3, _>(|i| {
+                let x = on_line[i];
+                if x.is_finite() && x != 0.0 {
+                    f64::from_bits((x.to_bits() as i64 + ulps[i]) as u64)
+                } else {
+                    x
+                }
+            }));
+            for positions in [vec![a, b, c], vec![a, b, on_line], vec![a, b, nudged]] {
+                for t in [[0, 1, 2], [1, 2, 0], [2, 0, 1], [0, 0, 1]] {
+                    prop_assert_eq!(
+                        is_degenerate(&positions, t),
+                        degenerate_by_norms(&positions, t),
+                        "{:?} {:?}", positions, t
+                    );
+                }
+            }
+        }
+    }
+}
