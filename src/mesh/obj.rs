@@ -36,11 +36,13 @@
 //!   continued line, a comment, a fourth index part, a malformed number — falls back to
 //!   the general line reader, which also produces the error messages);
 //! - decimals are read by an exact parser (`parse_f64`): up to 19 significant digits
-//!   are gathered eight at a time (SWAR), converted by the exact fast path (Clinger)
-//!   or an exact integer division with round-half-to-even, and anything else goes to
+//!   are gathered eight at a time (SWAR), converted by the exact fast path (Clinger),
+//!   by a multiplication with a 128-bit reciprocal of `5^k` where that provably
+//!   decides the rounding (nearly always; the idea of Eisel and Lemire), or else by an
+//!   exact integer division with round-half-to-even, and anything else goes to
 //!   `str::parse::<f64>`; it is tested bit for bit against `str::parse` (edge cases,
 //!   halfway cases, random digit strings, the shortest and fixed forms of random
-//!   doubles);
+//!   doubles) and the reciprocal against the division;
 //! - the counting pass writes nothing and lets each chunk write its vertices and the
 //!   first triangle of each face straight into the final buffers.
 
@@ -1116,19 +1118,103 @@ fn div_pow5(n: u128, k: usize) -> (u128, u128) {
     (q, rem)
 }
 
+/// `floor(2^(127 + L) / 5^k)` for `k = 1..=27`, with `L` the bit length of `5^k`
+/// ([`POW5_BITS`]): `5^−k` to 128 significant bits, truncated, so that the top bit is
+/// set (`2^(L−1) < 5^k < 2^L` puts the quotient in `(2^127, 2^128)`). Computed by binary
+/// long division; entry 0 is not used.
+const RECIP5_NORMAL: [u128; MAX_POW5 + 1] = {
+    let mut t = [0u128; MAX_POW5 + 1];
+    let mut k = 1;
+    while k <= MAX_POW5 {
+        let d = POW5[k] as u128;
+        // The leading 1 of the numerator, then its 127 + L zero bits one at a time; the
+        // bits of the quotient that shift out above bit 127 are zeros.
+        let mut rem = 1u128;
+        let mut q = 0u128;
+        let mut i = 0;
+        while i < 127 + POW5_BITS[k] {
+            rem <<= 1;
+            q <<= 1;
+            if rem >= d {
+                rem -= d;
+                q |= 1;
+            }
+            i += 1;
+        }
+        t[k] = q;
+        k += 1;
+    }
+    t
+};
+
+/// The bit length `L` of `5^k` (`2^(L−1) < 5^k < 2^L`) for `k = 0..=27`.
+const POW5_BITS: [u32; MAX_POW5 + 1] = {
+    let mut t = [0u32; MAX_POW5 + 1];
+    let mut k = 0;
+    while k <= MAX_POW5 {
+        t[k] = 64 - POW5[k].leading_zeros();
+        k += 1;
+    }
+    t
+};
+
+/// `w / 10^k` correctly rounded, for `1 ≤ w < 2^64` and `1 ≤ k ≤ 27`, by one 64×128-bit
+/// multiplication with the truncated reciprocal of `5^k`; `None` in the rare case where
+/// the truncation could decide the rounding (then [`decimal_to_f64`] divides exactly).
+///
+/// With `W = w·2^z` normalised into `[2^63, 2^64)`, `T` = [`RECIP5_NORMAL`]`[k]` and the
+/// real `X = W·2^(127+L) / 5^k`: the product `P = W·T` satisfies `P < X < P + 2^64` (the
+/// truncation of `T` is below 1, and `W < 2^64`; `X − P` is never 0, as `5^k` does not
+/// divide `2^(127+L)`). `P` lies in `[2^190, 2^192)`; its top 64 bits `H` hold the 53
+/// bits of the result, a rounding bit below them, and `d` (9 or 10) bits more. Unless
+/// those `d` bits and the next 64 bits of `P` are all ones, adding anything below
+/// `2^64` to `P` changes none of the bits kept, so `X` has the same 53 bits and rounding
+/// bit, and a non-zero rest below them: never a tie, so the rounding bit alone decides.
+/// The value is `X · 2^−(127+L+z+k)`.
+#[inline]
+fn div_pow10_by_reciprocal(w: u64, k: usize) -> Option<f64> {
+    const LOW64: u128 = u64::MAX as u128;
+    let z = w.leading_zeros();
+    let wide = u128::from(w << z);
+    let t = RECIP5_NORMAL[k];
+    let high = wide * (t >> 64);
+    let low = wide * (t & LOW64);
+    // P = high·2^64 + low: bits 64..128 of P and the carry into its top 64 bits.
+    let (mid, carry) = (high as u64).overflowing_add((low >> 64) as u64);
+    // P < 2^192, so the top 64 bits cannot overflow.
+    let h = (high >> 64) as u64 + u64::from(carry);
+    // h ≥ 2^62, so it has 63 or 64 bits, of which the top 54 are kept.
+    let drop = 64 - h.leading_zeros() - 54;
+    let rest = h & ((1u64 << drop) - 1);
+    if mid == u64::MAX && rest == (1u64 << drop) - 1 {
+        return None;
+    }
+    let kept = h >> drop;
+    // 53 bits and the rounding bit: the rest is not zero, so a set rounding bit rounds up
+    // (to 2^53 at most, which is still exact).
+    let m = (kept >> 1) + (kept & 1);
+    // X·2^−(127+L+z+k) with X ≈ kept·2^(128+drop) = m·2^(129+drop).
+    let p = 2 + i64::from(drop) - i64::from(POW5_BITS[k]) - i64::from(z) - k as i64;
+    // m ≤ 2^53 converts exactly (as a signed integer: one instruction), and 2^p
+    // (p ≥ −142) is a normal power of two.
+    Some(m as i64 as f64 * f64::from_bits(((p + 1023) as u64) << 52))
+}
+
 /// `w · 10^e` correctly rounded (to nearest, ties to even), for `w < 2^64` and the
 /// exponents handled exactly here; `None` for others.
 ///
 /// With `w ≤ 2^53` and `|e| ≤ 22` both factors are exact and one multiplication or
-/// division rounds correctly (Clinger's fast path). Otherwise, for `−27 ≤ e < 0`,
-/// `w / 10^k = (w·2^s / 5^k) · 2^−(s+k)`: the integer quotient `q` (64 bits) and its
-/// remainder decide the rounding of the top 53 bits exactly.
+/// division rounds correctly (Clinger's fast path). Otherwise, for `−27 ≤ e < 0`, a
+/// multiplication by the reciprocal of `5^k` ([`div_pow10_by_reciprocal`]) decides
+/// nearly always; where it cannot, `w / 10^k = (w·2^s / 5^k) · 2^−(s+k)`: the integer
+/// quotient `q` (64 bits) and its remainder decide the rounding of the top 53 bits
+/// exactly.
 fn decimal_to_f64(w: u64, e: i64) -> Option<f64> {
     if w == 0 {
         return Some(0.0);
     }
     if w <= 1 << 53 && (-22..=22).contains(&e) {
-        let x = w as f64;
+        let x = w as i64 as f64;
         let k = e.unsigned_abs() as usize;
         return Some(if e >= 0 { x * POW10[k] } else { x / POW10[k] });
     }
@@ -1136,6 +1222,12 @@ fn decimal_to_f64(w: u64, e: i64) -> Option<f64> {
         return None;
     }
     let k = e.unsigned_abs() as usize;
+    Some(div_pow10_by_reciprocal(w, k).unwrap_or_else(|| exact_div_pow10(w, k)))
+}
+
+/// `w / 10^k` correctly rounded, for `1 ≤ w < 2^64` and `1 ≤ k ≤ 27`, by an exact
+/// integer division.
+fn exact_div_pow10(w: u64, k: usize) -> f64 {
     let d = POW5[k];
     let (lw, ld) = (64 - w.leading_zeros(), 64 - d.leading_zeros());
     // w ∈ [2^(lw−1), 2^lw), d ∈ [2^(ld−1), 2^ld): the quotient lies in [2^62, 2^64),
@@ -1152,7 +1244,7 @@ fn decimal_to_f64(w: u64, e: i64) -> Option<f64> {
     let m = m + u64::from(up);
     // m ≤ 2^53 is exact in f64, and 2^p (p ≥ −143) is a normal power of two.
     let p = i64::from(drop) - i64::from(s) - k as i64;
-    Some(m as f64 * f64::from_bits(((p + 1023) as u64) << 52))
+    m as i64 as f64 * f64::from_bits(((p + 1023) as u64) << 52)
 }
 
 /// Resolves an OBJ index (1-based, or negative relative to the `defined` entries so
@@ -1410,6 +1502,48 @@ mod tests {
                 }
             }
         }
+    }
+
+    proptest! {
+        /// Where the multiplication by the truncated reciprocal decides, it rounds as the
+        /// exact division does: on random significands of every length, and on exact
+        /// decimals and ties (`w` a multiple of `5^k`, where it must leave the decision
+        /// to the division).
+        #[test]
+        fn reciprocal_product_matches_exact_division(
+            w in 1u64..,
+            shift in 0u32..64,
+            k in 1usize..=MAX_POW5,
+            small in 1u64..(1 << 20),
+        ) {
+            let w = (w >> shift).max(1);
+            if let Some(v) = div_pow10_by_reciprocal(w, k) {
+                prop_assert_eq!(v.to_bits(), exact_div_pow10(w, k).to_bits(), "{} / 10^{}", w, k);
+            }
+            if let Some(w) = small.checked_mul(POW5[k]) {
+                for w in [w, w - 1, w + 1] {
+                    if let Some(v) = div_pow10_by_reciprocal(w, k) {
+                        prop_assert_eq!(v.to_bits(), exact_div_pow10(w, k).to_bits(), "{} / 10^{}", w, k);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The reciprocal multiplication leaves few cases to the division: of the
+    /// 17-significant-digit decimals below 1 that `%.17g` writes, it decides nearly all.
+    #[test]
+    fn reciprocal_product_decides_nearly_always() {
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut decided = 0;
+        for _ in 0..10_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let w = 10_000_000_000_000_000 + state % 90_000_000_000_000_000;
+            decided += usize::from(div_pow10_by_reciprocal(w, 17).is_some());
+        }
+        assert!(decided >= 9_990, "{decided} of 10000");
     }
 
     #[test]
