@@ -306,6 +306,9 @@ impl Prepared {
             model,
             RefractionModel::ParaxialLens | RefractionModel::ExactLens
         );
+        // The ground truth traces the scene itself (its own BVH, the background map
+        // directly): no z-buffer geometry, closures or `scene` maps are built for it.
+        let traced = model == RefractionModel::RayTraced;
 
         // The environment, and per object its tessellation, lens fit and closure, are
         // independent: build them all at once on the pool.
@@ -324,7 +327,7 @@ impl Prepared {
                     .enumerate()
                     .map(|(i, obj)| {
                         let deferred = deferred_normals(obj, model, settings.fresnel).is_some();
-                        prepare_object(i, obj, &camera, options, needs_lens, deferred)
+                        prepare_object(i, obj, &camera, options, needs_lens, deferred, !traced)
                     })
                     .collect::<Vec<_>>()
             },
@@ -333,24 +336,24 @@ impl Prepared {
         let mut geometry = Geometry::new();
         let mut objects = Vec::with_capacity(scene.objects().len());
         // The ground truth shades meshes with the same normals: kept for it, not redone.
-        let traced = model == RefractionModel::RayTraced;
         let mut mesh_normals = Vec::with_capacity(if traced { scene.objects().len() } else { 0 });
         // In object order, so the first bad object is the one reported.
         for (i, (obj, prepared)) in scene.objects().iter().zip(prepared).enumerate() {
             let (tess, domains, closure) = prepared?;
             let id = u32::try_from(i).map_err(|_| Error::invalid("objects", "too many"))?;
             let (positions, triangles, normals) = tess;
-            match (deferred_normals(obj, model, settings.fresnel), &obj.shape) {
-                (Some(opts), Shape::Mesh(ms)) => {
-                    let m = &ms.mesh;
-                    geometry.add_deferred(m.positions(), m.triangles(), &opts, id, &[])?;
-                }
-                _ => geometry.add(&positions, &triangles, &normals, id, &[])?,
-            }
             if traced {
                 mesh_normals.push(matches!(obj.shape, Shape::Mesh(_)).then_some(normals));
+            } else {
+                match (deferred_normals(obj, model, settings.fresnel), &obj.shape) {
+                    (Some(opts), Shape::Mesh(ms)) => {
+                        let m = &ms.mesh;
+                        geometry.add_deferred(m.positions(), m.triangles(), &opts, id, &[])?;
+                    }
+                    _ => geometry.add(&positions, &triangles, &normals, id, &[])?,
+                }
+                geometry.set_closure(id, closure);
             }
-            geometry.set_closure(id, closure);
             objects.push(PreparedObject {
                 material: obj.material,
                 center: obj.center(),
@@ -361,7 +364,7 @@ impl Prepared {
         }
         let near = near_plane(&camera, &geometry_bounds(scene));
 
-        if let Some(res) = scene_res {
+        if let Some(res) = scene_res.filter(|_| !traced) {
             let materials: Vec<Material> = objects.iter().map(|o| o.material).collect();
             let cube = cubecam::CubeScene {
                 geometry: &geometry,
@@ -432,7 +435,8 @@ impl Prepared {
         })
     }
 
-    /// The tessellated geometry of every object.
+    /// The z-buffer's geometry of every object (empty under `ray-traced`, which traces
+    /// the scene itself).
     pub fn geometry(&self) -> &Geometry {
         &self.geometry
     }
@@ -1089,7 +1093,7 @@ fn deferred_normals(
 
 /// One object's per-scene work: its tessellation (none for a mesh whose normals are
 /// deferred: it goes into the geometry as it is), its lens domains (under the lens
-/// models) and its closure, the three concurrently.
+/// models) and, for the z-buffer (`rasterized`), its closure, the three concurrently.
 fn prepare_object(
     i: usize,
     obj: &scene::Object,
@@ -1097,6 +1101,7 @@ fn prepare_object(
     options: &RenderOptions,
     needs_lens: bool,
     deferred: bool,
+    rasterized: bool,
 ) -> Result<(Tessellation, Vec<Domain>, raster::Closure)> {
     let field = |what: &str| format!("objects[{i}].{what}");
     let domains = || -> Result<Vec<Domain>> {
@@ -1143,7 +1148,15 @@ fn prepare_object(
                 source: Box::new(e),
             })
         },
-        || rayon::join(domains, || closure_of(&obj.shape)),
+        || {
+            rayon::join(domains, || {
+                if rasterized {
+                    closure_of(&obj.shape)
+                } else {
+                    raster::Closure::Open
+                }
+            })
+        },
     );
     Ok((tess?, domains?, closure))
 }
