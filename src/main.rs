@@ -429,12 +429,11 @@ fn map_obj(path: &Path) -> Option<memmap2::Mmap> {
     // SAFETY: the map is only ever read, by the OBJ parser: in `load_mesh`, or in the
     // scene loader, which holds it (as the `FileBytes` of `SceneFiles`) only while it
     // parses the mesh (a scene naming an `.obj` file as an image gets a copy of it). The
-    // parser never assumes the bytes to be UTF-8 or to stay the
-    // same between reads. What another process can do meanwhile: rewrite the file in
-    // place (the parse then sees some mix of old and new bytes, as a concurrent `read`
-    // could, and reports a parse error or a different mesh), or truncate it (touching
-    // the lost pages raises SIGBUS and ends the process, the one outcome a read would
-    // not have).
+    // parser never assumes the bytes to be UTF-8 or to stay the same between reads.
+    // What another process can do meanwhile: rewrite the file in place (the parse then
+    // sees some mix of old and new bytes, as a concurrent `read` could, and reports a
+    // parse error or a different mesh), or truncate it (touching the lost pages raises
+    // SIGBUS and ends the process, the one outcome a read would not have).
     unsafe { memmap2::Mmap::map(&file) }.ok()
 }
 

@@ -281,7 +281,10 @@ fn usable_normal(n: &Vec3) -> bool {
 /// are searched in parallel, each by a plain loop: rayon's own `position_first` steps
 /// its search state through every item, which made the checks of [`Mesh::new`] take
 /// about five times as long as the loops themselves (2.7 ms of a 108k-triangle mesh).
-fn par_position_first<T: Sync>(items: &[T], bad: impl Fn(&T) -> bool + Sync) -> Option<usize> {
+pub(crate) fn par_position_first<T: Sync>(
+    items: &[T],
+    bad: impl Fn(&T) -> bool + Sync,
+) -> Option<usize> {
     items
         .par_chunks(PAR_MIN_LEN)
         .enumerate()

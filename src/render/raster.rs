@@ -232,10 +232,8 @@ impl Geometry {
             .ok_or_else(|| Error::invalid("geometry", "more than 2³² vertices"))?;
         let count = positions.len();
         let out_of_range = |tri: &[u32; 3]| tri.iter().find(|&&i| i as usize >= count).copied();
-        if let Some(t) = triangles
-            .par_iter()
-            .with_min_len(4096)
-            .position_first(|tri| out_of_range(tri).is_some())
+        if let Some(t) =
+            crate::mesh::par_position_first(triangles, |tri| out_of_range(tri).is_some())
         {
             return Err(Error::IndexOutOfRange {
                 triangle: t,
