@@ -42,35 +42,46 @@ pub struct SceneDto {
     /// The pinhole camera.
     pub camera: CameraDto,
     /// The environment; the built-in `grid` when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub environment: Option<EnvironmentDto>,
     /// The objects, in any order.
     #[serde(default)]
     pub objects: Vec<ObjectDto>,
     /// The refraction model's name (`none`, `kay-greenberg`, `single-interface`,
     /// `paraxial-lens`, `exact-lens`, `ray-traced`); `paraxial-lens` when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub refraction: Option<String>,
     /// Fresnel reflection at the glass (`false`: always refract, reflect only under total
     /// internal reflection).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub fresnel: Option<bool>,
     /// Filter environment look-ups over each sample's footprint (mip levels), so that a
     /// minifying lens does not alias; `true` when absent. `ray-traced` never filters.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub prefilter: Option<bool>,
     /// Samples per pixel (stratified, deterministic); 1 when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub spp: Option<i64>,
     /// Directional lights for the Phong terms; a default key light when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub lights: Option<Vec<LightDto>>,
     /// Ambient light (linear RGB) for the Phong terms; `[0.1, 0.1, 0.1]` when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub ambient: Option<[f64; 3]>,
     /// Bound on the surface interactions of a `ray-traced` path; 16 when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub max_depth: Option<i64>,
+}
+
+/// An optional field's value: absent is `None` (by `#[serde(default)]`), and a present
+/// value must be one, so `null` is a type error like any other wrong type rather than a
+/// silent default.
+fn present<'de, D, T>(d: D) -> std::result::Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Deserialize<'de>,
+{
+    T::deserialize(d).map(Some)
 }
 
 /// The camera as written.
@@ -82,7 +93,7 @@ pub struct CameraDto {
     /// Point the camera looks at.
     pub look_at: [f64; 3],
     /// Up hint; `[0, 1, 0]` when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub up: Option<[f64; 3]>,
     /// Vertical field of view in degrees, in (0, 180).
     pub fov_y_deg: f64,
@@ -99,7 +110,7 @@ pub enum EnvironmentDto {
     /// The built-in procedural grid.
     Grid {
         /// Face resolution in texels; 256 when absent.
-        #[serde(default)]
+        #[serde(default, deserialize_with = "present")]
         resolution: Option<i64>,
     },
     /// Six cube faces, each a base64 PNG/HDR/JPEG (optionally as a `data:` URI) or a file path.
@@ -116,10 +127,10 @@ pub enum EnvironmentDto {
     /// centre without that object.
     Scene {
         /// Face resolution of the rendered views; 256 when absent.
-        #[serde(default)]
+        #[serde(default, deserialize_with = "present")]
         resolution: Option<i64>,
         /// What the views see behind the opaque objects; the `grid` when absent.
-        #[serde(default)]
+        #[serde(default, deserialize_with = "present")]
         background: Option<Box<EnvironmentDto>>,
     },
 }
@@ -149,7 +160,7 @@ pub struct ObjectDto {
     /// Its shape.
     pub shape: ShapeDto,
     /// Its material; glass of index 1.5 (or the mesh file's index) when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub material: Option<MaterialDto>,
 }
 
@@ -188,27 +199,27 @@ pub enum ShapeDto {
 #[serde(deny_unknown_fields)]
 pub struct MeshDto {
     /// OBJ text.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub obj: Option<String>,
     /// A glTF (JSON with embedded buffers) or GLB file, base64.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub gltf_base64: Option<String>,
     /// A file path, relative to the scene file (CLI only).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub path: Option<String>,
     /// Uniform scale applied to the positions before `translate`; 1 when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub scale: Option<f64>,
     /// Translation applied after `scale`; none when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub translate: Option<[f64; 3]>,
     /// `"smooth"` (the default: the file's normals, else smooth normals that keep
     /// creases) or `"faceted"`.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub normals: Option<String>,
     /// Split the mesh into lens domains under this budget for the lens models (one
     /// fitted lens when absent).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub domains: Option<DomainsDto>,
 }
 
@@ -218,13 +229,13 @@ pub struct MeshDto {
 #[serde(deny_unknown_fields)]
 pub struct DomainsDto {
     /// Optical tolerance, radians.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub tolerance: Option<f64>,
     /// Geometric tolerance, a fraction of the mesh's size.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub geometric_tolerance: Option<f64>,
     /// Most domains.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub max_domains: Option<usize>,
 }
 
@@ -244,25 +255,25 @@ pub enum MaterialDto {
 #[serde(deny_unknown_fields)]
 pub struct GlassDto {
     /// Index of refraction; the mesh file's index or 1.5 when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub ior: Option<f64>,
     /// Linear RGB filter applied to transmitted light; white when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub tint: Option<[f64; 3]>,
     /// Eq. 9's diffuse coefficient `dc`; 0 when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub diffuse: Option<f64>,
     /// Diffuse albedo (linear RGB) of the glass surface; white when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub color: Option<[f64; 3]>,
     /// Eq. 9's specular coefficient; 0 when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub specular: Option<f64>,
     /// Phong exponent of the specular term; 64 when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub shininess: Option<f64>,
     /// Parameters of the Kay–Greenberg transparency model.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub kay_greenberg: Option<KayGreenbergDto>,
 }
 
@@ -271,13 +282,13 @@ pub struct GlassDto {
 #[serde(deny_unknown_fields)]
 pub struct KayGreenbergDto {
     /// Transparency at the silhouette, in [0, 1].
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub kmin: Option<f64>,
     /// Transparency facing the viewer, in [0, 1].
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub kmax: Option<f64>,
     /// Exponent, > 0 (2–3 in the paper).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub m: Option<f64>,
 }
 
@@ -288,10 +299,10 @@ pub struct OpaqueDto {
     /// Diffuse albedo, linear RGB.
     pub color: [f64; 3],
     /// Specular coefficient; 0.3 when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub specular: Option<f64>,
     /// Phong exponent; 32 when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub shininess: Option<f64>,
 }
 
@@ -302,7 +313,7 @@ pub struct LightDto {
     /// Direction toward the light (normalised here).
     pub direction: [f64; 3],
     /// Linear RGB intensity; white when absent.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub color: Option<[f64; 3]>,
 }
 
@@ -1839,6 +1850,20 @@ mod tests {
             &BASE.replacen("{\"kind\": \"grid\"}", "{\"kind\": \"sky\"}", 1),
             &BASE.replacen("\"fresnel\": false", "\"fresnel\": false, \"colour\": 1", 1),
             &BASE.replacen("\"width\": 32", "\"width\": 1e999", 1),
+            // `null` is not a value of an optional field (absent means the default).
+            &BASE.replacen("\"fresnel\": false", "\"fresnel\": null", 1),
+            &BASE.replacen("\"up\": [0,1,0]", "\"up\": null", 1),
+            &BASE.replacen("{\"ior\": 1.5}", "{\"ior\": null}", 1),
+            &BASE.replacen(
+                "{\"kind\": \"grid\"}",
+                "{\"kind\": \"grid\", \"resolution\": null}",
+                1,
+            ),
+            &BASE.replacen(
+                "\"fresnel\": false",
+                "\"fresnel\": false, \"max_depth\": null",
+                1,
+            ),
         ] {
             assert!(
                 matches!(parse(s), Err(Error::Parse { .. })),
