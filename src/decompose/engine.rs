@@ -1671,8 +1671,11 @@ pub(crate) mod tests {
             let (graph, part) = run(&p, &t, tol, max);
             check_invariants(&graph, &part);
             prop_assert!(part.regions.len() <= max);
-            prop_assert!(part.regions.len() == max || part.regions.iter().all(|r| r.score <= 1.0)
-                || part.regions.iter().any(|r| r.faces.len() < 4));
+            // The search stops at the limit, within the budget, or at regions too small
+            // to split; joining regions afterwards can leave fewer than the limit.
+            let within = part.regions.iter().all(|r| r.score <= 1.0);
+            prop_assert!(part.limited || within || part.regions.iter().any(|r| r.faces.len() < 4));
+            prop_assert!(!part.limited || !within, "limited, yet every region within");
         }
     }
 }
