@@ -362,7 +362,7 @@ impl Prepared {
                 inverted: Vec::new(),
             });
         }
-        let near = near_plane(&camera, &geometry_bounds(scene));
+        let near = near_plane(&camera, geometry.bounds());
 
         if let Some(res) = scene_res.filter(|_| !traced) {
             let materials: Vec<Material> = objects.iter().map(|o| o.material).collect();
@@ -1301,34 +1301,14 @@ fn closure_of(shape: &Shape) -> raster::Closure {
     }
 }
 
-/// A bounding sphere `(centre, radius)` of every object.
-fn geometry_bounds(scene: &Scene) -> (Vec3, f64) {
-    let mut lo = Vec3::repeat(f64::INFINITY);
-    let mut hi = Vec3::repeat(f64::NEG_INFINITY);
-    let mut add = |p: Vec3, r: f64| {
-        lo = lo.inf(&(p - Vec3::repeat(r)));
-        hi = hi.sup(&(p + Vec3::repeat(r)));
-    };
-    for o in scene.objects() {
-        match &o.shape {
-            Shape::Sphere(s) => add(s.center, s.radius),
-            Shape::Lens(l) => add(l.center, l.aperture.max(l.thickness)),
-            Shape::Mesh(m) => {
-                let (a, b) = m.mesh.bounds();
-                add((a + b) * 0.5, 0.5 * (b - a).norm());
-            }
-        }
-    }
-    if !(lo.x.is_finite() && hi.x.is_finite()) {
-        return (Vec3::zeros(), 1.0);
-    }
-    ((lo + hi) * 0.5, 0.5 * (hi - lo).norm())
-}
-
 /// The near plane: 1e-5 of the farthest extent of the scene from the camera, so clipped
 /// vertices stay within ~1e5 film widths and f64 edge functions keep ~10 digits at any
 /// scene scale.
-fn near_plane(camera: &Camera, (c, r): &(Vec3, f64)) -> f64 {
+/// `bounds` is the box of the scene's triangles (`None`: no triangle).
+fn near_plane(camera: &Camera, bounds: Option<(Vec3, Vec3)>) -> f64 {
+    let (c, r) = bounds.map_or((Vec3::zeros(), 1.0), |(lo, hi)| {
+        ((lo + hi) * 0.5, 0.5 * (hi - lo).norm())
+    });
     let far = (c - camera.origin).norm() + r;
     (far * 1e-5).max(f64::MIN_POSITIVE)
 }

@@ -307,6 +307,16 @@ impl Geometry {
         self.info_mut(object).closure = closure;
     }
 
+    /// The bounding box of every triangle added, `None` before the first.
+    pub fn bounds(&self) -> Option<(Vec3, Vec3)> {
+        let empty = (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
+        let (lo, hi) = self
+            .objects
+            .iter()
+            .fold(empty, |(lo, hi), o| (lo.inf(&o.lo), hi.sup(&o.hi)));
+        (lo.iter().chain(hi.iter()).all(|v| v.is_finite())).then_some((lo, hi))
+    }
+
     fn info_mut(&mut self, object: u32) -> &mut ObjectInfo {
         let i = object as usize;
         if self.objects.len() <= i {
