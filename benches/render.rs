@@ -6,8 +6,9 @@
 //! exact lens and the renderer fits one to it; it fills about half the frame, in front of
 //! the procedural grid. The per-scene work (tessellation, shading normals, the lens fit,
 //! the environment map) is done once by [`Prepared::new`], outside the timed frame;
-//! `prepare` times it separately. Targets: `paraxial-lens` under 25 ms a frame and at
-//! least 10× cheaper than `ray-traced`.
+//! `prepare` times it separately, and `frame_unfiltered` the `paraxial-lens` frame without
+//! filtered look-ups. Targets: `paraxial-lens` under 25 ms a frame and at least 10×
+//! cheaper than `ray-traced`.
 
 use std::sync::{Arc, OnceLock};
 
@@ -29,6 +30,13 @@ fn main() {
 }
 
 fn scene(model: RefractionModel) -> Scene {
+    scene_with(SceneSettings {
+        refraction: model,
+        ..SceneSettings::default()
+    })
+}
+
+fn scene_with(settings: SceneSettings) -> Scene {
     static MESH: OnceLock<Arc<mesh::Mesh>> = OnceLock::new();
     let mesh = MESH
         .get_or_init(|| {
@@ -69,10 +77,7 @@ fn scene(model: RefractionModel) -> Scene {
             }),
             material: Material::Glass(Glass::clear(1.5)),
         }],
-        SceneSettings {
-            refraction: model,
-            ..SceneSettings::default()
-        },
+        settings,
         &SceneLimits::default(),
     )
     .expect("valid scene")
@@ -84,6 +89,20 @@ const MODELS: [RefractionModel; 6] = RefractionModel::ALL;
 #[divan::bench(args = MODELS, sample_count = 10)]
 fn frame(bencher: Bencher, model: RefractionModel) {
     let scene = scene(model);
+    let opts = RenderOptions::default();
+    let prepared = Prepared::new(&scene, &opts).expect("prepares");
+    bencher.bench(|| prepared.render(&opts).expect("renders"));
+}
+
+/// The `paraxial-lens` frame with unfiltered look-ups (`"prefilter": false`): against
+/// `frame/paraxial-lens`, what filtering each look-up over its footprint costs.
+#[divan::bench(sample_count = 10)]
+fn frame_unfiltered(bencher: Bencher) {
+    let scene = scene_with(SceneSettings {
+        refraction: RefractionModel::ParaxialLens,
+        prefilter: false,
+        ..SceneSettings::default()
+    });
     let opts = RenderOptions::default();
     let prepared = Prepared::new(&scene, &opts).expect("prepares");
     bencher.bench(|| prepared.render(&opts).expect("renders"));
