@@ -392,18 +392,21 @@ impl Prepared {
                 let base = o.env.clone().unwrap_or_else(|| environment.clone());
                 let mut inverted = Vec::with_capacity(o.domains.len());
                 for d in &o.domains {
-                    let u = match d {
-                        // Several planes along one ray: sampled directly.
-                        Domain::Split(_) => continue,
-                        Domain::Fixed(l) => l.lens.axis(),
-                        Domain::Ball(b) => {
-                            let v = b.center - camera.origin;
-                            if v.norm() > 0.0 {
-                                v.normalize()
-                            } else {
-                                Vec3::z()
-                            }
+                    // A ball's lens turns with the ray, and a split mesh's rays cross
+                    // planes that differ ray by ray: one plane for all of them, facing
+                    // the camera through the centre.
+                    let facing = |centre: Vec3| {
+                        let v = centre - camera.origin;
+                        if v.norm() > 0.0 {
+                            v.normalize()
+                        } else {
+                            Vec3::z()
                         }
+                    };
+                    let u = match d {
+                        Domain::Fixed(l) => l.lens.axis(),
+                        Domain::Ball(b) => facing(b.center),
+                        Domain::Split(_) => facing(o.center),
                     };
                     let inv = base.inverted(to_v3(&u))?;
                     inverted.push((u, Arc::new(inv)));
@@ -750,7 +753,8 @@ impl Prepared {
 
     /// Sec. 6: the reflection-style direction looked up in the pre-inverted environment.
     /// For a fixed lens, Procedure 1 gives `s'_r` in the lens frame and
-    /// `E'(R⁻¹ s'_r) = E(M_u R⁻¹ s'_r) = E(s')`; for a ball lens (oriented per ray) the
+    /// `E'(R⁻¹ s'_r) = E(M_u R⁻¹ s'_r) = E(s')`; for a ball lens (oriented per ray) and
+    /// a split mesh (whose rays cross one chain of domain planes or another, Fig. 6) the
     /// mirror is the fixed plane `u` of the object: `E'(M_u s') = E(s')`. `None` when
     /// Procedure 1 does not let the ray leave. The look-up is filtered over a cone of
     /// half-angle `cone` (a mirror is an isometry: the footprint is the direct one's).
@@ -784,11 +788,10 @@ impl Prepared {
                     inverted.sample_cone(to_v3(&(l.lens.rotation.transpose() * p.reflected)), cone)
                 })
             }
-            Domain::Ball(_) => {
+            Domain::Ball(_) | Domain::Split(_) => {
                 let w = mirror(u) * to_f64(r.exit);
                 Some(inverted.sample_cone(to_v3(&w), cone))
             }
-            Domain::Split(_) => None,
         }
     }
 

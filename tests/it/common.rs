@@ -3,6 +3,9 @@
 
 use std::path::PathBuf;
 
+use lensfit::render::Frame;
+use lensfit::render::score::{Mask, psnr, unit_rgb8};
+
 /// The shared reference folder (`../shared` beside the repository, or `$LENSFIT_SHARED`).
 ///
 /// Returns `None` (and the caller skips) on a developer machine without it; under
@@ -62,4 +65,17 @@ pub fn fixture(rel: &str) -> PathBuf {
 /// The built `lensfit` binary.
 pub fn lensfit_bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_lensfit"))
+}
+
+/// PSNR in dB between two frames' sRGB 8-bit encodings over every pixel.
+pub fn frame_psnr(reference: &Frame, got: &Frame) -> f64 {
+    let a = unit_rgb8(&reference.srgb8()).unwrap();
+    let b = unit_rgb8(&got.srgb8()).unwrap();
+    let mask = Mask::new(
+        reference.width as usize,
+        reference.height as usize,
+        vec![true; a.len()],
+    )
+    .unwrap();
+    psnr(&a, &b, &mask).unwrap().db
 }

@@ -796,6 +796,61 @@ fn the_lens_models_render_a_mesh_through_its_domains() {
     assert!(err.to_string().contains("max_domains"), "{err}");
 }
 
+/// Sec. 6 through a split mesh (`--via-reflection`): its rays cross one chain of domain
+/// planes or another, so the environment is pre-inverted once, about the plane facing
+/// the camera through the object's centre, and looked up at the mirrored exit direction.
+/// Seen obliquely, that plane is off the cube's axes and the inverted map is resampled:
+/// the frames differ from the direct ones by that interpolation error alone, which must
+/// stay ≥ 30 dB at 128² faces and shrink as the map gets finer (≥ 2 dB to 512²), as for
+/// a single lens (measured 30.7–31.4 dB at 128², 34.5–36.7 dB at 512²).
+#[test]
+fn a_split_mesh_renders_via_reflection_as_directly() {
+    use lensfit::render::scene::{RefuseFiles, Scene, SceneLimits};
+    use lensfit::render::{RenderOptions, render};
+    let mesh = fused_pair(&LENS_A, &LENS_B, 0.05);
+    let obj = lensfit::mesh::obj::write_obj(&mesh);
+    let frames = |model: &str, res: u32| {
+        let json = serde_json::json!({
+            "camera": {"position": [-2.5, 1.5, -7.5], "look_at": [-0.1, 0.0, 0.0],
+                       "up": [0, 1, 0], "fov_y_deg": 18, "width": 96, "height": 64},
+            "environment": {"kind": "grid", "resolution": res},
+            "objects": [{"shape": {"mesh": {"obj": obj,
+                                            "domains": {"tolerance": 0.01, "max_domains": 4}}},
+                         "material": {"glass": {"ior": 1.5}}}],
+            "refraction": model, "prefilter": false
+        });
+        let s = Scene::from_json(
+            json.to_string().as_bytes(),
+            &SceneLimits::default(),
+            &RefuseFiles,
+        )
+        .unwrap();
+        let direct = render(&s, &RenderOptions::default()).unwrap();
+        let via = render(
+            &s,
+            &RenderOptions {
+                via_reflection: true,
+                ..RenderOptions::default()
+            },
+        )
+        .unwrap();
+        (direct, via)
+    };
+    for model in ["paraxial-lens", "exact-lens"] {
+        let (direct, via) = frames(model, 128);
+        // The inverted map was read: an oblique plane's resampling shows.
+        assert_ne!(direct.color, via.color, "{model}");
+        let coarse = common::frame_psnr(&direct, &via);
+        let (direct, via) = frames(model, 512);
+        let fine = common::frame_psnr(&direct, &via);
+        eprintln!(
+            "{model}, split mesh: via-reflection {coarse:.1} dB at 128², {fine:.1} dB at 512²"
+        );
+        assert!(coarse >= 30.0, "{model}: {coarse:.1} dB at 128²");
+        assert!(fine >= coarse + 2.0, "{model}: {coarse:.1} → {fine:.1} dB");
+    }
+}
+
 /// A finely tessellated analytic lens (17,280 triangles: the search runs over patches
 /// there) is still one domain at tight tolerances: the part is judged as one lens face
 /// by face before any patch-level search (a patch's centroid lies off the curved

@@ -81,19 +81,6 @@ fn max_abs_diff(a: &Frame, b: &Frame) -> f32 {
         .fold(0.0, f32::max)
 }
 
-/// PSNR in dB between two frames' sRGB 8-bit encodings over every pixel.
-fn frame_psnr(reference: &Frame, got: &Frame) -> f64 {
-    let a = unit_rgb8(&reference.srgb8()).unwrap();
-    let b = unit_rgb8(&got.srgb8()).unwrap();
-    let mask = Mask::new(
-        reference.width as usize,
-        reference.height as usize,
-        vec![true; a.len()],
-    )
-    .unwrap();
-    psnr(&a, &b, &mask).unwrap().db
-}
-
 /// Models the raster pipeline renders (ray-traced has its own tests in `raytrace`).
 const RASTER_MODELS: [RefractionModel; 5] = [
     RefractionModel::None,
@@ -232,7 +219,7 @@ fn via_reflection_equals_the_direct_path() {
             },
         )
         .unwrap();
-        frame_psnr(&direct, &via)
+        common::frame_psnr(&direct, &via)
     };
     let db = |object: &str, model: RefractionModel, res: u32| db_with(object, model, res, false);
     for model in [RefractionModel::ParaxialLens, RefractionModel::ExactLens] {
@@ -316,7 +303,7 @@ fn fig4_psnr_grows_with_map_resolution() {
             .with_environment(Environment::Cube(map))
             .render(&opts)
             .unwrap();
-        psnrs.push(frame_psnr(&reference, &f));
+        psnrs.push(common::frame_psnr(&reference, &f));
     }
     eprintln!("Fig. 4 PSNR at 50/100/200/400: {psnrs:?}");
     // Each doubling of the map resolution gains at least 2 dB (measured 3.5–4.3).
@@ -792,12 +779,12 @@ fn ray_traced_shades_opaque_objects_like_the_raster_models() {
         .replace("[0.4, 0.6", "[-0.4, 0.6")
         .replace("[-0.7", "[0.7");
     let other = frame(&scene(&json(RefractionModel::RayTraced, &mirrored)), false);
-    let db = frame_psnr(&traced, &other);
+    let db = common::frame_psnr(&traced, &other);
     eprintln!("opaque scene: ray-traced under mirrored lights {db:.2} dB");
     assert!(db < 30.0, "mirrored lights: {db:.2} dB");
     for model in RASTER_MODELS {
         let raster = frame(&scene(&json(model, lights)), false);
-        let db = frame_psnr(&traced, &raster);
+        let db = common::frame_psnr(&traced, &raster);
         eprintln!("opaque scene: {model} vs ray-traced {db:.2} dB");
         assert!(db >= 50.0, "{model}: {db:.2} dB");
     }
