@@ -650,7 +650,7 @@ components:
             faces:
               type: object
               additionalProperties: false
-              description: Each face a base64 PNG, HDR or JPEG (optionally a `data:` URI), OpenGL order and orientation.
+              description: Each face a base64 PNG, JPEG, Radiance HDR or OpenEXR image (optionally a `data:` URI), OpenGL order and orientation.
               required: [px, nx, py, ny, pz, nz]
               properties:
                 px:

@@ -1,5 +1,6 @@
 //! Decoding environment-map images from bytes: PNG, JPEG (sRGB, decoded with the exact
-//! curve) and Radiance HDR (linear), the format sniffed from the bytes.
+//! curve), Radiance HDR and OpenEXR (linear: real light probes), the format sniffed from
+//! the bytes.
 
 use std::io::Cursor;
 
@@ -13,10 +14,12 @@ use crate::error::{Error, Result};
 /// `max_height` before decoding it. `what` names the image in errors (`face px`, …).
 ///
 /// 8- and 16-bit images (PNG, JPEG) are taken as sRGB and decoded with the exact curve;
-/// float images (Radiance HDR) are kept linear. Alpha is dropped; grey is replicated.
+/// float images (Radiance HDR, OpenEXR in half or full float) are kept linear. Alpha is
+/// dropped; grey is replicated.
 /// Non-finite or negative texels become 0 (see [`LinearImage`]).
 ///
-/// Errors: [`Error::UnsupportedFormat`] when the bytes are not PNG, JPEG or Radiance HDR,
+/// Errors: [`Error::UnsupportedFormat`] when the bytes are not PNG, JPEG, Radiance HDR or
+/// OpenEXR,
 /// [`Error::Image`] when decoding fails or the image has zero size, [`Error::TooLarge`]
 /// above the limits.
 pub fn decode_image(
@@ -46,12 +49,14 @@ pub fn decode_image(
             .with_guessed_format()
             .map_err(|e| image_err(e.to_string()))?;
         match r.format() {
-            Some(ImageFormat::Png | ImageFormat::Jpeg | ImageFormat::Hdr) => Ok(r),
+            Some(
+                ImageFormat::Png | ImageFormat::Jpeg | ImageFormat::Hdr | ImageFormat::OpenExr,
+            ) => Ok(r),
             Some(other) => Err(Error::UnsupportedFormat(format!(
-                "{what}: {other:?} images are not supported (PNG, JPEG or Radiance HDR)"
+                "{what}: {other:?} images are not supported (PNG, JPEG, Radiance HDR or OpenEXR)"
             ))),
             None => Err(Error::UnsupportedFormat(format!(
-                "{what}: not a PNG, JPEG or Radiance HDR image"
+                "{what}: not a PNG, JPEG, Radiance HDR or OpenEXR image"
             ))),
         }
     };
@@ -109,7 +114,7 @@ fn to_linear(img: DynamicImage, what: &str) -> Result<LinearImage> {
     })
 }
 
-/// Decodes six cube faces `px nx py ny pz nz` (PNG, JPEG or Radiance HDR, each sniffed
+/// Decodes six cube faces `px nx py ny pz nz` (PNG, JPEG, Radiance HDR or OpenEXR, each sniffed
 /// from its bytes) into a cube map, with the default [`Limits`].
 ///
 /// Errors: those of [`decode_image`], naming the face; [`Error::Image`] when a face is
@@ -139,7 +144,7 @@ pub fn load_cube_images_with(faces: [&[u8]; 6], limits: &Limits) -> Result<CubeM
     CubeMap::from_faces_with(faces, limits)
 }
 
-/// Decodes an equirectangular map (PNG, JPEG or Radiance HDR), with the default
+/// Decodes an equirectangular map (PNG, JPEG, Radiance HDR or OpenEXR), with the default
 /// [`Limits`].
 ///
 /// Errors: those of [`decode_image`]; [`Error::Image`] for a height below 2.

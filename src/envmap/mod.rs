@@ -2,7 +2,7 @@
 //!
 //! Owns: cube maps ([`CubeMap`], six square faces in the OpenGL order and
 //! orientation `px nx py ny pz nz`), equirectangular maps ([`Equirect`]), the
-//! procedural default [`CubeMap::grid`], decoding PNG / JPEG / Radiance HDR bytes
+//! procedural default [`CubeMap::grid`], decoding PNG / JPEG / Radiance HDR / OpenEXR bytes
 //! ([`load_cube_images`], [`load_equirect_image`]), bilinear sampling that is
 //! continuous across cube seams and corners, prefiltered (trilinear, mip-mapped)
 //! look-ups for a cone of directions, resampling to another resolution (the map

@@ -113,7 +113,7 @@ pub enum EnvironmentDto {
         #[serde(default, deserialize_with = "present")]
         resolution: Option<i64>,
     },
-    /// Six cube faces, each a base64 PNG/HDR/JPEG (optionally as a `data:` URI) or a file path.
+    /// Six cube faces, each a base64 PNG/JPEG/HDR/EXR (optionally as a `data:` URI) or a file path.
     Cube {
         /// The faces `px nx py ny pz nz`.
         faces: CubeFacesDto,
@@ -596,7 +596,7 @@ pub struct CameraSpec {
     pub height: u32,
 }
 
-/// A validated environment description. Images stay encoded (PNG, JPEG or HDR bytes) until
+/// A validated environment description. Images stay encoded (PNG, JPEG, HDR or EXR bytes) until
 /// a frame is prepared.
 #[derive(Clone, Debug, PartialEq)]
 pub enum EnvironmentSpec {
@@ -1367,7 +1367,7 @@ fn check_environment(
     }
 }
 
-/// An image reference: a `data:…;base64,` URI, bare base64 of a PNG/JPEG/HDR file, or a
+/// An image reference: a `data:…;base64,` URI, bare base64 of a PNG/JPEG/HDR/EXR file, or a
 /// path handed to the resolver.
 fn image_ref(s: &str, field: &str, resolver: &dyn Resolver) -> Result<Vec<u8>> {
     if let Some(rest) = s.strip_prefix("data:") {
@@ -1407,7 +1407,8 @@ fn sniff_base64_image(s: &str) -> Option<Vec<u8>> {
     let known = bytes.starts_with(b"\x89PNG\r\n\x1a\n")
         || bytes.starts_with(&[0xFF, 0xD8, 0xFF])
         || bytes.starts_with(b"#?RADIANCE")
-        || bytes.starts_with(b"#?RGBE");
+        || bytes.starts_with(b"#?RGBE")
+        || bytes.starts_with(&[0x76, 0x2F, 0x31, 0x01]);
     known.then_some(bytes)
 }
 
@@ -1964,8 +1965,11 @@ mod tests {
         let png = b"\x89PNG\r\n\x1a\n0123456789abcdef".to_vec();
         let b64 = base64::encode(&png);
         let uri = format!("data:image/png;base64,{b64}");
+        // Bare base64 of an OpenEXR file, known by its magic number.
+        let exr = b"\x76\x2F\x31\x01\x02\0\0\0channels\0chlist\0".to_vec();
+        let exr64 = base64::encode(&exr);
         let faces = format!(
-            r#"{{"kind": "cube", "faces": {{"px": "{b64}", "nx": "{uri}", "py": "{b64}",
+            r#"{{"kind": "cube", "faces": {{"px": "{b64}", "nx": "{uri}", "py": "{exr64}",
                 "ny": "{b64}", "pz": "{b64}", "nz": "{b64}"}}}}"#
         );
         let s = BASE.replacen("{\"kind\": \"grid\"}", &faces, 1);
@@ -1973,7 +1977,8 @@ mod tests {
         let EnvironmentSpec::Cube { faces } = scene.environment() else {
             panic!("cube expected")
         };
-        assert!(faces.iter().all(|f| *f == png));
+        assert_eq!(faces[2], exr);
+        assert!(faces.iter().enumerate().all(|(i, f)| i == 2 || *f == png));
         let bad = BASE.replacen(
             "{\"kind\": \"grid\"}",
             r#"{"kind": "equirect", "image": "data:image/png;base64,@@@@"}"#,

@@ -796,6 +796,82 @@ fn jpeg_and_hdr_faces_load() {
     assert!((e.sample(Vec3::new(0.3, 0.2, -1.0)).x - 4.0).abs() < 0.04);
 }
 
+/// OpenEXR light probes: full-float faces keep their linear values exactly (above 1
+/// included), half-float ones to half precision (11 significant bits); alpha is dropped;
+/// an equirect loads from EXR bytes too; truncated or corrupted EXR bytes are typed
+/// errors naming the face, never a panic.
+#[test]
+fn exr_faces_and_equirects_load() {
+    let texel = |x: u32, y: u32| [12.5 + x as f32, 0.5 + 0.25 * y as f32, 0.003];
+    let mut full = Vec::new();
+    image::DynamicImage::ImageRgba32F(image::Rgba32FImage::from_fn(16, 16, |x, y| {
+        let [r, g, b] = texel(x, y);
+        image::Rgba([r, g, b, 0.25])
+    }))
+    .write_to(&mut Cursor::new(&mut full), image::ImageFormat::OpenExr)
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert!(full.starts_with(&[0x76, 0x2F, 0x31, 0x01]));
+    // Half floats, as most light probes are stored, written by the exr crate itself.
+    let path = std::env::temp_dir().join(format!("lensfit-half-{}.exr", std::process::id()));
+    exr::prelude::write_rgb_file(&path, 16, 16, |x, y| {
+        texel(x as u32, y as u32)
+            .map(exr::prelude::f16::from_f32)
+            .into()
+    })
+    .unwrap_or_else(|e| panic!("{e}"));
+    let half = std::fs::read(&path).unwrap_or_else(|e| panic!("{e}"));
+    let _ = std::fs::remove_file(&path);
+    let map = load_cube_images([&full, &half, &full, &half, &full, &half].map(|b| b.as_slice()))
+        .unwrap_or_else(|e| panic!("{e}"));
+    for (face, exact) in [(Face::Px, true), (Face::Nx, false), (Face::Pz, true)] {
+        for (x, y) in [(0, 0), (3, 5), (15, 15)] {
+            let got = map.texel(face, x, y).unwrap_or(Vec3::NAN);
+            let want = Vec3::from_array(texel(x as u32, y as u32));
+            if exact {
+                assert_eq!(got, want, "{face:?} ({x}, {y})");
+            } else {
+                // f16 keeps 11 significant bits: a relative error of at most 2⁻¹¹.
+                let err = ((got - want) / want).abs().max_element();
+                assert!(err <= 1.0 / 2048.0, "{face:?} ({x}, {y}): {got} vs {want}");
+            }
+        }
+    }
+    let e = load_equirect_image(&half).unwrap_or_else(|e| panic!("{e}"));
+    assert!(e.sample(Vec3::new(0.3, 0.2, -1.0)).x > 12.0);
+    // Damaged files: cut short at every length past the magic number, and with their
+    // bytes overwritten one stretch at a time.
+    let ok = rgb8_png(16, 16, |_, _| [10, 20, 30]);
+    let face_error = |bad: &[u8]| {
+        let mut faces = [ok.as_slice(); 6];
+        faces[4] = bad;
+        load_cube_images(faces).err()
+    };
+    for cut in (4..half.len()).step_by(7) {
+        let e = face_error(&half[..cut]);
+        assert!(
+            matches!(&e, Some(err @ (Error::Image { .. } | Error::UnsupportedFormat(_))) if err.to_string().contains("face pz")),
+            "cut at {cut}: {e:?}"
+        );
+    }
+    for start in (4..full.len()).step_by(11) {
+        let mut bad = full.clone();
+        for b in bad.iter_mut().skip(start).take(8) {
+            *b ^= 0xA5;
+        }
+        // A stretch inside the pixel data may still decode (to other values); whatever
+        // does not must be a typed error.
+        if let Some(e) = face_error(&bad) {
+            assert!(
+                matches!(
+                    e,
+                    Error::Image { .. } | Error::UnsupportedFormat(_) | Error::TooLarge { .. }
+                ),
+                "overwritten at {start}: {e:?}"
+            );
+        }
+    }
+}
+
 #[test]
 fn bad_bytes_and_bad_shapes_are_typed_errors() {
     let ok = rgb8_png(8, 8, |_, _| [10, 20, 30]);

@@ -529,6 +529,69 @@ fn cli_renders_a_scene_with_directions() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// A light probe as six half-float OpenEXR face files named by path in the scene: the
+/// background keeps each face's linear colour (above 1 clipped only at the PNG), seen
+/// along the camera's `−z` in face `nz`.
+#[test]
+fn cli_renders_an_exr_light_probe() {
+    use lensfit::envmap::color::linear_to_srgb8;
+    let dir = std::env::temp_dir().join(format!("lensfit-render-exr-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let colors = [
+        [4.0f32, 0.5, 0.02],
+        [0.1, 2.0, 0.3],
+        [0.2, 0.2, 0.9],
+        [0.7, 0.05, 0.05],
+        [0.3, 0.6, 0.1],
+        [0.25, 0.75, 3.0],
+    ];
+    let names = ["px", "nx", "py", "ny", "pz", "nz"];
+    for (name, c) in names.iter().zip(colors) {
+        exr::prelude::write_rgb_file(dir.join(format!("{name}.exr")), 8, 8, |_, _| {
+            c.map(exr::prelude::f16::from_f32).into()
+        })
+        .unwrap();
+    }
+    let faces: Vec<String> = names
+        .iter()
+        .map(|n| format!(r#""{n}": "{n}.exr""#))
+        .collect();
+    let json = format!(
+        r#"{{ "camera": {{"position": [0,0,5], "look_at": [0,0,0], "up": [0,1,0],
+              "fov_y_deg": 30, "width": 32, "height": 32}},
+            "environment": {{"kind": "cube", "faces": {{{}}}}},
+            "objects": [{}], "refraction": "none" }}"#,
+        faces.join(", "),
+        SPHERE
+            .replace("IOR", "1.5")
+            .replace("\"radius\": 1", "\"radius\": 0.3")
+    );
+    std::fs::write(dir.join("scene.json"), json).unwrap();
+    let png = dir.join("out.png");
+    let out = lensfit()
+        .arg("render")
+        .arg(dir.join("scene.json"))
+        .arg("-o")
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let img = image::load_from_memory(&std::fs::read(&png).unwrap())
+        .unwrap()
+        .to_rgb8();
+    let want = colors[5].map(linear_to_srgb8);
+    let got = img.get_pixel(1, 1).0;
+    assert!(
+        got.iter().zip(want).all(|(&g, w)| g.abs_diff(w) <= 1),
+        "{got:?} vs {want:?}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// Bad input: a typed error naming the field, on stderr, with a non-zero exit.
 #[test]
 fn cli_rejects_bad_scenes_and_flags() {
