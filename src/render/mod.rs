@@ -352,7 +352,9 @@ impl Prepared {
                     }
                     _ => geometry.add(&positions, &triangles, &normals, id, &[])?,
                 }
-                geometry.set_closure(id, closure);
+                if let Some(closure) = closure {
+                    geometry.set_closure(id, closure);
+                }
             }
             objects.push(PreparedObject {
                 material: obj.material,
@@ -918,10 +920,7 @@ impl SampleGrid<'_> {
                 .filter_map(|j| self.samples.get(j))
                 .find(|n| here.continues(n))
         };
-        let x = neighbour(
-            (i + 1 < w).then_some(at + 1),
-            (i > 0).then(|| at.wrapping_sub(1)),
-        );
+        let x = neighbour((i + 1 < w).then_some(at + 1), (i > 0).then(|| at - 1));
         let y = neighbour(Some(at + w), at.checked_sub(w));
         let spread = |f: fn(&Refracted) -> V3| {
             [x, y]
@@ -1096,7 +1095,8 @@ fn deferred_normals(
 
 /// One object's per-scene work: its tessellation (none for a mesh whose normals are
 /// deferred: it goes into the geometry as it is), its lens domains (under the lens
-/// models) and, for the z-buffer (`rasterized`), its closure, the three concurrently.
+/// models) and, for the z-buffer (`rasterized`; else `None`), its closure, the three
+/// concurrently.
 fn prepare_object(
     i: usize,
     obj: &scene::Object,
@@ -1105,7 +1105,7 @@ fn prepare_object(
     needs_lens: bool,
     deferred: bool,
     rasterized: bool,
-) -> Result<(Tessellation, Vec<Domain>, raster::Closure)> {
+) -> Result<(Tessellation, Vec<Domain>, Option<raster::Closure>)> {
     let field = |what: &str| format!("objects[{i}].{what}");
     let domains = || -> Result<Vec<Domain>> {
         let (Material::Glass(g), true) = (&obj.material, needs_lens) else {
@@ -1151,15 +1151,7 @@ fn prepare_object(
                 source: Box::new(e),
             })
         },
-        || {
-            rayon::join(domains, || {
-                if rasterized {
-                    closure_of(&obj.shape)
-                } else {
-                    raster::Closure::Open
-                }
-            })
-        },
+        || rayon::join(domains, || rasterized.then(|| closure_of(&obj.shape))),
     );
     Ok((tess?, domains?, closure))
 }
