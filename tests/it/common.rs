@@ -3,8 +3,9 @@
 
 use std::path::PathBuf;
 
-use lensfit::render::Frame;
+use lensfit::render::scene::Scene;
 use lensfit::render::score::{Mask, psnr, unit_rgb8};
+use lensfit::render::{Frame, RenderOptions};
 
 /// The shared reference folder (`../shared` beside the repository, or `$LENSFIT_SHARED`).
 ///
@@ -78,4 +79,20 @@ pub fn frame_psnr(reference: &Frame, got: &Frame) -> f64 {
     )
     .unwrap();
     psnr(&a, &b, &mask).unwrap().db
+}
+
+/// A scene rendered directly and `--via-reflection` (Sec. 6), with default options
+/// otherwise.
+pub fn direct_and_via_reflection(scene: &Scene) -> (Frame, Frame) {
+    let render = |via_reflection| {
+        lensfit::render::render(
+            scene,
+            &RenderOptions {
+                via_reflection,
+                ..RenderOptions::default()
+            },
+        )
+        .unwrap_or_else(|e| panic!("{e}"))
+    };
+    (render(false), render(true))
 }

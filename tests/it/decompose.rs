@@ -806,7 +806,6 @@ fn the_lens_models_render_a_mesh_through_its_domains() {
 #[test]
 fn a_split_mesh_renders_via_reflection_as_directly() {
     use lensfit::render::scene::{RefuseFiles, Scene, SceneLimits};
-    use lensfit::render::{RenderOptions, render};
     let mesh = fused_pair(&LENS_A, &LENS_B, 0.05);
     let obj = lensfit::mesh::obj::write_obj(&mesh);
     let frames = |model: &str, res: u32| {
@@ -825,16 +824,7 @@ fn a_split_mesh_renders_via_reflection_as_directly() {
             &RefuseFiles,
         )
         .unwrap();
-        let direct = render(&s, &RenderOptions::default()).unwrap();
-        let via = render(
-            &s,
-            &RenderOptions {
-                via_reflection: true,
-                ..RenderOptions::default()
-            },
-        )
-        .unwrap();
-        (direct, via)
+        common::direct_and_via_reflection(&s)
     };
     for model in ["paraxial-lens", "exact-lens"] {
         let (direct, via) = frames(model, 128);

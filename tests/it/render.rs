@@ -209,16 +209,7 @@ fn via_reflection_equals_the_direct_path() {
         let json = scene_json(64, object, model, false, 1)
             .replace("\"resolution\": 128", &format!("\"resolution\": {res}"))
             .replace("\"spp\"", &format!("\"prefilter\": {prefilter}, \"spp\""));
-        let s = scene(&json);
-        let direct = frame(&s, false);
-        let via = render(
-            &s,
-            &RenderOptions {
-                via_reflection: true,
-                ..RenderOptions::default()
-            },
-        )
-        .unwrap();
+        let (direct, via) = common::direct_and_via_reflection(&scene(&json));
         common::frame_psnr(&direct, &via)
     };
     let db = |object: &str, model: RefractionModel, res: u32| db_with(object, model, res, false);
@@ -483,6 +474,19 @@ fn lensfit() -> Command {
     Command::new(common::lensfit_bin())
 }
 
+/// Runs a `lensfit render` command that must succeed and returns the PNG it wrote to `png`.
+fn rendered_png(cmd: &mut Command, png: &Path) -> image::RgbImage {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    image::load_from_memory(&std::fs::read(png).unwrap())
+        .unwrap()
+        .to_rgb8()
+}
+
 /// `lensfit render SCENE -o OUT.png --directions D.npy --spp N --refraction M` writes an
 /// sRGB PNG of the scene's size and an H×W×3 float32 .npy of unit directions.
 #[test]
@@ -491,22 +495,17 @@ fn cli_renders_a_scene_with_directions() {
     std::fs::create_dir_all(&dir).unwrap();
     let png = dir.join("out.png");
     let npy = dir.join("dirs.npy");
-    let out = lensfit()
-        .arg("render")
-        .arg(common::fixture("scenes/golden.json"))
-        .args(["-o"])
-        .arg(&png)
-        .arg("--directions")
-        .arg(&npy)
-        .args(["--spp", "2", "--refraction", "exact-lens"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let img = rendered_png(
+        lensfit()
+            .arg("render")
+            .arg(common::fixture("scenes/golden.json"))
+            .args(["-o"])
+            .arg(&png)
+            .arg("--directions")
+            .arg(&npy)
+            .args(["--spp", "2", "--refraction", "exact-lens"]),
+        &png,
     );
-    let img = image::load_from_memory(&std::fs::read(&png).unwrap()).unwrap();
     let base = Scene::load_path(
         &common::fixture("scenes/golden.json"),
         &SceneLimits::default(),
@@ -568,21 +567,14 @@ fn cli_renders_an_exr_light_probe() {
     );
     std::fs::write(dir.join("scene.json"), json).unwrap();
     let png = dir.join("out.png");
-    let out = lensfit()
-        .arg("render")
-        .arg(dir.join("scene.json"))
-        .arg("-o")
-        .arg(&png)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let img = rendered_png(
+        lensfit()
+            .arg("render")
+            .arg(dir.join("scene.json"))
+            .arg("-o")
+            .arg(&png),
+        &png,
     );
-    let img = image::load_from_memory(&std::fs::read(&png).unwrap())
-        .unwrap()
-        .to_rgb8();
     let want = colors[5].map(linear_to_srgb8);
     let got = img.get_pixel(1, 1).0;
     assert!(
@@ -648,19 +640,12 @@ fn cli_renders_the_demo() {
     let dir = std::env::temp_dir().join(format!("lensfit-render-demo-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let png = dir.join("demo.png");
-    let out = lensfit()
-        .args(["render", "--demo-size", "96x60", "--spp", "1", "-o"])
-        .arg(&png)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let img = rendered_png(
+        lensfit()
+            .args(["render", "--demo-size", "96x60", "--spp", "1", "-o"])
+            .arg(&png),
+        &png,
     );
-    let img = image::load_from_memory(&std::fs::read(&png).unwrap())
-        .unwrap()
-        .to_rgb8();
     assert_eq!(img.dimensions(), (96, 60));
     // Not a blank frame: many distinct colours.
     let mut colours: Vec<[u8; 3]> = img.pixels().map(|p| p.0).collect();
