@@ -752,8 +752,6 @@ where
             }
         })
         .collect();
-    // One piece per triangle, written in place (an indexed collect), plus the second
-    // pieces of the few triangles the near plane cuts into quadrilaterals.
     let n = geometry.triangles.len();
     let cull = geometry.cull_signs(&camera.origin);
     let keep = |t: usize| {
@@ -770,17 +768,22 @@ where
         facing * f64::from(sign) <= 0.0
     };
     // The pieces of the triangles the near plane leaves whole, in triangle order (culled
-    // and off-screen ones dropped, so the frame's set-up stays compact), then those of
-    // the few it cuts.
-    let first: Vec<SetupTri> = (0..n)
+    // and off-screen ones dropped, so the frame's set-up stays compact), chunk by chunk of
+    // triangles, each chunk's pieces written once where they stay (a flat filtered
+    // collect would write them all twice); then those of the few it cuts.
+    let first: Vec<Vec<SetupTri>> = (0..n.div_ceil(Pieces::CHUNK))
         .into_par_iter()
-        .with_min_len(1024)
-        .filter_map(|t| {
-            if keep(t) {
-                setup_triangle(geometry, &cam_pos, &screen, camera, options, t)
-            } else {
-                None
-            }
+        .map(|c| {
+            let ts = c * Pieces::CHUNK..((c + 1) * Pieces::CHUNK).min(n);
+            let mut pieces = Vec::with_capacity(ts.len());
+            pieces.extend(ts.filter_map(|t| {
+                if keep(t) {
+                    setup_triangle(geometry, &cam_pos, &screen, camera, options, t)
+                } else {
+                    None
+                }
+            }));
+            pieces
         })
         .collect();
     let any_behind = cam_pos.par_iter().any(|p| p.z < options.near);
@@ -882,32 +885,38 @@ where
 /// (`first`, in triangle order, without the culled and off-screen ones), then the pieces
 /// of the triangles it cuts (`second`, with their barycentric maps); piece `i` is
 /// `first[i]` for `i < first.len()`, else `second[i − first.len()]`.
+/// The frame's pieces. Piece `i` below `first.len() · CHUNK` is piece `i % CHUNK` of chunk
+/// `i / CHUNK` (the kept pieces of triangles `[c · CHUNK, (c + 1) · CHUNK)`: the indices of
+/// dropped triangles are holes); the second pieces follow. Indices keep triangle order.
 struct Pieces {
-    first: Vec<SetupTri>,
+    first: Vec<Vec<SetupTri>>,
     second: Vec<(SetupTri, ClipBary)>,
 }
 
 impl Pieces {
-    fn len(&self) -> usize {
-        self.first.len() + self.second.len()
+    const SHIFT: u32 = 10;
+    const CHUNK: usize = 1 << Self::SHIFT;
+
+    /// One past the largest piece index (holes included).
+    fn index_end(&self) -> usize {
+        (self.first.len() << Self::SHIFT) + self.second.len()
     }
 
     #[inline]
     fn tri(&self, i: usize) -> Option<&SetupTri> {
-        match self.first.get(i) {
-            Some(p) => Some(p),
-            None => self.second.get(i - self.first.len()).map(|(p, _)| p),
-        }
+        self.get(i).map(|(p, _)| p)
     }
 
     #[inline]
     fn get(&self, i: usize) -> Option<(&SetupTri, Option<&ClipBary>)> {
-        match self.first.get(i) {
-            Some(p) => Some((p, None)),
-            None => self
-                .second
-                .get(i - self.first.len())
-                .map(|(p, c)| (p, Some(c))),
+        let firsts = self.first.len() << Self::SHIFT;
+        if i < firsts {
+            self.first
+                .get(i >> Self::SHIFT)?
+                .get(i & (Self::CHUNK - 1))
+                .map(|p| (p, None))
+        } else {
+            self.second.get(i - firsts).map(|(p, c)| (p, Some(c)))
         }
     }
 }
@@ -943,11 +952,12 @@ fn bin(pieces: &Pieces, tile: usize, tiles_x: usize, tiles_y: usize) -> Bins {
     // Consecutive runs of pieces are binned in parallel, each into its own per-tile lists;
     // concatenating the runs' lists tile by tile keeps every tile's pieces in piece order.
     const RUN: usize = 8192;
-    let runs: Vec<Vec<Vec<u32>>> = (0..pieces.len().div_ceil(RUN))
+    let end = pieces.index_end();
+    let runs: Vec<Vec<Vec<u32>>> = (0..end.div_ceil(RUN))
         .into_par_iter()
         .map(|r| {
             let mut lists = vec![Vec::new(); n];
-            for i in r * RUN..((r + 1) * RUN).min(pieces.len()) {
+            for i in r * RUN..((r + 1) * RUN).min(end) {
                 if let Some((a, b, c, d)) = range(i) {
                     for ty in c..=d {
                         for tx in a..=b {
