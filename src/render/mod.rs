@@ -310,26 +310,40 @@ impl Prepared {
         // directly): no z-buffer geometry, closures or `scene` maps are built for it.
         let traced = model == RefractionModel::RayTraced;
 
-        // The environment, and per object its tessellation, lens fit and closure, are
-        // independent: build them all at once on the pool.
-        let (environment, prepared) = rayon::join(
+        // The environment, and per object its tessellation, lens fit and closure (for the
+        // z-buffer), are independent: build them all at once on the pool. The closures
+        // (a serial edge census per mesh) start first, so that the environment and the
+        // fits, which split their own work, fill the other core around them.
+        use rayon::prelude::*;
+        let (closures, (environment, prepared)) = rayon::join(
             || {
-                build_environment(bg_spec).map_err(|e| Error::SceneResource {
-                    field: field.into(),
-                    source: Box::new(e),
-                })
-            },
-            || {
-                use rayon::prelude::*;
                 scene
                     .objects()
                     .par_iter()
-                    .enumerate()
-                    .map(|(i, obj)| {
-                        let deferred = deferred_normals(obj, model, settings.fresnel).is_some();
-                        prepare_object(i, obj, &camera, options, needs_lens, deferred, !traced)
-                    })
+                    .map(|obj| (!traced).then(|| closure_of(&obj.shape)))
                     .collect::<Vec<_>>()
+            },
+            || {
+                rayon::join(
+                    || {
+                        build_environment(bg_spec).map_err(|e| Error::SceneResource {
+                            field: field.into(),
+                            source: Box::new(e),
+                        })
+                    },
+                    || {
+                        scene
+                            .objects()
+                            .par_iter()
+                            .enumerate()
+                            .map(|(i, obj)| {
+                                let deferred =
+                                    deferred_normals(obj, model, settings.fresnel).is_some();
+                                prepare_object(i, obj, &camera, options, needs_lens, deferred)
+                            })
+                            .collect::<Vec<_>>()
+                    },
+                )
             },
         );
         let environment = Arc::new(environment?);
@@ -338,8 +352,14 @@ impl Prepared {
         // The ground truth shades meshes with the same normals: kept for it, not redone.
         let mut mesh_normals = Vec::with_capacity(if traced { scene.objects().len() } else { 0 });
         // In object order, so the first bad object is the one reported.
-        for (i, (obj, prepared)) in scene.objects().iter().zip(prepared).enumerate() {
-            let (tess, domains, closure) = prepared?;
+        for (i, ((obj, prepared), closure)) in scene
+            .objects()
+            .iter()
+            .zip(prepared)
+            .zip(closures)
+            .enumerate()
+        {
+            let (tess, domains) = prepared?;
             let id = u32::try_from(i).map_err(|_| Error::invalid("objects", "too many"))?;
             let (positions, triangles, normals) = tess;
             if traced {
@@ -843,10 +863,12 @@ impl Prepared {
 /// `n` copies of `value`, written rather than allocated zeroed. The frame adds into
 /// every pixel (a read, then a write): a fresh zeroed (calloc'd) buffer maps the shared
 /// zero page on the read, so each of its pages would fault twice, the second time copying
-/// and flushing the other cores' TLBs.
-fn written<T: Clone>(n: usize, value: T) -> Vec<T> {
+/// and flushing the other cores' TLBs. Written in parallel, so the pages' first faults
+/// are shared by the cores.
+fn written<T: Clone + Send + Sync>(n: usize, value: T) -> Vec<T> {
+    use rayon::prelude::*;
     let mut v = Vec::with_capacity(n);
-    v.resize(n, value);
+    v.par_extend(rayon::iter::repeat_n(value, n));
     v
 }
 
@@ -1093,10 +1115,9 @@ fn deferred_normals(
     }
 }
 
-/// One object's per-scene work: its tessellation (none for a mesh whose normals are
-/// deferred: it goes into the geometry as it is), its lens domains (under the lens
-/// models) and, for the z-buffer (`rasterized`; else `None`), its closure, the three
-/// concurrently.
+/// One object's per-scene work but its closure: its tessellation (none for a mesh whose
+/// normals are deferred: it goes into the geometry as it is) and its lens domains (under
+/// the lens models), the two concurrently.
 fn prepare_object(
     i: usize,
     obj: &scene::Object,
@@ -1104,8 +1125,7 @@ fn prepare_object(
     options: &RenderOptions,
     needs_lens: bool,
     deferred: bool,
-    rasterized: bool,
-) -> Result<(Tessellation, Vec<Domain>, Option<raster::Closure>)> {
+) -> Result<(Tessellation, Vec<Domain>)> {
     let field = |what: &str| format!("objects[{i}].{what}");
     let domains = || -> Result<Vec<Domain>> {
         let (Material::Glass(g), true) = (&obj.material, needs_lens) else {
@@ -1141,7 +1161,7 @@ fn prepare_object(
             }
         }])
     };
-    let (tess, (domains, closure)) = rayon::join(
+    let (tess, domains) = rayon::join(
         || {
             if deferred {
                 return Ok((Vec::new(), Vec::new(), Vec::new()));
@@ -1151,9 +1171,9 @@ fn prepare_object(
                 source: Box::new(e),
             })
         },
-        || rayon::join(domains, || rasterized.then(|| closure_of(&obj.shape))),
+        domains,
     );
-    Ok((tess?, domains?, closure))
+    Ok((tess?, domains?))
 }
 
 /// Decodes or builds an environment (not `scene`, which [`Prepared::new`] renders).

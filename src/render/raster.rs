@@ -241,7 +241,9 @@ impl Geometry {
                 count,
             });
         }
-        self.positions.extend_from_slice(positions);
+        // Every copy below is an indexed parallel extend: written in place, the fresh
+        // pages faulted in by both cores.
+        self.positions.par_extend(positions.par_iter().copied());
         // The bounds of the corners (indices checked above), in parallel.
         let empty = || (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
         let (lo, hi) = triangles
@@ -290,13 +292,24 @@ impl Geometry {
             });
         }
         self.triangles
-            .extend(triangles.iter().map(|tri| tri.map(|i| i + base)));
-        self.face_normals.extend(face);
-        self.normals.extend(shading);
+            .par_extend(triangles.par_iter().map(|tri| tri.map(|i| i + base)));
+        if self.face_normals.is_empty() {
+            self.face_normals = face;
+        } else {
+            self.face_normals.par_extend(face.into_par_iter());
+        }
+        if self.normals.is_empty() {
+            self.normals = shading;
+        } else {
+            self.normals.par_extend(shading.into_par_iter());
+        }
         self.tri_object
-            .extend(std::iter::repeat_n(object, triangles.len()));
-        self.tri_domain
-            .extend((0..triangles.len()).map(|t| domains.get(t).copied().unwrap_or(0)));
+            .par_extend(rayon::iter::repeat_n(object, triangles.len()));
+        self.tri_domain.par_extend(
+            (0..triangles.len())
+                .into_par_iter()
+                .map(|t| domains.get(t).copied().unwrap_or(0)),
+        );
         Ok(())
     }
 
