@@ -173,13 +173,22 @@ struct Level {
     texels: Vec<Vec3A>,
 }
 
+/// `len` zero texels, written by all cores (a level of a 256² map is 6 MB of fresh
+/// pages, whose first faults one core alone would take in turn).
+fn zeroed_texels(len: usize) -> Vec<Vec3A> {
+    use rayon::prelude::*;
+    let mut texels = Vec::with_capacity(len);
+    texels.par_extend(rayon::iter::repeat_n(Vec3A::ZERO, len));
+    texels
+}
+
 impl Level {
     /// The procedural grid ([`grid::grid_fill`]) written straight between the borders,
     /// borders filled: [`Level::from_interior`] of the grid's faces, without the
     /// intermediate faces.
     fn grid(n: usize) -> Level {
         let s = n + 2;
-        let mut texels = vec![Vec3A::ZERO; 6 * s * s];
+        let mut texels = zeroed_texels(6 * s * s);
         let rows: Vec<&mut [Vec3A]> = texels
             .chunks_mut(s)
             .enumerate()
@@ -195,7 +204,7 @@ impl Level {
     /// A level from six interior faces (`6·n·n` texels, face-major, row-major), borders filled.
     fn from_interior(n: usize, interior: &[Vec3]) -> Level {
         let s = n + 2;
-        let mut texels = vec![Vec3A::ZERO; 6 * s * s];
+        let mut texels = zeroed_texels(6 * s * s);
         for f in 0..6 {
             for j in 0..n {
                 let src = &interior[(f * n + j) * n..(f * n + j + 1) * n];

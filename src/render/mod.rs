@@ -611,46 +611,55 @@ impl Prepared {
                 }
                 let w = tile.width as usize;
                 // Every sample refracted first (each row's camera rays in one vectorisable
-                // loop), so that its look-ups can see its neighbours' directions.
-                let mut refracted = Vec::with_capacity(frags.len());
-                let mut dirs = [V3::ZERO; RayGen::RUN];
-                for (k, row) in frags.chunks(w.max(1)).enumerate() {
-                    let mut x0 = tile.x0;
-                    for frags in row.chunks(RayGen::RUN) {
-                        let dirs = &mut dirs[..frags.len()];
-                        self.ray
-                            .directions(x0, tile.y0 + k as u32, tile.offset, dirs);
-                        for (frag, &dir) in frags.iter().zip(dirs.iter()) {
-                            refracted.push(self.refract_sample(dir, frag.as_ref(), &frame_domains));
-                        }
-                        x0 += RayGen::RUN as u32;
-                    }
-                }
-                let grid = SampleGrid {
-                    samples: &refracted,
-                    width: w,
-                };
-                for k in 0..tile.height {
-                    let row = pixels.row(k);
-                    for (i, acc) in row.iter_mut().enumerate() {
-                        let at = k as usize * w + i;
-                        let Some(r) = refracted.get(at) else {
-                            continue;
-                        };
-                        let cones = if scale > 0.0 {
-                            grid.footprint(at, self.fresnel, filter_background)
-                                .map(|c| c * scale)
-                        } else {
-                            [0.0; 2]
-                        };
-                        if tile.sample < spp {
-                            acc.add(self.finish_sample(r, cones, options.via_reflection) * weight);
-                        }
-                        if Some(tile.sample) == centre {
-                            acc.set_direction(r.exit);
+                // loop), so that its look-ups can see its neighbours' directions: into
+                // this thread's buffer, kept from tile to tile.
+                TILE_SAMPLES.with_borrow_mut(|refracted| {
+                    refracted.clear();
+                    let mut dirs = [V3::ZERO; RayGen::RUN];
+                    for (k, row) in frags.chunks(w.max(1)).enumerate() {
+                        let mut x0 = tile.x0;
+                        for frags in row.chunks(RayGen::RUN) {
+                            let dirs = &mut dirs[..frags.len()];
+                            self.ray
+                                .directions(x0, tile.y0 + k as u32, tile.offset, dirs);
+                            for (frag, &dir) in frags.iter().zip(dirs.iter()) {
+                                refracted.push(self.refract_sample(
+                                    dir,
+                                    frag.as_ref(),
+                                    &frame_domains,
+                                ));
+                            }
+                            x0 += RayGen::RUN as u32;
                         }
                     }
-                }
+                    let grid = SampleGrid {
+                        samples: refracted,
+                        width: w,
+                    };
+                    for k in 0..tile.height {
+                        let row = pixels.row(k);
+                        for (i, acc) in row.iter_mut().enumerate() {
+                            let at = k as usize * w + i;
+                            let Some(r) = refracted.get(at) else {
+                                continue;
+                            };
+                            let cones = if scale > 0.0 {
+                                grid.footprint(at, self.fresnel, filter_background)
+                                    .map(|c| c * scale)
+                            } else {
+                                [0.0; 2]
+                            };
+                            if tile.sample < spp {
+                                acc.add(
+                                    self.finish_sample(r, cones, options.via_reflection) * weight,
+                                );
+                            }
+                            if Some(tile.sample) == centre {
+                                acc.set_direction(r.exit);
+                            }
+                        }
+                    }
+                });
             },
             &|rows| report(rows as u64),
         )
@@ -870,6 +879,13 @@ fn written<T: Clone + Send + Sync>(n: usize, value: T) -> Vec<T> {
     let mut v = Vec::with_capacity(n);
     v.par_extend(rayon::iter::repeat_n(value, n));
     v
+}
+
+thread_local! {
+    /// A tile's refracted samples, on the thread that shades it. Kept from tile to tile
+    /// (a fresh buffer per tile was a fresh first touch of its memory).
+    static TILE_SAMPLES: std::cell::RefCell<Vec<Refracted>> =
+        const { std::cell::RefCell::new(Vec::new()) };
 }
 
 /// What a sample hit.
