@@ -610,12 +610,34 @@ impl Prepared {
                     return;
                 }
                 let w = tile.width as usize;
+                let mut dirs = [V3::ZERO; RayGen::RUN];
+                if !filter_background && frags.iter().all(Option::is_none) {
+                    // Only background, looked up unfiltered: straight from each camera ray,
+                    // as `finish_sample` would for its background sample.
+                    for k in 0..tile.height {
+                        let row = pixels.row(k);
+                        let mut x0 = tile.x0;
+                        for accs in row.chunks_mut(RayGen::RUN) {
+                            let dirs = &mut dirs[..accs.len()];
+                            self.ray.directions(x0, tile.y0 + k, tile.offset, dirs);
+                            for (acc, &dir) in accs.iter_mut().zip(dirs.iter()) {
+                                if tile.sample < spp {
+                                    acc.add(self.environment.sample_cone(dir, 0.0) * weight);
+                                }
+                                if Some(tile.sample) == centre {
+                                    acc.set_direction(dir);
+                                }
+                            }
+                            x0 += RayGen::RUN as u32;
+                        }
+                    }
+                    return;
+                }
                 // Every sample refracted first (each row's camera rays in one vectorisable
                 // loop), so that its look-ups can see its neighbours' directions: into
                 // this thread's buffer, kept from tile to tile.
                 TILE_SAMPLES.with_borrow_mut(|refracted| {
                     refracted.clear();
-                    let mut dirs = [V3::ZERO; RayGen::RUN];
                     for (k, row) in frags.chunks(w.max(1)).enumerate() {
                         let mut x0 = tile.x0;
                         for frags in row.chunks(RayGen::RUN) {
