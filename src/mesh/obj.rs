@@ -104,8 +104,9 @@ pub(crate) fn is_obj_keyword(keyword: &[u8]) -> bool {
     KEYWORDS.contains(&keyword)
 }
 
-/// Chunks smaller than this are not worth a thread.
-const MIN_CHUNK: usize = 256 * 1024;
+/// Chunks smaller than this are not worth a task. Above it, 16 chunks a thread: the
+/// last chunks to finish (floats parse slower than indices) leave little idle time.
+const MIN_CHUNK: usize = 64 * 1024;
 
 /// Parses OBJ text into one merged mesh, checking `limits` against the counts of
 /// `v` and `f` lines before allocating for them.
@@ -119,7 +120,7 @@ const MIN_CHUNK: usize = 256 * 1024;
 pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
     let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
     let threads = rayon::current_num_threads().max(1);
-    let target = (bytes.len() / (threads * 4)).max(MIN_CHUNK);
+    let target = (bytes.len() / (threads * 16)).max(MIN_CHUNK);
     let ranges = split_chunks(bytes, target);
 
     let (chunks, counts): (Vec<Chunk<'_>>, Vec<Counts>) = ranges
