@@ -174,7 +174,8 @@ struct Level {
 }
 
 /// `len` zero texels, written by all cores (a level of a 256² map is 6 MB of fresh
-/// pages, whose first faults one core alone would take in turn).
+/// pages, whose first faults one core alone would take in turn). Only for levels built
+/// before any frame (see [`Level::from_interior`]).
 fn zeroed_texels(len: usize) -> Vec<Vec3A> {
     use rayon::prelude::*;
     let mut texels = Vec::with_capacity(len);
@@ -204,7 +205,9 @@ impl Level {
     /// A level from six interior faces (`6·n·n` texels, face-major, row-major), borders filled.
     fn from_interior(n: usize, interior: &[Vec3]) -> Level {
         let s = n + 2;
-        let mut texels = zeroed_texels(6 * s * s);
+        // Serial: this also builds levels on first use, from within a frame's tiles (a
+        // parallel fill there could run another tile on this thread while it waits).
+        let mut texels = vec![Vec3A::ZERO; 6 * s * s];
         for f in 0..6 {
             for j in 0..n {
                 let src = &interior[(f * n + j) * n..(f * n + j + 1) * n];

@@ -635,53 +635,49 @@ impl Prepared {
                 }
                 // Every sample refracted first (each row's camera rays in one vectorisable
                 // loop), so that its look-ups can see its neighbours' directions: into
-                // this thread's buffer, kept from tile to tile.
-                TILE_SAMPLES.with_borrow_mut(|refracted| {
-                    refracted.clear();
-                    for (k, row) in frags.chunks(w.max(1)).enumerate() {
-                        let mut x0 = tile.x0;
-                        for frags in row.chunks(RayGen::RUN) {
-                            let dirs = &mut dirs[..frags.len()];
-                            self.ray
-                                .directions(x0, tile.y0 + k as u32, tile.offset, dirs);
-                            for (frag, &dir) in frags.iter().zip(dirs.iter()) {
-                                refracted.push(self.refract_sample(
-                                    dir,
-                                    frag.as_ref(),
-                                    &frame_domains,
-                                ));
-                            }
-                            x0 += RayGen::RUN as u32;
+                // this thread's buffer, kept from tile to tile. It is taken out while in
+                // use: a tile that runs on this thread meanwhile (rayon steals work while
+                // shading normals are computed in parallel) finds none and makes its own.
+                let mut refracted = TILE_SAMPLES.take();
+                refracted.clear();
+                for (k, row) in frags.chunks(w.max(1)).enumerate() {
+                    let mut x0 = tile.x0;
+                    for frags in row.chunks(RayGen::RUN) {
+                        let dirs = &mut dirs[..frags.len()];
+                        self.ray
+                            .directions(x0, tile.y0 + k as u32, tile.offset, dirs);
+                        for (frag, &dir) in frags.iter().zip(dirs.iter()) {
+                            refracted.push(self.refract_sample(dir, frag.as_ref(), &frame_domains));
+                        }
+                        x0 += RayGen::RUN as u32;
+                    }
+                }
+                let grid = SampleGrid {
+                    samples: &refracted,
+                    width: w,
+                };
+                for k in 0..tile.height {
+                    let row = pixels.row(k);
+                    for (i, acc) in row.iter_mut().enumerate() {
+                        let at = k as usize * w + i;
+                        let Some(r) = refracted.get(at) else {
+                            continue;
+                        };
+                        let cones = if scale > 0.0 {
+                            grid.footprint(at, self.fresnel, filter_background)
+                                .map(|c| c * scale)
+                        } else {
+                            [0.0; 2]
+                        };
+                        if tile.sample < spp {
+                            acc.add(self.finish_sample(r, cones, options.via_reflection) * weight);
+                        }
+                        if Some(tile.sample) == centre {
+                            acc.set_direction(r.exit);
                         }
                     }
-                    let grid = SampleGrid {
-                        samples: refracted,
-                        width: w,
-                    };
-                    for k in 0..tile.height {
-                        let row = pixels.row(k);
-                        for (i, acc) in row.iter_mut().enumerate() {
-                            let at = k as usize * w + i;
-                            let Some(r) = refracted.get(at) else {
-                                continue;
-                            };
-                            let cones = if scale > 0.0 {
-                                grid.footprint(at, self.fresnel, filter_background)
-                                    .map(|c| c * scale)
-                            } else {
-                                [0.0; 2]
-                            };
-                            if tile.sample < spp {
-                                acc.add(
-                                    self.finish_sample(r, cones, options.via_reflection) * weight,
-                                );
-                            }
-                            if Some(tile.sample) == centre {
-                                acc.set_direction(r.exit);
-                            }
-                        }
-                    }
-                });
+                }
+                TILE_SAMPLES.set(refracted);
             },
             &|rows| report(rows as u64),
         )
@@ -906,8 +902,8 @@ fn written<T: Clone + Send + Sync>(n: usize, value: T) -> Vec<T> {
 thread_local! {
     /// A tile's refracted samples, on the thread that shades it. Kept from tile to tile
     /// (a fresh buffer per tile was a fresh first touch of its memory).
-    static TILE_SAMPLES: std::cell::RefCell<Vec<Refracted>> =
-        const { std::cell::RefCell::new(Vec::new()) };
+    static TILE_SAMPLES: std::cell::Cell<Vec<Refracted>> =
+        const { std::cell::Cell::new(Vec::new()) };
 }
 
 /// What a sample hit.

@@ -176,8 +176,17 @@ impl Geometry {
     }
 
     /// The shading normals of a deferred object.
+    ///
+    /// Worked out before the cell is set, not inside `get_or_init`: the work is parallel,
+    /// and while this thread waits for it rayon may run another tile here that needs the
+    /// same normals (a re-entrant `get_or_init` would deadlock). Such a tile, or another
+    /// thread, may work them out too; every result is the same, and the first one set is
+    /// kept.
     fn deferred_normals<'a>(&'a self, d: &'a Deferred) -> &'a [[V3; 3]] {
-        d.normals.get_or_init(|| {
+        if let Some(n) = d.normals.get() {
+            return n;
+        }
+        let normals = {
             let faces = self.face_normals.get(d.triangles.clone()).unwrap_or(&[]);
             let base = d.vertices.start as u32;
             let mesh = Mesh::new(
@@ -204,7 +213,8 @@ impl Geometry {
                 // Unreachable for a mesh that was validated before: faceted shading.
                 _ => faces.iter().map(|&f| [f; 3]).collect(),
             }
-        })
+        };
+        d.normals.get_or_init(|| normals)
     }
     /// [`Geometry::add`] with the corner normals checked, or with the face normals for
     /// now (`None`: a deferred object).

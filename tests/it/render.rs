@@ -183,6 +183,45 @@ fn paraxial_converges_to_exact_as_the_lens_shrinks() {
     assert!(errors[3] < 1e-4, "mean errors (rad) {errors:?}");
 }
 
+/// A fitted glass mesh at a high index under the lens models, whose shading normals are
+/// worked out only when a ray cannot leave (from within the frame's tiles, in parallel,
+/// while other tiles run): small tiles on four threads give the one-thread frame bit for
+/// bit, with and without Fresnel (which needs the normals everywhere).
+#[test]
+fn deferred_normals_render_the_same_on_any_number_of_threads() {
+    for model in [RefractionModel::ExactLens, RefractionModel::ParaxialLens] {
+        for fresnel in [false, true] {
+            let s = scene(&scene_json(
+                96,
+                &mesh_object(2.4, [0.0, 0.0, 0.0]),
+                model,
+                fresnel,
+                1,
+            ));
+            let on = |threads: usize| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap()
+                    .install(|| {
+                        render(
+                            &s,
+                            &RenderOptions {
+                                tile: 8,
+                                ..RenderOptions::default()
+                            },
+                        )
+                        .unwrap()
+                    })
+            };
+            let one = on(1);
+            for _ in 0..3 {
+                assert_eq!(one.color, on(4).color, "{model}, fresnel {fresnel}");
+            }
+        }
+    }
+}
+
 /// Sec. 6: refraction through the environment pre-inverted about the lens plane equals the
 /// direct lookup. For an axis-aligned mirror plane (a lens along z, a sphere straight ahead,
 /// mirrored about the plane facing the camera) the inversion is a face permutation, exact
