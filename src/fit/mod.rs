@@ -569,9 +569,11 @@ fn scored_axis(
     cfg: &FitConfig,
 ) -> (usize, Option<std::ops::Range<usize>>) {
     let (axes, norm, centroid, flip) = (&f.axes, &f.norm, &f.moments.centroid, f.flip);
+    // The three candidates at once: each scoring is a serial pass over its sample and
+    // two small surface fits.
     let scores: Vec<Option<f64>> = axes
         .vectors
-        .iter()
+        .par_iter()
         .map(|v| score_axis(faces, norm, centroid, v, flip, cfg, Budget::FULL))
         .collect();
     let mut best: Option<(usize, f64)> = None;
