@@ -154,6 +154,8 @@ impl Mesh {
                 count,
             });
         }
+        // Counted first, so that the usual mesh, with none, builds no mask; one with some
+        // is tested again below for its mask.
         let dropped: usize = triangles
             .par_chunks(PAR_MIN_LEN)
             .map(|block| {

@@ -610,27 +610,24 @@ impl Prepared {
                     return;
                 }
                 let w = tile.width as usize;
-                let mut dirs = [V3::ZERO; RayGen::RUN];
                 if !filter_background && frags.iter().all(Option::is_none) {
-                    // Only background, looked up unfiltered: straight from each camera ray,
-                    // as `finish_sample` would for its background sample.
-                    for k in 0..tile.height {
+                    // Only background, looked up unfiltered: each sample is shaded as it
+                    // is made, with no neighbours to wait for.
+                    self.ray.tile_rays(&tile, |k, i0, dirs| {
                         let row = pixels.row(k);
-                        let mut x0 = tile.x0;
-                        for accs in row.chunks_mut(RayGen::RUN) {
-                            let dirs = &mut dirs[..accs.len()];
-                            self.ray.directions(x0, tile.y0 + k, tile.offset, dirs);
-                            for (acc, &dir) in accs.iter_mut().zip(dirs.iter()) {
-                                if tile.sample < spp {
-                                    acc.add(self.environment.sample_cone(dir, 0.0) * weight);
-                                }
-                                if Some(tile.sample) == centre {
-                                    acc.set_direction(dir);
-                                }
+                        for (acc, &dir) in row.iter_mut().skip(i0).zip(dirs) {
+                            let r = Refracted::background(dir);
+                            if tile.sample < spp {
+                                acc.add(
+                                    self.finish_sample(&r, [0.0; 2], options.via_reflection)
+                                        * weight,
+                                );
                             }
-                            x0 += RayGen::RUN as u32;
+                            if Some(tile.sample) == centre {
+                                acc.set_direction(r.exit);
+                            }
                         }
-                    }
+                    });
                     return;
                 }
                 // Every sample refracted first (each row's camera rays in one vectorisable
@@ -640,18 +637,12 @@ impl Prepared {
                 // shading normals are computed in parallel) finds none and makes its own.
                 let mut refracted = TILE_SAMPLES.take();
                 refracted.clear();
-                for (k, row) in frags.chunks(w.max(1)).enumerate() {
-                    let mut x0 = tile.x0;
-                    for frags in row.chunks(RayGen::RUN) {
-                        let dirs = &mut dirs[..frags.len()];
-                        self.ray
-                            .directions(x0, tile.y0 + k as u32, tile.offset, dirs);
-                        for (frag, &dir) in frags.iter().zip(dirs.iter()) {
-                            refracted.push(self.refract_sample(dir, frag.as_ref(), &frame_domains));
-                        }
-                        x0 += RayGen::RUN as u32;
+                self.ray.tile_rays(&tile, |k, i0, dirs| {
+                    let row = frags.get(k as usize * w..).unwrap_or(&[]);
+                    for (frag, &dir) in row.iter().skip(i0).zip(dirs) {
+                        refracted.push(self.refract_sample(dir, frag.as_ref(), &frame_domains));
                     }
-                }
+                });
                 let grid = SampleGrid {
                     samples: &refracted,
                     width: w,
@@ -690,15 +681,7 @@ impl Prepared {
         frag: Option<&Fragment>,
         frame_domains: &[Vec<FrameDomain>],
     ) -> Refracted {
-        let background = Refracted {
-            surface: Surface::Background,
-            dir,
-            exit: dir,
-            normal: V3::ZERO,
-            reflected: V3::ZERO,
-            status: ExitStatus::Ok,
-            color: V3::ZERO,
-        };
+        let background = Refracted::background(dir);
         let Some(f) = frag else {
             return background;
         };
@@ -935,6 +918,20 @@ struct Refracted {
 }
 
 impl Refracted {
+    /// The camera ray `dir` reaching the environment.
+    #[inline]
+    fn background(dir: V3) -> Refracted {
+        Refracted {
+            surface: Surface::Background,
+            dir,
+            exit: dir,
+            normal: V3::ZERO,
+            reflected: V3::ZERO,
+            status: ExitStatus::Ok,
+            color: V3::ZERO,
+        }
+    }
+
     /// Whether `other`'s look-ups continue this sample's smoothly: the same surface,
     /// leaving the same way.
     #[inline]
@@ -1060,6 +1057,21 @@ impl RayGen {
 
     /// Pixels per batch of [`RayGen::directions`].
     const RUN: usize = 32;
+
+    /// The rays of every pixel of `tile`, row by row in batches: `f(k, i0, dirs)` with
+    /// the rays of pixels `i0, i0 + 1, …` of the tile's row `k`.
+    #[inline]
+    fn tile_rays(&self, tile: &raster::TileSpan, mut f: impl FnMut(u32, usize, &[V3])) {
+        let mut dirs = [V3::ZERO; Self::RUN];
+        let w = tile.width as usize;
+        for k in 0..tile.height {
+            for i0 in (0..w).step_by(Self::RUN) {
+                let dirs = &mut dirs[..Self::RUN.min(w - i0)];
+                self.directions(tile.x0 + i0 as u32, tile.y0 + k, tile.offset, dirs);
+                f(k, i0, dirs);
+            }
+        }
+    }
 
     /// The unit ray through film position `(x, y)` (pixels from the top-left corner).
     #[cfg(test)]
