@@ -107,6 +107,10 @@ pub fn glass(
 /// The glass surface's own Phong colour `dc·D + ks·S` (what Kay–Greenberg blends with
 /// the background).
 pub fn glass_surface(g: &Glass, lighting: &Lighting, n: V3, v: V3) -> V3 {
+    // Clear glass (the default) has neither term: no lighting to evaluate per sample.
+    if g.diffuse == 0.0 && g.specular == 0.0 {
+        return V3::ZERO;
+    }
     let (d, s) = lighting.terms(n, v, g.shininess as f32);
     rgb(g.color) * d * g.diffuse as f32 + s * g.specular as f32
 }
@@ -124,7 +128,15 @@ pub fn glass_surface(g: &Glass, lighting: &Lighting, n: V3, v: V3) -> V3 {
 pub fn kay_greenberg(k: &KayGreenberg, z_n: f32) -> f32 {
     let z = z_n.clamp(0.0, 1.0);
     let (kmin, kmax) = (k.kmin as f32, k.kmax as f32);
-    kmin + (kmax - kmin) * (1.0 - (1.0 - z).powf(k.m as f32))
+    let (x, m) = (1.0 - z, k.m as f32);
+    // Whole exponents (the default is 2) by multiplication: `powf` is most of this
+    // function's cost per sample, and the two agree to a few ulps.
+    let xm = if m.fract() == 0.0 && (1.0..=16.0).contains(&m) {
+        x.powi(m as i32)
+    } else {
+        x.powf(m)
+    };
+    kmin + (kmax - kmin) * (1.0 - xm)
 }
 
 #[cfg(test)]
@@ -199,5 +211,24 @@ mod tests {
             last = v;
         }
         assert!((kay_greenberg(&k, 0.5) - (0.1 + 0.8 * (1.0 - 0.125))).abs() < 1e-6);
+    }
+
+    /// Whole exponents take the multiplication path, others `powf`: both match the
+    /// formula evaluated in f64 to 1e-6 (f32 rounding), over the whole range of `z_n`.
+    #[test]
+    fn kay_greenberg_matches_the_formula_for_any_exponent() {
+        for m in [1.0, 2.0, 3.0, 16.0, 17.0, 2.5, 0.7] {
+            let k = KayGreenberg {
+                kmin: 0.2,
+                kmax: 0.9,
+                m,
+            };
+            for i in 0..=100 {
+                let z = f64::from(i) / 100.0;
+                let want = 0.2 + 0.7 * (1.0 - (1.0 - z).powf(m));
+                let got = f64::from(kay_greenberg(&k, z as f32));
+                assert!((got - want).abs() < 1e-6, "m {m}, z {z}: {got} vs {want}");
+            }
+        }
     }
 }
