@@ -2,6 +2,8 @@
 //! border filled from the neighbouring faces so that a bilinear look-up never needs
 //! to know about seams.
 
+use std::sync::{Arc, OnceLock};
+
 use glam::{Vec3, Vec3A};
 
 use super::{
@@ -167,39 +169,26 @@ fn centre(i: usize, n: usize) -> f32 {
 
 /// One mip level: six `n×n` faces, each stored `(n+2)×(n+2)` with its border, as
 /// 16-byte-aligned texels so a bilinear look-up is four aligned loads and SIMD lerps.
+///
+/// A level of the procedural grid builds each face on its first look-up (with its border,
+/// from the grid's texels along the neighbouring faces' edges): a frame reads only the
+/// faces its rays point at, often one. Every other level has all six from the start.
 #[derive(Clone, Debug)]
 struct Level {
     n: usize,
-    texels: Vec<Vec3A>,
-}
-
-/// `len` zero texels, written by all cores (a level of a 256² map is 6 MB of fresh
-/// pages, whose first faults one core alone would take in turn). Only for levels built
-/// before any frame (see [`Level::from_interior`]).
-fn zeroed_texels(len: usize) -> Vec<Vec3A> {
-    use rayon::prelude::*;
-    let mut texels = Vec::with_capacity(len);
-    texels.par_extend(rayon::iter::repeat_n(Vec3A::ZERO, len));
-    texels
+    faces: [OnceLock<Box<[Vec3A]>>; 6],
+    /// Where a face not built yet comes from (`None`: every face is built).
+    source: Option<Arc<grid::GridRows>>,
 }
 
 impl Level {
-    /// The procedural grid ([`grid::grid_fill`]) written straight between the borders,
-    /// borders filled: [`Level::from_interior`] of the grid's faces, without the
-    /// intermediate faces.
+    /// The procedural grid ([`grid::GridRows`]), each face built on first use.
     fn grid(n: usize) -> Level {
-        let s = n + 2;
-        let mut texels = zeroed_texels(6 * s * s);
-        let rows: Vec<&mut [Vec3A]> = texels
-            .chunks_mut(s)
-            .enumerate()
-            .filter(|(r, _)| (1..=n).contains(&(r % s)))
-            .filter_map(|(_, row)| row.get_mut(1..=n))
-            .collect();
-        grid::grid_fill(n, rows);
-        let mut level = Level { n, texels };
-        level.fill_borders();
-        level
+        Level {
+            n,
+            faces: Default::default(),
+            source: Some(Arc::new(grid::GridRows::new(n))),
+        }
     }
 
     /// A level from six interior faces (`6·n·n` texels, face-major, row-major), borders filled.
@@ -207,31 +196,83 @@ impl Level {
         let s = n + 2;
         // Serial: this also builds levels on first use, from within a frame's tiles (a
         // parallel fill there could run another tile on this thread while it waits).
-        let mut texels = vec![Vec3A::ZERO; 6 * s * s];
-        for f in 0..6 {
+        let mut blocks: [Box<[Vec3A]>; 6] = std::array::from_fn(|f| {
+            let mut block = vec![Vec3A::ZERO; s * s].into_boxed_slice();
             for j in 0..n {
-                let src = &interior[(f * n + j) * n..(f * n + j + 1) * n];
-                let dst = (f * s + j + 1) * s + 1;
-                for (d, &v) in texels[dst..dst + n].iter_mut().zip(src) {
+                let src = interior
+                    .get((f * n + j) * n..(f * n + j + 1) * n)
+                    .unwrap_or(&[]);
+                let dst = (j + 1) * s + 1;
+                for (d, &v) in block[dst..dst + n].iter_mut().zip(src) {
                     *d = v.into();
                 }
             }
+            block
+        });
+        for f in 0..6 {
+            let border = border_texels(n, f, |g, i, j| {
+                blocks[g]
+                    .get((j + 1) * s + i + 1)
+                    .map_or(Vec3::ZERO, |&t| t.into())
+            });
+            for (k, v) in border {
+                blocks[f][k] = v.into();
+            }
         }
-        let mut level = Level { n, texels };
-        level.fill_borders();
-        level
+        Level {
+            n,
+            faces: blocks.map(OnceLock::from),
+            source: None,
+        }
     }
 
+    /// Face `face`'s `(n+2)²` block, built now if it is not yet.
     #[inline(always)]
-    fn index(&self, face: usize, x: usize, y: usize) -> usize {
-        let s = self.n + 2;
-        (face * s + y) * s + x
+    fn block(&self, face: usize) -> &[Vec3A] {
+        match self.faces.get(face) {
+            Some(cell) => match cell.get() {
+                Some(block) => block,
+                None => self.build(face, cell),
+            },
+            None => &[],
+        }
+    }
+
+    /// Builds a grid face and its border (serially: this runs within a frame's tiles, see
+    /// [`Level::from_interior`]). Tiles that want it meanwhile wait for it.
+    #[cold]
+    #[inline(never)]
+    fn build<'a>(&'a self, face: usize, cell: &'a OnceLock<Box<[Vec3A]>>) -> &'a [Vec3A] {
+        cell.get_or_init(|| {
+            let (n, s) = (self.n, self.n + 2);
+            let mut block = vec![Vec3A::ZERO; s * s].into_boxed_slice();
+            let Some(rows) = &self.source else {
+                return block;
+            };
+            for j in 0..n {
+                let dst = (j + 1) * s + 1;
+                rows.row(face, j, 0, &mut block[dst..dst + n]);
+            }
+            // The neighbours' texels that the border interpolates, texel by texel: the
+            // same values their own faces hold (a texel of the grid does not depend on
+            // the rest of its row).
+            let border = border_texels(n, face, |g, i, j| {
+                let mut t = [Vec3::ZERO];
+                rows.row(g, j, i, &mut t);
+                t[0]
+            });
+            for (k, v) in border {
+                block[k] = v.into();
+            }
+            block
+        })
     }
 
     /// Interior texel `(i, j)`, `i, j < n`.
     #[inline]
     fn interior(&self, face: usize, i: usize, j: usize) -> Vec3 {
-        self.texels[self.index(face, i + 1, j + 1)].into()
+        let s = self.n + 2;
+        self.block(face)[(j + 1) * s + i + 1].into()
     }
 
     /// The interior texels of all faces, face-major, row-major.
@@ -239,12 +280,19 @@ impl Level {
         let n = self.n;
         let mut out = Vec::with_capacity(6 * n * n);
         for f in 0..6 {
-            for j in 0..n {
-                let start = self.index(f, 1, j + 1);
-                out.extend(self.texels[start..start + n].iter().map(|&t| Vec3::from(t)));
-            }
+            out.extend(self.face_texels(f));
         }
         out
+    }
+
+    /// The interior texels of one face, row-major.
+    fn face_texels(&self, face: usize) -> impl Iterator<Item = Vec3> + '_ {
+        let (n, s) = (self.n, self.n + 2);
+        let block = self.block(face);
+        (0..n).flat_map(move |j| {
+            let start = (j + 1) * s + 1;
+            block[start..start + n].iter().map(|&t| Vec3::from(t))
+        })
     }
 
     /// Bilinear look-up at face-plane coordinates `(a, b)` using the borders: continuous
@@ -260,76 +308,15 @@ impl Level {
         let fx = x - x0 as f32;
         let fy = y - y0 as f32;
         let s = self.n + 2;
-        let base = (face * s + y0) * s + x0;
-        // x0, y0 ≤ n, so base + s + 1 stays within this face's (n+2)² block.
-        let top = &self.texels[base..base + 2];
-        let bottom = &self.texels[base + s..base + s + 2];
+        let texels = self.block(face);
+        let base = y0 * s + x0;
+        // x0, y0 ≤ n, so base + s + 1 stays within the face's (n+2)² block.
+        let top = &texels[base..base + 2];
+        let bottom = &texels[base + s..base + s + 2];
         let top = top[0].lerp(top[1], fx);
         let bottom = bottom[0].lerp(bottom[1], fx);
         top.lerp(bottom, fy).into()
     }
-
-    /// Bilinear look-up within one face's interior, clamping at its edges (used to fill
-    /// the borders, which it never reads).
-    fn bilinear_interior(&self, face: usize, a: f32, b: f32) -> Vec3 {
-        let n = self.n;
-        let hi = (n - 1) as f32;
-        let x = clamp_nan_low((a + 1.0) * 0.5 * n as f32 - 0.5, 0.0, hi);
-        let y = clamp_nan_low((b + 1.0) * 0.5 * n as f32 - 0.5, 0.0, hi);
-        let x0 = (x as usize).min(n.saturating_sub(2));
-        let y0 = (y as usize).min(n.saturating_sub(2));
-        let x1 = (x0 + 1).min(n - 1);
-        let y1 = (y0 + 1).min(n - 1);
-        let fx = x - x0 as f32;
-        let fy = y - y0 as f32;
-        let top = self
-            .interior(face, x0, y0)
-            .lerp(self.interior(face, x1, y0), fx);
-        let bottom = self
-            .interior(face, x0, y1)
-            .lerp(self.interior(face, x1, y1), fx);
-        top.lerp(bottom, fy)
-    }
-
-    /// Fills each face's one-texel border from its neighbours: an edge texel takes the
-    /// value of the neighbouring face at the direction through its (virtual) centre on the
-    /// extended face plane; a corner texel the mean of the two other faces at the
-    /// direction through its virtual centre (which lies on their shared seam).
-    fn fill_borders(&mut self) {
-        let n = self.n;
-        let nf = n as f32;
-        // Padded coordinate p ↦ face-plane coordinate of its centre: 2(p − 0.5)/n − 1.
-        let plane = |p: usize| (2.0 * p as f32 - 1.0) / nf - 1.0;
-        for f in 0..6 {
-            for k in 1..=n {
-                for (x, y) in [(k, 0), (k, n + 1), (0, k), (n + 1, k)] {
-                    let d = plane_point(f, plane(x), plane(y));
-                    let (g, a, b) = project(d);
-                    let v = self.bilinear_interior(g, a, b);
-                    let idx = self.index(f, x, y);
-                    self.texels[idx] = v.into();
-                }
-            }
-            for (x, y) in [(0, 0), (n + 1, 0), (0, n + 1), (n + 1, n + 1)] {
-                // The virtual corner centre lies on the seam of the two other faces that
-                // meet at this cube corner, half a texel from the corner: take the mean of
-                // both faces there (each clamped to its edge, so the two half-texel offsets
-                // cancel to first order).
-                let (a, b) = (plane(x), plane(y));
-                let p = plane_point(f, a, b);
-                let c = plane_point(f, a.signum(), b.signum());
-                let mut sum = Vec3::ZERO;
-                for axis in (0..3).filter(|&k| k != f / 2) {
-                    let g = 2 * axis + usize::from(c[axis] < 0.0);
-                    let (ga, gb) = project_on(g, p);
-                    sum += self.bilinear_interior(g, ga, gb);
-                }
-                let idx = self.index(f, x, y);
-                self.texels[idx] = (sum * 0.5).into();
-            }
-        }
-    }
-
     /// The next coarser level (`max(1, n/2)` per side), by area averaging in face-plane
     /// coordinates (exact 2×2 means for even sizes).
     fn downsampled(&self) -> Level {
@@ -366,6 +353,71 @@ impl Level {
         }
         Level::from_interior(m, &interior)
     }
+}
+
+/// Bilinear look-up within one face's interior, clamping at its edges, of the texels
+/// `interior(face, i, j)` of an `n`-texel face (what fills the borders, which it never
+/// reads).
+fn bilinear_interior(
+    n: usize,
+    face: usize,
+    a: f32,
+    b: f32,
+    interior: &impl Fn(usize, usize, usize) -> Vec3,
+) -> Vec3 {
+    let hi = (n - 1) as f32;
+    let x = clamp_nan_low((a + 1.0) * 0.5 * n as f32 - 0.5, 0.0, hi);
+    let y = clamp_nan_low((b + 1.0) * 0.5 * n as f32 - 0.5, 0.0, hi);
+    let x0 = (x as usize).min(n.saturating_sub(2));
+    let y0 = (y as usize).min(n.saturating_sub(2));
+    let x1 = (x0 + 1).min(n - 1);
+    let y1 = (y0 + 1).min(n - 1);
+    let fx = x - x0 as f32;
+    let fy = y - y0 as f32;
+    let top = interior(face, x0, y0).lerp(interior(face, x1, y0), fx);
+    let bottom = interior(face, x0, y1).lerp(interior(face, x1, y1), fx);
+    top.lerp(bottom, fy)
+}
+
+/// Face `f`'s one-texel border of an `n`-texel level whose interior texels are
+/// `interior(face, i, j)`, as (index in the face's `(n+2)²` block, value): an edge texel
+/// takes the value of the neighbouring face at the direction through its (virtual) centre
+/// on the extended face plane; a corner texel the mean of the two other faces at the
+/// direction through its virtual centre (which lies on their shared seam).
+fn border_texels(
+    n: usize,
+    f: usize,
+    interior: impl Fn(usize, usize, usize) -> Vec3,
+) -> Vec<(usize, Vec3)> {
+    let s = n + 2;
+    let nf = n as f32;
+    // Padded coordinate p ↦ face-plane coordinate of its centre: 2(p − 0.5)/n − 1.
+    let plane = |p: usize| (2.0 * p as f32 - 1.0) / nf - 1.0;
+    let mut out = Vec::with_capacity(4 * n + 4);
+    for k in 1..=n {
+        for (x, y) in [(k, 0), (k, n + 1), (0, k), (n + 1, k)] {
+            let d = plane_point(f, plane(x), plane(y));
+            let (g, a, b) = project(d);
+            out.push((y * s + x, bilinear_interior(n, g, a, b, &interior)));
+        }
+    }
+    for (x, y) in [(0, 0), (n + 1, 0), (0, n + 1), (n + 1, n + 1)] {
+        // The virtual corner centre lies on the seam of the two other faces that meet at
+        // this cube corner, half a texel from the corner: take the mean of both faces
+        // there (each clamped to its edge, so the two half-texel offsets cancel to first
+        // order).
+        let (a, b) = (plane(x), plane(y));
+        let p = plane_point(f, a, b);
+        let c = plane_point(f, a.signum(), b.signum());
+        let mut sum = Vec3::ZERO;
+        for axis in (0..3).filter(|&k| k != f / 2) {
+            let g = 2 * axis + usize::from(c[axis] < 0.0);
+            let (ga, gb) = project_on(g, p);
+            sum += bilinear_interior(n, g, ga, gb, &interior);
+        }
+        out.push((y * s + x, sum * 0.5));
+    }
+    out
 }
 
 /// Box-filter weights from `n` cells to `m ≤ n` cells covering the same interval: for each
@@ -478,7 +530,8 @@ impl CubeMap {
     /// alternating light and dark cells and white lines, an upright letter "F" near its
     /// top-left corner (asymmetric, so any flip or rotation of a face shows) and, along the
     /// bottom, one white dot per face index (`px` 1 … `nz` 6). Anti-aliased (4×4
-    /// supersampled per texel up to 1024², 2×2 above).
+    /// supersampled per texel up to 1024², 2×2 above). Each face is built on its first
+    /// look-up, or by [`CubeMap::prepare_faces`]: a frame pays only for the faces it reads.
     ///
     /// Errors: as [`CubeMap::from_fn`].
     pub fn grid(resolution: usize) -> Result<CubeMap> {
@@ -494,6 +547,25 @@ impl CubeMap {
             base: Level::from_interior(n, &interior),
             mips: std::sync::OnceLock::new(),
         }
+    }
+
+    /// Builds now, one task a face, the level-0 faces that `dirs` point at (the
+    /// procedural grid's faces are otherwise built by their first look-up, which makes
+    /// the other tiles that want the face wait). Any other map has them all already.
+    pub fn prepare_faces(&self, dirs: impl IntoIterator<Item = Vec3>) {
+        use rayon::prelude::*;
+        let mut wanted = [false; 6];
+        for d in dirs {
+            if let Some(w) = wanted.get_mut(project(d).0) {
+                *w = true;
+            }
+        }
+        (0..6usize)
+            .into_par_iter()
+            .filter(|&f| wanted[f])
+            .for_each(|f| {
+                self.base.block(f);
+            });
     }
 
     /// Builds the mip chain now (it is otherwise built by the first look-up that needs
@@ -558,15 +630,7 @@ impl CubeMap {
     /// One face of level 0 as an image (e.g. to write it as a PNG).
     pub fn face_image(&self, face: Face) -> FaceImage {
         let n = self.base.n;
-        let mut texels = Vec::with_capacity(n * n);
-        for j in 0..n {
-            let start = self.base.index(face.index(), 1, j + 1);
-            texels.extend(
-                self.base.texels[start..start + n]
-                    .iter()
-                    .map(|&t| Vec3::from(t)),
-            );
-        }
+        let texels = self.base.face_texels(face.index()).collect();
         FaceImage {
             width: n,
             height: n,
@@ -803,15 +867,42 @@ pub(super) fn check_faces(sizes: &[(usize, usize)], limits: &Limits) -> Result<u
 mod tests {
     use super::*;
 
-    /// The grid written in place is the grid's faces put between borders, bit for bit.
+    fn built_faces(level: &Level) -> usize {
+        level.faces.iter().filter(|f| f.get().is_some()).count()
+    }
+
+    /// The grid's faces, built one by one on first use with their borders, are the
+    /// grid's faces put between borders, bit for bit, whichever face is built first.
     #[test]
-    fn grid_level_in_place_equals_grid_faces() {
+    fn grid_faces_built_on_use_equal_the_whole_level() {
         for n in [1, 2, 5, 64, 256] {
-            let direct = Level::grid(n);
-            let copied = Level::from_interior(n, &grid::grid_faces(n));
-            assert_eq!(direct.n, copied.n);
-            assert!(direct.texels == copied.texels, "n = {n}");
+            let whole = Level::from_interior(n, &grid::grid_faces(n));
+            for first in 0..6 {
+                let lazy = Level::grid(n);
+                assert_eq!(built_faces(&lazy), 0);
+                let _ = lazy.bilinear(first, 0.3, -0.2);
+                assert_eq!(built_faces(&lazy), 1, "n = {n}");
+                for f in (0..6).map(|k| (first + k) % 6) {
+                    assert!(lazy.block(f) == whole.block(f), "n = {n}, face {f}");
+                }
+                assert_eq!(built_faces(&lazy), 6);
+            }
         }
+    }
+
+    /// A frame looking down one face's axis, through a narrow cone, builds that face alone.
+    #[test]
+    fn a_look_up_builds_only_the_face_it_reads() {
+        let map = CubeMap::grid(64).unwrap_or_else(|e| panic!("{e}"));
+        for k in 0..100 {
+            let t = k as f32 / 100.0 - 0.5;
+            let _ = map.sample_cone(Vec3::new(t, 0.7 * t, -1.0), 0.001);
+        }
+        assert_eq!(built_faces(&map.base), 1);
+        assert!(map.base.faces[5].get().is_some());
+        map.prepare_faces([Vec3::X, Vec3::new(0.1, 0.0, -2.0), Vec3::NEG_Y]);
+        let built: Vec<bool> = map.base.faces.iter().map(|f| f.get().is_some()).collect();
+        assert_eq!(built, [true, false, false, true, false, true]);
     }
 
     #[test]

@@ -64,114 +64,128 @@ fn near_line(x: f32) -> bool {
 /// One supersample position along a face axis: the coordinate, its cell and whether it
 /// lies on a grid line. The pattern's checkerboard and lines are separable, so these are
 /// computed once per column (and reused for the rows) instead of once per sample.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Debug)]
 struct AxisSample {
     x: f32,
     cell: i64,
     line: bool,
 }
 
-/// The six faces at `n`² texels each, face-major, row-major; each texel the mean of
-/// `k×k` pattern samples (`k` = 4 up to 1024², 2 above).
-///
-/// The mean of [`pattern`] at the `k×k` sample positions, to `f32` rounding (the test
-/// below checks it against that brute-force definition); the rows are built in parallel.
-#[cfg(test)]
-pub(super) fn grid_faces(n: usize) -> Vec<Vec3> {
-    let mut out = vec![Vec3::ZERO; 6 * n * n];
-    grid_fill(n, out.chunks_mut(n.max(1)).collect());
-    out
+/// What a texel column (or row) of samples tells about the texels on it: `Some(cell)`
+/// when all its samples share a cell and none is on a line, whether any may touch the
+/// glyph's extent along that axis (s in [0.14, 0.36), t in [0.14, 0.46)), whether any may
+/// touch the dots' row (rows only), the first dot any of its samples may touch (columns
+/// only: `usize::MAX` for none; face `f` draws dots `0..=f`), and how many of its samples
+/// lie on a line, and how many of the others in even and in odd cells.
+#[derive(Clone, Copy, Debug)]
+struct Strip {
+    cell: Option<i64>,
+    glyph: bool,
+    dots: bool,
+    first_dot: usize,
+    counts: [f32; 3],
 }
 
-/// [`grid_faces`] written into `rows`: the `6n` rows of `n` texels each, face-major (so a
-/// cube map's level can be filled in place, between its borders).
-pub(super) fn grid_fill<T: From<Vec3> + Send>(n: usize, rows: Vec<&mut [T]>) {
-    use rayon::prelude::*;
-    let k = if n <= 1024 { 4 } else { 2 };
-    let inv = 1.0 / (k * k) as f32;
-    // Sample positions of texel i along either axis: (i + (p + ½)/k)/n, p < k.
-    let axis: Vec<AxisSample> = (0..n)
-        .flat_map(|i| {
-            (0..k).map(move |p| {
-                let x = (i as f32 + (p as f32 + 0.5) / k as f32) / n as f32;
-                AxisSample {
-                    x,
-                    cell: (x * CELLS).floor() as i64,
-                    line: near_line(x),
-                }
+/// The grid at `n`² texels a face, each texel the mean of `k×k` pattern samples (`k` = 4
+/// up to 1024², 2 above), row by row: the sample positions along either axis and what
+/// each texel column of them tells are worked out once, for every row of every face.
+///
+/// A row is the mean of [`pattern`] at its texels' `k×k` sample positions, to `f32`
+/// rounding (the test below checks it against that brute-force definition).
+#[derive(Debug)]
+pub(super) struct GridRows {
+    k: usize,
+    axis: Vec<AxisSample>,
+    columns: Vec<Strip>,
+}
+
+impl GridRows {
+    pub(super) fn new(n: usize) -> GridRows {
+        let k = if n <= 1024 { 4 } else { 2 };
+        // Sample positions of texel i along either axis: (i + (p + ½)/k)/n, p < k.
+        let axis: Vec<AxisSample> = (0..n)
+            .flat_map(|i| {
+                (0..k).map(move |p| {
+                    let x = (i as f32 + (p as f32 + 0.5) / k as f32) / n as f32;
+                    AxisSample {
+                        x,
+                        cell: (x * CELLS).floor() as i64,
+                        line: near_line(x),
+                    }
+                })
             })
-        })
-        .collect();
-    let dot_t = 6.5 / CELLS;
-    // Per texel column (or row) of samples: `Some(cell)` when all its samples share a cell
-    // and none is on a line, with whether any may touch the glyph's extent along that
-    // axis (s in [0.14, 0.36), t in [0.14, 0.46)) and, for rows, the dots' rows.
-    let plain = |i: usize, hi: f32| -> (Option<i64>, bool, bool) {
-        let samples = axis.get(i * k..(i + 1) * k).unwrap_or(&[]);
+            .collect();
+        let mut g = GridRows {
+            k,
+            axis,
+            columns: Vec::new(),
+        };
+        g.columns = (0..n).map(|i| g.strip(i, 0.36)).collect();
+        g
+    }
+
+    fn samples(&self, i: usize) -> &[AxisSample] {
+        self.axis.get(i * self.k..(i + 1) * self.k).unwrap_or(&[])
+    }
+
+    /// What texel column (or row) `i` tells; `glyph_hi` is the glyph's upper extent along
+    /// that axis.
+    fn strip(&self, i: usize, glyph_hi: f32) -> Strip {
+        let samples = self.samples(i);
         let first = samples.first().map(|a| a.cell);
         let uniform = samples.iter().all(|a| !a.line && Some(a.cell) == first);
-        let glyph = samples.iter().any(|a| (0.14..hi).contains(&a.x));
-        let dots = samples
-            .iter()
-            .any(|a| (a.x - dot_t).abs() <= 1.01 * DOT_RADIUS);
-        (first.filter(|_| uniform), glyph, dots)
-    };
-    // Per column, the first dot (k: centred on s = (k + 1.5)/CELLS) any of its samples
-    // may touch, if any: face f draws dots 0..=f.
-    let first_dot = |i: usize| -> usize {
-        let samples = axis.get(i * k..(i + 1) * k).unwrap_or(&[]);
-        (0..6)
+        let dot_t = 6.5 / CELLS;
+        let first_dot = (0..6)
             .find(|&d| {
                 let dot_s = (d as f32 + 1.5) / CELLS;
                 samples
                     .iter()
                     .any(|a| (a.x - dot_s).abs() <= 1.01 * DOT_RADIUS)
             })
-            .unwrap_or(usize::MAX)
-    };
-    // Per texel column (or row): how many of its samples lie on a line, and how many of
-    // the others in even and in odd cells. Where neither the glyph nor a dot can reach a
-    // texel, its k² samples are lines or checker squares, separably: a sample is a line
-    // where its column or its row sample is, else the checker colour of the parity of
-    // the sum of their cells.
-    let counts = |i: usize| -> [f32; 3] {
-        let samples = axis.get(i * k..(i + 1) * k).unwrap_or(&[]);
-        samples
-            .iter()
-            .fold([0.0; 3], |[l, e, o], a| match (a.line, a.cell % 2 == 0) {
-                (true, _) => [l + 1.0, e, o],
-                (false, true) => [l, e + 1.0, o],
-                (false, false) => [l, e, o + 1.0],
-            })
-    };
-    let columns: Vec<(Option<i64>, bool, usize, [f32; 3])> = (0..n)
-        .map(|i| {
-            let (cell, glyph, _) = plain(i, 0.36);
-            (cell, glyph, first_dot(i), counts(i))
-        })
-        .collect();
-    rows.into_par_iter().enumerate().for_each(|(row, texels)| {
-        let face = row / n;
-        let j = row % n;
+            .unwrap_or(usize::MAX);
+        Strip {
+            cell: first.filter(|_| uniform),
+            glyph: samples.iter().any(|a| (0.14..glyph_hi).contains(&a.x)),
+            dots: samples
+                .iter()
+                .any(|a| (a.x - dot_t).abs() <= 1.01 * DOT_RADIUS),
+            first_dot,
+            counts: samples
+                .iter()
+                .fold([0.0; 3], |[l, e, o], a| match (a.line, a.cell % 2 == 0) {
+                    (true, _) => [l + 1.0, e, o],
+                    (false, true) => [l, e + 1.0, o],
+                    (false, false) => [l, e, o + 1.0],
+                }),
+        }
+    }
+
+    /// Texels `i0..i0 + out.len()` of row `j` of `face` (columns past the face are left
+    /// as they are).
+    pub(super) fn row<T: From<Vec3>>(&self, face: usize, j: usize, i0: usize, out: &mut [T]) {
+        let k = self.k;
+        let inv = 1.0 / (k * k) as f32;
+        let dot_t = 6.5 / CELLS;
         let base = Vec3::from_array(FACE_COLOURS.get(face).copied().unwrap_or([0.5; 3]));
         // The k² samples of a texel inside one cell, summed in the same order as below
         // (so a plain texel is bit for bit what the general path would give).
         let sum = |c: Vec3| (0..k * k).fold(Vec3::ZERO, |acc, _| acc + c) * inv;
         let plain_colours = [sum(base), sum(base * 0.45)];
-        let (row_cell, row_glyph, row_dots) = plain(j, 0.46);
-        let [tl, te, to] = counts(j);
-        let ts = axis.get(j * k..(j + 1) * k).unwrap_or(&[]);
+        let row = self.strip(j, 0.46);
+        let [tl, te, to] = row.counts;
+        let ts = self.samples(j);
         let checker = [base, base * 0.45];
         let kf = k as f32;
-        for (i, texel) in texels.iter_mut().enumerate() {
-            let Some(&(col_cell, col_glyph, col_dot, [sl, se, so])) = columns.get(i) else {
-                continue;
+        for (i, texel) in (i0..).zip(out.iter_mut()) {
+            let Some(col) = self.columns.get(i) else {
+                break;
             };
+            let [sl, se, so] = col.counts;
             // The glyph and the dots can reach a sample only where both its row and
             // its column come near them.
-            let glyph = row_glyph && col_glyph;
-            let dots = row_dots && col_dot <= face;
-            if let (Some(tc), Some(sc), false, false) = (row_cell, col_cell, glyph, dots) {
+            let glyph = row.glyph && col.glyph;
+            let dots = row.dots && col.first_dot <= face;
+            if let (Some(tc), Some(sc), false, false) = (row.cell, col.cell, glyph, dots) {
                 let parity = usize::from((sc + tc) % 2 != 0);
                 *texel = plain_colours[parity].into();
                 continue;
@@ -185,7 +199,7 @@ pub(super) fn grid_fill<T: From<Vec3> + Send>(n: usize, rows: Vec<&mut [T]>) {
                     ((LINE_COLOUR * lines + checker[0] * even + checker[1] * odd) * inv).into();
                 continue;
             }
-            let ss = axis.get(i * k..(i + 1) * k).unwrap_or(&[]);
+            let ss = self.samples(i);
             let mut acc = Vec3::ZERO;
             for t in ts {
                 // The dots are discs of radius DOT_RADIUS about t = dot_t: rows clearly
@@ -207,7 +221,18 @@ pub(super) fn grid_fill<T: From<Vec3> + Send>(n: usize, rows: Vec<&mut [T]>) {
             }
             *texel = (acc * inv).into();
         }
-    });
+    }
+}
+
+/// The six faces at `n`² texels each, face-major, row-major ([`GridRows`]).
+#[cfg(test)]
+pub(super) fn grid_faces(n: usize) -> Vec<Vec3> {
+    let g = GridRows::new(n);
+    let mut out = vec![Vec3::ZERO; 6 * n * n];
+    for (r, row) in out.chunks_mut(n.max(1)).enumerate() {
+        g.row(r / n, r % n, 0, row);
+    }
+    out
 }
 
 /// Whether `(s, t)` lies in one of the `face + 1` dots along row 6 (cells 1..=6).

@@ -351,6 +351,14 @@ impl Environment {
         }
     }
 
+    /// Builds now what the first finest-level look-ups toward `dirs` would build (a
+    /// procedural cube map's faces: [`CubeMap::prepare_faces`]); nothing for the others.
+    pub fn prepare_toward(&self, dirs: impl IntoIterator<Item = Vec3>) {
+        if let Environment::Cube(c) = self {
+            c.prepare_faces(dirs);
+        }
+    }
+
     /// The pre-inverted environment `E'(d) = E(M_u d)`, `M_u = I − 2uuᵀ` (Sec. 6).
     ///
     /// Exact (a permutation of texels) when `u` is a coordinate axis; resampled

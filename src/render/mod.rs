@@ -326,10 +326,22 @@ impl Prepared {
             || {
                 rayon::join(
                     || {
-                        build_environment(bg_spec).map_err(|e| Error::SceneResource {
+                        let env = build_environment(bg_spec).map_err(|e| Error::SceneResource {
                             field: field.into(),
                             source: Box::new(e),
-                        })
+                        })?;
+                        // The faces the camera looks at are built here, beside the fits,
+                        // rather than by the frame's first tiles while the others wait.
+                        const FILM: u32 = 8;
+                        let film = (0..=FILM).flat_map(|j| (0..=FILM).map(move |i| (i, j)));
+                        env.prepare_toward(film.map(|(i, j)| {
+                            let (u, v) = (
+                                f64::from(i) / f64::from(FILM),
+                                f64::from(j) / f64::from(FILM),
+                            );
+                            models::to_v3(&camera.direction(u, v))
+                        }));
+                        Ok(env)
                     },
                     || {
                         scene
