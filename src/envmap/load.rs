@@ -19,9 +19,8 @@ use crate::error::{Error, Result};
 /// Non-finite or negative texels become 0 (see [`LinearImage`]).
 ///
 /// Errors: [`Error::UnsupportedFormat`] when the bytes are not PNG, JPEG, Radiance HDR or
-/// OpenEXR,
-/// [`Error::Image`] when decoding fails or the image has zero size, [`Error::TooLarge`]
-/// above the limits.
+/// OpenEXR, [`Error::Image`] when decoding fails or the image has zero size,
+/// [`Error::TooLarge`] above the limits.
 pub fn decode_image(
     bytes: &[u8],
     what: &str,
@@ -114,8 +113,8 @@ fn to_linear(img: DynamicImage, what: &str) -> Result<LinearImage> {
     })
 }
 
-/// Decodes six cube faces `px nx py ny pz nz` (PNG, JPEG, Radiance HDR or OpenEXR, each sniffed
-/// from its bytes) into a cube map, with the default [`Limits`].
+/// Decodes six cube faces `px nx py ny pz nz` (PNG, JPEG, Radiance HDR or OpenEXR, each
+/// sniffed from its bytes) into a cube map, with the default [`Limits`].
 ///
 /// Errors: those of [`decode_image`], naming the face; [`Error::Image`] when a face is
 /// not square or the faces differ in size.

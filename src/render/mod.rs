@@ -425,18 +425,18 @@ impl Prepared {
             for o in &mut objects {
                 let base = o.env.clone().unwrap_or_else(|| environment.clone());
                 let mut inverted = Vec::with_capacity(o.domains.len());
+                // A ball's lens turns with the ray, and a split mesh's rays cross planes
+                // that differ ray by ray: one plane for all of them, facing the camera
+                // through the centre.
+                let facing = |centre: Vec3| {
+                    let v = centre - camera.origin;
+                    if v.norm() > 0.0 {
+                        v.normalize()
+                    } else {
+                        Vec3::z()
+                    }
+                };
                 for d in &o.domains {
-                    // A ball's lens turns with the ray, and a split mesh's rays cross
-                    // planes that differ ray by ray: one plane for all of them, facing
-                    // the camera through the centre.
-                    let facing = |centre: Vec3| {
-                        let v = centre - camera.origin;
-                        if v.norm() > 0.0 {
-                            v.normalize()
-                        } else {
-                            Vec3::z()
-                        }
-                    };
                     let u = match d {
                         Domain::Fixed(l) => l.lens.axis(),
                         Domain::Ball(b) => facing(b.center),

@@ -905,12 +905,11 @@ where
 }
 
 /// The set-up pieces of a frame: those of the triangles the near plane does not cut
-/// (`first`, in triangle order, without the culled and off-screen ones), then the pieces
-/// of the triangles it cuts (`second`, with their barycentric maps); piece `i` is
-/// `first[i]` for `i < first.len()`, else `second[i − first.len()]`.
-/// The frame's pieces. Piece `i` below `first.len() · CHUNK` is piece `i % CHUNK` of chunk
-/// `i / CHUNK` (the kept pieces of triangles `[c · CHUNK, (c + 1) · CHUNK)`: the indices of
-/// dropped triangles are holes); the second pieces follow. Indices keep triangle order.
+/// (`first`, chunk by chunk of [`Pieces::CHUNK`] triangles, each chunk's culled and
+/// off-screen ones dropped), then the pieces of the triangles it cuts (`second`, with
+/// their barycentric maps). Piece `i` below `first.len() · CHUNK` is entry `i % CHUNK` of
+/// chunk `i / CHUNK`, which is a hole past that chunk's kept pieces; piece
+/// `first.len() · CHUNK + k` is `second[k]`. Indices keep triangle order.
 struct Pieces {
     first: Vec<Vec<SetupTri>>,
     second: Vec<(SetupTri, ClipBary)>,

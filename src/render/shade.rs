@@ -96,12 +96,7 @@ pub fn glass(
     fresnel: f32,
 ) -> V3 {
     let t = 1.0 - fresnel;
-    let mut c = transmitted * (t * t) + reflected * fresnel;
-    if g.diffuse > 0.0 || g.specular > 0.0 {
-        let (d, s) = lighting.terms(n, v, g.shininess as f32);
-        c += rgb(g.color) * d * g.diffuse as f32 + s * g.specular as f32;
-    }
-    c
+    transmitted * (t * t) + reflected * fresnel + glass_surface(g, lighting, n, v)
 }
 
 /// The glass surface's own Phong colour `dc·D + ks·S` (what Kay–Greenberg blends with
