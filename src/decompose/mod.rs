@@ -5,68 +5,44 @@
 //! Owns: the [`Budget`] (an optical tolerance in radians, an optional geometric one,
 //! a limit on the count), [`decompose`] and its [`Decomposition`] (one [`Domain`] per
 //! region with its lens, kind, errors and whether it meets the budget, and the
-//! face → domain assignment), the optical error estimate ([`optical`]) and the
-//! multi-lens refraction through the domains ([`refract`]). Does no IO; the preview
-//! image of the domains is drawn by [`crate::render::preview`].
+//! face → domain assignment), the way out of the glass through the domains' caps
+//! ([`sheet`]), the probe rays the domains are judged on ([`probe`]), and the
+//! multi-lens refraction of a camera ray through the domains ([`refract`], for the
+//! paraxial model). Does no IO; the preview image of the domains is drawn by
+//! [`crate::render::preview`].
 //!
-//! Contact points: [`crate::fit::fit_faces`] fits each domain; [`crate::mesh::adjacency`]
-//! and [`crate::mesh::components`] give the face graph; [`crate::optics`] refracts
-//! ([`crate::optics::snell`] in the error estimate, Procedure 1 in [`refract`]);
+//! Contact points: [`crate::fit::fit_faces`] fits each domain;
+//! [`crate::mesh::adjacency`] and [`crate::mesh::components`] give the face graph;
+//! [`crate::mesh::bvh`] traces the probes; [`crate::optics`] refracts;
 //! [`crate::api::fit`] serialises the result for `lensfit fit` and `POST /v1/lenses`.
 //!
 //! # The error of a domain
 //!
-//! Each face is compared with the domain's lens ([`optical::compare`]): the part of
-//! the lens that explains it (surface 1, surface 2 or the rim cylinder), its distance
-//! to it, and the estimated deviation `δ` of the rays the lens is fitted for (the
-//! bundle along its axis) — how differently the fitted lens bends them from the true
-//! face, from the face's normal and position residuals (the derivation is in
-//! [`optical`]'s docs, checked there against exact traces). A domain's optical error
-//! is the deviation `δ` that 95% of the bundle's flux stays within, each face weighted
-//! by its area projected on the lens plane (`A·|n·axis|`: faces along the axis let no
-//! axial light through) times the Fresnel transmittance of the fitted lens there; its
-//! geometric error is the distance to the lens that 95% of its area stays within,
-//! relative to the size (bounding-box diagonal) of the connected part of the mesh it
-//! belongs to. [`DomainError`] also reports the RMS and largest values.
+//! A domain's optical error is measured on probe rays ([`probe`]): a grid of rays
+//! from the view the domains serve (the camera's eye in a render, the `incident`
+//! direction when given, otherwise parallel rays along each solid's axis, both ways)
+//! traced exactly through the mesh, with the renderer's shading normals. Each probe is
+//! let out through the domains' caps from the point and direction it took inside the
+//! glass, as `exact-lens` lets a pixel's ray out ([`sheet`]), and its error is the
+//! angle between the direction it leaves in and the exact one. A domain's error is
+//! that of the probes whose exact path crosses its faces: [`DomainError::optical`] is
+//! the angle 95% of them stay within, and [`DomainError::uncarried`] the share of them
+//! that the caps cannot carry out (counted apart, not as an angle).
 //!
 //! # The algorithm
 //!
-//! Each connected part of the mesh starts as one domain (domains never join separate
-//! parts: a domain must be edge-connected). Then a domain outside the budget is split
-//! in two — the one with the highest error ratio times the square root of its share
-//! of the area, so that a large poorly fitted region goes before a sliver that is
-//! only worse by ratio — along the best of several cuts in its lens plane; the two
-//! halves are grown again from their best-fitting faces by a priority flood over the
-//! face graph (so the new boundary follows creases and curvature changes rather than
-//! the cut), the new domains and their neighbours are refined by Lloyd iterations
-//! over lens proxies in the manner of Variational Shape Approximation
-//! (Cohen-Steiner, Alliez & Desbrun 2004), and a merge pass joins two adjacent
-//! domains that fit as one to split the worst one instead. It stops when every domain
-//! meets the budget, at [`Budget::max_domains`], or when the domains still outside the
-//! budget are too small to split; then adjacent domains whose union still meets the
-//! budget join, so that no more domains are kept than the budget needs.
-//! [`Decomposition::stopped`] says which of these ended it. The details, and why the
-//! search's count can only fall as the tolerance grows, are in the engine's docs
-//! (`engine.rs`). The result is deterministic: the same input gives the same output
-//! on any number of threads.
+//! Each connected part of the mesh starts as one domain (one lens per separate solid;
+//! domains never join separate parts). Then the domain outside the budget that carries
+//! the most probe error is split in two, until every domain meets the budget, the
+//! limit is reached, or no split lowers the error any more ([`split`] has the
+//! details). [`Decomposition::stopped`] says which of these ended it. The result is
+//! deterministic: the same input gives the same output on any number of threads.
 //!
 //! A domain whose faces all face one way (an open sheet, one side of a thin shell, or
 //! a piece of one side of a closed solid) has no second surface: it is reported as
-//! [`DomainKind::Shell`], fitted with one surface (`rho1 = rho2`, `thickness = 0`)
-//! rather than with an invented second face. Its error is that of the one refraction
-//! the axial light makes there: entering the glass, or leaving it where its outward
-//! normals face downstream ([`optical`]). [`refract`] crosses it as that one surface,
-//! so that the front and back shells of a solid that a ray meets one after the other
-//! refract it as the thick lens they bound. A closed solid split finely has mostly
-//! shells: only a domain that reaches around the solid's rim holds both of its sides.
-//!
-//! Real scanned or coarse meshes often cannot meet a tight tolerance with a few
-//! hundred domains: the shading normals of the triangles of a 1000-triangle model, or
-//! the noise of a face scan, already differ from any sphere by more than the
-//! tolerance allows, and where the light leaves the glass steeply (near total internal
-//! reflection) a small normal error turns the ray a long way. The search then stops at
-//! the limit or at domains too small to split and says so ([`Stopped::MaxDomains`],
-//! [`Stopped::Resolution`]), with each domain's own error.
+//! [`DomainKind::Shell`], fitted with one surface (`rho1 = rho2`, `thickness = 0`).
+//! A closed solid split finely has mostly shells: only a domain that reaches around
+//! the solid's rim holds both of its sides.
 //!
 //! ```
 //! use lensfit::decompose::{decompose, Budget};
@@ -81,24 +57,24 @@
 //! assert!((rho1 - 0.5).abs() < 0.005, "rho1 = {rho1}");
 //! ```
 
-mod engine;
-mod model;
-pub mod optical;
+pub mod probe;
 pub mod refract;
-
-use rayon::prelude::*;
+pub mod sheet;
+mod split;
 
 use crate::error::{Error, Result};
 use crate::fit::{FitConfig, LensFit};
-use crate::mesh::{Mesh, adjacency, components, triangle_areas, triangle_normals};
-use engine::{EngineConfig, RegionModel};
-use model::{Elements, FINAL_SAMPLE, LensModel, PatchGraph, Proxy, patches};
+use crate::math::Vec3;
+use crate::mesh::bvh::TriangleMesh;
+use crate::mesh::{Mesh, NormalOptions, adjacency, components, shading_normals};
+pub use probe::View;
+use split::{Region, Search};
 
 /// How much error a domain may have, and how many domains there may be.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Budget {
-    /// The largest optical error of a domain, in radians: the deviation of the axial
-    /// rays that 95% of the flux through it stays within (see the module docs). `> 0`;
+    /// The largest optical error of a domain, in radians: the exit-direction error that
+    /// 95% of the probe rays crossing it stay within (see the module docs). `> 0`;
     /// `f64::INFINITY` sets no optical limit. Default [`Budget::DEFAULT_TOLERANCE`].
     pub tolerance: f64,
     /// The largest geometric error of a domain, as a fraction of the size of its part
@@ -186,13 +162,13 @@ impl DomainKind {
 /// How far a domain's lens is from its faces (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DomainError {
-    /// The optical error the budget's tolerance bounds: the deviation of the axial
-    /// rays that 95% of the flux through the domain stays within, radians.
+    /// The optical error the budget's tolerance bounds: the angle between the exact
+    /// exit direction and the one through the caps that 95% of the probe rays crossing
+    /// the domain (those the caps carry) stay within, radians (0 when none cross it).
     pub optical: f64,
-    /// Flux-weighted RMS deviation of the axial rays, radians.
+    /// RMS of those angles, radians.
     pub optical_rms: f64,
-    /// Largest deviation of a face that the axial bundle meets at less than 84° from
-    /// its normal (`|n·axis| ≥ 0.1`), radians.
+    /// The largest of those angles, radians.
     pub optical_max: f64,
     /// The geometric error the budget's geometric tolerance bounds: the distance to
     /// the lens that 95% of the domain's area stays within, over the size of its part
@@ -202,6 +178,13 @@ pub struct DomainError {
     pub geometric_rms: f64,
     /// Largest distance of a face (its centroid) to the lens, world units.
     pub geometric_max: f64,
+    /// The probe rays whose exact path crosses the domain's faces, which the optical
+    /// errors are measured on.
+    pub rays: usize,
+    /// The share of those rays the caps cannot carry out of the glass (no cap ahead
+    /// lets them out, or they bounce past the event limit), counted apart from the
+    /// angles.
+    pub uncarried: f64,
 }
 
 /// One lens domain.
@@ -244,9 +227,10 @@ pub enum Stopped {
     /// The search reached [`Budget::max_domains`] with some domain still outside the
     /// budget: a larger limit (or a looser tolerance) would split further.
     MaxDomains,
-    /// Every domain still outside the budget is too small to split (fewer than 16
-    /// triangles or patches), or no cut of it fits on both sides: the mesh is too
-    /// coarse or too noisy for the tolerance, whatever the limit.
+    /// Splitting cannot help: every domain still outside the budget is too small to
+    /// split (fewer than 16 triangles), or splitting it did not lower its probes'
+    /// error, which then comes from the mesh itself (its facets, its noise) or from
+    /// rays no cap can carry, whatever the limit.
     Resolution,
 }
 
@@ -285,8 +269,32 @@ pub fn decompose(mesh: &Mesh, budget: &Budget) -> Result<Decomposition> {
 }
 
 /// [`decompose`] with explicit fit settings (index of refraction, incident direction,
-/// solver).
+/// solver): the probes come along the incident direction when it is given, otherwise
+/// along each solid's axis, both ways.
 pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<Decomposition> {
+    decompose_seen(mesh, budget, cfg, &Seen::default())
+}
+
+/// How the domains will be seen: what [`decompose_seen`] adds to the fit settings.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Seen<'a> {
+    /// The probes' origin: a camera's eye (`None`: as [`decompose_with`] says).
+    pub eye: Option<Vec3>,
+    /// Each solid's one lens faces the view (its axis from the eye, or along the
+    /// incident direction) instead of its principal plane's normal.
+    pub facing: bool,
+    /// The unit corner shading normals the domains are judged with (one triple per
+    /// triangle); `None`: the mesh's own, else smooth normals that keep creases.
+    pub normals: Option<&'a [[Vec3; 3]]>,
+}
+
+/// [`decompose_with`] for the view `seen` (a renderer's camera).
+pub fn decompose_seen(
+    mesh: &Mesh,
+    budget: &Budget,
+    cfg: &FitConfig,
+    seen: &Seen<'_>,
+) -> Result<Decomposition> {
     budget.validate()?;
     let parts = components(mesh);
     if parts.len() > budget.max_domains {
@@ -300,143 +308,148 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
             ),
         ));
     }
-    let graph = adjacency(mesh);
-    let faces = Elements::faces(mesh, &parts, &graph);
-    let n = faces.len();
-    let engine_cfg = EngineConfig {
-        max_regions: budget.max_domains,
-        lloyd_iterations: LLOYD_ITERATIONS,
-        min_region_faces: MIN_DOMAIN_FACES,
-        merge_attempts: MERGE_ATTEMPTS,
-        refine_neighbours: false,
-    };
-    let (face_model, part) = if n > PATCH_FACES * PATCHES {
-        // Search over patches, then refine the boundaries face by face.
-        let (patch_of, members) = patches(&graph, &faces, n.div_ceil(PATCHES));
-        let patch_graph = PatchGraph::new(&graph, &patch_of, &members);
-        // The parts as patches, in the order of their first patch, with their index.
-        let mut initial: Vec<(Vec<u32>, usize)> = parts
-            .iter()
-            .enumerate()
-            .map(|(k, p)| {
-                let mut v: Vec<u32> = p.iter().map(|&f| patch_of[f as usize]).collect();
-                v.sort_unstable();
-                v.dedup();
-                (v, k)
-            })
-            .collect();
-        initial.sort_by_key(|v| v.0[0]);
-        let patch_el = faces.patches(members);
-        let patch_model = LensModel::new(mesh, cfg, budget, patch_el);
-        let face_model = LensModel::new(mesh, cfg, budget, faces);
-        // A patch stands for its faces by its centroid, which lies off a curved surface
-        // by the faces' sag: the patches overestimate a smooth part's error. A part
-        // whose one lens meets the budget face by face is not searched at all.
-        let frozen: Vec<bool> = initial
-            .par_iter()
-            .map(|&(_, k)| {
-                let mut tris = parts[k].clone();
-                tris.sort_unstable();
-                // The search's own fit (on a sample of the faces), judged on a sample of
-                // them; the full fit, judged on every face, where that comes close.
-                let Ok(quick) = face_model.refit(&tris, None) else {
-                    return false;
-                };
-                let (e, meets) = face_model.judge(&quick, &model::sample(&tris, FINAL_SAMPLE));
-                meets
-                    || (face_model.ratio(&e) < FULL_FIT_RATIO
-                        && face_model
-                            .fit_all(&tris, Some(&quick))
-                            .is_ok_and(|p| face_model.judge(&p, &tris).1))
-            })
-            .collect();
-        let initial: Vec<Vec<u32>> = initial.into_iter().map(|(v, _)| v).collect();
-        let coarse =
-            engine::partition_frozen(&patch_model, &patch_graph, initial, &frozen, engine_cfg)?;
-        let mut regions: Vec<(Vec<u32>, Proxy)> = coarse
-            .regions
-            .into_iter()
-            .map(|r| (Vec::new(), r.proxy))
-            .collect();
-        for (f, &p) in patch_of.iter().enumerate() {
-            regions[coarse.labels[p as usize] as usize].0.push(f as u32);
+    let own;
+    let normals = match seen.normals {
+        Some(n) => n,
+        None => {
+            own = shading_normals(mesh, &NormalOptions::default())?;
+            &own
         }
-        let mut part = engine::refine(&face_model, &graph, regions, REFINE_ITERATIONS);
-        part.limited = coarse.limited;
-        (face_model, part)
-    } else {
-        let face_model = LensModel::new(mesh, cfg, budget, faces);
-        let part = engine::partition(&face_model, &graph, parts, engine_cfg)?;
-        (face_model, part)
     };
-    let (normals, areas) = (triangle_normals(mesh), triangle_areas(mesh));
-    // The search's proxies were fitted on samples: fit every domain in full.
-    let count = part.regions.len();
-    let domains: Vec<Domain> = part
-        .regions
-        .into_par_iter()
-        .enumerate()
-        .map(|(id, r)| {
-            // The full fit, or the search's proxy (fitted on a sample) where the full fit
-            // misses the budget and that is better over every face (the full fit
-            // compares its candidates on a sample).
-            let searched = face_model.judge(&r.proxy, &r.faces);
-            let (proxy, (error, meets_budget)) = match face_model.fit_all(&r.faces, Some(&r.proxy))
-            {
-                Ok(p) => {
-                    let full = face_model.judge(&p, &r.faces);
-                    if full.1 || face_model.ratio(&full.0) <= face_model.ratio(&searched.0) {
-                        (p, full)
-                    } else {
-                        (r.proxy, searched)
-                    }
+    let graph = adjacency(mesh);
+    let src = sheet::Source::new(mesh, normals);
+    let (pos, tris) = (mesh.positions(), mesh.triangles());
+    let n = tris.len();
+    let (mut centroid, mut normal, mut area) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+    for t in tris {
+        let [a, b, c] = t.map(|i| pos.get(i as usize).copied().unwrap_or_default());
+        let cross = (b - a).cross(&(c - a));
+        let len = cross.norm();
+        let unit = if len > 0.0 { cross / len } else { Vec3::zeros() };
+        centroid.push((a + b + c) / 3.0);
+        normal.push(if src.outward { unit } else { -unit });
+        area.push(0.5 * len);
+    }
+    let mut part_size = vec![0.0; n];
+    for part in &parts {
+        let (mut lo, mut hi) = (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
+        for &f in part {
+            if let Some(c) = centroid.get(f as usize) {
+                lo = lo.inf(c);
+                hi = hi.sup(c);
+            }
+        }
+        let size = (hi - lo).norm();
+        for &f in part {
+            if let Some(s) = part_size.get_mut(f as usize) {
+                *s = size;
+            }
+        }
+    }
+    let (lo, hi) = mesh.bounds();
+    let mid = (lo + hi) * 0.5;
+    let view_axis = |part: &[u32]| -> Option<Vec3> {
+        if !seen.facing {
+            return None;
+        }
+        match seen.eye {
+            Some(e) => {
+                let (mut c, mut w) = (Vec3::zeros(), 0.0);
+                for &f in part {
+                    let a = area.get(f as usize).copied().unwrap_or(0.0);
+                    c += centroid.get(f as usize).copied().unwrap_or_default() * a;
+                    w += a;
                 }
-                Err(_) => (r.proxy, searched),
-            };
-            let axis = proxy.fit.lens.axis();
-            let flux: f64 = r
-                .faces
+                let c = if w > 0.0 { c / w } else { mid };
+                (c - e).try_normalize(0.0)
+            }
+            None => cfg.incident().and_then(|d| d.try_normalize(0.0)),
+        }
+    };
+    let axes: Vec<Option<Vec3>> = parts.iter().map(|p| view_axis(p)).collect();
+    let mut search = Search {
+        mesh,
+        cfg,
+        budget,
+        graph: &graph,
+        src,
+        probes: &[],
+        part_size,
+        centroid,
+        normal,
+        area,
+    };
+    let roots: Vec<Region> = parts
+        .iter()
+        .zip(&axes)
+        .map(|(p, axis)| {
+            let mut faces = p.clone();
+            faces.sort_unstable();
+            search.root(faces, axis.as_ref())
+        })
+        .collect::<Result<_>>()?;
+    let view = match (seen.eye, cfg.incident()) {
+        (Some(e), _) => View::Eye(e),
+        (None, Some(d)) => View::Along(vec![d]),
+        (None, None) => {
+            // Each solid's own axis, both ways (the largest solids' first).
+            let mut axes: Vec<(usize, Vec3)> = roots
                 .iter()
-                .filter_map(|&f| Some(areas.get(f as usize)? * normals.get(f as usize)?.dot(&axis)))
-                .sum();
-            Domain {
+                .map(|r| (r.faces.len(), r.fit.lens.axis()))
+                .collect();
+            axes.sort_by(|a, b| b.0.cmp(&a.0));
+            axes.truncate(MAX_VIEW_AXES);
+            View::Along(axes.iter().flat_map(|&(_, a)| [a, -a]).collect())
+        }
+    };
+    let tm = TriangleMesh::new(mesh, Some(normals.to_vec()))?;
+    let probes = probe::probes(mesh, &tm, &view, cfg.ior());
+    search.probes = &probes;
+    let found = search.run(roots)?;
+    // Domains in the order of their smallest triangle.
+    let mut order: Vec<usize> = (0..found.regions.len()).collect();
+    order.sort_by_key(|&r| found.regions[r].faces.first().copied().unwrap_or(u32::MAX));
+    let mut relabel = vec![0u32; order.len()];
+    for (new, &old) in order.iter().enumerate() {
+        relabel[old] = new as u32;
+    }
+    let count = found.regions.len();
+    let mut regions: Vec<Option<Region>> = found.regions.into_iter().map(Some).collect();
+    let domains: Vec<Domain> = order
+        .iter()
+        .enumerate()
+        .filter_map(|(id, &old)| {
+            let r = regions.get_mut(old)?.take()?;
+            let error = *found.errors.get(old)?;
+            Some(Domain {
                 id,
-                meets_budget,
-                fit: proxy.fit,
-                kind: proxy.kind,
+                meets_budget: search.meets(&error),
+                fit: r.fit,
+                kind: r.kind,
                 error,
                 faces: r.faces,
-                outward_along_axis: flux > 0.0,
-            }
+                outward_along_axis: r.along,
+            })
         })
+        .collect();
+    let assignment = found
+        .labels
+        .iter()
+        .map(|&l| relabel.get(l as usize).copied().unwrap_or(0))
         .collect();
     let stopped = if domains.iter().all(|d| d.meets_budget) {
         Stopped::Budget
-    } else if part.limited || count >= budget.max_domains {
+    } else if found.limited || count >= budget.max_domains {
         Stopped::MaxDomains
     } else {
         Stopped::Resolution
     };
     Ok(Decomposition {
         domains,
-        assignment: part.labels,
+        assignment,
         stopped,
     })
 }
 
-/// A part whose sampled fit is within this factor of the budget is fitted in full to
-/// see whether one lens meets it.
-const FULL_FIT_RATIO: f64 = 4.0;
-/// Lloyd iterations after each split.
-const LLOYD_ITERATIONS: usize = 3;
-/// Lloyd iterations of the face-by-face refinement after a search over patches.
-const REFINE_ITERATIONS: usize = 2;
-/// Domains with fewer than twice this many elements are not split.
-const MIN_DOMAIN_FACES: usize = 8;
-/// Merge-and-resplit attempts after each split.
-const MERGE_ATTEMPTS: usize = 0;
-/// Meshes of more than `PATCH_FACES × PATCHES` triangles are searched over about
-/// `PATCHES` patches.
-const PATCHES: usize = 4096;
-/// See [`PATCHES`].
-const PATCH_FACES: usize = 2;
+/// Without a view, probes come along the axes of at most this many solids (the largest).
+const MAX_VIEW_AXES: usize = 4;

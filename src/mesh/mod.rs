@@ -21,6 +21,7 @@
 //! reads [`topology::adjacency`] and [`topology::components`]; the HTTP layer calls
 //! [`Format::detect`] and [`load_bytes_with`] with its [`LoadLimits`].
 
+pub mod bvh;
 pub mod r#gen;
 pub mod gltf;
 pub mod normals;

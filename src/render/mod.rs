@@ -44,7 +44,7 @@ use std::time::Instant;
 
 use glam::Vec3 as V3;
 
-use crate::decompose::{self, refract::DomainLenses};
+use crate::decompose::{self, Budget, refract::DomainLenses, sheet::Sheets};
 use crate::envmap::{self, Environment};
 use crate::error::{Error, Result};
 use crate::fit::{self, FitConfig};
@@ -302,10 +302,6 @@ impl Prepared {
             "environment"
         };
         let lighting = Lighting::new(&settings.lights, settings.ambient);
-        let needs_lens = matches!(
-            model,
-            RefractionModel::ParaxialLens | RefractionModel::ExactLens
-        );
         // The ground truth traces the scene itself (its own BVH, the background map
         // directly): no z-buffer geometry, closures or `scene` maps are built for it.
         let traced = model == RefractionModel::RayTraced;
@@ -351,7 +347,7 @@ impl Prepared {
                             .map(|(i, obj)| {
                                 let deferred =
                                     deferred_normals(obj, model, settings.fresnel).is_some();
-                                prepare_object(i, obj, &camera, options, needs_lens, deferred)
+                                prepare_object(i, obj, &camera, options, model, deferred)
                             })
                             .collect::<Vec<_>>()
                     },
@@ -440,7 +436,7 @@ impl Prepared {
                     let u = match d {
                         Domain::Fixed(l) => l.lens.axis(),
                         Domain::Ball(b) => facing(b.center),
-                        Domain::Split(_) => facing(o.center),
+                        Domain::Split(_) | Domain::Sheets(_) => facing(o.center),
                     };
                     let inv = base.inverted(to_v3(&u))?;
                     inverted.push((u, Arc::new(inv)));
@@ -732,10 +728,12 @@ impl Prepared {
                 .get(f.object as usize)
                 .and_then(|v| v.get(f.domain as usize)),
         );
+        let entry = || self.geometry.point(f);
         let inc = Incidence {
             origin: &self.camera.origin,
             dir,
             normal: &normal,
+            entry: &entry,
             ior: glass.ior,
         };
         let (exit, status) = models::exit_direction(self.model, domain, &inc, self.max_depth);
@@ -832,7 +830,7 @@ impl Prepared {
                     inverted.sample_cone(to_v3(&(l.lens.rotation.transpose() * p.reflected)), cone)
                 })
             }
-            Domain::Ball(_) | Domain::Split(_) => {
+            Domain::Ball(_) | Domain::Split(_) | Domain::Sheets(_) => {
                 let w = mirror(u) * to_f64(r.exit);
                 Some(inverted.sample_cone(to_v3(&w), cone))
             }
@@ -1135,7 +1133,9 @@ fn normals_everywhere(model: RefractionModel, fresnel: bool, glass: &scene::Glas
         || glass.specular > 0.0
         || matches!(
             model,
-            RefractionModel::KayGreenberg | RefractionModel::SingleInterface
+            RefractionModel::KayGreenberg
+                | RefractionModel::SingleInterface
+                | RefractionModel::ExactLens
         )
 }
 
@@ -1181,9 +1181,14 @@ fn prepare_object(
     obj: &scene::Object,
     camera: &Camera,
     options: &RenderOptions,
-    needs_lens: bool,
+    model: RefractionModel,
     deferred: bool,
 ) -> Result<(Tessellation, Vec<Domain>)> {
+    let needs_lens = matches!(
+        model,
+        RefractionModel::ParaxialLens | RefractionModel::ExactLens
+    );
+    let exact = model == RefractionModel::ExactLens;
     let field = |what: &str| format!("objects[{i}].{what}");
     let domains = || -> Result<Vec<Domain>> {
         let (Material::Glass(g), true) = (&obj.material, needs_lens) else {
@@ -1199,6 +1204,31 @@ fn prepare_object(
                     field: field("shape.mesh"),
                     source: Box::new(e),
                 };
+                if exact {
+                    // Enters at the z-buffer's point, leaves through the domains' caps:
+                    // one lens per separate solid unless the scene sets a budget.
+                    let budget = m.domains.unwrap_or(Budget {
+                        tolerance: f64::INFINITY,
+                        geometric: None,
+                        max_domains: usize::MAX,
+                    });
+                    let opts = NormalOptions {
+                        mode: m.normals,
+                        ..NormalOptions::default()
+                    };
+                    let normals = mesh::shading_normals(&m.mesh, &opts).map_err(wrap)?;
+                    let seen = decompose::Seen {
+                        eye: Some(camera.origin),
+                        facing: true,
+                        normals: Some(&normals),
+                    };
+                    let d = decompose::decompose_seen(&m.mesh, &budget, &cfg, &seen)
+                        .map_err(wrap)?;
+                    if std::env::var_os("LF_DEBUG").is_some() { eprintln!("render: {} domains, {} sheets", d.domains.len(), Sheets::new(&m.mesh, &d, &normals, g.ior).len()); }
+                    return Ok(vec![Domain::Sheets(Arc::new(Sheets::new(
+                        &m.mesh, &d, &normals, g.ior,
+                    )))]);
+                }
                 match &m.domains {
                     None => {
                         let fitted = fit::fit_lens(&m.mesh, &cfg).map_err(wrap)?;

@@ -49,6 +49,7 @@ use glam::Vec3 as V3;
 use std::sync::Arc;
 
 use crate::decompose::refract::DomainLenses;
+use crate::decompose::sheet::{Carried, Sheets};
 use crate::fit::Lens;
 use crate::math::{Mat3, Vec2, Vec3};
 use crate::optics::ThickLens;
@@ -111,6 +112,10 @@ pub enum Domain {
     /// A mesh split into several lens domains ([`crate::decompose`]): a ray crosses
     /// the lenses and shells it meets in order ([`DomainLenses::refract`]).
     Split(Arc<DomainLenses>),
+    /// A mesh under `exact-lens`: the ray enters at the z-buffer's point and shading
+    /// normal and leaves through the caps of its lens domains
+    /// ([`crate::decompose::sheet`]).
+    Sheets(Arc<Sheets>),
 }
 
 /// A lens fixed in the world with its prescription and eq. 8 coefficients for both
@@ -239,7 +244,7 @@ impl FrameDomain {
                 radius: f(b.radius),
                 gamma: f(b.gamma),
             },
-            Domain::Split(_) => FrameDomain::Split,
+            Domain::Split(_) | Domain::Sheets(_) => FrameDomain::Split,
         }
     }
 
@@ -357,6 +362,7 @@ pub fn paraxial_f64(domain: &Domain, origin: &Vec3, dir: &Vec3) -> (Vec3, ExitSt
             crate::optics::trace::trace_paraxial(lens, ray)
         }),
         Domain::Split(d) => through_domains(d, origin, dir, Model::Paraxial, 0),
+        Domain::Sheets(_) => (*dir, ExitStatus::Miss),
     }
 }
 
@@ -406,6 +412,7 @@ pub fn exact(domain: &Domain, origin: &Vec3, dir: &Vec3, max_bounces: u32) -> (V
         }
         Domain::Ball(b) => ball_trace(b, origin, dir, |lens, ray| trace_exact(lens, ray, &opts)),
         Domain::Split(d) => through_domains(d, origin, dir, Model::Exact, max_bounces),
+        Domain::Sheets(_) => (*dir, ExitStatus::Miss),
     }
 }
 
@@ -449,6 +456,9 @@ pub struct Incidence<'a> {
     /// The unit shading normal at the entry point, facing the camera, computed on demand:
     /// only `single-interface` and the front-face fallback need it.
     pub normal: &'a dyn Fn() -> V3,
+    /// The entry point (world), computed on demand: only `exact-lens` through a mesh's
+    /// sheets needs it.
+    pub entry: &'a dyn Fn() -> Vec3,
     /// Index of refraction.
     pub ior: f64,
 }
@@ -488,6 +498,10 @@ pub fn exit_direction(
             None => (inc.dir, ExitStatus::Miss),
         },
         RefractionModel::ExactLens => match domain {
+            Some((Domain::Sheets(sheets), _)) => {
+                let (d, s) = through_sheets(sheets, inc, max_bounces);
+                (to_v3(&d), s)
+            }
             Some((dom, _)) => {
                 let (d, s) = exact(dom, inc.origin, &to_f64(inc.dir), max_bounces);
                 (to_v3(&d), s)
@@ -498,6 +512,23 @@ pub fn exit_direction(
     match status {
         ExitStatus::Tir if model != RefractionModel::SingleInterface => (mirror(), status),
         _ => (d, status),
+    }
+}
+
+/// `exact-lens` through a mesh's sheets: the camera ray refracted exactly into the glass
+/// at the z-buffer's point and shading normal, then out through the sheets. A ray the
+/// sheets cannot carry keeps the direction it last had inside ([`ExitStatus::Miss`]).
+fn through_sheets(sheets: &Sheets, inc: &Incidence<'_>, max_bounces: u32) -> (Vec3, ExitStatus) {
+    let d = to_f64(inc.dir);
+    let n = to_f64((inc.normal)());
+    let inside = match refract(&d, &n, 1.0, inc.ior) {
+        Refraction::Refracted(t) => t.normalize(),
+        Refraction::TotalInternalReflection(r) => return (r, ExitStatus::Tir),
+    };
+    let r = sheets.leave(&(inc.entry)(), &inside, max_bounces.max(1) + 1);
+    match r.carried {
+        Carried::Yes => (r.direction, ExitStatus::Ok),
+        Carried::No => (r.direction, ExitStatus::Miss),
     }
 }
 

@@ -374,6 +374,20 @@ impl Geometry {
             + self.positions[i2 as usize] * b[2]
     }
 
+    /// The world point of a fragment: its triangle's corners weighted by its
+    /// barycentrics (the origin for a triangle out of range).
+    pub fn point(&self, f: &Fragment) -> Vec3 {
+        let corners = self
+            .triangles
+            .get(f.triangle as usize)
+            .map(|t| t.map(|i| self.positions.get(i as usize).copied().unwrap_or_default()));
+        let Some([a, b, c]) = corners else {
+            return Vec3::zeros();
+        };
+        let w = f.bary.map(f64::from);
+        a * w[0] + b * w[1] + c * w[2]
+    }
+
     /// The interpolated unit shading normal of a fragment (world, as stored: not turned
     /// toward the eye); the face normal where the corners' normals cancel.
     #[inline]

@@ -25,11 +25,10 @@
 //! [`Scene`]; the renderer's `ray-traced` model calls
 //! [`render_with_progress`]; [`trace`] follows one ray.
 
-mod bvh;
-mod float;
 mod shapes;
 
-pub use bvh::TriangleMesh;
+pub use crate::mesh::bvh::TriangleMesh;
+use crate::mesh::bvh::{Ray, SurfaceHit, float};
 pub use shapes::{LensSolid, Sphere};
 
 use crate::envmap::Environment;
@@ -40,36 +39,6 @@ use crate::optics::snell::{self, Refraction};
 use crate::render::camera::{Camera, sample_offsets};
 use crate::render::scene::{Material as SceneMaterial, Object, Opaque, Scene, Shape};
 use crate::render::shade::{self, Lighting};
-
-/// A ray: origin and unit direction, in world units.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct Ray {
-    pub(crate) origin: Vec3,
-    pub(crate) dir: Vec3,
-}
-
-impl Ray {
-    pub(crate) fn new(origin: Vec3, dir: Vec3) -> Ray {
-        Ray { origin, dir }
-    }
-}
-
-/// A ray–surface intersection, with what the next ray needs to leave it safely.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct SurfaceHit {
-    /// Ray parameter of the hit.
-    pub(crate) t: f64,
-    /// The hit point (on the surface to within `p_err`).
-    pub(crate) p: Vec3,
-    /// Per-component absolute error bound of `p`.
-    pub(crate) p_err: Vec3,
-    /// Unit outward geometric normal.
-    pub(crate) ng: Vec3,
-    /// Unit shading normal, on the same side as `ng`.
-    pub(crate) ns: Vec3,
-    /// Which part of the shape was hit (triangle index, or cap/rim of a lens).
-    pub(crate) part: u32,
-}
 
 /// The geometry of a traced object.
 #[derive(Debug)]

@@ -2,8 +2,8 @@
 //! (two spherical caps and a cylinder), each hit reprojected onto its surface and
 //! returned with a conservative error bound for spawning the next ray.
 
-use super::float::gamma;
-use super::{Ray, SurfaceHit};
+use crate::mesh::bvh::float::gamma;
+use crate::mesh::bvh::{Ray, SurfaceHit};
 use crate::error::{Error, Result};
 use crate::math::Vec3;
 

@@ -1,4 +1,4 @@
-//! Triangle meshes for the ray tracer: an `obvhs` compressed wide BVH for traversal
+//! Triangle meshes for ray tracing (the ground truth's tracer, and the lens domains' probes): an `obvhs` compressed wide BVH for traversal
 //! and pbrt's watertight ray–triangle test in `f64` for the hits themselves.
 //!
 //! The BVH works in `f32` in a normalised frame (mesh bounds centred on the origin,
@@ -16,11 +16,48 @@ use obvhs::aabb::Aabb;
 use obvhs::cwbvh::CwBvh;
 use obvhs::cwbvh::builder::build_cwbvh;
 
-use super::float::{difference_of_products, gamma};
-use super::{Ray, SurfaceHit};
+use float::{difference_of_products, gamma};
 use crate::error::{Error, Result};
 use crate::math::Vec3;
 use crate::mesh::{Mesh, NormalOptions, shading_normals};
+
+pub(crate) mod float;
+
+/// A ray: origin and unit direction, in world units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ray {
+    /// Where the ray starts.
+    pub origin: Vec3,
+    /// Unit direction.
+    pub dir: Vec3,
+}
+
+impl Ray {
+    /// The ray from `origin` along unit `dir`.
+    pub fn new(origin: Vec3, dir: Vec3) -> Ray {
+        Ray { origin, dir }
+    }
+}
+
+/// A ray–surface intersection, with what the next ray needs to leave it safely.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfaceHit {
+    /// Ray parameter of the hit.
+    pub t: f64,
+    /// The hit point (on the surface to within `p_err`).
+    pub p: Vec3,
+    /// Per-component absolute error bound of `p`.
+    pub p_err: Vec3,
+    /// Unit outward geometric normal.
+    pub ng: Vec3,
+    /// Unit shading normal, on the same side as `ng`.
+    pub ns: Vec3,
+    /// Which part of the shape was hit (triangle index, or cap/rim of a lens).
+    pub part: u32,
+}
+
+
+
 
 /// Padding of every BVH box in the normalised frame (mesh half-extent = 1): three
 /// orders of magnitude above the `f32` rounding of coordinates of order one.
@@ -180,7 +217,7 @@ impl TriangleMesh {
     }
 
     /// The nearest hit with `0 < t < t_max`, if any.
-    pub(crate) fn intersect(&self, ray: &Ray, t_max: f64) -> Option<SurfaceHit> {
+    pub fn intersect(&self, ray: &Ray, t_max: f64) -> Option<SurfaceHit> {
         let (t_in, t_out) = clip_to_box(ray, &self.lo, &self.hi)?;
         let t_lo = t_in.max(0.0);
         let t_hi = t_out.min(t_max);

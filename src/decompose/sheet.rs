@@ -1,0 +1,790 @@
+//! The way out of a solid through its lens domains: `exact-lens` through a mesh.
+//!
+//! A ray that has entered a glass mesh (at a point and shading normal the z-buffer
+//! gives) leaves it through the caps of its lens domains. Each domain's faces lie on
+//! one or two **sheets**: the faces whose outward normals point against the domain's
+//! axis (surface 1, `rho1` at vertex 1) and those that point along it (surface 2,
+//! `rho2` at vertex 2); a shell has one. A sheet's cap (the sphere of its surface,
+//! on the vertex side of its equator) says *where* a ray meets it; the shading normal
+//! of the sheet's face under that point, looked up across the lens plane, says how it
+//! bends there. The cap stands for the domain's geometry, as the paper's lens does;
+//! the normal is the mesh's own, the one the renderer shades with, so a lens that
+//! follows its faces closely bends the ray as the faces do, and the error that is left
+//! comes from how far the cap lies from the faces (the look-up lands beside the true
+//! exit point), which falls as domains are split.
+//!
+//! [`Sheets::leave`] follows a ray inside the glass from sheet to sheet in the order it
+//! meets them: out of the glass where it meets a sheet's outward side, back in where
+//! it meets one's inward side, reflected where total internal reflection holds it in,
+//! until it is in the air with no sheet ahead. A ray that finds no way out (no sheet
+//! ahead has a face under its cap hit facing the right way) or takes more than the
+//! event limit is [`Carried::No`]: the caps cannot carry it, and it is counted apart.
+//!
+//! Owns [`Sheets`] and [`SheetTrace`]; the optics are [`crate::optics::snell`]'s.
+//! Does no IO.
+
+use crate::fit::Lens;
+use crate::math::{Mat3, Vec3};
+use crate::mesh::Mesh;
+use crate::optics::snell::{Refraction, refract};
+use crate::optics::trace::sphere_roots;
+
+use super::{Decomposition, DomainKind};
+
+/// One side of a domain: its cap and the faces under it, gridded across the lens plane.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Sheet {
+    /// The domain it belongs to.
+    domain: u32,
+    /// World → lens frame.
+    rotation: Mat3,
+    /// The origin of the sheet's frame in the world (the lens frame moved to the
+    /// sheet's centroid).
+    vertex: Vec3,
+    /// The cap, in the sheet's frame.
+    cap: Cap,
+    /// How far behind a ray's start its cap may be met and still count: the largest
+    /// distance of the sheet's vertices to the cap, doubled.
+    slack: f64,
+    /// World bounds of the faces, padded by `slack`.
+    lo: Vec3,
+    hi: Vec3,
+    /// The grid across the lens plane (in the frame with the cap's vertex at the origin).
+    grid: Grid,
+    /// The sheet's triangles.
+    tris: Vec<SheetTri>,
+}
+
+/// A triangle of a sheet: its corners in the sheet's frame and its shading normals.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct SheetTri {
+    /// Corners, sheet frame (cap vertex at the origin).
+    p: [Vec3; 3],
+    /// Unit shading normals at the corners, world, outward.
+    n: [Vec3; 3],
+    /// Unit outward geometric normal, world.
+    ng: Vec3,
+}
+
+/// Cells across the lens plane, each listing the triangles whose projection may cover it.
+#[derive(Clone, Debug, PartialEq)]
+struct Grid {
+    lo: [f64; 2],
+    inv_cell: [f64; 2],
+    n: [usize; 2],
+    start: Vec<u32>,
+    items: Vec<u32>,
+}
+
+impl Grid {
+    /// A grid of about two triangles a cell over the projections `(x, y)` of `tris`.
+    fn new(tris: &[SheetTri]) -> Grid {
+        let mut lo = [f64::INFINITY; 2];
+        let mut hi = [f64::NEG_INFINITY; 2];
+        for t in tris {
+            for p in &t.p {
+                for k in 0..2 {
+                    lo[k] = lo[k].min(p[k]);
+                    hi[k] = hi[k].max(p[k]);
+                }
+            }
+        }
+        let w = [(hi[0] - lo[0]).max(0.0), (hi[1] - lo[1]).max(0.0)];
+        let cells = (tris.len() as f64 / 2.0).max(1.0);
+        let side = ((w[0] * w[1]) / cells).sqrt();
+        let count = |wk: f64| -> usize {
+            if side > 0.0 && side.is_finite() {
+                ((wk / side).ceil() as usize).clamp(1, MAX_CELLS)
+            } else {
+                1
+            }
+        };
+        let n = [count(w[0]), count(w[1])];
+        let inv_cell = [
+            if w[0] > 0.0 { n[0] as f64 / w[0] } else { 0.0 },
+            if w[1] > 0.0 { n[1] as f64 / w[1] } else { 0.0 },
+        ];
+        let mut grid = Grid {
+            lo,
+            inv_cell,
+            n,
+            start: vec![0; n[0] * n[1] + 1],
+            items: Vec::new(),
+        };
+        // Two passes: count, then fill (compressed rows).
+        let ranges: Vec<[usize; 4]> = tris.iter().map(|t| grid.cover(t)).collect();
+        for r in &ranges {
+            for j in r[2]..=r[3] {
+                for i in r[0]..=r[1] {
+                    grid.start[j * n[0] + i + 1] += 1;
+                }
+            }
+        }
+        for k in 1..grid.start.len() {
+            grid.start[k] += grid.start[k - 1];
+        }
+        let mut fill = grid.start.clone();
+        grid.items = vec![0; grid.start.last().copied().unwrap_or(0) as usize];
+        for (t, r) in ranges.iter().enumerate() {
+            for j in r[2]..=r[3] {
+                for i in r[0]..=r[1] {
+                    let c = j * n[0] + i;
+                    if let Some(slot) = fill.get_mut(c) {
+                        if let Some(item) = grid.items.get_mut(*slot as usize) {
+                            *item = t as u32;
+                        }
+                        *slot += 1;
+                    }
+                }
+            }
+        }
+        grid
+    }
+
+    /// The cell column or row of coordinate `v` along axis `k`, clamped to the grid.
+    fn index(&self, v: f64, k: usize) -> usize {
+        let u = (v - self.lo[k]) * self.inv_cell[k];
+        if u.is_nan() || u <= 0.0 {
+            0
+        } else {
+            (u as usize).min(self.n[k] - 1)
+        }
+    }
+
+    /// The cells `[i0, i1, j0, j1]` a triangle's projected bounds overlap.
+    fn cover(&self, t: &SheetTri) -> [usize; 4] {
+        let xs = t.p.map(|p| p.x);
+        let ys = t.p.map(|p| p.y);
+        let min = |v: [f64; 3]| v[0].min(v[1]).min(v[2]);
+        let max = |v: [f64; 3]| v[0].max(v[1]).max(v[2]);
+        [
+            self.index(min(xs), 0),
+            self.index(max(xs), 0),
+            self.index(min(ys), 1),
+            self.index(max(ys), 1),
+        ]
+    }
+
+    /// The cell of `(x, y)` (clamped to the grid).
+    fn cell(&self, x: f64, y: f64) -> usize {
+        self.index(y, 1) * self.n[0] + self.index(x, 0)
+    }
+
+    /// The triangles listed in the cell of `(x, y)`; none outside the grid.
+    fn at(&self, x: f64, y: f64) -> &[u32] {
+        let inside = |v: f64, k: usize| {
+            let u = (v - self.lo[k]) * self.inv_cell[k];
+            u >= 0.0 && (u < self.n[k] as f64 || (self.inv_cell[k] == 0.0 && v == self.lo[k]))
+        };
+        if !(inside(x, 0) && inside(y, 1)) {
+            return &[];
+        }
+        let c = self.index(y, 1) * self.n[0] + self.index(x, 0);
+        match (self.start.get(c), self.start.get(c + 1)) {
+            (Some(&a), Some(&b)) => self.items.get(a as usize..b as usize).unwrap_or(&[]),
+            _ => &[],
+        }
+    }
+}
+
+/// Cells along a side of a sheet's grid, at most.
+const MAX_CELLS: usize = 1024;
+
+/// A face of a sheet found under a point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Found {
+    /// Unit outward shading normal there, world.
+    normal: Vec3,
+    /// The triangle, in the sheet's list.
+    tri: usize,
+}
+
+impl Sheet {
+    /// The face under the sheet-frame point `q` (its projection across the lens plane):
+    /// of the faces whose projection holds it, the one nearest `q` along the axis.
+    fn look_up(&self, q: &Vec3) -> Option<Found> {
+        let mut best: Option<(f64, Found)> = None;
+        for &k in self.grid.at(q.x, q.y) {
+            let Some(t) = self.tris.get(k as usize) else {
+                continue;
+            };
+            let [a, b, c] = &t.p;
+            let e = |p: &Vec3, r: &Vec3| (r.x - p.x) * (q.y - p.y) - (r.y - p.y) * (q.x - p.x);
+            let (w0, w1, w2) = (e(b, c), e(c, a), e(a, b));
+            let sum = w0 + w1 + w2;
+            // Inside, with a rounding margin on each edge function.
+            let margin = -1e-12 * sum.abs();
+            let inside = if sum > 0.0 {
+                w0 >= margin && w1 >= margin && w2 >= margin
+            } else if sum < 0.0 {
+                w0 <= -margin && w1 <= -margin && w2 <= -margin
+            } else {
+                false
+            };
+            if !inside {
+                continue;
+            }
+            let (b0, b1, b2) = (w0 / sum, w1 / sum, w2 / sum);
+            let z = a.z * b0 + b.z * b1 + c.z * b2;
+            let gap = (z - q.z).abs();
+            if best.as_ref().is_some_and(|(g, _)| *g <= gap) {
+                continue;
+            }
+            let n = t.n[0] * b0 + t.n[1] * b1 + t.n[2] * b2;
+            let n = n.try_normalize(0.0).unwrap_or(t.ng);
+            let normal = if n.dot(&t.ng) < 0.0 { -n } else { n };
+            best = Some((gap, Found { normal, tri: k as usize }));
+        }
+        best.map(|(_, f)| f)
+    }
+
+    /// Whether the ray from `o` along `d` meets the sheet's padded bounds ahead of
+    /// `−slack` (a slab test).
+    fn meets_bounds(&self, o: &Vec3, d: &Vec3) -> bool {
+        let mut t0 = -self.slack;
+        let mut t1 = f64::INFINITY;
+        for k in 0..3 {
+            let inv = 1.0 / d[k];
+            let (a, b) = ((self.lo[k] - o[k]) * inv, (self.hi[k] - o[k]) * inv);
+            if a.is_nan() || b.is_nan() {
+                if o[k] < self.lo[k] || o[k] > self.hi[k] {
+                    return false;
+                }
+                continue;
+            }
+            t0 = t0.max(a.min(b));
+            t1 = t1.min(a.max(b));
+        }
+        t0 <= t1
+    }
+
+    /// Where the ray from world `o` along unit `d` meets the sheet, going out of the
+    /// glass (`leaving`) or into it: the first cap hit ahead of `from` (a parameter
+    /// along the ray) with a face under it that faces the right way, and before `until`.
+    fn event(&self, o: &Vec3, d: &Vec3, leaving: bool, from: f64, until: f64) -> Option<(f64, Vec3)> {
+        let q = self.rotation * (o - self.vertex);
+        let u = self.rotation * d;
+        for t0 in self.cap.roots(&q, &u) {
+            if !(t0 >= -self.slack && t0 < until + self.slack) {
+                continue;
+            }
+            // From the cap's hit, toward the faces: the first face of the cell the ray
+            // crosses is the hit; else the plane of the face under the point moves it.
+            let mut x = q + u * t0;
+            for _ in 0..=STEPS {
+                if let Some(hit) = self.cross_cell(&x, &q, &u, leaving, from, until) {
+                    return Some(hit);
+                }
+                let Some(f) = self.look_up(&x) else {
+                    break;
+                };
+                let Some(tri) = self.tris.get(f.tri) else {
+                    break;
+                };
+                let [a, b, c] = &tri.p;
+                let np = (b - a).cross(&(c - a));
+                let tp = np.dot(&(a - q)) / np.dot(&u);
+                let next = q + u * tp;
+                if !tp.is_finite() || self.grid.cell(next.x, next.y) == self.grid.cell(x.x, x.y) {
+                    break;
+                }
+                x = next;
+            }
+        }
+        None
+    }
+
+    /// The first face listed in the cell of the sheet-frame point `x` that the ray
+    /// `q + t·u` crosses with `from ≤ t < until`, the right way (out of the glass when
+    /// `leaving`: along the face's outward geometric normal): its `t` and unit outward
+    /// shading normal (world) there.
+    fn cross_cell(
+        &self,
+        x: &Vec3,
+        q: &Vec3,
+        u: &Vec3,
+        leaving: bool,
+        from: f64,
+        until: f64,
+    ) -> Option<(f64, Vec3)> {
+        let world = self.rotation.transpose() * u;
+        let mut best: Option<(f64, Vec3)> = None;
+        for &k in self.grid.at(x.x, x.y) {
+            let Some(tri) = self.tris.get(k as usize) else {
+                continue;
+            };
+            if (world.dot(&tri.ng) > 0.0) != leaving {
+                continue;
+            }
+            let limit = best.map_or(until, |b| b.0);
+            let Some((t, b1, b2)) = ray_triangle(q, u, &tri.p) else {
+                continue;
+            };
+            if !(t >= from && t < limit) {
+                continue;
+            }
+            let n = tri.n[0] * (1.0 - b1 - b2) + tri.n[1] * b1 + tri.n[2] * b2;
+            let n = n.try_normalize(0.0).unwrap_or(tri.ng);
+            best = Some((t, if n.dot(&tri.ng) < 0.0 { -n } else { n }));
+        }
+        best
+    }
+}
+
+/// Steps a cap's hit may take toward the faces before the search gives up.
+const STEPS: usize = 3;
+
+/// Möller–Trumbore in `f64`: `(t, b1, b2)` where the line `q + t·u` crosses the
+/// triangle `p` (barycentrics of its second and third corners), either side.
+fn ray_triangle(q: &Vec3, u: &Vec3, p: &[Vec3; 3]) -> Option<(f64, f64, f64)> {
+    let e1 = p[1] - p[0];
+    let e2 = p[2] - p[0];
+    let pv = u.cross(&e2);
+    let det = e1.dot(&pv);
+    if det == 0.0 || !det.is_finite() {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let tv = q - p[0];
+    let b1 = tv.dot(&pv) * inv;
+    // A margin of rounding on the edges, so a ray through an edge meets one side.
+    let m = -1e-12;
+    if !(b1 >= m && b1 <= 1.0 - m) {
+        return None;
+    }
+    let qv = tv.cross(&e1);
+    let b2 = u.dot(&qv) * inv;
+    if !(b2 >= m && b1 + b2 <= 1.0 - m) {
+        return None;
+    }
+    Some((e2.dot(&qv) * inv, b1, b2))
+}
+
+/// The caps of every domain of a decomposition as sheets, ready to let rays out.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sheets {
+    sheets: Vec<Sheet>,
+    ior: f64,
+    /// The scene's scale (the largest extent of the faces): "ahead" allows for the
+    /// rounding of a point on a surface relative to it.
+    scale: f64,
+}
+
+/// Whether the caps carried a ray out of the glass.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Carried {
+    /// It left through the caps: [`SheetTrace::direction`] is where it goes.
+    Yes,
+    /// No sheet ahead let it out, or it took more than the event limit: its
+    /// [`SheetTrace::direction`] is where it last travelled inside.
+    No,
+}
+
+/// What a ray did through the sheets.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SheetTrace {
+    /// Carried out or not.
+    pub carried: Carried,
+    /// The final direction (world, unit).
+    pub direction: Vec3,
+    /// The domain of the first sheet the ray left the glass by (`None` when it never left).
+    pub first_exit: Option<u32>,
+    /// Refractions and reflections at the sheets.
+    pub events: u32,
+}
+
+/// What the sheets are built from: the mesh, its shading normals, its winding.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Source<'a> {
+    pub(crate) mesh: &'a Mesh,
+    /// Unit corner shading normals, one triple per triangle.
+    pub(crate) normals: &'a [[Vec3; 3]],
+    /// The winding makes normals point out of the solid (else every face is flipped).
+    pub(crate) outward: bool,
+}
+
+impl<'a> Source<'a> {
+    /// `mesh` with its shading `normals`; a mesh whose winding encloses a negative
+    /// volume is taken as wound inward.
+    pub(crate) fn new(mesh: &'a Mesh, normals: &'a [[Vec3; 3]]) -> Source<'a> {
+        let (lo, hi) = mesh.bounds();
+        let mid = (lo + hi) * 0.5;
+        let (pos, tris) = (mesh.positions(), mesh.triangles());
+        let volume: f64 = tris
+            .iter()
+            .filter_map(|t| {
+                let [a, b, c] = t.map(|i| pos.get(i as usize).map(|p| p - mid));
+                Some(a?.dot(&b?.cross(&c?)))
+            })
+            .sum();
+        Source {
+            mesh,
+            normals,
+            outward: volume >= 0.0,
+        }
+    }
+
+    /// The sheets of one domain: its faces `faces`, its lens, its kind, and (for a
+    /// shell) whether its outward side is along the axis.
+    pub(crate) fn domain(
+        &self,
+        id: u32,
+        faces: &[u32],
+        lens: &Lens,
+        kind: DomainKind,
+        along: bool,
+    ) -> Vec<Sheet> {
+        let sides: Vec<(bool, f64, f64)> = match kind {
+            // (faces along the axis, curvature, vertex z)
+            DomainKind::Lens => vec![(false, lens.rho1, lens.v1), (true, lens.rho2, lens.v2())],
+            DomainKind::Shell => vec![(along, lens.rho1, lens.v1)],
+        };
+        let shell = kind == DomainKind::Shell;
+        sides
+            .into_iter()
+            .filter_map(|side| sheet(self, faces, lens, id, side, shell))
+            .collect()
+    }
+}
+
+impl Sheets {
+    /// The sheets of the domains of `d`, a decomposition of `mesh`, whose faces have
+    /// the unit corner shading normals `normals` (one triple per triangle, as the
+    /// renderer shades them; each is turned to its face's outward side), for glass of
+    /// index `ior`. A mesh whose winding encloses a negative volume is taken as wound
+    /// inward.
+    pub fn new(mesh: &Mesh, d: &Decomposition, normals: &[[Vec3; 3]], ior: f64) -> Sheets {
+        let src = Source::new(mesh, normals);
+        let mut out = Sheets::empty(mesh, ior);
+        for dom in &d.domains {
+            let kind = dom.kind;
+            out.sheets.extend(src.domain(dom.id as u32, &dom.faces, &dom.fit.lens, kind, dom.outward_along_axis));
+        }
+        out
+    }
+
+    /// No sheets yet, for glass of index `ior` around `mesh`.
+    pub(crate) fn empty(mesh: &Mesh, ior: f64) -> Sheets {
+        let (lo, hi) = mesh.bounds();
+        Sheets {
+            sheets: Vec::new(),
+            ior,
+            scale: (hi - lo).amax().max(f64::MIN_POSITIVE),
+        }
+    }
+
+    /// Replaces the sheets of domain `id` by `sheets`.
+    pub(crate) fn set(&mut self, id: u32, sheets: Vec<Sheet>) {
+        self.sheets.retain(|s| s.domain != id);
+        self.sheets.extend(sheets);
+    }
+
+    /// Number of sheets.
+    pub fn len(&self) -> usize {
+        self.sheets.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.sheets.is_empty()
+    }
+
+    /// The ray inside the glass at `point` (on its surface), travelling along unit
+    /// `dir`, followed out through the sheets (see the module docs), for at most
+    /// `max_events` refractions and reflections.
+    pub fn leave(&self, point: &Vec3, dir: &Vec3, max_events: u32) -> SheetTrace {
+        let mut p = *point;
+        let mut d = *dir;
+        let mut inside = true;
+        let mut out = SheetTrace {
+            carried: Carried::No,
+            direction: d,
+            first_exit: None,
+            events: 0,
+        };
+        let eps = 1e-9 * (self.scale + p.amax());
+        while out.events < max_events {
+            let mut best: Option<(f64, Vec3, u32)> = None;
+            for s in &self.sheets {
+                if !s.meets_bounds(&p, &d) {
+                    continue;
+                }
+                let from = eps;
+                let until = best.map_or(f64::INFINITY, |b| b.0);
+                if let Some((t, n)) = s.event(&p, &d, inside, from, until) {
+                    best = Some((t, n, s.domain));
+                }
+            }
+            let Some((t, n, domain)) = best else {
+                if inside && std::env::var_os("LF_DEBUG2").is_some() {
+                    let mut why = String::new();
+                    for s in &self.sheets {
+                        let b = s.meets_bounds(&p, &d);
+                        let q = s.rotation * (p - s.vertex);
+                        let u = s.rotation * d;
+                        let r = s.cap.roots(&q, &u);
+                        let looks: Vec<String> = r.iter().map(|&t| if t.is_nan() { "nan".into() } else { let h = q + u * t; match s.look_up(&h) { Some(f) => format!("t={t:.3} found dn={:.2}", d.dot(&f.normal)), None => format!("t={t:.3} none(slack {:.3})", s.slack) } }).collect();
+                        why += &format!(" [s{} b{} {:?}]", s.domain, b as u8, looks);
+                    }
+                    eprintln!("uncarried after {} events:{why}", out.events);
+                }
+                out.carried = if inside { Carried::No } else { Carried::Yes };
+                out.direction = d;
+                return out;
+            };
+            p += d * t.max(0.0);
+            out.events += 1;
+            let (from, to) = if inside { (self.ior, 1.0) } else { (1.0, self.ior) };
+            // Snell with the normal facing the incoming ray.
+            let m = if d.dot(&n) > 0.0 { -n } else { n };
+            match refract(&d, &m, from, to) {
+                Refraction::Refracted(v) => {
+                    if inside && out.first_exit.is_none() {
+                        out.first_exit = Some(domain);
+                    }
+                    inside = !inside;
+                    d = v.normalize();
+                }
+                Refraction::TotalInternalReflection(v) => d = v.normalize(),
+            }
+        }
+        out.carried = Carried::No;
+        out.direction = d;
+        out
+    }
+}
+
+/// The sheet of `domain`'s faces on one side of its lens: `(along, rho, z0)` picks the
+/// faces whose outward normals point along the axis (or against it) and the cap
+/// (curvature, vertex `z`); a shell takes all its faces. `None` when no face is there.
+fn sheet(
+    src: &Source<'_>,
+    faces: &[u32],
+    lens: &Lens,
+    domain: u32,
+    (along, rho, z0): (bool, f64, f64),
+    shell: bool,
+) -> Option<Sheet> {
+    let (mesh, normals, outward) = (src.mesh, src.normals, src.outward);
+    let axis = lens.axis();
+    let (pos, tris) = (mesh.positions(), mesh.triangles());
+    // The sheet's faces, in the lens frame about the lens centre.
+    let mut out = Vec::new();
+    let mut lo = Vec3::repeat(f64::INFINITY);
+    let mut hi = Vec3::repeat(f64::NEG_INFINITY);
+    let (mut sum, mut total) = (Vec3::zeros(), 0.0);
+    for &f in faces {
+        let Some(tri) = tris.get(f as usize) else {
+            continue;
+        };
+        let [Some(a), Some(b), Some(c)] = tri.map(|i| pos.get(i as usize).copied()) else {
+            continue;
+        };
+        let cross = (b - a).cross(&(c - a));
+        let Some(ng) = cross.try_normalize(0.0) else {
+            continue;
+        };
+        let ng = if outward { ng } else { -ng };
+        if !shell && (ng.dot(&axis) > 0.0) != along {
+            continue;
+        }
+        let Some(n) = normals.get(f as usize) else {
+            continue;
+        };
+        let n = n.map(|v| if v.dot(&ng) < 0.0 { -v } else { v });
+        let p = [a, b, c].map(|v| lens.rotation * (v - lens.center));
+        for v in [a, b, c] {
+            lo = lo.inf(&v);
+            hi = hi.sup(&v);
+        }
+        let w = 0.5 * cross.norm();
+        sum += (p[0] + p[1] + p[2]) * (w / 3.0);
+        total += w;
+        out.push(SheetTri { p, n, ng });
+    }
+    if out.is_empty() || !(total > 0.0) {
+        return None;
+    }
+    // The sheet's frame: the lens frame, moved to the sheet's centroid.
+    let mid = sum / total;
+    for t in &mut out {
+        for p in &mut t.p {
+            *p -= mid;
+        }
+    }
+    let vertex = lens.center + lens.rotation.transpose() * mid;
+    let cap = if SPHERE_CAPS {
+        Cap::Sphere {
+            rho,
+            z0: z0 - mid.z,
+            x0: -mid.x,
+            y0: -mid.y,
+        }
+    } else {
+        Cap::fit(&out, &lens.rotation)
+    };
+    let dist = out
+        .iter()
+        .flat_map(|t| t.p.iter())
+        .map(|q| cap.distance(q))
+        .fold(0.0f64, f64::max);
+    let slack = 2.0 * dist + 1e-9 * (hi - lo).amax();
+    let pad = Vec3::repeat(slack);
+    Some(Sheet {
+        domain,
+        rotation: lens.rotation,
+        vertex,
+        cap,
+        slack,
+        lo: lo - pad,
+        hi: hi + pad,
+        grid: Grid::new(&out),
+        tris: out,
+    })
+}
+
+/// Whether sheets take their lens's spherical caps rather than their own quadrics.
+const SPHERE_CAPS: bool = false;
+
+/// The surface a sheet's rays meet, in the sheet's frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Cap {
+    /// The lens's sphere of curvature `rho` with its vertex at `(x0, y0, z0)`, on the
+    /// vertex side of its equator.
+    Sphere { rho: f64, x0: f64, y0: f64, z0: f64 },
+    /// The height field `z = k0 x² + k1 xy + k2 y² + k3 x + k4 y + k5`.
+    Quadric([f64; 6]),
+}
+
+impl Cap {
+    /// The least-squares quadric height field through the corners of `tris` (their
+    /// positions, and the slopes of their shading normals where those are not steep),
+    /// each corner weighted by a third of its face's area; `rotation` takes the world
+    /// normals into the sheet's frame. The coordinates are scaled to the sheet's RMS
+    /// radius before the 6×6 system is solved (by SVD, small singular values cut), so
+    /// the fit is as well conditioned at 1e-5 units as at 1e5.
+    fn fit(tris: &[SheetTri], rotation: &Mat3) -> Cap {
+        let (mut r2, mut wsum) = (0.0, 0.0);
+        for t in tris {
+            let w = area(t);
+            for p in &t.p {
+                r2 += w * (p.x * p.x + p.y * p.y);
+                wsum += w;
+            }
+        }
+        let scale = if wsum > 0.0 { (r2 / wsum).sqrt() } else { 0.0 };
+        if !(scale > 0.0 && scale.is_finite()) {
+            return Cap::Quadric([0.0; 6]);
+        }
+        let mut m = nalgebra::Matrix6::<f64>::zeros();
+        let mut v = nalgebra::Vector6::<f64>::zeros();
+        let mut add = |row: nalgebra::Vector6<f64>, target: f64, w: f64| {
+            m += row * row.transpose() * w;
+            v += row * (target * w);
+        };
+        for t in tris {
+            let w = area(t) / 3.0;
+            for (p, n) in t.p.iter().zip(&t.n) {
+                let (x, y, z) = (p.x / scale, p.y / scale, p.z / scale);
+                add(nalgebra::Vector6::new(x * x, x * y, y * y, x, y, 1.0), z, w);
+                let nl = rotation * n;
+                if nl.z.abs() >= STEEP {
+                    let (gx, gy) = (-nl.x / nl.z, -nl.y / nl.z);
+                    add(nalgebra::Vector6::new(2.0 * x, y, 0.0, 1.0, 0.0, 0.0), gx, w);
+                    add(nalgebra::Vector6::new(0.0, x, 2.0 * y, 0.0, 1.0, 0.0), gy, w);
+                }
+            }
+        }
+        let Some(svd) = nalgebra::SVD::try_new(m, true, true, f64::EPSILON, 200) else {
+            return Cap::Quadric([0.0; 6]);
+        };
+        let cut = svd.singular_values.max() * 1e-12;
+        let Ok(k) = svd.solve(&v, cut) else {
+            return Cap::Quadric([0.0; 6]);
+        };
+        if k.iter().any(|c| !c.is_finite()) {
+            return Cap::Quadric([0.0; 6]);
+        }
+        // Back from the scaled frame: z = s·Z(x/s, y/s).
+        Cap::Quadric([k[0] / scale, k[1] / scale, k[2] / scale, k[3], k[4], k[5] * scale])
+    }
+
+    /// The parameters at which the ray `q + t·u` meets the cap, ascending (`NaN` where
+    /// there is none).
+    fn roots(&self, q: &Vec3, u: &Vec3) -> [f64; 2] {
+        match *self {
+            Cap::Sphere { rho, x0, y0, z0 } => {
+                let p = q - Vec3::new(x0, y0, z0);
+                let mut r = sphere_roots(rho, &p, u);
+                for t in &mut r {
+                    // The cap is the sphere's half on the vertex side of its equator.
+                    if 1.0 - rho * (p.z + *t * u.z) <= 0.0 {
+                        *t = f64::NAN;
+                    }
+                }
+                r
+            }
+            Cap::Quadric(k) => {
+                let a = k[0] * u.x * u.x + k[1] * u.x * u.y + k[2] * u.y * u.y;
+                let b = 2.0 * k[0] * q.x * u.x
+                    + k[1] * (q.x * u.y + q.y * u.x)
+                    + 2.0 * k[2] * q.y * u.y
+                    + k[3] * u.x
+                    + k[4] * u.y
+                    - u.z;
+                let c = self.height(q.x, q.y) - q.z;
+                quadratic(a, b, c)
+            }
+        }
+    }
+
+    /// The cap's height over `(x, y)` (the quadric's; the sphere's along its axis, or
+    /// its equator's beyond it).
+    fn height(&self, x: f64, y: f64) -> f64 {
+        match *self {
+            Cap::Sphere { rho, x0, y0, z0 } => {
+                let r2 = (x - x0).powi(2) + (y - y0).powi(2);
+                let root = (1.0 - rho * rho * r2).max(0.0).sqrt();
+                z0 + rho * r2 / (1.0 + root)
+            }
+            Cap::Quadric(k) => k[0] * x * x + k[1] * x * y + k[2] * y * y + k[3] * x + k[4] * y + k[5],
+        }
+    }
+
+    /// How far the point `q` lies from the cap along the frame's `z`.
+    fn distance(&self, q: &Vec3) -> f64 {
+        (q.z - self.height(q.x, q.y)).abs()
+    }
+}
+
+/// Shading normals closer than this cosine to the lens plane give the quadric fit no
+/// slope (their slope would be large and unreliable).
+const STEEP: f64 = 0.25;
+
+/// A triangle's area.
+fn area(t: &SheetTri) -> f64 {
+    0.5 * (t.p[1] - t.p[0]).cross(&(t.p[2] - t.p[0])).norm()
+}
+
+/// The real roots of `a t² + b t + c = 0`, ascending, `NaN` where there is none;
+/// stable when `a` is small (the linear root) or when the roots cancel.
+fn quadratic(a: f64, b: f64, c: f64) -> [f64; 2] {
+    let mut r = [f64::NAN; 2];
+    if a.abs() <= 1e-12 * b.abs() || a == 0.0 {
+        if b != 0.0 {
+            r[0] = -c / b;
+        }
+        return r;
+    }
+    let disc = b * b - 4.0 * a * c;
+    if !(disc >= 0.0) {
+        return r;
+    }
+    let big = -0.5 * (b + disc.sqrt().copysign(b));
+    r = [big / a, if big != 0.0 { c / big } else { f64::NAN }];
+    if r[1] < r[0] {
+        r.swap(0, 1);
+    }
+    r
+}
+
