@@ -23,6 +23,15 @@
 //! Owns [`Sheets`] and [`SheetTrace`]; the optics are [`crate::optics::snell`]'s.
 //! Does no IO.
 
+use std::sync::Arc;
+use std::time::Duration;
+
+use glam::Vec3A;
+use obvhs::BvhBuildParams;
+use obvhs::aabb::Aabb;
+use obvhs::cwbvh::CwBvh;
+use obvhs::cwbvh::builder::build_cwbvh;
+
 use crate::fit::Lens;
 use crate::math::{Mat3, Vec3};
 use crate::mesh::Mesh;
@@ -64,6 +73,8 @@ struct SheetTri {
     n: [Vec3; 3],
     /// Unit outward geometric normal, world.
     ng: Vec3,
+    /// The mesh's triangle.
+    face: u32,
 }
 
 /// Cells across the lens plane, each listing the triangles whose projection may cover it.
@@ -238,32 +249,20 @@ impl Sheet {
         best.map(|(_, f)| f)
     }
 
-    /// Whether the ray from `o` along `d` meets the sheet's padded bounds ahead of
-    /// `−slack` (a slab test).
-    fn meets_bounds(&self, o: &Vec3, d: &Vec3) -> bool {
-        let mut t0 = -self.slack;
-        let mut t1 = f64::INFINITY;
-        for k in 0..3 {
-            let inv = 1.0 / d[k];
-            let (a, b) = ((self.lo[k] - o[k]) * inv, (self.hi[k] - o[k]) * inv);
-            if a.is_nan() || b.is_nan() {
-                if o[k] < self.lo[k] || o[k] > self.hi[k] {
-                    return false;
-                }
-                continue;
-            }
-            t0 = t0.max(a.min(b));
-            t1 = t1.min(a.max(b));
-        }
-        t0 <= t1
-    }
-
     /// Where the ray from world `o` along unit `d` meets the sheet, going out of the
     /// glass (`leaving`) or into it: the first cap hit ahead of `from` (a parameter
     /// along the ray) with a face under it that faces the right way, and before `until`.
-    fn event(&self, o: &Vec3, d: &Vec3, leaving: bool, from: f64, until: f64) -> Option<(f64, Vec3)> {
+    fn event(&self, o: &Vec3, d: &Vec3, leaving: bool, from: f64, until: f64) -> Option<Event> {
         let q = self.rotation * (o - self.vertex);
         let u = self.rotation * d;
+        // Near the start first, when it lies among the sheet's faces (the far side of
+        // a thin wall lies there), then where the ray meets the cap.
+        let near = (0..3).all(|k| o[k] >= self.lo[k] && o[k] <= self.hi[k]);
+        if near {
+            if let Some(hit) = self.cross_cell(&q, &q, &u, leaving, from, until) {
+                return Some(hit);
+            }
+        }
         for t0 in self.cap.roots(&q, &u) {
             if !(t0 >= -self.slack && t0 < until + self.slack) {
                 continue;
@@ -306,9 +305,9 @@ impl Sheet {
         leaving: bool,
         from: f64,
         until: f64,
-    ) -> Option<(f64, Vec3)> {
+    ) -> Option<Event> {
         let world = self.rotation.transpose() * u;
-        let mut best: Option<(f64, Vec3)> = None;
+        let mut best: Option<Event> = None;
         for &k in self.grid.at(x.x, x.y) {
             let Some(tri) = self.tris.get(k as usize) else {
                 continue;
@@ -316,7 +315,7 @@ impl Sheet {
             if (world.dot(&tri.ng) > 0.0) != leaving {
                 continue;
             }
-            let limit = best.map_or(until, |b| b.0);
+            let limit = best.map_or(until, |b| b.t);
             let Some((t, b1, b2)) = ray_triangle(q, u, &tri.p) else {
                 continue;
             };
@@ -325,10 +324,40 @@ impl Sheet {
             }
             let n = tri.n[0] * (1.0 - b1 - b2) + tri.n[1] * b1 + tri.n[2] * b2;
             let n = n.try_normalize(0.0).unwrap_or(tri.ng);
-            best = Some((t, if n.dot(&tri.ng) < 0.0 { -n } else { n }));
+            best = Some(Event {
+                t,
+                normal: if n.dot(&tri.ng) < 0.0 { -n } else { n },
+                face: tri.face,
+                domain: self.domain,
+            });
         }
         best
     }
+}
+
+/// Where a ray crosses a face of a sheet.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Event {
+    /// The ray parameter.
+    t: f64,
+    /// Unit outward shading normal there, world.
+    normal: Vec3,
+    /// The mesh's triangle.
+    face: u32,
+    /// Its domain.
+    domain: u32,
+}
+
+/// The smallest `f32` above `v` (`v` for NaN and `+∞`).
+fn next_up_f32(v: f32) -> f32 {
+    if v.is_nan() || v == f32::INFINITY {
+        return v;
+    }
+    if v == 0.0 {
+        return f32::from_bits(1);
+    }
+    let bits = v.to_bits();
+    f32::from_bits(if v > 0.0 { bits + 1 } else { bits - 1 })
 }
 
 /// Steps a cap's hit may take toward the faces before the search gives up.
@@ -363,11 +392,57 @@ fn ray_triangle(q: &Vec3, u: &Vec3, p: &[Vec3; 3]) -> Option<(f64, f64, f64)> {
 /// The caps of every domain of a decomposition as sheets, ready to let rays out.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sheets {
-    sheets: Vec<Sheet>,
+    sheets: Vec<Arc<Sheet>>,
+    /// A BVH over the sheets' bounds (none while there are no sheets).
+    bvh: Option<SheetBvh>,
     ior: f64,
     /// The scene's scale (the largest extent of the faces): "ahead" allows for the
     /// rounding of a point on a surface relative to it.
     scale: f64,
+}
+
+/// A BVH over the sheets' padded bounds, in `f32` in a frame centred on the object and
+/// scaled to it (so its box tests see numbers of order one); traversal only finds the
+/// candidates, every event is worked out in `f64`.
+#[derive(Clone, Debug)]
+struct SheetBvh {
+    bvh: CwBvh,
+    center: Vec3,
+    scale: f64,
+}
+
+impl PartialEq for SheetBvh {
+    /// The BVH follows from the sheets; two equal sets of sheets have equal BVHs.
+    fn eq(&self, other: &Self) -> bool {
+        self.center == other.center && self.scale == other.scale
+    }
+}
+
+impl SheetBvh {
+    fn new(sheets: &[Arc<Sheet>]) -> Option<SheetBvh> {
+        let mut lo = Vec3::repeat(f64::INFINITY);
+        let mut hi = Vec3::repeat(f64::NEG_INFINITY);
+        for s in sheets {
+            lo = lo.inf(&s.lo);
+            hi = hi.sup(&s.hi);
+        }
+        let center = (lo + hi) * 0.5;
+        let scale = 0.5 * (hi - lo).amax();
+        if sheets.is_empty() || !(scale > 0.0 && scale.is_finite()) {
+            return None;
+        }
+        let to = |v: &Vec3| {
+            let q = (v - center) / scale;
+            Vec3A::new(q.x as f32, q.y as f32, q.z as f32)
+        };
+        let pad = Vec3A::splat(1e-4);
+        let boxes: Vec<Aabb> = sheets
+            .iter()
+            .map(|s| Aabb::new(to(&s.lo) - pad, to(&s.hi) + pad))
+            .collect();
+        let bvh = build_cwbvh(&boxes, BvhBuildParams::fast_build(), &mut Duration::default());
+        Some(SheetBvh { bvh, center, scale })
+    }
 }
 
 /// Whether the caps carried a ray out of the glass.
@@ -391,7 +466,13 @@ pub struct SheetTrace {
     pub first_exit: Option<u32>,
     /// Refractions and reflections at the sheets.
     pub events: u32,
+    /// The mesh's triangles met, in order (the first [`TRACE_FACES`]; `u32::MAX` after
+    /// the last).
+    pub faces: [u32; TRACE_FACES],
 }
+
+/// Triangles a [`SheetTrace`] records.
+pub const TRACE_FACES: usize = 16;
 
 /// What the sheets are built from: the mesh, its shading normals, its winding.
 #[derive(Clone, Copy, Debug)]
@@ -458,8 +539,10 @@ impl Sheets {
         let mut out = Sheets::empty(mesh, ior);
         for dom in &d.domains {
             let kind = dom.kind;
-            out.sheets.extend(src.domain(dom.id as u32, &dom.faces, &dom.fit.lens, kind, dom.outward_along_axis));
+            let sheets = src.domain(dom.id as u32, &dom.faces, &dom.fit.lens, kind, dom.outward_along_axis);
+            out.sheets.extend(sheets.into_iter().map(Arc::new));
         }
+        out.bvh = SheetBvh::new(&out.sheets);
         out
     }
 
@@ -468,15 +551,65 @@ impl Sheets {
         let (lo, hi) = mesh.bounds();
         Sheets {
             sheets: Vec::new(),
+            bvh: None,
             ior,
             scale: (hi - lo).amax().max(f64::MIN_POSITIVE),
         }
     }
 
-    /// Replaces the sheets of domain `id` by `sheets`.
-    pub(crate) fn set(&mut self, id: u32, sheets: Vec<Sheet>) {
-        self.sheets.retain(|s| s.domain != id);
-        self.sheets.extend(sheets);
+    /// These sheets with those of the domains `changes` (their ids and new sheets)
+    /// replaced.
+    pub(crate) fn with(&self, changes: Vec<(u32, Vec<Sheet>)>) -> Sheets {
+        let mut sheets: Vec<Arc<Sheet>> = self
+            .sheets
+            .iter()
+            .filter(|s| changes.iter().all(|(id, _)| *id != s.domain))
+            .cloned()
+            .collect();
+        for (_, new) in changes {
+            sheets.extend(new.into_iter().map(Arc::new));
+        }
+        let bvh = SheetBvh::new(&sheets);
+        Sheets {
+            sheets,
+            bvh,
+            ior: self.ior,
+            scale: self.scale,
+        }
+    }
+
+    /// The first event ahead of `p` (beyond `eps`) along `d` over every sheet.
+    fn next_event(&self, p: &Vec3, d: &Vec3, inside: bool, eps: f64) -> Option<Event> {
+        let b = self.bvh.as_ref()?;
+        let o = (p - b.center) / b.scale;
+        let ray = obvhs::ray::Ray::new(
+            Vec3A::new(o.x as f32, o.y as f32, o.z as f32),
+            Vec3A::new(d.x as f32, d.y as f32, d.z as f32),
+            0.0,
+            f32::INFINITY,
+        );
+        let mut best: Option<Event> = None;
+        let mut record = obvhs::ray::RayHit::none();
+        b.bvh.ray_traverse(ray, &mut record, |_, id| {
+            let Some(s) = b
+                .bvh
+                .primitive_indices
+                .get(id)
+                .and_then(|&k| self.sheets.get(k as usize))
+            else {
+                return f32::INFINITY;
+            };
+            let until = best.map_or(f64::INFINITY, |e| e.t);
+            match s.event(p, d, inside, eps, until) {
+                Some(e) => {
+                    best = Some(e);
+                    // Rounded up, so the traversal never prunes a box as near.
+                    next_up_f32((e.t / b.scale) as f32)
+                }
+                None => f32::INFINITY,
+            }
+        });
+        best
     }
 
     /// Number of sheets.
@@ -501,38 +634,26 @@ impl Sheets {
             direction: d,
             first_exit: None,
             events: 0,
+            faces: [u32::MAX; TRACE_FACES],
         };
         let eps = 1e-9 * (self.scale + p.amax());
         while out.events < max_events {
-            let mut best: Option<(f64, Vec3, u32)> = None;
-            for s in &self.sheets {
-                if !s.meets_bounds(&p, &d) {
-                    continue;
-                }
-                let from = eps;
-                let until = best.map_or(f64::INFINITY, |b| b.0);
-                if let Some((t, n)) = s.event(&p, &d, inside, from, until) {
-                    best = Some((t, n, s.domain));
-                }
-            }
-            let Some((t, n, domain)) = best else {
-                if inside && std::env::var_os("LF_DEBUG2").is_some() {
-                    let mut why = String::new();
-                    for s in &self.sheets {
-                        let b = s.meets_bounds(&p, &d);
-                        let q = s.rotation * (p - s.vertex);
-                        let u = s.rotation * d;
-                        let r = s.cap.roots(&q, &u);
-                        let looks: Vec<String> = r.iter().map(|&t| if t.is_nan() { "nan".into() } else { let h = q + u * t; match s.look_up(&h) { Some(f) => format!("t={t:.3} found dn={:.2}", d.dot(&f.normal)), None => format!("t={t:.3} none(slack {:.3})", s.slack) } }).collect();
-                        why += &format!(" [s{} b{} {:?}]", s.domain, b as u8, looks);
-                    }
-                    eprintln!("uncarried after {} events:{why}", out.events);
-                }
+            let best = self.next_event(&p, &d, inside, eps);
+            let Some(Event {
+                t,
+                normal: n,
+                face,
+                domain,
+            }) = best
+            else {
                 out.carried = if inside { Carried::No } else { Carried::Yes };
                 out.direction = d;
                 return out;
             };
             p += d * t.max(0.0);
+            if let Some(slot) = out.faces.get_mut(out.events as usize) {
+                *slot = face;
+            }
             out.events += 1;
             let (from, to) = if inside { (self.ior, 1.0) } else { (1.0, self.ior) };
             // Snell with the normal facing the incoming ray.
@@ -600,7 +721,7 @@ fn sheet(
         let w = 0.5 * cross.norm();
         sum += (p[0] + p[1] + p[2]) * (w / 3.0);
         total += w;
-        out.push(SheetTri { p, n, ng });
+        out.push(SheetTri { p, n, ng, face: f });
     }
     if out.is_empty() || !(total > 0.0) {
         return None;

@@ -89,11 +89,17 @@ pub(crate) struct Search<'a> {
 /// What one probe does through the current caps.
 #[derive(Clone, Copy, Debug)]
 struct Outcome {
-    /// The angle to its true direction, radians (`CLIP` or more for a ray not carried).
+    /// The angle to its true direction, radians.
     angle: f64,
     carried: bool,
     /// The domain it first left the glass by, through the caps.
     exit: Option<u32>,
+    /// How many of the true path's faces the caps' path followed before it parted
+    /// from it (all of them when it never did).
+    reach: usize,
+    /// The face the paths parted at: the true path's face there (or the caps' path's
+    /// extra face, where the true path had ended); `None` when they never parted.
+    blame: Option<u32>,
 }
 
 impl Outcome {
@@ -115,16 +121,19 @@ impl Search<'_> {
             }
         }
         let mut regions = roots;
-        let mut model = Sheets::empty(self.mesh, self.cfg.ior());
-        for (r, region) in regions.iter().enumerate() {
-            model.set(r as u32, self.sheets_of(r as u32, region));
-        }
+        let mut model = Sheets::empty(self.mesh, self.cfg.ior()).with(
+            regions
+                .iter()
+                .enumerate()
+                .map(|(r, region)| (r as u32, self.sheets_of(r as u32, region)))
+                .collect(),
+        );
         let mut outcomes: Vec<Outcome> = self.evaluate(&model, 0..self.probes.len());
         // Probes by the domains their true paths cross.
         let mut crossing = self.crossing(&labels, regions.len());
         let mut limited = false;
         let mut errors: Vec<DomainError> = (0..regions.len())
-            .map(|r| self.error(&regions[r], &crossing[r], &outcomes))
+            .map(|r| self.error(r, &regions[r], &crossing[r], &outcomes, &labels))
             .collect();
         loop {
             let over: Vec<usize> = (0..regions.len())
@@ -143,7 +152,13 @@ impl Search<'_> {
                 .iter()
                 .filter(|&&r| !regions[r].frozen && regions[r].faces.len() >= 2 * MIN_FACES)
                 .map(|&r| {
-                    let mass: f64 = crossing[r].iter().map(|&k| outcomes[k as usize].clipped()).sum();
+                    let mass: f64 = crossing[r]
+                        .iter()
+                        .filter_map(|&k| {
+                            let (o, p) = (outcomes.get(k as usize)?, self.probes.get(k as usize)?);
+                            matches!(self.share(r, o, p, &labels), Share::Blamed).then(|| o.clipped())
+                        })
+                        .sum();
                     let geo = self.budget.geometric.map_or(0.0, |g| (errors[r].geometric / g - 1.0).max(0.0));
                     (mass + geo * regions[r].faces.len() as f64, r)
                 })
@@ -188,9 +203,10 @@ impl Search<'_> {
                 let (Ok(ra), Ok(rb)) = (self.child(&regions[d], a), self.child(&regions[d], b)) else {
                     continue;
                 };
-                let mut trial = model.clone();
-                trial.set(d as u32, self.sheets_of(d as u32, &ra));
-                trial.set(e, self.sheets_of(e, &rb));
+                let trial = model.with(vec![
+                    (d as u32, self.sheets_of(d as u32, &ra)),
+                    (e, self.sheets_of(e, &rb)),
+                ]);
                 let after_out = self.evaluate(&trial, affected.iter().map(|&k| k as usize));
                 let after: f64 = after_out.iter().map(Outcome::clipped).sum();
                 if std::env::var_os("LF_DEBUG").is_some() {
@@ -242,7 +258,7 @@ impl Search<'_> {
             for r in dirty {
                 let r = r as usize;
                 if let (Some(region), Some(c)) = (regions.get(r), crossing.get(r)) {
-                    errors[r] = self.error(region, c, &outcomes);
+                    errors[r] = self.error(r, region, c, &outcomes, &labels);
                 }
             }
         }
@@ -265,13 +281,24 @@ impl Search<'_> {
                         angle: CLIP,
                         carried: false,
                         exit: None,
+                        reach: 0,
+                        blame: None,
                     };
                 };
                 let t = model.leave(&p.entry, &p.inside, MAX_EVENTS as u32 + 1);
+                let got = t.faces.get(..t.events as usize).unwrap_or(&t.faces);
+                let reach = p.faces.iter().zip(got).take_while(|(a, b)| a == b).count();
+                let blame = if reach == p.faces.len() && reach == got.len() {
+                    None
+                } else {
+                    p.faces.get(reach).or(got.get(reach)).copied()
+                };
                 Outcome {
                     angle: angle(&t.direction, &p.truth),
                     carried: t.carried == Carried::Yes,
                     exit: t.first_exit,
+                    reach,
+                    blame,
                 }
             })
             .collect()
@@ -299,21 +326,22 @@ impl Search<'_> {
 
     /// A region's errors: the probes that cross it, and the distance of its faces to
     /// its caps.
-    fn error(&self, region: &Region, crossing: &[u32], outcomes: &[Outcome]) -> DomainError {
+    fn error(&self, r: usize, region: &Region, crossing: &[u32], outcomes: &[Outcome], labels: &[u32]) -> DomainError {
         let mut angles: Vec<f64> = Vec::with_capacity(crossing.len());
         let mut uncarried = 0usize;
         for &k in crossing {
-            let Some(o) = outcomes.get(k as usize) else {
+            let (Some(o), Some(p)) = (outcomes.get(k as usize), self.probes.get(k as usize)) else {
                 continue;
             };
-            if o.carried {
-                angles.push(o.angle);
-            } else {
-                uncarried += 1;
+            match self.share(r, o, p, labels) {
+                Share::Blamed if o.carried => angles.push(o.angle),
+                Share::Blamed => uncarried += 1,
+                Share::Passed => angles.push(if o.blame.is_none() { o.angle } else { 0.0 }),
+                Share::Unreached => {}
             }
         }
+        let rays = angles.len() + uncarried;
         angles.sort_unstable_by(f64::total_cmp);
-        let rays = crossing.len();
         let optical = quantile(&angles, QUANTILE);
         let optical_rms = if angles.is_empty() {
             0.0
@@ -335,6 +363,22 @@ impl Search<'_> {
             } else {
                 uncarried as f64 / rays as f64
             },
+        }
+    }
+
+    /// What probe `p` (with outcome `o`) means for region `r`: the caps' path parted
+    /// from the true one at one of its faces, passed its faces the way the true path
+    /// does, or parted before it reached them.
+    fn share(&self, r: usize, o: &Outcome, p: &Probe, labels: &[u32]) -> Share {
+        let of = |f: u32| labels.get(f as usize).is_some_and(|&l| l as usize == r);
+        if o.blame.is_some_and(of) {
+            return Share::Blamed;
+        }
+        let reached = p.faces.get(..o.reach).unwrap_or(&p.faces);
+        if reached.iter().any(|&f| of(f)) {
+            Share::Passed
+        } else {
+            Share::Unreached
         }
     }
 
@@ -560,6 +604,13 @@ impl Search<'_> {
         }
         if total > 0.0 { signed.abs() / total } else { 1.0 }
     }
+}
+
+/// What a probe means for a region (see [`Search::share`]).
+enum Share {
+    Blamed,
+    Passed,
+    Unreached,
 }
 
 /// A face waiting in the flood of a split.
