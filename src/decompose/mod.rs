@@ -185,6 +185,10 @@ pub struct DomainError {
     /// lets them out, or they bounce past the event limit), counted apart from the
     /// angles.
     pub uncarried: f64,
+    /// The angle all of those rays but the few the budget allows outside it stay
+    /// within (5% of them, and at least 2), radians; `+∞` when more of them than that
+    /// are uncarried. The budget's tolerance bounds this.
+    pub within: f64,
 }
 
 /// One lens domain.

@@ -36,7 +36,6 @@ use crate::fit::Lens;
 use crate::math::{Mat3, Vec3};
 use crate::mesh::Mesh;
 use crate::optics::snell::{Refraction, refract};
-use crate::optics::trace::sphere_roots;
 
 use super::{Decomposition, DomainKind};
 
@@ -52,12 +51,14 @@ pub(crate) struct Sheet {
     vertex: Vec3,
     /// The cap, in the sheet's frame.
     cap: Cap,
-    /// How far behind a ray's start its cap may be met and still count: the largest
-    /// distance of the sheet's vertices to the cap, doubled.
-    slack: f64,
+    /// Every face lies within this distance of the cap along the frame's `z`.
+    band: f64,
     /// World bounds of the faces, padded by `slack`.
     lo: Vec3,
     hi: Vec3,
+    /// A cone holding every face's outward geometric normal: its unit axis and the
+    /// sine of its half-angle (above 1 when the cone is wider than a hemisphere).
+    cone: (Vec3, f64),
     /// The grid across the lens plane (in the frame with the cap's vertex at the origin).
     grid: Grid,
     /// The sheet's triangles.
@@ -181,13 +182,18 @@ impl Grid {
         self.index(y, 1) * self.n[0] + self.index(x, 0)
     }
 
-    /// The triangles listed in the cell of `(x, y)`; none outside the grid.
-    fn at(&self, x: f64, y: f64) -> &[u32] {
+    /// Whether `(x, y)` lies over the grid.
+    fn covers(&self, x: f64, y: f64) -> bool {
         let inside = |v: f64, k: usize| {
             let u = (v - self.lo[k]) * self.inv_cell[k];
             u >= 0.0 && (u < self.n[k] as f64 || (self.inv_cell[k] == 0.0 && v == self.lo[k]))
         };
-        if !(inside(x, 0) && inside(y, 1)) {
+        inside(x, 0) && inside(y, 1)
+    }
+
+    /// The triangles listed in the cell of `(x, y)`; none outside the grid.
+    fn at(&self, x: f64, y: f64) -> &[u32] {
+        if !self.covers(x, y) {
             return &[];
         }
         let c = self.index(y, 1) * self.n[0] + self.index(x, 0);
@@ -249,29 +255,60 @@ impl Sheet {
         best.map(|(_, f)| f)
     }
 
-    /// Where the ray from world `o` along unit `d` meets the sheet, going out of the
-    /// glass (`leaving`) or into it: the first cap hit ahead of `from` (a parameter
-    /// along the ray) with a face under it that faces the right way, and before `until`.
-    fn event(&self, o: &Vec3, d: &Vec3, leaving: bool, from: f64, until: f64) -> Option<Event> {
+    /// The ray from world `o` along unit `d` in the sheet's frame, with where it meets
+    /// the cap ahead: `None` when no face of the sheet faces the way the ray must cross
+    /// it (out of the glass when `leaving`), or it neither starts within the sheet's
+    /// band (every face lies within `band` of the cap) nor meets the cap ahead.
+    fn approach(&self, o: &Vec3, d: &Vec3, leaving: bool) -> Option<Approach> {
+        dbg_count(0);
+        if !self.faces_way(d, leaving) {
+            return None;
+        }
         let q = self.rotation * (o - self.vertex);
         let u = self.rotation * d;
-        // Near the start first, when it lies among the sheet's faces (the far side of
-        // a thin wall lies there), then where the ray meets the cap.
-        let near = (0..3).all(|k| o[k] >= self.lo[k] && o[k] <= self.hi[k]);
-        if near {
-            if let Some(hit) = self.cross_cell(&q, &q, &u, leaving, from, until) {
+        let (fa, fb, fc) = self.cap.along(&q, &u);
+        // Starting within the band and over the faces: the far side of a thin wall.
+        let near = fc.abs() <= self.band && self.grid.covers(q.x, q.y);
+        let roots = quadratic(fa, fb, fc).map(|t| {
+            let x = q + u * t;
+            if t >= 0.0 && self.grid.covers(x.x, x.y) { t } else { f64::NAN }
+        });
+        let first = if near { 0.0 } else { roots[0].min(roots[1]) };
+        (near || !roots[0].is_nan() || !roots[1].is_nan()).then_some(Approach {
+            q,
+            u,
+            near,
+            roots,
+            bound: first,
+        })
+    }
+
+    /// Whether some face of the sheet may face the way a ray along `d` must cross it
+    /// (out of the glass when `leaving`: along its outward normal).
+    fn faces_way(&self, d: &Vec3, leaving: bool) -> bool {
+        let along = d.dot(&self.cone.0);
+        if leaving { along >= -self.cone.1 } else { along <= self.cone.1 }
+    }
+
+    /// Where the ray of `a` crosses one of the sheet's faces the right way with
+    /// `from ≤ t < until`: the faces of the cell where it starts (when it starts near
+    /// them), then of the cell where it meets the cap; from there, the plane of the
+    /// face under the point moves it on toward the faces, for at most [`STEPS`] cells.
+    fn event(&self, a: &Approach, leaving: bool, from: f64, until: f64) -> Option<Event> {
+        let (q, u) = (&a.q, &a.u);
+        let g = &self.grid;
+        if a.near {
+            if let Some(hit) = self.cross_cell(g.at(q.x, q.y), q, u, leaving, from, until) {
                 return Some(hit);
             }
         }
-        for t0 in self.cap.roots(&q, &u) {
-            if !(t0 >= -self.slack && t0 < until + self.slack) {
+        for t0 in a.roots {
+            if !(t0 < until + self.band) {
                 continue;
             }
-            // From the cap's hit, toward the faces: the first face of the cell the ray
-            // crosses is the hit; else the plane of the face under the point moves it.
             let mut x = q + u * t0;
-            for _ in 0..=STEPS {
-                if let Some(hit) = self.cross_cell(&x, &q, &u, leaving, from, until) {
+            for _ in 0..STEPS {
+                if let Some(hit) = self.cross_cell(g.at(x.x, x.y), q, u, leaving, from, until) {
                     return Some(hit);
                 }
                 let Some(f) = self.look_up(&x) else {
@@ -282,9 +319,9 @@ impl Sheet {
                 };
                 let [a, b, c] = &tri.p;
                 let np = (b - a).cross(&(c - a));
-                let tp = np.dot(&(a - q)) / np.dot(&u);
+                let tp = np.dot(&(a - q)) / np.dot(u);
                 let next = q + u * tp;
-                if !tp.is_finite() || self.grid.cell(next.x, next.y) == self.grid.cell(x.x, x.y) {
+                if !tp.is_finite() || g.cell(next.x, next.y) == g.cell(x.x, x.y) {
                     break;
                 }
                 x = next;
@@ -293,13 +330,13 @@ impl Sheet {
         None
     }
 
-    /// The first face listed in the cell of the sheet-frame point `x` that the ray
+    /// The first of the faces `items` (a cell's) that the ray
     /// `q + t·u` crosses with `from ≤ t < until`, the right way (out of the glass when
     /// `leaving`: along the face's outward geometric normal): its `t` and unit outward
     /// shading normal (world) there.
     fn cross_cell(
         &self,
-        x: &Vec3,
+        items: &[u32],
         q: &Vec3,
         u: &Vec3,
         leaving: bool,
@@ -307,8 +344,9 @@ impl Sheet {
         until: f64,
     ) -> Option<Event> {
         let world = self.rotation.transpose() * u;
+        dbg_count(1);
         let mut best: Option<Event> = None;
-        for &k in self.grid.at(x.x, x.y) {
+        for &k in items {
             let Some(tri) = self.tris.get(k as usize) else {
                 continue;
             };
@@ -316,6 +354,7 @@ impl Sheet {
                 continue;
             }
             let limit = best.map_or(until, |b| b.t);
+            dbg_count(2);
             let Some((t, b1, b2)) = ray_triangle(q, u, &tri.p) else {
                 continue;
             };
@@ -335,6 +374,20 @@ impl Sheet {
     }
 }
 
+/// A ray about to meet a sheet (see [`Sheet::approach`]).
+#[derive(Clone, Copy, Debug)]
+struct Approach {
+    /// The ray's origin and direction in the sheet's frame.
+    q: Vec3,
+    u: Vec3,
+    /// It starts within the sheet's band, over its faces.
+    near: bool,
+    /// Where it meets the cap ahead, over the faces (`NaN`: not there).
+    roots: [f64; 2],
+    /// No crossing of the sheet lies before this parameter.
+    bound: f64,
+}
+
 /// Where a ray crosses a face of a sheet.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Event {
@@ -346,6 +399,12 @@ struct Event {
     face: u32,
     /// Its domain.
     domain: u32,
+}
+
+thread_local! {
+    /// The candidate sheets of one search, kept from search to search.
+    static CANDIDATES: std::cell::RefCell<Vec<(f64, u32, Approach)>> =
+        const { std::cell::RefCell::new(Vec::new()) };
 }
 
 /// The smallest `f32` above `v` (`v` for NaN and `+∞`).
@@ -360,8 +419,9 @@ fn next_up_f32(v: f32) -> f32 {
     f32::from_bits(if v > 0.0 { bits + 1 } else { bits - 1 })
 }
 
-/// Steps a cap's hit may take toward the faces before the search gives up.
-const STEPS: usize = 3;
+/// Cells a search tries from each place the ray meets a sheet's cap, at most: a cap
+/// that lies close to its faces brings the ray to them at once; a coarse one may not.
+const STEPS: usize = 2;
 
 /// Möller–Trumbore in `f64`: `(t, b1, b2)` where the line `q + t·u` crosses the
 /// triangle `p` (barycentrics of its second and third corners), either side.
@@ -515,15 +575,15 @@ impl<'a> Source<'a> {
         kind: DomainKind,
         along: bool,
     ) -> Vec<Sheet> {
-        let sides: Vec<(bool, f64, f64)> = match kind {
-            // (faces along the axis, curvature, vertex z)
-            DomainKind::Lens => vec![(false, lens.rho1, lens.v1), (true, lens.rho2, lens.v2())],
-            DomainKind::Shell => vec![(along, lens.rho1, lens.v1)],
+        // Whether each sheet holds the faces whose outward normals point along the axis.
+        let sides: &[bool] = match kind {
+            DomainKind::Lens => &[false, true],
+            DomainKind::Shell => &[along],
         };
         let shell = kind == DomainKind::Shell;
         sides
-            .into_iter()
-            .filter_map(|side| sheet(self, faces, lens, id, side, shell))
+            .iter()
+            .filter_map(|&side| sheet(self, faces, lens, id, side, shell))
             .collect()
     }
 }
@@ -578,7 +638,9 @@ impl Sheets {
         }
     }
 
-    /// The first event ahead of `p` (beyond `eps`) along `d` over every sheet.
+    /// The first event ahead of `p` (beyond `eps`) along `d` over every sheet: the
+    /// sheets whose bounds the ray crosses, tried in the order of the earliest crossing
+    /// their caps allow, until the next could only come after the best found.
     fn next_event(&self, p: &Vec3, d: &Vec3, inside: bool, eps: f64) -> Option<Event> {
         let b = self.bvh.as_ref()?;
         let o = (p - b.center) / b.scale;
@@ -588,28 +650,32 @@ impl Sheets {
             0.0,
             f32::INFINITY,
         );
-        let mut best: Option<Event> = None;
-        let mut record = obvhs::ray::RayHit::none();
-        b.bvh.ray_traverse(ray, &mut record, |_, id| {
-            let Some(s) = b
-                .bvh
-                .primitive_indices
-                .get(id)
-                .and_then(|&k| self.sheets.get(k as usize))
-            else {
-                return f32::INFINITY;
-            };
-            let until = best.map_or(f64::INFINITY, |e| e.t);
-            match s.event(p, d, inside, eps, until) {
-                Some(e) => {
-                    best = Some(e);
-                    // Rounded up, so the traversal never prunes a box as near.
-                    next_up_f32((e.t / b.scale) as f32)
+        CANDIDATES.with_borrow_mut(|found| {
+            found.clear();
+            let mut record = obvhs::ray::RayHit::none();
+            b.bvh.ray_traverse(ray, &mut record, |_, id| {
+                if let Some(k) = b.bvh.primitive_indices.get(id) {
+                    if let Some(s) = self.sheets.get(*k as usize) {
+                        if let Some(a) = s.approach(p, d, inside) {
+                            found.push((a.bound, *k, a));
+                        }
+                    }
                 }
-                None => f32::INFINITY,
+                f32::INFINITY
+            });
+            found.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+            let mut best: Option<Event> = None;
+            for (bound, k, a) in found.iter() {
+                let until = best.map_or(f64::INFINITY, |e| e.t);
+                if *bound >= until + self.sheets.get(*k as usize).map_or(0.0, |s| s.band) {
+                    break;
+                }
+                if let Some(e) = self.sheets.get(*k as usize).and_then(|s| s.event(a, inside, eps, until)) {
+                    best = Some(e);
+                }
             }
-        });
-        best
+            best
+        })
     }
 
     /// Number of sheets.
@@ -626,6 +692,7 @@ impl Sheets {
     /// `dir`, followed out through the sheets (see the module docs), for at most
     /// `max_events` refractions and reflections.
     pub fn leave(&self, point: &Vec3, dir: &Vec3, max_events: u32) -> SheetTrace {
+        dbg_count(3);
         let mut p = *point;
         let mut d = *dir;
         let mut inside = true;
@@ -638,6 +705,7 @@ impl Sheets {
         };
         let eps = 1e-9 * (self.scale + p.amax());
         while out.events < max_events {
+            dbg_count(4);
             let best = self.next_event(&p, &d, inside, eps);
             let Some(Event {
                 t,
@@ -683,7 +751,7 @@ fn sheet(
     faces: &[u32],
     lens: &Lens,
     domain: u32,
-    (along, rho, z0): (bool, f64, f64),
+    along: bool,
     shell: bool,
 ) -> Option<Sheet> {
     let (mesh, normals, outward) = (src.mesh, src.normals, src.outward);
@@ -734,48 +802,62 @@ fn sheet(
         }
     }
     let vertex = lens.center + lens.rotation.transpose() * mid;
-    let cap = if SPHERE_CAPS {
-        Cap::Sphere {
-            rho,
-            z0: z0 - mid.z,
-            x0: -mid.x,
-            y0: -mid.y,
-        }
-    } else {
-        Cap::fit(&out, &lens.rotation)
-    };
-    let dist = out
+    let cap = Cap::fit(&out, &lens.rotation);
+    // The vertices' distance to the cap, and the sag of the cap over each flat face:
+    // a bound on how far any point of a face lies from the cap.
+    let curvature = cap.curvature();
+    let band = out
         .iter()
-        .flat_map(|t| t.p.iter())
-        .map(|q| cap.distance(q))
-        .fold(0.0f64, f64::max);
-    let slack = 2.0 * dist + 1e-9 * (hi - lo).amax();
-    let pad = Vec3::repeat(slack);
+        .map(|t| {
+            let edge = (0..3)
+                .map(|k| (t.p[k] - t.p[(k + 1) % 3]).xy().norm_squared())
+                .fold(0.0f64, f64::max);
+            t.p.iter().map(|q| cap.distance(q)).fold(0.0f64, f64::max) + 0.25 * curvature * edge
+        })
+        .fold(0.0f64, f64::max)
+        * (1.0 + 1e-9)
+        + 1e-9 * (hi - lo).amax();
+    let pad = Vec3::repeat(1e-9 * (hi - lo).amax());
     Some(Sheet {
         domain,
         rotation: lens.rotation,
         vertex,
         cap,
-        slack,
+        band,
         lo: lo - pad,
         hi: hi + pad,
+        cone: normal_cone(&out),
         grid: Grid::new(&out),
         tris: out,
     })
 }
 
-/// Whether sheets take their lens's spherical caps rather than their own quadrics.
-const SPHERE_CAPS: bool = false;
-
-/// The surface a sheet's rays meet, in the sheet's frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum Cap {
-    /// The lens's sphere of curvature `rho` with its vertex at `(x0, y0, z0)`, on the
-    /// vertex side of its equator.
-    Sphere { rho: f64, x0: f64, y0: f64, z0: f64 },
-    /// The height field `z = k0 x² + k1 xy + k2 y² + k3 x + k4 y + k5`.
-    Quadric([f64; 6]),
+/// A cone around the faces' outward geometric normals: the area-weighted mean
+/// direction, and the sine of the largest angle from it (a tight bound needs no
+/// more: it only lets [`Sheet::event`] skip sheets no ray can cross the right way).
+fn normal_cone(tris: &[SheetTri]) -> (Vec3, f64) {
+    let mean: Vec3 = tris.iter().map(|t| t.ng * area(t)).sum();
+    let Some(axis) = mean.try_normalize(0.0) else {
+        return (Vec3::z(), 2.0);
+    };
+    // With every normal within α ≤ 90° of the axis, some face has d·n > 0 only if
+    // d·axis > −sin α (and d·n < 0 only if d·axis < sin α).
+    let min_cos = tris.iter().map(|t| t.ng.dot(&axis)).fold(1.0f64, f64::min);
+    let sin = if min_cos >= 0.0 {
+        (1.0 - min_cos * min_cos).max(0.0).sqrt()
+    } else {
+        2.0
+    };
+    // Rounding margin.
+    (axis, sin + 1e-9)
 }
+
+/// The surface that stands for a sheet's faces, in the sheet's frame: the height field
+/// `z = k0 x² + k1 xy + k2 y² + k3 x + k4 y + k5`, a cap with two principal curvatures
+/// (the paper's Weingarten analysis, Sec. 3), where a sphere cannot follow a
+/// cylinder-like part.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Cap([f64; 6]);
 
 impl Cap {
     /// The least-squares quadric height field through the corners of `tris` (their
@@ -795,7 +877,7 @@ impl Cap {
         }
         let scale = if wsum > 0.0 { (r2 / wsum).sqrt() } else { 0.0 };
         if !(scale > 0.0 && scale.is_finite()) {
-            return Cap::Quadric([0.0; 6]);
+            return Cap([0.0; 6]);
         }
         let mut m = nalgebra::Matrix6::<f64>::zeros();
         let mut v = nalgebra::Vector6::<f64>::zeros();
@@ -817,64 +899,48 @@ impl Cap {
             }
         }
         let Some(svd) = nalgebra::SVD::try_new(m, true, true, f64::EPSILON, 200) else {
-            return Cap::Quadric([0.0; 6]);
+            return Cap([0.0; 6]);
         };
         let cut = svd.singular_values.max() * 1e-12;
         let Ok(k) = svd.solve(&v, cut) else {
-            return Cap::Quadric([0.0; 6]);
+            return Cap([0.0; 6]);
         };
         if k.iter().any(|c| !c.is_finite()) {
-            return Cap::Quadric([0.0; 6]);
+            return Cap([0.0; 6]);
         }
         // Back from the scaled frame: z = s·Z(x/s, y/s).
-        Cap::Quadric([k[0] / scale, k[1] / scale, k[2] / scale, k[3], k[4], k[5] * scale])
+        Cap([k[0] / scale, k[1] / scale, k[2] / scale, k[3], k[4], k[5] * scale])
     }
 
-    /// The parameters at which the ray `q + t·u` meets the cap, ascending (`NaN` where
-    /// there is none).
-    fn roots(&self, q: &Vec3, u: &Vec3) -> [f64; 2] {
-        match *self {
-            Cap::Sphere { rho, x0, y0, z0 } => {
-                let p = q - Vec3::new(x0, y0, z0);
-                let mut r = sphere_roots(rho, &p, u);
-                for t in &mut r {
-                    // The cap is the sphere's half on the vertex side of its equator.
-                    if 1.0 - rho * (p.z + *t * u.z) <= 0.0 {
-                        *t = f64::NAN;
-                    }
-                }
-                r
-            }
-            Cap::Quadric(k) => {
-                let a = k[0] * u.x * u.x + k[1] * u.x * u.y + k[2] * u.y * u.y;
-                let b = 2.0 * k[0] * q.x * u.x
-                    + k[1] * (q.x * u.y + q.y * u.x)
-                    + 2.0 * k[2] * q.y * u.y
-                    + k[3] * u.x
-                    + k[4] * u.y
-                    - u.z;
-                let c = self.height(q.x, q.y) - q.z;
-                quadratic(a, b, c)
-            }
-        }
+    /// `(a, b, c)` with the cap's height above the ray `q + t·u` less the ray's own
+    /// height equal to `a t² + b t + c`.
+    fn along(&self, q: &Vec3, u: &Vec3) -> (f64, f64, f64) {
+        let k = &self.0;
+        let a = k[0] * u.x * u.x + k[1] * u.x * u.y + k[2] * u.y * u.y;
+        let b = 2.0 * k[0] * q.x * u.x
+            + k[1] * (q.x * u.y + q.y * u.x)
+            + 2.0 * k[2] * q.y * u.y
+            + k[3] * u.x
+            + k[4] * u.y
+            - u.z;
+        (a, b, self.height(q.x, q.y) - q.z)
     }
 
-    /// The cap's height over `(x, y)` (the quadric's; the sphere's along its axis, or
-    /// its equator's beyond it).
+    /// The cap's height over `(x, y)`.
     fn height(&self, x: f64, y: f64) -> f64 {
-        match *self {
-            Cap::Sphere { rho, x0, y0, z0 } => {
-                let r2 = (x - x0).powi(2) + (y - y0).powi(2);
-                let root = (1.0 - rho * rho * r2).max(0.0).sqrt();
-                z0 + rho * r2 / (1.0 + root)
-            }
-            Cap::Quadric(k) => k[0] * x * x + k[1] * x * y + k[2] * y * y + k[3] * x + k[4] * y + k[5],
-        }
+        let k = &self.0;
+        k[0] * x * x + k[1] * x * y + k[2] * y * y + k[3] * x + k[4] * y + k[5]
     }
 
     /// How far the point `q` lies from the cap along the frame's `z`.
     fn distance(&self, q: &Vec3) -> f64 {
         (q.z - self.height(q.x, q.y)).abs()
+    }
+
+    /// A bound on the cap's second derivative along any direction of the plane, halved:
+    /// `|k0| + |k1| + |k2|`.
+    fn curvature(&self) -> f64 {
+        self.0[0].abs() + self.0[1].abs() + self.0[2].abs()
     }
 }
 
@@ -909,3 +975,7 @@ fn quadratic(a: f64, b: f64, c: f64) -> [f64; 2] {
     r
 }
 
+
+pub static DBG: [std::sync::atomic::AtomicU64; 8] = [const { std::sync::atomic::AtomicU64::new(0) }; 8];
+fn dbg_count(i: usize) { DBG[i].fetch_add(1, std::sync::atomic::Ordering::Relaxed); }
+pub fn dbg_print() { let v: Vec<u64> = DBG.iter().map(|a| a.load(std::sync::atomic::Ordering::Relaxed)).collect(); eprintln!("events {} cells {} tris {} leaves {} searches {}", v[0], v[1], v[2], v[3], v[4]); }

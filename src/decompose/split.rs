@@ -212,12 +212,23 @@ impl Search<'_> {
                 if std::env::var_os("LF_DEBUG").is_some() {
                     eprintln!("split {d} w {w} ({} faces) -> {} {:?} / {} {:?}: affected {} before {before:.2} after {after:.2}", regions[d].faces.len(), ra.faces.len(), ra.kind, rb.faces.len(), rb.kind, affected.len());
                 }
-                if after < before || affected.is_empty() {
+                // Worth a domain: at least one probe's clipped error, and a twentieth.
+                if after < before - (CLIP).max(0.05 * before) || affected.is_empty() {
                     chosen = Some((ra, rb, trial, after_out));
                     break;
                 }
             }
             let Some((ra, rb, trial, after_out)) = chosen else {
+                if std::env::var_os("LF_DEBUG3").is_some() {
+                    let mut v: Vec<String> = Vec::new();
+                    for &k in &crossing[d] {
+                        let (o, p) = (&outcomes[k as usize], &self.probes[k as usize]);
+                        if matches!(self.share(d, o, p, &labels), Share::Blamed) {
+                            v.push(format!("r{}/{} {} {:.3}", o.reach, p.faces.len(), if o.carried {"c"} else {"U"}, o.angle.to_degrees()));
+                        }
+                    }
+                    eprintln!("frozen {d}: {} faces, rays {} within {:.4} blamed {}: {}", regions[d].faces.len(), errors[d].rays, errors[d].within, v.len(), v.join(", "));
+                }
                 regions[d].frozen = true;
                 continue;
             };
@@ -349,6 +360,17 @@ impl Search<'_> {
             (angles.iter().map(|a| a * a).sum::<f64>() / angles.len() as f64).sqrt()
         };
         let optical_max = angles.last().copied().unwrap_or(0.0);
+        // All but the allowed outliers (uncarried rays counting as beyond any angle).
+        let allowed = outliers(rays);
+        let within = if uncarried > allowed {
+            f64::INFINITY
+        } else {
+            let keep = rays - allowed;
+            keep.checked_sub(1)
+                .and_then(|k| angles.get(k))
+                .copied()
+                .unwrap_or(0.0)
+        };
         let (geometric, geometric_rms, geometric_max) = self.geometric(region);
         DomainError {
             optical,
@@ -358,6 +380,7 @@ impl Search<'_> {
             geometric_rms,
             geometric_max,
             rays,
+            within,
             uncarried: if rays == 0 {
                 0.0
             } else {
@@ -382,12 +405,12 @@ impl Search<'_> {
         }
     }
 
-    /// Whether a region's errors are within the budget: the quantile of its probes'
-    /// angles within the tolerance, no more of them uncarried than the quantile leaves
-    /// out, and (when the budget sets one) its geometric error within bounds.
+    /// Whether a region's errors are within the budget: all but [`outliers`] of its
+    /// probes carried and within the tolerance, and (when the budget sets one) its
+    /// geometric error within bounds.
     pub(crate) fn meets(&self, e: &DomainError) -> bool {
         let tol = self.budget.tolerance;
-        (tol == f64::INFINITY || (e.optical <= tol && e.uncarried <= 1.0 - QUANTILE))
+        (tol == f64::INFINITY || e.within <= tol)
             && self.budget.geometric.is_none_or(|g| e.geometric <= g)
     }
 
@@ -657,6 +680,16 @@ fn centre(feats: &[[f64; 6]], weights: &[f64], pick: impl Fn(usize) -> bool) -> 
     }
     (total > 0.0).then(|| sum.map(|v| v / total))
 }
+
+/// How many of a domain's `rays` may lie outside the tolerance (or be uncarried) and
+/// the domain still meet its budget: 5%, and never fewer than [`MIN_OUTLIERS`], so
+/// that a domain crossed by a handful of rays is not judged on one of them.
+pub(crate) fn outliers(rays: usize) -> usize {
+    (rays * (100 - (QUANTILE * 100.0).round() as usize) / 100).max(MIN_OUTLIERS)
+}
+
+/// See [`outliers`].
+const MIN_OUTLIERS: usize = 2;
 
 /// The value below which a fraction `q` of the sorted `values` lie (0 for none).
 fn quantile(sorted: &[f64], q: f64) -> f64 {
