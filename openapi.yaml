@@ -461,13 +461,13 @@ components:
           description: The domain's errors are within the budget.
         error:
           type: object
-          description: The domain's errors; absent for a single fitted lens.
+          description: The domain's errors, measured on probe rays traced exactly through the mesh.
           additionalProperties: false
-          required: [optical, optical_rms, optical_max, geometric, geometric_rms, geometric_max]
+          required: [optical, optical_rms, optical_max, geometric, geometric_rms, geometric_max, rays, uncarried]
           properties:
             optical:
               type: number
-              description: The optical error the tolerance bounds (95% of the flux), radians.
+              description: "The optical error the tolerance bounds: the exit-direction error that the probe rays crossing the domain stay within, all but 5% of them (and at least 2), radians."
             optical_rms:
               type: number
             optical_max:
@@ -479,6 +479,15 @@ components:
               type: number
             geometric_max:
               type: number
+            rays:
+              type: integer
+              minimum: 0
+              description: The probe rays crossing the domain that the optical errors are measured on.
+            uncarried:
+              type: number
+              minimum: 0
+              maximum: 1
+              description: The share of those rays that the domain's caps cannot carry out of the glass (counted apart from the angles).
     Lens:
       type: object
       additionalProperties: false

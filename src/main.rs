@@ -320,7 +320,6 @@ fn render(args: &RenderArgs) -> Result<ExitCode> {
     std::mem::forget(prepared);
     std::mem::forget(scene);
     std::mem::forget(frame);
-    if std::env::var_os("LF_DEBUG").is_some() { lensfit::decompose::sheet::dbg_print(); }
     Ok(ExitCode::SUCCESS)
 }
 

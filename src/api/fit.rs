@@ -73,6 +73,12 @@ pub struct DomainErrorDto {
     pub geometric_rms: f64,
     /// Largest distance to the lens, world units.
     pub geometric_max: f64,
+    /// Probe rays crossing the domain, which the optical errors are measured on.
+    #[serde(default)]
+    pub rays: usize,
+    /// Share of those rays the caps cannot carry out of the glass (counted apart).
+    #[serde(default)]
+    pub uncarried: f64,
 }
 
 /// Mesh counts and bounds.
@@ -144,6 +150,8 @@ impl From<&DomainError> for DomainErrorDto {
             geometric: e.geometric,
             geometric_rms: e.geometric_rms,
             geometric_max: e.geometric_max,
+            rays: e.rays,
+            uncarried: e.uncarried,
         }
     }
 }
@@ -346,26 +354,27 @@ impl FitResponse {
     }
 
     /// The answer for a mesh with `stats` split into the domains of `d` under
-    /// `budget`, lenses of index `ior`; with `assignments`, the face → domain map too.
+    /// `budget` (`None`: one lens per separate solid, no budget), lenses of index `ior`;
+    /// with `assignments`, the face → domain map too.
     pub fn from_decomposition(
         stats: &MeshStats,
         ior: f64,
         d: &Decomposition,
-        budget: &Budget,
+        budget: Option<&Budget>,
         assignments: bool,
     ) -> FitResponse {
         FitResponse {
             mesh: stats.into(),
             ior,
             domains: d.domains.iter().map(DomainDto::from_domain).collect(),
-            budget: Some(BudgetDto {
-                tolerance: budget.tolerance,
-                geometric_tolerance: budget.geometric,
-                max_domains: budget.max_domains,
+            budget: budget.map(|b| BudgetDto {
+                tolerance: b.tolerance,
+                geometric_tolerance: b.geometric,
+                max_domains: b.max_domains,
             }),
             meets_budget: d.meets_budget(),
             limited: d.limited(),
-            stopped_by: Some(d.stopped.name().to_string()),
+            stopped_by: budget.map(|_| d.stopped.name().to_string()),
             assignments: assignments.then(|| d.assignment.clone()),
         }
     }

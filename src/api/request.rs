@@ -10,7 +10,7 @@
 use crate::api::fit::FitResponse;
 use crate::decompose::{self, Budget, Decomposition};
 use crate::error::{Error, Result};
-use crate::fit::{self, FitConfig};
+use crate::fit::FitConfig;
 use crate::math::Vec3;
 use crate::mesh::Mesh;
 
@@ -104,9 +104,16 @@ impl FitRequest {
         let ior = cfg.ior();
         // Statistics and fit read the mesh independently: run them side by side.
         match self.budget() {
+            // One lens per separate solid.
             None => {
-                let (stats, lens) = rayon::join(|| mesh.stats(), || fit::fit_lens(mesh, &cfg));
-                Ok((FitResponse::new(&stats, ior, &[lens?]), None))
+                let (stats, d) = rayon::join(
+                    || mesh.stats(),
+                    || decompose::decompose_with(mesh, &Budget::per_solid(), &cfg),
+                );
+                let d = d?;
+                let response =
+                    FitResponse::from_decomposition(&stats, ior, &d, None, self.assignments);
+                Ok((response, Some(d)))
             }
             Some(budget) => {
                 let (stats, d) = rayon::join(
@@ -114,8 +121,13 @@ impl FitRequest {
                     || decompose::decompose_with(mesh, &budget, &cfg),
                 );
                 let d = d?;
-                let response =
-                    FitResponse::from_decomposition(&stats, ior, &d, &budget, self.assignments);
+                let response = FitResponse::from_decomposition(
+                    &stats,
+                    ior,
+                    &d,
+                    Some(&budget),
+                    self.assignments,
+                );
                 Ok((response, Some(d)))
             }
         }

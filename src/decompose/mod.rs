@@ -128,6 +128,18 @@ impl Budget {
     }
 }
 
+impl Budget {
+    /// No optical or geometric limit and no limit on the count: one lens per separate
+    /// solid (what `lensfit fit` answers without a budget flag).
+    pub fn per_solid() -> Budget {
+        Budget {
+            tolerance: f64::INFINITY,
+            geometric: None,
+            max_domains: usize::MAX,
+        }
+    }
+}
+
 impl Default for Budget {
     /// [`Budget::DEFAULT_TOLERANCE`], no geometric limit, [`Budget::DEFAULT_MAX_DOMAINS`].
     fn default() -> Budget {
@@ -163,8 +175,9 @@ impl DomainKind {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DomainError {
     /// The optical error the budget's tolerance bounds: the angle between the exact
-    /// exit direction and the one through the caps that 95% of the probe rays crossing
-    /// the domain (those the caps carry) stay within, radians (0 when none cross it).
+    /// exit direction and the one through the caps that the probe rays crossing the
+    /// domain (those the caps carry) stay within, all but 5% of them (and at least 2),
+    /// radians (0 when none cross it).
     pub optical: f64,
     /// RMS of those angles, radians.
     pub optical_rms: f64,
@@ -185,10 +198,9 @@ pub struct DomainError {
     /// lets them out, or they bounce past the event limit), counted apart from the
     /// angles.
     pub uncarried: f64,
-    /// The angle all of those rays but the few the budget allows outside it stay
-    /// within (5% of them, and at least 2), radians; `+∞` when more of them than that
-    /// are uncarried. The budget's tolerance bounds this.
-    pub within: f64,
+    /// Whether all of those rays but the few the budget allows (5% of them, and at least
+    /// 2) are carried and within the budget's tolerance.
+    pub within: bool,
 }
 
 /// One lens domain.
@@ -290,6 +302,10 @@ pub struct Seen<'a> {
     /// The unit corner shading normals the domains are judged with (one triple per
     /// triangle); `None`: the mesh's own, else smooth normals that keep creases.
     pub normals: Option<&'a [[Vec3; 3]]>,
+    /// The domains will render under `paraxial-lens`: judge them by eq. 8 through
+    /// their lenses from the probes' origin, rather than by the way out through their
+    /// caps (`exact-lens`).
+    pub paraxial: bool,
 }
 
 /// [`decompose_with`] for the view `seen` (a renderer's camera).
@@ -378,6 +394,7 @@ pub fn decompose_seen(
         graph: &graph,
         src,
         probes: &[],
+        paraxial: seen.paraxial,
         part_size,
         centroid,
         normal,

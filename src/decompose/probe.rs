@@ -31,6 +31,11 @@ pub enum View {
 /// One exact path through the mesh.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Probe {
+    /// The ray as it started, toward the mesh: origin and unit direction.
+    pub(crate) origin: Vec3,
+    pub(crate) dir: Vec3,
+    /// The face it entered the glass by.
+    pub(crate) entry_face: u32,
     /// Where it entered the glass (on the surface).
     pub(crate) entry: Vec3,
     /// Its unit direction inside after the entry refraction.
@@ -115,6 +120,9 @@ fn trace(tm: &TriangleMesh, origin: Vec3, dir: Vec3, ior: f64) -> Option<Probe> 
     loop {
         let Some(hit) = tm.intersect(&ray, f64::INFINITY) else {
             return Some(Probe {
+                origin,
+                dir,
+                entry_face: first.part,
                 entry: first.p,
                 inside,
                 truth: ray.dir,

@@ -298,6 +298,57 @@ impl DomainLenses {
         out
     }
 
+    /// One domain: the faces `faces` of `mesh` with their lens, kind and (for a shell)
+    /// outward side along the axis, clipped to their footprint as
+    /// [`DomainLenses::with_footprints`] clips each domain.
+    pub(crate) fn one(mesh: &Mesh, faces: &[u32], lens: &Lens, kind: DomainKind) -> DomainLenses {
+        let mut out = DomainLenses::from_parts(&[(*lens, kind)]);
+        out.footprints = vec![Some(Footprint::new(mesh, faces, lens))];
+        out.outward = vec![match kind {
+            DomainKind::Lens => {
+                // Whether the faces, by their winding, face along the axis on the whole.
+                let axis = lens.axis();
+                let (p, t) = (mesh.positions(), mesh.triangles());
+                let flux: f64 = faces
+                    .iter()
+                    .filter_map(|&f| {
+                        let [a, b, c] = t.get(f as usize)?.map(|i| p.get(i as usize).copied());
+                        let (a, b, c) = (a?, b?, c?);
+                        Some((b - a).cross(&(c - a)).dot(&axis))
+                    })
+                    .sum();
+                flux > 0.0
+            }
+            DomainKind::Shell => outward_on_sphere(mesh, faces, lens),
+        }];
+        out
+    }
+
+    /// Puts the one domain of `one` at index `i` (replacing what is there, or after the
+    /// last when `i` is the count).
+    pub(crate) fn set(&mut self, i: usize, mut one: DomainLenses) {
+        let n = self.placed.len();
+        if i > n || one.placed.is_empty() {
+            return;
+        }
+        macro_rules! put {
+            ($f:ident) => {
+                if let Some(v) = one.$f.pop() {
+                    if i == n {
+                        self.$f.push(v);
+                    } else if let Some(slot) = self.$f.get_mut(i) {
+                        *slot = v;
+                    }
+                }
+            };
+        }
+        put!(placed);
+        put!(kinds);
+        put!(outward);
+        put!(bounds);
+        put!(footprints);
+    }
+
     /// Lens domains given directly (domain `i` is `lenses[i]`).
     pub fn from_lenses(lenses: &[Lens]) -> DomainLenses {
         let parts: Vec<(Lens, DomainKind)> =

@@ -260,7 +260,6 @@ impl Sheet {
     /// it (out of the glass when `leaving`), or it neither starts within the sheet's
     /// band (every face lies within `band` of the cap) nor meets the cap ahead.
     fn approach(&self, o: &Vec3, d: &Vec3, leaving: bool) -> Option<Approach> {
-        dbg_count(0);
         if !self.faces_way(d, leaving) {
             return None;
         }
@@ -344,7 +343,6 @@ impl Sheet {
         until: f64,
     ) -> Option<Event> {
         let world = self.rotation.transpose() * u;
-        dbg_count(1);
         let mut best: Option<Event> = None;
         for &k in items {
             let Some(tri) = self.tris.get(k as usize) else {
@@ -354,7 +352,6 @@ impl Sheet {
                 continue;
             }
             let limit = best.map_or(until, |b| b.t);
-            dbg_count(2);
             let Some((t, b1, b2)) = ray_triangle(q, u, &tri.p) else {
                 continue;
             };
@@ -407,17 +404,6 @@ thread_local! {
         const { std::cell::RefCell::new(Vec::new()) };
 }
 
-/// The smallest `f32` above `v` (`v` for NaN and `+∞`).
-fn next_up_f32(v: f32) -> f32 {
-    if v.is_nan() || v == f32::INFINITY {
-        return v;
-    }
-    if v == 0.0 {
-        return f32::from_bits(1);
-    }
-    let bits = v.to_bits();
-    f32::from_bits(if v > 0.0 { bits + 1 } else { bits - 1 })
-}
 
 /// Cells a search tries from each place the ray meets a sheet's cap, at most: a cap
 /// that lies close to its faces brings the ray to them at once; a coarse one may not.
@@ -692,7 +678,6 @@ impl Sheets {
     /// `dir`, followed out through the sheets (see the module docs), for at most
     /// `max_events` refractions and reflections.
     pub fn leave(&self, point: &Vec3, dir: &Vec3, max_events: u32) -> SheetTrace {
-        dbg_count(3);
         let mut p = *point;
         let mut d = *dir;
         let mut inside = true;
@@ -705,7 +690,6 @@ impl Sheets {
         };
         let eps = 1e-9 * (self.scale + p.amax());
         while out.events < max_events {
-            dbg_count(4);
             let best = self.next_event(&p, &d, inside, eps);
             let Some(Event {
                 t,
@@ -974,8 +958,3 @@ fn quadratic(a: f64, b: f64, c: f64) -> [f64; 2] {
     }
     r
 }
-
-
-pub static DBG: [std::sync::atomic::AtomicU64; 8] = [const { std::sync::atomic::AtomicU64::new(0) }; 8];
-fn dbg_count(i: usize) { DBG[i].fetch_add(1, std::sync::atomic::Ordering::Relaxed); }
-pub fn dbg_print() { let v: Vec<u64> = DBG.iter().map(|a| a.load(std::sync::atomic::Ordering::Relaxed)).collect(); eprintln!("events {} cells {} tris {} leaves {} searches {}", v[0], v[1], v[2], v[3], v[4]); }

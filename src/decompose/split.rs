@@ -23,6 +23,7 @@ use std::collections::BinaryHeap;
 use rayon::prelude::*;
 
 use super::probe::{MAX_EVENTS, Probe};
+use super::refract::DomainLenses;
 use super::sheet::{Carried, Sheets, Source};
 use super::{Budget, DomainError, DomainKind};
 use crate::error::{Error, Result};
@@ -30,6 +31,7 @@ use crate::fit::plane::{PrincipalAxes, lens_rotation, orient_axis};
 use crate::fit::surface::{Samples, SolverConfig, SurfaceFit, fit_side, geometric_distance};
 use crate::fit::{FitConfig, FitQuality, Lens, LensFit, fit_faces, fit_faces_along};
 use crate::math::{Mat3, Vec3};
+use crate::optics::trace::{Model, Status, TraceOptions};
 use crate::mesh::{Adjacency, Mesh};
 
 /// A probe's error counts at most this much (radians) in sums and comparisons, so that
@@ -43,6 +45,10 @@ const MIN_FACES: usize = 8;
 /// (relative to the domain's size) when a domain's faces are divided, in the order
 /// they are tried.
 const NORMAL_WEIGHTS: [f64; 3] = [0.5, 2.0, 0.1];
+/// Faces farther from a lens than this many RMS distances are left out of its refit.
+const OUTLIER_RMS: f64 = 3.0;
+/// Lloyd iterations over the halves' lenses when a split is for the shape.
+const LENS_LLOYD: usize = 10;
 /// Two-means iterations of a split.
 const LLOYD: usize = 5;
 /// Faces that face one way along an axis by more than this fraction of their
@@ -78,6 +84,9 @@ pub(crate) struct Search<'a> {
     pub(crate) graph: &'a Adjacency,
     pub(crate) src: Source<'a>,
     pub(crate) probes: &'a [Probe],
+    /// The domains are judged by eq. 8 through their lenses (the paraxial model),
+    /// rather than by the way out through their caps (`exact-lens`).
+    pub(crate) paraxial: bool,
     /// The size (bounding-box diagonal) of each face's part.
     pub(crate) part_size: Vec<f64>,
     pub(crate) centroid: Vec<Vec3>,
@@ -128,7 +137,13 @@ impl Search<'_> {
                 .map(|(r, region)| (r as u32, self.sheets_of(r as u32, region)))
                 .collect(),
         );
-        let mut outcomes: Vec<Outcome> = self.evaluate(&model, 0..self.probes.len());
+        let mut lenses = DomainLenses::from_lenses(&[]);
+        if self.paraxial {
+            for (r, region) in regions.iter().enumerate() {
+                lenses.set(r, self.lens_of(region));
+            }
+        }
+        let mut outcomes: Vec<Outcome> = self.evaluate(&model, &lenses, 0..self.probes.len());
         // Probes by the domains their true paths cross.
         let mut crossing = self.crossing(&labels, regions.len());
         let mut limited = false;
@@ -194,41 +209,62 @@ impl Search<'_> {
             affected.dedup();
             let before: f64 = affected.iter().map(|&k| outcomes[k as usize].clipped()).sum();
             let e = regions.len() as u32;
-            // The first division (of the weightings, in order) that lowers the error.
+            // A region over the geometric budget: of the divisions whose halves follow
+            // their faces more closely (its waist, and the others refined over their
+            // lenses), the one whose halves follow them best. Otherwise
+            // the first division (of the weightings, in order) that lowers the probes'
+            // error by at least one probe's clipped error and a twentieth.
+            let over_shape = self.budget.geometric.is_some_and(|g| errors[d].geometric > g);
             let mut chosen = None;
-            for &w in &NORMAL_WEIGHTS {
-                let Some((a, b)) = self.split(&regions[d], w) else {
+            let mut shaped: Option<(f64, Candidate)> = None;
+            // For the shape, the cut at the region's waist is tried first.
+            let waist = over_shape.then(|| self.waist(&regions[d])).flatten();
+            let divisions = waist.map(|w| (w, false)).into_iter().chain(
+                NORMAL_WEIGHTS
+                    .iter()
+                    .filter_map(|&w| self.split(&regions[d], w).map(|s| (s, true))),
+            );
+            for ((a, b), refine) in divisions {
+                let own = over_shape;
+                let (Ok(ra), Ok(rb)) = (self.child(&regions[d], a, own), self.child(&regions[d], b, own)) else {
                     continue;
                 };
-                let (Ok(ra), Ok(rb)) = (self.child(&regions[d], a), self.child(&regions[d], b)) else {
-                    continue;
+                // A cut for the shape follows the lenses' seam (the waist is one already).
+                let (ra, rb) = if over_shape && refine {
+                    self.lloyd(&regions[d], ra, rb)
+                } else {
+                    (ra, rb)
                 };
-                let trial = model.with(vec![
-                    (d as u32, self.sheets_of(d as u32, &ra)),
-                    (e, self.sheets_of(e, &rb)),
-                ]);
-                let after_out = self.evaluate(&trial, affected.iter().map(|&k| k as usize));
+                let (trial, trial_lenses) = if self.paraxial {
+                    let mut l = lenses.clone();
+                    l.set(d, self.lens_of(&ra));
+                    l.set(e as usize, self.lens_of(&rb));
+                    (model.clone(), l)
+                } else {
+                    let sheets = model.with(vec![
+                        (d as u32, self.sheets_of(d as u32, &ra)),
+                        (e, self.sheets_of(e, &rb)),
+                    ]);
+                    (sheets, lenses.clone())
+                };
+                let after_out =
+                    self.evaluate(&trial, &trial_lenses, affected.iter().map(|&k| k as usize));
                 let after: f64 = after_out.iter().map(Outcome::clipped).sum();
-                if std::env::var_os("LF_DEBUG").is_some() {
-                    eprintln!("split {d} w {w} ({} faces) -> {} {:?} / {} {:?}: affected {} before {before:.2} after {after:.2}", regions[d].faces.len(), ra.faces.len(), ra.kind, rb.faces.len(), rb.kind, affected.len());
-                }
-                // Worth a domain: at least one probe's clipped error, and a twentieth.
-                if after < before - (CLIP).max(0.05 * before) || affected.is_empty() {
-                    chosen = Some((ra, rb, trial, after_out));
+                let halves = self.geometric(&ra).0.max(self.geometric(&rb).0);
+                eprintln!("cand {} {} halves {halves} rho {:.4} {:.4} | {:.4} {:.4}", ra.faces.len(), rb.faces.len(), ra.fit.lens.rho1, ra.fit.lens.rho2, rb.fit.lens.rho1, rb.fit.lens.rho2);
+                let candidate = (ra, rb, trial, trial_lenses, after_out);
+                if over_shape {
+                    let closer = halves < 0.9 * errors[d].geometric;
+                    if closer && shaped.as_ref().is_none_or(|(h, _)| halves < *h) {
+                        shaped = Some((halves, candidate));
+                    }
+                } else if after < before - CLIP.max(0.05 * before) || affected.is_empty() {
+                    chosen = Some(candidate);
                     break;
                 }
             }
-            let Some((ra, rb, trial, after_out)) = chosen else {
-                if std::env::var_os("LF_DEBUG3").is_some() {
-                    let mut v: Vec<String> = Vec::new();
-                    for &k in &crossing[d] {
-                        let (o, p) = (&outcomes[k as usize], &self.probes[k as usize]);
-                        if matches!(self.share(d, o, p, &labels), Share::Blamed) {
-                            v.push(format!("r{}/{} {} {:.3}", o.reach, p.faces.len(), if o.carried {"c"} else {"U"}, o.angle.to_degrees()));
-                        }
-                    }
-                    eprintln!("frozen {d}: {} faces, rays {} within {:.4} blamed {}: {}", regions[d].faces.len(), errors[d].rays, errors[d].within, v.len(), v.join(", "));
-                }
+            let chosen = chosen.or(shaped.map(|(_, c)| c));
+            let Some((ra, rb, trial, trial_lenses, after_out)) = chosen else {
                 regions[d].frozen = true;
                 continue;
             };
@@ -239,7 +275,11 @@ impl Search<'_> {
             let mut dirty: Vec<u32> = affected
                 .iter()
                 .filter_map(|&k| self.probes.get(k as usize))
-                .flat_map(|p| p.faces.iter().filter_map(|&f| labels.get(f as usize).copied()))
+                .flat_map(|p| {
+                    std::iter::once(&p.entry_face)
+                        .chain(&p.faces)
+                        .filter_map(|&f| labels.get(f as usize).copied())
+                })
                 .collect();
             for &f in &rb.faces {
                 if let Some(l) = labels.get_mut(f as usize) {
@@ -247,6 +287,7 @@ impl Search<'_> {
                 }
             }
             model = trial;
+            lenses = trial_lenses;
             regions[d] = ra;
             regions.push(rb);
             // The parent's crossing probes, shared out between the halves.
@@ -257,7 +298,8 @@ impl Search<'_> {
                     continue;
                 };
                 for r in [d as u32, e] {
-                    if p.faces.iter().any(|&f| labels.get(f as usize) == Some(&r)) {
+                    let on = |f: &u32| labels.get(*f as usize) == Some(&r);
+                    if on(&p.entry_face) || p.faces.iter().any(on) {
                         crossing[r as usize].push(k);
                     }
                 }
@@ -282,11 +324,14 @@ impl Search<'_> {
     }
 
     /// Lets the probes `which` out through `model`.
-    fn evaluate(&self, model: &Sheets, which: impl Iterator<Item = usize>) -> Vec<Outcome> {
+    fn evaluate(&self, model: &Sheets, lenses: &DomainLenses, which: impl Iterator<Item = usize>) -> Vec<Outcome> {
         let which: Vec<usize> = which.collect();
         which
             .par_iter()
             .map(|&k| {
+                if self.paraxial {
+                    return self.paraxial_outcome(lenses, k);
+                }
                 let Some(p) = self.probes.get(k) else {
                     return Outcome {
                         angle: CLIP,
@@ -315,13 +360,40 @@ impl Search<'_> {
             .collect()
     }
 
+    /// Probe `k` through `lenses` by eq. 8, from where it started: its error is the
+    /// error of the domain it enters.
+    fn paraxial_outcome(&self, lenses: &DomainLenses, k: usize) -> Outcome {
+        let Some(p) = self.probes.get(k) else {
+            return Outcome {
+                angle: CLIP,
+                carried: false,
+                exit: None,
+                reach: 0,
+                blame: None,
+            };
+        };
+        let r = lenses.refract(&p.origin, &p.dir, Model::Paraxial, &TraceOptions::default());
+        let carried = r.status == Status::Ok && !r.inside && !r.crossed.is_empty();
+        Outcome {
+            angle: angle(&r.direction.normalize(), &p.truth),
+            carried,
+            exit: None,
+            reach: 0,
+            blame: Some(p.entry_face),
+        }
+    }
+
+    /// The lens of a region, as [`DomainLenses`] places it.
+    fn lens_of(&self, region: &Region) -> DomainLenses {
+        DomainLenses::one(self.mesh, &region.faces, &region.fit.lens, region.kind)
+    }
+
     /// For each region, the probes whose true path crosses one of its faces.
     fn crossing(&self, labels: &[u32], count: usize) -> Vec<Vec<u32>> {
         let mut out = vec![Vec::new(); count];
         for (k, p) in self.probes.iter().enumerate() {
-            let mut seen: Vec<u32> = p
-                .faces
-                .iter()
+            let mut seen: Vec<u32> = std::iter::once(&p.entry_face)
+                .chain(&p.faces)
                 .filter_map(|&f| labels.get(f as usize).copied())
                 .collect();
             seen.sort_unstable();
@@ -353,24 +425,23 @@ impl Search<'_> {
         }
         let rays = angles.len() + uncarried;
         angles.sort_unstable_by(f64::total_cmp);
-        let optical = quantile(&angles, QUANTILE);
+        // The angle all the carried rays but the allowed outliers stay within.
+        let optical = angles
+            .len()
+            .checked_sub(outliers(angles.len()) + 1)
+            .and_then(|k| angles.get(k))
+            .copied()
+            .unwrap_or(0.0);
         let optical_rms = if angles.is_empty() {
             0.0
         } else {
             (angles.iter().map(|a| a * a).sum::<f64>() / angles.len() as f64).sqrt()
         };
         let optical_max = angles.last().copied().unwrap_or(0.0);
-        // All but the allowed outliers (uncarried rays counting as beyond any angle).
-        let allowed = outliers(rays);
-        let within = if uncarried > allowed {
-            f64::INFINITY
-        } else {
-            let keep = rays - allowed;
-            keep.checked_sub(1)
-                .and_then(|k| angles.get(k))
-                .copied()
-                .unwrap_or(0.0)
-        };
+        // The budget: few enough rays outside the tolerance or not carried.
+        let tol = self.budget.tolerance;
+        let over = angles.iter().rev().take_while(|&&a| a > tol).count() + uncarried;
+        let within = tol == f64::INFINITY || over <= outliers(rays);
         let (geometric, geometric_rms, geometric_max) = self.geometric(region);
         DomainError {
             optical,
@@ -409,30 +480,16 @@ impl Search<'_> {
     /// probes carried and within the tolerance, and (when the budget sets one) its
     /// geometric error within bounds.
     pub(crate) fn meets(&self, e: &DomainError) -> bool {
-        let tol = self.budget.tolerance;
-        (tol == f64::INFINITY || e.within <= tol)
-            && self.budget.geometric.is_none_or(|g| e.geometric <= g)
+        e.within && self.budget.geometric.is_none_or(|g| e.geometric <= g)
     }
 
     /// The distances of a region's face centroids to its nearer cap: the 95% area
     /// quantile over its part's size, the area-weighted RMS and the largest.
     fn geometric(&self, region: &Region) -> (f64, f64, f64) {
-        let lens = &region.fit.lens;
         let mut pairs: Vec<(f64, f64)> = region
             .faces
             .iter()
-            .filter_map(|&f| {
-                let c = self.centroid.get(f as usize)?;
-                let a = *self.area.get(f as usize)?;
-                let q = lens.rotation * (c - lens.center);
-                let u = 0.5 * (q.x * q.x + q.y * q.y);
-                let d1 = geometric_distance(u, q.z, lens.v1, lens.rho1).abs();
-                let d = match region.kind {
-                    DomainKind::Shell => d1,
-                    DomainKind::Lens => d1.min(geometric_distance(u, q.z, lens.v2(), lens.rho2).abs()),
-                };
-                Some((d, a))
-            })
+            .filter_map(|&f| Some((self.face_distance(region, f)?, *self.area.get(f as usize)?)))
             .collect();
         let total: f64 = pairs.iter().map(|p| p.1).sum();
         let rms = if total > 0.0 {
@@ -522,24 +579,7 @@ impl Search<'_> {
         if sa == sb {
             return None;
         }
-        let mut label: Vec<Option<bool>> = vec![None; feats.len()];
-        let mut heap = BinaryHeap::new();
-        heap.push(Grow { cost: 0.0, face: sa, side: false });
-        heap.push(Grow { cost: 0.0, face: sb, side: true });
-        while let Some(Grow { face, side: s, .. }) = heap.pop() {
-            if label[face].is_some() {
-                continue;
-            }
-            label[face] = Some(s);
-            let c = if s { &cb } else { &ca };
-            for &nb in self.graph.neighbors(faces[face] as usize) {
-                if let Some(&j) = local.get(&nb) {
-                    if label[j].is_none() {
-                        heap.push(Grow { cost: dist(&feats[j], c), face: j, side: s });
-                    }
-                }
-            }
-        }
+        let label = self.flood(faces, &local, [sa, sb], |j, s| dist(&feats[j], if s { &cb } else { &ca }));
         let (mut a, mut b) = (Vec::new(), Vec::new());
         for (i, l) in label.iter().enumerate() {
             // A face the flood did not reach (the region is not connected): its side.
@@ -549,25 +589,284 @@ impl Search<'_> {
         (a.len() >= MIN_FACES && b.len() >= MIN_FACES).then_some((a, b))
     }
 
+    /// The region cut across its longest extent where the least area lies: two solids
+    /// joined by a neck part at the neck. The centroids are binned along the principal
+    /// direction of their spread; of the bins between the first and last tenth of the
+    /// area, the one holding the least is the cut. `None` when that is no narrower than
+    /// a third of the average bin (no waist), or a half would be too small.
+    fn waist(&self, region: &Region) -> Option<(Vec<u32>, Vec<u32>)> {
+        let faces = &region.faces;
+        let (mut w, mut mean) = (0.0, Vec3::zeros());
+        for &f in faces {
+            let a = *self.area.get(f as usize)?;
+            mean += self.centroid.get(f as usize)? * a;
+            w += a;
+        }
+        if !(w > 0.0) {
+            return None;
+        }
+        mean /= w;
+        let mut cov = Mat3::zeros();
+        for &f in faces {
+            let d = self.centroid.get(f as usize)? - mean;
+            cov += d * d.transpose() * *self.area.get(f as usize)?;
+        }
+        let axes = PrincipalAxes::of_covariance(&(cov / w)).ok()?;
+        let dir = axes.vectors[2];
+        let along: Vec<f64> = faces
+            .iter()
+            .map(|&f| self.centroid.get(f as usize).map_or(0.0, |c| (c - mean).dot(&dir)))
+            .collect();
+        let (lo, hi) = along.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+        if !(hi > lo) {
+            return None;
+        }
+        // The length of the cross-section at each of the planes between the bins: the
+        // faces the plane cuts, each by its size (the square root of its area).
+        const BINS: usize = 64;
+        let plane = |k: usize| lo + (k as f64 + 0.5) / BINS as f64 * (hi - lo);
+        let mut section = [0.0f64; BINS];
+        let mut mass = [0.0f64; BINS];
+        let tris = self.mesh.triangles();
+        let pos = self.mesh.positions();
+        for &f in faces {
+            let Some(t) = tris.get(f as usize) else {
+                continue;
+            };
+            let xs = t.map(|i| pos.get(i as usize).map_or(0.0, |p| (p - mean).dot(&dir)));
+            let (a, b) = (xs[0].min(xs[1]).min(xs[2]), xs[0].max(xs[1]).max(xs[2]));
+            let size = self.area.get(f as usize).copied().unwrap_or(0.0);
+            let c = 0.5 * (a + b);
+            if let Some(m) = mass.get_mut((((c - lo) / (hi - lo) * BINS as f64).max(0.0) as usize).min(BINS - 1)) {
+                *m += size;
+            }
+            for (k, s) in section.iter_mut().enumerate() {
+                let x = plane(k);
+                if a <= x && x < b {
+                    *s += size.sqrt();
+                }
+            }
+        }
+        // Between the first and last tenth of the area.
+        let (mut acc, mut first, mut last) = (0.0, BINS, 0);
+        for (k, &m) in mass.iter().enumerate() {
+            acc += m;
+            if acc >= 0.1 * w && first == BINS {
+                first = k;
+            }
+            if acc <= 0.9 * w {
+                last = k;
+            }
+        }
+        let (k, least) = (first..=last.max(first))
+            .filter_map(|k| section.get(k).map(|&s| (k, s)))
+            .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))?;
+        let typical = section.iter().sum::<f64>() / BINS as f64;
+        if least * 3.0 > typical {
+            return None;
+        }
+        // The faces a bin or more from the cut are the two sides' cores; the faces
+        // between go to the core they are fewest edges from (so a solid's own thin edge
+        // near the cut stays with it, reached over its own faces, not across the neck).
+        let cut = plane(k);
+        let reach = 3.0 * (hi - lo) / BINS as f64;
+        let local: std::collections::HashMap<u32, usize> =
+            faces.iter().enumerate().map(|(i, &f)| (f, i)).collect();
+        let mut side: Vec<Option<bool>> = along
+            .iter()
+            .map(|&x| (x < cut - reach).then_some(false).or((x > cut + reach).then_some(true)))
+            .collect();
+        let mut front: std::collections::VecDeque<usize> =
+            (0..faces.len()).filter(|&i| side[i].is_some()).collect();
+        while let Some(i) = front.pop_front() {
+            let Some(s) = side[i] else {
+                continue;
+            };
+            for &nb in self.graph.neighbors(faces[i] as usize) {
+                if let Some(&j) = local.get(&nb) {
+                    if side[j].is_none() {
+                        side[j] = Some(s);
+                        front.push_back(j);
+                    }
+                }
+            }
+        }
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        for ((&f, &x), s) in faces.iter().zip(&along).zip(&side) {
+            if s.unwrap_or(x >= cut) { b.push(f) } else { a.push(f) }
+        }
+        (a.len() >= MIN_FACES && b.len() >= MIN_FACES).then_some((a, b))
+    }
+
+    /// Both halves grown from the faces `seeds` (indices into `faces`, the first for
+    /// side `false`) by a priority flood over the face graph restricted to `faces`
+    /// (`local` maps a face to its index there): the face of least `cost(face, side)`
+    /// on the rim of either half joins it next. `None` for a face the flood does not
+    /// reach.
+    fn flood(
+        &self,
+        faces: &[u32],
+        local: &std::collections::HashMap<u32, usize>,
+        seeds: [usize; 2],
+        cost: impl Fn(usize, bool) -> f64,
+    ) -> Vec<Option<bool>> {
+        let mut label: Vec<Option<bool>> = vec![None; faces.len()];
+        let mut heap = BinaryHeap::new();
+        heap.push(Grow { cost: 0.0, face: seeds[0], side: false });
+        heap.push(Grow { cost: 0.0, face: seeds[1], side: true });
+        while let Some(Grow { face, side, .. }) = heap.pop() {
+            match label.get_mut(face) {
+                Some(l @ None) => *l = Some(side),
+                _ => continue,
+            }
+            let Some(&f) = faces.get(face) else {
+                continue;
+            };
+            for &nb in self.graph.neighbors(f as usize) {
+                if let Some(&j) = local.get(&nb) {
+                    if label.get(j).is_some_and(Option::is_none) {
+                        heap.push(Grow { cost: cost(j, side), face: j, side });
+                    }
+                }
+            }
+        }
+        label
+    }
+
+    /// Lloyd iterations over the halves' lenses (as in Variational Shape Approximation,
+    /// Cohen-Steiner, Alliez & Desbrun 2004): each face of `parent` goes to the half
+    /// whose lens explains it best, grown from the face each lens explains best, and
+    /// the halves are fitted again; so a cut follows the seam between two lenses
+    /// rather than the halfway line between their centroids.
+    fn lloyd(&self, parent: &Region, mut ra: Region, mut rb: Region) -> (Region, Region) {
+        let faces = &parent.faces;
+        let local: std::collections::HashMap<u32, usize> =
+            faces.iter().enumerate().map(|(i, &f)| (f, i)).collect();
+        for _ in 0..LENS_LLOYD {
+            let cost = |r: &Region| -> Vec<f64> {
+                faces
+                    .iter()
+                    .map(|&f| self.face_distance(r, f).unwrap_or(f64::INFINITY))
+                    .collect()
+            };
+            let (ca, cb) = (cost(&ra), cost(&rb));
+            let best = |c: &[f64], own: &Region| {
+                own.faces
+                    .iter()
+                    .filter_map(|f| local.get(f).copied())
+                    .min_by(|&i, &j| c[i].total_cmp(&c[j]).then(i.cmp(&j)))
+            };
+            let (Some(sa), Some(sb)) = (best(&ca, &ra), best(&cb, &rb)) else {
+                break;
+            };
+            if sa == sb {
+                break;
+            }
+            let label = self.flood(faces, &local, [sa, sb], |j, s| if s { cb[j] } else { ca[j] });
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            for (i, l) in label.iter().enumerate() {
+                let s = l.unwrap_or(cb[i] < ca[i]);
+                if s { b.push(faces[i]) } else { a.push(faces[i]) }
+            }
+            if a.len() < MIN_FACES || b.len() < MIN_FACES || a == ra.faces {
+                break;
+            }
+            let (Ok(na), Ok(nb)) = (self.child(parent, a, true), self.child(parent, b, true)) else {
+                break;
+            };
+            ra = na;
+            rb = nb;
+        }
+        (ra, rb)
+    }
+
+    /// The distance of face `f`'s centroid to the lens of `region`: to its nearer cap,
+    /// or the rim cylinder between them.
+    fn face_distance(&self, region: &Region, f: u32) -> Option<f64> {
+        self.distance_to(region, f, true)
+    }
+
+    /// [`Search::face_distance`], with the rim cylinder counted only when `rim`.
+    fn distance_to(&self, region: &Region, f: u32, rim: bool) -> Option<f64> {
+        let lens = &region.fit.lens;
+        let c = self.centroid.get(f as usize)?;
+        let q = lens.rotation * (c - lens.center);
+        let u = 0.5 * (q.x * q.x + q.y * q.y);
+        let d1 = geometric_distance(u, q.z, lens.v1, lens.rho1).abs();
+        Some(match region.kind {
+            DomainKind::Shell => d1,
+            DomainKind::Lens => {
+                let d2 = geometric_distance(u, q.z, lens.v2(), lens.rho2).abs();
+                let cyl = if rim { (q.xy().norm() - lens.aperture).abs() } else { f64::INFINITY };
+                d1.min(d2).min(cyl)
+            }
+        })
+    }
+
     /// The region of `faces`, split off `parent`: a shell when its faces face one way
-    /// along its own principal plane's normal, otherwise a lens along the parent's axis.
-    fn child(&self, parent: &Region, faces: Vec<u32>) -> Result<Region> {
+    /// along the parent's axis, otherwise a lens along that axis (the exit through a
+    /// solid's domains is searched across the lens planes the view set), or along its
+    /// own axis (`own_axis`: a split for the shape, where each part is a lens of its own).
+    fn child(&self, parent: &Region, faces: Vec<u32>, own_axis: bool) -> Result<Region> {
         let axis = parent.fit.lens.axis();
         if self.one_sided(&faces, &axis) < SHELL_FLUX {
-            if let Ok(fit) = fit_faces_along(self.mesh, &faces, &axis, self.cfg) {
+            let fit = if own_axis {
+                fit_faces(self.mesh, &faces, self.cfg)
+            } else {
+                fit_faces_along(self.mesh, &faces, &axis, self.cfg)
+            };
+            if let Ok(fit) = fit {
+                let axis = fit.lens.axis();
                 if fit.quality.triangles[0] > 0 && fit.quality.triangles[1] > 0 {
                     let along = self.flux(&faces, &fit.lens.axis()) > 0.0;
-                    return Ok(Region {
+                    let region = Region {
                         faces,
                         fit,
                         kind: DomainKind::Lens,
                         along,
                         frozen: false,
-                    });
+                    };
+                    return Ok(self.without_outliers(region, &axis));
                 }
             }
         }
         self.shell(faces)
+    }
+
+    /// `region` with its lens fitted again without the faces its caps explain worst,
+    /// when some lie farther from them than [`OUTLIER_RMS`] RMS distances and the rest
+    /// hold most of the area: a strip of another part (the glass joining two lenses)
+    /// left in a region would otherwise pull its caps off and widen its aperture. The
+    /// region keeps all its faces.
+    fn without_outliers(&self, region: Region, axis: &Vec3) -> Region {
+        // Judged against the caps alone: the rim's radius is the largest of the
+        // faces', which a strip of another part would have set.
+        let d: Vec<(u32, f64, f64)> = region
+            .faces
+            .iter()
+            .filter_map(|&f| Some((f, self.distance_to(&region, f, false)?, *self.area.get(f as usize)?)))
+            .collect();
+        let total: f64 = d.iter().map(|x| x.2).sum();
+        if !(total > 0.0) {
+            return region;
+        }
+        let rms = (d.iter().map(|x| x.1 * x.1 * x.2).sum::<f64>() / total).sqrt();
+        let limit = OUTLIER_RMS * rms;
+        let kept: Vec<u32> = d.iter().filter(|x| x.1 <= limit).map(|x| x.0).collect();
+        let dropped: f64 = d.iter().filter(|x| x.1 > limit).map(|x| x.2).sum();
+        if kept.len() == region.faces.len() || dropped > 0.5 * total || kept.len() < MIN_FACES {
+            return region;
+        }
+        match fit_faces_along(self.mesh, &kept, axis, self.cfg) {
+            Ok(fit) if fit.quality.triangles[0] > 0 && fit.quality.triangles[1] > 0 => Region {
+                fit: LensFit {
+                    triangles: region.faces.len(),
+                    ..fit
+                },
+                ..region
+            },
+            _ => region,
+        }
     }
 
     /// The region of `faces` as a shell.
@@ -601,7 +900,16 @@ impl Search<'_> {
                     frozen: false,
                 })
             }
-            Ok(_) | Err(Error::Unfittable(_)) => self.shell(faces),
+            // With a budget, faces no lens fits are a shell; one lens per solid is
+            // asked for a lens.
+            Ok(_) | Err(Error::Unfittable(_)) if self.budget.tolerance < f64::INFINITY => {
+                self.shell(faces)
+            }
+            Ok(fit) => Err(Error::Unfittable(format!(
+                "the faces face one way (an open sheet): no lens has two surfaces here \
+                 ({} triangles on surface 1, {} on surface 2)",
+                fit.quality.triangles[0], fit.quality.triangles[1]
+            ))),
             Err(e) => Err(e),
         }
     }
@@ -635,6 +943,10 @@ enum Share {
     Passed,
     Unreached,
 }
+
+/// A split on trial: the two halves, the caps and lenses with them, and what the
+/// affected probes do through those.
+type Candidate = (Region, Region, Sheets, DomainLenses, Vec<Outcome>);
 
 /// A face waiting in the flood of a split.
 #[derive(Clone, Copy, Debug)]
@@ -691,14 +1003,6 @@ pub(crate) fn outliers(rays: usize) -> usize {
 /// See [`outliers`].
 const MIN_OUTLIERS: usize = 2;
 
-/// The value below which a fraction `q` of the sorted `values` lie (0 for none).
-fn quantile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return 0.0;
-    }
-    let k = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1;
-    sorted.get(k).copied().unwrap_or(0.0)
-}
 
 /// The angle between two unit vectors, `2·asin(|a − b|/2)` (accurate near 0).
 pub(crate) fn angle(a: &Vec3, b: &Vec3) -> f64 {

@@ -1207,11 +1207,7 @@ fn prepare_object(
                 if exact {
                     // Enters at the z-buffer's point, leaves through the domains' caps:
                     // one lens per separate solid unless the scene sets a budget.
-                    let budget = m.domains.unwrap_or(Budget {
-                        tolerance: f64::INFINITY,
-                        geometric: None,
-                        max_domains: usize::MAX,
-                    });
+                    let budget = m.domains.unwrap_or_else(Budget::per_solid);
                     let opts = NormalOptions {
                         mode: m.normals,
                         ..NormalOptions::default()
@@ -1221,10 +1217,10 @@ fn prepare_object(
                         eye: Some(camera.origin),
                         facing: true,
                         normals: Some(&normals),
+                        paraxial: false,
                     };
                     let d = decompose::decompose_seen(&m.mesh, &budget, &cfg, &seen)
                         .map_err(wrap)?;
-                    if std::env::var_os("LF_DEBUG").is_some() { eprintln!("render: {} domains, {} sheets", d.domains.len(), Sheets::new(&m.mesh, &d, &normals, g.ior).len()); }
                     return Ok(vec![Domain::Sheets(Arc::new(Sheets::new(
                         &m.mesh, &d, &normals, g.ior,
                     )))]);
@@ -1235,7 +1231,14 @@ fn prepare_object(
                         Domain::Fixed(FixedLens::new(fitted.lens))
                     }
                     Some(budget) => {
-                        let d = decompose::decompose_with(&m.mesh, budget, &cfg).map_err(wrap)?;
+                        // Split for the paraxial model, as the camera sees the mesh.
+                        let seen = decompose::Seen {
+                            eye: Some(camera.origin),
+                            paraxial: true,
+                            ..decompose::Seen::default()
+                        };
+                        let d = decompose::decompose_seen(&m.mesh, budget, &cfg, &seen)
+                            .map_err(wrap)?;
                         match d.domains.as_slice() {
                             [one] if one.kind == decompose::DomainKind::Lens => {
                                 Domain::Fixed(FixedLens::new(one.fit.lens))

@@ -663,6 +663,7 @@ mod tests {
                     origin: &origin,
                     dir: dv,
                     normal: &|| normal,
+                    entry: &Vec3::zeros,
                     ior: 1.0,
                 };
                 for model in RefractionModel::ALL {
@@ -723,6 +724,7 @@ mod tests {
             origin: &origin,
             dir,
             normal: &|| n,
+            entry: &Vec3::zeros,
             ior: 4.0,
         };
         let (e, s) = exit_direction(RefractionModel::ParaxialLens, Some((&b, &fd)), &inc, 0);

@@ -867,3 +867,9 @@ fn a_finely_tessellated_lens_is_one_domain() {
         assert_recovers(&d.domains[0], &spec, &what);
     }
 }
+
+#[test]
+fn tmp_dump_fused_pair() {
+    let mesh = fused_pair(&LENS_A, &LENS_B, 0.05);
+    std::fs::write("/tmp/fp/pair.obj", lensfit::mesh::write::write_obj(&mesh)).unwrap();
+}
