@@ -340,12 +340,20 @@ pub fn decompose_seen(
     let src = sheet::Source::new(mesh, normals);
     let (pos, tris) = (mesh.positions(), mesh.triangles());
     let n = tris.len();
-    let (mut centroid, mut normal, mut area) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+    let (mut centroid, mut normal, mut area) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+    );
     for t in tris {
         let [a, b, c] = t.map(|i| pos.get(i as usize).copied().unwrap_or_default());
         let cross = (b - a).cross(&(c - a));
         let len = cross.norm();
-        let unit = if len > 0.0 { cross / len } else { Vec3::zeros() };
+        let unit = if len > 0.0 {
+            cross / len
+        } else {
+            Vec3::zeros()
+        };
         centroid.push((a + b + c) / 3.0);
         normal.push(if src.outward { unit } else { -unit });
         area.push(0.5 * len);
@@ -409,22 +417,59 @@ pub fn decompose_seen(
             search.root(faces, axis.as_ref())
         })
         .collect::<Result<_>>()?;
+    // For probes along each solid's own axis, the solid each set is for.
+    let mut owner: Vec<usize> = Vec::new();
     let view = match (seen.eye, cfg.incident()) {
         (Some(e), _) => View::Eye(e),
         (None, Some(d)) => View::Along(vec![d]),
         (None, None) => {
-            // Each solid's own axis, both ways (the largest solids' first).
-            let mut axes: Vec<(usize, Vec3)> = roots
+            // Each solid's own axis, both ways, over that solid (the largest solids').
+            let mut sets: Vec<(usize, Vec3, Vec3, f64, usize)> = roots
                 .iter()
-                .map(|r| (r.faces.len(), r.fit.lens.axis()))
+                .enumerate()
+                .map(|(k, r)| {
+                    let (mut lo, mut hi) =
+                        (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
+                    for &f in &r.faces {
+                        if let Some(c) = search.centroid.get(f as usize) {
+                            lo = lo.inf(c);
+                            hi = hi.sup(c);
+                        }
+                    }
+                    (
+                        r.faces.len(),
+                        r.fit.lens.axis(),
+                        (lo + hi) * 0.5,
+                        0.5 * (hi - lo).norm(),
+                        k,
+                    )
+                })
                 .collect();
-            axes.sort_by(|a, b| b.0.cmp(&a.0));
-            axes.truncate(MAX_VIEW_AXES);
-            View::Along(axes.iter().flat_map(|&(_, a)| [a, -a]).collect())
+            sets.sort_by(|a, b| b.0.cmp(&a.0).then(a.4.cmp(&b.4)));
+            sets.truncate(MAX_VIEW_AXES);
+            owner = sets.iter().flat_map(|s| [s.4, s.4]).collect();
+            View::Over(
+                sets.iter()
+                    .flat_map(|&(_, a, c, r, _)| [(a, c, r), (-a, c, r)])
+                    .collect(),
+            )
         }
     };
     let tm = TriangleMesh::new(mesh, Some(normals.to_vec()))?;
-    let probes = probe::probes(mesh, &tm, &view, cfg.ior());
+    let mut probes = probe::probes(mesh, &tm, &view, cfg.ior());
+    if !owner.is_empty() {
+        // A set along one solid's axis judges that solid: its rays that enter another
+        // are left out.
+        let mut part_of = vec![usize::MAX; n];
+        for (k, part) in parts.iter().enumerate() {
+            for &f in part {
+                if let Some(p) = part_of.get_mut(f as usize) {
+                    *p = k;
+                }
+            }
+        }
+        probes.retain(|p| owner.get(p.set as usize) == part_of.get(p.entry_face as usize));
+    }
     search.probes = &probes;
     let found = search.run(roots)?;
     // Domains in the order of their smallest triangle.
@@ -473,4 +518,4 @@ pub fn decompose_seen(
 }
 
 /// Without a view, probes come along the axes of at most this many solids (the largest).
-const MAX_VIEW_AXES: usize = 4;
+const MAX_VIEW_AXES: usize = 16;

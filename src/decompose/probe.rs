@@ -24,8 +24,11 @@ use crate::optics::snell::{Refraction, refract};
 pub enum View {
     /// From a camera at this point, toward the mesh.
     Eye(Vec3),
-    /// Parallel rays along each of these directions (unit or not).
+    /// Parallel rays along each of these directions (unit or not), over the whole mesh.
     Along(Vec<Vec3>),
+    /// Parallel rays along each direction over the ball `(centre, radius)` it goes
+    /// with (each solid's own axis over that solid).
+    Over(Vec<(Vec3, Vec3, f64)>),
 }
 
 /// One exact path through the mesh.
@@ -44,6 +47,8 @@ pub(crate) struct Probe {
     pub(crate) truth: Vec3,
     /// The triangles it met after the entry, in order (at most [`MAX_EVENTS`]).
     pub(crate) faces: Vec<u32>,
+    /// Which set of the view it belongs to (its direction, in [`View`]'s order).
+    pub(crate) set: u32,
 }
 
 /// Probe rays across each side of the grid.
@@ -51,9 +56,10 @@ pub(crate) const GRID: usize = 128;
 /// Surface interactions a probe may take after its entry; longer paths are dropped.
 pub(crate) const MAX_EVENTS: usize = 16;
 
-/// The probes of `mesh` (traced as `tm`, glass of index `ior`) seen from `view`: a
-/// [`GRID`]² grid of rays over the disc that bounds the mesh as seen along each
-/// direction, keeping those that enter it and leave it within [`MAX_EVENTS`].
+/// The probes of `mesh` (traced as `tm`, glass of index `ior`) seen from `view`: grids
+/// of rays (about [`GRID`]² in all) over the disc that bounds the mesh (or the ball of
+/// the set) as seen along each direction, keeping those that enter the glass and leave
+/// it within [`MAX_EVENTS`].
 pub(crate) fn probes(mesh: &Mesh, tm: &TriangleMesh, view: &View, ior: f64) -> Vec<Probe> {
     let (lo, hi) = mesh.bounds();
     let centre = (lo + hi) * 0.5;
@@ -61,35 +67,46 @@ pub(crate) fn probes(mesh: &Mesh, tm: &TriangleMesh, view: &View, ior: f64) -> V
     if !(radius.is_finite() && radius > 0.0) {
         return Vec::new();
     }
-    // Each set of rays: an origin rule and the plane of the grid.
-    let sets: Vec<(Option<Vec3>, Vec3)> = match view {
+    // Each set of rays: an origin rule, the grid's plane normal, centre and radius.
+    let sets: Vec<(Option<Vec3>, Vec3, Vec3, f64)> = match view {
         View::Eye(eye) => {
             let d = centre - eye;
             match d.try_normalize(0.0) {
-                Some(d) => vec![(Some(*eye), d)],
+                Some(d) => vec![(Some(*eye), d, centre, radius)],
                 None => Vec::new(),
             }
         }
         View::Along(dirs) => dirs
             .iter()
             .filter_map(|d| d.try_normalize(0.0))
-            .map(|d| (None, d))
+            .map(|d| (None, d, centre, radius))
+            .collect(),
+        View::Over(sets) => sets
+            .iter()
+            .filter_map(|(d, c, r)| Some((None, d.try_normalize(0.0)?, *c, *r * 1.02)))
+            .filter(|s| s.3.is_finite() && s.3 > 0.0)
             .collect(),
     };
+    // About [`GRID`]² rays in all.
+    let grid = ((GRID as f64 / (sets.len().max(1) as f64).sqrt()).round() as usize).clamp(16, GRID);
     sets.iter()
-        .flat_map(|&(eye, d)| {
+        .enumerate()
+        .flat_map(|(set, &(eye, d, centre, radius))| {
             let (e1, e2) = basis(&d);
-            (0..GRID * GRID)
+            (0..grid * grid)
                 .into_par_iter()
                 .filter_map(|k| {
-                    let (i, j) = (k % GRID, k / GRID);
-                    let s = |v: usize| ((v as f64 + 0.5) / GRID as f64 * 2.0 - 1.0) * radius;
+                    let (i, j) = (k % grid, k / grid);
+                    let s = |v: usize| ((v as f64 + 0.5) / grid as f64 * 2.0 - 1.0) * radius;
                     let target = centre + e1 * s(i) + e2 * s(j);
                     let (origin, dir) = match eye {
                         Some(e) => (e, (target - e).try_normalize(0.0)?),
                         None => (target - d * (2.0 * radius), d),
                     };
-                    trace(tm, origin, dir, ior)
+                    trace(tm, origin, dir, ior).map(|p| Probe {
+                        set: set as u32,
+                        ..p
+                    })
                 })
                 .collect::<Vec<_>>()
         })
@@ -98,7 +115,11 @@ pub(crate) fn probes(mesh: &Mesh, tm: &TriangleMesh, view: &View, ior: f64) -> V
 
 /// Two unit vectors completing `d` to a right-handed orthonormal basis.
 fn basis(d: &Vec3) -> (Vec3, Vec3) {
-    let helper = if d.x.abs() < 0.9 { Vec3::x() } else { Vec3::y() };
+    let helper = if d.x.abs() < 0.9 {
+        Vec3::x()
+    } else {
+        Vec3::y()
+    };
     let e1 = d.cross(&helper).normalize();
     (e1, d.cross(&e1))
 }
@@ -115,7 +136,10 @@ fn trace(tm: &TriangleMesh, origin: Vec3, dir: Vec3, ior: f64) -> Option<Probe> 
         Refraction::Refracted(t) => t.normalize(),
         Refraction::TotalInternalReflection(_) => return None,
     };
-    let mut ray = Ray::new(offset_ray_origin(&first.p, &first.p_err, &first.ng, &inside), inside);
+    let mut ray = Ray::new(
+        offset_ray_origin(&first.p, &first.p_err, &first.ng, &inside),
+        inside,
+    );
     let mut faces = Vec::new();
     loop {
         let Some(hit) = tm.intersect(&ray, f64::INFINITY) else {
@@ -127,6 +151,7 @@ fn trace(tm: &TriangleMesh, origin: Vec3, dir: Vec3, ior: f64) -> Option<Probe> 
                 inside,
                 truth: ray.dir,
                 faces,
+                set: 0,
             });
         };
         if faces.len() >= MAX_EVENTS {

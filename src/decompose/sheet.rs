@@ -250,7 +250,13 @@ impl Sheet {
             let n = t.n[0] * b0 + t.n[1] * b1 + t.n[2] * b2;
             let n = n.try_normalize(0.0).unwrap_or(t.ng);
             let normal = if n.dot(&t.ng) < 0.0 { -n } else { n };
-            best = Some((gap, Found { normal, tri: k as usize }));
+            best = Some((
+                gap,
+                Found {
+                    normal,
+                    tri: k as usize,
+                },
+            ));
         }
         best.map(|(_, f)| f)
     }
@@ -270,7 +276,11 @@ impl Sheet {
         let near = fc.abs() <= self.band && self.grid.covers(q.x, q.y);
         let roots = quadratic(fa, fb, fc).map(|t| {
             let x = q + u * t;
-            if t >= 0.0 && self.grid.covers(x.x, x.y) { t } else { f64::NAN }
+            if t >= 0.0 && self.grid.covers(x.x, x.y) {
+                t
+            } else {
+                f64::NAN
+            }
         });
         let first = if near { 0.0 } else { roots[0].min(roots[1]) };
         (near || !roots[0].is_nan() || !roots[1].is_nan()).then_some(Approach {
@@ -286,7 +296,11 @@ impl Sheet {
     /// (out of the glass when `leaving`: along its outward normal).
     fn faces_way(&self, d: &Vec3, leaving: bool) -> bool {
         let along = d.dot(&self.cone.0);
-        if leaving { along >= -self.cone.1 } else { along <= self.cone.1 }
+        if leaving {
+            along >= -self.cone.1
+        } else {
+            along <= self.cone.1
+        }
     }
 
     /// Where the ray of `a` crosses one of the sheet's faces the right way with
@@ -302,7 +316,7 @@ impl Sheet {
             }
         }
         for t0 in a.roots {
-            if !(t0 < until + self.band) {
+            if t0.is_nan() || t0 >= until + self.band {
                 continue;
             }
             let mut x = q + u * t0;
@@ -404,7 +418,6 @@ thread_local! {
         const { std::cell::RefCell::new(Vec::new()) };
 }
 
-
 /// Cells a search tries from each place the ray meets a sheet's cap, at most: a cap
 /// that lies close to its faces brings the ray to them at once; a coarse one may not.
 const STEPS: usize = 2;
@@ -486,7 +499,11 @@ impl SheetBvh {
             .iter()
             .map(|s| Aabb::new(to(&s.lo) - pad, to(&s.hi) + pad))
             .collect();
-        let bvh = build_cwbvh(&boxes, BvhBuildParams::fast_build(), &mut Duration::default());
+        let bvh = build_cwbvh(
+            &boxes,
+            BvhBuildParams::fast_build(),
+            &mut Duration::default(),
+        );
         Some(SheetBvh { bvh, center, scale })
     }
 }
@@ -585,7 +602,13 @@ impl Sheets {
         let mut out = Sheets::empty(mesh, ior);
         for dom in &d.domains {
             let kind = dom.kind;
-            let sheets = src.domain(dom.id as u32, &dom.faces, &dom.fit.lens, kind, dom.outward_along_axis);
+            let sheets = src.domain(
+                dom.id as u32,
+                &dom.faces,
+                &dom.fit.lens,
+                kind,
+                dom.outward_along_axis,
+            );
             out.sheets.extend(sheets.into_iter().map(Arc::new));
         }
         out.bvh = SheetBvh::new(&out.sheets);
@@ -656,7 +679,11 @@ impl Sheets {
                 if *bound >= until + self.sheets.get(*k as usize).map_or(0.0, |s| s.band) {
                     break;
                 }
-                if let Some(e) = self.sheets.get(*k as usize).and_then(|s| s.event(a, inside, eps, until)) {
+                if let Some(e) = self
+                    .sheets
+                    .get(*k as usize)
+                    .and_then(|s| s.event(a, inside, eps, until))
+                {
                     best = Some(e);
                 }
             }
@@ -707,7 +734,11 @@ impl Sheets {
                 *slot = face;
             }
             out.events += 1;
-            let (from, to) = if inside { (self.ior, 1.0) } else { (1.0, self.ior) };
+            let (from, to) = if inside {
+                (self.ior, 1.0)
+            } else {
+                (1.0, self.ior)
+            };
             // Snell with the normal facing the incoming ray.
             let m = if d.dot(&n) > 0.0 { -n } else { n };
             match refract(&d, &m, from, to) {
@@ -775,7 +806,7 @@ fn sheet(
         total += w;
         out.push(SheetTri { p, n, ng, face: f });
     }
-    if out.is_empty() || !(total > 0.0) {
+    if out.is_empty() || total.is_nan() || total <= 0.0 {
         return None;
     }
     // The sheet's frame: the lens frame, moved to the sheet's centroid.
@@ -877,8 +908,16 @@ impl Cap {
                 let nl = rotation * n;
                 if nl.z.abs() >= STEEP {
                     let (gx, gy) = (-nl.x / nl.z, -nl.y / nl.z);
-                    add(nalgebra::Vector6::new(2.0 * x, y, 0.0, 1.0, 0.0, 0.0), gx, w);
-                    add(nalgebra::Vector6::new(0.0, x, 2.0 * y, 0.0, 1.0, 0.0), gy, w);
+                    add(
+                        nalgebra::Vector6::new(2.0 * x, y, 0.0, 1.0, 0.0, 0.0),
+                        gx,
+                        w,
+                    );
+                    add(
+                        nalgebra::Vector6::new(0.0, x, 2.0 * y, 0.0, 1.0, 0.0),
+                        gy,
+                        w,
+                    );
                 }
             }
         }
@@ -893,7 +932,14 @@ impl Cap {
             return Cap([0.0; 6]);
         }
         // Back from the scaled frame: z = s·Z(x/s, y/s).
-        Cap([k[0] / scale, k[1] / scale, k[2] / scale, k[3], k[4], k[5] * scale])
+        Cap([
+            k[0] / scale,
+            k[1] / scale,
+            k[2] / scale,
+            k[3],
+            k[4],
+            k[5] * scale,
+        ])
     }
 
     /// `(a, b, c)` with the cap's height above the ray `q + t·u` less the ray's own
@@ -948,7 +994,7 @@ fn quadratic(a: f64, b: f64, c: f64) -> [f64; 2] {
         return r;
     }
     let disc = b * b - 4.0 * a * c;
-    if !(disc >= 0.0) {
+    if disc.is_nan() || disc < 0.0 {
         return r;
     }
     let big = -0.5 * (b + disc.sqrt().copysign(b));

@@ -31,8 +31,8 @@ use crate::fit::plane::{PrincipalAxes, lens_rotation, orient_axis};
 use crate::fit::surface::{Samples, SolverConfig, SurfaceFit, fit_side, geometric_distance};
 use crate::fit::{FitConfig, FitQuality, Lens, LensFit, fit_faces, fit_faces_along};
 use crate::math::{Mat3, Vec3};
-use crate::optics::trace::{Model, Status, TraceOptions};
 use crate::mesh::{Adjacency, Mesh};
+use crate::optics::trace::{Model, Status, TraceOptions};
 
 /// A probe's error counts at most this much (radians) in sums and comparisons, so that
 /// a few wild rays do not outweigh the rest; a ray the caps cannot carry counts this.
@@ -113,7 +113,11 @@ struct Outcome {
 
 impl Outcome {
     fn clipped(&self) -> f64 {
-        if self.carried { self.angle.min(CLIP) } else { CLIP }
+        if self.carried {
+            self.angle.min(CLIP)
+        } else {
+            CLIP
+        }
     }
 }
 
@@ -171,10 +175,14 @@ impl Search<'_> {
                         .iter()
                         .filter_map(|&k| {
                             let (o, p) = (outcomes.get(k as usize)?, self.probes.get(k as usize)?);
-                            matches!(self.share(r, o, p, &labels), Share::Blamed).then(|| o.clipped())
+                            matches!(self.share(r, o, p, &labels), Share::Blamed)
+                                .then(|| o.clipped())
                         })
                         .sum();
-                    let geo = self.budget.geometric.map_or(0.0, |g| (errors[r].geometric / g - 1.0).max(0.0));
+                    let geo = self
+                        .budget
+                        .geometric
+                        .map_or(0.0, |g| (errors[r].geometric / g - 1.0).max(0.0));
                     (mass + geo * regions[r].faces.len() as f64, r)
                 })
                 .max_by(|a, b| a.0.total_cmp(&b.0).then(b.1.cmp(&a.1)));
@@ -207,14 +215,20 @@ impl Search<'_> {
             );
             affected.sort_unstable();
             affected.dedup();
-            let before: f64 = affected.iter().map(|&k| outcomes[k as usize].clipped()).sum();
+            let before: f64 = affected
+                .iter()
+                .map(|&k| outcomes[k as usize].clipped())
+                .sum();
             let e = regions.len() as u32;
             // A region over the geometric budget: of the divisions whose halves follow
             // their faces more closely (its waist, and the others refined over their
             // lenses), the one whose halves follow them best. Otherwise
             // the first division (of the weightings, in order) that lowers the probes'
             // error by at least one probe's clipped error and a twentieth.
-            let over_shape = self.budget.geometric.is_some_and(|g| errors[d].geometric > g);
+            let over_shape = self
+                .budget
+                .geometric
+                .is_some_and(|g| errors[d].geometric > g);
             let mut chosen = None;
             let mut shaped: Option<(f64, Candidate)> = None;
             // For the shape, the cut at the region's waist is tried first.
@@ -226,7 +240,10 @@ impl Search<'_> {
             );
             for ((a, b), refine) in divisions {
                 let own = over_shape;
-                let (Ok(ra), Ok(rb)) = (self.child(&regions[d], a, own), self.child(&regions[d], b, own)) else {
+                let (Ok(ra), Ok(rb)) = (
+                    self.child(&regions[d], a, own),
+                    self.child(&regions[d], b, own),
+                ) else {
                     continue;
                 };
                 // A cut for the shape follows the lenses' seam (the waist is one already).
@@ -251,7 +268,6 @@ impl Search<'_> {
                     self.evaluate(&trial, &trial_lenses, affected.iter().map(|&k| k as usize));
                 let after: f64 = after_out.iter().map(Outcome::clipped).sum();
                 let halves = self.geometric(&ra).0.max(self.geometric(&rb).0);
-                eprintln!("cand {} {} halves {halves} rho {:.4} {:.4} | {:.4} {:.4}", ra.faces.len(), rb.faces.len(), ra.fit.lens.rho1, ra.fit.lens.rho2, rb.fit.lens.rho1, rb.fit.lens.rho2);
                 let candidate = (ra, rb, trial, trial_lenses, after_out);
                 if over_shape {
                     let closer = halves < 0.9 * errors[d].geometric;
@@ -319,12 +335,22 @@ impl Search<'_> {
 
     /// The caps of region `r` as sheets.
     fn sheets_of(&self, r: u32, region: &Region) -> Vec<super::sheet::Sheet> {
-        self.src
-            .domain(r, &region.faces, &region.fit.lens, region.kind, region.along)
+        self.src.domain(
+            r,
+            &region.faces,
+            &region.fit.lens,
+            region.kind,
+            region.along,
+        )
     }
 
     /// Lets the probes `which` out through `model`.
-    fn evaluate(&self, model: &Sheets, lenses: &DomainLenses, which: impl Iterator<Item = usize>) -> Vec<Outcome> {
+    fn evaluate(
+        &self,
+        model: &Sheets,
+        lenses: &DomainLenses,
+        which: impl Iterator<Item = usize>,
+    ) -> Vec<Outcome> {
         let which: Vec<usize> = which.collect();
         which
             .par_iter()
@@ -409,7 +435,14 @@ impl Search<'_> {
 
     /// A region's errors: the probes that cross it, and the distance of its faces to
     /// its caps.
-    fn error(&self, r: usize, region: &Region, crossing: &[u32], outcomes: &[Outcome], labels: &[u32]) -> DomainError {
+    fn error(
+        &self,
+        r: usize,
+        region: &Region,
+        crossing: &[u32],
+        outcomes: &[Outcome],
+        labels: &[u32],
+    ) -> DomainError {
         let mut angles: Vec<f64> = Vec::with_capacity(crossing.len());
         let mut uncarried = 0usize;
         for &k in crossing {
@@ -543,11 +576,17 @@ impl Search<'_> {
             .iter()
             .map(|&f| self.area.get(f as usize).copied().unwrap_or(0.0))
             .collect();
-        let dist = |a: &[f64; 6], b: &[f64; 6]| -> f64 { a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum() };
+        let dist = |a: &[f64; 6], b: &[f64; 6]| -> f64 {
+            a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+        };
         let mean = centre(&feats, &weights, |_| true)?;
         let far = |from: &[f64; 6]| -> usize {
             (0..feats.len())
-                .max_by(|&i, &j| dist(&feats[i], from).total_cmp(&dist(&feats[j], from)).then(j.cmp(&i)))
+                .max_by(|&i, &j| {
+                    dist(&feats[i], from)
+                        .total_cmp(&dist(&feats[j], from))
+                        .then(j.cmp(&i))
+                })
                 .unwrap_or(0)
         };
         let a0 = far(&mean);
@@ -572,19 +611,29 @@ impl Search<'_> {
             faces.iter().enumerate().map(|(i, &f)| (f, i)).collect();
         let nearest = |c: &[f64; 6]| {
             (0..feats.len())
-                .min_by(|&i, &j| dist(&feats[i], c).total_cmp(&dist(&feats[j], c)).then(i.cmp(&j)))
+                .min_by(|&i, &j| {
+                    dist(&feats[i], c)
+                        .total_cmp(&dist(&feats[j], c))
+                        .then(i.cmp(&j))
+                })
                 .unwrap_or(0)
         };
         let (sa, sb) = (nearest(&ca), nearest(&cb));
         if sa == sb {
             return None;
         }
-        let label = self.flood(faces, &local, [sa, sb], |j, s| dist(&feats[j], if s { &cb } else { &ca }));
+        let label = self.flood(faces, &local, [sa, sb], |j, s| {
+            dist(&feats[j], if s { &cb } else { &ca })
+        });
         let (mut a, mut b) = (Vec::new(), Vec::new());
         for (i, l) in label.iter().enumerate() {
             // A face the flood did not reach (the region is not connected): its side.
             let s = l.unwrap_or(side[i]);
-            if s { b.push(faces[i]) } else { a.push(faces[i]) }
+            if s {
+                b.push(faces[i])
+            } else {
+                a.push(faces[i])
+            }
         }
         (a.len() >= MIN_FACES && b.len() >= MIN_FACES).then_some((a, b))
     }
@@ -602,7 +651,7 @@ impl Search<'_> {
             mean += self.centroid.get(f as usize)? * a;
             w += a;
         }
-        if !(w > 0.0) {
+        if w.is_nan() || w <= 0.0 {
             return None;
         }
         mean /= w;
@@ -615,10 +664,18 @@ impl Search<'_> {
         let dir = axes.vectors[2];
         let along: Vec<f64> = faces
             .iter()
-            .map(|&f| self.centroid.get(f as usize).map_or(0.0, |c| (c - mean).dot(&dir)))
+            .map(|&f| {
+                self.centroid
+                    .get(f as usize)
+                    .map_or(0.0, |c| (c - mean).dot(&dir))
+            })
             .collect();
-        let (lo, hi) = along.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
-        if !(hi > lo) {
+        let (lo, hi) = along
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        if hi.is_nan() || lo.is_nan() || hi <= lo {
             return None;
         }
         // The length of the cross-section at each of the planes between the bins: the
@@ -637,7 +694,9 @@ impl Search<'_> {
             let (a, b) = (xs[0].min(xs[1]).min(xs[2]), xs[0].max(xs[1]).max(xs[2]));
             let size = self.area.get(f as usize).copied().unwrap_or(0.0);
             let c = 0.5 * (a + b);
-            if let Some(m) = mass.get_mut((((c - lo) / (hi - lo) * BINS as f64).max(0.0) as usize).min(BINS - 1)) {
+            if let Some(m) =
+                mass.get_mut((((c - lo) / (hi - lo) * BINS as f64).max(0.0) as usize).min(BINS - 1))
+            {
                 *m += size;
             }
             for (k, s) in section.iter_mut().enumerate() {
@@ -674,7 +733,11 @@ impl Search<'_> {
             faces.iter().enumerate().map(|(i, &f)| (f, i)).collect();
         let mut side: Vec<Option<bool>> = along
             .iter()
-            .map(|&x| (x < cut - reach).then_some(false).or((x > cut + reach).then_some(true)))
+            .map(|&x| {
+                (x < cut - reach)
+                    .then_some(false)
+                    .or((x > cut + reach).then_some(true))
+            })
             .collect();
         let mut front: std::collections::VecDeque<usize> =
             (0..faces.len()).filter(|&i| side[i].is_some()).collect();
@@ -693,7 +756,11 @@ impl Search<'_> {
         }
         let (mut a, mut b) = (Vec::new(), Vec::new());
         for ((&f, &x), s) in faces.iter().zip(&along).zip(&side) {
-            if s.unwrap_or(x >= cut) { b.push(f) } else { a.push(f) }
+            if s.unwrap_or(x >= cut) {
+                b.push(f)
+            } else {
+                a.push(f)
+            }
         }
         (a.len() >= MIN_FACES && b.len() >= MIN_FACES).then_some((a, b))
     }
@@ -712,8 +779,16 @@ impl Search<'_> {
     ) -> Vec<Option<bool>> {
         let mut label: Vec<Option<bool>> = vec![None; faces.len()];
         let mut heap = BinaryHeap::new();
-        heap.push(Grow { cost: 0.0, face: seeds[0], side: false });
-        heap.push(Grow { cost: 0.0, face: seeds[1], side: true });
+        heap.push(Grow {
+            cost: 0.0,
+            face: seeds[0],
+            side: false,
+        });
+        heap.push(Grow {
+            cost: 0.0,
+            face: seeds[1],
+            side: true,
+        });
         while let Some(Grow { face, side, .. }) = heap.pop() {
             match label.get_mut(face) {
                 Some(l @ None) => *l = Some(side),
@@ -725,7 +800,11 @@ impl Search<'_> {
             for &nb in self.graph.neighbors(f as usize) {
                 if let Some(&j) = local.get(&nb) {
                     if label.get(j).is_some_and(Option::is_none) {
-                        heap.push(Grow { cost: cost(j, side), face: j, side });
+                        heap.push(Grow {
+                            cost: cost(j, side),
+                            face: j,
+                            side,
+                        });
                     }
                 }
             }
@@ -762,16 +841,26 @@ impl Search<'_> {
             if sa == sb {
                 break;
             }
-            let label = self.flood(faces, &local, [sa, sb], |j, s| if s { cb[j] } else { ca[j] });
+            let label = self.flood(
+                faces,
+                &local,
+                [sa, sb],
+                |j, s| if s { cb[j] } else { ca[j] },
+            );
             let (mut a, mut b) = (Vec::new(), Vec::new());
             for (i, l) in label.iter().enumerate() {
                 let s = l.unwrap_or(cb[i] < ca[i]);
-                if s { b.push(faces[i]) } else { a.push(faces[i]) }
+                if s {
+                    b.push(faces[i])
+                } else {
+                    a.push(faces[i])
+                }
             }
             if a.len() < MIN_FACES || b.len() < MIN_FACES || a == ra.faces {
                 break;
             }
-            let (Ok(na), Ok(nb)) = (self.child(parent, a, true), self.child(parent, b, true)) else {
+            let (Ok(na), Ok(nb)) = (self.child(parent, a, true), self.child(parent, b, true))
+            else {
                 break;
             };
             ra = na;
@@ -797,7 +886,11 @@ impl Search<'_> {
             DomainKind::Shell => d1,
             DomainKind::Lens => {
                 let d2 = geometric_distance(u, q.z, lens.v2(), lens.rho2).abs();
-                let cyl = if rim { (q.xy().norm() - lens.aperture).abs() } else { f64::INFINITY };
+                let cyl = if rim {
+                    (q.xy().norm() - lens.aperture).abs()
+                } else {
+                    f64::INFINITY
+                };
                 d1.min(d2).min(cyl)
             }
         })
@@ -844,10 +937,16 @@ impl Search<'_> {
         let d: Vec<(u32, f64, f64)> = region
             .faces
             .iter()
-            .filter_map(|&f| Some((f, self.distance_to(&region, f, false)?, *self.area.get(f as usize)?)))
+            .filter_map(|&f| {
+                Some((
+                    f,
+                    self.distance_to(&region, f, false)?,
+                    *self.area.get(f as usize)?,
+                ))
+            })
             .collect();
         let total: f64 = d.iter().map(|x| x.2).sum();
-        if !(total > 0.0) {
+        if total.is_nan() || total <= 0.0 {
             return region;
         }
         let rms = (d.iter().map(|x| x.1 * x.1 * x.2).sum::<f64>() / total).sqrt();
@@ -918,7 +1017,9 @@ impl Search<'_> {
     fn flux(&self, faces: &[u32], axis: &Vec3) -> f64 {
         faces
             .iter()
-            .filter_map(|&f| Some(self.area.get(f as usize)? * self.normal.get(f as usize)?.dot(axis)))
+            .filter_map(|&f| {
+                Some(self.area.get(f as usize)? * self.normal.get(f as usize)?.dot(axis))
+            })
             .sum()
     }
 
@@ -926,14 +1027,19 @@ impl Search<'_> {
     fn one_sided(&self, faces: &[u32], axis: &Vec3) -> f64 {
         let (mut signed, mut total) = (0.0, 0.0);
         for &f in faces {
-            let (Some(a), Some(n)) = (self.area.get(f as usize), self.normal.get(f as usize)) else {
+            let (Some(a), Some(n)) = (self.area.get(f as usize), self.normal.get(f as usize))
+            else {
                 continue;
             };
             let p = a * n.dot(axis);
             signed += p;
             total += p.abs();
         }
-        if total > 0.0 { signed.abs() / total } else { 1.0 }
+        if total > 0.0 {
+            signed.abs() / total
+        } else {
+            1.0
+        }
     }
 }
 
@@ -1002,7 +1108,6 @@ pub(crate) fn outliers(rays: usize) -> usize {
 
 /// See [`outliers`].
 const MIN_OUTLIERS: usize = 2;
-
 
 /// The angle between two unit vectors, `2·asin(|a − b|/2)` (accurate near 0).
 pub(crate) fn angle(a: &Vec3, b: &Vec3) -> f64 {
@@ -1134,8 +1239,9 @@ fn moments(mesh: &Mesh, faces: &[u32]) -> Result<(PrincipalAxes, Vec3)> {
         let g = (i + j + k) / 3.0;
         area += a;
         sum += g * a;
-        second += (i * i.transpose() + j * j.transpose() + k * k.transpose() + g * g.transpose() * 9.0)
-            * (a / 12.0);
+        second +=
+            (i * i.transpose() + j * j.transpose() + k * k.transpose() + g * g.transpose() * 9.0)
+                * (a / 12.0);
     }
     if area.is_nan() || area <= 0.0 {
         return Err(Error::Unfittable("the faces have no area".into()));
@@ -1162,7 +1268,11 @@ fn flat_side(s: &Samples) -> SurfaceFit {
     SurfaceFit {
         rho: 0.0,
         z0,
-        rms: if total > 0.0 { (sum / total).sqrt() } else { 0.0 },
+        rms: if total > 0.0 {
+            (sum / total).sqrt()
+        } else {
+            0.0
+        },
         max,
         points: s.len(),
         weight: total,

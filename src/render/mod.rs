@@ -1219,8 +1219,8 @@ fn prepare_object(
                         normals: Some(&normals),
                         paraxial: false,
                     };
-                    let d = decompose::decompose_seen(&m.mesh, &budget, &cfg, &seen)
-                        .map_err(wrap)?;
+                    let d =
+                        decompose::decompose_seen(&m.mesh, &budget, &cfg, &seen).map_err(wrap)?;
                     return Ok(vec![Domain::Sheets(Arc::new(Sheets::new(
                         &m.mesh, &d, &normals, g.ior,
                     )))]);

@@ -16,10 +16,10 @@ use obvhs::aabb::Aabb;
 use obvhs::cwbvh::CwBvh;
 use obvhs::cwbvh::builder::build_cwbvh;
 
-use float::{difference_of_products, gamma};
 use crate::error::{Error, Result};
 use crate::math::Vec3;
 use crate::mesh::{Mesh, NormalOptions, shading_normals};
+use float::{difference_of_products, gamma};
 
 pub(crate) mod float;
 
@@ -55,9 +55,6 @@ pub struct SurfaceHit {
     /// Which part of the shape was hit (triangle index, or cap/rim of a lens).
     pub part: u32,
 }
-
-
-
 
 /// Padding of every BVH box in the normalised frame (mesh half-extent = 1): three
 /// orders of magnitude above the `f32` rounding of coordinates of order one.

@@ -2,10 +2,10 @@
 //! (two spherical caps and a cylinder), each hit reprojected onto its surface and
 //! returned with a conservative error bound for spawning the next ray.
 
-use crate::mesh::bvh::float::gamma;
-use crate::mesh::bvh::{Ray, SurfaceHit};
 use crate::error::{Error, Result};
 use crate::math::Vec3;
+use crate::mesh::bvh::float::gamma;
+use crate::mesh::bvh::{Ray, SurfaceHit};
 
 /// A ball of glass (or an opaque ball): centre and radius, in world units.
 #[derive(Clone, Copy, Debug, PartialEq)]
