@@ -174,10 +174,11 @@ impl DomainKind {
 /// How far a domain's lens is from its faces (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DomainError {
-    /// The optical error the budget's tolerance bounds: the angle between the exact
-    /// exit direction and the one through the caps that the probe rays crossing the
-    /// domain (those the caps carry) stay within, all but 5% of them (and at least 2),
-    /// radians (0 when none cross it).
+    /// The optical error: the angle between the exact exit direction and the one
+    /// through the caps that the probe rays leaving the glass through the domain's
+    /// faces after one refraction in (the two-surface paths) stay within, all but 5% of
+    /// them (and at least 2), radians (0 when none do). For domains split for the
+    /// paraxial model, the rays entering the domain.
     pub optical: f64,
     /// RMS of those angles, radians.
     pub optical_rms: f64,
@@ -191,15 +192,15 @@ pub struct DomainError {
     pub geometric_rms: f64,
     /// Largest distance of a face (its centroid) to the lens, world units.
     pub geometric_max: f64,
-    /// The probe rays whose exact path crosses the domain's faces, which the optical
-    /// errors are measured on.
+    /// The probe rays the optical errors are measured on.
     pub rays: usize,
     /// The share of those rays the caps cannot carry out of the glass (no cap ahead
     /// lets them out, or they bounce past the event limit), counted apart from the
     /// angles.
     pub uncarried: f64,
-    /// Whether all of those rays but the few the budget allows (5% of them, and at least
-    /// 2) are carried and within the budget's tolerance.
+    /// Whether all the probe rays whose exact path crosses the domain's faces, but the
+    /// few the budget allows (5% of them, and at least 2), are carried and within the
+    /// budget's tolerance: what the budget bounds.
     pub within: bool,
 }
 

@@ -182,6 +182,14 @@ impl Grid {
         self.index(y, 1) * self.n[0] + self.index(x, 0)
     }
 
+    /// The triangles listed in cell `c` (row-major).
+    fn items_of(&self, c: usize) -> &[u32] {
+        match (self.start.get(c), self.start.get(c + 1)) {
+            (Some(&a), Some(&b)) => self.items.get(a as usize..b as usize).unwrap_or(&[]),
+            _ => &[],
+        }
+    }
+
     /// Whether `(x, y)` lies over the grid.
     fn covers(&self, x: f64, y: f64) -> bool {
         let inside = |v: f64, k: usize| {
@@ -303,6 +311,112 @@ impl Sheet {
         }
     }
 
+    /// The first face the ray from world `o` along `d` crosses the right way with
+    /// `from ≤ t < until`, found by walking the grid's cells along the stretches of the
+    /// ray within the sheet's band (every face lies within `band` of the cap), for at
+    /// most `cells` cells, each cell's faces tested exactly: the search of last resort
+    /// for a ray inside the glass that [`Sheet::event`] found no way out for.
+    fn walk(&self, o: &Vec3, d: &Vec3, from: f64, until: f64, cells: usize) -> Option<Event> {
+        let q = self.rotation * (o - self.vertex);
+        let u = self.rotation * d;
+        let (fa, fb, fc) = self.cap.along(&q, &u);
+        let w = self.band;
+        let f = |t: f64| (fa * t + fb) * t + fc;
+        // Where the ray enters and leaves the band ahead: the roots of f = ±w.
+        let mut cuts = [0.0; 5];
+        let mut n = 1;
+        for c in [fc - w, fc + w] {
+            for t in quadratic(fa, fb, c) {
+                if t > 0.0 && n < cuts.len() {
+                    cuts[n] = t;
+                    n += 1;
+                }
+            }
+        }
+        let cuts = &mut cuts[..n];
+        cuts.sort_unstable_by(f64::total_cmp);
+        let g = &self.grid;
+        let mut best: Option<Event> = None;
+        let mut budget = cells;
+        for k in 0..n {
+            let t0 = cuts[k];
+            let t1 = cuts.get(k + 1).copied().unwrap_or(f64::INFINITY);
+            let limit = best.map_or(until, |b| b.t);
+            if t0 >= limit || budget == 0 {
+                break;
+            }
+            let mid = if t1.is_finite() {
+                0.5 * (t0 + t1)
+            } else {
+                t0 + 1.0 + t0.abs()
+            };
+            if f(mid).abs() > w {
+                continue;
+            }
+            // The stretch clipped to the grid's rectangle.
+            let (mut lo, mut hi) = (t0, t1.min(limit));
+            for axis in 0..2 {
+                let size = if g.inv_cell[axis] > 0.0 {
+                    1.0 / g.inv_cell[axis]
+                } else {
+                    0.0
+                };
+                let (g0, g1) = (g.lo[axis], g.lo[axis] + g.n[axis] as f64 * size);
+                let (o, v) = (q[axis], u[axis]);
+                if v == 0.0 {
+                    if o < g0 || o > g1 {
+                        hi = f64::NEG_INFINITY;
+                    }
+                } else {
+                    let (ta, tb) = ((g0 - o) / v, (g1 - o) / v);
+                    lo = lo.max(ta.min(tb));
+                    hi = hi.min(ta.max(tb));
+                }
+            }
+            if lo.is_nan() || hi.is_nan() || lo > hi {
+                continue;
+            }
+            // The cells from `lo` to `hi` in order (Amanatides & Woo).
+            let start = q + u * lo;
+            let mut cell = [g.index(start.x, 0), g.index(start.y, 1)];
+            let mut next = [f64::INFINITY; 2];
+            let mut delta = [f64::INFINITY; 2];
+            let mut step = [0isize; 2];
+            for axis in 0..2 {
+                if u[axis] != 0.0 && g.inv_cell[axis] > 0.0 {
+                    let size = 1.0 / g.inv_cell[axis];
+                    let side = if u[axis] > 0.0 { 1.0 } else { 0.0 };
+                    let edge = g.lo[axis] + (cell[axis] as f64 + side) * size;
+                    next[axis] = lo + (edge - start[axis]) / u[axis];
+                    delta[axis] = size / u[axis].abs();
+                    step[axis] = if u[axis] > 0.0 { 1 } else { -1 };
+                }
+            }
+            loop {
+                let c = cell[1] * g.n[0] + cell[0];
+                let limit = best.map_or(until, |b| b.t);
+                if let Some(e) = self.cross_cell(g.items_of(c), &q, &u, true, from, limit) {
+                    best = Some(e);
+                }
+                budget -= 1;
+                let exit = next[0].min(next[1]);
+                if best.is_some_and(|b| b.t <= exit) || exit > hi || budget == 0 {
+                    break;
+                }
+                let axis = usize::from(next[1] < next[0]);
+                let Some(moved) = cell[axis]
+                    .checked_add_signed(step[axis])
+                    .filter(|&v| v < g.n[axis])
+                else {
+                    break;
+                };
+                cell[axis] = moved;
+                next[axis] += delta[axis];
+            }
+        }
+        best
+    }
+
     /// Where the ray of `a` crosses one of the sheet's faces the right way with
     /// `from ≤ t < until`: the faces of the cell where it starts (when it starts near
     /// them), then of the cell where it meets the cap; from there, the plane of the
@@ -412,11 +526,18 @@ struct Event {
     domain: u32,
 }
 
+/// One search's candidate sheets (the earliest crossing their caps allow, the sheet, how
+/// the ray meets it) and the sheets of its last resort.
+type Candidates = (Vec<(f64, u32, Approach)>, Vec<u32>);
+
 thread_local! {
     /// The candidate sheets of one search, kept from search to search.
-    static CANDIDATES: std::cell::RefCell<Vec<(f64, u32, Approach)>> =
-        const { std::cell::RefCell::new(Vec::new()) };
+    static CANDIDATES: std::cell::RefCell<Candidates> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
 }
+
+/// Cells the search of last resort walks through each sheet, at most.
+const WALK: usize = 16;
 
 /// Cells a search tries from each place the ray meets a sheet's cap, at most: a cap
 /// that lies close to its faces brings the ray to them at once; a coarse one may not.
@@ -659,7 +780,7 @@ impl Sheets {
             0.0,
             f32::INFINITY,
         );
-        CANDIDATES.with_borrow_mut(|found| {
+        CANDIDATES.with_borrow_mut(|(found, rest)| {
             found.clear();
             let mut record = obvhs::ray::RayHit::none();
             b.bvh.ray_traverse(ray, &mut record, |_, id| {
@@ -685,6 +806,34 @@ impl Sheets {
                     .and_then(|s| s.event(a, inside, eps, until))
                 {
                     best = Some(e);
+                }
+            }
+            // No way out found from inside: walk the cells of every sheet the ray
+            // passes whose faces could let it out, along its band.
+            if best.is_none() && inside {
+                rest.clear();
+                b.bvh.ray_traverse(ray, &mut record, |_, id| {
+                    if let Some(&k) = b.bvh.primitive_indices.get(id) {
+                        if self
+                            .sheets
+                            .get(k as usize)
+                            .is_some_and(|s| s.faces_way(d, true))
+                        {
+                            rest.push(k);
+                        }
+                    }
+                    f32::INFINITY
+                });
+                rest.sort_unstable();
+                for &k in rest.iter() {
+                    let until = best.map_or(f64::INFINITY, |e| e.t);
+                    if let Some(e) = self
+                        .sheets
+                        .get(k as usize)
+                        .and_then(|s| s.walk(p, d, eps, until, WALK))
+                    {
+                        best = Some(e);
+                    }
                 }
             }
             best

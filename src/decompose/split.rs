@@ -47,6 +47,8 @@ const MIN_FACES: usize = 8;
 const NORMAL_WEIGHTS: [f64; 3] = [0.5, 2.0, 0.1];
 /// Faces farther from a lens than this many RMS distances are left out of its refit.
 const OUTLIER_RMS: f64 = 3.0;
+/// Regions of more faces than this try one division only.
+const LARGE: usize = 32_768;
 /// Lloyd iterations over the halves' lenses when a split is for the shape.
 const LENS_LLOYD: usize = 10;
 /// Two-means iterations of a split.
@@ -234,8 +236,15 @@ impl Search<'_> {
             // For the shape, the cut at the region's waist is tried first.
             let waist = over_shape.then(|| self.waist(&regions[d])).flatten();
             let divisions = waist.map(|w| (w, false)).into_iter().chain(
+                // A large region tries the first weighting only: each try costs a pass
+                // over all its faces.
                 NORMAL_WEIGHTS
                     .iter()
+                    .take(if regions[d].faces.len() > LARGE {
+                        1
+                    } else {
+                        NORMAL_WEIGHTS.len()
+                    })
                     .filter_map(|&w| self.split(&regions[d], w).map(|s| (s, true))),
             );
             for ((a, b), refine) in divisions {
@@ -456,6 +465,31 @@ impl Search<'_> {
                 Share::Unreached => {}
             }
         }
+        // The budget: all the rays crossing the region but the allowed outliers carried
+        // and within the tolerance.
+        let tol = self.budget.tolerance;
+        let over = angles.iter().filter(|&&a| a > tol).count() + uncarried;
+        let within = tol == f64::INFINITY || over <= outliers(angles.len() + uncarried);
+        // What the region's error reports: for the way out through the caps, the rays
+        // whose exact path leaves the glass through its faces after one refraction in
+        // (the two-surface paths, which an image's error is mostly made of); for the
+        // paraxial model, the rays entering it.
+        if !self.paraxial {
+            angles.clear();
+            uncarried = 0;
+            for &k in crossing {
+                let (Some(o), Some(p)) = (outcomes.get(k as usize), self.probes.get(k as usize))
+                else {
+                    continue;
+                };
+                let through = matches!(p.faces.as_slice(), [f] if labels.get(*f as usize) == Some(&(r as u32)));
+                match (through, o.carried) {
+                    (true, true) => angles.push(o.angle),
+                    (true, false) => uncarried += 1,
+                    _ => {}
+                }
+            }
+        }
         let rays = angles.len() + uncarried;
         angles.sort_unstable_by(f64::total_cmp);
         // The angle all the carried rays but the allowed outliers stay within.
@@ -471,10 +505,6 @@ impl Search<'_> {
             (angles.iter().map(|a| a * a).sum::<f64>() / angles.len() as f64).sqrt()
         };
         let optical_max = angles.last().copied().unwrap_or(0.0);
-        // The budget: few enough rays outside the tolerance or not carried.
-        let tol = self.budget.tolerance;
-        let over = angles.iter().rev().take_while(|&&a| a > tol).count() + uncarried;
-        let within = tol == f64::INFINITY || over <= outliers(rays);
         let (geometric, geometric_rms, geometric_max) = self.geometric(region);
         DomainError {
             optical,
@@ -607,8 +637,7 @@ impl Search<'_> {
             cb = nb;
         }
         // Grow both halves from the faces nearest their centres over the face graph.
-        let local: std::collections::HashMap<u32, usize> =
-            faces.iter().enumerate().map(|(i, &f)| (f, i)).collect();
+        let local = Local::new(self.area.len(), faces);
         let nearest = |c: &[f64; 6]| {
             (0..feats.len())
                 .min_by(|&i, &j| {
@@ -729,8 +758,7 @@ impl Search<'_> {
         // near the cut stays with it, reached over its own faces, not across the neck).
         let cut = plane(k);
         let reach = 3.0 * (hi - lo) / BINS as f64;
-        let local: std::collections::HashMap<u32, usize> =
-            faces.iter().enumerate().map(|(i, &f)| (f, i)).collect();
+        let local = Local::new(self.area.len(), faces);
         let mut side: Vec<Option<bool>> = along
             .iter()
             .map(|&x| {
@@ -746,7 +774,7 @@ impl Search<'_> {
                 continue;
             };
             for &nb in self.graph.neighbors(faces[i] as usize) {
-                if let Some(&j) = local.get(&nb) {
+                if let Some(j) = local.get(nb) {
                     if side[j].is_none() {
                         side[j] = Some(s);
                         front.push_back(j);
@@ -773,7 +801,7 @@ impl Search<'_> {
     fn flood(
         &self,
         faces: &[u32],
-        local: &std::collections::HashMap<u32, usize>,
+        local: &Local,
         seeds: [usize; 2],
         cost: impl Fn(usize, bool) -> f64,
     ) -> Vec<Option<bool>> {
@@ -798,7 +826,7 @@ impl Search<'_> {
                 continue;
             };
             for &nb in self.graph.neighbors(f as usize) {
-                if let Some(&j) = local.get(&nb) {
+                if let Some(j) = local.get(nb) {
                     if label.get(j).is_some_and(Option::is_none) {
                         heap.push(Grow {
                             cost: cost(j, side),
@@ -819,8 +847,7 @@ impl Search<'_> {
     /// rather than the halfway line between their centroids.
     fn lloyd(&self, parent: &Region, mut ra: Region, mut rb: Region) -> (Region, Region) {
         let faces = &parent.faces;
-        let local: std::collections::HashMap<u32, usize> =
-            faces.iter().enumerate().map(|(i, &f)| (f, i)).collect();
+        let local = Local::new(self.area.len(), faces);
         for _ in 0..LENS_LLOYD {
             let cost = |r: &Region| -> Vec<f64> {
                 faces
@@ -832,7 +859,7 @@ impl Search<'_> {
             let best = |c: &[f64], own: &Region| {
                 own.faces
                     .iter()
-                    .filter_map(|f| local.get(f).copied())
+                    .filter_map(|&f| local.get(f))
                     .min_by(|&i, &j| c[i].total_cmp(&c[j]).then(i.cmp(&j)))
             };
             let (Some(sa), Some(sb)) = (best(&ca, &ra), best(&cb, &rb)) else {
@@ -1040,6 +1067,30 @@ impl Search<'_> {
         } else {
             1.0
         }
+    }
+}
+
+/// The index of each of a region's faces in its face list, by mesh triangle.
+struct Local(Vec<u32>);
+
+impl Local {
+    /// The indices of `faces`, triangles of a mesh of `n`.
+    fn new(n: usize, faces: &[u32]) -> Local {
+        let mut index = vec![u32::MAX; n];
+        for (i, &f) in faces.iter().enumerate() {
+            if let Some(slot) = index.get_mut(f as usize) {
+                *slot = i as u32;
+            }
+        }
+        Local(index)
+    }
+
+    /// The index of triangle `f` in the list, if it is there.
+    fn get(&self, f: u32) -> Option<usize> {
+        self.0
+            .get(f as usize)
+            .filter(|&&i| i != u32::MAX)
+            .map(|&i| i as usize)
     }
 }
 

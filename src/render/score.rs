@@ -227,6 +227,8 @@ pub struct AngleStats {
     pub count: usize,
     /// Mean error.
     pub mean_deg: f64,
+    /// Median (NumPy's default linear interpolation).
+    pub p50_deg: f64,
     /// 95th percentile (NumPy's default linear interpolation).
     pub p95_deg: f64,
     /// Largest error.
@@ -250,6 +252,7 @@ impl AngleStats {
         Ok(AngleStats {
             count,
             mean_deg,
+            p50_deg: percentile_sorted(&angles_deg, 50.0),
             p95_deg: percentile_sorted(&angles_deg, 95.0),
             max_deg: angles_deg[count - 1],
         })

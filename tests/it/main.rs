@@ -8,6 +8,7 @@ mod fit_cli;
 mod mesh;
 mod optics;
 mod raytrace;
+mod real_glass;
 mod references;
 mod render;
 mod render_paraxial;
