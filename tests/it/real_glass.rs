@@ -20,7 +20,7 @@ use lensfit::mesh::r#gen::{self, LensSpec};
 use lensfit::mesh::{Mesh, NormalOptions, shading_normals};
 use lensfit::optics::snell::{Refraction, refract};
 use lensfit::render::npy::{self, Npy};
-use lensfit::render::scene::{DirResolver, RefractionModel, Scene, SceneLimits, Shape};
+use lensfit::render::scene::{DirResolver, Scene, SceneLimits, Shape};
 use lensfit::render::score::{AngleStats, Mask, angular_error};
 use lensfit::render::{RenderOptions, render};
 
