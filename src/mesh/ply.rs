@@ -7,11 +7,16 @@
 //! separated by `-1` restarts with the winding alternating along each strip (scanned
 //! meshes such as `igea.ply` store their faces this way). Other elements and
 //! properties are read past and ignored. Element counts are checked against
-//! [`LoadLimits`] from the header, before the payload is read.
+//! [`LoadLimits`] from the header, before the payload is read, and against the bytes
+//! left in the file: an element needs at least one byte per item in ASCII and the sum of
+//! its scalars' and list counts' sizes in binary, so no header can declare more items
+//! than the payload could hold. A binary element without properties occupies no bytes
+//! and is skipped without counting through it.
 
 use ply_rs_bw::parser::{Parser, Reader};
 use ply_rs_bw::ply::{
-    ElementDef, Header, Property, PropertyAccess, PropertyAccessResult, PropertyType,
+    ElementDef, Encoding, Header, Property, PropertyAccess, PropertyAccessResult, PropertyType,
+    ScalarType,
 };
 
 use crate::error::{Error, Result};
@@ -78,6 +83,8 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
                     limits.check_triangles(triangles.len() as u64)?;
                 }
             }
+            // A binary element without properties: nothing to read, whatever its count.
+            _ if least_bytes(def, header.encoding) == 0 => {}
             _ => {
                 read::<Ignored>(&mut reader, def, &header)?;
             }
@@ -91,11 +98,44 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
     })
 }
 
+/// The fewest bytes one item of `def` takes in the payload: a line (at least its
+/// newline) in ASCII; in binary, its scalars and its lists' counts (a list may be empty).
+fn least_bytes(def: &ElementDef, encoding: Encoding) -> u64 {
+    if encoding == Encoding::Ascii {
+        return 1;
+    }
+    def.properties
+        .values()
+        .map(|p| match &p.data_type {
+            PropertyType::Scalar(t) | PropertyType::List(t, _) => scalar_size(t),
+        })
+        .sum()
+}
+
+fn scalar_size(t: &ScalarType) -> u64 {
+    match t {
+        ScalarType::Char | ScalarType::UChar => 1,
+        ScalarType::Short | ScalarType::UShort => 2,
+        ScalarType::Int | ScalarType::UInt | ScalarType::Float => 4,
+        ScalarType::Double => 8,
+    }
+}
+
+/// Reads every item of `def`, once the bytes left could hold them.
 fn read<E: PropertyAccess>(
     reader: &mut Reader<&[u8]>,
     def: &ElementDef,
     header: &Header,
 ) -> Result<Vec<E>> {
+    let least = least_bytes(def, header.encoding);
+    let left = reader.get_ref().len() as u64;
+    if (def.count as u64).saturating_mul(least) > left {
+        return Err(malformed(format!(
+            "the header declares {} {} elements of at least {least} bytes each, \
+             but only {left} bytes of data follow",
+            def.count, def.name
+        )));
+    }
     Parser::<E>::new()
         .read_payload_for_element(reader, def, header)
         .map_err(parse_error)

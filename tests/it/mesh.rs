@@ -641,6 +641,49 @@ fn ply_errors_are_typed() {
     ));
 }
 
+/// A binary PLY element without properties holds no bytes, whatever count its header
+/// declares: it is skipped (it used to be counted through, 2^62 times); an element whose
+/// declared items cannot fit in the bytes left is refused before it is read.
+#[test]
+fn ply_counts_beyond_the_payload_do_not_hang() {
+    let body = |junk: &str| {
+        let mut b = format!(
+            "ply\nformat binary_little_endian 1.0\n{junk}element vertex 3\nproperty float x\n\
+             property float y\nproperty float z\nelement face 1\n\
+             property list uchar int vertex_indices\nend_header\n"
+        )
+        .into_bytes();
+        for v in [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0] {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+        b.push(3);
+        for i in [0i32, 1, 2] {
+            b.extend_from_slice(&i.to_le_bytes());
+        }
+        b
+    };
+    let m = load_bytes(&body("element junk 4611686018427387904\n"), Format::Ply).unwrap();
+    assert_eq!(m.triangles(), &[[0, 1, 2]]);
+    let r = load_bytes(
+        &body("element junk 4611686018427387904\nproperty uchar k\n"),
+        Format::Ply,
+    );
+    match r {
+        Err(Error::Parse {
+            format: "PLY",
+            message,
+        }) => {
+            assert!(message.contains("4611686018427387904 junk"), "{message}")
+        }
+        other => panic!("expected a PLY parse error, got {other:?}"),
+    }
+    let ascii = "ply\nformat ascii 1.0\nelement junk 4611686018427387904\nend_header\n\n";
+    assert!(matches!(
+        load_bytes(ascii.as_bytes(), Format::Ply),
+        Err(Error::Parse { format: "PLY", .. })
+    ));
+}
+
 #[test]
 fn garbage_bytes_are_errors_in_every_format() {
     let garbage: Vec<u8> = (0..4096u32)
