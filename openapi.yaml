@@ -126,6 +126,8 @@ paths:
                 $ref: '#/components/schemas/FitResponse'
         '400':
           $ref: '#/components/responses/BadRequest'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
         '413':
           $ref: '#/components/responses/TooLarge'
         '415':
@@ -160,6 +162,8 @@ paths:
                 format: binary
         '400':
           $ref: '#/components/responses/BadRequest'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
         '413':
           $ref: '#/components/responses/TooLarge'
         '415':
@@ -213,8 +217,14 @@ components:
         application/json:
           schema:
             $ref: '#/components/schemas/Error'
+    RequestTimeout:
+      description: The request body did not arrive within the server's body timeout (`--body-timeout-ms`).
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
     TooLarge:
-      description: The body, mesh or image is larger than this server accepts.
+      description: The body, mesh, image or what the request would build (triangles of a tessellation, environment texels) is larger than this server accepts; the message names the limit.
       content:
         application/json:
           schema:
@@ -266,7 +276,10 @@ components:
                 - bad_request
                 - not_found
                 - method_not_allowed
+                - request_timeout
                 - payload_too_large
+                - uri_too_long
+                - headers_too_large
                 - unsupported_media_type
                 - unprocessable
                 - internal

@@ -26,6 +26,15 @@ pub enum Error {
         /// What the parser said.
         message: String,
     },
+    /// A path names something other than a regular file: a folder, a FIFO, a socket or a
+    /// device (reading it could block or never end).
+    #[error("cannot read {path}: it is {kind}, not a regular file")]
+    NotAFile {
+        /// The path.
+        path: PathBuf,
+        /// What it names (`a FIFO`, `a device`, …).
+        kind: &'static str,
+    },
     /// The format could not be recognised from the extension or the bytes.
     #[error("unsupported format: {0}")]
     UnsupportedFormat(String),
@@ -135,7 +144,8 @@ pub enum Error {
     Interrupted(&'static str),
 }
 
-/// Coarse classes of [`Error`], for mapping to exit codes and HTTP status codes.
+/// Coarse classes of [`Error`], for mapping to exit codes ([`Error::exit_code`]) and HTTP
+/// status codes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ErrorClass {
     /// The request could not be read or parsed (HTTP 400).
@@ -158,6 +168,7 @@ impl Error {
         match self {
             Error::Io { .. } => ErrorClass::Internal,
             Error::Parse { .. }
+            | Error::NotAFile { .. }
             | Error::Image { .. }
             | Error::InvalidParameter { .. }
             | Error::NonFiniteVertex { .. }
@@ -172,6 +183,25 @@ impl Error {
             | Error::Unfittable(_)
             | Error::NoConvergence { .. } => ErrorClass::Unprocessable,
             Error::Interrupted(_) => ErrorClass::Unavailable,
+        }
+    }
+
+    /// The command line's exit status for this error: 74 when a file could not be read
+    /// (`EX_IOERR`), otherwise by class: 65 malformed or unsupported input
+    /// (`EX_DATAERR`), 66 valid but unfittable, 67 over a limit, 69 stopped by a deadline
+    /// (`EX_UNAVAILABLE`), 70 a bug (`EX_SOFTWARE`).
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Error::Io { .. } => return 74,
+            Error::SceneResource { source, .. } => return source.exit_code(),
+            _ => {}
+        }
+        match self.class() {
+            ErrorClass::Malformed | ErrorClass::Unsupported => 65,
+            ErrorClass::Unprocessable => 66,
+            ErrorClass::TooLarge => 67,
+            ErrorClass::Unavailable => 69,
+            ErrorClass::Internal => 70,
         }
     }
 

@@ -2,13 +2,15 @@
 //! and prints JSON on stdout, messages on stderr.
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+use std::io::Write;
+
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
-use lensfit::render::scene::{DirResolver, FileBytes, Resolver};
+use lensfit::render::scene::DirResolver;
 
 /// Approximate translucent meshes as thick spherical lenses and render their refractions.
 #[derive(Parser)]
@@ -92,9 +94,24 @@ struct ServeArgs {
     /// Time budget of one render, in milliseconds; the renderer stops at it.
     #[arg(long, env = "LENSFIT_RENDER_TIMEOUT_MS", default_value_t = 10_000)]
     render_timeout_ms: u64,
-    /// Time budget of a whole request (queueing included), in milliseconds.
+    /// Time budget of a whole request (queueing included), in milliseconds; the fit
+    /// stops at it (503).
     #[arg(long, env = "LENSFIT_REQUEST_TIMEOUT_MS", default_value_t = 30_000)]
     request_timeout_ms: u64,
+    /// Time a client has to send a request's headers, in milliseconds; the connection
+    /// is closed after it.
+    #[arg(long, env = "LENSFIT_HEADER_TIMEOUT_MS", default_value_t = 10_000)]
+    header_timeout_ms: u64,
+    /// Time a client has to send a request's body, in milliseconds (408 after it).
+    #[arg(long, env = "LENSFIT_BODY_TIMEOUT_MS", default_value_t = 20_000)]
+    body_timeout_ms: u64,
+    /// Connections served at once (more wait in the listen backlog); keep it below the
+    /// file-descriptor limit (`ulimit -n`).
+    #[arg(long, env = "LENSFIT_MAX_CONNECTIONS", default_value_t = lensfit::server::Limits::default().max_connections)]
+    max_connections: usize,
+    /// Bytes of request bodies held at once, queued or at work (503 above).
+    #[arg(long, env = "LENSFIT_MAX_HELD_BYTES", default_value_t = lensfit::server::Limits::default().max_held_bytes)]
+    max_held_bytes: usize,
     /// Renders running at once [default: half the cores, at least 1].
     #[arg(long, env = "LENSFIT_MAX_RENDERS")]
     max_renders: Option<usize>,
@@ -126,6 +143,10 @@ impl ServeArgs {
             addr: self.addr,
             limits: Limits {
                 max_body_bytes: self.max_body_bytes,
+                max_held_bytes: self.max_held_bytes,
+                header_timeout: Duration::from_millis(self.header_timeout_ms),
+                body_timeout: Duration::from_millis(self.body_timeout_ms),
+                max_connections: self.max_connections,
                 max_triangles: self.max_triangles,
                 max_vertices: self.max_vertices,
                 max_pixels: self.max_pixels,
@@ -234,11 +255,42 @@ fn main() -> ExitCode {
     init_tracing();
     match run() {
         Ok(code) => code,
+        // The reader of our output went away (`| head`): not an error of ours.
+        Err(err) if is_broken_pipe(&err) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("lensfit: {err:#}");
-            ExitCode::FAILURE
+            // Not `eprintln!`, which panics when stderr itself cannot be written.
+            let _ = writeln!(std::io::stderr(), "lensfit: {err:#}");
+            ExitCode::from(exit_code(&err))
         }
     }
+}
+
+/// The exit status of a failed command: the library error's ([`lensfit::Error::exit_code`]),
+/// 74 (`EX_IOERR`) when writing the output failed, 1 otherwise.
+fn exit_code(err: &anyhow::Error) -> u8 {
+    if let Some(e) = err.downcast_ref::<lensfit::Error>() {
+        return e.exit_code();
+    }
+    if err.chain().any(|e| e.is::<std::io::Error>()) {
+        return 74;
+    }
+    1
+}
+
+fn is_broken_pipe(err: &anyhow::Error) -> bool {
+    err.chain().any(|e| {
+        e.downcast_ref::<std::io::Error>()
+            .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
+/// Writes `bytes` to stdout and flushes it; a failure (a full disk, a closed pipe) is
+/// an error to report, never a panic as `println!` would make it.
+fn write_stdout(bytes: &[u8]) -> Result<()> {
+    let mut out = std::io::stdout().lock();
+    out.write_all(bytes)
+        .and_then(|()| out.flush())
+        .context("cannot write to stdout")
 }
 
 fn run() -> Result<ExitCode> {
@@ -262,10 +314,7 @@ fn render(args: &RenderArgs) -> Result<ExitCode> {
     let start = std::time::Instant::now();
     let limits = scene::SceneLimits::default();
     let (scene, load_ms) = timed(|| match &args.scene {
-        Some(path) => {
-            let files = SceneFiles(DirResolver::for_scene(path));
-            scene::Scene::load_path_with(path, &limits, &files)
-        }
+        Some(path) => scene::Scene::load_path_with(path, &limits, &DirResolver::for_scene(path)),
         None => render::demo::scene(args.demo_size.0, args.demo_size.1),
     });
     let mut scene = scene?;
@@ -342,7 +391,7 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
 }
 
 fn trace() -> Result<ExitCode> {
-    use std::io::{BufReader, BufWriter, ErrorKind};
+    use std::io::{BufReader, BufWriter};
     let input = BufReader::with_capacity(1 << 20, std::io::stdin().lock());
     let output = BufWriter::with_capacity(1 << 20, std::io::stdout().lock());
     match lensfit::api::trace::stream(input, output) {
@@ -350,8 +399,6 @@ fn trace() -> Result<ExitCode> {
             tracing::info!(lines = summary.lines, errors = summary.errors, "trace done");
             Ok(ExitCode::SUCCESS)
         }
-        // The reader of our output went away (`| head`): not an error of ours.
-        Err(e) if e.kind() == ErrorKind::BrokenPipe => Ok(ExitCode::SUCCESS),
         Err(e) => Err(anyhow::Error::new(e).context("trace: reading stdin or writing stdout")),
     }
 }
@@ -371,7 +418,7 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
         request.max_domains = Some(lensfit::decompose::Budget::DEFAULT_MAX_DOMAINS);
     }
     request.validate()?;
-    let (mesh, load_ms) = timed(|| load_mesh(&args.mesh));
+    let (mesh, load_ms) = timed(|| lensfit::mesh::load_path(&args.mesh));
     let mesh = mesh?;
     let (fitted, fit_ms) = timed(|| request.fit_domains(&mesh));
     let (response, domains) = fitted?;
@@ -380,61 +427,12 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
         std::fs::write(path, frame.png()?)
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
-    println!("{}", serde_json::to_string_pretty(&response)?);
+    let mut json = serde_json::to_vec_pretty(&response)?;
+    json.push(b'\n');
+    write_stdout(&json)?;
     let total_ms = start.elapsed().as_secs_f64() * 1e3;
     tracing::debug!(load_ms, fit_ms, total_ms, "fit timings");
     Ok(ExitCode::SUCCESS)
-}
-
-/// Loads a mesh file as [`lensfit::mesh::load_path`] does, except that an `.obj` file
-/// is memory-mapped rather than read ([`map_obj`]). Whatever cannot be mapped goes
-/// through `load_path`, which reports the error if there is one.
-fn load_mesh(path: &Path) -> lensfit::Result<lensfit::mesh::Mesh> {
-    use lensfit::mesh::{Format, load_bytes, load_path};
-    match map_obj(path) {
-        Some(map) => load_bytes(&map, Format::Obj),
-        None => load_path(path),
-    }
-}
-
-/// The files named in a scene, for `lensfit render`: relative to the scene file's folder,
-/// read as [`DirResolver`] reads them, except that `.obj` meshes are memory-mapped
-/// ([`map_obj`]).
-struct SceneFiles(DirResolver);
-
-impl Resolver for SceneFiles {
-    fn resolve(&self, path: &str) -> lensfit::Result<FileBytes> {
-        match map_obj(&self.0.file(path)) {
-            Some(map) => Ok(FileBytes::held(map)),
-            None => self.0.resolve(path),
-        }
-    }
-}
-
-/// The file at `path` memory-mapped, when its extension names OBJ; `None` for any other
-/// file and for one that cannot be opened or mapped (an empty file, a pipe), which the
-/// caller then reads the usual way (reporting the error, if there is one).
-///
-/// On the 115 MB benchmark OBJ, reading it into a fresh buffer (a copy, and a page fault
-/// per 4 KiB of the buffer) cost about 0.06 s more system time than the mapping and
-/// 0.04 s more CPU time in all, some 7% of the whole process (0.58 s against 0.54 s
-/// user + sys, 5 alternating runs).
-fn map_obj(path: &Path) -> Option<memmap2::Mmap> {
-    use lensfit::mesh::Format;
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
-    if Format::from_extension(ext) != Some(Format::Obj) {
-        return None;
-    }
-    let file = std::fs::File::open(path).ok()?;
-    // SAFETY: the map is only ever read, by the OBJ parser: in `load_mesh`, or in the
-    // scene loader, which holds it (as the `FileBytes` of `SceneFiles`) only while it
-    // parses the mesh (a scene naming an `.obj` file as an image gets a copy of it). The
-    // parser never assumes the bytes to be UTF-8 or to stay the same between reads.
-    // What another process can do meanwhile: rewrite the file in place (the parse then
-    // sees some mix of old and new bytes, as a concurrent `read` could, and reports a
-    // parse error or a different mesh), or truncate it (touching the lost pages raises
-    // SIGBUS and ends the process, the one outcome a read would not have).
-    unsafe { memmap2::Mmap::map(&file) }.ok()
 }
 
 /// `f()` and the wall time it took, in milliseconds.

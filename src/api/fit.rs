@@ -327,6 +327,70 @@ impl DomainDto {
 }
 
 impl FitResponse {
+    /// The first number of the answer that is not finite, by its JSON path
+    /// (`domains[0].lens.paraxial.gamma`), if any: JSON has no infinity or NaN, so an
+    /// answer with one must be refused rather than printed with `null` in its place.
+    pub fn first_non_finite(&self) -> Option<String> {
+        let mut out = None;
+        let mut check = |path: &dyn Fn() -> String, values: &[f64]| {
+            if out.is_none() && values.iter().any(|v| !v.is_finite()) {
+                out = Some(path());
+            }
+        };
+        check(&|| "ior".into(), &[self.ior]);
+        check(&|| "mesh.bounds.min".into(), &self.mesh.bounds.min);
+        check(&|| "mesh.bounds.max".into(), &self.mesh.bounds.max);
+        if let Some(b) = &self.budget {
+            check(&|| "budget.tolerance".into(), &[b.tolerance]);
+            check(
+                &|| "budget.geometric_tolerance".into(),
+                b.geometric_tolerance.as_slice(),
+            );
+        }
+        for (i, d) in self.domains.iter().enumerate() {
+            let l = &d.lens;
+            let at = |f: &str| format!("domains[{i}].{f}");
+            check(&|| at("lens.center"), &l.center);
+            check(&|| at("lens.axis"), &l.axis);
+            check(&|| at("lens.plane"), &l.plane);
+            check(&|| at("lens.rotation"), l.rotation.as_flattened());
+            check(
+                &|| at("lens"),
+                &[l.rho1, l.rho2, l.thickness, l.aperture, l.v1, l.v2, l.ior],
+            );
+            check(&|| at("lens.vertex1"), &l.vertex1);
+            check(&|| at("lens.vertex2"), &l.vertex2);
+            let p = &l.paraxial;
+            check(
+                &|| at("lens.paraxial"),
+                &[p.alpha, p.beta, p.gamma, p.delta],
+            );
+            check(&|| at("lens.focal_length"), l.focal_length.as_slice());
+            check(&|| at("fit"), &[d.fit.rms, d.fit.max]);
+            for (k, sf) in d.fit.surfaces.iter().enumerate() {
+                check(
+                    &|| at(&format!("fit.surfaces[{k}]")),
+                    &[sf.rho, sf.z0, sf.rms, sf.max, sf.area],
+                );
+            }
+            check(&|| at("eigenvalues"), &d.eigenvalues);
+            if let Some(e) = &d.error {
+                check(
+                    &|| at("error"),
+                    &[
+                        e.optical,
+                        e.optical_rms,
+                        e.optical_max,
+                        e.geometric,
+                        e.geometric_rms,
+                        e.geometric_max,
+                    ],
+                );
+            }
+        }
+        out
+    }
+
     /// The answer for a mesh with `stats`, lenses of index `ior`, and the fitted domains.
     pub fn new(stats: &MeshStats, ior: f64, fits: &[LensFit]) -> FitResponse {
         FitResponse {

@@ -11,6 +11,7 @@ use crate::api::fit::FitResponse;
 use crate::decompose::{self, Budget, Decomposition};
 use crate::error::{Error, Result};
 use crate::fit::{self, FitConfig};
+use crate::interrupt::Interrupt;
 use crate::math::Vec3;
 use crate::mesh::Mesh;
 
@@ -100,25 +101,49 @@ impl FitRequest {
     /// [`FitRequest::fit`], also handing back the decomposition when the request asked
     /// for lens domains (for a preview of them).
     pub fn fit_domains(&self, mesh: &Mesh) -> Result<(FitResponse, Option<Decomposition>)> {
+        self.fit_domains_until(mesh, &Interrupt::default())
+    }
+
+    /// [`FitRequest::fit_domains`], ending in [`Error::Interrupted`] soon after `stop`
+    /// fires (checked between the stages, and inside the lens-domain search).
+    pub fn fit_domains_until(
+        &self,
+        mesh: &Mesh,
+        stop: &Interrupt,
+    ) -> Result<(FitResponse, Option<Decomposition>)> {
+        stop.check()?;
         let cfg = self.config(mesh)?;
         let ior = cfg.ior();
         // Statistics and fit read the mesh independently: run them side by side.
         match self.budget() {
             None => {
                 let (stats, lens) = rayon::join(|| mesh.stats(), || fit::fit_lens(mesh, &cfg));
-                Ok((FitResponse::new(&stats, ior, &[lens?]), None))
+                finite(FitResponse::new(&stats, ior, &[lens?])).map(|r| (r, None))
             }
             Some(budget) => {
                 let (stats, d) = rayon::join(
                     || mesh.stats(),
-                    || decompose::decompose_with(mesh, &budget, &cfg),
+                    || decompose::decompose_until(mesh, &budget, &cfg, stop),
                 );
                 let d = d?;
                 let response =
                     FitResponse::from_decomposition(&stats, ior, &d, &budget, self.assignments);
-                Ok((response, Some(d)))
+                Ok((finite(response)?, Some(d)))
             }
         }
+    }
+}
+
+/// `response` when every number in it is finite; otherwise the fit's numbers overflow
+/// `f64` (a mesh or an index so extreme that a power or an area has no `f64` value).
+fn finite(response: FitResponse) -> Result<FitResponse> {
+    match response.first_non_finite() {
+        None => Ok(response),
+        Some(field) => Err(Error::Unfittable(format!(
+            "the fit's {field} overflows f64 (the mesh's size or the index of refraction \
+             is too extreme for its numbers to be represented); scale the mesh toward \
+             unit size"
+        ))),
     }
 }
 

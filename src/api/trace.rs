@@ -396,6 +396,32 @@ mod tests {
         assert!(lines[1].starts_with(r#"{"status":"ok""#));
     }
 
+    /// Every magnitude gets `ok` or `tir` with a unit direction: an index whose square
+    /// overflows (it used to answer `miss`), heights and curvatures near `f64::MAX`
+    /// (they used to answer the direction `[-0, 0, 0]`).
+    #[test]
+    fn extreme_magnitudes_answer_tir_or_ok_with_a_unit_direction() {
+        let line = |rho1: &str, ior: &str, h: &str, model: &str| {
+            format!(
+                r#"{{"lens":{{"rho1":{rho1},"rho2":-1,"thickness":0.2,"ior":{ior}}},"ray":{{"height":[0,{h}],"direction":[0,0.1,1]}},"model":"{model}"}}"#
+            )
+        };
+        for (rho1, ior, h, model, want) in [
+            ("1", "1e155", "0.1", "exact", StatusSpec::Tir),
+            ("1", "1e300", "0.1", "exact", StatusSpec::Tir),
+            ("1", "1.5", "1e155", "paraxial", StatusSpec::Tir),
+            ("1e300", "1.5", "0.1", "paraxial", StatusSpec::Tir),
+            ("1e300", "1.5", "1e-200", "paraxial", StatusSpec::Tir),
+            ("1e300", "1.5", "0", "paraxial", StatusSpec::Ok),
+        ] {
+            let l = line(rho1, ior, h, model);
+            let r = answer(l.as_bytes()).unwrap_or_else(|e| panic!("{l}: {e}"));
+            assert_eq!(r.status, want, "{l}: {r:?}");
+            let n = r.direction.iter().map(|c| c * c).sum::<f64>().sqrt();
+            assert!((n - 1.0).abs() < 1e-12, "{l}: {r:?}");
+        }
+    }
+
     #[test]
     fn invalid_utf8_is_an_error_line() {
         let mut input = b"\xff\xfe{\n".to_vec();

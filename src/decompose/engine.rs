@@ -79,6 +79,11 @@ pub(crate) const SEED_CLASSES: usize = 2;
 pub(crate) trait RegionModel: Sync {
     /// A fitted description of one region.
     type Proxy: Clone + Send + Sync;
+    /// Whether the search must stop now (its caller's deadline or cancel flag): the
+    /// engine then ends at its next loop head with the partition it has.
+    fn interrupted(&self) -> bool {
+        false
+    }
     /// Fits a proxy to a non-empty set of faces; `hint` is the proxy of the region the
     /// faces come from, if any (a lens model keeps its axis when that fits better).
     fn fit(&self, faces: &[u32], hint: Option<&Self::Proxy>) -> Result<Self::Proxy>;
@@ -379,6 +384,9 @@ fn seeds<M: RegionModel>(model: &M, proxy: &M::Proxy, faces: &[u32]) -> Vec<u32>
 impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
     fn run(&mut self) {
         while let Some(w) = self.next_to_split() {
+            if self.model.interrupted() {
+                return;
+            }
             if self.slots.len() >= self.cfg.max_regions {
                 self.limited = true;
                 break;
@@ -412,6 +420,9 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
         // it changes, so each pair is fitted once.
         let mut tried: HashMap<(u64, u64), Union<M::Proxy>> = HashMap::new();
         loop {
+            if self.model.interrupted() {
+                return;
+            }
             let key = |s: &Self, a: usize, b: usize| (s.slots[a].version, s.slots[b].version);
             let pairs: Vec<(usize, usize)> = self
                 .adjacent_pairs()
@@ -738,6 +749,9 @@ impl<M: RegionModel, G: FaceGraph> Engine<'_, M, G> {
                 .fold(f64::NEG_INFINITY, f64::max)
         };
         for _ in 0..self.cfg.lloyd_iterations {
+            if self.model.interrupted() {
+                return;
+            }
             let worst_before = worst_of(self);
             let saved: Vec<Slot<M::Proxy>> =
                 active.iter().map(|&r| self.slots[r].clone()).collect();

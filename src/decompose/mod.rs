@@ -90,6 +90,7 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::fit::{FitConfig, LensFit};
+use crate::interrupt::Interrupt;
 use crate::mesh::{Mesh, adjacency, components, triangle_areas, triangle_normals};
 use engine::{EngineConfig, RegionModel};
 use model::{Elements, FINAL_SAMPLE, LensModel, PatchGraph, Proxy, patches};
@@ -128,20 +129,20 @@ impl Budget {
     /// assert!(bad.validate().unwrap_err().to_string().contains("tolerance"));
     /// ```
     pub fn validate(&self) -> Result<()> {
-        if self.tolerance.is_nan() || self.tolerance <= 0.0 {
+        if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
             return Err(Error::invalid(
                 "tolerance",
                 format!(
-                    "must be a positive angle in radians, got {}",
+                    "must be a finite positive angle in radians, got {}",
                     self.tolerance
                 ),
             ));
         }
         if let Some(g) = self.geometric {
-            if g.is_nan() || g <= 0.0 {
+            if !(g.is_finite() && g > 0.0) {
                 return Err(Error::invalid(
                     "geometric_tolerance",
-                    format!("must be a positive fraction of the object's size, got {g}"),
+                    format!("must be a finite positive fraction of the object's size, got {g}"),
                 ));
             }
         }
@@ -287,6 +288,17 @@ pub fn decompose(mesh: &Mesh, budget: &Budget) -> Result<Decomposition> {
 /// [`decompose`] with explicit fit settings (index of refraction, incident direction,
 /// solver).
 pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<Decomposition> {
+    decompose_until(mesh, budget, cfg, &Interrupt::default())
+}
+
+/// [`decompose_with`], ending in [`Error::Interrupted`] soon after `stop` fires (the
+/// search checks it at its loop heads).
+pub fn decompose_until(
+    mesh: &Mesh,
+    budget: &Budget,
+    cfg: &FitConfig,
+    stop: &Interrupt,
+) -> Result<Decomposition> {
     budget.validate()?;
     let parts = components(mesh);
     if parts.len() > budget.max_domains {
@@ -327,8 +339,8 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
             .collect();
         initial.sort_by_key(|v| v.0[0]);
         let patch_el = faces.patches(members);
-        let patch_model = LensModel::new(mesh, cfg, budget, patch_el);
-        let face_model = LensModel::new(mesh, cfg, budget, faces);
+        let patch_model = LensModel::new(mesh, cfg, budget, patch_el).interruptible(stop);
+        let face_model = LensModel::new(mesh, cfg, budget, faces).interruptible(stop);
         // A patch stands for its faces by its centroid, which lies off a curved surface
         // by the faces' sag: the patches overestimate a smooth part's error. A part
         // whose one lens meets the budget face by face is not searched at all.
@@ -351,8 +363,10 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
             })
             .collect();
         let initial: Vec<Vec<u32>> = initial.into_iter().map(|(v, _)| v).collect();
+        stop.check()?;
         let coarse =
             engine::partition_frozen(&patch_model, &patch_graph, initial, &frozen, engine_cfg)?;
+        stop.check()?;
         let mut regions: Vec<(Vec<u32>, Proxy)> = coarse
             .regions
             .into_iter()
@@ -365,10 +379,11 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
         part.limited = coarse.limited;
         (face_model, part)
     } else {
-        let face_model = LensModel::new(mesh, cfg, budget, faces);
+        let face_model = LensModel::new(mesh, cfg, budget, faces).interruptible(stop);
         let part = engine::partition(&face_model, &graph, parts, engine_cfg)?;
         (face_model, part)
     };
+    stop.check()?;
     let (normals, areas) = (triangle_normals(mesh), triangle_areas(mesh));
     // The search's proxies were fitted on samples: fit every domain in full.
     let count = part.regions.len();

@@ -19,6 +19,7 @@ use crate::error::{Error, Result};
 use crate::fit::plane::{PrincipalAxes, lens_rotation, orient_axis};
 use crate::fit::surface::{Samples, SolverConfig, SurfaceFit, fit_side, geometric_distance};
 use crate::fit::{FitConfig, FitQuality, Lens, LensFit, fit_faces, fit_faces_along};
+use crate::interrupt::Interrupt;
 use crate::math::{Mat3, Vec3};
 use crate::mesh::{
     Adjacency, Mesh, NormalOptions, shading_normals, triangle_areas, triangle_normals,
@@ -334,6 +335,7 @@ pub(crate) struct LensModel<'a> {
     el: Elements,
     tolerance: f64,
     geometric: Option<f64>,
+    stop: Interrupt,
 }
 
 /// An evenly spread sample of at most `max` of `items`.
@@ -354,6 +356,15 @@ impl<'a> LensModel<'a> {
             el,
             tolerance: budget.tolerance,
             geometric: budget.geometric,
+            stop: Interrupt::default(),
+        }
+    }
+
+    /// The same model, telling the engine to stop once `stop` fires.
+    pub(crate) fn interruptible(self, stop: &Interrupt) -> Self {
+        LensModel {
+            stop: stop.clone(),
+            ..self
         }
     }
 
@@ -826,6 +837,10 @@ fn flat_side(s: &Samples) -> SurfaceFit {
 
 impl RegionModel for LensModel<'_> {
     type Proxy = Proxy;
+
+    fn interrupted(&self) -> bool {
+        self.stop.fired()
+    }
 
     fn fit(&self, elements: &[u32], hint: Option<&Proxy>) -> Result<Proxy> {
         self.fit_sampled(elements, hint, false)

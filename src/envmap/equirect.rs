@@ -158,7 +158,7 @@ impl Equirect {
     }
 
     /// The mip-mapped cube map behind [`Equirect::sample_cone`], built on first use: the
-    /// next power of two at or above `(H − 1)/2` texels per face (a level-0 texel spans
+    /// next power of two at or above `min((H − 1)/2, W/4)` texels per face (a level-0 texel spans
     /// about 1.3 image rows), each texel the mean of 2×2 image samples (4×4 on the polar
     /// faces, where the image's columns crowd together).
     pub fn prefilter(&self) -> &CubeMap {
@@ -172,9 +172,14 @@ impl Equirect {
         0.5 * super::cube::NARROWEST_TEXEL / self.prefilter_resolution() as f32
     }
 
-    /// Texels per face of [`Equirect::prefilter`]'s map.
+    /// Texels per face of [`Equirect::prefilter`]'s map: as many as the image has rows
+    /// or columns per 90° (a face spans `(H − 1)/2` rows and `W/4` columns), whichever
+    /// is fewer, so that a map of extreme aspect (1 × 8192) does not make a huge cube.
     fn prefilter_resolution(&self) -> usize {
-        ((self.height - 1) / 2).max(1).next_power_of_two()
+        ((self.height - 1) / 2)
+            .min(self.width / 4)
+            .max(1)
+            .next_power_of_two()
     }
 
     /// This map resampled onto a cube map of `resolution`² texels per face, each texel the

@@ -31,40 +31,9 @@ pub fn decode_image(
         what: what.to_string(),
         message,
     };
-    if bytes.is_empty() {
-        return Err(image_err("no bytes".into()));
-    }
-    // `image` knows Radiance files by the `#?RADIANCE` signature only; `#?RGBE` is the
-    // other common spelling of the same header.
-    let patched;
-    let bytes = if let Some(rest) = bytes.strip_prefix(b"#?RGBE") {
-        patched = [b"#?RADIANCE".as_slice(), rest].concat();
-        patched.as_slice()
-    } else {
-        bytes
-    };
-    let reader = || -> Result<ImageReader<Cursor<&[u8]>>> {
-        let r = ImageReader::new(Cursor::new(bytes))
-            .with_guessed_format()
-            .map_err(|e| image_err(e.to_string()))?;
-        match r.format() {
-            Some(
-                ImageFormat::Png | ImageFormat::Jpeg | ImageFormat::Hdr | ImageFormat::OpenExr,
-            ) => Ok(r),
-            Some(other) => Err(Error::UnsupportedFormat(format!(
-                "{what}: {other:?} images are not supported (PNG, JPEG, Radiance HDR or OpenEXR)"
-            ))),
-            None => Err(Error::UnsupportedFormat(format!(
-                "{what}: not a PNG, JPEG, Radiance HDR or OpenEXR image"
-            ))),
-        }
-    };
-    let (w, h) = reader()?
-        .into_dimensions()
-        .map_err(|e| image_err(e.to_string()))?;
-    if w == 0 || h == 0 {
-        return Err(image_err(format!("has zero size ({w}×{h})")));
-    }
+    let patched = radiance_patched(bytes);
+    let bytes = patched.as_deref().unwrap_or(bytes);
+    let (w, h) = image_size(bytes, what)?;
     if w > max_width {
         return Err(Error::TooLarge {
             what: "image width",
@@ -79,7 +48,7 @@ pub fn decode_image(
             limit: u64::from(max_height),
         });
     }
-    let mut r = reader()?;
+    let mut r = reader(bytes, what)?;
     let mut limits = image::Limits::default();
     limits.max_image_width = Some(max_width);
     limits.max_image_height = Some(max_height);
@@ -88,6 +57,60 @@ pub fn decode_image(
     r.limits(limits);
     let img = r.decode().map_err(|e| image_err(e.to_string()))?;
     to_linear(img, what)
+}
+
+/// The width and height an image's header declares (PNG, JPEG, Radiance HDR or
+/// OpenEXR, sniffed from the bytes), read without decoding the pixels: what a caller
+/// checks against its limits before anything is allocated for them. `what` names the
+/// image in errors.
+///
+/// Errors: as [`decode_image`], but for the limits.
+pub fn image_size(bytes: &[u8], what: &str) -> Result<(u32, u32)> {
+    let patched = radiance_patched(bytes);
+    let bytes = patched.as_deref().unwrap_or(bytes);
+    let image_err = |message: String| Error::Image {
+        what: what.to_string(),
+        message,
+    };
+    if bytes.is_empty() {
+        return Err(image_err("no bytes".into()));
+    }
+    let (w, h) = reader(bytes, what)?
+        .into_dimensions()
+        .map_err(|e| image_err(e.to_string()))?;
+    if w == 0 || h == 0 {
+        return Err(image_err(format!("has zero size ({w}×{h})")));
+    }
+    Ok((w, h))
+}
+
+/// `image` knows Radiance files by the `#?RADIANCE` signature only; `#?RGBE` is the
+/// other common spelling of the same header: such bytes with the signature replaced.
+fn radiance_patched(bytes: &[u8]) -> Option<Vec<u8>> {
+    bytes
+        .strip_prefix(b"#?RGBE")
+        .map(|rest| [b"#?RADIANCE".as_slice(), rest].concat())
+}
+
+/// A reader of `bytes` in the format they show, refused unless it is one lensfit reads.
+fn reader<'b>(bytes: &'b [u8], what: &str) -> Result<ImageReader<Cursor<&'b [u8]>>> {
+    let r = ImageReader::new(Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| Error::Image {
+            what: what.to_string(),
+            message: e.to_string(),
+        })?;
+    match r.format() {
+        Some(ImageFormat::Png | ImageFormat::Jpeg | ImageFormat::Hdr | ImageFormat::OpenExr) => {
+            Ok(r)
+        }
+        Some(other) => Err(Error::UnsupportedFormat(format!(
+            "{what}: {other:?} images are not supported (PNG, JPEG, Radiance HDR or OpenEXR)"
+        ))),
+        None => Err(Error::UnsupportedFormat(format!(
+            "{what}: not a PNG, JPEG, Radiance HDR or OpenEXR image"
+        ))),
+    }
 }
 
 fn to_linear(img: DynamicImage, what: &str) -> Result<LinearImage> {

@@ -39,7 +39,7 @@ mod load;
 pub use cube::{CubeMap, Face, face_coords, face_direction};
 pub use equirect::Equirect;
 pub use load::{
-    decode_image, load_cube_images, load_cube_images_with, load_equirect_image,
+    decode_image, image_size, load_cube_images, load_cube_images_with, load_equirect_image,
     load_equirect_image_with,
 };
 

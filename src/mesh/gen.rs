@@ -118,16 +118,8 @@ impl Cap {
     }
 }
 
-/// Tessellates the lens `spec` with `rings` rings per cap (from vertex to rim) and
-/// `segments` vertices per ring; the rim cylinder gets as many bands as keep its
-/// triangles about as tall as the caps' rings.
-///
-/// Errors ([`Error::InvalidParameter`]): non-finite or non-positive `thickness` or
-/// `aperture`; a cap that cannot reach the aperture (`|rho|·aperture > 1`); caps that
-/// cross inside the aperture (the rim gap `thickness + sag2(a) − sag1(a)` is negative);
-/// `rings < 1` or `segments < 3`. [`Error::TooLarge`] when `rings × segments` exceeds
-/// [`MAX_RING_VERTICES`].
-pub fn lens(spec: &LensSpec, rings: u32, segments: u32) -> Result<Mesh> {
+/// Checks the parameters of [`lens`] and works out its rings and rim bands.
+fn plan(spec: &LensSpec, rings: u32, segments: u32) -> Result<Plan> {
     let LensSpec {
         rho1,
         rho2,
@@ -189,6 +181,95 @@ pub fn lens(spec: &LensSpec, rings: u32, segments: u32) -> Result<Mesh> {
         0
     };
 
+    Ok(Plan {
+        cap1,
+        cap2,
+        z1,
+        z2,
+        rim1,
+        gap,
+        rim2,
+        bands,
+    })
+}
+
+/// The most triangles [`lens`] makes: 2²² (about 4 million; some 300 MB of mesh).
+pub const MAX_TRIANGLES: u64 = 1 << 22;
+
+/// The shape of a tessellation, worked out before any of it is allocated.
+struct Plan {
+    cap1: Cap,
+    cap2: Cap,
+    z1: f64,
+    z2: f64,
+    rim1: f64,
+    gap: f64,
+    rim2: f64,
+    /// Bands of the rim cylinder (0 when the caps meet on one ring).
+    bands: u32,
+}
+
+impl Plan {
+    /// Rings between the two vertices, rim bands included.
+    fn ring_count(&self, rings: u32) -> u64 {
+        let rim = if self.bands > 0 {
+            u64::from(self.bands - 1) + u64::from(rings)
+        } else {
+            u64::from(rings) - 1
+        };
+        u64::from(rings) + rim
+    }
+}
+
+/// `(vertices, triangles)` of [`lens`]`(spec, rings, segments)`, without building it
+/// (the rim cylinder of a thick, narrow lens takes many bands): what a caller checks
+/// against its limits first.
+///
+/// Errors: those of [`lens`] but [`Error::TooLarge`] for [`MAX_TRIANGLES`].
+///
+/// ```
+/// use lensfit::mesh::r#gen::{self, LensSpec};
+/// let spec = LensSpec { rho1: 0.5, rho2: -0.5, thickness: 0.6, aperture: 1.0 };
+/// let (v, t) = r#gen::lens_size(&spec, 8, 16).unwrap();
+/// let mesh = r#gen::lens(&spec, 8, 16).unwrap();
+/// assert_eq!((v, t), (mesh.positions().len() as u64, mesh.triangles().len() as u64));
+/// ```
+pub fn lens_size(spec: &LensSpec, rings: u32, segments: u32) -> Result<(u64, u64)> {
+    let plan = plan(spec, rings, segments)?;
+    let (n, s) = (plan.ring_count(rings), u64::from(segments));
+    Ok((2 + n * s, 2 * s + 2 * (n - 1) * s))
+}
+
+/// Tessellates the lens `spec` with `rings` rings per cap (from vertex to rim) and
+/// `segments` vertices per ring; the rim cylinder gets as many bands as keep its
+/// triangles about as tall as the caps' rings.
+///
+/// Errors ([`Error::InvalidParameter`]): non-finite or non-positive `thickness` or
+/// `aperture`; a cap that cannot reach the aperture (`|rho|·aperture > 1`); caps that
+/// cross inside the aperture (the rim gap `thickness + sag2(a) − sag1(a)` is negative);
+/// `rings < 1` or `segments < 3`. [`Error::TooLarge`] when `rings × segments` exceeds
+/// [`MAX_RING_VERTICES`] or the mesh would have more than [`MAX_TRIANGLES`] triangles
+/// (see [`lens_size`]).
+pub fn lens(spec: &LensSpec, rings: u32, segments: u32) -> Result<Mesh> {
+    let (_, triangle_count) = lens_size(spec, rings, segments)?;
+    if triangle_count > MAX_TRIANGLES {
+        return Err(Error::TooLarge {
+            what: "triangles of the tessellated lens",
+            got: triangle_count,
+            limit: MAX_TRIANGLES,
+        });
+    }
+    let Plan {
+        cap1,
+        cap2,
+        z1,
+        z2,
+        rim1,
+        gap,
+        rim2,
+        bands,
+    } = plan(spec, rings, segments)?;
+    let a = spec.aperture;
     // Rings from vertex 1 to vertex 2, each as (radius, z).
     let mut rings_rz: Vec<(f64, f64)> = Vec::new();
     for k in 1..=rings {
@@ -267,22 +348,29 @@ pub fn lens(spec: &LensSpec, rings: u32, segments: u32) -> Result<Mesh> {
 /// assert!(m.positions().iter().all(|p| (p.norm() - 2.0).abs() < 1e-14));
 /// ```
 pub fn sphere(radius: f64, rings: u32, segments: u32) -> Result<Mesh> {
+    lens(&ball(radius)?, rings, segments)
+}
+
+/// `(vertices, triangles)` of [`sphere`]`(radius, rings, segments)`, without building
+/// it (see [`lens_size`]).
+pub fn sphere_size(radius: f64, rings: u32, segments: u32) -> Result<(u64, u64)> {
+    lens_size(&ball(radius)?, rings, segments)
+}
+
+/// The ball lens of `radius`.
+fn ball(radius: f64) -> Result<LensSpec> {
     if !(radius.is_finite() && radius > 0.0) {
         return Err(Error::invalid(
             "radius",
             format!("must be finite and positive, got {radius}"),
         ));
     }
-    lens(
-        &LensSpec {
-            rho1: 1.0 / radius,
-            rho2: -1.0 / radius,
-            thickness: 2.0 * radius,
-            aperture: radius,
-        },
-        rings,
-        segments,
-    )
+    Ok(LensSpec {
+        rho1: 1.0 / radius,
+        rho2: -1.0 / radius,
+        thickness: 2.0 * radius,
+        aperture: radius,
+    })
 }
 
 #[cfg(test)]

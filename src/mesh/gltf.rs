@@ -166,7 +166,7 @@ fn load(bytes: &[u8], dir: Option<&Path>, limits: &LoadLimits) -> Result<Mesh> {
             }
         }
     }
-    let ior = default_ior(&doc, &used_materials);
+    let ior = default_ior(&doc, &used_materials)?;
     let mesh = Mesh::new(positions, tris)?.with_ior(ior);
     Ok(if all_normals && !normals.is_empty() {
         mesh.with_normals(normals)
@@ -376,21 +376,34 @@ fn push_triangles(out: &mut Vec<[u32; 3]>, idx: &[u32], mode: Mode, flip: bool) 
     }
 }
 
-/// The index of refraction the file's materials name (see the module docs).
-fn default_ior(doc: &gl::Document, used: &[bool]) -> Option<f64> {
+/// The index of refraction the file's materials name (see the module docs). A used
+/// material's `KHR_materials_ior` that is not a finite number of at least 1 is an
+/// [`Error::Parse`] naming it, never silently replaced by the default.
+fn default_ior(doc: &gl::Document, used: &[bool]) -> Result<Option<f64>> {
     let used: Vec<gl::Material> = doc
         .materials()
         .filter(|m| m.index().is_some_and(|i| used.get(i) == Some(&true)))
         .collect();
+    for m in &used {
+        if let Some(ior) = m.ior()
+            && !(ior.is_finite() && ior >= 1.0)
+        {
+            return Err(malformed(format!(
+                "material {}: KHR_materials_ior.ior must be a finite number of at least 1, \
+                 got {ior}",
+                m.index().unwrap_or_default()
+            )));
+        }
+    }
     let transmissive = |m: &&gl::Material| {
         m.transmission()
             .is_some_and(|t| t.transmission_factor() > 0.0)
             || m.volume().is_some()
     };
     if let Some(m) = used.iter().find(transmissive) {
-        return Some(m.ior().map_or(1.5, f64::from));
+        return Ok(Some(m.ior().map_or(1.5, f64::from)));
     }
-    used.iter().find_map(|m| m.ior()).map(f64::from)
+    Ok(used.iter().find_map(|m| m.ior()).map(f64::from))
 }
 
 /// Buffer contents, read on first use.
@@ -424,10 +437,12 @@ impl<'a> Buffers<'a> {
                         )));
                     }
                     Some(dir) => {
-                        let path = sidecar_path(dir, uri)?;
-                        Cow::Owned(
-                            std::fs::read(&path).map_err(|source| Error::Io { path, source })?,
-                        )
+                        let path = inside(dir, &sidecar_path(dir, uri)?, uri)?;
+                        Cow::Owned(crate::files::read_prefix(
+                            &path,
+                            buffer.length() as u64,
+                            "glTF",
+                        )?)
                     }
                 },
             };
@@ -474,6 +489,32 @@ fn sidecar_path(dir: &Path, uri: &str) -> Result<PathBuf> {
         }
     }
     Ok(dir.join(rel))
+}
+
+/// `path` with its symbolic links resolved, when it still lies inside `dir` (also
+/// resolved): a link cannot lead a side-car buffer out of the glTF file's folder.
+fn inside(dir: &Path, path: &Path, uri: &str) -> Result<PathBuf> {
+    let canonical = |p: &Path| {
+        std::fs::canonicalize(p).map_err(|source| Error::Io {
+            path: p.to_path_buf(),
+            source,
+        })
+    };
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let (dir, resolved) = (canonical(dir)?, canonical(path)?);
+    if resolved.starts_with(&dir) {
+        Ok(resolved)
+    } else {
+        Err(Error::ExternalReference(format!(
+            "buffer URI {uri:?} resolves to {}, outside the glTF file's folder; side-car \
+             buffers must be relative paths inside it",
+            resolved.display()
+        )))
+    }
 }
 
 fn percent_decode(s: &str) -> Option<String> {

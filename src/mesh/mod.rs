@@ -294,8 +294,11 @@ pub(crate) fn par_position_first<T: Sync>(
 }
 
 /// A triangle is degenerate when two indices coincide or its corners are collinear to
-/// the last bit: `|e1 × e2|` does not exceed `ε·|e1|·|e2|`. Written so that a NaN or
-/// an overflow (corners near `f64::MAX`) also counts as degenerate.
+/// the last bit: `|e1 × e2|` does not exceed `ε·|e1|·|e2|`, judged at any scale (each
+/// edge is scaled by a power of two, exactly, so that the test's squares cannot
+/// under- or overflow: a triangle a millionth of a millionth wide is not degenerate for
+/// being small). A NaN, or an edge that overflows (corners near `f64::MAX` of opposite
+/// signs), counts as degenerate.
 ///
 /// Most triangles are far from the bound, and are told apart by the squares alone
 /// (no square root): when `|e1 × e2|²` exceeds `4ε²·|e1|²·|e2|²`, a normal number (so
@@ -311,22 +314,55 @@ fn is_degenerate(positions: &[Vec3], [a, b, c]: [u32; 3]) -> bool {
         positions[c as usize],
     );
     let (e1, e2) = (pb - pa, pc - pa);
+    if collinear_by_squares(&e1, &e2) == Some(false) {
+        return false;
+    }
+    match (unit_scaled(&e1), unit_scaled(&e2)) {
+        (Some(a), Some(b)) => collinear_by_norms(&a, &b),
+        _ => true,
+    }
+}
+
+/// `v` times the power of two that brings its largest component into `[1, 2)`, exactly
+/// (the collinearity test is homogeneous in each edge alone); `None` for a zero or
+/// non-finite `v`.
+fn unit_scaled(v: &Vec3) -> Option<Vec3> {
+    let m = v.amax();
+    (m.is_finite() && m > 0.0).then(|| {
+        let (a, b) = pow2_scale(m);
+        v * a * b
+    })
+}
+
+/// The squares-only verdict: `Some(false)` when the edges are clearly not collinear,
+/// `None` when the squares cannot tell (near the bound, or under- or overflowed).
+#[inline]
+fn collinear_by_squares(e1: &Vec3, e2: &Vec3) -> Option<bool> {
     let (cross2, n1, n2) = (
-        e1.cross(&e2).norm_squared(),
+        e1.cross(e2).norm_squared(),
         e1.norm_squared(),
         e2.norm_squared(),
     );
     // `(n1·n2)·2^−102`: below the smallest normal number when `n1·n2` underflows, and
     // `inf` (never exceeded) when it overflows; a NaN anywhere fails the comparison.
     let clear = n1 * n2 * (4.0 * f64::EPSILON * f64::EPSILON);
-    if cross2.is_finite() && clear >= f64::MIN_POSITIVE && cross2 > clear {
-        return false;
-    }
-    // `norm()` is the square root of `norm_squared()`.
-    let cross = cross2.sqrt();
-    let bound = f64::EPSILON * n1.sqrt() * n2.sqrt();
+    (cross2.is_finite() && clear >= f64::MIN_POSITIVE && cross2 > clear).then_some(false)
+}
+
+/// `|e1 × e2| ≤ ε·|e1|·|e2|`, a NaN on either side counting as collinear.
+fn collinear_by_norms(e1: &Vec3, e2: &Vec3) -> bool {
+    let cross = e1.cross(e2).norm();
+    let bound = f64::EPSILON * e1.norm() * e2.norm();
     // Not `cross <= bound`: a NaN on either side must also count as degenerate.
     cross.partial_cmp(&bound) != Some(std::cmp::Ordering::Greater)
+}
+
+/// Two powers of two whose product `p` brings the positive finite `m` into `[1, 2)`:
+/// multiplying by them is exact, and neither factor alone over- or underflows.
+fn pow2_scale(m: f64) -> (f64, f64) {
+    let e = m.log2().floor() as i32;
+    let h = e / 2;
+    (2f64.powi(-h), 2f64.powi(h - e))
 }
 
 /// Caps on what a loader accepts, checked against the counts a file declares before
@@ -581,12 +617,12 @@ pub fn load_path(path: &Path) -> Result<Mesh> {
 /// A `.gltf` file's side-car buffers are read relative to the file's folder: a
 /// relative URI (percent-decoded, subfolders allowed) is accepted, while an absolute
 /// path, a `..` component or any URI scheme other than `data:` is
-/// [`Error::ExternalReference`], so a file cannot make lensfit read outside its folder.
+/// [`Error::ExternalReference`], so a file cannot make lensfit read outside its folder;
+/// symbolic links are resolved before that check. A side-car buffer is read up to its
+/// declared `byteLength` and no further. Only regular files are read, at most
+/// [`crate::files::DEFAULT_MAX_BYTES`] of them ([`crate::files::read_regular`]).
 pub fn load_path_with(path: &Path, limits: &LoadLimits) -> Result<Mesh> {
-    let bytes = std::fs::read(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = crate::files::read_regular(path, crate::files::DEFAULT_MAX_BYTES)?;
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
     let format = Format::from_extension(ext)
         .or_else(|| Format::sniff(&bytes))
@@ -610,7 +646,8 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    /// The test as written before the squares were compared first.
+    /// The test as written before the squares were compared first, on each edge scaled
+    /// to unit size.
     fn degenerate_by_norms(positions: &[Vec3], [a, b, c]: [u32; 3]) -> bool {
         if a == b || b == c || a == c {
             return true;
@@ -620,10 +657,26 @@ mod tests {
             positions[b as usize],
             positions[c as usize],
         );
-        let (e1, e2) = (pb - pa, pc - pa);
+        let (Some(e1), Some(e2)) = (unit_scaled(&(pb - pa)), unit_scaled(&(pc - pa))) else {
+            return true;
+        };
         let cross = e1.cross(&e2).norm();
         let bound = f64::EPSILON * e1.norm() * e2.norm();
         cross.partial_cmp(&bound) != Some(std::cmp::Ordering::Greater)
+    }
+
+    #[test]
+    fn tiny_and_huge_triangles_are_not_degenerate() {
+        for scale in [1e-300, 1e-150, 1e-20, 1.0, 1e20, 1e150, 1e200, 1e300] {
+            let p = [
+                Vec3::zeros(),
+                Vec3::new(scale, 0.0, 0.0),
+                Vec3::new(0.0, scale, 0.0),
+            ];
+            assert!(!is_degenerate(&p, [0, 1, 2]), "{scale}");
+            let line = [p[0], p[1], p[1] * 2.0];
+            assert!(is_degenerate(&line, [0, 1, 2]), "{scale}");
+        }
     }
 
     /// A coordinate of any magnitude: tiny, huge, non-finite, or a plain number.

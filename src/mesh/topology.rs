@@ -389,8 +389,18 @@ pub fn triangle_areas(mesh: &Mesh) -> Vec<f64> {
     mesh.triangles()
         .par_iter()
         .with_min_len(PAR_MIN_LEN)
-        .map(|&t| 0.5 * cross(mesh, t).norm())
+        .map(|&t| area(cross(mesh, t)))
         .collect()
+}
+
+/// Half the length of `v`, formed at any magnitude (scaled to unit size first, so a
+/// tiny triangle's squares do not underflow to a zero area).
+fn area(v: Vec3) -> f64 {
+    let m = v.amax();
+    if !(m.is_finite() && m > 0.0) || (1e-150..1e150).contains(&m) {
+        return 0.5 * v.norm();
+    }
+    0.5 * (v / m).norm() * m
 }
 
 /// The unit normal of each triangle, by the right-hand rule on its winding.
@@ -412,6 +422,17 @@ pub(crate) fn cross(mesh: &Mesh, [a, b, c]: [u32; 3]) -> Vec3 {
 /// A unit vector along `v`, or zero when `v` has no direction (validated triangles
 /// always have one).
 pub(crate) fn unit(v: Vec3) -> Vec3 {
+    // Scaled to its largest component first: the squares of a tiny triangle's cross
+    // product underflow, those of a huge one's overflow.
+    let m = v.amax();
+    if !(m.is_finite() && m > 0.0) {
+        return Vec3::zeros();
+    }
+    let v = if (1e-150..1e150).contains(&m) {
+        v
+    } else {
+        v / m
+    };
     v.try_normalize(0.0).unwrap_or_else(Vec3::zeros)
 }
 

@@ -133,7 +133,11 @@ impl Transfer {
         let k = lens.ior - 1.0;
         let b = lens.thickness / lens.ior;
         let t1 = k * (lens.rho1 - lens.rho2);
-        let t2 = k * k * lens.rho1 * lens.rho2 * b;
+        let mut t2 = k * k * lens.rho1 * lens.rho2 * b;
+        if !t2.is_finite() {
+            // `k²` overflows for an index beyond ~1e154 where `k·ρ1·(k·d/ν)·ρ2` need not.
+            t2 = (k * lens.rho1) * (k * b) * lens.rho2;
+        }
         Transfer {
             alpha: 1.0 - b * k * lens.rho1,
             beta: b,

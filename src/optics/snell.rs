@@ -76,6 +76,12 @@ pub enum Snell {
 /// ```
 #[inline]
 pub fn gamma_refraction(o_dot_s: f64, nu1: f64, nu2: f64) -> Option<f64> {
+    // Γ is homogeneous of degree one in (o·s, ν1, ν2): indices far from 1 (where the
+    // squares below would over- or underflow) are scaled to the larger one first.
+    let m = nu1.abs().max(nu2.abs());
+    if m.is_finite() && m > 0.0 && !(1e-100..=1e100).contains(&m) {
+        return gamma_refraction(o_dot_s / m, nu1 / m, nu2 / m).map(|g| g * m);
+    }
     let dn2 = (nu2 - nu1) * (nu2 + nu1);
     let radicand = dn2 + o_dot_s * o_dot_s;
     if radicand < 0.0 || radicand.is_nan() {
@@ -176,7 +182,8 @@ pub fn fresnel_dielectric(cos_i: f64, eta_from: f64, eta_to: f64) -> f64 {
     let cos_i = cos_i.abs().min(1.0);
     let r = eta_from / eta_to;
     let cos_t2 = r * r * cos_i * cos_i + (1.0 - r) * (1.0 + r);
-    if cos_t2 <= 0.0 {
+    // Not `cos_t2 <= 0`: an index ratio whose square overflows (`inf − inf`) reflects too.
+    if cos_t2.is_nan() || cos_t2 <= 0.0 {
         return 1.0;
     }
     let cos_t = cos_t2.sqrt();

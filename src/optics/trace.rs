@@ -493,12 +493,12 @@ pub fn trace_paraxial_with(m: &Transfer, thickness: f64, ray: &Ray) -> TraceResu
             reflections: 0,
         },
         None => {
-            let m = s_out.norm();
+            let d = transverse_unit(m, ray, &s_out);
             TraceResult {
                 status: Status::Tir,
                 miss: None,
                 height: a,
-                direction: Vec3::new(s_out.x / m, s_out.y / m, 0.0),
+                direction: Vec3::new(d.x, d.y, 0.0),
                 entry_point,
                 exit_point,
                 exit_surface: Surface::Back,
@@ -507,6 +507,28 @@ pub fn trace_paraxial_with(m: &Transfer, thickness: f64, ray: &Ray) -> TraceResu
             }
         }
     }
+}
+
+/// The unit vector along `S'` (non-zero: `|S'| ≥ 1` under total internal reflection),
+/// at any magnitude: scaled to its largest component, and recomputed from the scaled
+/// terms of `S' = γA + δS` when it overflowed.
+fn transverse_unit(m: &Transfer, ray: &Ray, s_out: &Vec2) -> Vec2 {
+    let scaled = |v: Vec2| {
+        let big = v.amax();
+        (big > 0.0 && big.is_finite()).then(|| {
+            let w = v / big;
+            w / w.norm()
+        })
+    };
+    if let Some(d) = scaled(*s_out) {
+        return d;
+    }
+    // γA + δS ∝ (γ/g)(A/h) + (δ/g)(S/h), every factor at most 1 in magnitude.
+    let (a, s) = (ray.height, ray.direction.xy());
+    let g = m.gamma.abs().max(m.delta.abs());
+    let h = a.amax().max(s.amax());
+    let v = a / h * (m.gamma / g) + s / h * (m.delta / g);
+    scaled(v).unwrap_or_else(|| Vec2::new(1.0, 0.0))
 }
 
 /// Trace with the chosen model.
@@ -552,7 +574,13 @@ fn line_at_z(p: &Vec3, dir: &Vec3, z0: f64) -> Vec2 {
 
 #[inline]
 fn unit(v: Vec3) -> Vec3 {
-    v / v.norm()
+    let n = v.norm();
+    if n.is_finite() && n > 1e-150 {
+        return v / n;
+    }
+    // `s = ν·d` of an extreme index: its squares over- or underflow, its direction not.
+    let w = v / v.amax();
+    w / w.norm()
 }
 
 /// The unit normal `(−ρx, −ρy, 1 − ρ(z − v))` of the surface with vertex at `z = v`

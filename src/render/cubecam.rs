@@ -16,6 +16,7 @@ use rayon::prelude::*;
 
 use crate::envmap::{CubeMap, Environment, Face, FaceImage, face_direction};
 use crate::error::Result;
+use crate::interrupt::Interrupt;
 use crate::math::Vec3;
 use crate::render::camera::{Camera, sample_offsets};
 use crate::render::raster::{Geometry, RasterOptions, rasterize};
@@ -51,12 +52,14 @@ pub fn face_camera(face: Face, center: Vec3, n: u32) -> Camera {
 }
 
 /// Renders the six views from `center` without object `exclude`, `resolution` texels per
-/// face edge, 2×2 samples per texel, into a cube map.
+/// face edge, 2×2 samples per texel, into a cube map. Ends in [`crate::Error::Interrupted`]
+/// once `stop` fires (its flag is read at every sample, its clock before each face).
 pub fn scene_cube_map(
     scene: &CubeScene<'_>,
     center: Vec3,
     exclude: u32,
     resolution: u32,
+    stop: &Interrupt,
 ) -> Result<CubeMap> {
     let offsets = sample_offsets(4);
     let options = RasterOptions {
@@ -67,6 +70,7 @@ pub fn scene_cube_map(
     let faces: Vec<Result<FaceImage>> = Face::ALL
         .par_iter()
         .map(|&face| {
+            stop.check()?;
             let cam = face_camera(face, center, resolution);
             let n = resolution as usize;
             let mut px = vec![V3::ZERO; n * n];
@@ -77,6 +81,9 @@ pub fn scene_cube_map(
                 &options,
                 &mut px,
                 |acc, s, frag| {
+                    if stop.cancelled() {
+                        return;
+                    }
                     let d = cam.pixel_direction(s.film.0, s.film.1);
                     let d = V3::new(d.x as f32, d.y as f32, d.z as f32);
                     let c = match frag
@@ -99,6 +106,7 @@ pub fn scene_cube_map(
     for f in faces {
         images.push(f?);
     }
+    stop.check()?;
     let faces: [FaceImage; 6] = images
         .try_into()
         .map_err(|_| crate::Error::invalid("scene environment", "six faces expected"))?;
@@ -147,7 +155,7 @@ mod tests {
             background: &bg,
             near: 1e-3,
         };
-        let map = scene_cube_map(&scene, Vec3::zeros(), 0, 16).unwrap();
+        let map = scene_cube_map(&scene, Vec3::zeros(), 0, 16, &Interrupt::default()).unwrap();
         let env = Environment::Cube(map);
         let mut worst = 0f32;
         for k in 0..500 {

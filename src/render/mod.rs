@@ -48,6 +48,7 @@ use crate::decompose::{self, refract::DomainLenses};
 use crate::envmap::{self, Environment};
 use crate::error::{Error, Result};
 use crate::fit::{self, FitConfig};
+use crate::interrupt::Interrupt;
 use crate::math::{Mat3, Vec3};
 use crate::mesh::{self, Mesh, NormalOptions};
 use crate::optics::mirror::{PlacedLens, mirror, procedure1};
@@ -89,12 +90,19 @@ impl Default for RenderOptions {
         RenderOptions {
             directions: false,
             via_reflection: false,
-            tessellation: (48, 128),
+            tessellation: DEFAULT_TESSELLATION,
             tile: 32,
             progress: None,
             deadline: None,
             cancel: None,
         }
+    }
+}
+
+impl RenderOptions {
+    /// The deadline and cancel flag as one [`Interrupt`], for the stages that check them.
+    pub fn interrupt(&self) -> Interrupt {
+        Interrupt::new(self.deadline, self.cancel.clone())
     }
 }
 
@@ -111,6 +119,10 @@ impl std::fmt::Debug for RenderOptions {
             .finish()
     }
 }
+
+/// The rings and segments [`RenderOptions::default`] tessellates spheres and lenses
+/// with, which [`scene::SceneLimits`] counts against its triangle limit.
+pub const DEFAULT_TESSELLATION: (u32, u32) = (48, 128);
 
 /// A rendered frame: linear RGB and, on request, exit directions, row-major from the top
 /// row.
@@ -188,17 +200,15 @@ pub fn render(scene: &Scene, options: &RenderOptions) -> Result<Frame> {
 
 /// The deadline and cancel flag of a frame, checked while it is shaded: once either
 /// fires, the remaining samples are skipped and the frame ends in [`Error::Interrupted`].
-struct Stop<'a> {
-    deadline: Option<Instant>,
-    cancel: Option<&'a AtomicBool>,
+struct Stop {
+    interrupt: Interrupt,
     stopped: AtomicBool,
 }
 
-impl<'a> Stop<'a> {
-    fn new(options: &'a RenderOptions) -> Stop<'a> {
+impl Stop {
+    fn new(options: &RenderOptions) -> Stop {
         Stop {
-            deadline: options.deadline,
-            cancel: options.cancel.as_deref(),
+            interrupt: options.interrupt(),
             stopped: AtomicBool::new(false),
         }
     }
@@ -208,8 +218,7 @@ impl<'a> Stop<'a> {
         if self.stopped.load(Ordering::Relaxed) {
             return true;
         }
-        let fired = self.cancel.is_some_and(|c| c.load(Ordering::Relaxed))
-            || (probe && self.deadline.is_some_and(|d| Instant::now() >= d));
+        let fired = self.interrupt.cancelled() || (probe && self.interrupt.expired());
         if fired {
             self.stopped.store(true, Ordering::Relaxed);
         }
@@ -225,7 +234,7 @@ impl<'a> Stop<'a> {
     /// `Err` when samples were skipped.
     fn finish(&self) -> Result<()> {
         if self.stopped.load(Ordering::Relaxed) {
-            let why = if self.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            let why = if self.interrupt.cancelled() {
                 "the render was cancelled"
             } else {
                 "the render passed its deadline"
@@ -275,6 +284,8 @@ impl Prepared {
     /// Errors: a mesh that cannot be fitted under a lens model, an environment image that
     /// does not decode, `via_reflection` with a model that has no lens.
     pub fn new(scene: &Scene, options: &RenderOptions) -> Result<Prepared> {
+        let stop = options.interrupt();
+        stop.check()?;
         let settings = scene.settings();
         let model = settings.refraction;
         if options.via_reflection
@@ -358,6 +369,7 @@ impl Prepared {
                 )
             },
         );
+        stop.check()?;
         let environment = Arc::new(environment?);
         let mut geometry = Geometry::new();
         let mut objects = Vec::with_capacity(scene.objects().len());
@@ -411,8 +423,10 @@ impl Prepared {
                 .iter()
                 .enumerate()
                 .map(|(i, o)| match o.material {
-                    Material::Glass(_) => cubecam::scene_cube_map(&cube, o.center, i as u32, res)
-                        .map(|m| Some(Arc::new(Environment::Cube(m)))),
+                    Material::Glass(_) => {
+                        cubecam::scene_cube_map(&cube, o.center, i as u32, res, &stop)
+                            .map(|m| Some(Arc::new(Environment::Cube(m))))
+                    }
                     Material::Opaque(_) => Ok(None),
                 })
                 .collect::<Result<_>>()?;
@@ -437,6 +451,7 @@ impl Prepared {
                     }
                 };
                 for d in &o.domains {
+                    stop.check()?;
                     let u = match d {
                         Domain::Fixed(l) => l.lens.axis(),
                         Domain::Ball(b) => facing(b.center),
@@ -449,6 +464,7 @@ impl Prepared {
             }
         }
 
+        stop.check()?;
         let trace = if traced {
             Some(raytrace::TraceScene::with_normals(scene, mesh_normals)?)
         } else {
@@ -845,7 +861,7 @@ impl Prepared {
         &self,
         trace: &raytrace::TraceScene,
         options: &RenderOptions,
-        stop: &Stop<'_>,
+        stop: &Stop,
     ) -> Frame {
         let settings = raytrace::RenderSettings {
             spp: self.spp,
@@ -1012,7 +1028,7 @@ struct FramePass<'a> {
     spp: usize,
     /// The offset whose exit directions are kept, if they are asked for.
     centre: Option<usize>,
-    stop: &'a Stop<'a>,
+    stop: &'a Stop,
 }
 
 /// A pixel of a frame being shaded: its colour sum, and where asked its exit direction.
@@ -1205,7 +1221,9 @@ fn prepare_object(
                         Domain::Fixed(FixedLens::new(fitted.lens))
                     }
                     Some(budget) => {
-                        let d = decompose::decompose_with(&m.mesh, budget, &cfg).map_err(wrap)?;
+                        let d =
+                            decompose::decompose_until(&m.mesh, budget, &cfg, &options.interrupt())
+                                .map_err(wrap)?;
                         match d.domains.as_slice() {
                             [one] if one.kind == decompose::DomainKind::Lens => {
                                 Domain::Fixed(FixedLens::new(one.fit.lens))

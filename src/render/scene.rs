@@ -321,8 +321,10 @@ pub struct LightDto {
 // Limits and resolvers.
 // ------------------------------------------------------------------------------------------------
 
-/// Size limits a scene must respect. The CLI uses [`SceneLimits::default`]; a service
-/// sets tighter ones.
+/// Size limits a scene must respect, checked before anything is built for it: each
+/// bounds what a stage of the render allocates (pixels the frame, triangles the
+/// tessellation and the z-buffer's geometry, texels the environment maps). The CLI uses
+/// [`SceneLimits::default`]; a service sets tighter ones.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SceneLimits {
     /// Largest `width × height`.
@@ -333,10 +335,17 @@ pub struct SceneLimits {
     pub max_samples: u64,
     /// Most objects.
     pub max_objects: usize,
-    /// Most triangles over all meshes.
+    /// Most triangles over all meshes and the tessellations of the spheres and lenses
+    /// (at [`crate::render::DEFAULT_TESSELLATION`]: a thick, narrow lens takes many rim
+    /// bands).
     pub max_triangles: usize,
-    /// Largest face resolution of a generated (`grid`, `scene`) cube map.
+    /// Largest face resolution of a cube map: a generated one (`grid`, `scene`) or a
+    /// given face; an equirectangular image may be 4 times as wide and twice as tall.
     pub max_env_resolution: u32,
+    /// Most texels of all the environment maps a render builds (the background, a
+    /// `scene` map per glass object, an equirectangular image's filtering cube), mip
+    /// levels included.
+    pub max_env_texels: u64,
     /// Largest `max_depth`.
     pub max_depth: u32,
     /// Largest `max_domains` of a mesh's lens domains.
@@ -344,22 +353,30 @@ pub struct SceneLimits {
 }
 
 impl Default for SceneLimits {
-    /// Generous limits for the command line: 16384² pixels, 4096 spp, 2³⁴ samples,
-    /// 4096 objects, 2²⁶ triangles, 4096² cube faces, depth 64, 1024 lens domains per
-    /// mesh.
+    /// Limits for the command line, each keeping its stage within about a gigabyte:
+    /// 8192 × 4096 pixels, 4096 spp, 2³⁴ samples, 4096 objects, 2²² triangles, 2048²
+    /// cube faces, 2²⁶ environment texels, depth 64, 1024 lens domains per mesh.
     fn default() -> Self {
         SceneLimits {
-            max_pixels: 16_384 * 16_384,
+            max_pixels: 8192 * 4096,
             max_spp: 4096,
             max_samples: 1 << 34,
             max_objects: 4096,
-            max_triangles: 1 << 26,
-            max_env_resolution: 4096,
+            max_triangles: 1 << 22,
+            max_env_resolution: 2048,
+            max_env_texels: 1 << 26,
             max_depth: 64,
             max_domains: 1024,
         }
     }
 }
+
+/// The largest magnitude of a scene coordinate or length: beyond it, the distances and
+/// products the renderer forms (the near plane, the camera's extent) could overflow.
+pub const MAX_COORDINATE: f64 = 1e15;
+
+/// The range of a glass's index of refraction.
+pub const IOR_RANGE: (f64, f64) = (0.01, 100.0);
 
 /// Turns a file reference found in a scene into bytes.
 ///
@@ -485,12 +502,11 @@ impl DirResolver {
 }
 
 impl Resolver for DirResolver {
+    /// Reads the regular file `path` names, at most [`crate::files::DEFAULT_MAX_BYTES`]
+    /// (see [`crate::files::read_regular`]).
     fn resolve(&self, path: &str) -> Result<FileBytes> {
-        let full = self.file(path);
-        match std::fs::read(&full) {
-            Ok(bytes) => Ok(bytes.into()),
-            Err(source) => Err(Error::Io { path: full, source }),
-        }
+        crate::files::read_regular(&self.file(path), crate::files::DEFAULT_MAX_BYTES)
+            .map(FileBytes::from)
     }
 }
 
@@ -891,7 +907,9 @@ impl Scene {
         limits: &SceneLimits,
     ) -> Result<Scene> {
         check_camera(&camera, limits)?;
+        let glass = objects.iter().filter(|o| o.is_translucent()).count();
         check_environment(&environment, "environment", limits, true)?;
+        check_env_texels(&environment, glass, limits)?;
         if objects.len() > limits.max_objects {
             return Err(Error::TooLarge {
                 what: "objects",
@@ -902,9 +920,7 @@ impl Scene {
         let mut triangles = 0usize;
         for (i, o) in objects.iter().enumerate() {
             check_object(o, i)?;
-            if let Shape::Mesh(m) = &o.shape {
-                triangles = triangles.saturating_add(m.mesh.triangles().len());
-            }
+            triangles = triangles.saturating_add(shape_triangles(&o.shape));
         }
         if triangles > limits.max_triangles {
             return Err(Error::TooLarge {
@@ -947,10 +963,7 @@ impl Scene {
         limits: &SceneLimits,
         resolver: &dyn Resolver,
     ) -> Result<Scene> {
-        let bytes = std::fs::read(path).map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let bytes = crate::files::read_regular(path, crate::files::DEFAULT_MAX_BYTES)?;
         Scene::from_json(&bytes, limits, resolver)
     }
 
@@ -1050,6 +1063,8 @@ impl Scene {
         limits: &SceneLimits,
     ) -> Result<Scene> {
         check_environment(&environment, "environment", limits, true)?;
+        let glass = self.objects.iter().filter(|o| o.is_translucent()).count();
+        check_env_texels(&environment, glass, limits)?;
         self.environment = environment;
         Ok(self)
     }
@@ -1086,6 +1101,30 @@ fn vec3(v: [f64; 3], field: &str) -> Result<Vec3> {
         return Err(field_err(field, format!("must be finite, got {c}")));
     }
     Ok(Vec3::new(v[0], v[1], v[2]))
+}
+
+/// A position: finite, each coordinate within ±[`MAX_COORDINATE`].
+fn point(v: [f64; 3], field: &str) -> Result<Vec3> {
+    let p = vec3(v, field)?;
+    if let Some(c) = v.iter().find(|c| c.abs() > MAX_COORDINATE) {
+        return Err(field_err(
+            field,
+            format!("coordinates must lie within ±{MAX_COORDINATE:e}, got {c}"),
+        ));
+    }
+    Ok(p)
+}
+
+/// A length: finite, > 0 and at most [`MAX_COORDINATE`].
+fn length(x: f64, field: &str) -> Result<f64> {
+    let x = positive(x, field)?;
+    if x > MAX_COORDINATE {
+        return Err(field_err(
+            field,
+            format!("must be at most {MAX_COORDINATE:e}, got {x}"),
+        ));
+    }
+    Ok(x)
 }
 
 fn unit(v: Vec3, field: &str) -> Result<Vec3> {
@@ -1148,8 +1187,8 @@ fn lift_camera(c: &CameraDto) -> Result<CameraSpec> {
 }
 
 fn check_camera(c: &CameraSpec, limits: &SceneLimits) -> Result<()> {
-    vec3(c.position.into(), "camera.position")?;
-    vec3(c.look_at.into(), "camera.look_at")?;
+    point(c.position.into(), "camera.position")?;
+    point(c.look_at.into(), "camera.look_at")?;
     let up = unit(c.up, "camera.up")?;
     if !(c.fov_y_deg.is_finite() && c.fov_y_deg > 0.0 && c.fov_y_deg < 180.0) {
         return Err(field_err(
@@ -1367,6 +1406,110 @@ fn check_environment(
     }
 }
 
+/// Triangles a shape takes in the z-buffer: a mesh's own, a sphere's or lens's
+/// tessellation at [`crate::render::DEFAULT_TESSELLATION`] (`usize::MAX` when it cannot
+/// be tessellated: the shape's own check reports why).
+fn shape_triangles(shape: &Shape) -> usize {
+    let (rings, segments) = crate::render::DEFAULT_TESSELLATION;
+    let size = match shape {
+        Shape::Mesh(m) => return m.mesh.triangles().len(),
+        Shape::Sphere(s) => mesh::r#gen::sphere_size(s.radius, rings, segments),
+        Shape::Lens(l) => mesh::r#gen::lens_size(
+            &mesh::r#gen::LensSpec {
+                rho1: l.rho1,
+                rho2: l.rho2,
+                thickness: l.thickness,
+                aperture: l.aperture,
+            },
+            rings,
+            segments,
+        ),
+    };
+    size.map_or(usize::MAX, |(_, t)| {
+        usize::try_from(t).unwrap_or(usize::MAX)
+    })
+}
+
+/// Checks the texels of every map a render of this environment builds (with `glass`
+/// glass objects, each of which gets its own `scene` map) against
+/// [`SceneLimits::max_env_texels`], and the sizes of given images against
+/// [`SceneLimits::max_env_resolution`], from their headers, before any is decoded.
+fn check_env_texels(e: &EnvironmentSpec, glass: usize, limits: &SceneLimits) -> Result<()> {
+    let texels = env_texels(e, "environment", glass, limits)?;
+    // Mip levels add a third.
+    let texels = texels.saturating_add(texels / 3);
+    if texels > limits.max_env_texels {
+        return Err(Error::TooLarge {
+            what: "environment texels (every map the render builds, with its mip levels)",
+            got: texels,
+            limit: limits.max_env_texels,
+        });
+    }
+    Ok(())
+}
+
+fn env_texels(e: &EnvironmentSpec, field: &str, glass: usize, limits: &SceneLimits) -> Result<u64> {
+    let max = limits.max_env_resolution;
+    let face = |r: u64| 6u64.saturating_mul(r).saturating_mul(r);
+    // Bytes whose header cannot be read are left for the decoder to report when the
+    // map is built (it reads the same header first).
+    let size = |bytes: &[u8], f: &str| crate::envmap::image_size(bytes, f).ok();
+    let too_large = |what: &'static str, got: u32, limit: u64| Error::TooLarge {
+        what,
+        got: u64::from(got),
+        limit,
+    };
+    Ok(match e {
+        EnvironmentSpec::Grid { resolution } => face(u64::from(*resolution)),
+        EnvironmentSpec::Cube { faces } => {
+            let mut total = 0u64;
+            for (name, bytes) in ["px", "nx", "py", "ny", "pz", "nz"]
+                .iter()
+                .zip(faces.iter())
+            {
+                let Some((w, h)) = size(bytes, &format!("{field}.faces.{name}")) else {
+                    continue;
+                };
+                if w.max(h) > max {
+                    return Err(too_large(
+                        "cube face size (texels)",
+                        w.max(h),
+                        u64::from(max),
+                    ));
+                }
+                total = total.saturating_add(u64::from(w) * u64::from(h));
+            }
+            total
+        }
+        EnvironmentSpec::Equirect { image } => {
+            let Some((w, h)) = size(image, &format!("{field}.image")) else {
+                return Ok(0);
+            };
+            let (max_w, max_h) = (4 * u64::from(max), 2 * u64::from(max) + 1);
+            if u64::from(w) > max_w {
+                return Err(too_large("equirect image width", w, max_w));
+            }
+            if u64::from(h) > max_h {
+                return Err(too_large("equirect image height", h, max_h));
+            }
+            // The image, and the cube its filtered look-ups are resampled onto.
+            let cube = u64::from((h.saturating_sub(1) / 2).min(w / 4).max(1)).next_power_of_two();
+            (u64::from(w) * u64::from(h)).saturating_add(face(cube))
+        }
+        EnvironmentSpec::Scene {
+            resolution,
+            background,
+        } => face(u64::from(*resolution))
+            .saturating_mul(glass as u64)
+            .saturating_add(env_texels(
+                background,
+                &format!("{field}.background"),
+                glass,
+                limits,
+            )?),
+    })
+}
+
 /// An image reference: a `data:…;base64,` URI, bare base64 of a PNG/JPEG/HDR/EXR file, or a
 /// path handed to the resolver.
 fn image_ref(s: &str, field: &str, resolver: &dyn Resolver) -> Result<Vec<u8>> {
@@ -1476,7 +1619,14 @@ fn lift_object(
 
 fn lift_glass(g: &GlassDto, f: &str, file_ior: Option<f64>) -> Result<Glass> {
     let ior = g.ior.or(file_ior).unwrap_or(1.5);
-    let ior = positive(ior, &format!("{f}.ior"))?;
+    let (lo, hi) = IOR_RANGE;
+    let ior = finite_in(
+        ior,
+        &format!("{f}.ior"),
+        lo,
+        hi,
+        &format!("in [{lo}, {hi}]"),
+    )?;
     let defaults = KayGreenberg::for_ior(ior);
     let kg = g.kay_greenberg.clone().unwrap_or_default();
     Ok(Glass {
@@ -1498,16 +1648,28 @@ fn check_object(o: &Object, i: usize) -> Result<()> {
     let base = format!("objects[{i}]");
     match &o.shape {
         Shape::Sphere(s) => {
-            vec3(s.center.into(), &format!("{base}.shape.sphere.center"))?;
-            positive(s.radius, &format!("{base}.shape.sphere.radius"))?;
+            point(s.center.into(), &format!("{base}.shape.sphere.center"))?;
+            length(s.radius, &format!("{base}.shape.sphere.radius"))?;
         }
         Shape::Lens(l) => check_lens(l, &format!("{base}.shape.lens"))?,
-        Shape::Mesh(_) => {}
+        Shape::Mesh(m) => {
+            let (lo, hi) = bounds(m.mesh.positions());
+            for p in [lo, hi] {
+                point(p.into(), &format!("{base}.shape.mesh"))?;
+            }
+        }
     }
     match &o.material {
         Material::Glass(g) => {
             let f = format!("{base}.material.glass");
-            positive(g.ior, &format!("{f}.ior"))?;
+            let (lo, hi) = IOR_RANGE;
+            finite_in(
+                g.ior,
+                &format!("{f}.ior"),
+                lo,
+                hi,
+                &format!("in [{lo}, {hi}]"),
+            )?;
             rgb(g.tint, &format!("{f}.tint"), 1.0)?;
             finite_in(g.diffuse, &format!("{f}.diffuse"), 0.0, 1e6, "in [0, 1e6]")?;
             rgb(g.color, &format!("{f}.color"), 1e6)?;
@@ -1561,9 +1723,9 @@ fn check_lens(l: &LensShape, f: &str) -> Result<()> {
             ));
         }
     }
-    positive(l.thickness, &format!("{f}.thickness"))?;
-    positive(l.aperture, &format!("{f}.aperture"))?;
-    vec3(l.center.into(), &format!("{f}.center"))?;
+    length(l.thickness, &format!("{f}.thickness"))?;
+    length(l.aperture, &format!("{f}.aperture"))?;
+    point(l.center.into(), &format!("{f}.center"))?;
     unit(l.axis, &format!("{f}.axis"))?;
     for (name, rho) in [("rho1", l.rho1), ("rho2", l.rho2)] {
         if sag(rho, l.aperture).is_none() {

@@ -91,7 +91,8 @@ impl ApiError {
     }
 
     /// The stable machine-readable code for a status: `bad_request`, `not_found`,
-    /// `method_not_allowed`, `payload_too_large`, `unsupported_media_type`,
+    /// `method_not_allowed`, `request_timeout`, `payload_too_large`, `uri_too_long`,
+    /// `headers_too_large`, `unsupported_media_type`,
     /// `unprocessable`, `internal`, `unavailable`, or `error` for any other status.
     pub fn code(&self) -> &'static str {
         code_for(self.status)
@@ -104,6 +105,9 @@ pub fn code_for(status: StatusCode) -> &'static str {
         StatusCode::BAD_REQUEST => "bad_request",
         StatusCode::NOT_FOUND => "not_found",
         StatusCode::METHOD_NOT_ALLOWED => "method_not_allowed",
+        StatusCode::REQUEST_TIMEOUT => "request_timeout",
+        StatusCode::URI_TOO_LONG => "uri_too_long",
+        StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE => "headers_too_large",
         StatusCode::PAYLOAD_TOO_LARGE => "payload_too_large",
         StatusCode::UNSUPPORTED_MEDIA_TYPE => "unsupported_media_type",
         StatusCode::UNPROCESSABLE_ENTITY => "unprocessable",
@@ -113,9 +117,26 @@ pub fn code_for(status: StatusCode) -> &'static str {
     }
 }
 
+/// The `lensfit serve` flag that sets the limit a [`Error::TooLarge`] names, if one does.
+fn limit_flag(err: &Error) -> Option<&'static str> {
+    match err {
+        Error::TooLarge { what, .. } => match *what {
+            "triangles" => Some("--max-triangles"),
+            "vertices" => Some("--max-vertices"),
+            "pixels" | "samples (width × height × spp)" => Some("--max-pixels"),
+            _ => None,
+        },
+        Error::SceneResource { source, .. } => limit_flag(source),
+        _ => None,
+    }
+}
+
 impl From<Error> for ApiError {
     fn from(err: Error) -> ApiError {
-        let message = err.to_string();
+        let mut message = err.to_string();
+        if let Some(flag) = limit_flag(&err) {
+            message += &format!(" (set by the server's {flag})");
+        }
         match err.class() {
             ErrorClass::Malformed => ApiError::bad_request(message),
             ErrorClass::TooLarge => ApiError::too_large(message),

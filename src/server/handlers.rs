@@ -18,6 +18,7 @@ use super::extract::{read_body, require_json};
 use super::limits::{Limits, Ticket};
 use crate::api::request::{FitRequest, parse_vec3};
 use crate::error::Error;
+use crate::interrupt::Interrupt;
 use crate::mesh::{self, Format, LoadLimits};
 use crate::render::scene::{RefuseFiles, Scene, SceneLimits};
 use crate::render::{self, RenderOptions};
@@ -133,6 +134,12 @@ where
 }
 
 /// `POST /v1/lenses`: a mesh in the body → the `fit` JSON.
+///
+/// The fit runs on the blocking pool holding its admission and its running slot, so
+/// `/healthz` counts it until it really ends; it checks a deadline (the request
+/// timeout) and a cancel flag set when the request goes away (timeout, client gone)
+/// between its stages and inside the lens-domain search, so abandoned work stops soon
+/// and frees its slot.
 pub async fn fit_lenses(
     State(app): State<Arc<AppState>>,
     FitTicket(ticket): FitTicket,
@@ -140,6 +147,7 @@ pub async fn fit_lenses(
     headers: HeaderMap,
     body: Body,
 ) -> Result<Response, ApiError> {
+    let stop = RequestStop::new(app.limits.request_timeout);
     let content_type =
         match headers.get(header::CONTENT_TYPE) {
             None => None,
@@ -147,21 +155,30 @@ pub async fn fit_lenses(
                 ApiError::unsupported("the Content-Type header is not readable text")
             })?),
         };
-    let bytes = read_body(body, app.limits.max_body_bytes).await?;
+    let body = read_body(
+        body,
+        app.limits.max_body_bytes,
+        app.limits.body_timeout,
+        &app.bodies,
+    )
+    .await?;
+    let bytes = body.bytes.clone();
     let format = Format::detect(content_type, &bytes)?;
     let key = app.cache.key(&[&fit_key_parts(format, &request), &bytes]);
     let load_limits = LoadLimits {
         max_vertices: app.limits.max_vertices,
         max_triangles: app.limits.max_triangles,
     };
+    let interrupt = stop.interrupt();
     let (json, lookup) = app
         .cache
         .get_or_try_insert(key, || async move {
-            let (slot, _ticket) = ticket.run().await?;
+            let (slot, ticket) = ticket.run().await?;
             run_blocking(move || {
-                let _slot = slot;
+                let _held = (slot, ticket, body);
+                interrupt.check()?;
                 let mesh = mesh::load_bytes_with(&bytes, format, &load_limits)?;
-                let response = request.fit(&mesh)?;
+                let (response, _) = request.fit_domains_until(&mesh, &interrupt)?;
                 let json = serde_json::to_vec(&response)
                     .map_err(|e| ApiError::internal(format!("serialising the fit: {e}")))?;
                 Ok(Bytes::from(json))
@@ -198,22 +215,56 @@ pub fn scene_limits(limits: &Limits) -> SceneLimits {
         max_objects: 256,
         max_triangles: limits.max_triangles,
         max_env_resolution: 1024,
+        // 512 MiB of maps at 16 bytes a texel.
+        max_env_texels: 1 << 25,
         max_depth: 64,
         max_domains: 256,
     }
 }
 
-/// Sets a render's cancel flag when the request goes away (client gone, request
-/// timeout), so the renderer stops instead of finishing a frame nobody will read.
-struct CancelOnDrop(Arc<AtomicBool>);
+/// The deadline and cancel flag of one request's work. The flag is set at the deadline
+/// (by a timer, so that the library's inner loops need only read the flag) and when
+/// this value is dropped, which happens when the request goes away (its future is
+/// dropped by the request timeout or a client that hung up): work on the blocking pool
+/// then stops instead of finishing an answer nobody will read.
+struct RequestStop {
+    deadline: Instant,
+    cancel: Arc<AtomicBool>,
+    timer: tokio::task::JoinHandle<()>,
+}
 
-impl Drop for CancelOnDrop {
+impl RequestStop {
+    fn new(budget: std::time::Duration) -> RequestStop {
+        let deadline = Instant::now() + budget;
+        let cancel = Arc::new(AtomicBool::new(false));
+        let flag = cancel.clone();
+        let timer = tokio::spawn(async move {
+            tokio::time::sleep_until(deadline.into()).await;
+            flag.store(true, Ordering::Relaxed);
+        });
+        RequestStop {
+            deadline,
+            cancel,
+            timer,
+        }
+    }
+
+    fn interrupt(&self) -> Interrupt {
+        Interrupt::new(Some(self.deadline), Some(self.cancel.clone()))
+    }
+}
+
+impl Drop for RequestStop {
     fn drop(&mut self) {
-        self.0.store(true, Ordering::Relaxed);
+        self.timer.abort();
+        self.cancel.store(true, Ordering::Relaxed);
     }
 }
 
 /// `POST /v1/render`: the scene JSON → PNG. File references in the scene are refused.
+///
+/// The whole render, parsing and preparation included, runs under the render timeout
+/// and stops when the request goes away, holding its admission and slot until then.
 pub async fn render_scene(
     State(app): State<Arc<AppState>>,
     RenderTicket(ticket): RenderTicket,
@@ -221,23 +272,32 @@ pub async fn render_scene(
     body: Body,
 ) -> Result<Response, ApiError> {
     require_json(&headers)?;
-    let bytes = read_body(body, app.limits.max_body_bytes).await?;
-    let (slot, _ticket) = ticket.run().await?;
-    let cancel = Arc::new(AtomicBool::new(false));
-    let _cancel_on_drop = CancelOnDrop(cancel.clone());
-    let limits = scene_limits(&app.limits);
+    let body = read_body(
+        body,
+        app.limits.max_body_bytes,
+        app.limits.body_timeout,
+        &app.bodies,
+    )
+    .await?;
+    let (slot, ticket) = ticket.run().await?;
     let budget = app.limits.render_timeout;
+    let stop = RequestStop::new(budget);
+    let limits = scene_limits(&app.limits);
     let state = app.clone();
+    let (deadline, cancel) = (stop.deadline, stop.cancel.clone());
     let png = run_blocking(move || {
         let app = state;
-        let _slot = slot;
+        let _held = (slot, ticket);
+        let bytes = body.bytes;
         let options = RenderOptions {
-            deadline: Some(Instant::now() + budget),
+            deadline: Some(deadline),
             cancel: Some(cancel),
             ..RenderOptions::default()
         };
-        let scene = Scene::from_json(&bytes, &limits, &RefuseFiles)?;
-        let draw = || render::render(&scene, &options);
+        let draw = || {
+            let scene = Scene::from_json(&bytes, &limits, &RefuseFiles)?;
+            render::render(&scene, &options)
+        };
         let frame = match &app.render_pool {
             Some(pool) => pool.install(draw),
             None => draw(),

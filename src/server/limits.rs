@@ -17,6 +17,8 @@ use super::error::ApiError;
 pub struct Limits {
     /// Largest request body in bytes (413 above).
     pub max_body_bytes: usize,
+    /// Most bytes of request bodies held at once, queued or at work (503 above).
+    pub max_held_bytes: usize,
     /// Most triangles in one uploaded mesh or one scene (413 above).
     pub max_triangles: usize,
     /// Most vertices in one uploaded mesh or one scene (413 above).
@@ -38,6 +40,16 @@ pub struct Limits {
     pub fit_queue: usize,
     /// Budget of a whole request, queueing included (503 after it).
     pub request_timeout: Duration,
+    /// Time a client has to send a request's headers, from the first byte it sends (or
+    /// from the end of the previous request on a kept-alive connection); the connection
+    /// is closed after it.
+    pub header_timeout: Duration,
+    /// Time a client has to send a request's body once its headers are in (408 after it).
+    pub body_timeout: Duration,
+    /// Connections served at once; more wait in the listen backlog. Keep it below the
+    /// process's file-descriptor limit (`ulimit -n`), so that the server can always open
+    /// what it needs.
+    pub max_connections: usize,
 }
 
 impl Default for Limits {
@@ -45,6 +57,7 @@ impl Default for Limits {
         let cpus = std::thread::available_parallelism().map_or(2, |n| n.get());
         Limits {
             max_body_bytes: 32 << 20,
+            max_held_bytes: 256 << 20,
             max_triangles: 2_000_000,
             max_vertices: 2_000_000,
             max_pixels: 4096 * 4096,
@@ -55,6 +68,9 @@ impl Default for Limits {
             max_fits: cpus,
             fit_queue: 256,
             request_timeout: Duration::from_secs(30),
+            header_timeout: Duration::from_secs(10),
+            body_timeout: Duration::from_secs(20),
+            max_connections: 512,
         }
     }
 }

@@ -20,6 +20,7 @@
 //! without bound.
 
 pub mod cache;
+pub mod conn;
 pub mod error;
 pub mod extract;
 pub mod handlers;
@@ -87,6 +88,7 @@ pub struct AppState {
     cache: FitCache,
     fits: Gate,
     renders: Gate,
+    bodies: extract::BodyBudget,
     /// The renders' own thread pool (`None`: it could not be built; the global pool serves).
     render_pool: Option<rayon::ThreadPool>,
 }
@@ -100,6 +102,7 @@ impl AppState {
             cache: FitCache::new(config.cache_bytes),
             fits: Gate::new("fits", l.max_fits, l.fit_queue),
             renders: Gate::new("renders", l.max_renders, l.render_queue),
+            bodies: extract::BodyBudget::new(l.max_held_bytes),
             render_pool: rayon::ThreadPoolBuilder::new()
                 .num_threads(l.render_threads.max(1))
                 .thread_name(|i| format!("lensfit-render-{i}"))
@@ -273,37 +276,92 @@ async fn openapi() -> Response {
 /// Serves `config` on `listener` until `shutdown` resolves, then stops accepting,
 /// lets requests in flight finish for up to [`ServerConfig::shutdown_grace`], and
 /// returns.
+///
+/// At most [`Limits::max_connections`] connections are served at once (more wait in the
+/// listen backlog, so the process keeps descriptors to spare); each is HTTP/1.1 with
+/// keep-alive, closed when a request's headers take longer than
+/// [`Limits::header_timeout`] to arrive, and answers hyper makes by itself get the
+/// JSON error body ([`conn::JsonErrors`]).
 pub async fn serve(
     listener: TcpListener,
     config: &ServerConfig,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    use hyper_util::rt::{TokioIo, TokioTimer};
+    use hyper_util::service::TowerToHyperService;
+
     let router = app(config);
+    let limits = config.limits.clone();
     let grace = config.shutdown_grace;
     let (tx, rx) = tokio::sync::watch::channel(false);
-    let server = axum::serve(listener, router).with_graceful_shutdown({
-        let mut rx = rx.clone();
-        async move {
-            let _ = rx.wait_for(|stop| *stop).await;
-        }
-    });
-    let mut rx = rx;
-    let deadline = async move {
-        let _ = rx.wait_for(|stop| *stop).await;
-        tokio::time::sleep(grace).await;
-    };
     tokio::spawn(async move {
         shutdown.await;
         tracing::info!("shutting down");
         let _ = tx.send(true);
     });
-    tokio::select! {
-        result = server.into_future() => result,
-        () = deadline => {
-            tracing::warn!(grace_s = grace.as_secs_f64(), "requests still in flight after the grace period; stopping anyway");
-            Ok(())
-        }
+    let slots = Arc::new(tokio::sync::Semaphore::new(limits.max_connections.max(1)));
+    let mut connections = tokio::task::JoinSet::new();
+    let mut stop = rx.clone();
+    loop {
+        let permit = tokio::select! {
+            p = slots.clone().acquire_owned() => match p {
+                Ok(p) => p,
+                Err(_) => break,
+            },
+            () = stopped(&mut stop) => break,
+        };
+        let stream = tokio::select! {
+            accepted = listener.accept() => match accepted {
+                Ok((stream, _)) => stream,
+                Err(err) => {
+                    // Out of descriptors or a connection reset before it was accepted:
+                    // wait a little rather than spin, and go on.
+                    tracing::warn!(%err, "cannot accept a connection");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
+                }
+            },
+            () = stopped(&mut stop) => break,
+        };
+        let _ = stream.set_nodelay(true);
+        let service = TowerToHyperService::new(router.clone());
+        let mut builder = hyper::server::conn::http1::Builder::new();
+        builder
+            .timer(TokioTimer::new())
+            .header_read_timeout(limits.header_timeout)
+            // Headers past 128 KiB are refused (431) rather than buffered.
+            .max_buf_size(128 << 10);
+        let conn = builder.serve_connection(TokioIo::new(conn::JsonErrors::new(stream)), service);
+        let mut stop = rx.clone();
+        connections.spawn(async move {
+            let _permit = permit;
+            let mut conn = std::pin::pin!(conn);
+            tokio::select! {
+                _ = conn.as_mut() => {}
+                () = stopped(&mut stop) => {
+                    // Finish the request in flight, if any, then close.
+                    conn.as_mut().graceful_shutdown();
+                    let _ = conn.await;
+                }
+            }
+        });
+        while connections.try_join_next().is_some() {}
     }
+    drop(listener);
+    let drain = async { while connections.join_next().await.is_some() {} };
+    if tokio::time::timeout(grace, drain).await.is_err() {
+        tracing::warn!(
+            grace_s = grace.as_secs_f64(),
+            "requests still in flight after the grace period; stopping anyway"
+        );
+        connections.abort_all();
+    }
+    Ok(())
+}
+
+/// Resolves once `stop` holds `true` (or its sender is gone).
+async fn stopped(stop: &mut tokio::sync::watch::Receiver<bool>) {
+    let _ = stop.wait_for(|s| *s).await;
 }
 
 /// Resolves on SIGINT (Ctrl-C) or SIGTERM.

@@ -2,6 +2,7 @@
 //! ephemeral port (and, once, as the `lensfit` binary), and every response is checked
 //! against `openapi.yaml` by [`spec::Spec`].
 
+mod faults;
 mod spec;
 
 use std::net::SocketAddr;
@@ -111,6 +112,7 @@ fn test_config() -> ServerConfig {
             max_fits: 2,
             fit_queue: 64,
             request_timeout: Duration::from_secs(30),
+            ..Limits::default()
         },
         cache_bytes: 1 << 20,
         threads: Some(2),

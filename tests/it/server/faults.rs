@@ -1,0 +1,345 @@
+//! Hostile requests against a running server: each gets a typed answer (or its
+//! connection is closed), stops using the server's slots soon, and leaves the fit and
+//! render routes answering.
+
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+use super::{
+    Api, TestServer, lens_obj, post_scene, raw, read_raw, small_scene, test_config, wait_for_health,
+};
+
+/// The fit and the render routes both still answer 200.
+async fn both_routes_answer(api: &Api) {
+    api.assert_healthy().await;
+    let r = post_scene(api, &small_scene(32, 24, "paraxial-lens")).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+}
+
+/// A binary PLY whose header declares an element of 2⁶² items and no properties
+/// before a real triangle.
+fn ply_with_a_huge_empty_element() -> Vec<u8> {
+    let mut b = b"ply\nformat binary_little_endian 1.0\nelement junk 4611686018427387904\n\
+        element vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
+        element face 1\nproperty list uchar int vertex_indices\nend_header\n"
+        .to_vec();
+    for v in [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0] {
+        b.extend_from_slice(&v.to_le_bytes());
+    }
+    b.push(3);
+    for i in [0i32, 1, 2] {
+        b.extend_from_slice(&i.to_le_bytes());
+    }
+    b
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_ply_declaring_a_huge_empty_element_is_answered_at_once() {
+    let server = TestServer::start(test_config()).await;
+    let t = Instant::now();
+    let r = server
+        .fit("", "model/ply", ply_with_a_huge_empty_element())
+        .await;
+    // One flat triangle is read and cannot be fitted: the fit's own 422, not a hang.
+    assert_eq!(r.status, 422, "{}", String::from_utf8_lossy(&r.body));
+    assert!(t.elapsed() < Duration::from_secs(10), "{:?}", t.elapsed());
+    both_routes_answer(&server).await;
+    server.stop().await;
+}
+
+/// A noisy sphere: thousands of triangles no small number of lenses explains, so a
+/// lens-domain search under a tight budget runs for a long time.
+fn noisy_sphere_obj() -> String {
+    let m = lensfit::mesh::r#gen::sphere(1.0, 60, 120).unwrap();
+    let mut s = String::new();
+    for (i, p) in m.positions().iter().enumerate() {
+        let k = (i as f64 * 0.618_033_988_749_895).fract() - 0.5;
+        let q = p * (1.0 + 0.02 * k);
+        s += &format!("v {} {} {}\n", q.x, q.y, q.z);
+    }
+    for t in m.triangles() {
+        s += &format!("f {} {} {}\n", t[0] + 1, t[1] + 1, t[2] + 1);
+    }
+    s
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fit_past_its_time_stops_and_frees_its_slot() {
+    let mut config = test_config();
+    config.limits.max_fits = 1;
+    config.limits.request_timeout = Duration::from_millis(300);
+    let server = TestServer::start(config).await;
+    let r = server
+        .fit(
+            "?tolerance=0.000001&max_domains=1024",
+            "model/obj",
+            noisy_sphere_obj(),
+        )
+        .await;
+    assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
+    // The worker stops at the deadline and gives its one slot back: the next fit runs
+    // (before, the search went on for as long as it took, holding the slot).
+    wait_for_health(&server, |h| h["fits_in_flight"] == 0).await;
+    let r = server.fit("", "model/obj", lens_obj()).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_that_hangs_up_mid_fit_frees_its_slot() {
+    let mut config = test_config();
+    config.limits.max_fits = 1;
+    let server = TestServer::start(config).await;
+    let body = noisy_sphere_obj();
+    let head = format!(
+        "POST /v1/lenses?tolerance=0.000001&max_domains=1024 HTTP/1.1\r\nhost: x\r\n\
+         content-type: model/obj\r\ncontent-length: {}\r\n\r\n",
+        body.len()
+    );
+    let conn = raw(server.addr, &[head.as_bytes(), body.as_bytes()].concat()).await;
+    wait_for_health(&server, |h| h["fits_in_flight"] == 1).await;
+    drop(conn);
+    wait_for_health(&server, |h| h["fits_in_flight"] == 0).await;
+    both_routes_answer(&server).await;
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_that_hangs_up_mid_upload_or_mid_render_frees_its_slot() {
+    let mut config = test_config();
+    config.limits.max_renders = 1;
+    let server = TestServer::start(config).await;
+    // Mid-upload: half a body, then gone.
+    let conn = raw(
+        server.addr,
+        b"POST /v1/lenses HTTP/1.1\r\nhost: x\r\ncontent-type: model/obj\r\n\
+          content-length: 100000\r\n\r\nv 0 0 0\nv 1 0 0\n",
+    )
+    .await;
+    wait_for_health(&server, |h| h["fits_in_flight"] == 1).await;
+    drop(conn);
+    wait_for_health(&server, |h| h["fits_in_flight"] == 0).await;
+    // Mid-render: a long frame, then gone.
+    let mut scene = small_scene(512, 512, "ray-traced");
+    scene["spp"] = 16.into();
+    let body = serde_json::to_vec(&scene).unwrap();
+    let head = format!(
+        "POST /v1/render HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\n\
+         content-length: {}\r\n\r\n",
+        body.len()
+    );
+    let conn = raw(server.addr, &[head.as_bytes(), &body].concat()).await;
+    wait_for_health(&server, |h| h["renders_in_flight"] == 1).await;
+    drop(conn);
+    wait_for_health(&server, |h| h["renders_in_flight"] == 0).await;
+    both_routes_answer(&server).await;
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn slow_headers_and_bodies_are_cut_off() {
+    let mut config = test_config();
+    config.limits.header_timeout = Duration::from_millis(300);
+    config.limits.body_timeout = Duration::from_millis(300);
+    let server = TestServer::start(config).await;
+    // Headers that never end: the connection is closed (hyper says nothing).
+    let mut slow = Vec::new();
+    for _ in 0..20 {
+        slow.push(raw(server.addr, b"POST /v1/lenses HTTP/1.1\r\nhost: x\r\n").await);
+    }
+    // A body that never ends: 408 in the JSON shape.
+    let body = raw(
+        server.addr,
+        b"POST /v1/lenses HTTP/1.1\r\nhost: x\r\ncontent-type: model/obj\r\n\
+          content-length: 1000\r\n\r\nv 0 0 0\n",
+    )
+    .await;
+    let (status, text) = read_raw(&body).await;
+    assert_eq!(status, 408, "{text}");
+    let v: Value = serde_json::from_str(&text).expect("JSON");
+    assert_eq!(v["error"]["code"], "request_timeout");
+    for s in &slow {
+        let (status, text) = read_raw(s).await;
+        assert_eq!((status, text.as_str()), (0, ""), "the connection is closed");
+    }
+    both_routes_answer(&server).await;
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connections_beyond_the_cap_wait_and_health_still_answers() {
+    let mut config = test_config();
+    config.limits.max_connections = 8;
+    config.limits.header_timeout = Duration::from_millis(500);
+    let server = TestServer::start(config).await;
+    let mut idle = Vec::new();
+    for _ in 0..32 {
+        idle.push(raw(server.addr, b"GET /hea").await);
+    }
+    // The capped connections are closed at the header timeout, and the rest served.
+    let h = server.health().await;
+    assert_eq!(h["status"], "ok");
+    both_routes_answer(&server).await;
+    drop(idle);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hypers_own_errors_have_the_json_body() {
+    let server = TestServer::start(test_config()).await;
+    let cases: [(Vec<u8>, u16); 3] = [
+        (b"GET / HTTP/1.1\r\nho st: x\r\n\r\n".to_vec(), 400),
+        (
+            format!("GET /{} HTTP/1.1\r\nhost: x\r\n\r\n", "a".repeat(70_000)).into_bytes(),
+            414,
+        ),
+        (
+            format!(
+                "GET / HTTP/1.1\r\nhost: x\r\nx-big: {}\r\n\r\n",
+                "b".repeat(500_000)
+            )
+            .into_bytes(),
+            431,
+        ),
+    ];
+    for (request, want) in cases {
+        let conn = raw(server.addr, &request).await;
+        let (status, text) = read_raw(&conn).await;
+        assert_eq!(status, want, "{text}");
+        let v: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text:?}"));
+        assert!(v["error"]["message"].is_string(), "{v}");
+    }
+    both_routes_answer(&server).await;
+    server.stop().await;
+}
+
+/// A scene with `objects` and `environment` in place of the small scene's.
+fn scene_with(objects: Value, environment: Value) -> Value {
+    let mut scene = small_scene(32, 24, "paraxial-lens");
+    scene["objects"] = objects;
+    scene["environment"] = environment;
+    scene
+}
+
+/// A grey PNG of `w × h`, base64.
+fn png_base64(w: u32, h: u32) -> String {
+    use image::ImageEncoder;
+    let mut out = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut out)
+        .write_image(
+            &vec![128u8; (w * h) as usize],
+            w,
+            h,
+            image::ExtendedColorType::L8,
+        )
+        .unwrap();
+    base64::encode(out)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tiny_scenes_that_would_take_gigabytes_are_413() {
+    let server = TestServer::start(test_config()).await;
+    let glass = serde_json::json!({"glass": {"ior": 1.5}});
+    let narrow_lens = serde_json::json!([{"shape": {"lens": {"rho1": 0, "rho2": 0,
+        "thickness": 1000, "aperture": 0.01, "center": [0, 0, 0], "axis": [0, 0, 1]}},
+        "material": glass}]);
+    let face = png_base64(2048, 2048);
+    let faces = serde_json::json!({"kind": "cube", "faces": {"px": face, "nx": face,
+        "py": face, "ny": face, "pz": face, "nz": face}});
+    let sphere = serde_json::json!({"shape": {"sphere": {"center": [0, 0, 0], "radius": 0.1}},
+        "material": glass});
+    let many_glass = Value::Array(vec![sphere.clone(); 256]);
+    let cases = [
+        (
+            "lens tessellation",
+            scene_with(narrow_lens, serde_json::json!({"kind": "grid"})),
+            "triangles",
+        ),
+        (
+            "big cube faces",
+            scene_with(Value::Array(vec![sphere.clone()]), faces),
+            "cube face",
+        ),
+        (
+            "tall equirect",
+            scene_with(
+                Value::Array(vec![sphere.clone()]),
+                serde_json::json!({"kind": "equirect", "image": png_base64(1, 8192)}),
+            ),
+            "equirect image height",
+        ),
+        (
+            "a scene map per glass object",
+            scene_with(
+                many_glass,
+                serde_json::json!({"kind": "scene", "resolution": 1024}),
+            ),
+            "environment texels",
+        ),
+    ];
+    for (what, scene, phrase) in cases {
+        let t = Instant::now();
+        let r = post_scene(&server, &scene).await;
+        assert_eq!(
+            r.status,
+            413,
+            "{what}: {}",
+            String::from_utf8_lossy(&r.body)
+        );
+        assert!(r.error().1.contains(phrase), "{what}: {:?}", r.error());
+        assert!(
+            t.elapsed() < Duration::from_secs(5),
+            "{what}: {:?}",
+            t.elapsed()
+        );
+    }
+    both_routes_answer(&server).await;
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn extreme_numbers_get_typed_answers_not_internal_messages() {
+    let server = TestServer::start(test_config()).await;
+    let far = serde_json::json!([{"shape": {"lens": {"rho1": 0.5, "rho2": -0.5,
+        "thickness": 0.6, "aperture": 1, "center": [1e308, 0, 0], "axis": [0, 0, 1]}}}]);
+    let r = post_scene(
+        &server,
+        &scene_with(far, serde_json::json!({"kind": "grid"})),
+    )
+    .await;
+    assert_eq!(r.status, 400, "{}", String::from_utf8_lossy(&r.body));
+    assert!(
+        r.error().1.contains("objects[0].shape.lens.center"),
+        "{:?}",
+        r.error()
+    );
+    let thin = serde_json::json!([{"shape": {"sphere": {"center": [0, 0, 0], "radius": 1}},
+        "material": {"glass": {"ior": 1e-300}}}]);
+    let r = post_scene(
+        &server,
+        &scene_with(thin, serde_json::json!({"kind": "grid"})),
+    )
+    .await;
+    assert_eq!(r.status, 400, "{}", String::from_utf8_lossy(&r.body));
+    assert!(
+        r.error().1.contains("objects[0].material.glass.ior"),
+        "{:?}",
+        r.error()
+    );
+    for query in ["?tolerance=1e400", "?tolerance=inf", "?ior=1e400"] {
+        let r = server.fit(query, "model/obj", lens_obj()).await;
+        assert_eq!(
+            r.status,
+            400,
+            "{query}: {}",
+            String::from_utf8_lossy(&r.body)
+        );
+    }
+    let r = server.fit("?ior=1e200", "model/obj", lens_obj()).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let lens = &r.json()["domains"][0]["lens"];
+    assert!(lens["paraxial"]["gamma"].is_f64(), "{lens}");
+    both_routes_answer(&server).await;
+    server.stop().await;
+}
