@@ -73,6 +73,7 @@ fn load(bytes: &[u8], dir: Option<&Path>, limits: &LoadLimits) -> Result<Mesh> {
     };
     let root: gl::json::Root =
         gl::json::deserialize::from_slice(json).map_err(|e| malformed(e.to_string()))?;
+    check_position_accessors(&root)?;
     let doc = gl::Document::from_json(root).map_err(|e| malformed(e.to_string()))?;
 
     let instances = instances(&doc)?;
@@ -177,6 +178,31 @@ fn load(bytes: &[u8], dir: Option<&Path>, limits: &LoadLimits) -> Result<Mesh> {
 
 /// Splits a GLB container into its JSON chunk and optional BIN chunk (later chunks
 /// of other types are ignored, as the specification asks).
+/// Every primitive's `POSITION` names an accessor the file has. `gltf-json`'s own
+/// validation reads that accessor before checking that it exists, and panics on an
+/// index past the end (found by fuzzing), so this one index is checked first.
+fn check_position_accessors(root: &gl::json::Root) -> Result<()> {
+    use gl::json::mesh::Semantic;
+    use gl::json::validation::Checked;
+    let count = root.accessors.len();
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, primitive) in mesh.primitives.iter().enumerate() {
+            if let Some(index) = primitive
+                .attributes
+                .get(&Checked::Valid(Semantic::Positions))
+                && index.value() >= count
+            {
+                return Err(malformed(format!(
+                    "meshes[{m}].primitives[{p}].attributes.POSITION names accessor {}, \
+                     but the file has {count}",
+                    index.value()
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
 fn split_glb(bytes: &[u8]) -> Result<(&[u8], Option<&[u8]>)> {
     let u32_at = |b: &[u8], at: usize| -> Option<u32> {
         b.get(at..at.checked_add(4)?)

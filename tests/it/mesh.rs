@@ -1587,3 +1587,29 @@ fn merged_solids_stay_separate_components() {
     assert_eq!(s.max, Vec3::new(3.5, 1.0, 1.0));
     assert!(matches!(Mesh::merge(&[]), Err(Error::EmptyMesh)));
 }
+
+/// Found by fuzzing: `gltf-json`'s validation read a primitive's `POSITION` accessor
+/// before checking that it exists, and panicked on an index past the end (the server
+/// answered 500, the CLI exited 101). Now a parse error naming the index.
+#[test]
+fn a_gltf_position_accessor_past_the_end_is_a_parse_error() {
+    let no_accessors = r#"{"asset": {"version": "2.0"},
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}]}"#;
+    let one_accessor = r#"{"asset": {"version": "2.0"},
+        "accessors": [{"componentType": 5126, "count": 3, "type": "VEC3",
+                       "min": [0, 0, 0], "max": [1, 1, 1]}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 1}}]}]}"#;
+    for (doc, index, count) in [(no_accessors, 0, 0), (one_accessor, 1, 1)] {
+        for format in [Format::Gltf, Format::Glb] {
+            let e = load_bytes(doc.as_bytes(), format).unwrap_err();
+            assert!(matches!(e, Error::Parse { format: "glTF", .. }), "{e:?}");
+            let message = e.to_string();
+            assert!(
+                message.contains(&format!(
+                    "POSITION names accessor {index}, but the file has {count}"
+                )),
+                "{message}"
+            );
+        }
+    }
+}
