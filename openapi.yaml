@@ -290,22 +290,33 @@ components:
     Health:
       type: object
       additionalProperties: false
-      required: [status, version, fits_in_flight, renders_in_flight, cache]
+      required: [status, version, fits_in_flight, fits_running, renders_in_flight,
+                 renders_running, cache]
       properties:
         status:
           const: ok
         version:
           type: string
         fits_in_flight:
+          description: Fits admitted now, running or queued.
+          type: integer
+          minimum: 0
+        fits_running:
+          description: Fits holding a running slot now.
           type: integer
           minimum: 0
         renders_in_flight:
+          description: Renders admitted now, running or queued.
+          type: integer
+          minimum: 0
+        renders_running:
+          description: Renders holding a running slot now.
           type: integer
           minimum: 0
         cache:
           type: object
           additionalProperties: false
-          required: [entries, bytes, hits, misses]
+          required: [entries, bytes, hits, misses, waiting]
           properties:
             entries:
               type: integer
@@ -317,6 +328,11 @@ components:
               type: integer
               minimum: 0
             misses:
+              type: integer
+              minimum: 0
+            waiting:
+              description: Fits waiting now for the answer an identical fit in flight
+                is computing (they share its one computation).
               type: integer
               minimum: 0
     Vec3:

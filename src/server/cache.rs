@@ -44,6 +44,9 @@ pub struct CacheStats {
     pub hits: u64,
     /// Answers computed.
     pub misses: u64,
+    /// Requests waiting now for the answer another request with the same key is
+    /// computing.
+    pub waiting: usize,
 }
 
 /// A bounded, coalescing cache of computed byte answers.
@@ -63,6 +66,7 @@ struct State {
     tick: u64,
     hits: u64,
     misses: u64,
+    waiting: usize,
 }
 
 #[derive(Debug)]
@@ -147,7 +151,7 @@ impl FitCache {
         F: FnOnce() -> Fut,
         Fut: Future<Output = Result<Bytes, E>>,
     {
-        let cell = {
+        let (cell, joined) = {
             let mut st = self.lock();
             let found = st.slots.get(&key).map(|s| (s.cell.clone(), s.ready));
             match found {
@@ -157,9 +161,12 @@ impl FitCache {
                         st.touch(key);
                         return Ok((value.clone(), Lookup::Hit));
                     }
-                    cell
+                    (cell, false)
                 }
-                Some((cell, None)) => cell,
+                Some((cell, None)) => {
+                    st.waiting += 1;
+                    (cell, true)
+                }
                 None => {
                     let cell = Arc::new(OnceCell::new());
                     st.slots.insert(
@@ -169,10 +176,12 @@ impl FitCache {
                             ready: None,
                         },
                     );
-                    cell
+                    (cell, false)
                 }
             }
         };
+        // Counts this request among the waiting until its computation is over.
+        let waiting = joined.then_some(Waiting { cache: self });
         // Removes a pending slot nobody filled (error or cancellation), on every exit.
         let _guard = PendingGuard {
             cache: self,
@@ -187,6 +196,7 @@ impl FitCache {
             })
             .await?
             .clone();
+        drop(waiting);
         let mut st = self.lock();
         if !computed {
             st.hits += 1;
@@ -227,7 +237,20 @@ impl FitCache {
             bytes: st.bytes,
             hits: st.hits,
             misses: st.misses,
+            waiting: st.waiting,
         }
+    }
+}
+
+/// One request counted in [`CacheStats::waiting`], until dropped.
+struct Waiting<'a> {
+    cache: &'a FitCache,
+}
+
+impl Drop for Waiting<'_> {
+    fn drop(&mut self) {
+        let mut st = self.cache.lock();
+        st.waiting = st.waiting.saturating_sub(1);
     }
 }
 

@@ -80,6 +80,7 @@ impl Default for Limits {
 pub struct Gate {
     what: &'static str,
     capacity: usize,
+    slots: usize,
     admitted: Arc<Semaphore>,
     running: Arc<Semaphore>,
 }
@@ -106,6 +107,7 @@ impl Gate {
         Gate {
             what,
             capacity,
+            slots: running,
             admitted: Arc::new(Semaphore::new(capacity)),
             running: Arc::new(Semaphore::new(running)),
         }
@@ -125,6 +127,11 @@ impl Gate {
     /// Requests admitted now (running and waiting).
     pub fn in_flight(&self) -> usize {
         self.capacity - self.admitted.available_permits()
+    }
+
+    /// Requests holding a running slot now.
+    pub fn running(&self) -> usize {
+        self.slots - self.running.available_permits()
     }
 }
 
@@ -167,6 +174,7 @@ mod tests {
     async fn running_slots_are_bounded() {
         let gate = Gate::new("fits", 1, 4);
         let (slot, _t1) = gate.admit().unwrap().run().await.unwrap();
+        assert_eq!(gate.running(), 1);
         let second = gate.admit().unwrap().run();
         let waited = tokio::time::timeout(Duration::from_millis(20), second).await;
         assert!(
@@ -174,6 +182,7 @@ mod tests {
             "a second slot was granted while the first is held"
         );
         drop(slot);
+        assert_eq!(gate.running(), 0);
         let third = gate.admit().unwrap().run();
         let got = tokio::time::timeout(Duration::from_millis(200), third).await;
         assert!(got.is_ok_and(|r| r.is_ok()));

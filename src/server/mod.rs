@@ -233,7 +233,9 @@ struct Health {
     status: &'static str,
     version: &'static str,
     fits_in_flight: usize,
+    fits_running: usize,
     renders_in_flight: usize,
+    renders_running: usize,
     cache: CacheHealth,
 }
 
@@ -243,6 +245,7 @@ struct CacheHealth {
     bytes: usize,
     hits: u64,
     misses: u64,
+    waiting: usize,
 }
 
 async fn healthz(State(app): State<Shared>) -> Response {
@@ -251,12 +254,15 @@ async fn healthz(State(app): State<Shared>) -> Response {
         status: "ok",
         version: env!("CARGO_PKG_VERSION"),
         fits_in_flight: app.fits.in_flight(),
+        fits_running: app.fits.running(),
         renders_in_flight: app.renders.in_flight(),
+        renders_running: app.renders.running(),
         cache: CacheHealth {
             entries: c.entries,
             bytes: c.bytes,
             hits: c.hits,
             misses: c.misses,
+            waiting: c.waiting,
         },
     };
     axum::Json(body).into_response()
