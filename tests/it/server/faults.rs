@@ -343,3 +343,218 @@ async fn extreme_numbers_get_typed_answers_not_internal_messages() {
     both_routes_answer(&server).await;
     server.stop().await;
 }
+
+/// A fit that holds its running slot for seconds (about 3 s of CPU in a release
+/// build), or until its client hangs up: a lens-domain search of a noisy sphere under
+/// a budget no domain meets.
+async fn long_fit(addr: std::net::SocketAddr) -> tokio::net::TcpStream {
+    let body = noisy_sphere_obj();
+    let head = format!(
+        "POST /v1/lenses?tolerance=0.000001&max_domains=1024 HTTP/1.1\r\nhost: x\r\n\
+         content-type: model/obj\r\ncontent-length: {}\r\n\r\n",
+        body.len()
+    );
+    raw(addr, &[head.as_bytes(), body.as_bytes()].concat()).await
+}
+
+/// Eight identical fits in flight at once are computed once. A long fit holds the one
+/// running slot, so all eight are admitted and seven of them wait on the computation
+/// of the eighth, which waits for the slot; the cache keeps nothing (0 bytes), so an
+/// answer computed twice would count two misses.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_identical_fits_share_one_computation() {
+    let mut config = test_config();
+    config.limits.max_fits = 1;
+    config.cache_bytes = 0;
+    let server = TestServer::start(config).await;
+    let blocker = long_fit(server.addr).await;
+    wait_for_health(&server, |h| h["fits_running"] == 1).await;
+    let body = lensfit::mesh::write::write_obj(&super::lens_mesh(12, 24));
+    let tasks: Vec<_> = (0..8)
+        .map(|_| {
+            let (api, body) = (server.api.clone(), body.clone());
+            tokio::spawn(async move { api.fit("?ior=1.5", "model/obj", body).await })
+        })
+        .collect();
+    wait_for_health(&server, |h| {
+        h["fits_in_flight"] == 9 && h["cache"]["waiting"] == 7 && h["fits_running"] == 1
+    })
+    .await;
+    assert_eq!(server.health().await["cache"]["misses"], 0);
+    // The slot is freed: the one computation runs and answers all eight.
+    drop(blocker);
+    let mut replies = Vec::new();
+    for t in tasks {
+        replies.push(t.await.expect("a fit task"));
+    }
+    assert!(replies.iter().all(|r| r.status == 200));
+    assert!(replies.iter().all(|r| r.body == replies[0].body));
+    let misses = replies
+        .iter()
+        .filter(|r| r.header("x-lensfit-cache") == Some("miss"))
+        .count();
+    assert_eq!(misses, 1);
+    let h = server.health().await;
+    assert_eq!(
+        (
+            &h["cache"]["misses"],
+            &h["cache"]["hits"],
+            &h["cache"]["waiting"]
+        ),
+        (&Value::from(1), &Value::from(7), &Value::from(0)),
+        "{h}"
+    );
+    assert_eq!(h["cache"]["entries"], 0, "{h}");
+    super::assert_lens(&replies[0].json());
+    both_routes_answer(&server).await;
+    server.stop().await;
+}
+
+/// A raw HTTP/1.1 request split in two: everything but the last `held` bytes of the
+/// body, then the rest.
+fn split_request(path: &str, content_type: &str, body: &[u8], held: usize) -> (Vec<u8>, Vec<u8>) {
+    let mut first = format!(
+        "POST {path} HTTP/1.1\r\nhost: x\r\nconnection: close\r\ncontent-type: {content_type}\r\n\
+         content-length: {}\r\n\r\n",
+        body.len()
+    )
+    .into_bytes();
+    let cut = body.len().saturating_sub(held);
+    first.extend_from_slice(&body[..cut]);
+    (first, body[cut..].to_vec())
+}
+
+/// `(status, headers, body)` of the whole response on a blocking connection.
+fn read_response(s: &mut std::net::TcpStream) -> (u16, String, Vec<u8>) {
+    use std::io::Read;
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).expect("the response");
+    let split = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .unwrap_or_else(|| panic!("no response head in {:?}", String::from_utf8_lossy(&buf)));
+    let head = String::from_utf8_lossy(&buf[..split]).into_owned();
+    let status = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    (status, head, buf[split + 4..].to_vec())
+}
+
+/// SIGTERM to the real binary under load: the fits and the render in flight (their
+/// bodies half sent when the signal arrives) are answered in full, new connections are
+/// refused from then on, and the process exits 0.
+#[test]
+fn sigterm_under_load_finishes_what_is_in_flight_and_exits_0() {
+    use std::io::{BufRead, Write};
+    use std::net::{SocketAddr, TcpStream};
+    use std::process::{Command, Stdio};
+
+    let mut child = Command::new(crate::common::lensfit_bin())
+        .args(["serve", "--addr", "127.0.0.1:0", "--threads", "2"])
+        .args([
+            "--max-fits",
+            "2",
+            "--max-renders",
+            "1",
+            "--render-threads",
+            "1",
+        ])
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("lensfit starts");
+    let stderr = child.stderr.take().expect("stderr");
+    let mut lines = std::io::BufReader::new(stderr).lines();
+    let first = lines.next().expect("a line").expect("text");
+    let addr: SocketAddr = first
+        .strip_prefix("lensfit listening on http://")
+        .unwrap_or_else(|| panic!("unexpected first line {first:?}"))
+        .parse()
+        .expect("an address");
+    let log = std::thread::spawn(move || lines.map_while(Result::ok).collect::<Vec<_>>());
+    let health = || -> Value {
+        let mut s = TcpStream::connect(addr).expect("connect");
+        s.write_all(b"GET /healthz HTTP/1.1\r\nhost: x\r\nconnection: close\r\n\r\n")
+            .expect("write");
+        let (status, _, body) = read_response(&mut s);
+        assert_eq!(status, 200);
+        serde_json::from_slice(&body).expect("health JSON")
+    };
+
+    let fit_body = super::lens_obj().into_bytes();
+    let scene = serde_json::to_vec(&super::small_scene(32, 24, "paraxial-lens")).unwrap();
+    let requests = [
+        split_request("/v1/lenses", "model/obj", &fit_body, 100),
+        split_request("/v1/lenses?ior=1.6", "model/obj", &fit_body, 100),
+        split_request("/v1/render", "application/json", &scene, 10),
+    ];
+    let mut open = Vec::new();
+    for (head, rest) in &requests {
+        let mut s = TcpStream::connect(addr).expect("connect");
+        s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+        s.write_all(head).expect("the first part");
+        open.push((s, rest));
+    }
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let h = health();
+        if h["fits_in_flight"] == 2 && h["renders_in_flight"] == 1 {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the requests never arrived: {h}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .expect("kill runs");
+    assert!(status.success());
+    // New connections are refused once the server has stopped listening, while the
+    // requests above are still held open (their bodies are not complete).
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while TcpStream::connect(addr).is_ok() {
+        assert!(
+            Instant::now() < deadline,
+            "still accepting connections after SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(
+        child.try_wait().expect("wait").is_none(),
+        "exited with requests in flight"
+    );
+
+    let mut answers = Vec::new();
+    for (mut s, rest) in open {
+        s.write_all(rest).expect("the rest of the body");
+        answers.push(read_response(&mut s));
+    }
+    for (status, head, body) in &answers[..2] {
+        assert_eq!(*status, 200, "{head}\n{}", String::from_utf8_lossy(body));
+        let fit: Value = serde_json::from_slice(body).expect("fit JSON");
+        assert_eq!(fit["domains"].as_array().map(Vec::len), Some(1));
+    }
+    let (status, head, png) = &answers[2];
+    assert_eq!(*status, 200, "{head}");
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"), "{head}");
+
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let code = loop {
+        if let Some(code) = child.try_wait().expect("wait") {
+            break code;
+        }
+        assert!(Instant::now() < deadline, "no exit after SIGTERM");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(code.success(), "exit status {code}");
+    let log = log.join().expect("log reader");
+    let served = log
+        .iter()
+        .filter(|l| {
+            l.contains("status=200") && (l.contains("/v1/lenses") || l.contains("/v1/render"))
+        })
+        .count();
+    assert_eq!(served, 3, "{log:?}");
+}
