@@ -26,6 +26,7 @@ pub mod math;
 pub mod mesh;
 pub mod optics;
 pub mod render;
+#[cfg(feature = "server")]
 pub mod server;
 
 pub use error::{Error, ErrorClass, Result};
