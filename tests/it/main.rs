@@ -6,6 +6,7 @@ mod decompose;
 mod envmap;
 mod fit;
 mod fit_cli;
+mod fuzz_corpus;
 mod mesh;
 mod optics;
 mod raytrace;

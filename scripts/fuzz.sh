@@ -1,0 +1,83 @@
+#!/usr/bin/env bash
+# Runs one of lensfit's fuzz targets under AFL++ for a while, on stable Rust.
+#
+#   scripts/fuzz.sh TARGET SECONDS     TARGET: obj ply gltf scene trace fit
+#
+# Installs cargo-afl (which builds its own AFL++) when it is missing, builds the fuzz
+# crate in fuzz/ (instrumented, release, its own target folder), writes the seed corpus
+# (fuzz/corpus/TARGET, fuzz/regressions/TARGET and small pieces derived from fixtures/
+# and the shared meshes) and fuzzes for SECONDS. Exits 1 when AFL++ found a crash or a
+# hang, listing the inputs: minimise one with
+#   cargo afl tmin -i CRASH -o fuzz/regressions/TARGET/NAME -- fuzz/target/HOST/release/TARGET
+# and it becomes part of the regression corpus that `cargo test` replays
+# (tests/it/fuzz_corpus.rs).
+#
+# Environment: LENSFIT_SHARED (the shared folder, default ../shared; required when
+# CI=true), FUZZ_TIMEOUT_MS (a run slower than this is a hang, default 3000).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+targets="obj ply gltf scene trace fit"
+target=${1:-}
+seconds=${2:-}
+if [ -z "$target" ] || [ -z "$seconds" ] || ! [[ " $targets " == *" $target "* ]] \
+  || ! [[ "$seconds" =~ ^[0-9]+$ ]]; then
+  echo "usage: scripts/fuzz.sh TARGET SECONDS (TARGET: $targets)" >&2
+  exit 2
+fi
+
+afl_version=0.18.2
+if ! cargo afl --version 2>/dev/null | grep -q "$afl_version"; then
+  echo "fuzz: installing cargo-afl $afl_version (builds AFL++)" >&2
+  cargo install --quiet --locked --force cargo-afl --version "$afl_version"
+fi
+
+shared=${LENSFIT_SHARED:-../shared}
+meshes=""
+if [ -d "$shared/meshes" ]; then
+  meshes="$shared/meshes"
+elif [ "${CI:-}" = "true" ]; then
+  echo "fuzz: the shared folder is missing at $shared (CI=true: refusing to go on without it)" >&2
+  exit 1
+else
+  echo "fuzz: no shared meshes at $shared; seeding from fixtures/ only" >&2
+fi
+
+# Built for the host triple named explicitly, so that cargo-afl's flags (instrumentation,
+# optimisation) apply to the targets' code only, not to build scripts and proc macros.
+host=$(rustc -vV | sed -n 's/^host: //p')
+export AFL_OPT_LEVEL=${AFL_OPT_LEVEL:-2}
+(cd fuzz && RUSTFLAGS="-C codegen-units=16" cargo afl build --release --quiet --target "$host")
+bin=fuzz/target/$host/release
+work=fuzz/target/afl/$target
+rm -rf "$work"
+mkdir -p "$work/in"
+"$bin/seeds" "$work/seeds" fixtures $meshes 2>"$work/seeds.log" || {
+  cat "$work/seeds.log" >&2
+  exit 1
+}
+for dir in "fuzz/corpus/$target" "fuzz/regressions/$target" "$work/seeds/$target"; do
+  [ -d "$dir" ] && find "$dir" -maxdepth 1 -type f -exec cp {} "$work/in/" \;
+done
+
+# AFL++ in a container: no CPU binding, no frequency check, plain log lines.
+export AFL_NO_UI=1 AFL_NO_AFFINITY=1 AFL_SKIP_CPUFREQ=1 AFL_FAST_CAL=1
+export AFL_I_DONT_CARE_ABOUT_MISSING_CRASHES=1 AFL_SUPPRESS_ERRORS=1
+echo "fuzz: $target for ${seconds}s from $(find "$work/in" -type f | wc -l) seeds" >&2
+cargo afl fuzz -i "$work/in" -o "$work/out" -V "$seconds" -t "${FUZZ_TIMEOUT_MS:-3000}" \
+  -- "$bin/$target" >"$work/afl.log" 2>&1 || {
+  tail -n 40 "$work/afl.log" >&2
+  echo "fuzz: afl-fuzz failed for $target" >&2
+  exit 1
+}
+stats=$work/out/default/fuzzer_stats
+get() { sed -n "s/^$1 *: *//p" "$stats"; }
+echo "fuzz: $target: $(get execs_done) runs ($(get execs_per_sec)/s), $(get corpus_count) inputs" \
+  "in the queue, $(get bitmap_cvg) of the map, $(get saved_crashes) crashes," \
+  "$(get saved_hangs) hangs" >&2
+found=$(find "$work/out/default/crashes" "$work/out/default/hangs" -type f ! -name README.txt 2>/dev/null)
+if [ -n "$found" ]; then
+  echo "fuzz: $target found inputs that crash or hang:" >&2
+  echo "$found" >&2
+  exit 1
+fi
