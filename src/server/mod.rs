@@ -39,7 +39,7 @@ use axum::http::{HeaderValue, Request, StatusCode, Uri, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use serde::Serialize;
-use tokio::net::TcpListener;
+use tokio::net::{TcpListener, TcpStream};
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::limit::RequestBodyLimitLayer;
@@ -330,6 +330,13 @@ pub async fn serve(
             () = stopped(&mut stop) => break,
         };
         let _ = stream.set_nodelay(true);
+        let (stream, lingering) = match for_lingering_close(stream) {
+            Ok(pair) => pair,
+            Err(err) => {
+                tracing::warn!(%err, "cannot set up a connection");
+                continue;
+            }
+        };
         let service = TowerToHyperService::new(router.clone());
         let mut builder = hyper::server::conn::http1::Builder::new();
         builder
@@ -350,6 +357,7 @@ pub async fn serve(
                     let _ = conn.await;
                 }
             }
+            linger(lingering, &mut stop).await;
         });
         while connections.try_join_next().is_some() {}
     }
@@ -363,6 +371,58 @@ pub async fn serve(
         connections.abort_all();
     }
     Ok(())
+}
+
+/// The longest a connection is read from after the server has closed its side, and
+/// the longest it may send nothing meanwhile.
+const LINGER: Duration = Duration::from_secs(5);
+const LINGER_IDLE: Duration = Duration::from_secs(1);
+
+/// `stream` as two handles on the one socket: one for hyper, one that keeps the socket
+/// open after hyper is done with it, for [`linger`].
+fn for_lingering_close(stream: TcpStream) -> std::io::Result<(TcpStream, TcpStream)> {
+    let stream = stream.into_std()?;
+    let kept = stream.try_clone()?;
+    Ok((TcpStream::from_std(stream)?, TcpStream::from_std(kept)?))
+}
+
+/// Reads and discards what the client still sends once the server has answered and
+/// closed its side, until the client closes too, sends nothing for [`LINGER_IDLE`],
+/// [`LINGER`] has passed or the server stops; then closes.
+///
+/// An answer given before the request's body was read (413, 408, 503 for the bodies
+/// held) is followed at once by a close. Had the socket been closed with the rest of
+/// the body unread, the kernel would reset the connection while the client is still
+/// sending, and the client would lose the answer (a broken pipe instead of the 503,
+/// for most of 40 clients sending 28 MiB at once); this is nginx's lingering close.
+async fn linger(mut stream: TcpStream, stop: &mut tokio::sync::watch::Receiver<bool>) {
+    if *stop.borrow() {
+        return;
+    }
+    // Says the server is done, if hyper did not (it does not on every error path).
+    let _ = std::future::poll_fn(|cx| {
+        tokio::io::AsyncWrite::poll_shutdown(std::pin::Pin::new(&mut stream), cx)
+    })
+    .await;
+    let mut buf = [0u8; 16 << 10];
+    let drain = async {
+        loop {
+            match tokio::time::timeout(LINGER_IDLE, stream.readable()).await {
+                Ok(Ok(())) => {}
+                Ok(Err(_)) | Err(_) => return,
+            }
+            match stream.try_read(&mut buf) {
+                Ok(0) => return,
+                Ok(_) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+                Err(_) => return,
+            }
+        }
+    };
+    tokio::select! {
+        _ = tokio::time::timeout(LINGER, drain) => {}
+        () = stopped(stop) => {}
+    }
 }
 
 /// Resolves once `stop` holds `true` (or its sender is gone).

@@ -558,3 +558,53 @@ fn sigterm_under_load_finishes_what_is_in_flight_and_exits_0() {
         .count();
     assert_eq!(served, 3, "{log:?}");
 }
+
+/// Sends a whole request on a blocking connection, then reads the answer: `(status,
+/// body)`, or the error that cut it short.
+fn send_all_then_read(
+    addr: std::net::SocketAddr,
+    head: String,
+    body: Vec<u8>,
+) -> Result<(u16, String), String> {
+    use std::io::Write;
+    let mut s = std::net::TcpStream::connect(addr).map_err(|e| e.to_string())?;
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    s.write_all(head.as_bytes())
+        .and_then(|()| s.write_all(&body))
+        .map_err(|e| format!("sending: {e}"))?;
+    let (status, _, body) = read_response(&mut s);
+    Ok((status, String::from_utf8_lossy(&body).into_owned()))
+}
+
+/// An answer given before the body is read (413 from the declared length, 503 once the
+/// bodies held pass their budget) reaches a client that goes on sending the whole
+/// body: the server reads and discards the rest before it closes. Before, it closed at
+/// once with megabytes unread, the kernel reset the connection, and the client saw a
+/// broken pipe instead of the answer.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_early_answer_reaches_a_client_still_sending() {
+    let mut config = test_config();
+    config.limits.max_body_bytes = 16 << 20;
+    config.limits.max_held_bytes = 1 << 20;
+    let server = TestServer::start(config).await;
+    let addr = server.addr;
+    let cases = [
+        (8usize << 20, 503, "request bodies"),
+        (20 << 20, 413, "larger than"),
+    ];
+    for (len, want, needle) in cases {
+        let head = format!(
+            "POST /v1/lenses HTTP/1.1\r\nhost: x\r\ncontent-type: model/obj\r\n\
+             content-length: {len}\r\n\r\n"
+        );
+        let body = b"v 0 0 0\n".repeat(len / 8);
+        let got = tokio::task::spawn_blocking(move || send_all_then_read(addr, head, body))
+            .await
+            .expect("the client thread");
+        let (status, text) = got.unwrap_or_else(|e| panic!("no answer to a {len}-byte body: {e}"));
+        assert_eq!(status, want, "{text}");
+        assert!(text.contains(needle), "{text}");
+    }
+    both_routes_answer(&server).await;
+    server.stop().await;
+}
