@@ -259,10 +259,26 @@ fn main() -> ExitCode {
         Err(err) if is_broken_pipe(&err) => ExitCode::SUCCESS,
         Err(err) => {
             // Not `eprintln!`, which panics when stderr itself cannot be written.
-            let _ = writeln!(std::io::stderr(), "lensfit: {err:#}");
+            let _ = writeln!(std::io::stderr(), "lensfit: {}", one_line(&err));
             ExitCode::from(exit_code(&err))
         }
     }
+}
+
+/// The error and its causes on one line, each said once: lensfit's errors already end
+/// with their cause's message, which `{:#}` would repeat.
+fn one_line(err: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in err.chain() {
+        let text = cause.to_string();
+        if line.is_empty() {
+            line = text;
+        } else if !line.ends_with(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+    }
+    line
 }
 
 /// The exit status of a failed command: the library error's ([`lensfit::Error::exit_code`]),

@@ -141,8 +141,21 @@ fn read<E: PropertyAccess>(
         .map_err(parse_error)
 }
 
+/// The parser's message on one line: it writes the line it failed on (quoted, with its
+/// newline) and each cause on lines of their own. Each part is cut to 200 characters, so
+/// that a long line of the file is not echoed whole.
 fn parse_error(e: ply_rs_bw::parser::ParseError) -> Error {
-    malformed(e.to_string())
+    let text = e.to_string().replace("\r\n'", "'").replace("\n'", "'");
+    let parts: Vec<String> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(|l| match l.char_indices().nth(200) {
+            Some((cut, _)) => format!("{}…", &l[..cut]),
+            None => l.to_string(),
+        })
+        .collect();
+    malformed(parts.join("; "))
 }
 
 fn malformed(message: String) -> Error {

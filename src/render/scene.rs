@@ -1109,10 +1109,23 @@ fn point(v: [f64; 3], field: &str) -> Result<Vec3> {
     if let Some(c) = v.iter().find(|c| c.abs() > MAX_COORDINATE) {
         return Err(field_err(
             field,
-            format!("coordinates must lie within ±{MAX_COORDINATE:e}, got {c}"),
+            format!(
+                "coordinates must lie within ±{MAX_COORDINATE:e}, got {}",
+                shown(*c)
+            ),
         ));
     }
     Ok(p)
+}
+
+/// A number as a message shows it: as Rust writes it in the usual range, in exponent form
+/// beyond (1e300 would be written out in 301 digits, 1e-300 in 302).
+fn shown(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() || (1e-5..1e16).contains(&x.abs()) {
+        x.to_string()
+    } else {
+        format!("{x:e}")
+    }
 }
 
 /// A length: finite, > 0 and at most [`MAX_COORDINATE`].
@@ -1121,7 +1134,7 @@ fn length(x: f64, field: &str) -> Result<f64> {
     if x > MAX_COORDINATE {
         return Err(field_err(
             field,
-            format!("must be at most {MAX_COORDINATE:e}, got {x}"),
+            format!("must be at most {MAX_COORDINATE:e}, got {}", shown(x)),
         ));
     }
     Ok(x)
@@ -1139,7 +1152,10 @@ fn finite_in(x: f64, field: &str, lo: f64, hi: f64, what: &str) -> Result<f64> {
     if x.is_finite() && x >= lo && x <= hi {
         Ok(x)
     } else {
-        Err(field_err(field, format!("must be {what}, got {x}")))
+        Err(field_err(
+            field,
+            format!("must be {what}, got {}", shown(x)),
+        ))
     }
 }
 
@@ -1147,7 +1163,10 @@ fn positive(x: f64, field: &str) -> Result<f64> {
     if x.is_finite() && x > 0.0 {
         Ok(x)
     } else {
-        Err(field_err(field, format!("must be finite and > 0, got {x}")))
+        Err(field_err(
+            field,
+            format!("must be finite and > 0, got {}", shown(x)),
+        ))
     }
 }
 
@@ -1156,7 +1175,7 @@ fn rgb(v: [f64; 3], field: &str, max: f64) -> Result<[f64; 3]> {
         if !(c.is_finite() && (0.0..=max).contains(&c)) {
             return Err(field_err(
                 field,
-                format!("components must be in [0, {max}], got {c}"),
+                format!("components must be in [0, {max}], got {}", shown(c)),
             ));
         }
     }
@@ -1193,7 +1212,7 @@ fn check_camera(c: &CameraSpec, limits: &SceneLimits) -> Result<()> {
     if !(c.fov_y_deg.is_finite() && c.fov_y_deg > 0.0 && c.fov_y_deg < 180.0) {
         return Err(field_err(
             "camera.fov_y_deg",
-            format!("must be in (0, 180), got {}", c.fov_y_deg),
+            format!("must be in (0, 180), got {}", shown(c.fov_y_deg)),
         ));
     }
     let view = c.look_at - c.position;

@@ -212,3 +212,38 @@ fn truncating_the_mesh_while_it_is_read_is_not_fatal() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// An error's cause is said once: lensfit's errors end with their cause's message,
+/// which the chain of causes used to repeat (`… (os error 2): … (os error 2)`).
+#[test]
+fn an_error_names_its_cause_once() {
+    let dir = scratch("cause-once");
+    let missing = dir.join("missing.obj");
+    let (code, err) = run_bounded(&["fit", &missing.to_string_lossy()], Stdio::null());
+    assert_eq!(code, Some(74), "{err}");
+    assert_eq!(err.matches("os error 2").count(), 1, "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    let scene = dir.join("scene.json");
+    let bad = dir.join("notes.txt");
+    std::fs::write(&bad, [0xffu8, 0, 1, 2]).unwrap();
+    std::fs::write(
+        &scene,
+        r#"{"camera": {"position": [0, 0, 4], "look_at": [0, 0, 0], "fov_y_deg": 40,
+            "width": 8, "height": 8},
+            "objects": [{"shape": {"mesh": {"path": "notes.txt"}}}]}"#,
+    )
+    .unwrap();
+    let out = dir.join("out.png");
+    let (code, err) = run_bounded(
+        &[
+            "render",
+            &scene.to_string_lossy(),
+            "-o",
+            &out.to_string_lossy(),
+        ],
+        Stdio::null(),
+    );
+    assert_eq!(code, Some(65), "{err}");
+    assert!(err.contains("objects[0].shape.mesh.path"), "{err}");
+    assert_eq!(err.matches("unsupported format").count(), 1, "{err}");
+}

@@ -1613,3 +1613,20 @@ fn a_gltf_position_accessor_past_the_end_is_a_parse_error() {
         }
     }
 }
+
+/// The PLY parser's own message, which spans lines (the line it failed on, each cause
+/// on a tab-indented line of its own), reaches users on one line.
+#[test]
+fn a_ply_parse_error_is_one_line() {
+    let ply = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+               property float z\nelement face 1\nproperty list uchar int vertex_indices\n\
+               end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 99999999999\n";
+    let e = load_bytes(ply.as_bytes(), Format::Ply).unwrap_err();
+    let message = e.to_string();
+    assert!(matches!(e, Error::Parse { format: "PLY", .. }), "{e:?}");
+    assert!(
+        !message.contains('\n') && !message.contains('\t'),
+        "{message:?}"
+    );
+    assert!(message.contains("'3 0 1 99999999999'"), "{message:?}");
+}

@@ -876,3 +876,36 @@ fn ray_traced_shades_opaque_objects_like_the_raster_models() {
         assert!(db >= 50.0, "{model}: {db:.2} dB");
     }
 }
+
+/// A number far outside a field's range is shown in exponent form in the message
+/// (`1e300` was written out in 301 digits, `1e-300` in 302); ordinary ones as before.
+#[test]
+fn out_of_range_numbers_are_shown_short() {
+    let with = |object: &str| {
+        format!(
+            r#"{{"camera": {{"position": [0, 0, 6], "look_at": [0, 0, 0], "fov_y_deg": 30,
+                "width": 8, "height": 8}}, "objects": [{object}]}}"#
+        )
+    };
+    let lens = |center: &str, ior: &str| {
+        format!(
+            r#"{{"shape": {{"lens": {{"rho1": 0.5, "rho2": -0.5, "thickness": 0.6,
+                "aperture": 1.0, "center": {center}, "axis": [0, 0, -1]}}}},
+                "material": {{"glass": {{"ior": {ior}}}}}}}"#
+        )
+    };
+    let cases = [
+        (lens("[1e300, 0, 0]", "1.5"), "got 1e300"),
+        (lens("[0, 0, 0]", "1e-300"), "got 1e-300"),
+        (lens("[0, 0, 0]", "250"), "got 250"),
+        (lens("[2e15, 0, 0]", "1.5"), "got 2000000000000000"),
+    ];
+    for (object, needle) in cases {
+        let json = with(&object);
+        let e = Scene::from_json(json.as_bytes(), &SceneLimits::default(), &RefuseFiles)
+            .err()
+            .unwrap_or_else(|| panic!("accepted: {object}"))
+            .to_string();
+        assert!(e.contains(needle) && e.len() < 200, "{e}");
+    }
+}
