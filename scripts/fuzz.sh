@@ -4,16 +4,17 @@
 #   scripts/fuzz.sh TARGET SECONDS     TARGET: obj ply gltf scene trace fit
 #
 # Installs cargo-afl (which builds its own AFL++) when it is missing, builds the fuzz
-# crate in fuzz/ (instrumented, release, its own target folder), writes the seed corpus
+# crate in fuzz/ (lensfit's crates instrumented, the dependencies reused), writes the seed corpus
 # (fuzz/corpus/TARGET, fuzz/regressions/TARGET and small pieces derived from fixtures/
 # and the shared meshes) and fuzzes for SECONDS. Exits 1 when AFL++ found a crash or a
 # hang, listing the inputs: minimise one with
-#   cargo afl tmin -i CRASH -o fuzz/regressions/TARGET/NAME -- fuzz/target/HOST/release/TARGET
+#   cargo afl tmin -i CRASH -o fuzz/regressions/TARGET/NAME -- target/release/TARGET
 # and it becomes part of the regression corpus that `cargo test` replays
 # (tests/it/fuzz_corpus.rs).
 #
 # Environment: LENSFIT_SHARED (the shared folder, default ../shared; required when
-# CI=true), FUZZ_TIMEOUT_MS (a run slower than this is a hang, default 3000).
+# CI=true), FUZZ_TIMEOUT_MS (a run slower than this is a hang, default 3000),
+# FUZZ_PROFILE (release or test, below).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -43,13 +44,23 @@ else
   echo "fuzz: no shared meshes at $shared; seeding from fixtures/ only" >&2
 fi
 
-# Built for the host triple named explicitly, so that cargo-afl's flags (instrumentation,
-# optimisation) apply to the targets' code only, not to build scripts and proc macros.
-host=$(rustc -vV | sed -n 's/^host: //p')
-export AFL_OPT_LEVEL=${AFL_OPT_LEVEL:-2}
-(cd fuzz && RUSTFLAGS="-C codegen-units=16" cargo afl build --release --quiet --target "$host")
-bin=fuzz/target/$host/release
-work=fuzz/target/afl/$target
+# The targets are built over the dependencies the main build has compiled: lensfit's own
+# crates alone are instrumented (scripts/afl-rustc). FUZZ_PROFILE picks the profile,
+# and with it the build whose dependencies are reused: release (`cargo build --release`,
+# the default) or test (`cargo test`, as CI does).
+profile=${FUZZ_PROFILE:-release}
+case "$profile" in
+  release) out=target/release ;;
+  test | dev) out=target/debug ;;
+  *) echo "fuzz: FUZZ_PROFILE must be release, test or dev" >&2; exit 2 ;;
+esac
+runtime=$(find "${XDG_DATA_HOME:-$HOME/.local/share}/afl.rs" -path "*/afl.rs-$afl_version/*" \
+  -name afl-compiler-rt.o 2>/dev/null | head -n 1)
+[ -n "$runtime" ] || { echo "fuzz: AFL++'s runtime (afl-compiler-rt.o) is missing" >&2; exit 1; }
+LENSFIT_AFL_RUNTIME=$runtime RUSTC_WORKSPACE_WRAPPER=$PWD/scripts/afl-rustc \
+  cargo build --quiet -p lensfit-fuzz --bins --profile "$profile"
+bin=$out
+work=target/afl/$target
 rm -rf "$work"
 mkdir -p "$work/in"
 "$bin/seeds" "$work/seeds" fixtures $meshes 2>"$work/seeds.log" || {
