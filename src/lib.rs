@@ -19,11 +19,14 @@ pub mod api;
 pub mod decompose;
 pub mod envmap;
 pub mod error;
+pub mod files;
 pub mod fit;
+pub mod interrupt;
 pub mod math;
 pub mod mesh;
 pub mod optics;
 pub mod render;
+#[cfg(feature = "server")]
 pub mod server;
 
 pub use error::{Error, ErrorClass, Result};

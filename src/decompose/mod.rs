@@ -69,13 +69,15 @@ use crate::mesh::bvh::TriangleMesh;
 use crate::mesh::{Mesh, NormalOptions, adjacency, components, shading_normals};
 pub use probe::View;
 use split::{Region, Search};
+use crate::interrupt::Interrupt;
 
 /// How much error a domain may have, and how many domains there may be.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Budget {
     /// The largest optical error of a domain, in radians: the exit-direction error that
-    /// 95% of the probe rays crossing it stay within (see the module docs). `> 0`;
-    /// `f64::INFINITY` sets no optical limit. Default [`Budget::DEFAULT_TOLERANCE`].
+    /// 95% of the probe rays crossing it stay within (see the module docs). Finite and
+    /// `> 0`; `f64::MAX` sets no optical limit ([`Budget::per_solid`]). Default
+    /// [`Budget::DEFAULT_TOLERANCE`].
     pub tolerance: f64,
     /// The largest geometric error of a domain, as a fraction of the size of its part
     /// of the mesh (the distance to its lens that 95% of its area stays within, over the
@@ -104,20 +106,20 @@ impl Budget {
     /// assert!(bad.validate().unwrap_err().to_string().contains("tolerance"));
     /// ```
     pub fn validate(&self) -> Result<()> {
-        if self.tolerance.is_nan() || self.tolerance <= 0.0 {
+        if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
             return Err(Error::invalid(
                 "tolerance",
                 format!(
-                    "must be a positive angle in radians, got {}",
+                    "must be a finite positive angle in radians, got {}",
                     self.tolerance
                 ),
             ));
         }
         if let Some(g) = self.geometric {
-            if g.is_nan() || g <= 0.0 {
+            if !(g.is_finite() && g > 0.0) {
                 return Err(Error::invalid(
                     "geometric_tolerance",
-                    format!("must be a positive fraction of the object's size, got {g}"),
+                    format!("must be a finite positive fraction of the object's size, got {g}"),
                 ));
             }
         }
@@ -130,10 +132,11 @@ impl Budget {
 
 impl Budget {
     /// No optical or geometric limit and no limit on the count: one lens per separate
-    /// solid (what `lensfit fit` answers without a budget flag).
+    /// solid (what `lensfit fit` answers without a budget flag). Its tolerance is the
+    /// largest `f64`, which no error exceeds.
     pub fn per_solid() -> Budget {
         Budget {
-            tolerance: f64::INFINITY,
+            tolerance: f64::MAX,
             geometric: None,
             max_domains: usize::MAX,
         }
@@ -292,6 +295,21 @@ pub fn decompose_with(mesh: &Mesh, budget: &Budget, cfg: &FitConfig) -> Result<D
     decompose_seen(mesh, budget, cfg, &Seen::default())
 }
 
+/// [`decompose_with`], ending in [`Error::Interrupted`] soon after `stop` fires (the
+/// search checks it between its stages and at each split).
+pub fn decompose_until(
+    mesh: &Mesh,
+    budget: &Budget,
+    cfg: &FitConfig,
+    stop: &Interrupt,
+) -> Result<Decomposition> {
+    let seen = Seen {
+        stop: Some(stop),
+        ..Seen::default()
+    };
+    decompose_seen(mesh, budget, cfg, &seen)
+}
+
 /// How the domains will be seen: what [`decompose_seen`] adds to the fit settings.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Seen<'a> {
@@ -307,6 +325,8 @@ pub struct Seen<'a> {
     /// their lenses from the probes' origin, rather than by the way out through their
     /// caps (`exact-lens`).
     pub paraxial: bool,
+    /// Ends the search in [`Error::Interrupted`] soon after it fires.
+    pub stop: Option<&'a Interrupt>,
 }
 
 /// [`decompose_with`] for the view `seen` (a renderer's camera).
@@ -317,6 +337,9 @@ pub fn decompose_seen(
     seen: &Seen<'_>,
 ) -> Result<Decomposition> {
     budget.validate()?;
+    let never = Interrupt::default();
+    let stop = seen.stop.unwrap_or(&never);
+    stop.check()?;
     let parts = components(mesh);
     if parts.len() > budget.max_domains {
         return Err(Error::invalid(
@@ -404,6 +427,7 @@ pub fn decompose_seen(
         src,
         probes: &[],
         paraxial: seen.paraxial,
+        stop,
         part_size,
         centroid,
         normal,
@@ -457,7 +481,9 @@ pub fn decompose_seen(
         }
     };
     let tm = TriangleMesh::new(mesh, Some(normals.to_vec()))?;
+    stop.check()?;
     let mut probes = probe::probes(mesh, &tm, &view, cfg.ior());
+    stop.check()?;
     if !owner.is_empty() {
         // A set along one solid's axis judges that solid: its rays that enter another
         // are left out.

@@ -28,6 +28,7 @@ use super::sheet::{Carried, Sheets, Source};
 use super::{Budget, DomainError, DomainKind};
 use crate::error::{Error, Result};
 use crate::fit::plane::{PrincipalAxes, lens_rotation, orient_axis};
+use crate::interrupt::Interrupt;
 use crate::fit::surface::{Samples, SolverConfig, SurfaceFit, fit_side, geometric_distance};
 use crate::fit::{FitConfig, FitQuality, Lens, LensFit, fit_faces, fit_faces_along};
 use crate::math::{Mat3, Vec3};
@@ -89,6 +90,8 @@ pub(crate) struct Search<'a> {
     /// The domains are judged by eq. 8 through their lenses (the paraxial model),
     /// rather than by the way out through their caps (`exact-lens`).
     pub(crate) paraxial: bool,
+    /// Ends the search soon after it fires.
+    pub(crate) stop: &'a Interrupt,
     /// The size (bounding-box diagonal) of each face's part.
     pub(crate) part_size: Vec<f64>,
     pub(crate) centroid: Vec<Vec3>,
@@ -157,6 +160,7 @@ impl Search<'_> {
             .map(|r| self.error(r, &regions[r], &crossing[r], &outcomes, &labels))
             .collect();
         loop {
+            self.stop.check()?;
             let over: Vec<usize> = (0..regions.len())
                 .filter(|&r| !self.meets(&errors[r]))
                 .collect();
@@ -469,7 +473,7 @@ impl Search<'_> {
         // and within the tolerance.
         let tol = self.budget.tolerance;
         let over = angles.iter().filter(|&&a| a > tol).count() + uncarried;
-        let within = tol == f64::INFINITY || over <= outliers(angles.len() + uncarried);
+        let within = tol >= f64::MAX || over <= outliers(angles.len() + uncarried);
         // What the region's error reports: for the way out through the caps, the rays
         // whose exact path leaves the glass through its faces after one refraction in
         // (the two-surface paths, which an image's error is mostly made of); for the
@@ -1028,7 +1032,7 @@ impl Search<'_> {
             }
             // With a budget, faces no lens fits are a shell; one lens per solid is
             // asked for a lens.
-            Ok(_) | Err(Error::Unfittable(_)) if self.budget.tolerance < f64::INFINITY => {
+            Ok(_) | Err(Error::Unfittable(_)) if self.budget.tolerance < f64::MAX => {
                 self.shell(faces)
             }
             Ok(fit) => Err(Error::Unfittable(format!(

@@ -48,6 +48,7 @@ use crate::decompose::{self, Budget, refract::DomainLenses, sheet::Sheets};
 use crate::envmap::{self, Environment};
 use crate::error::{Error, Result};
 use crate::fit::{self, FitConfig};
+use crate::interrupt::Interrupt;
 use crate::math::{Mat3, Vec3};
 use crate::mesh::{self, Mesh, NormalOptions};
 use crate::optics::mirror::{PlacedLens, mirror, procedure1};
@@ -89,12 +90,19 @@ impl Default for RenderOptions {
         RenderOptions {
             directions: false,
             via_reflection: false,
-            tessellation: (48, 128),
+            tessellation: DEFAULT_TESSELLATION,
             tile: 32,
             progress: None,
             deadline: None,
             cancel: None,
         }
+    }
+}
+
+impl RenderOptions {
+    /// The deadline and cancel flag as one [`Interrupt`], for the stages that check them.
+    pub fn interrupt(&self) -> Interrupt {
+        Interrupt::new(self.deadline, self.cancel.clone())
     }
 }
 
@@ -111,6 +119,10 @@ impl std::fmt::Debug for RenderOptions {
             .finish()
     }
 }
+
+/// The rings and segments [`RenderOptions::default`] tessellates spheres and lenses
+/// with, which [`scene::SceneLimits`] counts against its triangle limit.
+pub const DEFAULT_TESSELLATION: (u32, u32) = (48, 128);
 
 /// A rendered frame: linear RGB and, on request, exit directions, row-major from the top
 /// row.
@@ -188,17 +200,15 @@ pub fn render(scene: &Scene, options: &RenderOptions) -> Result<Frame> {
 
 /// The deadline and cancel flag of a frame, checked while it is shaded: once either
 /// fires, the remaining samples are skipped and the frame ends in [`Error::Interrupted`].
-struct Stop<'a> {
-    deadline: Option<Instant>,
-    cancel: Option<&'a AtomicBool>,
+struct Stop {
+    interrupt: Interrupt,
     stopped: AtomicBool,
 }
 
-impl<'a> Stop<'a> {
-    fn new(options: &'a RenderOptions) -> Stop<'a> {
+impl Stop {
+    fn new(options: &RenderOptions) -> Stop {
         Stop {
-            deadline: options.deadline,
-            cancel: options.cancel.as_deref(),
+            interrupt: options.interrupt(),
             stopped: AtomicBool::new(false),
         }
     }
@@ -208,8 +218,7 @@ impl<'a> Stop<'a> {
         if self.stopped.load(Ordering::Relaxed) {
             return true;
         }
-        let fired = self.cancel.is_some_and(|c| c.load(Ordering::Relaxed))
-            || (probe && self.deadline.is_some_and(|d| Instant::now() >= d));
+        let fired = self.interrupt.cancelled() || (probe && self.interrupt.expired());
         if fired {
             self.stopped.store(true, Ordering::Relaxed);
         }
@@ -225,7 +234,7 @@ impl<'a> Stop<'a> {
     /// `Err` when samples were skipped.
     fn finish(&self) -> Result<()> {
         if self.stopped.load(Ordering::Relaxed) {
-            let why = if self.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            let why = if self.interrupt.cancelled() {
                 "the render was cancelled"
             } else {
                 "the render passed its deadline"
@@ -275,6 +284,8 @@ impl Prepared {
     /// Errors: a mesh that cannot be fitted under a lens model, an environment image that
     /// does not decode, `via_reflection` with a model that has no lens.
     pub fn new(scene: &Scene, options: &RenderOptions) -> Result<Prepared> {
+        let stop = options.interrupt();
+        stop.check()?;
         let settings = scene.settings();
         let model = settings.refraction;
         if options.via_reflection
@@ -354,6 +365,7 @@ impl Prepared {
                 )
             },
         );
+        stop.check()?;
         let environment = Arc::new(environment?);
         let mut geometry = Geometry::new();
         let mut objects = Vec::with_capacity(scene.objects().len());
@@ -407,8 +419,10 @@ impl Prepared {
                 .iter()
                 .enumerate()
                 .map(|(i, o)| match o.material {
-                    Material::Glass(_) => cubecam::scene_cube_map(&cube, o.center, i as u32, res)
-                        .map(|m| Some(Arc::new(Environment::Cube(m)))),
+                    Material::Glass(_) => {
+                        cubecam::scene_cube_map(&cube, o.center, i as u32, res, &stop)
+                            .map(|m| Some(Arc::new(Environment::Cube(m))))
+                    }
                     Material::Opaque(_) => Ok(None),
                 })
                 .collect::<Result<_>>()?;
@@ -433,6 +447,7 @@ impl Prepared {
                     }
                 };
                 for d in &o.domains {
+                    stop.check()?;
                     let u = match d {
                         Domain::Fixed(l) => l.lens.axis(),
                         Domain::Ball(b) => facing(b.center),
@@ -445,6 +460,7 @@ impl Prepared {
             }
         }
 
+        stop.check()?;
         let trace = if traced {
             Some(raytrace::TraceScene::with_normals(scene, mesh_normals)?)
         } else {
@@ -843,7 +859,7 @@ impl Prepared {
         &self,
         trace: &raytrace::TraceScene,
         options: &RenderOptions,
-        stop: &Stop<'_>,
+        stop: &Stop,
     ) -> Frame {
         let settings = raytrace::RenderSettings {
             spp: self.spp,
@@ -1010,7 +1026,7 @@ struct FramePass<'a> {
     spp: usize,
     /// The offset whose exit directions are kept, if they are asked for.
     centre: Option<usize>,
-    stop: &'a Stop<'a>,
+    stop: &'a Stop,
 }
 
 /// A pixel of a frame being shaded: its colour sum, and where asked its exit direction.
@@ -1198,6 +1214,7 @@ fn prepare_object(
             Shape::Sphere(s) => Domain::Ball(BallLens::new(s, g.ior)),
             Shape::Lens(l) => Domain::Fixed(FixedLens::from_shape(l, g.ior)),
             Shape::Mesh(m) => {
+                let stop = options.interrupt();
                 let incident = obj.center() - camera.origin;
                 let cfg = FitConfig::new(g.ior, Some(incident).filter(|v| v.norm() > 0.0))?;
                 let wrap = |e: Error| Error::SceneResource {
@@ -1218,6 +1235,7 @@ fn prepare_object(
                         facing: true,
                         normals: Some(&normals),
                         paraxial: false,
+                        stop: Some(&stop),
                     };
                     let d =
                         decompose::decompose_seen(&m.mesh, &budget, &cfg, &seen).map_err(wrap)?;
@@ -1235,6 +1253,7 @@ fn prepare_object(
                         let seen = decompose::Seen {
                             eye: Some(camera.origin),
                             paraxial: true,
+                            stop: Some(&stop),
                             ..decompose::Seen::default()
                         };
                         let d = decompose::decompose_seen(&m.mesh, budget, &cfg, &seen)

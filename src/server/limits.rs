@@ -17,6 +17,8 @@ use super::error::ApiError;
 pub struct Limits {
     /// Largest request body in bytes (413 above).
     pub max_body_bytes: usize,
+    /// Most bytes of request bodies held at once, queued or at work (503 above).
+    pub max_held_bytes: usize,
     /// Most triangles in one uploaded mesh or one scene (413 above).
     pub max_triangles: usize,
     /// Most vertices in one uploaded mesh or one scene (413 above).
@@ -38,6 +40,16 @@ pub struct Limits {
     pub fit_queue: usize,
     /// Budget of a whole request, queueing included (503 after it).
     pub request_timeout: Duration,
+    /// Time a client has to send a request's headers, from the first byte it sends (or
+    /// from the end of the previous request on a kept-alive connection); the connection
+    /// is closed after it.
+    pub header_timeout: Duration,
+    /// Time a client has to send a request's body once its headers are in (408 after it).
+    pub body_timeout: Duration,
+    /// Connections served at once; more wait in the listen backlog. Keep it below the
+    /// process's file-descriptor limit (`ulimit -n`), so that the server can always open
+    /// what it needs.
+    pub max_connections: usize,
 }
 
 impl Default for Limits {
@@ -45,6 +57,7 @@ impl Default for Limits {
         let cpus = std::thread::available_parallelism().map_or(2, |n| n.get());
         Limits {
             max_body_bytes: 32 << 20,
+            max_held_bytes: 256 << 20,
             max_triangles: 2_000_000,
             max_vertices: 2_000_000,
             max_pixels: 4096 * 4096,
@@ -55,6 +68,9 @@ impl Default for Limits {
             max_fits: cpus,
             fit_queue: 256,
             request_timeout: Duration::from_secs(30),
+            header_timeout: Duration::from_secs(10),
+            body_timeout: Duration::from_secs(20),
+            max_connections: 512,
         }
     }
 }
@@ -64,6 +80,7 @@ impl Default for Limits {
 pub struct Gate {
     what: &'static str,
     capacity: usize,
+    slots: usize,
     admitted: Arc<Semaphore>,
     running: Arc<Semaphore>,
 }
@@ -90,6 +107,7 @@ impl Gate {
         Gate {
             what,
             capacity,
+            slots: running,
             admitted: Arc::new(Semaphore::new(capacity)),
             running: Arc::new(Semaphore::new(running)),
         }
@@ -109,6 +127,11 @@ impl Gate {
     /// Requests admitted now (running and waiting).
     pub fn in_flight(&self) -> usize {
         self.capacity - self.admitted.available_permits()
+    }
+
+    /// Requests holding a running slot now.
+    pub fn running(&self) -> usize {
+        self.slots - self.running.available_permits()
     }
 }
 
@@ -151,6 +174,7 @@ mod tests {
     async fn running_slots_are_bounded() {
         let gate = Gate::new("fits", 1, 4);
         let (slot, _t1) = gate.admit().unwrap().run().await.unwrap();
+        assert_eq!(gate.running(), 1);
         let second = gate.admit().unwrap().run();
         let waited = tokio::time::timeout(Duration::from_millis(20), second).await;
         assert!(
@@ -158,6 +182,7 @@ mod tests {
             "a second slot was granted while the first is held"
         );
         drop(slot);
+        assert_eq!(gate.running(), 0);
         let third = gate.admit().unwrap().run();
         let got = tokio::time::timeout(Duration::from_millis(200), third).await;
         assert!(got.is_ok_and(|r| r.is_ok()));

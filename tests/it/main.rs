@@ -1,10 +1,12 @@
 //! lensfit's one integration-test binary (one binary links once).
 
+mod cli_faults;
 mod common;
 mod decompose;
 mod envmap;
 mod fit;
 mod fit_cli;
+mod fuzz_corpus;
 mod mesh;
 mod optics;
 mod raytrace;

@@ -641,6 +641,49 @@ fn ply_errors_are_typed() {
     ));
 }
 
+/// A binary PLY element without properties holds no bytes, whatever count its header
+/// declares: it is skipped (it used to be counted through, 2^62 times); an element whose
+/// declared items cannot fit in the bytes left is refused before it is read.
+#[test]
+fn ply_counts_beyond_the_payload_do_not_hang() {
+    let body = |junk: &str| {
+        let mut b = format!(
+            "ply\nformat binary_little_endian 1.0\n{junk}element vertex 3\nproperty float x\n\
+             property float y\nproperty float z\nelement face 1\n\
+             property list uchar int vertex_indices\nend_header\n"
+        )
+        .into_bytes();
+        for v in [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0] {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+        b.push(3);
+        for i in [0i32, 1, 2] {
+            b.extend_from_slice(&i.to_le_bytes());
+        }
+        b
+    };
+    let m = load_bytes(&body("element junk 4611686018427387904\n"), Format::Ply).unwrap();
+    assert_eq!(m.triangles(), &[[0, 1, 2]]);
+    let r = load_bytes(
+        &body("element junk 4611686018427387904\nproperty uchar k\n"),
+        Format::Ply,
+    );
+    match r {
+        Err(Error::Parse {
+            format: "PLY",
+            message,
+        }) => {
+            assert!(message.contains("4611686018427387904 junk"), "{message}")
+        }
+        other => panic!("expected a PLY parse error, got {other:?}"),
+    }
+    let ascii = "ply\nformat ascii 1.0\nelement junk 4611686018427387904\nend_header\n\n";
+    assert!(matches!(
+        load_bytes(ascii.as_bytes(), Format::Ply),
+        Err(Error::Parse { format: "PLY", .. })
+    ));
+}
+
 #[test]
 fn garbage_bytes_are_errors_in_every_format() {
     let garbage: Vec<u8> = (0..4096u32)
@@ -1543,4 +1586,47 @@ fn merged_solids_stay_separate_components() {
     assert_eq!(s.min, Vec3::zeros());
     assert_eq!(s.max, Vec3::new(3.5, 1.0, 1.0));
     assert!(matches!(Mesh::merge(&[]), Err(Error::EmptyMesh)));
+}
+
+/// Found by fuzzing: `gltf-json`'s validation read a primitive's `POSITION` accessor
+/// before checking that it exists, and panicked on an index past the end (the server
+/// answered 500, the CLI exited 101). Now a parse error naming the index.
+#[test]
+fn a_gltf_position_accessor_past_the_end_is_a_parse_error() {
+    let no_accessors = r#"{"asset": {"version": "2.0"},
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}]}"#;
+    let one_accessor = r#"{"asset": {"version": "2.0"},
+        "accessors": [{"componentType": 5126, "count": 3, "type": "VEC3",
+                       "min": [0, 0, 0], "max": [1, 1, 1]}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 1}}]}]}"#;
+    for (doc, index, count) in [(no_accessors, 0, 0), (one_accessor, 1, 1)] {
+        for format in [Format::Gltf, Format::Glb] {
+            let e = load_bytes(doc.as_bytes(), format).unwrap_err();
+            assert!(matches!(e, Error::Parse { format: "glTF", .. }), "{e:?}");
+            let message = e.to_string();
+            assert!(
+                message.contains(&format!(
+                    "POSITION names accessor {index}, but the file has {count}"
+                )),
+                "{message}"
+            );
+        }
+    }
+}
+
+/// The PLY parser's own message, which spans lines (the line it failed on, each cause
+/// on a tab-indented line of its own), reaches users on one line.
+#[test]
+fn a_ply_parse_error_is_one_line() {
+    let ply = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+               property float z\nelement face 1\nproperty list uchar int vertex_indices\n\
+               end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 99999999999\n";
+    let e = load_bytes(ply.as_bytes(), Format::Ply).unwrap_err();
+    let message = e.to_string();
+    assert!(matches!(e, Error::Parse { format: "PLY", .. }), "{e:?}");
+    assert!(
+        !message.contains('\n') && !message.contains('\t'),
+        "{message:?}"
+    );
+    assert!(message.contains("'3 0 1 99999999999'"), "{message:?}");
 }

@@ -228,6 +228,7 @@ fn each_domain_predicts_its_measured_error() {
         facing: true,
         normals: Some(&normals),
         paraxial: false,
+        stop: None,
     };
     let d: Decomposition = decompose_seen(&m.mesh, &m.domains.unwrap(), &cfg, &seen).unwrap();
     assert!(d.domains.len() > 2, "{} domains", d.domains.len());
