@@ -64,12 +64,12 @@ mod split;
 
 use crate::error::{Error, Result};
 use crate::fit::{FitConfig, LensFit};
+use crate::interrupt::Interrupt;
 use crate::math::Vec3;
 use crate::mesh::bvh::TriangleMesh;
 use crate::mesh::{Mesh, NormalOptions, adjacency, components, shading_normals};
 pub use probe::View;
 use split::{Region, Search};
-use crate::interrupt::Interrupt;
 
 /// How much error a domain may have, and how many domains there may be.
 #[derive(Clone, Copy, Debug, PartialEq)]
