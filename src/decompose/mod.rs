@@ -327,6 +327,10 @@ pub struct Seen<'a> {
     pub paraxial: bool,
     /// Ends the search in [`Error::Interrupted`] soon after it fires.
     pub stop: Option<&'a Interrupt>,
+    /// One lens per solid ([`Budget::per_solid`]) is not judged: no probe rays are
+    /// traced, and the domains' errors are left at zero (a render that asks for no
+    /// budget needs none).
+    pub unjudged: bool,
 }
 
 /// [`decompose_with`] for the view `seen` (a renderer's camera).
@@ -480,10 +484,15 @@ pub fn decompose_seen(
             )
         }
     };
-    let tm = TriangleMesh::new(mesh, Some(normals.to_vec()))?;
-    stop.check()?;
-    let mut probes = probe::probes(mesh, &tm, &view, cfg.ior());
-    stop.check()?;
+    // One lens per solid, for a renderer that needs no errors: nothing to judge.
+    let judged = !(seen.unjudged && *budget == Budget::per_solid());
+    let mut probes = Vec::new();
+    if judged {
+        let tm = TriangleMesh::new(mesh, Some(normals.to_vec()))?;
+        stop.check()?;
+        probes = probe::probes(mesh, &tm, &view, cfg.ior());
+        stop.check()?;
+    }
     if !owner.is_empty() {
         // A set along one solid's axis judges that solid: its rays that enter another
         // are left out.

@@ -1236,6 +1236,7 @@ fn prepare_object(
                         normals: Some(&normals),
                         paraxial: false,
                         stop: Some(&stop),
+                        unjudged: true,
                     };
                     let d =
                         decompose::decompose_seen(&m.mesh, &budget, &cfg, &seen).map_err(wrap)?;

@@ -229,6 +229,7 @@ fn each_domain_predicts_its_measured_error() {
         normals: Some(&normals),
         paraxial: false,
         stop: None,
+        unjudged: false,
     };
     let d: Decomposition = decompose_seen(&m.mesh, &m.domains.unwrap(), &cfg, &seen).unwrap();
     assert!(d.domains.len() > 2, "{} domains", d.domains.len());
