@@ -2,6 +2,7 @@
 # Runs one of lensfit's fuzz targets under AFL++ for a while, on stable Rust.
 #
 #   scripts/fuzz.sh TARGET SECONDS     TARGET: obj ply gltf scene trace fit
+#   scripts/fuzz.sh build              only install and build (runs can then go side by side)
 #
 # Installs cargo-afl (which builds its own AFL++) when it is missing, builds the fuzz
 # crate in fuzz/ (lensfit's crates instrumented, the dependencies reused), writes the seed corpus
@@ -21,9 +22,10 @@ cd "$(dirname "$0")/.."
 targets="obj ply gltf scene trace fit"
 target=${1:-}
 seconds=${2:-}
-if [ -z "$target" ] || [ -z "$seconds" ] || ! [[ " $targets " == *" $target "* ]] \
+[ "$target" = build ] && seconds=0
+if [ -z "$target" ] || [ -z "$seconds" ] || ! [[ " $targets build " == *" $target "* ]] \
   || ! [[ "$seconds" =~ ^[0-9]+$ ]]; then
-  echo "usage: scripts/fuzz.sh TARGET SECONDS (TARGET: $targets)" >&2
+  echo "usage: scripts/fuzz.sh TARGET SECONDS (TARGET: $targets), or scripts/fuzz.sh build" >&2
   exit 2
 fi
 
@@ -60,6 +62,7 @@ runtime=$(find "${XDG_DATA_HOME:-$HOME/.local/share}/afl.rs" -path "*/afl.rs-$af
 LENSFIT_AFL_RUNTIME=$runtime RUSTC_WORKSPACE_WRAPPER=$PWD/scripts/afl-rustc \
   cargo build --quiet -p lensfit-fuzz --bins --profile "$profile"
 bin=$out
+[ "$target" = build ] && exit 0
 work=target/afl/$target
 rm -rf "$work"
 mkdir -p "$work/in"
