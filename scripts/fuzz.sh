@@ -48,7 +48,7 @@ fi
 
 # The targets are built over the dependencies the main build has compiled: lensfit's own
 # crates alone are instrumented (scripts/afl-rustc). FUZZ_PROFILE picks the profile,
-# and with it the build whose dependencies are reused: release (`cargo build --release`,
+# and with it the build whose dependencies are reused: release (`cargo test --release`,
 # the default) or test (`cargo test`, as CI does).
 profile=${FUZZ_PROFILE:-release}
 case "$profile" in
