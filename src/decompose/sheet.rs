@@ -1,24 +1,25 @@
 //! The way out of a solid through its lens domains: `exact-lens` through a mesh.
 //!
-//! A ray that has entered a glass mesh (at a point and shading normal the z-buffer
-//! gives) leaves it through the caps of its lens domains. Each domain's faces lie on
-//! one or two **sheets**: the faces whose outward normals point against the domain's
-//! axis (surface 1, `rho1` at vertex 1) and those that point along it (surface 2,
-//! `rho2` at vertex 2); a shell has one. A sheet's cap (the sphere of its surface,
-//! on the vertex side of its equator) says *where* a ray meets it; the shading normal
-//! of the sheet's face under that point, looked up across the lens plane, says how it
-//! bends there. The cap stands for the domain's geometry, as the paper's lens does;
-//! the normal is the mesh's own, the one the renderer shades with, so a lens that
-//! follows its faces closely bends the ray as the faces do, and the error that is left
-//! comes from how far the cap lies from the faces (the look-up lands beside the true
-//! exit point), which falls as domains are split.
+//! A ray that has entered a glass mesh (at the point and shading normal the z-buffer
+//! gives) leaves it through its lens domains. Each domain's faces lie on one or two
+//! **sheets**: the faces whose outward normals point against the domain's axis and
+//! those that point along it; a shell has one. A sheet has a cap — the quadric height
+//! field fitted to its faces in the domain's lens frame, a cap with two principal
+//! curvatures ([`Cap`]) — over a grid of its faces across the lens plane. The cap says
+//! *where* a ray meets the sheet; the faces listed in the grid cell there (and, a step
+//! or two on, where the plane of the face under the point leads) are tested exactly, so
+//! the ray leaves through a face of the mesh, bent at its interpolated shading normal,
+//! the one the renderer shades with. A cap that lies close to its faces brings the ray
+//! to the right cell at once; a coarse one (one lens over a folded solid) may not, and
+//! then the search walks the cells along the band around the cap that holds every
+//! face, for a few cells, before it gives up.
 //!
 //! [`Sheets::leave`] follows a ray inside the glass from sheet to sheet in the order it
-//! meets them: out of the glass where it meets a sheet's outward side, back in where
-//! it meets one's inward side, reflected where total internal reflection holds it in,
-//! until it is in the air with no sheet ahead. A ray that finds no way out (no sheet
-//! ahead has a face under its cap hit facing the right way) or takes more than the
-//! event limit is [`Carried::No`]: the caps cannot carry it, and it is counted apart.
+//! meets them: out of the glass where it crosses a face along its outward normal, back
+//! in where it crosses one against it, reflected where total internal reflection holds
+//! it in, until it is in the air with nothing ahead. A ray inside that finds no way out
+//! or takes more than the event limit is [`Carried::No`]: the caps cannot carry it, and
+//! it is counted apart.
 //!
 //! Owns [`Sheets`] and [`SheetTrace`]; the optics are [`crate::optics::snell`]'s.
 //! Does no IO.
@@ -215,20 +216,12 @@ impl Grid {
 /// Cells along a side of a sheet's grid, at most.
 const MAX_CELLS: usize = 1024;
 
-/// A face of a sheet found under a point.
-#[derive(Clone, Copy, Debug, PartialEq)]
-struct Found {
-    /// Unit outward shading normal there, world.
-    normal: Vec3,
-    /// The triangle, in the sheet's list.
-    tri: usize,
-}
-
 impl Sheet {
     /// The face under the sheet-frame point `q` (its projection across the lens plane):
-    /// of the faces whose projection holds it, the one nearest `q` along the axis.
-    fn look_up(&self, q: &Vec3) -> Option<Found> {
-        let mut best: Option<(f64, Found)> = None;
+    /// of the faces whose projection holds it, the one nearest `q` along the axis (its
+    /// index in the sheet's list).
+    fn look_up(&self, q: &Vec3) -> Option<usize> {
+        let mut best: Option<(f64, usize)> = None;
         for &k in self.grid.at(q.x, q.y) {
             let Some(t) = self.tris.get(k as usize) else {
                 continue;
@@ -249,24 +242,13 @@ impl Sheet {
             if !inside {
                 continue;
             }
-            let (b0, b1, b2) = (w0 / sum, w1 / sum, w2 / sum);
-            let z = a.z * b0 + b.z * b1 + c.z * b2;
+            let z = (a.z * w0 + b.z * w1 + c.z * w2) / sum;
             let gap = (z - q.z).abs();
-            if best.as_ref().is_some_and(|(g, _)| *g <= gap) {
-                continue;
+            if best.is_none_or(|(g, _)| gap < g) {
+                best = Some((gap, k as usize));
             }
-            let n = t.n[0] * b0 + t.n[1] * b1 + t.n[2] * b2;
-            let n = n.try_normalize(0.0).unwrap_or(t.ng);
-            let normal = if n.dot(&t.ng) < 0.0 { -n } else { n };
-            best = Some((
-                gap,
-                Found {
-                    normal,
-                    tri: k as usize,
-                },
-            ));
         }
-        best.map(|(_, f)| f)
+        best.map(|(_, k)| k)
     }
 
     /// The ray from world `o` along unit `d` in the sheet's frame, with where it meets
@@ -438,10 +420,7 @@ impl Sheet {
                 if let Some(hit) = self.cross_cell(g.at(x.x, x.y), q, u, leaving, from, until) {
                     return Some(hit);
                 }
-                let Some(f) = self.look_up(&x) else {
-                    break;
-                };
-                let Some(tri) = self.tris.get(f.tri) else {
+                let Some(tri) = self.look_up(&x).and_then(|k| self.tris.get(k)) else {
                     break;
                 };
                 let [a, b, c] = &tri.p;
