@@ -205,6 +205,24 @@ impl Error {
         }
     }
 
+    /// What an [`Error::TooLarge`] counted (its `what`), looked for through a scene's
+    /// resource: the limit a caller may name the setting of.
+    ///
+    /// ```
+    /// use lensfit::Error;
+    /// let e = Error::TooLarge { what: "pixels", got: 9, limit: 4 };
+    /// let wrapped = Error::SceneResource { field: "camera".into(), source: Box::new(e) };
+    /// assert_eq!(wrapped.limit_exceeded(), Some("pixels"));
+    /// assert_eq!(Error::EmptyMesh.limit_exceeded(), None);
+    /// ```
+    pub fn limit_exceeded(&self) -> Option<&'static str> {
+        match self {
+            Error::TooLarge { what, .. } => Some(what),
+            Error::SceneResource { source, .. } => source.limit_exceeded(),
+            _ => None,
+        }
+    }
+
     /// Shorthand for [`Error::InvalidParameter`].
     pub fn invalid(name: &'static str, message: impl Into<String>) -> Self {
         Error::InvalidParameter {

@@ -71,6 +71,56 @@ struct RenderArgs {
     /// Image size of the demo scene, `WIDTHxHEIGHT`.
     #[arg(long, default_value = "960x600", value_parser = parse_size)]
     demo_size: (u32, u32),
+    #[command(flatten)]
+    limits: RenderLimits,
+}
+
+/// The limits a scene is checked against before anything is built for it, each keeping
+/// its stage within about a gigabyte by default (a server sets tighter ones).
+#[derive(Args)]
+struct RenderLimits {
+    /// Most pixels (width × height) of the image.
+    #[arg(long, default_value_t = lensfit::render::scene::SceneLimits::default().max_pixels)]
+    max_pixels: u64,
+    /// Most samples (width × height × spp).
+    #[arg(long, default_value_t = lensfit::render::scene::SceneLimits::default().max_samples)]
+    max_samples: u64,
+    /// Most objects in the scene.
+    #[arg(long, default_value_t = lensfit::render::scene::SceneLimits::default().max_objects)]
+    max_objects: usize,
+    /// Most triangles, over all the meshes and the tessellated spheres and lenses.
+    #[arg(long, default_value_t = lensfit::render::scene::SceneLimits::default().max_triangles)]
+    max_triangles: usize,
+    /// Most texels of all the environment maps the render builds (the background, a
+    /// `scene` map per glass object, the filtering cube of an equirectangular image),
+    /// mip levels included.
+    #[arg(long, default_value_t = lensfit::render::scene::SceneLimits::default().max_env_texels)]
+    max_env_texels: u64,
+}
+
+impl RenderLimits {
+    fn scene_limits(&self) -> lensfit::render::scene::SceneLimits {
+        lensfit::render::scene::SceneLimits {
+            max_pixels: self.max_pixels,
+            max_samples: self.max_samples,
+            max_objects: self.max_objects,
+            max_triangles: self.max_triangles,
+            max_env_texels: self.max_env_texels,
+            ..lensfit::render::scene::SceneLimits::default()
+        }
+    }
+
+    /// The flag that raises the limit a [`lensfit::Error::TooLarge`] names.
+    fn flag(what: &str) -> Option<&'static str> {
+        match what {
+            "pixels" => Some("--max-pixels"),
+            "samples (width × height × spp)" => Some("--max-samples"),
+            "objects" => Some("--max-objects"),
+            "triangles" | "triangles of the tessellated lens" => Some("--max-triangles"),
+            w if w.starts_with("environment texels") => Some("--max-env-texels"),
+            _ => None,
+        }
+    }
 }
 
 /// `lensfit serve` flags; each also reads an environment variable.
@@ -203,6 +253,9 @@ struct FitArgs {
     /// with its axis, to this PNG.
     #[arg(long)]
     preview: Option<PathBuf>,
+    /// Largest mesh file read, in bytes.
+    #[arg(long, default_value_t = lensfit::files::DEFAULT_MAX_BYTES)]
+    max_file_bytes: u64,
 }
 
 #[derive(Subcommand)]
@@ -246,6 +299,9 @@ struct GenOut {
     /// Index of refraction recorded in a GLB file (KHR_materials_ior).
     #[arg(long)]
     ior: Option<f64>,
+    /// Most triangles of the mesh (a thick, narrow lens takes many rim bands).
+    #[arg(long, default_value_t = lensfit::mesh::r#gen::MAX_TRIANGLES)]
+    max_triangles: u64,
     /// Output file: `.obj` or `.glb`.
     #[arg(short, long)]
     output: PathBuf,
@@ -253,16 +309,45 @@ struct GenOut {
 
 fn main() -> ExitCode {
     init_tracing();
-    match run() {
+    let cli = Cli::parse();
+    let command = cli.command.unwrap_or(Command::Serve(cli.serve));
+    let flag = command.limit_flag();
+    match run(command) {
         Ok(code) => code,
         // The reader of our output went away (`| head`): not an error of ours.
         Err(err) if is_broken_pipe(&err) => ExitCode::SUCCESS,
         Err(err) => {
+            let mut line = one_line(&err);
+            if let Some(flag) = limit_exceeded(&err).and_then(flag) {
+                line += &format!(" (raise it with {flag})");
+            }
             // Not `eprintln!`, which panics when stderr itself cannot be written.
-            let _ = writeln!(std::io::stderr(), "lensfit: {}", one_line(&err));
+            let _ = writeln!(std::io::stderr(), "lensfit: {line}");
             ExitCode::from(exit_code(&err))
         }
     }
+}
+
+impl Command {
+    /// The command's flag that raises the limit a [`lensfit::Error::TooLarge`] names, if
+    /// it has one (the server's are named in its answers).
+    fn limit_flag(&self) -> fn(&str) -> Option<&'static str> {
+        match self {
+            Command::Render(_) => RenderLimits::flag,
+            Command::Fit(_) => |what| (what == "file bytes").then_some("--max-file-bytes"),
+            Command::Gen(_) => {
+                |what| (what == "triangles of the tessellated lens").then_some("--max-triangles")
+            }
+            Command::Serve(_) | Command::Trace => |_| None,
+        }
+    }
+}
+
+/// What the limit a failed command ran into counted, if it ran into one.
+fn limit_exceeded(err: &anyhow::Error) -> Option<&'static str> {
+    err.chain()
+        .filter_map(|e| e.downcast_ref::<lensfit::Error>())
+        .find_map(lensfit::Error::limit_exceeded)
 }
 
 /// The error and its causes on one line, each said once: lensfit's errors already end
@@ -309,9 +394,7 @@ fn write_stdout(bytes: &[u8]) -> Result<()> {
         .context("cannot write to stdout")
 }
 
-fn run() -> Result<ExitCode> {
-    let cli = Cli::parse();
-    let command = cli.command.unwrap_or(Command::Serve(cli.serve));
+fn run(command: Command) -> Result<ExitCode> {
     match command {
         Command::Serve(args) => {
             lensfit::server::run(&args.config())?;
@@ -328,10 +411,10 @@ fn render(args: &RenderArgs) -> Result<ExitCode> {
     use lensfit::render::{self, scene};
     use std::io::IsTerminal;
     let start = std::time::Instant::now();
-    let limits = scene::SceneLimits::default();
+    let limits = args.limits.scene_limits();
     let (scene, load_ms) = timed(|| match &args.scene {
         Some(path) => scene::Scene::load_path_with(path, &limits, &DirResolver::for_scene(path)),
-        None => render::demo::scene(args.demo_size.0, args.demo_size.1),
+        None => render::demo::scene(args.demo_size.0, args.demo_size.1, &limits),
     });
     let mut scene = scene?;
     if let Some(model) = args.refraction {
@@ -434,7 +517,10 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
         request.max_domains = Some(lensfit::decompose::Budget::DEFAULT_MAX_DOMAINS);
     }
     request.validate()?;
-    let (mesh, load_ms) = timed(|| lensfit::mesh::load_path(&args.mesh));
+    let (mesh, load_ms) = timed(|| {
+        let limits = lensfit::mesh::LoadLimits::UNLIMITED;
+        lensfit::mesh::load_path_with(&args.mesh, &limits, args.max_file_bytes)
+    });
     let mesh = mesh?;
     let (fitted, fit_ms) = timed(|| request.fit_domains(&mesh));
     let (response, domains) = fitted?;
@@ -474,10 +560,12 @@ fn generate(cmd: GenCommand) -> Result<ExitCode> {
                 thickness,
                 aperture,
             };
-            (r#gen::lens(&spec, out.rings, out.segments)?, out)
+            let mesh = r#gen::lens_within(&spec, out.rings, out.segments, out.max_triangles)?;
+            (mesh, out)
         }
         GenCommand::Sphere { radius, out } => {
-            (r#gen::sphere(radius, out.rings, out.segments)?, out)
+            let mesh = r#gen::sphere_within(radius, out.rings, out.segments, out.max_triangles)?;
+            (mesh, out)
         }
     };
     if let Some(ior) = out.ior {

@@ -15,6 +15,7 @@ use lensfit::api::request::FitRequest;
 use lensfit::api::trace;
 use lensfit::interrupt::Interrupt;
 use lensfit::math::Vec3;
+use lensfit::mesh::topology::components;
 use lensfit::mesh::{self, Format, LoadLimits, Mesh};
 use lensfit::render::scene::{RefuseFiles, Scene, SceneLimits};
 use lensfit::render::{Prepared, RenderOptions};
@@ -207,8 +208,8 @@ fn check_fit(response: &lensfit::api::fit::FitResponse, max_domains: Option<usiz
     }
 }
 
-/// `fit` on arbitrary finite meshes: one lens (`fit_lens`), then lens domains under a
-/// small `max_domains` (`decompose`), with an index and an incident direction from the
+/// `fit` on arbitrary finite meshes: one lens per solid (no budget), then lens domains
+/// under a small `max_domains`, with an index and an incident direction from the
 /// bytes.
 pub fn fit(data: &[u8]) {
     let mut b = Bytes(data);
@@ -226,8 +227,9 @@ pub fn fit(data: &[u8]) {
         incident,
         ..FitRequest::default()
     };
+    // Without a budget: one lens per separate solid.
     if let Ok(response) = one.fit(&mesh) {
-        check_fit(&response, Some(1));
+        check_fit(&response, Some(components(&mesh).len().max(1)));
     }
     let domains = FitRequest {
         tolerance: Some(tolerance),

@@ -251,12 +251,25 @@ pub fn lens_size(spec: &LensSpec, rings: u32, segments: u32) -> Result<(u64, u64
 /// [`MAX_RING_VERTICES`] or the mesh would have more than [`MAX_TRIANGLES`] triangles
 /// (see [`lens_size`]).
 pub fn lens(spec: &LensSpec, rings: u32, segments: u32) -> Result<Mesh> {
+    lens_within(spec, rings, segments, MAX_TRIANGLES)
+}
+
+/// [`lens`] with `max_triangles` in place of [`MAX_TRIANGLES`].
+///
+/// ```
+/// use lensfit::mesh::r#gen::{self, LensSpec};
+/// let spec = LensSpec { rho1: 0.5, rho2: -0.5, thickness: 0.6, aperture: 1.0 };
+/// let (_, n) = r#gen::lens_size(&spec, 8, 16).unwrap();
+/// assert!(r#gen::lens_within(&spec, 8, 16, n).is_ok());
+/// assert!(r#gen::lens_within(&spec, 8, 16, n - 1).is_err());
+/// ```
+pub fn lens_within(spec: &LensSpec, rings: u32, segments: u32, max_triangles: u64) -> Result<Mesh> {
     let (_, triangle_count) = lens_size(spec, rings, segments)?;
-    if triangle_count > MAX_TRIANGLES {
+    if triangle_count > max_triangles {
         return Err(Error::TooLarge {
             what: "triangles of the tessellated lens",
             got: triangle_count,
-            limit: MAX_TRIANGLES,
+            limit: max_triangles,
         });
     }
     let Plan {
@@ -348,7 +361,12 @@ pub fn lens(spec: &LensSpec, rings: u32, segments: u32) -> Result<Mesh> {
 /// assert!(m.positions().iter().all(|p| (p.norm() - 2.0).abs() < 1e-14));
 /// ```
 pub fn sphere(radius: f64, rings: u32, segments: u32) -> Result<Mesh> {
-    lens(&ball(radius)?, rings, segments)
+    sphere_within(radius, rings, segments, MAX_TRIANGLES)
+}
+
+/// [`sphere`] with `max_triangles` in place of [`MAX_TRIANGLES`].
+pub fn sphere_within(radius: f64, rings: u32, segments: u32, max_triangles: u64) -> Result<Mesh> {
+    lens_within(&ball(radius)?, rings, segments, max_triangles)
 }
 
 /// `(vertices, triangles)` of [`sphere`]`(radius, rings, segments)`, without building

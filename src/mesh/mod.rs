@@ -607,9 +607,14 @@ pub fn load_bytes_with(bytes: &[u8], format: Format, limits: &LoadLimits) -> Res
     }
 }
 
-/// Loads a mesh file with no limits. See [`load_path_with`].
+/// Loads a mesh file with no limits on its counts, of at most
+/// [`crate::files::DEFAULT_MAX_BYTES`]. See [`load_path_with`].
 pub fn load_path(path: &Path) -> Result<Mesh> {
-    load_path_with(path, &LoadLimits::UNLIMITED)
+    load_path_with(
+        path,
+        &LoadLimits::UNLIMITED,
+        crate::files::DEFAULT_MAX_BYTES,
+    )
 }
 
 /// Loads a mesh file under `limits`, choosing the format by extension, or by
@@ -620,10 +625,11 @@ pub fn load_path(path: &Path) -> Result<Mesh> {
 /// path, a `..` component or any URI scheme other than `data:` is
 /// [`Error::ExternalReference`], so a file cannot make lensfit read outside its folder;
 /// symbolic links are resolved before that check. A side-car buffer is read up to its
-/// declared `byteLength` and no further. Only regular files are read, at most
-/// [`crate::files::DEFAULT_MAX_BYTES`] of them ([`crate::files::read_regular`]).
-pub fn load_path_with(path: &Path, limits: &LoadLimits) -> Result<Mesh> {
-    let bytes = crate::files::read_regular(path, crate::files::DEFAULT_MAX_BYTES)?;
+/// declared `byteLength` and no further. Only regular files are read, the mesh file of
+/// at most `max_file_bytes` ([`crate::files::read_regular`]; over it is
+/// [`Error::TooLarge`] of `"file bytes"`).
+pub fn load_path_with(path: &Path, limits: &LoadLimits, max_file_bytes: u64) -> Result<Mesh> {
+    let bytes = crate::files::read_regular(path, max_file_bytes)?;
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
     let format = Format::from_extension(ext)
         .or_else(|| Format::sniff(&bytes))

@@ -17,13 +17,16 @@ use crate::render::scene::{
     Scene, SceneLimits, SceneSettings, Shape, SphereShape,
 };
 
-/// The demo scene at `width × height` pixels.
+/// The demo scene at `width × height` pixels, checked against `limits`.
 ///
 /// ```
-/// let scene = lensfit::render::demo::scene(64, 40).unwrap();
+/// use lensfit::render::scene::SceneLimits;
+/// let scene = lensfit::render::demo::scene(64, 40, &SceneLimits::default()).unwrap();
 /// assert_eq!(scene.objects().len(), 4);
+/// let small = SceneLimits { max_pixels: 100, ..SceneLimits::default() };
+/// assert!(lensfit::render::demo::scene(64, 40, &small).is_err());
 /// ```
-pub fn scene(width: u32, height: u32) -> Result<Scene> {
+pub fn scene(width: u32, height: u32, limits: &SceneLimits) -> Result<Scene> {
     // The arrangement is turned 37° about +Y so that the camera looks at the seam between
     // two faces of the environment (two colours behind the glass, not one).
     let yaw = nalgebra::Rotation3::from_axis_angle(&Vec3::y_axis(), 0.65).into_inner();
@@ -112,6 +115,6 @@ pub fn scene(width: u32, height: u32) -> Result<Scene> {
         },
         objects,
         settings,
-        &SceneLimits::default(),
+        limits,
     )
 }

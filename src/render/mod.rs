@@ -1310,11 +1310,13 @@ pub fn build_environment(spec: &EnvironmentSpec) -> Result<Environment> {
 type Tessellation = (Vec<Vec3>, Vec<[u32; 3]>, Vec<[Vec3; 3]>);
 
 /// Tessellates a shape: spheres and lenses through [`mesh::r#gen`] with their analytic
-/// normals, meshes as they are with [`mesh::shading_normals`].
+/// normals, meshes as they are with [`mesh::shading_normals`]. The scene's limits have
+/// bounded its triangles, all shapes together ([`scene::SceneLimits::max_triangles`]),
+/// so a shape is not held to [`mesh::r#gen::MAX_TRIANGLES`] as well.
 pub(crate) fn tessellate(shape: &Shape, (rings, segments): (u32, u32)) -> Result<Tessellation> {
     match shape {
         Shape::Sphere(s) => {
-            let m = mesh::r#gen::sphere(s.radius, rings.max(2), segments.max(3))?;
+            let m = mesh::r#gen::sphere_within(s.radius, rings.max(2), segments.max(3), u64::MAX)?;
             let positions: Vec<Vec3> = m.positions().iter().map(|p| p + s.center).collect();
             let normals = m
                 .triangles()
@@ -1330,7 +1332,7 @@ pub(crate) fn tessellate(shape: &Shape, (rings, segments): (u32, u32)) -> Result
                 thickness: l.thickness,
                 aperture: l.aperture,
             };
-            let m = mesh::r#gen::lens(&spec, rings.max(1), segments.max(3))?;
+            let m = mesh::r#gen::lens_within(&spec, rings.max(1), segments.max(3), u64::MAX)?;
             let to_world: Mat3 = models::frame_rows(&l.axis).transpose();
             let normals = lens_normals(&m, l.rho1, l.rho2, l.thickness, l.aperture)
                 .into_iter()

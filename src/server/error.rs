@@ -119,14 +119,10 @@ pub fn code_for(status: StatusCode) -> &'static str {
 
 /// The `lensfit serve` flag that sets the limit a [`Error::TooLarge`] names, if one does.
 fn limit_flag(err: &Error) -> Option<&'static str> {
-    match err {
-        Error::TooLarge { what, .. } => match *what {
-            "triangles" => Some("--max-triangles"),
-            "vertices" => Some("--max-vertices"),
-            "pixels" | "samples (width × height × spp)" => Some("--max-pixels"),
-            _ => None,
-        },
-        Error::SceneResource { source, .. } => limit_flag(source),
+    match err.limit_exceeded()? {
+        "triangles" => Some("--max-triangles"),
+        "vertices" => Some("--max-vertices"),
+        "pixels" | "samples (width × height × spp)" => Some("--max-pixels"),
         _ => None,
     }
 }

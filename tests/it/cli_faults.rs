@@ -247,3 +247,102 @@ fn an_error_names_its_cause_once() {
     assert!(err.contains("objects[0].shape.mesh.path"), "{err}");
     assert_eq!(err.matches("unsupported format").count(), 1, "{err}");
 }
+
+/// Each command's limits: over one, the command exits 67 and names the flag that raises
+/// it; with the flag raised (or, for a small case, lowered below it) the same input
+/// passes the check.
+#[test]
+fn a_limit_names_the_flag_that_raises_it() {
+    let dir = scratch("limit-flags");
+    let obj = dir.join("lens.obj");
+    let obj_arg = obj.to_string_lossy().into_owned();
+    // `gen`: a thick, narrow lens tessellates into millions of rim triangles, past the
+    // default 2²²; a small budget refuses a small lens the same way.
+    let thick = [
+        "gen",
+        "lens",
+        "--rho1",
+        "0.5",
+        "--rho2",
+        "-0.5",
+        "--thickness",
+        "1000",
+        "--aperture",
+        "0.01",
+        "-o",
+        &obj_arg,
+    ];
+    let (code, err) = run_bounded(&thick, Stdio::null());
+    assert_eq!(code, Some(67), "{err}");
+    assert!(
+        err.contains("the limit is 4194304 (raise it with --max-triangles)"),
+        "{err}"
+    );
+    let small = [
+        "gen",
+        "sphere",
+        "--radius",
+        "1",
+        "--rings",
+        "4",
+        "--segments",
+        "8",
+    ];
+    let out = ["-o", &obj_arg];
+    let args = |extra: &[&'static str]| -> Vec<String> {
+        small
+            .iter()
+            .chain(extra)
+            .chain(&out)
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let run = |a: Vec<String>| {
+        let a: Vec<&str> = a.iter().map(String::as_str).collect();
+        run_bounded(&a, Stdio::null())
+    };
+    let (code, err) = run(args(&["--max-triangles", "10"]));
+    assert_eq!(code, Some(67), "{err}");
+    assert!(err.contains("(raise it with --max-triangles)"), "{err}");
+    let (code, err) = run(args(&[]));
+    assert_eq!(code, Some(0), "{err}");
+
+    // `fit`: the mesh file's size.
+    let (code, err) = run_bounded(&["fit", &obj_arg, "--max-file-bytes", "100"], Stdio::null());
+    assert_eq!(code, Some(67), "{err}");
+    assert!(err.contains("file bytes"), "{err}");
+    assert!(err.contains("(raise it with --max-file-bytes)"), "{err}");
+    let (code, err) = run_bounded(&["fit", &obj_arg], Stdio::null());
+    assert_eq!(code, Some(0), "{err}");
+
+    // `render`: the scene's pixels, objects, triangles and environment texels.
+    let png = dir.join("out.png");
+    let png_arg = png.to_string_lossy().into_owned();
+    let render_at = |size: &str, extra: &[&str]| {
+        let mut a = vec!["render", "-o", &png_arg, "--demo-size", size];
+        a.extend_from_slice(extra);
+        run_bounded(&a, Stdio::null())
+    };
+    let render = |extra: &[&str]| render_at("32x20", extra);
+    for (flag, value) in [
+        ("--max-pixels", "100"),
+        ("--max-samples", "100"),
+        ("--max-objects", "1"),
+        ("--max-triangles", "100"),
+        ("--max-env-texels", "1000"),
+    ] {
+        let (code, err) = render(&[flag, value]);
+        assert_eq!(code, Some(67), "{flag}: {err}");
+        assert!(
+            err.contains(&format!("(raise it with {flag})")),
+            "{flag}: {err}"
+        );
+        assert_eq!(err.lines().count(), 1, "{flag}: {err}");
+    }
+    let (code, err) = render_at("9000x9000", &[]);
+    assert_eq!(code, Some(67), "{err}");
+    assert!(err.contains("(raise it with --max-pixels)"), "{err}");
+    let (code, err) = render(&[]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(png.is_file());
+}

@@ -663,11 +663,23 @@ async fn oversized_requests_are_413_before_the_work() {
     config.limits.max_body_bytes = 64 << 10;
     config.limits.max_triangles = 100;
     let server = TestServer::start(config).await;
-    // Declared length over the limit: refused from the header.
+    // Declared length over the limit: refused from the header, before any of the body
+    // is sent (a client still sending when the answer comes may see the connection
+    // reset instead of reading it).
     let big = vec![b'#'; 200 << 10];
-    let r = server.fit("", "model/obj", big.clone()).await;
-    assert_eq!(r.status, 413);
-    assert_eq!(r.error().0, "payload_too_large");
+    let s = raw(
+        server.addr,
+        format!(
+            "POST /v1/lenses HTTP/1.1\r\nhost: x\r\ncontent-type: model/obj\r\n\
+             content-length: {}\r\nconnection: close\r\n\r\n",
+            big.len()
+        )
+        .as_bytes(),
+    )
+    .await;
+    let (status, body) = read_raw(&s).await;
+    assert_eq!(status, 413, "{body}");
+    assert!(body.contains("payload_too_large"), "{body}");
     // Chunked, no length given: refused once the stream passes the limit.
     let mut head = b"POST /v1/lenses HTTP/1.1\r\nhost: x\r\ncontent-type: model/obj\r\n\
          transfer-encoding: chunked\r\nconnection: close\r\n\r\n"
