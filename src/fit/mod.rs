@@ -6,33 +6,13 @@
 //! mesh, [`fit_faces`] for any subset of its triangles — the lens domains of
 //! [`crate::decompose`] — without copying the mesh) and its result, [`LensFit`].
 //!
-//! The fit, step by step:
-//! 1. Exact area moments of the triangles in one pass, in a provisional frame centred
-//!    among the data and scaled to it (so 1e6 offsets and scales from 1e-5 to 1e5 cannot
-//!    cancel or overflow); then everything moves to a frame with the centroid at the
-//!    origin and unit RMS radius. Eigen-decomposition with an iteration cap; identical,
-//!    collinear and coplanar inputs are typed errors.
-//! 3. Candidate axes: the three eigenvectors. The smallest-variance one is the paper's
-//!    choice, but thick rod-like lenses have their axis along the *largest* variance, so
-//!    each candidate is scored by how well the two-cap lens model (two spheres and a rim
-//!    cylinder of radius `aperture`) explains a deterministic sample of the surface, and
-//!    the best one is kept (ties, and any case where the paper's axis cannot carry two
-//!    surfaces, go to the paper's axis). When the winner's eigenvalue equals others within
-//!    [`FitConfig::degenerate_tol`] and every axis of that eigenspace explains the surface
-//!    as well (round objects: vases, glasses, balls), the axis is not unique: `incident`
-//!    picks it when given, otherwise a deterministic choice is made and
-//!    [`LensFit::axis_ambiguous`] is set. Scoring is skipped when it could not change
-//!    the answer: when two eigenvalues are equal and the third stands apart by a factor
-//!    2 (a surface of revolution, disc- or rod-like) and the two-cap model along that
-//!    axis explains a 1024-triangle sample to 1e-4 of the RMS radius, that axis is the
-//!    one the scoring would pick (see `clear_axis`); a generated or CAD lens takes this
-//!    path, a noisy scan or an irregular domain the full one.
-//! 4. Faces are assigned to surface 1, surface 2 or the rim by their outward normal
-//!    against the axis (an inward-wound mesh is recognised by its negative enclosed
-//!    volume); each side is fitted with the vertices of its faces, each weighted by a
-//!    third of the area of its faces on that side, by Levenberg–Marquardt on geometric
-//!    distances. A curvature whose sag over the aperture is below rounding
-//!    (`|ρ|·aperture ≤ 1e-12`) is reported as exactly 0.
+//! Contact points: [`crate::mesh::Mesh`] in (its positions and triangles, read in
+//! place); [`crate::decompose`] fits its domains with [`fit_faces`] and
+//! [`fit_faces_along`]; [`crate::api::fit`] serialises a [`LensFit`]; the renderer
+//! places the [`Lens`].
+//!
+//! The fit in three stages (moments and frames, the axis, the two surfaces) is written
+//! up in `docs/fit.md` at the root of the repository.
 //!
 //! ```
 //! use lensfit::fit::{fit_lens, FitConfig};
@@ -54,7 +34,7 @@ pub use surface::SurfaceFit;
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
-use crate::math::Vec3;
+use crate::math::{Mat3, Vec3};
 use crate::mesh::Mesh;
 use plane::{Normalizer, PrincipalAxes, SurfaceMoments, lens_rotation, orient_axis};
 use surface::{
@@ -561,8 +541,9 @@ fn clear_axis(faces: &Faces<'_>, f: &Framed, cfg: &FitConfig) -> Option<usize> {
 }
 
 /// Scores every eigenvector as the axis and returns the winner and, when the axis is
-/// ambiguous, the degenerate eigenspace it lies in (step 3 of the module docs). Ties go to the smaller eigenvalue (the paper's
-/// choice), so a later candidate must be clearly better to replace it.
+/// ambiguous, the degenerate eigenspace it lies in (step 2 of `docs/fit.md`). Ties go
+/// to the smaller eigenvalue (the paper's choice), so a later candidate must be
+/// clearly better to replace it.
 fn scored_axis(
     faces: &Faces<'_>,
     f: &Framed,
@@ -710,6 +691,20 @@ impl SideTally {
         }
     }
 
+    /// The error of a set with no face on one of the surfaces.
+    fn require_both_surfaces(&self) -> Result<()> {
+        for (k, n) in [(1, self.first), (2, self.second)] {
+            if n == 0 {
+                return Err(Error::Unfittable(format!(
+                    "no triangle faces {} along the axis, so surface {k} is missing \
+                     (an open or one-sided surface?)",
+                    if k == 1 { "upstream" } else { "downstream" }
+                )));
+            }
+        }
+        Ok(())
+    }
+
     fn plus(self, o: &SideTally) -> SideTally {
         SideTally {
             first: self.first + o.first,
@@ -733,6 +728,9 @@ struct Along<'a> {
     cross_scale: f64,
 }
 
+/// The full fit along the chosen axis (step 3 of `docs/fit.md`): the faces are
+/// assigned to the two surfaces and the rim, each surface's vertices are weighted and
+/// fitted, and the result is moved back to world units.
 fn fit_along(
     faces: &Faces<'_>,
     along: &Along<'_>,
@@ -740,22 +738,64 @@ fn fit_along(
     flip: bool,
     cfg: &FitConfig,
 ) -> Result<LensFit> {
-    let Along {
-        norm,
-        moments,
-        axes,
-        provisional,
-        cross_scale,
-    } = *along;
+    let frame = LensFrame::new(along, &chosen.axis);
+    let (weights, tally) = side_weights(faces, &frame, flip, cfg);
+    tally.require_both_surfaces()?;
     let positions = faces.mesh().positions();
-    let axis = chosen.axis;
+    let (s1, s2, aperture) = side_samples(positions, weights, &frame, tally.aperture);
+    let fits = fit_sides(&s1, &s2, aperture, cfg)?;
+    Ok(world_fit(
+        fits,
+        aperture,
+        &tally,
+        &frame,
+        chosen,
+        faces.len(),
+        cfg,
+    ))
+}
+
+/// The lens frame of a chosen axis: normalised coordinates, centred on the centroid,
+/// rotated so that the axis is `z`.
+struct LensFrame<'a> {
+    along: &'a Along<'a>,
+    axis: Vec3,
+    rotation: Mat3,
+}
+
+impl<'a> LensFrame<'a> {
+    fn new(along: &'a Along<'a>, axis: &Vec3) -> LensFrame<'a> {
+        LensFrame {
+            along,
+            axis: *axis,
+            rotation: lens_rotation(axis),
+        }
+    }
+
+    /// A world point in the lens frame.
+    #[inline]
+    fn to_lens(&self, p: &Vec3) -> Vec3 {
+        self.rotation * (self.along.norm.to_unit(p) - self.along.moments.centroid)
+    }
+}
+
+/// Per vertex, its weight on surface 1 and on surface 2 (a third of the area of each
+/// of its faces on that side, summed over its triangles in set order), and the counts
+/// of each side with the largest radius of a rim vertex.
+///
+/// The vertex range is cut into parts, one task each; a task reads every triangle and
+/// adds only to the corners in its part, so every vertex gets the same sum, in the same
+/// order, on any number of threads.
+fn side_weights(
+    faces: &Faces<'_>,
+    frame: &LensFrame<'_>,
+    flip: bool,
+    cfg: &FitConfig,
+) -> (Vec<[f64; 2]>, SideTally) {
+    let (provisional, cross_scale) = (frame.along.provisional, frame.along.cross_scale);
+    let positions = faces.mesh().positions();
+    let axis = frame.axis;
     let sign = if flip { -1.0 } else { 1.0 };
-    let rot = lens_rotation(&axis);
-    let frame = |p: &Vec3| rot * (norm.to_unit(p) - moments.centroid);
-    // Per vertex: its weight on surface 1 and on surface 2, summed over its triangles in
-    // set order. The vertex range is cut into parts, one task each; a task reads every
-    // triangle and adds only to the corners in its part, so every vertex gets the same
-    // sum, in the same order, on any number of threads.
     // Written zeros, not `vec!` (calloc): the pass below reads each slot before writing
     // it, and a read of a fresh calloc'd page maps the shared zero page, so every page
     // would fault twice, the second time copying it and flushing the other cores' TLBs
@@ -789,7 +829,7 @@ fn fit_along(
                 if side == Side::Rim {
                     // The aperture counts rim-only vertices too (the rings of a rim cylinder).
                     for i in t {
-                        let r = frame(&positions[i as usize]).xy().norm();
+                        let r = frame.to_lens(&positions[i as usize]).xy().norm();
                         tally.aperture = tally.aperture.max(r);
                     }
                 }
@@ -819,18 +859,19 @@ fn fit_along(
     let tally = tallies
         .iter()
         .fold(SideTally::default(), |sum, t| sum.plus(t));
-    let (n1, n2, n_rim) = (tally.first, tally.second, tally.rim);
-    for (k, n) in [(1, n1), (2, n2)] {
-        if n == 0 {
-            return Err(Error::Unfittable(format!(
-                "no triangle faces {} along the axis, so surface {k} is missing \
-                 (an open or one-sided surface?)",
-                if k == 1 { "upstream" } else { "downstream" }
-            )));
-        }
-    }
-    // The sample points, vertex by vertex: blocks of vertices count their points, then
-    // fill their share of the sample arrays in parallel.
+    (acc, tally)
+}
+
+/// The sample points of each surface in the lens frame, vertex by vertex (those of
+/// `weights` with a weight on it), and the aperture: the largest radius of a sample
+/// point or of a rim vertex (`rim_aperture`). Blocks of vertices count their points,
+/// then fill their share of the sample arrays in parallel.
+fn side_samples(
+    positions: &[Vec3],
+    weights: Vec<[f64; 2]>,
+    frame: &LensFrame<'_>,
+    rim_aperture: f64,
+) -> (Samples, Samples, f64) {
     let weighted = |ws: &[[f64; 2]]| {
         let count = |k: usize| ws.iter().filter(|w| w[k] > 0.0).count();
         [count(0), count(1)]
@@ -838,9 +879,9 @@ fn fit_along(
     // One block (a small set) runs inline: the same blocks, without the pool's overhead.
     let single = positions.len() <= BLOCK;
     let counts: Vec<[usize; 2]> = if single {
-        vec![weighted(&acc)]
+        vec![weighted(&weights)]
     } else {
-        acc.par_chunks(BLOCK).map(weighted).collect()
+        weights.par_chunks(BLOCK).map(weighted).collect()
     };
     let (mut s1, mut s2) = (
         Samples::zeroed(counts.iter().map(|c| c[0]).sum()),
@@ -855,7 +896,7 @@ fn fit_along(
                 if w[0] == 0.0 && w[1] == 0.0 {
                     continue;
                 }
-                let q = frame(p);
+                let q = frame.to_lens(p);
                 aperture = aperture.max(q.xy().norm());
                 if w[0] > 0.0 {
                     out1.put(&q, w[0]);
@@ -870,18 +911,28 @@ fn fit_along(
         shares1
             .into_iter()
             .zip(shares2)
-            .map(|(o1, o2)| fill((positions, &acc[..]), o1, o2))
+            .map(|(o1, o2)| fill((positions, &weights[..]), o1, o2))
             .collect()
     } else {
         positions
             .par_chunks(BLOCK)
-            .zip(acc.par_chunks(BLOCK))
+            .zip(weights.par_chunks(BLOCK))
             .zip(shares1.into_par_iter().zip(shares2))
             .map(|(chunk, (o1, o2))| fill(chunk, o1, o2))
             .collect()
     };
-    let aperture = apertures.iter().fold(tally.aperture, |a, &b| a.max(b));
-    drop(acc);
+    let aperture = apertures.iter().fold(rim_aperture, |a, &b| a.max(b));
+    (s1, s2, aperture)
+}
+
+/// Both surfaces fitted to their samples (normalised units); a curvature whose sag
+/// over `aperture` is below rounding is exactly 0. The error names the surface.
+fn fit_sides(
+    s1: &Samples,
+    s2: &Samples,
+    aperture: f64,
+    cfg: &FitConfig,
+) -> Result<[SurfaceFit; 2]> {
     let side = |k: usize, s: &Samples| {
         fit_side(s, &cfg.solver()).map_err(|e| match e {
             Error::Unfittable(m) => Error::Unfittable(format!("surface {k}: {m}")),
@@ -895,8 +946,28 @@ fn fit_along(
         }
         f
     };
-    let f1 = snap(side(1, &s1)?);
-    let f2 = snap(side(2, &s2)?);
+    let f1 = snap(side(1, s1)?);
+    let f2 = snap(side(2, s2)?);
+    Ok([f1, f2])
+}
+
+/// The lens and its evidence in world units, from the surface fits in the lens frame
+/// and the `aperture` they span there.
+fn world_fit(
+    [f1, f2]: [SurfaceFit; 2],
+    aperture: f64,
+    tally: &SideTally,
+    frame: &LensFrame<'_>,
+    chosen: Candidate,
+    triangles: usize,
+    cfg: &FitConfig,
+) -> LensFit {
+    let Along {
+        norm,
+        moments,
+        axes,
+        ..
+    } = *frame.along;
     let scale = norm.scale;
     let world = |f: SurfaceFit| SurfaceFit {
         rho: f.rho / scale,
@@ -911,7 +982,7 @@ fn fit_along(
         .sqrt();
     let lens = Lens {
         center: norm.to_world(&moments.centroid),
-        rotation: rot,
+        rotation: frame.rotation,
         rho1: f1.rho / scale,
         rho2: f2.rho / scale,
         v1: f1.z0 * scale,
@@ -919,21 +990,21 @@ fn fit_along(
         aperture: aperture * scale,
         ior: cfg.ior,
     };
-    Ok(LensFit {
+    LensFit {
         lens,
         quality: FitQuality {
             rms: rms * scale,
             max: f1.max.max(f2.max) * scale,
             points: [f1.points, f2.points],
-            triangles: [n1, n2],
-            rim_triangles: n_rim,
+            triangles: [tally.first, tally.second],
+            rim_triangles: tally.rim,
         },
         surfaces: [world(f1), world(f2)],
         axis_ambiguous: chosen.degenerate && !chosen.from_incident,
         axis_from_incident: chosen.degenerate && chosen.from_incident,
         eigenvalues: axes.values.map(|l| l * scale * scale),
-        triangles: faces.len(),
-    })
+        triangles,
+    }
 }
 
 #[cfg(test)]
