@@ -16,33 +16,13 @@
 //! [`crate::mesh::bvh`] traces the probes; [`crate::optics`] refracts;
 //! [`crate::api::fit`] serialises the result for `lensfit fit` and `POST /v1/lenses`.
 //!
-//! # The error of a domain
-//!
-//! A domain's optical error is measured on probe rays ([`probe`]): a grid of rays
-//! from the view the domains serve (the camera's eye in a render, the `incident`
-//! direction when given, otherwise parallel rays along each solid's axis, both ways)
-//! traced exactly through the mesh, with the renderer's shading normals. Each probe is
-//! let out through the domains' caps from the point and direction it took inside the
-//! glass, as `exact-lens` lets a pixel's ray out ([`sheet`]), and its error is the
-//! angle between the direction it leaves in and the exact one. A domain's error is
-//! that of the probes whose exact path crosses its faces: [`DomainError::optical`] is
-//! the angle 95% of them stay within, and [`DomainError::uncarried`] the share of them
-//! that the caps cannot carry out (counted apart, not as an angle).
-//!
-//! # The algorithm
-//!
-//! Each connected part of the mesh starts as one domain (one lens per separate solid;
-//! domains never join separate parts). Then the domain outside the budget that carries
-//! the most probe error is split in two, until every domain meets the budget, the
-//! limit is reached, or no split lowers the error any more ([`split`] has the
-//! details). [`Decomposition::stopped`] says which of these ended it. The result is
-//! deterministic: the same input gives the same output on any number of threads.
-//!
-//! A domain whose faces all face one way (an open sheet, one side of a thin shell, or
-//! a piece of one side of a closed solid) has no second surface: it is reported as
-//! [`DomainKind::Shell`], fitted with one surface (`rho1 = rho2`, `thickness = 0`).
-//! A closed solid split finely has mostly shells: only a domain that reaches around
-//! the solid's rim holds both of its sides.
+//! In short: each separate solid starts as one domain, and the domain outside the
+//! budget that carries the most error is split in two while that lowers the error.
+//! A domain's error is measured on probe rays traced exactly through the mesh, then
+//! let out again through the domains' caps — quadric height fields over the sheets
+//! of their faces — as `exact-lens` lets a pixel's ray out. The whole algorithm (the
+//! probes, the caps, the error of a domain, the search and when it stops) is written
+//! up in `docs/decompose.md` at the root of the repository.
 //!
 //! ```
 //! use lensfit::decompose::{decompose, Budget};
@@ -68,14 +48,15 @@ use crate::interrupt::Interrupt;
 use crate::math::Vec3;
 use crate::mesh::bvh::TriangleMesh;
 use crate::mesh::{Mesh, NormalOptions, adjacency, components, shading_normals};
+use probe::Probe;
 pub use probe::View;
-use split::{Region, Search};
+use split::{Region, Search, Searched};
 
 /// How much error a domain may have, and how many domains there may be.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Budget {
     /// The largest optical error of a domain, in radians: the exit-direction error that
-    /// 95% of the probe rays crossing it stay within (see the module docs). Finite and
+    /// 95% of the probe rays crossing it stay within (see `docs/decompose.md`). Finite and
     /// `> 0`; `f64::MAX` sets no optical limit ([`Budget::per_solid`]). Default
     /// [`Budget::DEFAULT_TOLERANCE`].
     pub tolerance: f64,
@@ -174,7 +155,7 @@ impl DomainKind {
     }
 }
 
-/// How far a domain's lens is from its faces (see the module docs).
+/// How far a domain's lens is from its faces (see `docs/decompose.md`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DomainError {
     /// The optical error: the angle between the exact exit direction and the one
@@ -344,18 +325,7 @@ pub fn decompose_seen(
     let never = Interrupt::default();
     let stop = seen.stop.unwrap_or(&never);
     stop.check()?;
-    let parts = components(mesh);
-    if parts.len() > budget.max_domains {
-        return Err(Error::invalid(
-            "max_domains",
-            format!(
-                "the mesh has {} separate parts and a domain cannot span two of them; \
-                 max_domains is {}",
-                parts.len(),
-                budget.max_domains
-            ),
-        ));
-    }
+    let parts = separate_parts(mesh, budget)?;
     let own;
     let normals = match seen.normals {
         Some(n) => n,
@@ -366,63 +336,14 @@ pub fn decompose_seen(
     };
     let graph = adjacency(mesh);
     let src = sheet::Source::new(mesh, normals);
-    let (pos, tris) = (mesh.positions(), mesh.triangles());
-    let n = tris.len();
-    let (mut centroid, mut normal, mut area) = (
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-    );
-    for t in tris {
-        let [a, b, c] = t.map(|i| pos.get(i as usize).copied().unwrap_or_default());
-        let cross = (b - a).cross(&(c - a));
-        let len = cross.norm();
-        let unit = if len > 0.0 {
-            cross / len
-        } else {
-            Vec3::zeros()
-        };
-        centroid.push((a + b + c) / 3.0);
-        normal.push(if src.outward { unit } else { -unit });
-        area.push(0.5 * len);
-    }
-    let mut part_size = vec![0.0; n];
-    for part in &parts {
-        let (mut lo, mut hi) = (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
-        for &f in part {
-            if let Some(c) = centroid.get(f as usize) {
-                lo = lo.inf(c);
-                hi = hi.sup(c);
-            }
-        }
-        let size = (hi - lo).norm();
-        for &f in part {
-            if let Some(s) = part_size.get_mut(f as usize) {
-                *s = size;
-            }
-        }
-    }
-    let (lo, hi) = mesh.bounds();
-    let mid = (lo + hi) * 0.5;
-    let view_axis = |part: &[u32]| -> Option<Vec3> {
-        if !seen.facing {
-            return None;
-        }
-        match seen.eye {
-            Some(e) => {
-                let (mut c, mut w) = (Vec3::zeros(), 0.0);
-                for &f in part {
-                    let a = area.get(f as usize).copied().unwrap_or(0.0);
-                    c += centroid.get(f as usize).copied().unwrap_or_default() * a;
-                    w += a;
-                }
-                let c = if w > 0.0 { c / w } else { mid };
-                (c - e).try_normalize(0.0)
-            }
-            None => cfg.incident().and_then(|d| d.try_normalize(0.0)),
-        }
-    };
-    let axes: Vec<Option<Vec3>> = parts.iter().map(|p| view_axis(p)).collect();
+    let geometry = FaceGeometry::of(mesh, src.outward);
+    let part_size = part_sizes(&parts, &geometry.centroid);
+    let axes = view_axes(mesh, seen, cfg, &parts, &geometry);
+    let FaceGeometry {
+        centroid,
+        normal,
+        area,
+    } = geometry;
     let mut search = Search {
         mesh,
         cfg,
@@ -437,22 +358,173 @@ pub fn decompose_seen(
         normal,
         area,
     };
-    let roots: Vec<Region> = parts
+    let roots = root_regions(&search, &parts, &axes)?;
+    let (view, owner) = probe_view(seen.eye, cfg, &roots, &search.centroid);
+    // One lens per solid, for a renderer that needs no errors: nothing to judge.
+    let judged = !(seen.unjudged && *budget == Budget::per_solid());
+    let mut probes = Vec::new();
+    if judged {
+        let tm = TriangleMesh::new(mesh, Some(normals.to_vec()))?;
+        stop.check()?;
+        probes = probe::probes(mesh, &tm, &view, cfg.ior());
+        stop.check()?;
+    }
+    if !owner.is_empty() {
+        keep_own_probes(&mut probes, &owner, &parts, mesh.triangles().len());
+    }
+    search.probes = &probes;
+    let found = search.run(roots)?;
+    Ok(decomposition(found, &search, budget))
+}
+
+/// The edge-connected parts of `mesh`, which no domain spans two of; an error when
+/// there are more than `budget` allows domains.
+fn separate_parts(mesh: &Mesh, budget: &Budget) -> Result<Vec<Vec<u32>>> {
+    let parts = components(mesh);
+    if parts.len() > budget.max_domains {
+        return Err(Error::invalid(
+            "max_domains",
+            format!(
+                "the mesh has {} separate parts and a domain cannot span two of them; \
+                 max_domains is {}",
+                parts.len(),
+                budget.max_domains
+            ),
+        ));
+    }
+    Ok(parts)
+}
+
+/// Per triangle of a mesh: its centroid, unit outward geometric normal and area.
+struct FaceGeometry {
+    centroid: Vec<Vec3>,
+    normal: Vec<Vec3>,
+    area: Vec<f64>,
+}
+
+impl FaceGeometry {
+    /// The faces of `mesh`, whose winding is outward when `outward` (the normals are
+    /// flipped otherwise).
+    fn of(mesh: &Mesh, outward: bool) -> FaceGeometry {
+        let (pos, tris) = (mesh.positions(), mesh.triangles());
+        let n = tris.len();
+        let (mut centroid, mut normal, mut area) = (
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+        );
+        for t in tris {
+            let [a, b, c] = t.map(|i| pos.get(i as usize).copied().unwrap_or_default());
+            let cross = (b - a).cross(&(c - a));
+            let len = cross.norm();
+            let unit = if len > 0.0 {
+                cross / len
+            } else {
+                Vec3::zeros()
+            };
+            centroid.push((a + b + c) / 3.0);
+            normal.push(if outward { unit } else { -unit });
+            area.push(0.5 * len);
+        }
+        FaceGeometry {
+            centroid,
+            normal,
+            area,
+        }
+    }
+}
+
+/// For each face, the size of its part: the diagonal of the bounding box of the
+/// part's face centroids.
+fn part_sizes(parts: &[Vec<u32>], centroid: &[Vec3]) -> Vec<f64> {
+    let mut part_size = vec![0.0; centroid.len()];
+    for part in parts {
+        let (mut lo, mut hi) = (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
+        for &f in part {
+            if let Some(c) = centroid.get(f as usize) {
+                lo = lo.inf(c);
+                hi = hi.sup(c);
+            }
+        }
+        let size = (hi - lo).norm();
+        for &f in part {
+            if let Some(s) = part_size.get_mut(f as usize) {
+                *s = size;
+            }
+        }
+    }
+    part_size
+}
+
+/// For each part, the axis its one lens takes when it faces the view
+/// ([`Seen::facing`]): from the eye to the part's area centroid, or along the
+/// incident direction; `None` (the fit chooses) otherwise.
+fn view_axes(
+    mesh: &Mesh,
+    seen: &Seen<'_>,
+    cfg: &FitConfig,
+    parts: &[Vec<u32>],
+    geometry: &FaceGeometry,
+) -> Vec<Option<Vec3>> {
+    let (lo, hi) = mesh.bounds();
+    let mid = (lo + hi) * 0.5;
+    let view_axis = |part: &[u32]| -> Option<Vec3> {
+        if !seen.facing {
+            return None;
+        }
+        match seen.eye {
+            Some(e) => {
+                let (mut c, mut w) = (Vec3::zeros(), 0.0);
+                for &f in part {
+                    let a = geometry.area.get(f as usize).copied().unwrap_or(0.0);
+                    c += geometry
+                        .centroid
+                        .get(f as usize)
+                        .copied()
+                        .unwrap_or_default()
+                        * a;
+                    w += a;
+                }
+                let c = if w > 0.0 { c / w } else { mid };
+                (c - e).try_normalize(0.0)
+            }
+            None => cfg.incident().and_then(|d| d.try_normalize(0.0)),
+        }
+    };
+    parts.iter().map(|p| view_axis(p)).collect()
+}
+
+/// One region per part, its faces ascending, fitted along its axis when it has one.
+fn root_regions(
+    search: &Search<'_>,
+    parts: &[Vec<u32>],
+    axes: &[Option<Vec3>],
+) -> Result<Vec<Region>> {
+    parts
         .iter()
-        .zip(&axes)
+        .zip(axes)
         .map(|(p, axis)| {
             let mut faces = p.clone();
             faces.sort_unstable();
             search.root(faces, axis.as_ref())
         })
-        .collect::<Result<_>>()?;
-    // For probes along each solid's own axis, the solid each set is for.
-    let mut owner: Vec<usize> = Vec::new();
-    let view = match (seen.eye, cfg.incident()) {
-        (Some(e), _) => View::Eye(e),
-        (None, Some(d)) => View::Along(vec![d]),
+        .collect()
+}
+
+/// Where the probes come from: the eye, the incident direction, or (with neither) each
+/// solid's own axis, both ways, over that solid (the largest [`MAX_VIEW_AXES`]
+/// solids'). For probes along each solid's own axis, the solid each set is for (empty
+/// otherwise).
+fn probe_view(
+    eye: Option<Vec3>,
+    cfg: &FitConfig,
+    roots: &[Region],
+    centroid: &[Vec3],
+) -> (View, Vec<usize>) {
+    match (eye, cfg.incident()) {
+        (Some(e), _) => (View::Eye(e), Vec::new()),
+        (None, Some(d)) => (View::Along(vec![d]), Vec::new()),
         (None, None) => {
-            // Each solid's own axis, both ways, over that solid (the largest solids').
             let mut sets: Vec<(usize, Vec3, Vec3, f64, usize)> = roots
                 .iter()
                 .enumerate()
@@ -460,7 +532,7 @@ pub fn decompose_seen(
                     let (mut lo, mut hi) =
                         (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
                     for &f in &r.faces {
-                        if let Some(c) = search.centroid.get(f as usize) {
+                        if let Some(c) = centroid.get(f as usize) {
                             lo = lo.inf(c);
                             hi = hi.sup(c);
                         }
@@ -476,39 +548,34 @@ pub fn decompose_seen(
                 .collect();
             sets.sort_by(|a, b| b.0.cmp(&a.0).then(a.4.cmp(&b.4)));
             sets.truncate(MAX_VIEW_AXES);
-            owner = sets.iter().flat_map(|s| [s.4, s.4]).collect();
-            View::Over(
+            let owner = sets.iter().flat_map(|s| [s.4, s.4]).collect();
+            let view = View::Over(
                 sets.iter()
                     .flat_map(|&(_, a, c, r, _)| [(a, c, r), (-a, c, r)])
                     .collect(),
-            )
+            );
+            (view, owner)
         }
-    };
-    // One lens per solid, for a renderer that needs no errors: nothing to judge.
-    let judged = !(seen.unjudged && *budget == Budget::per_solid());
-    let mut probes = Vec::new();
-    if judged {
-        let tm = TriangleMesh::new(mesh, Some(normals.to_vec()))?;
-        stop.check()?;
-        probes = probe::probes(mesh, &tm, &view, cfg.ior());
-        stop.check()?;
     }
-    if !owner.is_empty() {
-        // A set along one solid's axis judges that solid: its rays that enter another
-        // are left out.
-        let mut part_of = vec![usize::MAX; n];
-        for (k, part) in parts.iter().enumerate() {
-            for &f in part {
-                if let Some(p) = part_of.get_mut(f as usize) {
-                    *p = k;
-                }
+}
+
+/// A set along one solid's axis judges that solid: its rays that enter another are
+/// left out (`owner`: the part each set is for; `n`: the mesh's triangle count).
+fn keep_own_probes(probes: &mut Vec<Probe>, owner: &[usize], parts: &[Vec<u32>], n: usize) {
+    let mut part_of = vec![usize::MAX; n];
+    for (k, part) in parts.iter().enumerate() {
+        for &f in part {
+            if let Some(p) = part_of.get_mut(f as usize) {
+                *p = k;
             }
         }
-        probes.retain(|p| owner.get(p.set as usize) == part_of.get(p.entry_face as usize));
     }
-    search.probes = &probes;
-    let found = search.run(roots)?;
-    // Domains in the order of their smallest triangle.
+    probes.retain(|p| owner.get(p.set as usize) == part_of.get(p.entry_face as usize));
+}
+
+/// The searched regions as domains, in the order of their smallest triangle, with the
+/// face → domain assignment and why the search stopped.
+fn decomposition(found: Searched, search: &Search<'_>, budget: &Budget) -> Decomposition {
     let mut order: Vec<usize> = (0..found.regions.len()).collect();
     order.sort_by_key(|&r| found.regions[r].faces.first().copied().unwrap_or(u32::MAX));
     let mut relabel = vec![0u32; order.len()];
@@ -546,11 +613,11 @@ pub fn decompose_seen(
     } else {
         Stopped::Resolution
     };
-    Ok(Decomposition {
+    Decomposition {
         domains,
         assignment,
         stopped,
-    })
+    }
 }
 
 /// Without a view, probes come along the axes of at most this many solids (the largest).

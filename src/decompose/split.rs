@@ -1,24 +1,15 @@
 //! The search for lens domains: top-down splitting judged on probe rays.
 //!
-//! Each separate solid starts as one domain. Then, while some domain is outside the
-//! budget and the limit allows, the domain that carries the most probe error (the sum
-//! over the probes that cross it of their clipped angles) is split in two: its faces,
-//! described by their centroids (relative to the domain's size) and outward normals,
-//! are divided by two-means, and the two halves are grown back from their centres by
-//! a priority flood over the face graph, so both stay edge-connected and the cut
-//! follows the features. Each half gets its lens (a shell when its faces face one way,
-//! a lens along its parent's axis otherwise), and the probes that crossed the parent or
-//! left through it are let out through the new caps again. A split that does not lower
-//! their error is undone, and the domain is not split again: what is left of its error
-//! comes from the mesh itself (its facets, its noise) or from rays the caps cannot
-//! carry, and splitting does not help ([`super::Stopped::Resolution`]).
-//!
-//! The sequence of splits does not depend on the tolerance (only on the error the
-//! probes measure), so a looser tolerance stops the same sequence earlier: the number
-//! of domains can only fall as the tolerance grows. The search is deterministic: the
-//! same mesh gives the same domains on any number of threads.
+//! Owns the search ([`Search::run`]: pick the domain outside the budget that carries
+//! the most probe error, divide it, keep the division if it lowers that error), the
+//! measure of a domain's errors and the fit of a shell ([`fit_shell`]); the divisions
+//! themselves are in `divide`. Contact points: [`super::decompose_seen`] prepares the
+//! search and turns its regions into domains; [`super::sheet`] lets the probes out
+//! through the caps, [`super::refract`] through the lenses (the paraxial model);
+//! [`crate::fit`] fits the halves. Does no IO. The algorithm is written up in
+//! `docs/decompose.md`.
 
-use std::collections::BinaryHeap;
+mod divide;
 
 use rayon::prelude::*;
 
@@ -126,9 +117,79 @@ impl Outcome {
     }
 }
 
+/// Where the search stands between two splits.
+struct Progress {
+    regions: Vec<Region>,
+    /// For each triangle of the mesh, the index of its region.
+    labels: Vec<u32>,
+    /// The regions' caps, as sheets (the way out through them, `exact-lens`).
+    model: Sheets,
+    /// The regions' lenses, placed (the paraxial model only; empty otherwise).
+    lenses: DomainLenses,
+    /// What each probe does through the current caps or lenses.
+    outcomes: Vec<Outcome>,
+    /// For each region, the probes whose true paths cross its faces.
+    crossing: Vec<Vec<u32>>,
+    errors: Vec<DomainError>,
+}
+
+impl Progress {
+    /// The result of a search that ends here; `limited` when the limit stopped it.
+    fn searched(self, limited: bool) -> Searched {
+        Searched {
+            regions: self.regions,
+            errors: self.errors,
+            labels: self.labels,
+            limited,
+        }
+    }
+
+    /// The probes a split of region `d` can change: those crossing it, and those the
+    /// caps let out through it.
+    fn affected(&self, d: usize) -> Vec<u32> {
+        let mut affected: Vec<u32> = self.crossing[d].clone();
+        affected.extend(
+            self.outcomes
+                .iter()
+                .enumerate()
+                .filter(|(_, o)| o.exit == Some(d as u32))
+                .map(|(k, _)| k as u32),
+        );
+        affected.sort_unstable();
+        affected.dedup();
+        affected
+    }
+}
+
 impl Search<'_> {
     /// Splits the parts `roots` (their faces and fitted lenses) under the budget.
     pub(crate) fn run(&self, roots: Vec<Region>) -> Result<Searched> {
+        let mut at = self.start(roots);
+        loop {
+            self.stop.check()?;
+            let over: Vec<usize> = (0..at.regions.len())
+                .filter(|&r| !self.meets(&at.errors[r]))
+                .collect();
+            if over.is_empty() {
+                return Ok(at.searched(false));
+            }
+            let Some(d) = self.pick(&at, &over) else {
+                return Ok(at.searched(false));
+            };
+            if at.regions.len() >= self.budget.max_domains {
+                return Ok(at.searched(true));
+            }
+            let affected = at.affected(d);
+            match self.best_split(&at, d, &affected) {
+                Some(chosen) => self.apply(&mut at, d, &affected, chosen),
+                None => at.regions[d].frozen = true,
+            }
+        }
+    }
+
+    /// The search before any split: one region per root, its caps (or lenses), every
+    /// probe let out through them, and each region's errors.
+    fn start(&self, roots: Vec<Region>) -> Progress {
         let n = self.mesh.triangles().len();
         let mut labels = vec![0u32; n];
         for (r, region) in roots.iter().enumerate() {
@@ -138,8 +199,8 @@ impl Search<'_> {
                 }
             }
         }
-        let mut regions = roots;
-        let mut model = Sheets::empty(self.mesh, self.cfg.ior()).with(
+        let regions = roots;
+        let model = Sheets::empty(self.mesh, self.cfg.ior()).with(
             regions
                 .iter()
                 .enumerate()
@@ -152,196 +213,193 @@ impl Search<'_> {
                 lenses.set(r, self.lens_of(region));
             }
         }
-        let mut outcomes: Vec<Outcome> = self.evaluate(&model, &lenses, 0..self.probes.len());
+        let outcomes: Vec<Outcome> = self.evaluate(&model, &lenses, 0..self.probes.len());
         // Probes by the domains their true paths cross.
-        let mut crossing = self.crossing(&labels, regions.len());
-        let mut limited = false;
-        let mut errors: Vec<DomainError> = (0..regions.len())
+        let crossing = self.crossing(&labels, regions.len());
+        let errors: Vec<DomainError> = (0..regions.len())
             .map(|r| self.error(r, &regions[r], &crossing[r], &outcomes, &labels))
             .collect();
-        loop {
-            self.stop.check()?;
-            let over: Vec<usize> = (0..regions.len())
-                .filter(|&r| !self.meets(&errors[r]))
-                .collect();
-            if over.is_empty() {
-                return Ok(Searched {
-                    regions,
-                    errors,
-                    labels,
-                    limited: false,
-                });
-            }
-            // The splittable domain outside the budget that carries the most error.
-            let pick = over
-                .iter()
-                .filter(|&&r| !regions[r].frozen && regions[r].faces.len() >= 2 * MIN_FACES)
-                .map(|&r| {
-                    let mass: f64 = crossing[r]
-                        .iter()
-                        .filter_map(|&k| {
-                            let (o, p) = (outcomes.get(k as usize)?, self.probes.get(k as usize)?);
-                            matches!(self.share(r, o, p, &labels), Share::Blamed)
-                                .then(|| o.clipped())
-                        })
-                        .sum();
-                    let geo = self
-                        .budget
-                        .geometric
-                        .map_or(0.0, |g| (errors[r].geometric / g - 1.0).max(0.0));
-                    (mass + geo * regions[r].faces.len() as f64, r)
-                })
-                .max_by(|a, b| a.0.total_cmp(&b.0).then(b.1.cmp(&a.1)));
-            let Some((_, d)) = pick else {
-                return Ok(Searched {
-                    regions,
-                    errors,
-                    labels,
-                    limited,
-                });
-            };
-            if regions.len() >= self.budget.max_domains {
-                limited = true;
-                return Ok(Searched {
-                    regions,
-                    errors,
-                    labels,
-                    limited,
-                });
-            }
-            // The probes the split can change: those crossing the parent, and those the
-            // caps let out through it.
-            let mut affected: Vec<u32> = crossing[d].clone();
-            affected.extend(
-                outcomes
+        Progress {
+            regions,
+            labels,
+            model,
+            lenses,
+            outcomes,
+            crossing,
+            errors,
+        }
+    }
+
+    /// Of the regions `over` the budget, the splittable one that carries the most
+    /// error: the clipped errors of the probes it is blamed for, and (under a
+    /// geometric budget) its excess over that, per face.
+    fn pick(&self, at: &Progress, over: &[usize]) -> Option<usize> {
+        let regions = &at.regions;
+        over.iter()
+            .filter(|&&r| !regions[r].frozen && regions[r].faces.len() >= 2 * MIN_FACES)
+            .map(|&r| {
+                let mass: f64 = at.crossing[r]
                     .iter()
-                    .enumerate()
-                    .filter(|(_, o)| o.exit == Some(d as u32))
-                    .map(|(k, _)| k as u32),
-            );
-            affected.sort_unstable();
-            affected.dedup();
-            let before: f64 = affected
-                .iter()
-                .map(|&k| outcomes[k as usize].clipped())
-                .sum();
-            let e = regions.len() as u32;
-            // A region over the geometric budget: of the divisions whose halves follow
-            // their faces more closely (its waist, and the others refined over their
-            // lenses), the one whose halves follow them best. Otherwise
-            // the first division (of the weightings, in order) that lowers the probes'
-            // error by at least one probe's clipped error and a twentieth.
-            let over_shape = self
-                .budget
-                .geometric
-                .is_some_and(|g| errors[d].geometric > g);
-            let mut chosen = None;
-            let mut shaped: Option<(f64, Candidate)> = None;
-            // For the shape, the cut at the region's waist is tried first.
-            let waist = over_shape.then(|| self.waist(&regions[d])).flatten();
-            let divisions = waist.map(|w| (w, false)).into_iter().chain(
-                // A large region tries the first weighting only: each try costs a pass
-                // over all its faces.
-                NORMAL_WEIGHTS
-                    .iter()
-                    .take(if regions[d].faces.len() > LARGE {
-                        1
-                    } else {
-                        NORMAL_WEIGHTS.len()
+                    .filter_map(|&k| {
+                        let (o, p) = (at.outcomes.get(k as usize)?, self.probes.get(k as usize)?);
+                        matches!(self.share(r, o, p, &at.labels), Share::Blamed)
+                            .then(|| o.clipped())
                     })
-                    .filter_map(|&w| self.split(&regions[d], w).map(|s| (s, true))),
-            );
-            for ((a, b), refine) in divisions {
-                let own = over_shape;
-                let (Ok(ra), Ok(rb)) = (
-                    self.child(&regions[d], a, own),
-                    self.child(&regions[d], b, own),
-                ) else {
-                    continue;
-                };
-                // A cut for the shape follows the lenses' seam (the waist is one already).
-                let (ra, rb) = if over_shape && refine {
-                    self.lloyd(&regions[d], ra, rb)
-                } else {
-                    (ra, rb)
-                };
-                let (trial, trial_lenses) = if self.paraxial {
-                    let mut l = lenses.clone();
-                    l.set(d, self.lens_of(&ra));
-                    l.set(e as usize, self.lens_of(&rb));
-                    (model.clone(), l)
-                } else {
-                    let sheets = model.with(vec![
-                        (d as u32, self.sheets_of(d as u32, &ra)),
-                        (e, self.sheets_of(e, &rb)),
-                    ]);
-                    (sheets, lenses.clone())
-                };
-                let after_out =
-                    self.evaluate(&trial, &trial_lenses, affected.iter().map(|&k| k as usize));
-                let after: f64 = after_out.iter().map(Outcome::clipped).sum();
-                let halves = self.geometric(&ra).0.max(self.geometric(&rb).0);
-                let candidate = (ra, rb, trial, trial_lenses, after_out);
-                if over_shape {
-                    let closer = halves < 0.9 * errors[d].geometric;
-                    if closer && shaped.as_ref().is_none_or(|(h, _)| halves < *h) {
-                        shaped = Some((halves, candidate));
-                    }
-                } else if after < before - CLIP.max(0.05 * before) || affected.is_empty() {
-                    chosen = Some(candidate);
-                    break;
-                }
-            }
-            let chosen = chosen.or(shaped.map(|(_, c)| c));
-            let Some((ra, rb, trial, trial_lenses, after_out)) = chosen else {
-                regions[d].frozen = true;
+                    .sum();
+                let geo = self
+                    .budget
+                    .geometric
+                    .map_or(0.0, |g| (at.errors[r].geometric / g - 1.0).max(0.0));
+                (mass + geo * regions[r].faces.len() as f64, r)
+            })
+            .max_by(|a, b| a.0.total_cmp(&b.0).then(b.1.cmp(&a.1)))
+            .map(|(_, r)| r)
+    }
+
+    /// The split of region `d` to keep, if any. A region over the geometric budget: of
+    /// the divisions whose halves follow their faces more closely (its waist, and the
+    /// others refined over their lenses), the one whose halves follow them best.
+    /// Otherwise the first division (of the weightings, in order) that lowers the
+    /// `affected` probes' error by at least one probe's clipped error and a twentieth.
+    fn best_split(&self, at: &Progress, d: usize, affected: &[u32]) -> Option<Candidate> {
+        let region = &at.regions[d];
+        let before: f64 = affected
+            .iter()
+            .map(|&k| at.outcomes[k as usize].clipped())
+            .sum();
+        let over_shape = self
+            .budget
+            .geometric
+            .is_some_and(|g| at.errors[d].geometric > g);
+        let mut shaped: Option<(f64, Candidate)> = None;
+        for ((a, b), refine) in self.divisions(region, over_shape) {
+            let own = over_shape;
+            let (Ok(ra), Ok(rb)) = (self.child(region, a, own), self.child(region, b, own)) else {
                 continue;
             };
-            for (&k, o) in affected.iter().zip(after_out) {
-                outcomes[k as usize] = o;
+            // A cut for the shape follows the lenses' seam (the waist is one already).
+            let (ra, rb) = if over_shape && refine {
+                self.lloyd(region, ra, rb)
+            } else {
+                (ra, rb)
+            };
+            let halves = self.geometric(&ra).0.max(self.geometric(&rb).0);
+            let candidate = self.trial(at, d, ra, rb, affected);
+            let after: f64 = candidate.4.iter().map(Outcome::clipped).sum();
+            if over_shape {
+                let closer = halves < 0.9 * at.errors[d].geometric;
+                if closer && shaped.as_ref().is_none_or(|(h, _)| halves < *h) {
+                    shaped = Some((halves, candidate));
+                }
+            } else if after < before - CLIP.max(0.05 * before) || affected.is_empty() {
+                return Some(candidate);
             }
-            // Regions whose probes changed, besides the two halves.
-            let mut dirty: Vec<u32> = affected
+        }
+        shaped.map(|(_, c)| c)
+    }
+
+    /// The divisions of `region` to try, each with whether a cut for the shape should
+    /// be refined over the halves' lenses: for the shape, the cut at its waist first;
+    /// then its two-means divisions, one per weighting (the first only for a large
+    /// region: each try costs a pass over all its faces).
+    fn divisions<'r>(
+        &'r self,
+        region: &'r Region,
+        over_shape: bool,
+    ) -> impl Iterator<Item = ((Vec<u32>, Vec<u32>), bool)> + 'r {
+        let waist = over_shape.then(|| self.waist(region)).flatten();
+        let weights = if region.faces.len() > LARGE {
+            1
+        } else {
+            NORMAL_WEIGHTS.len()
+        };
+        waist.map(|w| (w, false)).into_iter().chain(
+            NORMAL_WEIGHTS
                 .iter()
-                .filter_map(|&k| self.probes.get(k as usize))
-                .flat_map(|p| {
-                    std::iter::once(&p.entry_face)
-                        .chain(&p.faces)
-                        .filter_map(|&f| labels.get(f as usize).copied())
-                })
-                .collect();
-            for &f in &rb.faces {
-                if let Some(l) = labels.get_mut(f as usize) {
-                    *l = e;
+                .take(weights)
+                .filter_map(move |&w| self.split(region, w).map(|s| (s, true))),
+        )
+    }
+
+    /// The split of region `d` into `ra` (in its place) and `rb` (a new region) on
+    /// trial: the caps (or lenses) with them, and what the `affected` probes do
+    /// through those.
+    fn trial(
+        &self,
+        at: &Progress,
+        d: usize,
+        ra: Region,
+        rb: Region,
+        affected: &[u32],
+    ) -> Candidate {
+        let e = at.regions.len() as u32;
+        let (trial, trial_lenses) = if self.paraxial {
+            let mut l = at.lenses.clone();
+            l.set(d, self.lens_of(&ra));
+            l.set(e as usize, self.lens_of(&rb));
+            (at.model.clone(), l)
+        } else {
+            let sheets = at.model.with(vec![
+                (d as u32, self.sheets_of(d as u32, &ra)),
+                (e, self.sheets_of(e, &rb)),
+            ]);
+            (sheets, at.lenses.clone())
+        };
+        let after_out = self.evaluate(&trial, &trial_lenses, affected.iter().map(|&k| k as usize));
+        (ra, rb, trial, trial_lenses, after_out)
+    }
+
+    /// Makes the split `chosen` of region `d`: its first half takes `d`'s place, its
+    /// second becomes a new region; the `affected` probes take their new outcomes, the
+    /// parent's crossing probes are shared out between the halves, and the errors of
+    /// the regions whose probes changed are measured again.
+    fn apply(&self, at: &mut Progress, d: usize, affected: &[u32], chosen: Candidate) {
+        let (ra, rb, trial, trial_lenses, after_out) = chosen;
+        let e = at.regions.len() as u32;
+        for (&k, o) in affected.iter().zip(after_out) {
+            at.outcomes[k as usize] = o;
+        }
+        // Regions whose probes changed, besides the two halves.
+        let mut dirty: Vec<u32> = affected
+            .iter()
+            .filter_map(|&k| self.probes.get(k as usize))
+            .flat_map(|p| {
+                std::iter::once(&p.entry_face)
+                    .chain(&p.faces)
+                    .filter_map(|&f| at.labels.get(f as usize).copied())
+            })
+            .collect();
+        for &f in &rb.faces {
+            if let Some(l) = at.labels.get_mut(f as usize) {
+                *l = e;
+            }
+        }
+        at.model = trial;
+        at.lenses = trial_lenses;
+        at.regions[d] = ra;
+        at.regions.push(rb);
+        // The parent's crossing probes, shared out between the halves.
+        let parent = std::mem::take(&mut at.crossing[d]);
+        at.crossing.push(Vec::new());
+        for k in parent {
+            let Some(p) = self.probes.get(k as usize) else {
+                continue;
+            };
+            for r in [d as u32, e] {
+                let on = |f: &u32| at.labels.get(*f as usize) == Some(&r);
+                if on(&p.entry_face) || p.faces.iter().any(on) {
+                    at.crossing[r as usize].push(k);
                 }
             }
-            model = trial;
-            lenses = trial_lenses;
-            regions[d] = ra;
-            regions.push(rb);
-            // The parent's crossing probes, shared out between the halves.
-            let parent = std::mem::take(&mut crossing[d]);
-            crossing.push(Vec::new());
-            for k in parent {
-                let Some(p) = self.probes.get(k as usize) else {
-                    continue;
-                };
-                for r in [d as u32, e] {
-                    let on = |f: &u32| labels.get(*f as usize) == Some(&r);
-                    if on(&p.entry_face) || p.faces.iter().any(on) {
-                        crossing[r as usize].push(k);
-                    }
-                }
-            }
-            errors.push(errors[d]);
-            dirty.extend([d as u32, e]);
-            dirty.sort_unstable();
-            dirty.dedup();
-            for r in dirty {
-                let r = r as usize;
-                if let (Some(region), Some(c)) = (regions.get(r), crossing.get(r)) {
-                    errors[r] = self.error(r, region, c, &outcomes, &labels);
-                }
+        }
+        at.errors.push(at.errors[d]);
+        dirty.extend([d as u32, e]);
+        dirty.sort_unstable();
+        dirty.dedup();
+        for r in dirty {
+            let r = r as usize;
+            if let (Some(region), Some(c)) = (at.regions.get(r), at.crossing.get(r)) {
+                at.errors[r] = self.error(r, region, c, &at.outcomes, &at.labels);
             }
         }
     }
@@ -585,321 +643,6 @@ impl Search<'_> {
         (q95 / size, rms, max)
     }
 
-    /// Divides a region's faces in two edge-connected halves (see the module docs);
-    /// `None` when one half would be too small.
-    fn split(&self, region: &Region, weight: f64) -> Option<(Vec<u32>, Vec<u32>)> {
-        let faces = &region.faces;
-        if faces.len() < 2 * MIN_FACES {
-            return None;
-        }
-        // Features: centroid relative to the region's extent, and the weighted normal.
-        let (mut lo, mut hi) = (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
-        for &f in faces {
-            let c = self.centroid.get(f as usize)?;
-            lo = lo.inf(c);
-            hi = hi.sup(c);
-        }
-        let size = (hi - lo).norm().max(f64::MIN_POSITIVE);
-        let feature = |f: u32| -> [f64; 6] {
-            let c = self.centroid.get(f as usize).copied().unwrap_or_default() / size;
-            let n = self.normal.get(f as usize).copied().unwrap_or_default() * weight;
-            [c.x, c.y, c.z, n.x, n.y, n.z]
-        };
-        let feats: Vec<[f64; 6]> = faces.iter().map(|&f| feature(f)).collect();
-        let weights: Vec<f64> = faces
-            .iter()
-            .map(|&f| self.area.get(f as usize).copied().unwrap_or(0.0))
-            .collect();
-        let dist = |a: &[f64; 6], b: &[f64; 6]| -> f64 {
-            a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
-        };
-        let mean = centre(&feats, &weights, |_| true)?;
-        let far = |from: &[f64; 6]| -> usize {
-            (0..feats.len())
-                .max_by(|&i, &j| {
-                    dist(&feats[i], from)
-                        .total_cmp(&dist(&feats[j], from))
-                        .then(j.cmp(&i))
-                })
-                .unwrap_or(0)
-        };
-        let a0 = far(&mean);
-        let b0 = far(&feats[a0]);
-        let (mut ca, mut cb) = (feats[a0], feats[b0]);
-        let mut side = vec![false; feats.len()];
-        for _ in 0..LLOYD {
-            for (s, x) in side.iter_mut().zip(&feats) {
-                *s = dist(x, &cb) < dist(x, &ca);
-            }
-            let (Some(na), Some(nb)) = (
-                centre(&feats, &weights, |i| !side[i]),
-                centre(&feats, &weights, |i| side[i]),
-            ) else {
-                return None;
-            };
-            ca = na;
-            cb = nb;
-        }
-        // Grow both halves from the faces nearest their centres over the face graph.
-        let local = Local::new(self.area.len(), faces);
-        let nearest = |c: &[f64; 6]| {
-            (0..feats.len())
-                .min_by(|&i, &j| {
-                    dist(&feats[i], c)
-                        .total_cmp(&dist(&feats[j], c))
-                        .then(i.cmp(&j))
-                })
-                .unwrap_or(0)
-        };
-        let (sa, sb) = (nearest(&ca), nearest(&cb));
-        if sa == sb {
-            return None;
-        }
-        let label = self.flood(faces, &local, [sa, sb], |j, s| {
-            dist(&feats[j], if s { &cb } else { &ca })
-        });
-        let (mut a, mut b) = (Vec::new(), Vec::new());
-        for (i, l) in label.iter().enumerate() {
-            // A face the flood did not reach (the region is not connected): its side.
-            let s = l.unwrap_or(side[i]);
-            if s {
-                b.push(faces[i])
-            } else {
-                a.push(faces[i])
-            }
-        }
-        (a.len() >= MIN_FACES && b.len() >= MIN_FACES).then_some((a, b))
-    }
-
-    /// The region cut across its longest extent where the least area lies: two solids
-    /// joined by a neck part at the neck. The centroids are binned along the principal
-    /// direction of their spread; of the bins between the first and last tenth of the
-    /// area, the one holding the least is the cut. `None` when that is no narrower than
-    /// a third of the average bin (no waist), or a half would be too small.
-    fn waist(&self, region: &Region) -> Option<(Vec<u32>, Vec<u32>)> {
-        let faces = &region.faces;
-        let (mut w, mut mean) = (0.0, Vec3::zeros());
-        for &f in faces {
-            let a = *self.area.get(f as usize)?;
-            mean += self.centroid.get(f as usize)? * a;
-            w += a;
-        }
-        if w.is_nan() || w <= 0.0 {
-            return None;
-        }
-        mean /= w;
-        let mut cov = Mat3::zeros();
-        for &f in faces {
-            let d = self.centroid.get(f as usize)? - mean;
-            cov += d * d.transpose() * *self.area.get(f as usize)?;
-        }
-        let axes = PrincipalAxes::of_covariance(&(cov / w)).ok()?;
-        let dir = axes.vectors[2];
-        let along: Vec<f64> = faces
-            .iter()
-            .map(|&f| {
-                self.centroid
-                    .get(f as usize)
-                    .map_or(0.0, |c| (c - mean).dot(&dir))
-            })
-            .collect();
-        let (lo, hi) = along
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-                (a.min(x), b.max(x))
-            });
-        if hi.is_nan() || lo.is_nan() || hi <= lo {
-            return None;
-        }
-        // The length of the cross-section at each of the planes between the bins: the
-        // faces the plane cuts, each by its size (the square root of its area).
-        const BINS: usize = 64;
-        let plane = |k: usize| lo + (k as f64 + 0.5) / BINS as f64 * (hi - lo);
-        let mut section = [0.0f64; BINS];
-        let mut mass = [0.0f64; BINS];
-        let tris = self.mesh.triangles();
-        let pos = self.mesh.positions();
-        for &f in faces {
-            let Some(t) = tris.get(f as usize) else {
-                continue;
-            };
-            let xs = t.map(|i| pos.get(i as usize).map_or(0.0, |p| (p - mean).dot(&dir)));
-            let (a, b) = (xs[0].min(xs[1]).min(xs[2]), xs[0].max(xs[1]).max(xs[2]));
-            let size = self.area.get(f as usize).copied().unwrap_or(0.0);
-            let c = 0.5 * (a + b);
-            if let Some(m) =
-                mass.get_mut((((c - lo) / (hi - lo) * BINS as f64).max(0.0) as usize).min(BINS - 1))
-            {
-                *m += size;
-            }
-            for (k, s) in section.iter_mut().enumerate() {
-                let x = plane(k);
-                if a <= x && x < b {
-                    *s += size.sqrt();
-                }
-            }
-        }
-        // Between the first and last tenth of the area.
-        let (mut acc, mut first, mut last) = (0.0, BINS, 0);
-        for (k, &m) in mass.iter().enumerate() {
-            acc += m;
-            if acc >= 0.1 * w && first == BINS {
-                first = k;
-            }
-            if acc <= 0.9 * w {
-                last = k;
-            }
-        }
-        let (k, least) = (first..=last.max(first))
-            .filter_map(|k| section.get(k).map(|&s| (k, s)))
-            .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))?;
-        let typical = section.iter().sum::<f64>() / BINS as f64;
-        if least * 3.0 > typical {
-            return None;
-        }
-        // The faces a bin or more from the cut are the two sides' cores; the faces
-        // between go to the core they are fewest edges from (so a solid's own thin edge
-        // near the cut stays with it, reached over its own faces, not across the neck).
-        let cut = plane(k);
-        let reach = 3.0 * (hi - lo) / BINS as f64;
-        let local = Local::new(self.area.len(), faces);
-        let mut side: Vec<Option<bool>> = along
-            .iter()
-            .map(|&x| {
-                (x < cut - reach)
-                    .then_some(false)
-                    .or((x > cut + reach).then_some(true))
-            })
-            .collect();
-        let mut front: std::collections::VecDeque<usize> =
-            (0..faces.len()).filter(|&i| side[i].is_some()).collect();
-        while let Some(i) = front.pop_front() {
-            let Some(s) = side[i] else {
-                continue;
-            };
-            for &nb in self.graph.neighbors(faces[i] as usize) {
-                if let Some(j) = local.get(nb) {
-                    if side[j].is_none() {
-                        side[j] = Some(s);
-                        front.push_back(j);
-                    }
-                }
-            }
-        }
-        let (mut a, mut b) = (Vec::new(), Vec::new());
-        for ((&f, &x), s) in faces.iter().zip(&along).zip(&side) {
-            if s.unwrap_or(x >= cut) {
-                b.push(f)
-            } else {
-                a.push(f)
-            }
-        }
-        (a.len() >= MIN_FACES && b.len() >= MIN_FACES).then_some((a, b))
-    }
-
-    /// Both halves grown from the faces `seeds` (indices into `faces`, the first for
-    /// side `false`) by a priority flood over the face graph restricted to `faces`
-    /// (`local` maps a face to its index there): the face of least `cost(face, side)`
-    /// on the rim of either half joins it next. `None` for a face the flood does not
-    /// reach.
-    fn flood(
-        &self,
-        faces: &[u32],
-        local: &Local,
-        seeds: [usize; 2],
-        cost: impl Fn(usize, bool) -> f64,
-    ) -> Vec<Option<bool>> {
-        let mut label: Vec<Option<bool>> = vec![None; faces.len()];
-        let mut heap = BinaryHeap::new();
-        heap.push(Grow {
-            cost: 0.0,
-            face: seeds[0],
-            side: false,
-        });
-        heap.push(Grow {
-            cost: 0.0,
-            face: seeds[1],
-            side: true,
-        });
-        while let Some(Grow { face, side, .. }) = heap.pop() {
-            match label.get_mut(face) {
-                Some(l @ None) => *l = Some(side),
-                _ => continue,
-            }
-            let Some(&f) = faces.get(face) else {
-                continue;
-            };
-            for &nb in self.graph.neighbors(f as usize) {
-                if let Some(j) = local.get(nb) {
-                    if label.get(j).is_some_and(Option::is_none) {
-                        heap.push(Grow {
-                            cost: cost(j, side),
-                            face: j,
-                            side,
-                        });
-                    }
-                }
-            }
-        }
-        label
-    }
-
-    /// Lloyd iterations over the halves' lenses (as in Variational Shape Approximation,
-    /// Cohen-Steiner, Alliez & Desbrun 2004): each face of `parent` goes to the half
-    /// whose lens explains it best, grown from the face each lens explains best, and
-    /// the halves are fitted again; so a cut follows the seam between two lenses
-    /// rather than the halfway line between their centroids.
-    fn lloyd(&self, parent: &Region, mut ra: Region, mut rb: Region) -> (Region, Region) {
-        let faces = &parent.faces;
-        let local = Local::new(self.area.len(), faces);
-        for _ in 0..LENS_LLOYD {
-            let cost = |r: &Region| -> Vec<f64> {
-                faces
-                    .iter()
-                    .map(|&f| self.face_distance(r, f).unwrap_or(f64::INFINITY))
-                    .collect()
-            };
-            let (ca, cb) = (cost(&ra), cost(&rb));
-            let best = |c: &[f64], own: &Region| {
-                own.faces
-                    .iter()
-                    .filter_map(|&f| local.get(f))
-                    .min_by(|&i, &j| c[i].total_cmp(&c[j]).then(i.cmp(&j)))
-            };
-            let (Some(sa), Some(sb)) = (best(&ca, &ra), best(&cb, &rb)) else {
-                break;
-            };
-            if sa == sb {
-                break;
-            }
-            let label = self.flood(
-                faces,
-                &local,
-                [sa, sb],
-                |j, s| if s { cb[j] } else { ca[j] },
-            );
-            let (mut a, mut b) = (Vec::new(), Vec::new());
-            for (i, l) in label.iter().enumerate() {
-                let s = l.unwrap_or(cb[i] < ca[i]);
-                if s {
-                    b.push(faces[i])
-                } else {
-                    a.push(faces[i])
-                }
-            }
-            if a.len() < MIN_FACES || b.len() < MIN_FACES || a == ra.faces {
-                break;
-            }
-            let (Ok(na), Ok(nb)) = (self.child(parent, a, true), self.child(parent, b, true))
-            else {
-                break;
-            };
-            ra = na;
-            rb = nb;
-        }
-        (ra, rb)
-    }
-
     /// The distance of face `f`'s centroid to the lens of `region`: to its nearer cap,
     /// or the rim cylinder between them.
     fn face_distance(&self, region: &Region, f: u32) -> Option<f64> {
@@ -1074,30 +817,6 @@ impl Search<'_> {
     }
 }
 
-/// The index of each of a region's faces in its face list, by mesh triangle.
-struct Local(Vec<u32>);
-
-impl Local {
-    /// The indices of `faces`, triangles of a mesh of `n`.
-    fn new(n: usize, faces: &[u32]) -> Local {
-        let mut index = vec![u32::MAX; n];
-        for (i, &f) in faces.iter().enumerate() {
-            if let Some(slot) = index.get_mut(f as usize) {
-                *slot = i as u32;
-            }
-        }
-        Local(index)
-    }
-
-    /// The index of triangle `f` in the list, if it is there.
-    fn get(&self, f: u32) -> Option<usize> {
-        self.0
-            .get(f as usize)
-            .filter(|&&i| i != u32::MAX)
-            .map(|&i| i as usize)
-    }
-}
-
 /// What a probe means for a region (see [`Search::share`]).
 enum Share {
     Blamed,
@@ -1108,51 +827,6 @@ enum Share {
 /// A split on trial: the two halves, the caps and lenses with them, and what the
 /// affected probes do through those.
 type Candidate = (Region, Region, Sheets, DomainLenses, Vec<Outcome>);
-
-/// A face waiting in the flood of a split.
-#[derive(Clone, Copy, Debug)]
-struct Grow {
-    cost: f64,
-    face: usize,
-    side: bool,
-}
-
-impl PartialEq for Grow {
-    fn eq(&self, other: &Self) -> bool {
-        self.cmp(other) == std::cmp::Ordering::Equal
-    }
-}
-impl Eq for Grow {}
-impl PartialOrd for Grow {
-    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(other))
-    }
-}
-impl Ord for Grow {
-    /// The lowest cost first (a max-heap of reversed costs), ties by face and side.
-    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
-        other
-            .cost
-            .total_cmp(&self.cost)
-            .then(other.face.cmp(&self.face))
-            .then(other.side.cmp(&self.side))
-    }
-}
-
-/// The area-weighted mean of the features `i` for which `pick(i)`; `None` without weight.
-fn centre(feats: &[[f64; 6]], weights: &[f64], pick: impl Fn(usize) -> bool) -> Option<[f64; 6]> {
-    let mut sum = [0.0; 6];
-    let mut total = 0.0;
-    for (i, (x, &w)) in feats.iter().zip(weights).enumerate() {
-        if pick(i) {
-            for k in 0..6 {
-                sum[k] += x[k] * w;
-            }
-            total += w;
-        }
-    }
-    (total > 0.0).then(|| sum.map(|v| v / total))
-}
 
 /// How many of a domain's `rays` may lie outside the tolerance (or be uncarried) and
 /// the domain still meet its budget: 5%, and never fewer than [`MIN_OUTLIERS`], so
