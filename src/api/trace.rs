@@ -231,14 +231,7 @@ pub fn stream<R: BufRead, W: Write>(mut input: R, mut output: W) -> io::Result<S
         summary.lines += 1;
         let start = out.len();
         if len > MAX_LINE_BYTES {
-            let e = Error::Parse {
-                format: "JSON",
-                message: format!("line of {len} bytes exceeds the limit of {MAX_LINE_BYTES} bytes"),
-            };
-            if write_error(&mut out, &e.to_string()).is_err() {
-                out.extend_from_slice(br#"{"error":"request line too long"}"#);
-            }
-            out.push(b'\n');
+            answer_overlong(len, &mut out);
         } else {
             if line.last() == Some(&b'\r') {
                 line.pop();
@@ -256,6 +249,19 @@ pub fn stream<R: BufRead, W: Write>(mut input: R, mut output: W) -> io::Result<S
     output.write_all(&out)?;
     output.flush()?;
     Ok(summary)
+}
+
+/// Append the answer to a request line of `len` bytes, more than [`MAX_LINE_BYTES`]
+/// (of which only the first were kept), to `out`: an error line.
+fn answer_overlong(len: usize, out: &mut Vec<u8>) {
+    let e = Error::Parse {
+        format: "JSON",
+        message: format!("line of {len} bytes exceeds the limit of {MAX_LINE_BYTES} bytes"),
+    };
+    if write_error(out, &e.to_string()).is_err() {
+        out.extend_from_slice(br#"{"error":"request line too long"}"#);
+    }
+    out.push(b'\n');
 }
 
 /// Read one line (without its `\n`) into `buf`, keeping at most `limit` bytes of it;
