@@ -226,7 +226,7 @@ pub enum Stopped {
     /// Every domain meets the budget.
     Budget,
     /// The search reached [`Budget::max_domains`] with some domain still outside the
-    /// budget: a larger limit (or a looser tolerance) would split further.
+    /// budget: a larger limit would split further (a looser tolerance may need fewer).
     MaxDomains,
     /// Splitting cannot help: every domain still outside the budget is too small to
     /// split (fewer than 16 triangles), or splitting it did not lower its probes'

@@ -1,7 +1,8 @@
 //! How a region is divided in two: by two-means over its faces' centroids and
-//! normals, grown back over the face graph ([`Search::split`]); at its waist
-//! ([`Search::waist`]); and, for the shape, refined over the halves' lenses
-//! ([`Search::lloyd`]). Each half stays edge-connected. See `docs/decompose.md`.
+//! normals, the halves grown back over the face graph so that both stay
+//! edge-connected ([`Search::split`]); across its waist ([`Search::waist`]); and,
+//! for the shape, refined over the halves' lenses ([`Search::lloyd`]). See
+//! `docs/decompose.md`.
 
 use std::collections::BinaryHeap;
 
@@ -10,7 +11,7 @@ use crate::fit::plane::PrincipalAxes;
 use crate::math::{Mat3, Vec3};
 
 impl Search<'_> {
-    /// Divides a region's faces in two edge-connected halves (see the module docs);
+    /// Divides a region's faces in two edge-connected halves (see `docs/decompose.md`);
     /// `None` when one half would be too small.
     pub(super) fn split(&self, region: &Region, weight: f64) -> Option<(Vec<u32>, Vec<u32>)> {
         let faces = &region.faces;
