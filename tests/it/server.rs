@@ -329,7 +329,7 @@ fn glb_to_gltf_json(glb: &[u8]) -> Vec<u8> {
     let mut doc: Value = serde_json::from_slice(json).unwrap();
     doc["buffers"][0]["uri"] = Value::from(format!(
         "data:application/octet-stream;base64,{}",
-        base64::encode(bin)
+        base64::Engine::encode(&base64::engine::general_purpose::STANDARD, bin)
     ));
     serde_json::to_vec(&doc).unwrap()
 }

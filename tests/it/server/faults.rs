@@ -234,7 +234,7 @@ fn png_base64(w: u32, h: u32) -> String {
             image::ExtendedColorType::L8,
         )
         .unwrap();
-    base64::encode(out)
+    base64::Engine::encode(&base64::engine::general_purpose::STANDARD, out)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
