@@ -5,9 +5,9 @@
 //! Owns: the frame entry [`render`] (and [`Prepared`], the per-scene work a frame reuses:
 //! tessellation, shading normals, lens fits, environment maps), [`RenderOptions`] and the
 //! output [`Frame`]; the parts live in [`scene`] (scene JSON → validated `Scene`),
-//! [`camera`], [`raster`], [`shade`], [`models`] and [`cubecam`]. The ground truth lives
-//! in [`raytrace`], the scoring against reference renders in [`score`], the `.npy` format
-//! in [`npy`].
+//! [`camera`], [`raster`], [`shade`], [`models`] and [`cubecam`], the preparation's stages
+//! in `prepare.rs`. The ground truth lives in [`raytrace`], the scoring against reference
+//! renders in [`score`], the `.npy` format in [`npy`].
 //!
 //! A frame: every object is tessellated into one [`raster::Geometry`] (spheres and lenses
 //! with their analytic normals, meshes with [`crate::mesh::shading_normals`], computed on
@@ -31,6 +31,7 @@ pub mod cubecam;
 pub mod demo;
 pub mod models;
 pub mod npy;
+mod prepare;
 pub mod preview;
 pub mod raster;
 pub mod raytrace;
@@ -38,26 +39,25 @@ pub mod scene;
 pub mod score;
 pub mod shade;
 
+pub use prepare::build_environment;
+
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use glam::Vec3 as V3;
 
-use crate::decompose::{self, Budget, refract::DomainLenses, sheet::Sheets};
 use crate::envmap::{self, Environment};
 use crate::error::{Error, Result};
-use crate::fit::{self, FitConfig};
 use crate::interrupt::Interrupt;
-use crate::math::{Mat3, Vec3};
-use crate::mesh::{self, Mesh, NormalOptions};
+use crate::math::Vec3;
 use crate::optics::mirror::{PlacedLens, mirror, procedure1};
 use crate::optics::snell::fresnel_dielectric;
 use crate::optics::trace::{Model, Status, TraceOptions};
 use camera::{Camera, sample_offsets};
-use models::{BallLens, Domain, ExitStatus, FixedLens, FrameDomain, Incidence, to_f64, to_v3};
+use models::{Domain, ExitStatus, FrameDomain, Incidence, to_f64, to_v3};
 use raster::{Fragment, Geometry, RasterOptions};
-use scene::{EnvironmentSpec, Material, RefractionModel, Scene, Shape};
+use scene::{Material, RefractionModel, Scene};
 use shade::Lighting;
 
 /// A progress callback: `(units done, units in all)` (pixel rows, or pixels for
@@ -279,211 +279,6 @@ pub struct Prepared {
 }
 
 impl Prepared {
-    /// Tessellates, fits and builds the environment maps of `scene`.
-    ///
-    /// Errors: a mesh that cannot be fitted under a lens model, an environment image that
-    /// does not decode, `via_reflection` with a model that has no lens.
-    pub fn new(scene: &Scene, options: &RenderOptions) -> Result<Prepared> {
-        let stop = options.interrupt();
-        stop.check()?;
-        let settings = scene.settings();
-        let model = settings.refraction;
-        if options.via_reflection
-            && !matches!(
-                model,
-                RefractionModel::ParaxialLens | RefractionModel::ExactLens
-            )
-        {
-            return Err(Error::invalid(
-                "via_reflection",
-                format!("applies to paraxial-lens and exact-lens, not {model}"),
-            ));
-        }
-        let camera = Camera::new(scene.camera());
-        let (bg_spec, scene_res) = match scene.environment() {
-            EnvironmentSpec::Scene {
-                resolution,
-                background,
-            } => (background.as_ref(), Some(*resolution)),
-            other => (other, None),
-        };
-        let field = if scene_res.is_some() {
-            "environment.background"
-        } else {
-            "environment"
-        };
-        let lighting = Lighting::new(&settings.lights, settings.ambient);
-        // The ground truth traces the scene itself (its own BVH, the background map
-        // directly): no z-buffer geometry, closures or `scene` maps are built for it.
-        let traced = model == RefractionModel::RayTraced;
-
-        // The environment, and per object its tessellation, lens fit and closure (for the
-        // z-buffer), are independent: build them all at once on the pool. The closures
-        // (a serial edge census per mesh) start first, so that the environment and the
-        // fits, which split their own work, fill the other core around them.
-        use rayon::prelude::*;
-        let (closures, (environment, prepared)) = rayon::join(
-            || {
-                scene
-                    .objects()
-                    .par_iter()
-                    .map(|obj| (!traced).then(|| closure_of(&obj.shape)))
-                    .collect::<Vec<_>>()
-            },
-            || {
-                rayon::join(
-                    || {
-                        let env = build_environment(bg_spec).map_err(|e| Error::SceneResource {
-                            field: field.into(),
-                            source: Box::new(e),
-                        })?;
-                        // The faces the camera looks at are built here, beside the fits,
-                        // rather than by the frame's first tiles while the others wait.
-                        const FILM: u32 = 8;
-                        let film = (0..=FILM).flat_map(|j| (0..=FILM).map(move |i| (i, j)));
-                        env.prepare_toward(film.map(|(i, j)| {
-                            let (u, v) = (
-                                f64::from(i) / f64::from(FILM),
-                                f64::from(j) / f64::from(FILM),
-                            );
-                            models::to_v3(&camera.direction(u, v))
-                        }));
-                        Ok(env)
-                    },
-                    || {
-                        scene
-                            .objects()
-                            .par_iter()
-                            .enumerate()
-                            .map(|(i, obj)| {
-                                let deferred =
-                                    deferred_normals(obj, model, settings.fresnel).is_some();
-                                prepare_object(i, obj, &camera, options, model, deferred)
-                            })
-                            .collect::<Vec<_>>()
-                    },
-                )
-            },
-        );
-        stop.check()?;
-        let environment = Arc::new(environment?);
-        let mut geometry = Geometry::new();
-        let mut objects = Vec::with_capacity(scene.objects().len());
-        // The ground truth shades meshes with the same normals: kept for it, not redone.
-        let mut mesh_normals = Vec::with_capacity(if traced { scene.objects().len() } else { 0 });
-        // In object order, so the first bad object is the one reported.
-        for (i, ((obj, prepared), closure)) in scene
-            .objects()
-            .iter()
-            .zip(prepared)
-            .zip(closures)
-            .enumerate()
-        {
-            let (tess, domains) = prepared?;
-            let id = u32::try_from(i).map_err(|_| Error::invalid("objects", "too many"))?;
-            let (positions, triangles, normals) = tess;
-            if traced {
-                mesh_normals.push(matches!(obj.shape, Shape::Mesh(_)).then_some(normals));
-            } else {
-                match (deferred_normals(obj, model, settings.fresnel), &obj.shape) {
-                    (Some(opts), Shape::Mesh(ms)) => {
-                        let m = &ms.mesh;
-                        geometry.add_deferred(m.positions(), m.triangles(), &opts, id, &[])?;
-                    }
-                    _ => geometry.add(&positions, &triangles, &normals, id, &[])?,
-                }
-                if let Some(closure) = closure {
-                    geometry.set_closure(id, closure);
-                }
-            }
-            objects.push(PreparedObject {
-                material: obj.material,
-                center: obj.center(),
-                domains,
-                env: None,
-                inverted: Vec::new(),
-            });
-        }
-        let near = near_plane(&camera, geometry.bounds());
-
-        if let Some(res) = scene_res.filter(|_| !traced) {
-            let materials: Vec<Material> = objects.iter().map(|o| o.material).collect();
-            let cube = cubecam::CubeScene {
-                geometry: &geometry,
-                materials: &materials,
-                lighting: &lighting,
-                background: &environment,
-                near,
-            };
-            let maps: Vec<Option<Arc<Environment>>> = objects
-                .iter()
-                .enumerate()
-                .map(|(i, o)| match o.material {
-                    Material::Glass(_) => {
-                        cubecam::scene_cube_map(&cube, o.center, i as u32, res, &stop)
-                            .map(|m| Some(Arc::new(Environment::Cube(m))))
-                    }
-                    Material::Opaque(_) => Ok(None),
-                })
-                .collect::<Result<_>>()?;
-            for (o, m) in objects.iter_mut().zip(maps) {
-                o.env = m;
-            }
-        }
-
-        if options.via_reflection {
-            for o in &mut objects {
-                let base = o.env.clone().unwrap_or_else(|| environment.clone());
-                let mut inverted = Vec::with_capacity(o.domains.len());
-                // A ball's lens turns with the ray, and a split mesh's rays cross planes
-                // that differ ray by ray: one plane for all of them, facing the camera
-                // through the centre.
-                let facing = |centre: Vec3| {
-                    let v = centre - camera.origin;
-                    if v.norm() > 0.0 {
-                        v.normalize()
-                    } else {
-                        Vec3::z()
-                    }
-                };
-                for d in &o.domains {
-                    stop.check()?;
-                    let u = match d {
-                        Domain::Fixed(l) => l.lens.axis(),
-                        Domain::Ball(b) => facing(b.center),
-                        Domain::Split(_) | Domain::Sheets(_) => facing(o.center),
-                    };
-                    let inv = base.inverted(to_v3(&u))?;
-                    inverted.push((u, Arc::new(inv)));
-                }
-                o.inverted = inverted;
-            }
-        }
-
-        stop.check()?;
-        let trace = if traced {
-            Some(raytrace::TraceScene::with_normals(scene, mesh_normals)?)
-        } else {
-            None
-        };
-
-        Ok(Prepared {
-            ray: RayGen::new(&camera),
-            camera,
-            model,
-            fresnel: settings.fresnel,
-            prefilter: settings.prefilter && model != RefractionModel::RayTraced,
-            spp: settings.spp,
-            max_depth: settings.max_depth,
-            geometry,
-            objects,
-            environment,
-            lighting,
-            near,
-            trace,
-        })
-    }
-
     /// The z-buffer's geometry of every object (empty under `ray-traced`, which traces
     /// the scene itself).
     pub fn geometry(&self) -> &Geometry {
@@ -572,24 +367,43 @@ impl Prepared {
         options: &RenderOptions,
         px: &mut [P],
     ) -> Result<()> {
-        let FramePass {
-            offsets,
-            spp,
-            centre,
-            stop,
-        } = *pass;
-        let weight = 1.0 / spp as f32;
-        let progress = options.progress.clone();
-        let total = u64::from(self.camera.height);
-        let done = std::sync::atomic::AtomicU64::new(0);
-        let report = |rows: u64| {
-            if let Some(p) = &progress {
-                let now = done.fetch_add(rows, std::sync::atomic::Ordering::Relaxed) + rows;
-                p(now, total);
-            }
+        let progress = RowProgress::new(options.progress.clone(), self.camera.height);
+        let raster = RasterOptions {
+            tile: options.tile.max(1),
+            near: self.near,
+            exclude_object: None,
         };
-        let frame_domains: Vec<Vec<FrameDomain>> = self
-            .objects
+        let sh = TileShading {
+            pass: *pass,
+            weight: 1.0 / pass.spp as f32,
+            via_reflection: options.via_reflection,
+            frame_domains: self.frame_domains(),
+            footprint: self.footprint_filter(pass.spp),
+        };
+        raster::rasterize_tiles(
+            &self.geometry,
+            &self.camera,
+            pass.offsets,
+            &raster,
+            px,
+            |tile, pixels, frags| {
+                // One clock probe per tile.
+                if pass.stop.now(true) {
+                    return;
+                }
+                if !sh.footprint.background && frags.iter().all(Option::is_none) {
+                    self.shade_background_tile(&sh, &tile, pixels);
+                } else {
+                    self.shade_tile(&sh, &tile, pixels, frags);
+                }
+            },
+            &|rows| progress.report(rows as u64),
+        )
+    }
+
+    /// Each object's lens domains, placed for this frame's camera.
+    fn frame_domains(&self) -> Vec<Vec<FrameDomain>> {
+        self.objects
             .iter()
             .map(|o| {
                 o.domains
@@ -597,20 +411,19 @@ impl Prepared {
                     .map(|d| FrameDomain::new(d, &self.camera.origin))
                     .collect()
             })
-            .collect();
-        let raster = RasterOptions {
-            tile: options.tile.max(1),
-            near: self.near,
-            exclude_object: None,
-        };
-        // A sample's look-ups are filtered over its footprint: one pixel's spread of the
-        // looked-up directions (to its neighbours at the same sample offset), shared by the
-        // √spp × √spp strata of the pixel. The trilinear look-up blends bilinear (tent)
-        // filters two texels wide, so the level whose texel spans half the footprint
-        // gives a filter about as wide as the stratum's box: a cone of half-angle a
-        // quarter of the spread. (On a minified ball lens and a thick lens at 1 spp, that
-        // choice came closest to the 64-spp unfiltered image; half or twice it blurred
-        // or aliased more.)
+            .collect()
+    }
+
+    /// How this frame's look-ups are filtered at `spp` samples a pixel.
+    ///
+    /// A sample's look-ups are filtered over its footprint: one pixel's spread of the
+    /// looked-up directions (to its neighbours at the same sample offset), shared by the
+    /// √spp × √spp strata of the pixel. The trilinear look-up blends bilinear (tent)
+    /// filters two texels wide, so the level whose texel spans half the footprint gives a
+    /// filter about as wide as the stratum's box: a cone of half-angle a quarter of the
+    /// spread. (On a minified ball lens and a thick lens at 1 spp, that choice came
+    /// closest to the 64-spp unfiltered image; half or twice it blurred or aliased more.)
+    fn footprint_filter(&self, spp: usize) -> Footprint {
         let scale = if self.prefilter {
             0.25 / (spp as f32).sqrt()
         } else {
@@ -621,81 +434,115 @@ impl Prepared {
         let pixel = 2.0
             * (self.camera.tan_half_x / f64::from(self.camera.width))
                 .max(self.camera.tan_half_y / f64::from(self.camera.height)) as f32;
-        let filter_background = scale * pixel > self.environment.unfiltered_below();
-        raster::rasterize_tiles(
-            &self.geometry,
-            &self.camera,
-            offsets,
-            &raster,
-            px,
-            |tile, mut pixels, frags| {
-                // One clock probe per tile.
-                if stop.now(true) {
-                    return;
-                }
-                let w = tile.width as usize;
-                if !filter_background && frags.iter().all(Option::is_none) {
-                    // Only background, looked up unfiltered: each sample is shaded as it
-                    // is made, with no neighbours to wait for.
-                    self.ray.tile_rays(&tile, |k, i0, dirs| {
-                        let row = pixels.row(k);
-                        for (acc, &dir) in row.iter_mut().skip(i0).zip(dirs) {
-                            let r = Refracted::background(dir);
-                            if tile.sample < spp {
-                                acc.add(
-                                    self.finish_sample(&r, [0.0; 2], options.via_reflection)
-                                        * weight,
-                                );
-                            }
-                            if Some(tile.sample) == centre {
-                                acc.set_direction(r.exit);
-                            }
-                        }
-                    });
-                    return;
-                }
-                // Every sample refracted first (each row's camera rays in one vectorisable
-                // loop), so that its look-ups can see its neighbours' directions: into
-                // this thread's buffer, kept from tile to tile. It is taken out while in
-                // use: a tile that runs on this thread meanwhile (rayon steals work while
-                // shading normals are computed in parallel) finds none and makes its own.
-                let mut refracted = TILE_SAMPLES.take();
-                refracted.clear();
-                self.ray.tile_rays(&tile, |k, i0, dirs| {
-                    let row = frags.get(k as usize * w..).unwrap_or(&[]);
-                    for (frag, &dir) in row.iter().skip(i0).zip(dirs) {
-                        refracted.push(self.refract_sample(dir, frag.as_ref(), &frame_domains));
-                    }
-                });
-                let grid = SampleGrid {
-                    samples: &refracted,
-                    width: w,
+        Footprint {
+            scale,
+            background: scale * pixel > self.environment.unfiltered_below(),
+        }
+    }
+
+    /// A tile of background alone, looked up unfiltered: each sample is shaded as it is
+    /// made, with no neighbours to wait for.
+    fn shade_background_tile<P: PixelAcc>(
+        &self,
+        sh: &TileShading<'_>,
+        tile: &raster::TileSpan,
+        mut pixels: raster::TilePixels<'_, P>,
+    ) {
+        self.ray.tile_rays(tile, |k, i0, dirs| {
+            let row = pixels.row(k);
+            for (acc, &dir) in row.iter_mut().skip(i0).zip(dirs) {
+                self.accumulate(sh, tile.sample, acc, &Refracted::background(dir), [0.0; 2]);
+            }
+        });
+    }
+
+    /// A tile that shows a surface: every sample refracted first, so that its look-ups
+    /// can see its neighbours' directions, then looked up over its footprint.
+    fn shade_tile<P: PixelAcc>(
+        &self,
+        sh: &TileShading<'_>,
+        tile: &raster::TileSpan,
+        mut pixels: raster::TilePixels<'_, P>,
+        frags: &[Option<Fragment>],
+    ) {
+        let refracted = self.refract_tile(sh, tile, frags);
+        self.look_up_tile(sh, tile, &mut pixels, &refracted);
+        TILE_SAMPLES.set(refracted);
+    }
+
+    /// The tile's samples refracted, row-major (each row's camera rays in one
+    /// vectorisable loop), into this thread's buffer, kept from tile to tile: the caller
+    /// puts it back. It is taken out while in use: a tile that runs on this thread
+    /// meanwhile (rayon steals work while shading normals are computed in parallel) finds
+    /// none and makes its own.
+    fn refract_tile(
+        &self,
+        sh: &TileShading<'_>,
+        tile: &raster::TileSpan,
+        frags: &[Option<Fragment>],
+    ) -> Vec<Refracted> {
+        let w = tile.width as usize;
+        let mut refracted = TILE_SAMPLES.take();
+        refracted.clear();
+        self.ray.tile_rays(tile, |k, i0, dirs| {
+            let row = frags.get(k as usize * w..).unwrap_or(&[]);
+            for (frag, &dir) in row.iter().skip(i0).zip(dirs) {
+                refracted.push(self.refract_sample(dir, frag.as_ref(), &sh.frame_domains));
+            }
+        });
+        refracted
+    }
+
+    /// Looks the tile's refracted samples up, each filtered over the footprint its
+    /// neighbours span, into its pixels.
+    fn look_up_tile<P: PixelAcc>(
+        &self,
+        sh: &TileShading<'_>,
+        tile: &raster::TileSpan,
+        pixels: &mut raster::TilePixels<'_, P>,
+        refracted: &[Refracted],
+    ) {
+        let w = tile.width as usize;
+        let scale = sh.footprint.scale;
+        let grid = SampleGrid {
+            samples: refracted,
+            width: w,
+        };
+        for k in 0..tile.height {
+            let row = pixels.row(k);
+            for (i, acc) in row.iter_mut().enumerate() {
+                let at = k as usize * w + i;
+                let Some(r) = refracted.get(at) else {
+                    continue;
                 };
-                for k in 0..tile.height {
-                    let row = pixels.row(k);
-                    for (i, acc) in row.iter_mut().enumerate() {
-                        let at = k as usize * w + i;
-                        let Some(r) = refracted.get(at) else {
-                            continue;
-                        };
-                        let cones = if scale > 0.0 {
-                            grid.footprint(at, self.fresnel, filter_background)
-                                .map(|c| c * scale)
-                        } else {
-                            [0.0; 2]
-                        };
-                        if tile.sample < spp {
-                            acc.add(self.finish_sample(r, cones, options.via_reflection) * weight);
-                        }
-                        if Some(tile.sample) == centre {
-                            acc.set_direction(r.exit);
-                        }
-                    }
-                }
-                TILE_SAMPLES.set(refracted);
-            },
-            &|rows| report(rows as u64),
-        )
+                let cones = if scale > 0.0 {
+                    grid.footprint(at, self.fresnel, sh.footprint.background)
+                        .map(|c| c * scale)
+                } else {
+                    [0.0; 2]
+                };
+                self.accumulate(sh, tile.sample, acc, r, cones);
+            }
+        }
+    }
+
+    /// Adds sample `sample`'s colour to its pixel (when it is one of the averaged
+    /// samples) and keeps its exit direction (when it is the centre asked for).
+    #[inline]
+    fn accumulate<P: PixelAcc>(
+        &self,
+        sh: &TileShading<'_>,
+        sample: usize,
+        acc: &mut P,
+        r: &Refracted,
+        cones: [f32; 2],
+    ) {
+        if sample < sh.pass.spp {
+            acc.add(self.finish_sample(r, cones, sh.via_reflection) * sh.weight);
+        }
+        if Some(sample) == sh.pass.centre {
+            acc.set_direction(r.exit);
+        }
     }
 
     /// One sample seen along the unit camera ray `dir`, refracted but not yet looked up.
@@ -1029,6 +876,49 @@ struct FramePass<'a> {
     stop: &'a Stop,
 }
 
+/// How a frame's look-ups are filtered.
+#[derive(Clone, Copy, Debug)]
+struct Footprint {
+    /// A sample's cone per unit of its neighbours' spread (0: unfiltered).
+    scale: f32,
+    /// Whether the background is filtered over the camera's footprint too.
+    background: bool,
+}
+
+/// What every tile of one frame pass is shaded with.
+struct TileShading<'a> {
+    pass: FramePass<'a>,
+    /// Each averaged sample's share of its pixel.
+    weight: f32,
+    via_reflection: bool,
+    frame_domains: Vec<Vec<FrameDomain>>,
+    footprint: Footprint,
+}
+
+/// Progress by pixel rows, reported as bands of them are done.
+struct RowProgress {
+    progress: Option<Progress>,
+    done: std::sync::atomic::AtomicU64,
+    total: u64,
+}
+
+impl RowProgress {
+    fn new(progress: Option<Progress>, rows: u32) -> RowProgress {
+        RowProgress {
+            progress,
+            done: std::sync::atomic::AtomicU64::new(0),
+            total: u64::from(rows),
+        }
+    }
+
+    fn report(&self, rows: u64) {
+        if let Some(p) = &self.progress {
+            let now = self.done.fetch_add(rows, Ordering::Relaxed) + rows;
+            p(now, self.total);
+        }
+    }
+}
+
 /// A pixel of a frame being shaded: its colour sum, and where asked its exit direction.
 trait PixelAcc: Send {
     /// Adds a weighted sample colour.
@@ -1155,323 +1045,5 @@ fn normals_everywhere(model: RefractionModel, fresnel: bool, glass: &scene::Glas
         )
 }
 
-/// The normal options of a mesh object whose computed shading normals a frame needs at
-/// few samples or none, so that they are computed on first use
-/// ([`Geometry::add_deferred`]): glass under a lens model that needs a normal only to
-/// mirror a ray that cannot leave, on a mesh without normals of its own (which cost
-/// nothing to take). `None` for every other object.
-fn deferred_normals(
-    obj: &scene::Object,
-    model: RefractionModel,
-    fresnel: bool,
-) -> Option<NormalOptions> {
-    let lens_model = matches!(
-        model,
-        RefractionModel::ParaxialLens | RefractionModel::ExactLens
-    );
-    match (&obj.material, &obj.shape) {
-        (Material::Glass(g), Shape::Mesh(ms))
-            if lens_model
-                && !normals_everywhere(model, fresnel, g)
-                && ms.mesh.normals().is_none()
-                && ms.mesh.corner_normals().is_none()
-                && matches!(
-                    ms.normals,
-                    mesh::NormalMode::Auto | mesh::NormalMode::Smooth
-                ) =>
-        {
-            Some(NormalOptions {
-                mode: ms.normals,
-                ..NormalOptions::default()
-            })
-        }
-        _ => None,
-    }
-}
-
-/// One object's per-scene work but its closure: its tessellation (none for a mesh whose
-/// normals are deferred: it goes into the geometry as it is) and its lens domains (under
-/// the lens models), the two concurrently.
-fn prepare_object(
-    i: usize,
-    obj: &scene::Object,
-    camera: &Camera,
-    options: &RenderOptions,
-    model: RefractionModel,
-    deferred: bool,
-) -> Result<(Tessellation, Vec<Domain>)> {
-    let needs_lens = matches!(
-        model,
-        RefractionModel::ParaxialLens | RefractionModel::ExactLens
-    );
-    let exact = model == RefractionModel::ExactLens;
-    let field = |what: &str| format!("objects[{i}].{what}");
-    let domains = || -> Result<Vec<Domain>> {
-        let (Material::Glass(g), true) = (&obj.material, needs_lens) else {
-            return Ok(Vec::new());
-        };
-        Ok(vec![match &obj.shape {
-            Shape::Sphere(s) => Domain::Ball(BallLens::new(s, g.ior)),
-            Shape::Lens(l) => Domain::Fixed(FixedLens::from_shape(l, g.ior)),
-            Shape::Mesh(m) => {
-                let stop = options.interrupt();
-                let incident = obj.center() - camera.origin;
-                let cfg = FitConfig::new(g.ior, Some(incident).filter(|v| v.norm() > 0.0))?;
-                let wrap = |e: Error| Error::SceneResource {
-                    field: field("shape.mesh"),
-                    source: Box::new(e),
-                };
-                if exact {
-                    // Enters at the z-buffer's point, leaves through the domains' caps:
-                    // one lens per separate solid unless the scene sets a budget.
-                    let budget = m.domains.unwrap_or_else(Budget::per_solid);
-                    let opts = NormalOptions {
-                        mode: m.normals,
-                        ..NormalOptions::default()
-                    };
-                    let normals = mesh::shading_normals(&m.mesh, &opts).map_err(wrap)?;
-                    let seen = decompose::Seen {
-                        eye: Some(camera.origin),
-                        facing: true,
-                        normals: Some(&normals),
-                        paraxial: false,
-                        stop: Some(&stop),
-                        unjudged: true,
-                    };
-                    let d =
-                        decompose::decompose_seen(&m.mesh, &budget, &cfg, &seen).map_err(wrap)?;
-                    return Ok(vec![Domain::Sheets(Arc::new(Sheets::new(
-                        &m.mesh, &d, &normals, g.ior,
-                    )))]);
-                }
-                match &m.domains {
-                    None => {
-                        let fitted = fit::fit_lens(&m.mesh, &cfg).map_err(wrap)?;
-                        Domain::Fixed(FixedLens::new(fitted.lens))
-                    }
-                    Some(budget) => {
-                        // Split for the paraxial model, as the camera sees the mesh.
-                        let seen = decompose::Seen {
-                            eye: Some(camera.origin),
-                            paraxial: true,
-                            stop: Some(&stop),
-                            ..decompose::Seen::default()
-                        };
-                        let d = decompose::decompose_seen(&m.mesh, budget, &cfg, &seen)
-                            .map_err(wrap)?;
-                        match d.domains.as_slice() {
-                            [one] if one.kind == decompose::DomainKind::Lens => {
-                                Domain::Fixed(FixedLens::new(one.fit.lens))
-                            }
-                            _ => {
-                                Domain::Split(Arc::new(DomainLenses::with_footprints(&d, &m.mesh)))
-                            }
-                        }
-                    }
-                }
-            }
-        }])
-    };
-    let (tess, domains) = rayon::join(
-        || {
-            if deferred {
-                return Ok((Vec::new(), Vec::new(), Vec::new()));
-            }
-            tessellate(&obj.shape, options.tessellation).map_err(|e| Error::SceneResource {
-                field: field("shape"),
-                source: Box::new(e),
-            })
-        },
-        domains,
-    );
-    Ok((tess?, domains?))
-}
-
-/// Decodes or builds an environment (not `scene`, which [`Prepared::new`] renders).
-pub fn build_environment(spec: &EnvironmentSpec) -> Result<Environment> {
-    Ok(match spec {
-        EnvironmentSpec::Grid { resolution } => {
-            Environment::Cube(envmap::CubeMap::grid(*resolution as usize)?)
-        }
-        EnvironmentSpec::Cube { faces } => {
-            let f: [&[u8]; 6] = [
-                &faces[0], &faces[1], &faces[2], &faces[3], &faces[4], &faces[5],
-            ];
-            Environment::Cube(envmap::load_cube_images(f)?)
-        }
-        EnvironmentSpec::Equirect { image } => {
-            Environment::Equirect(envmap::load_equirect_image(image)?)
-        }
-        EnvironmentSpec::Scene { background, .. } => build_environment(background)?,
-    })
-}
-
-/// Triangles of a shape with per-corner unit shading normals, in world coordinates.
-type Tessellation = (Vec<Vec3>, Vec<[u32; 3]>, Vec<[Vec3; 3]>);
-
-/// Tessellates a shape: spheres and lenses through [`mesh::r#gen`] with their analytic
-/// normals, meshes as they are with [`mesh::shading_normals`]. The scene's limits have
-/// bounded its triangles, all shapes together ([`scene::SceneLimits::max_triangles`]),
-/// so a shape is not held to [`mesh::r#gen::MAX_TRIANGLES`] as well.
-pub(crate) fn tessellate(shape: &Shape, (rings, segments): (u32, u32)) -> Result<Tessellation> {
-    match shape {
-        Shape::Sphere(s) => {
-            let m = mesh::r#gen::sphere_within(s.radius, rings.max(2), segments.max(3), u64::MAX)?;
-            let positions: Vec<Vec3> = m.positions().iter().map(|p| p + s.center).collect();
-            let normals = m
-                .triangles()
-                .iter()
-                .map(|t| t.map(|i| m.positions()[i as usize] / s.radius))
-                .collect();
-            Ok((positions, m.triangles().to_vec(), normals))
-        }
-        Shape::Lens(l) => {
-            let spec = mesh::r#gen::LensSpec {
-                rho1: l.rho1,
-                rho2: l.rho2,
-                thickness: l.thickness,
-                aperture: l.aperture,
-            };
-            let m = mesh::r#gen::lens_within(&spec, rings.max(1), segments.max(3), u64::MAX)?;
-            let to_world: Mat3 = models::frame_rows(&l.axis).transpose();
-            let normals = lens_normals(&m, l.rho1, l.rho2, l.thickness, l.aperture)
-                .into_iter()
-                .map(|c| c.map(|n| to_world * n))
-                .collect();
-            let positions = m
-                .positions()
-                .iter()
-                .map(|p| to_world * p + l.center)
-                .collect();
-            Ok((positions, m.triangles().to_vec(), normals))
-        }
-        Shape::Mesh(ms) => {
-            let opts = NormalOptions {
-                mode: ms.normals,
-                ..NormalOptions::default()
-            };
-            let normals = mesh::shading_normals(&ms.mesh, &opts)?;
-            Ok((
-                ms.mesh.positions().to_vec(),
-                ms.mesh.triangles().to_vec(),
-                normals,
-            ))
-        }
-    }
-}
-
-/// Analytic outward normals of a tessellated `lens` solid in its own frame (axis `+z`,
-/// vertices at `∓thickness/2`): rim triangles (all corners on the cylinder) get the
-/// cylinder's normal, the others their cap's sphere normal `±ρ(p − c)`, regular as
-/// `ρ → 0`. Which cap a triangle belongs to follows from its winding (outward normals:
-/// cap 1 faces `−z`, cap 2 `+z`).
-fn lens_normals(m: &Mesh, rho1: f64, rho2: f64, t: f64, a: f64) -> Vec<[Vec3; 3]> {
-    let v1 = -0.5 * t;
-    let v2 = 0.5 * t;
-    let cap = |p: &Vec3, rho: f64, vz: f64, sign: f64| {
-        // ρ(p − c) with c = (0, 0, vz + 1/ρ): (ρx, ρy, ρ(z − vz) − 1), unit on the sphere.
-        let n = Vec3::new(rho * p.x, rho * p.y, rho * (p.z - vz) - 1.0) * sign;
-        n.try_normalize(0.0).unwrap_or(Vec3::z() * -sign)
-    };
-    m.triangles()
-        .iter()
-        .map(|tri| {
-            let c = tri.map(|i| m.positions()[i as usize]);
-            let on_rim = c
-                .iter()
-                .all(|p| ((p.x * p.x + p.y * p.y).sqrt() - a).abs() <= 1e-9 * a.max(t));
-            let face = (c[1] - c[0]).cross(&(c[2] - c[0]));
-            if on_rim && face.z.abs() < 0.5 * face.norm() {
-                c.map(|p| {
-                    Vec3::new(p.x, p.y, 0.0)
-                        .try_normalize(0.0)
-                        .unwrap_or_else(Vec3::x)
-                })
-            } else if face.z < 0.0 {
-                c.map(|p| cap(&p, rho1, v1, 1.0))
-            } else {
-                c.map(|p| cap(&p, rho2, v2, -1.0))
-            }
-        })
-        .collect()
-}
-
-/// Whether a shape's tessellation bounds a solid: generated spheres and lenses are closed
-/// and wound outward; a mesh is closed when it is watertight and consistently oriented,
-/// outward when its signed volume is positive.
-fn closure_of(shape: &Shape) -> raster::Closure {
-    match shape {
-        Shape::Sphere(_) | Shape::Lens(_) => raster::Closure::Outward,
-        Shape::Mesh(m) => {
-            let stats = m.mesh.stats();
-            if !(stats.watertight && stats.oriented) {
-                return raster::Closure::Open;
-            }
-            let p = m.mesh.positions();
-            let c = (stats.min + stats.max) * 0.5;
-            let volume: f64 = m
-                .mesh
-                .triangles()
-                .iter()
-                .map(|t| {
-                    let [a, b, d] = t.map(|i| p[i as usize] - c);
-                    a.dot(&b.cross(&d))
-                })
-                .sum();
-            if volume > 0.0 {
-                raster::Closure::Outward
-            } else if volume < 0.0 {
-                raster::Closure::Inward
-            } else {
-                raster::Closure::Open
-            }
-        }
-    }
-}
-
-/// The near plane: 1e-5 of the farthest extent of the scene from the camera, so clipped
-/// vertices stay within ~1e5 film widths and f64 edge functions keep ~10 digits at any
-/// scene scale.
-/// `bounds` is the box of the scene's triangles (`None`: no triangle).
-fn near_plane(camera: &Camera, bounds: Option<(Vec3, Vec3)>) -> f64 {
-    let (c, r) = bounds.map_or((Vec3::zeros(), 1.0), |(lo, hi)| {
-        ((lo + hi) * 0.5, 0.5 * (hi - lo).norm())
-    });
-    let far = (c - camera.origin).norm() + r;
-    (far * 1e-5).max(f64::MIN_POSITIVE)
-}
-
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::render::scene::CameraSpec;
-
-    /// The batched camera rays are bit for bit the per-sample ones, for runs of every
-    /// length up to and past a batch, at several offsets and on a non-square, oblique
-    /// camera.
-    #[test]
-    fn batched_rays_equal_single_rays() {
-        let cam = Camera::new(&CameraSpec {
-            position: Vec3::new(0.3, -1.2, 4.0),
-            look_at: Vec3::new(0.1, 0.2, -0.3),
-            up: Vec3::new(0.1, 1.0, 0.0),
-            fov_y_deg: 47.0,
-            width: 200,
-            height: 77,
-        });
-        let ray = RayGen::new(&cam);
-        let mut out = [V3::ZERO; RayGen::RUN];
-        for &offset in &[(0.5, 0.5), (0.125, 0.875), (0.0, 0.999)] {
-            for (x0, y) in [(0u32, 0u32), (7, 13), (168, 76), (199, 40)] {
-                for n in 1..=RayGen::RUN {
-                    let out = &mut out[..n];
-                    ray.directions(x0, y, offset, out);
-                    for (k, d) in out.iter().enumerate() {
-                        let film = (f64::from(x0 + k as u32) + offset.0, f64::from(y) + offset.1);
-                        assert_eq!(*d, ray.direction(film), "{x0} {y} {k} {offset:?}");
-                    }
-                }
-            }
-        }
-    }
-}
+mod tests;
