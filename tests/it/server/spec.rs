@@ -41,7 +41,7 @@ impl Spec {
 
     /// Parses a YAML or JSON OpenAPI document.
     pub fn parse(text: &str) -> Result<Spec, String> {
-        let doc: Value = serde_yaml::from_str(text).map_err(|e| e.to_string())?;
+        let doc: Value = serde_yaml_ng::from_str(text).map_err(|e| e.to_string())?;
         Ok(Spec { doc })
     }
 
@@ -128,7 +128,7 @@ impl Spec {
                     // As a YAML client (schemathesis among them) reads it: parsed, then checked.
                     let text = std::str::from_utf8(body)
                         .map_err(|e| format!("{method} {path} {status}: body is not UTF-8: {e}"))?;
-                    let value: Value = serde_yaml::from_str(text)
+                    let value: Value = serde_yaml_ng::from_str(text)
                         .map_err(|e| format!("{method} {path} {status}: body is not YAML: {e}"))?;
                     self.validate(&media["schema"], &value, "$")
                         .map_err(|e| format!("{method} {path} {status}: {e}"))?;
