@@ -543,21 +543,22 @@ fn inside(dir: &Path, path: &Path, uri: &str) -> Result<PathBuf> {
     }
 }
 
+/// `s` percent-decoded, when every `%` starts an escape of exactly two hex digits
+/// (`percent-encoding` alone passes a malformed one such as `%+f` or `%2` through
+/// as text) and the result is UTF-8.
 fn percent_decode(s: &str) -> Option<String> {
-    let b = s.as_bytes();
-    let mut out = Vec::with_capacity(b.len());
-    let mut i = 0;
-    while i < b.len() {
-        if b[i] == b'%' {
-            let hex = std::str::from_utf8(b.get(i + 1..i + 3)?).ok()?;
-            out.push(u8::from_str_radix(hex, 16).ok()?);
-            i += 3;
-        } else {
-            out.push(b[i]);
-            i += 1;
-        }
+    let well_formed = s.split('%').skip(1).all(|rest| {
+        rest.as_bytes()
+            .get(..2)
+            .is_some_and(|hex| hex.iter().all(u8::is_ascii_hexdigit))
+    });
+    if !well_formed {
+        return None;
     }
-    String::from_utf8(out).ok()
+    percent_encoding::percent_decode_str(s)
+        .decode_utf8()
+        .ok()
+        .map(std::borrow::Cow::into_owned)
 }
 
 /// Reads an accessor as `f64`s, `count × dims` of them, with every range checked.
@@ -748,6 +749,25 @@ mod tests {
             "%FF.bin",
             "a%2",
         ] {
+            assert!(
+                matches!(sidecar_path(dir, bad), Err(Error::ExternalReference(_))),
+                "{bad}"
+            );
+        }
+    }
+
+    #[test]
+    fn malformed_percent_escapes_are_refused() {
+        assert_eq!(percent_decode("a%41%c3%a9").as_deref(), Some("aAé"));
+        assert_eq!(percent_decode("plain.bin").as_deref(), Some("plain.bin"));
+        // `%+f` once decoded to 0x0f: `u8::from_str_radix` takes a leading `+`.
+        for bad in [
+            "%+f", "%-0", "%zz", "%4", "a%", "%%41", "% 4", "%4g", "%\u{e9}a",
+        ] {
+            assert_eq!(percent_decode(bad), None, "{bad}");
+        }
+        let dir = Path::new("/models");
+        for bad in ["%+fa.bin", "sub%+0/a.bin"] {
             assert!(
                 matches!(sidecar_path(dir, bad), Err(Error::ExternalReference(_))),
                 "{bad}"
