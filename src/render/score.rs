@@ -7,7 +7,7 @@
 //! [`psnr`] on sRGB values in `[0, 1]` over all three channels, [`angle_between`] as
 //! `2·asin(|a − b|/2)` of the normalised vectors in `f64` (an `acos` of a rounded dot
 //! product has a false floor near 0.03°), and [`AngleStats`] with NumPy's linear
-//! percentile. No IO: callers decode PNG and `.npy` ([`super::npy`]) themselves.
+//! percentile. No IO: callers decode PNG and `.npy` themselves.
 //!
 //! ```
 //! use lensfit::render::score::{psnr, Mask};

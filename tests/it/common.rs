@@ -1,7 +1,7 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use lensfit::render::scene::Scene;
 use lensfit::render::score::{Mask, psnr, unit_rgb8};
@@ -95,4 +95,36 @@ pub fn direct_and_via_reflection(scene: &Scene) -> (Frame, Frame) {
         .unwrap_or_else(|e| panic!("{e}"))
     };
     (render(false), render(true))
+}
+
+/// A C-ordered array read from an `.npy` file.
+pub struct Npy<T> {
+    /// The array's shape, outermost axis first.
+    pub shape: Vec<usize>,
+    /// The elements in C (row-major) order.
+    pub data: Vec<T>,
+}
+
+/// Parses `.npy` bytes of element type `T` (C order only), through `npyz`.
+pub fn parse_npy<T: npyz::Deserialize>(bytes: &[u8]) -> std::io::Result<Npy<T>> {
+    let file = npyz::NpyFile::new(bytes)?;
+    if file.order() != npyz::Order::C {
+        return Err(std::io::Error::other("Fortran-ordered .npy"));
+    }
+    let shape = file
+        .shape()
+        .iter()
+        .map(|&d| usize::try_from(d).map_err(std::io::Error::other))
+        .collect::<std::io::Result<_>>()?;
+    Ok(Npy {
+        shape,
+        data: file.into_vec()?,
+    })
+}
+
+/// The `.npy` file at `path`, read through [`parse_npy`]; panics naming the file.
+pub fn read_npy<T: npyz::Deserialize>(path: &Path) -> Npy<T> {
+    std::fs::read(path)
+        .and_then(|bytes| parse_npy(&bytes))
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }

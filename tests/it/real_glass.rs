@@ -19,7 +19,6 @@ use lensfit::mesh::bvh::{Ray, TriangleMesh};
 use lensfit::mesh::r#gen::{self, LensSpec};
 use lensfit::mesh::{Mesh, NormalOptions, shading_normals};
 use lensfit::optics::snell::{Refraction, refract};
-use lensfit::render::npy::{self, Npy};
 use lensfit::render::scene::{DirResolver, Scene, SceneLimits, Shape};
 use lensfit::render::score::{AngleStats, Mask, angular_error};
 use lensfit::render::{RenderOptions, render};
@@ -41,8 +40,8 @@ fn load(name: &str) -> Option<Reference> {
     let read = |p: &Path| std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     let json: serde_json::Value =
         serde_json::from_slice(&read(&dir.join(format!("{name}.json")))).unwrap();
-    let dirs: Npy<f32> = npy::read(&read(&dir.join(format!("{name}_dirs.npy")))).unwrap();
-    let nhits: Npy<i16> = npy::read(&read(&dir.join(format!("{name}_nhits.npy")))).unwrap();
+    let dirs: common::Npy<f32> = common::read_npy(&dir.join(format!("{name}_dirs.npy")));
+    let nhits: common::Npy<i16> = common::read_npy(&dir.join(format!("{name}_nhits.npy")));
     let img = image::load_from_memory(&read(&dir.join(format!("{name}_refract_only_mask.png"))))
         .unwrap()
         .to_luma8();

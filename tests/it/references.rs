@@ -10,7 +10,6 @@ use std::path::Path;
 
 use lensfit::math::Vec3;
 use lensfit::render::camera::Camera;
-use lensfit::render::npy::{self, Npy};
 use lensfit::render::scene::{RefractionModel, Scene, SceneLimits};
 use lensfit::render::score::{AngleStats, Mask, angular_error, psnr, unit_rgb8};
 use lensfit::render::{Frame, RenderOptions};
@@ -67,9 +66,9 @@ fn load(name: &'static str) -> Option<Reference> {
     let (w, h, full) = rgb_png(&dir.join(format!("{name}_full.png")));
     let (_, _, refract_only) = rgb_png(&dir.join(format!("{name}_refract_only.png")));
     assert_eq!((w, h), (scene.camera().width, scene.camera().height));
-    let dirs: Npy<f32> = npy::read(&read(&dir.join(format!("{name}_dirs.npy")))).unwrap();
+    let dirs: common::Npy<f32> = common::read_npy(&dir.join(format!("{name}_dirs.npy")));
     assert_eq!(dirs.shape, vec![h as usize, w as usize, 3]);
-    let nhits: Npy<i16> = npy::read(&read(&dir.join(format!("{name}_nhits.npy")))).unwrap();
+    let nhits: common::Npy<i16> = common::read_npy(&dir.join(format!("{name}_nhits.npy")));
     assert_eq!(nhits.shape, vec![h as usize, w as usize]);
     Some(Reference {
         name,

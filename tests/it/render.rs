@@ -554,8 +554,7 @@ fn cli_renders_a_scene_with_directions() {
         (img.width(), img.height()),
         (base.camera().width, base.camera().height)
     );
-    let d: lensfit::render::npy::Npy<f32> =
-        lensfit::render::npy::read(&std::fs::read(&npy).unwrap()).unwrap();
+    let d: common::Npy<f32> = common::read_npy(&npy);
     assert_eq!(
         d.shape,
         vec![img.height() as usize, img.width() as usize, 3]

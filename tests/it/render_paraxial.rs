@@ -19,7 +19,6 @@ use std::path::Path;
 
 use lensfit::math::Vec3;
 use lensfit::render::camera::Camera;
-use lensfit::render::npy::{self, Npy};
 use lensfit::render::scene::{Material, RefractionModel, Scene, SceneLimits, Shape};
 use lensfit::render::score::{AngleStats, Mask, angular_error};
 use lensfit::render::{RenderOptions, render};
@@ -40,8 +39,8 @@ fn read(path: &Path) -> Vec<u8> {
 /// The reference's exact exit directions and the region the README averages over: the
 /// `refract_only` object mask, not eroded, where the reference path crosses two surfaces.
 fn reference(dir: &Path, name: &str) -> (Vec<[f64; 3]>, Mask) {
-    let dirs: Npy<f32> = npy::read(&read(&dir.join(format!("{name}_dirs.npy")))).unwrap();
-    let nhits: Npy<i16> = npy::read(&read(&dir.join(format!("{name}_nhits.npy")))).unwrap();
+    let dirs: common::Npy<f32> = common::read_npy(&dir.join(format!("{name}_dirs.npy")));
+    let nhits: common::Npy<i16> = common::read_npy(&dir.join(format!("{name}_nhits.npy")));
     let img = image::load_from_memory(&read(&dir.join(format!("{name}_refract_only_mask.png"))))
         .unwrap()
         .to_luma8();
