@@ -198,10 +198,10 @@ static ENCODE8: LazyLock<Encode8> = LazyLock::new(|| {
 fn smallest_reaching(guess: f32, target: u8) -> f32 {
     let mut x = guess;
     while linear_to_srgb8_exact(x) < target {
-        x = f32::from_bits(x.to_bits() + 1);
+        x = x.next_up();
     }
     loop {
-        let below = f32::from_bits(x.to_bits() - 1);
+        let below = x.next_down();
         if linear_to_srgb8_exact(below) >= target {
             x = below;
         } else {
@@ -249,7 +249,7 @@ mod tests {
         let t = &*ENCODE8;
         for k in 0..255 {
             let x = t.thresholds[k];
-            let below = f32::from_bits(x.to_bits() - 1);
+            let below = x.next_down();
             assert_eq!(linear_to_srgb8(x), k as u8 + 1, "at threshold {k}");
             assert_eq!(linear_to_srgb8(below), k as u8, "below threshold {k}");
             assert_eq!(linear_to_srgb8_exact(x), k as u8 + 1);

@@ -82,7 +82,7 @@ mod tests {
         assert!(worst < 5e-5, "log2 error {worst:e}");
         assert_eq!(log2(1.0), 0.0);
         assert_eq!(log2(8.0), 3.0);
-        assert!((log2(f32::from_bits(2.0f32.to_bits() - 1)) - 1.0).abs() < 5e-5);
+        assert!((log2(2.0f32.next_down()) - 1.0).abs() < 5e-5);
         assert!(log2(f32::INFINITY) >= 128.0);
     }
 }

@@ -712,7 +712,9 @@ mod tests {
             let nudged = Vec3::from(std::array::from_fn::<f64, 3, _>(|i| {
                 let x = on_line[i];
                 if x.is_finite() && x != 0.0 {
-                    f64::from_bits((x.to_bits() as i64 + ulps[i]) as u64)
+                    (0..ulps[i].abs()).fold(x, |x, _| {
+                        if ulps[i] > 0 { x.next_up() } else { x.next_down() }
+                    })
                 } else {
                     x
                 }

@@ -1,5 +1,5 @@
-//! Floating-point error bounds for ray spawning (pbrt's `gamma`, `NextFloatUp`,
-//! `OffsetRayOrigin`, `DifferenceOfProducts`), in `f64`.
+//! Floating-point error bounds for ray spawning (pbrt's `gamma`, `OffsetRayOrigin`,
+//! `DifferenceOfProducts`; its `NextFloatUp` is `f64::next_up`), in `f64`.
 //!
 //! A secondary ray leaves from a point pushed off the surface along the geometric
 //! normal by the error bound of the hit point, then rounded one more ulp away, so
@@ -14,23 +14,6 @@ const MACHINE_EPSILON: f64 = f64::EPSILON * 0.5;
 pub(crate) fn gamma(n: u32) -> f64 {
     let ne = f64::from(n) * MACHINE_EPSILON;
     ne / (1.0 - ne)
-}
-
-/// The smallest `f64` greater than `v` (`v` itself for `+∞` and NaN).
-pub(crate) fn next_up(v: f64) -> f64 {
-    if v.is_nan() || v == f64::INFINITY {
-        return v;
-    }
-    if v == 0.0 {
-        return f64::from_bits(1);
-    }
-    let bits = v.to_bits();
-    f64::from_bits(if v > 0.0 { bits + 1 } else { bits - 1 })
-}
-
-/// The largest `f64` less than `v` (`v` itself for `−∞` and NaN).
-pub(crate) fn next_down(v: f64) -> f64 {
-    -next_up(-v)
 }
 
 /// `a·b − c·d` with one rounding error (Kahan's algorithm with FMA).
@@ -53,9 +36,9 @@ pub(crate) fn offset_ray_origin(p: &Vec3, p_err: &Vec3, n: &Vec3, w: &Vec3) -> V
     let mut po = p + offset;
     for i in 0..3 {
         if offset[i] > 0.0 {
-            po[i] = next_up(po[i]);
+            po[i] = po[i].next_up();
         } else if offset[i] < 0.0 {
-            po[i] = next_down(po[i]);
+            po[i] = po[i].next_down();
         }
     }
     po
@@ -64,18 +47,6 @@ pub(crate) fn offset_ray_origin(p: &Vec3, p_err: &Vec3, n: &Vec3, w: &Vec3) -> V
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn next_float_steps_one_ulp() {
-        assert_eq!(next_up(1.0), 1.0 + f64::EPSILON);
-        assert_eq!(next_down(1.0), 1.0 - f64::EPSILON / 2.0);
-        assert_eq!(next_up(-1.0), -1.0 + f64::EPSILON / 2.0);
-        assert_eq!(next_up(0.0), f64::from_bits(1));
-        assert_eq!(next_down(0.0), -f64::from_bits(1));
-        assert_eq!(next_up(-f64::from_bits(1)), 0.0);
-        assert_eq!(next_up(f64::MAX), f64::INFINITY);
-        assert!(next_up(f64::NAN).is_nan());
-    }
 
     #[test]
     fn difference_of_products_is_exact_where_naive_cancels() {

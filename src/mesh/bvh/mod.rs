@@ -237,7 +237,7 @@ impl TriangleMesh {
                     best = Some((t, tri, b));
                     // Rounded up so the f32 traversal never prunes a closer box.
                     let tl = (t - t_lo) / self.scale;
-                    next_up_f32(tl.max(0.0) as f32)
+                    (tl.max(0.0) as f32).next_up()
                 }
                 None => f32::INFINITY,
             }
@@ -340,17 +340,6 @@ impl TriangleMesh {
 
 fn to_f32(v: &Vec3) -> Vec3A {
     Vec3A::new(v.x as f32, v.y as f32, v.z as f32)
-}
-
-fn next_up_f32(v: f32) -> f32 {
-    if v.is_nan() || v == f32::INFINITY {
-        return v;
-    }
-    if v == 0.0 {
-        return f32::from_bits(1);
-    }
-    let bits = v.to_bits();
-    f32::from_bits(if v > 0.0 { bits + 1 } else { bits - 1 })
 }
 
 fn bounds(points: &[Vec3]) -> (Vec3, Vec3) {
