@@ -6,6 +6,25 @@
 //! once. A computation that fails or is cancelled leaves nothing behind, and the next
 //! waiter computes instead. The hash is SipHash with two random per-process keys, so
 //! no client can construct colliding keys.
+//!
+//! # Why not `moka`
+//!
+//! `moka::future::Cache` (a weigher for the byte bound, `try_get_with` for the
+//! single flight) covers most of this, and was weighed against it. What this cache
+//! does that `moka` does not, or not as simply:
+//! - the bound is exact at every return: an insert evicts before the lock is let go,
+//!   where `moka` settles its weighted size in deferred housekeeping and can hold
+//!   more than its capacity until then;
+//! - eviction is plain least recently used: an answer that took seconds of fitting is
+//!   always stored if it fits, where `moka`'s default TinyLFU admission may turn a
+//!   first-seen entry away;
+//! - [`CacheStats`] (hits, misses, and the requests waiting now on another's
+//!   computation, reported by the service) come from the same lock as the entries;
+//! - `Lookup::Hit` for a request that waited on a concurrent identical one.
+//!
+//! Fits take milliseconds to seconds and are admitted a few at a time, so one mutex
+//! held for a map operation is never contended; `moka`'s concurrent design would buy
+//! nothing here and would add its dependency tree to the service build.
 
 use std::collections::{BTreeMap, HashMap};
 use std::hash::{BuildHasher, Hasher, RandomState};
