@@ -973,6 +973,12 @@ fn scan_f64(text: &[u8], mut p: usize) -> Option<(f64, usize)> {
     Some((value, p))
 }
 
+/// [`scan_f64`] for `benches/obj_floats.rs`; not part of the API.
+#[doc(hidden)]
+pub fn bench_scan_f64(text: &[u8], p: usize) -> Option<(f64, usize)> {
+    scan_f64(text, p)
+}
+
 /// The number of `0` bytes from `p` on.
 #[inline]
 fn leading_zeros(text: &[u8], p: usize) -> usize {
