@@ -119,41 +119,70 @@ const MIN_CHUNK: usize = 64 * 1024;
 /// (a `NaN` or `inf` coordinate is [`Error::NonFiniteVertex`]).
 pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
     let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+    let (chunks, counts) = count_chunks(bytes);
+    let (before, total) = prefix_sums(&counts);
+    limits.check_vertices(total.v as u64)?;
+    // Each face line gives at least one triangle: a first, cheap bound.
+    limits.check_triangles(total.f as u64)?;
+
+    let mut positions = vec![Vec3::zeros(); total.v];
+    let mut normals = vec![Vec3::zeros(); total.vn];
+    let mut triangles = vec![[0u32; 3]; total.f];
+    let totals = Totals {
+        v: total.v,
+        vn: total.vn,
+    };
+    let targets = targets(&counts, &mut positions, &mut normals, &mut triangles);
+    let outs: Vec<_> = chunks
+        .par_iter()
+        .zip(targets.into_par_iter())
+        .zip(before.par_iter())
+        .map(|((chunk, out), before)| parse_chunk(chunk, before, &totals, out))
+        .collect();
+    let (mut parsed, tri_count) = first_error(outs, total.v)?;
+    limits.check_triangles(tri_count as u64)?;
+    let triangles = join_triangles(triangles, &mut parsed, &counts, tri_count);
+    with_normals(positions, triangles, normals, parsed)
+}
+
+/// The file cut at line boundaries into chunks for the threads, and each chunk's
+/// counts (the counting pass, in parallel).
+fn count_chunks(bytes: &[u8]) -> (Vec<Chunk<'_>>, Vec<Counts>) {
     let threads = rayon::current_num_threads().max(1);
     let target = (bytes.len() / (threads * 16)).max(MIN_CHUNK);
-    let ranges = split_chunks(bytes, target);
-
-    let (chunks, counts): (Vec<Chunk<'_>>, Vec<Counts>) = ranges
+    split_chunks(bytes, target)
         .par_iter()
         .map(|&(s, e)| count_chunk(&bytes[s..e]))
-        .unzip();
-    let mut ctx = Vec::with_capacity(chunks.len());
+        .unzip()
+}
+
+/// What comes before each chunk (lines and statements of all earlier chunks), and the
+/// whole file's counts.
+fn prefix_sums(counts: &[Counts]) -> (Vec<Counts>, Counts) {
+    let mut before = Vec::with_capacity(counts.len());
     let mut total = Counts::default();
-    for c in &counts {
-        ctx.push(total);
+    for c in counts {
+        before.push(total);
         total.lines += c.lines;
         total.v += c.v;
         total.vn += c.vn;
         total.f += c.f;
     }
-    limits.check_vertices(total.v as u64)?;
-    // Each face line gives at least one triangle: a first, cheap bound.
-    limits.check_triangles(total.f as u64)?;
+    (before, total)
+}
 
-    let totals = Totals {
-        v: total.v,
-        vn: total.vn,
-    };
-    // Every chunk writes its `v` and `vn`, and the first triangle of each of its `f`
-    // lines, straight into its share of the final buffers; only the further triangles
-    // of n-gons go elsewhere.
-    let mut positions = vec![Vec3::zeros(); total.v];
-    let mut normals = vec![Vec3::zeros(); total.vn];
-    let mut triangles = vec![[0u32; 3]; total.f];
-    let mut targets = Vec::with_capacity(chunks.len());
-    let (mut p_rest, mut n_rest) = (positions.as_mut_slice(), normals.as_mut_slice());
-    let mut t_rest = triangles.as_mut_slice();
-    for c in &counts {
+/// Every chunk's share of the final buffers (sized by the counting pass): each writes
+/// its `v` and `vn`, and the first triangle of each of its `f` lines, straight into
+/// them; only the further triangles of n-gons go elsewhere.
+fn targets<'a>(
+    counts: &[Counts],
+    positions: &'a mut [Vec3],
+    normals: &'a mut [Vec3],
+    triangles: &'a mut [[u32; 3]],
+) -> Vec<Targets<'a>> {
+    let mut targets = Vec::with_capacity(counts.len());
+    let (mut p_rest, mut n_rest, mut t_rest) = (positions, normals, triangles);
+    for c in counts {
         let (p, p_tail) = p_rest.split_at_mut(c.v);
         let (n, n_tail) = n_rest.split_at_mut(c.vn);
         let (t, t_tail) = t_rest.split_at_mut(c.f);
@@ -164,13 +193,16 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
         });
         (p_rest, n_rest, t_rest) = (p_tail, n_tail, t_tail);
     }
-    let outs: Vec<std::result::Result<ChunkOut, ChunkError>> = chunks
-        .par_iter()
-        .zip(targets.into_par_iter())
-        .zip(ctx.par_iter())
-        .map(|((chunk, out), before)| parse_chunk(chunk, before, &totals, out))
-        .collect();
+    targets
+}
 
+/// The chunks' results in order, or the error of the first chunk that failed (a
+/// vertex index past the end named by its triangle in the whole file); with them, the
+/// number of triangles made.
+fn first_error(
+    outs: Vec<std::result::Result<ChunkOut, ChunkError>>,
+    vertex_count: usize,
+) -> Result<(Vec<ChunkOut>, usize)> {
     let mut tri_base = 0usize;
     let mut parsed = Vec::with_capacity(outs.len());
     for out in outs {
@@ -189,40 +221,56 @@ pub fn load_bytes(bytes: &[u8], limits: &LoadLimits) -> Result<Mesh> {
                 return Err(Error::IndexOutOfRange {
                     triangle: tri_base + local_tri,
                     index,
-                    count: total.v,
+                    count: vertex_count,
                 });
             }
         }
     }
-    limits.check_triangles(tri_base as u64)?;
+    Ok((parsed, tri_base))
+}
 
-    // In place unless some chunk had n-gons (or, defensively, fewer triangles than
-    // `f` lines): then the chunks' pieces are joined in order.
+/// All `tri_count` triangles in file order: `triangles` as the chunks filled it, unless
+/// some chunk had n-gons (or, defensively, fewer triangles than `f` lines): then the
+/// chunks' pieces are joined in order.
+fn join_triangles(
+    triangles: Vec<[u32; 3]>,
+    parsed: &mut [ChunkOut],
+    counts: &[Counts],
+    tri_count: usize,
+) -> Vec<[u32; 3]> {
     let in_place = parsed
         .iter()
-        .zip(&counts)
+        .zip(counts)
         .all(|(out, c)| out.tris == c.f && out.extra.is_empty());
-    if !in_place {
-        let mut joined = Vec::with_capacity(tri_base);
-        let mut offset = 0;
-        for (out, c) in parsed.iter_mut().zip(&counts) {
-            joined.extend_from_slice(&triangles[offset..offset + out.tris.min(c.f)]);
-            joined.append(&mut out.extra);
-            offset += c.f;
-        }
-        triangles = joined;
+    if in_place {
+        return triangles;
     }
+    let mut joined = Vec::with_capacity(tri_count);
+    let mut offset = 0;
+    for (out, c) in parsed.iter_mut().zip(counts) {
+        joined.extend_from_slice(&triangles[offset..offset + out.tris.min(c.f)]);
+        joined.append(&mut out.extra);
+        offset += c.f;
+    }
+    joined
+}
+
+/// The mesh, with the normals the module doc describes: per vertex or per corner from
+/// the faces' `vn` indices when every corner names one, per vertex when there is one
+/// `vn` per `v` and no face names any, else none.
+fn with_normals(
+    positions: Vec<Vec3>,
+    triangles: Vec<[u32; 3]>,
+    normals: Vec<Vec3>,
+    parsed: Vec<ChunkOut>,
+) -> Result<Mesh> {
     let with_vn: usize = parsed.iter().map(|c| c.corners_with_vn).sum();
     let without_vn: usize = parsed.iter().map(|c| c.corners_without_vn).sum();
-    let corner_vn = with_vn > 0 && without_vn == 0;
-    let mut tri_vn = Vec::with_capacity(if corner_vn { tri_base } else { 0 });
-    if corner_vn {
+    if with_vn > 0 && without_vn == 0 {
+        let mut tri_vn = Vec::with_capacity(triangles.len());
         for c in parsed {
             tri_vn.extend_from_slice(&c.tri_vn);
         }
-    }
-
-    if corner_vn {
         match per_vertex_normals(positions.len(), &triangles, &tri_vn, &normals) {
             Some(per_vertex) => Ok(Mesh::new(positions, triangles)?.with_normals(per_vertex)),
             None => {
