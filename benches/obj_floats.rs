@@ -1,8 +1,10 @@
 //! The OBJ reader's coordinate parsing alone: every `v` and `vn` coordinate of a
 //! real OBJ file (`../shared/meshes`) and of a `write_obj` sphere (shortest
 //! round-trip digits, up to 17 significant), each token followed by a line end as in
-//! a file, read by the parser `mesh::obj` uses and, for scale, by `str::parse`.
-//! `cargo bench --bench obj_floats` (release; reads `../shared`).
+//! a file, read as `mesh::obj` reads it (`fast_float2::parse_partial`, the token's end
+//! checked) and, for scale, by `str::parse`. `docs/obj.md` has the figures that chose
+//! fast-float2 over a hand-written parser. `cargo bench --bench obj_floats` (release;
+//! reads `../shared`).
 
 use std::path::PathBuf;
 
@@ -81,13 +83,6 @@ fn counted(bencher: divan::Bencher, name: &str, parse: fn(&[u8], usize) -> f64) 
                 .map(|&s| parse(divan::black_box(&t.text), s))
                 .sum::<f64>()
         });
-}
-
-#[divan::bench(args = INPUTS)]
-fn hand_written(bencher: divan::Bencher, name: &str) {
-    counted(bencher, name, |text, s| {
-        lensfit::mesh::obj::bench_scan_f64(text, s).map_or(f64::NAN, |(v, _)| v)
-    });
 }
 
 #[divan::bench(args = INPUTS)]

@@ -934,104 +934,19 @@ fn parse_f64(tok: &[u8]) -> Option<f64> {
     }
 }
 
-/// Reads an optional `-` or `+` at `p` (moving past it): whether it was `-`.
+/// A decimal number starting at `p` and followed by a space, a line end or the end of
+/// the text, read by `fast_float2` (correctly rounded, as `str::parse::<f64>` rounds
+/// it): its value and the position after it. `None` when the bytes are not such a
+/// number (a number glued to other bytes, ...): the caller then reads the token the
+/// general way.
 #[inline]
-fn sign(text: &[u8], p: &mut usize) -> bool {
-    match text.get(*p) {
-        Some(b'-') => {
-            *p += 1;
-            true
-        }
-        Some(b'+') => {
-            *p += 1;
-            false
-        }
-        _ => false,
-    }
-}
-
-/// A decimal number `[+-]? digits [. digits] [(e|E) [+-]? digits]` starting at `p`
-/// and followed by a space, a line end or the end of the text: its value (exactly as
-/// `str::parse::<f64>` rounds it) and the position after it. `None` when the bytes are
-/// not such a number (`nan`, `inf`, a number glued to other bytes, ...): the caller
-/// then reads the token the general way.
-///
-/// Most coordinates (up to 19 significant digits and a decimal exponent between −27
-/// and 22) are converted here with one correctly rounded operation; the rest go to the
-/// standard library's parser.
-#[inline]
-fn scan_f64(text: &[u8], mut p: usize) -> Option<(f64, usize)> {
-    let start = p;
-    let negative = sign(text, &mut p);
-    // Significant digits (leading zeros skipped) accumulate into `w`; beyond 19 of
-    // them `w` wraps and is not used.
-    let mut w = 0u64;
-    let zeros = leading_zeros(text, p);
-    p += zeros;
-    let (int_digits, end) = digit_run(text, p, &mut w);
-    p = end;
-    let mut digits = zeros + int_digits;
-    let mut significant = int_digits;
-    let mut exp10 = 0i64;
-    if text.get(p) == Some(&b'.') {
-        p += 1;
-        let zeros = if w == 0 { leading_zeros(text, p) } else { 0 };
-        p += zeros;
-        let (frac_digits, end) = digit_run(text, p, &mut w);
-        p = end;
-        digits += zeros + frac_digits;
-        significant += frac_digits;
-        exp10 -= (zeros + frac_digits) as i64;
-    }
-    if digits == 0 {
+fn scan_f64(text: &[u8], p: usize) -> Option<(f64, usize)> {
+    let (value, len) = fast_float2::parse_partial::<f64, _>(text.get(p..)?).ok()?;
+    let end = p + len;
+    if text.get(end).is_some_and(|&b| b != b'\n' && !is_space(b)) {
         return None;
     }
-    if let Some(b'e' | b'E') = text.get(p) {
-        p += 1;
-        let negative_exp = sign(text, &mut p);
-        let exp_start = p;
-        let mut e = 0i64;
-        while let Some(&b) = text.get(p) {
-            let d = b.wrapping_sub(b'0');
-            if d > 9 {
-                break;
-            }
-            // Saturate: beyond this the standard parser decides anyway.
-            e = (e * 10 + i64::from(d)).min(1 << 40);
-            p += 1;
-        }
-        if p == exp_start {
-            return None;
-        }
-        exp10 += if negative_exp { -e } else { e };
-    }
-    if text.get(p).is_some_and(|&b| b != b'\n' && !is_space(b)) {
-        return None;
-    }
-    let value = match (significant <= 19)
-        .then(|| decimal_to_f64(w, exp10))
-        .flatten()
-    {
-        // Negating is exact, and `-0` gives `-0.0` as the standard parser has it.
-        Some(v) if negative => -v,
-        Some(v) => v,
-        // The token with its sign.
-        None => std::str::from_utf8(&text[start..p]).ok()?.parse().ok()?,
-    };
-    Some((value, p))
-}
-
-/// [`scan_f64`] for `benches/obj_floats.rs`; not part of the API.
-#[doc(hidden)]
-pub fn bench_scan_f64(text: &[u8], p: usize) -> Option<(f64, usize)> {
-    scan_f64(text, p)
-}
-
-/// The number of `0` bytes from `p` on.
-#[inline]
-fn leading_zeros(text: &[u8], p: usize) -> usize {
-    text.get(p..)
-        .map_or(0, |r| r.iter().take_while(|&&b| b == b'0').count())
+    Some((value, end))
 }
 
 /// Reads the decimal digits from `p` on into `w` (`w = 10·w + d` for each, wrapping):
@@ -1115,191 +1030,6 @@ fn eight_digits(v: u64) -> u64 {
     let v = v - ASCII_ZEROS;
     let v = v.wrapping_mul(10) + (v >> 8);
     ((v & MASK).wrapping_mul(MUL1)).wrapping_add(((v >> 16) & MASK).wrapping_mul(MUL2)) >> 32
-}
-
-/// Powers of ten that `f64` holds exactly.
-const POW10: [f64; 23] = [
-    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
-    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
-];
-
-/// The largest `k` with `5^k < 2^63`.
-const MAX_POW5: usize = 27;
-
-/// `5^k` for `k = 0..=27`.
-const POW5: [u64; MAX_POW5 + 1] = {
-    let mut t = [1u64; MAX_POW5 + 1];
-    let mut k = 1;
-    while k <= MAX_POW5 {
-        t[k] = t[k - 1] * 5;
-        k += 1;
-    }
-    t
-};
-
-/// `floor(2^128 / 5^k)` for `k = 0..=27` (`u128::MAX` for `k = 0`; for `k ≥ 1`,
-/// `5^k` does not divide `2^128`, so `u128::MAX / 5^k` is that floor).
-const RECIP5: [u128; MAX_POW5 + 1] = {
-    let mut t = [u128::MAX; MAX_POW5 + 1];
-    let mut k = 1;
-    while k <= MAX_POW5 {
-        t[k] = u128::MAX / POW5[k] as u128;
-        k += 1;
-    }
-    t
-};
-
-/// `(n / 5^k, n mod 5^k)` exactly, for `1 ≤ k ≤ 27`, by a multiplication with the
-/// reciprocal instead of a (software) 128-bit division.
-///
-/// With `R = floor(2^128 / d)`: `n/d − 1 < n·R / 2^128 ≤ n/d` (as `n < 2^128`), so
-/// `q̂ = floor(n·R / 2^128)` is the quotient or one less, and one correction step
-/// makes it exact.
-#[inline]
-fn div_pow5(n: u128, k: usize) -> (u128, u128) {
-    let d = u128::from(POW5[k]);
-    let r = RECIP5[k];
-    let (n1, n0) = (n >> 64, n & u128::from(u64::MAX));
-    let (r1, r0) = (r >> 64, r & u128::from(u64::MAX));
-    // The high 128 bits of the 256-bit product n·R, from four 64×64-bit products.
-    let (p00, p01, p10, p11) = (n0 * r0, n0 * r1, n1 * r0, n1 * r1);
-    let mid = (p00 >> 64) + (p01 & u128::from(u64::MAX)) + (p10 & u128::from(u64::MAX));
-    let mut q = p11 + (p01 >> 64) + (p10 >> 64) + (mid >> 64);
-    let mut rem = n - q * d;
-    if rem >= d {
-        q += 1;
-        rem -= d;
-    }
-    (q, rem)
-}
-
-/// `floor(2^(127 + L) / 5^k)` for `k = 1..=27`, with `L` the bit length of `5^k`
-/// ([`POW5_BITS`]): `5^−k` to 128 significant bits, truncated, so that the top bit is
-/// set (`2^(L−1) < 5^k < 2^L` puts the quotient in `(2^127, 2^128)`). Computed by binary
-/// long division; entry 0 is not used.
-const RECIP5_NORMAL: [u128; MAX_POW5 + 1] = {
-    let mut t = [0u128; MAX_POW5 + 1];
-    let mut k = 1;
-    while k <= MAX_POW5 {
-        let d = POW5[k] as u128;
-        // The leading 1 of the numerator, then its 127 + L zero bits one at a time; the
-        // bits of the quotient that shift out above bit 127 are zeros.
-        let mut rem = 1u128;
-        let mut q = 0u128;
-        let mut i = 0;
-        while i < 127 + POW5_BITS[k] {
-            rem <<= 1;
-            q <<= 1;
-            if rem >= d {
-                rem -= d;
-                q |= 1;
-            }
-            i += 1;
-        }
-        t[k] = q;
-        k += 1;
-    }
-    t
-};
-
-/// The bit length `L` of `5^k` (`2^(L−1) < 5^k < 2^L`) for `k = 0..=27`.
-const POW5_BITS: [u32; MAX_POW5 + 1] = {
-    let mut t = [0u32; MAX_POW5 + 1];
-    let mut k = 0;
-    while k <= MAX_POW5 {
-        t[k] = 64 - POW5[k].leading_zeros();
-        k += 1;
-    }
-    t
-};
-
-/// `w / 10^k` correctly rounded, for `1 ≤ w < 2^64` and `1 ≤ k ≤ 27`, by one 64×128-bit
-/// multiplication with the truncated reciprocal of `5^k`; `None` in the rare case where
-/// the truncation could decide the rounding (then [`decimal_to_f64`] divides exactly).
-///
-/// With `W = w·2^z` normalised into `[2^63, 2^64)`, `T` = [`RECIP5_NORMAL`]`[k]` and the
-/// real `X = W·2^(127+L) / 5^k`: the product `P = W·T` satisfies `P < X < P + 2^64` (the
-/// truncation of `T` is below 1, and `W < 2^64`; `X − P` is never 0, as `5^k` does not
-/// divide `2^(127+L)`). `P` lies in `[2^190, 2^192)`; its top 64 bits `H` hold the 53
-/// bits of the result, a rounding bit below them, and `d` (9 or 10) bits more. Unless
-/// those `d` bits and the next 64 bits of `P` are all ones, adding anything below
-/// `2^64` to `P` changes none of the bits kept, so `X` has the same 53 bits and rounding
-/// bit, and a non-zero rest below them: never a tie, so the rounding bit alone decides.
-/// The value is `X · 2^−(127+L+z+k)`.
-#[inline]
-fn div_pow10_by_reciprocal(w: u64, k: usize) -> Option<f64> {
-    const LOW64: u128 = u64::MAX as u128;
-    let z = w.leading_zeros();
-    let wide = u128::from(w << z);
-    let t = RECIP5_NORMAL[k];
-    let high = wide * (t >> 64);
-    let low = wide * (t & LOW64);
-    // P = high·2^64 + low: bits 64..128 of P and the carry into its top 64 bits.
-    let (mid, carry) = (high as u64).overflowing_add((low >> 64) as u64);
-    // P < 2^192, so the top 64 bits cannot overflow.
-    let h = (high >> 64) as u64 + u64::from(carry);
-    // h ≥ 2^62, so it has 63 or 64 bits, of which the top 54 are kept.
-    let drop = 64 - h.leading_zeros() - 54;
-    let rest = h & ((1u64 << drop) - 1);
-    if mid == u64::MAX && rest == (1u64 << drop) - 1 {
-        return None;
-    }
-    let kept = h >> drop;
-    // 53 bits and the rounding bit: the rest is not zero, so a set rounding bit rounds up
-    // (to 2^53 at most, which is still exact).
-    let m = (kept >> 1) + (kept & 1);
-    // X·2^−(127+L+z+k) with X ≈ kept·2^(128+drop) = m·2^(129+drop).
-    let p = 2 + i64::from(drop) - i64::from(POW5_BITS[k]) - i64::from(z) - k as i64;
-    // m ≤ 2^53 converts exactly (as a signed integer: one instruction), and 2^p
-    // (p ≥ −142) is a normal power of two.
-    Some(m as i64 as f64 * f64::from_bits(((p + 1023) as u64) << 52))
-}
-
-/// `w · 10^e` correctly rounded (to nearest, ties to even), for `w < 2^64` and the
-/// exponents handled exactly here; `None` for others.
-///
-/// With `w ≤ 2^53` and `|e| ≤ 22` both factors are exact and one multiplication or
-/// division rounds correctly (Clinger's fast path). Otherwise, for `−27 ≤ e < 0`, a
-/// multiplication by the reciprocal of `5^k` ([`div_pow10_by_reciprocal`]) decides
-/// nearly always; where it cannot, `w / 10^k = (w·2^s / 5^k) · 2^−(s+k)`: the integer
-/// quotient `q` (64 bits) and its remainder decide the rounding of the top 53 bits
-/// exactly.
-fn decimal_to_f64(w: u64, e: i64) -> Option<f64> {
-    if w == 0 {
-        return Some(0.0);
-    }
-    if w <= 1 << 53 && (-22..=22).contains(&e) {
-        let x = w as i64 as f64;
-        let k = e.unsigned_abs() as usize;
-        return Some(if e >= 0 { x * POW10[k] } else { x / POW10[k] });
-    }
-    if !(-(MAX_POW5 as i64)..0).contains(&e) {
-        return None;
-    }
-    let k = e.unsigned_abs() as usize;
-    Some(div_pow10_by_reciprocal(w, k).unwrap_or_else(|| exact_div_pow10(w, k)))
-}
-
-/// `w / 10^k` correctly rounded, for `1 ≤ w < 2^64` and `1 ≤ k ≤ 27`, by an exact
-/// integer division.
-fn exact_div_pow10(w: u64, k: usize) -> f64 {
-    let d = POW5[k];
-    let (lw, ld) = (64 - w.leading_zeros(), 64 - d.leading_zeros());
-    // w ∈ [2^(lw−1), 2^lw), d ∈ [2^(ld−1), 2^ld): the quotient lies in [2^62, 2^64),
-    // and the shifted numerator below 2^126.
-    let s = 63 + ld - lw;
-    let n = u128::from(w) << s;
-    let (q, r) = div_pow5(n, k);
-    let q = q as u64;
-    let drop = 64 - q.leading_zeros() - 53;
-    let m = q >> drop;
-    let rest = q & ((1u64 << drop) - 1);
-    let half = 1u64 << (drop - 1);
-    let up = rest > half || (rest == half && (r != 0 || m & 1 == 1));
-    let m = m + u64::from(up);
-    // m ≤ 2^53 is exact in f64, and 2^p (p ≥ −143) is a normal power of two.
-    let p = i64::from(drop) - i64::from(s) - k as i64;
-    m as i64 as f64 * f64::from_bits(((p + 1023) as u64) << 52)
 }
 
 /// Resolves an OBJ index (1-based, or negative relative to the `defined` entries so
@@ -1536,71 +1266,6 @@ mod tests {
         }
     }
 
-    proptest! {
-        /// The reciprocal division by `5^k` gives the quotient and remainder of `/`
-        /// and `%`, for numerators of every size up to the 126 bits the parser forms.
-        #[test]
-        fn reciprocal_division_matches_integer_division(
-            hi in any::<u64>(),
-            lo in any::<u64>(),
-            bits in 1u32..=126,
-            k in 1usize..=MAX_POW5,
-        ) {
-            let n = ((u128::from(hi) << 64) | u128::from(lo)) >> (128 - bits);
-            let d = u128::from(POW5[k]);
-            prop_assert_eq!(div_pow5(n, k), (n / d, n % d));
-            // Neighbours of multiples of d, where a truncated quotient would be off.
-            let m = (n / d) * d;
-            for x in [m, m.wrapping_sub(1), m + d - 1] {
-                if x < 1 << 126 {
-                    prop_assert_eq!(div_pow5(x, k), (x / d, x % d));
-                }
-            }
-        }
-    }
-
-    proptest! {
-        /// Where the multiplication by the truncated reciprocal decides, it rounds as the
-        /// exact division does: on random significands of every length, and on exact
-        /// decimals and ties (`w` a multiple of `5^k`, where it must leave the decision
-        /// to the division).
-        #[test]
-        fn reciprocal_product_matches_exact_division(
-            w in 1u64..,
-            shift in 0u32..64,
-            k in 1usize..=MAX_POW5,
-            small in 1u64..(1 << 20),
-        ) {
-            let w = (w >> shift).max(1);
-            if let Some(v) = div_pow10_by_reciprocal(w, k) {
-                prop_assert_eq!(v.to_bits(), exact_div_pow10(w, k).to_bits(), "{} / 10^{}", w, k);
-            }
-            if let Some(w) = small.checked_mul(POW5[k]) {
-                for w in [w, w - 1, w + 1] {
-                    if let Some(v) = div_pow10_by_reciprocal(w, k) {
-                        prop_assert_eq!(v.to_bits(), exact_div_pow10(w, k).to_bits(), "{} / 10^{}", w, k);
-                    }
-                }
-            }
-        }
-    }
-
-    /// The reciprocal multiplication leaves few cases to the division: of the
-    /// 17-significant-digit decimals below 1 that `%.17g` writes, it decides nearly all.
-    #[test]
-    fn reciprocal_product_decides_nearly_always() {
-        let mut state = 0x9E37_79B9_7F4A_7C15u64;
-        let mut decided = 0;
-        for _ in 0..10_000 {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            let w = 10_000_000_000_000_000 + state % 90_000_000_000_000_000;
-            decided += usize::from(div_pow10_by_reciprocal(w, 17).is_some());
-        }
-        assert!(decided >= 9_990, "{decided} of 10000");
-    }
-
     #[test]
     fn fast_digit_steps_match_one_digit_at_a_time() {
         for text in [
@@ -1776,30 +1441,6 @@ mod tests {
         fn random_digit_strings_match_the_standard_parser(
             tok in "[-+]?[0-9]{0,21}(\\.[0-9]{0,24})?([eE][-+]?[0-9]{1,3})?",
         ) {
-            prop_assert!(same_as_std(&tok).is_ok(), "{}", same_as_std(&tok).unwrap_err());
-        }
-
-        /// Halfway cases between neighbouring doubles near 2^52, 2^51 and 2^50 (17 to 19
-        /// significant digits, one to three decimals): ties go to even, and one unit in
-        /// the last place either side of a tie decides it.
-        #[test]
-        fn halfway_decimals_round_to_even(m in 0u64..(1 << 52), k in 1u32..4, nudge in 0usize..3) {
-            // (2^55 + 2m + 1) / 2^(k+2) lies halfway between two doubles of [2^(53-k), 2^(54-k)).
-            let num = (1u64 << 55) + 2 * m + 1;
-            let den = 1u64 << (k + 2);
-            let int = num / den;
-            let frac = num % den;
-            // frac / den as an exact decimal of k + 2 digits ... trimmed.
-            let scale = 10u64.pow(k + 2);
-            let mut dec = format!("{int}.{:0width$}", frac * scale / den, width = (k + 2) as usize);
-            while dec.ends_with('0') {
-                dec.pop();
-            }
-            let tok = match nudge {
-                0 => dec,
-                1 => format!("{dec}1"),
-                _ => format!("{}9", &dec[..dec.len() - 1]),
-            };
             prop_assert!(same_as_std(&tok).is_ok(), "{}", same_as_std(&tok).unwrap_err());
         }
 
