@@ -18,33 +18,8 @@
 //! different corners (a hard edge), per-corner normals; when faces name none but there
 //! is exactly one `vn` per `v`, those are taken per vertex; otherwise none.
 //!
-//! # Why not tobj
-//!
-//! The design first read OBJ through `tobj` (with `f64` positions). That crate is still
-//! the independent reference the tests compare against (every OBJ file of the shared
-//! mesh set, triangle for triangle), but it is not the parser: on the 1.1M-vertex,
-//! 2.2M-triangle lens mesh of the `fit` benchmark (115 MB of text) tobj plus
-//! [`Mesh::new`] took about 3.5 times as long as this parser on one core (2.19 s
-//! against 0.63 s measured side by side on a shared 2-core machine at load 7.5, 1.65 s
-//! against 0.49 s at load 5.8), and it cannot use a second core. Even so, in a CPU
-//! profile of `lensfit fit` on that mesh, counting and reading the lines is the largest
-//! part: about 0.25 s of the process's 0.55 s.
-//!
-//! What makes this parser fast, without giving up exactness:
-//! - `v`, `vn` and `f` lines are read in place from the byte buffer (no per-line or
-//!   per-token allocation, no UTF-8 validation of tokens; anything unusual — a
-//!   continued line, a comment, a fourth index part, a malformed number — falls back to
-//!   the general line reader, which also produces the error messages);
-//! - decimals are read by an exact parser (`parse_f64`): up to 19 significant digits
-//!   are gathered eight at a time (SWAR), converted by the exact fast path (Clinger),
-//!   by a multiplication with a 128-bit reciprocal of `5^k` where that provably
-//!   decides the rounding (nearly always; the idea of Eisel and Lemire), or else by an
-//!   exact integer division with round-half-to-even, and anything else goes to
-//!   `str::parse::<f64>`; it is tested bit for bit against `str::parse` (edge cases,
-//!   halfway cases, random digit strings, the shortest and fixed forms of random
-//!   doubles) and the reciprocal against the division;
-//! - the counting pass writes nothing and lets each chunk write its vertices and the
-//!   first triangle of each face straight into the final buffers.
+//! Why this parser and not `tobj` (which stays the tests' independent reference), and
+//! what makes it fast without giving up exactness: `docs/obj.md` in the repository.
 
 use std::fmt::Write as _;
 
