@@ -10,7 +10,7 @@
 # and the shared meshes) and fuzzes for SECONDS. Exits 1 when AFL++ found a crash or a
 # hang, listing the inputs: minimise one with
 #   cargo afl tmin -i CRASH -o fuzz/regressions/TARGET/NAME -- target/release/TARGET
-# and it becomes part of the regression corpus that `cargo test` replays
+# and it becomes part of the regression corpus that `cargo test --release` replays
 # (tests/it/fuzz_corpus.rs).
 #
 # Environment: LENSFIT_SHARED (the shared folder, default ../shared; required when
@@ -49,7 +49,7 @@ fi
 # The targets are built over the dependencies the main build has compiled: lensfit's own
 # crates alone are instrumented (scripts/afl-rustc). FUZZ_PROFILE picks the profile,
 # and with it the build whose dependencies are reused: release (`cargo test --release`,
-# the default) or test (`cargo test`, as CI does).
+# the default, as CI does) or test (`cargo test`).
 profile=${FUZZ_PROFILE:-release}
 case "$profile" in
   release) out=target/release ;;
