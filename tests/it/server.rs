@@ -139,9 +139,9 @@ impl TestServer {
         }
     }
 
-    /// Stops the server; returns how long `serve` took to return.
-    async fn stop(mut self) -> Duration {
-        let t = Instant::now();
+    /// Stops the server and waits for `serve` to return. The 20 s is a liveness guard
+    /// against a hang (ten times the test config's shutdown grace), not a speed claim.
+    async fn stop(mut self) {
         if let Some(tx) = self.stop.take() {
             let _ = tx.send(());
         }
@@ -149,7 +149,6 @@ impl TestServer {
             .await
             .expect("serve returns after shutdown");
         result.expect("serve task").expect("serve result");
-        t.elapsed()
     }
 }
 
@@ -258,7 +257,8 @@ async fn raw(addr: SocketAddr, bytes: &[u8]) -> TcpStream {
 }
 
 /// Reads an HTTP/1.1 response from a raw connection until the server closes it or the
-/// declared body is complete: `(status, body)`.
+/// declared body is complete: `(status, body)`. The 20 s deadline is a liveness guard
+/// against a server that never answers.
 async fn read_raw(s: &TcpStream) -> (u16, String) {
     let mut buf = Vec::new();
     let mut chunk = [0u8; 4096];
@@ -302,7 +302,8 @@ async fn read_raw(s: &TcpStream) -> (u16, String) {
     (status, body)
 }
 
-/// Polls `/healthz` until `pred` holds (at most 10 s).
+/// Polls `/healthz` until `pred` holds; the 10 s is a liveness guard against a state
+/// that never comes.
 async fn wait_for_health(server: &Api, pred: impl Fn(&Value) -> bool) {
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
@@ -722,15 +723,14 @@ async fn a_full_queue_answers_503_at_once() {
     let server = TestServer::start(config).await;
     let stuck = stuck_fit(server.addr).await;
     wait_for_health(&server, |h| h["fits_in_flight"] == 1).await;
-    let t = Instant::now();
     let r = server.fit("", "model/obj", lens_obj()).await;
     assert_eq!(r.status, 503);
     assert_eq!(r.error().0, "unavailable");
     assert_eq!(r.header("retry-after"), Some("1"));
-    assert!(
-        t.elapsed() < Duration::from_secs(5),
-        "shedding must not wait"
-    );
+    // Shedding did not wait for the slot: the request holding it is still in flight
+    // (its body never completes), so the 503 came before any slot was free.
+    let h = server.health().await;
+    assert_eq!(h["fits_in_flight"], 1, "shedding waited for the slot: {h}");
     drop(stuck);
     wait_for_health(&server, |h| h["fits_in_flight"] == 0).await;
     server.assert_healthy().await;
@@ -751,21 +751,42 @@ async fn a_request_over_its_time_is_503_json() {
     server.stop().await;
 }
 
+/// A client that never finishes its body cannot hold the server past the shutdown grace.
+/// The body and request timeouts are set far beyond `stop`'s 20 s liveness guard, so the
+/// grace period is the only thing that can end the request in time: `serve` returning
+/// and the held connection being closed are the events asserted. That shutdown waits
+/// for the requests in flight and answers them is
+/// `faults::sigterm_under_load_finishes_what_is_in_flight_and_exits_0`.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn shutdown_is_graceful_and_bounded() {
+async fn shutdown_is_bounded_by_its_grace_period() {
     let mut config = test_config();
     config.shutdown_grace = Duration::from_millis(500);
+    config.limits.body_timeout = Duration::from_secs(600);
+    config.limits.request_timeout = Duration::from_secs(600);
     let server = TestServer::start(config).await;
     server.assert_healthy().await;
-    let _stuck = stuck_fit(server.addr).await;
+    let stuck = stuck_fit(server.addr).await;
     wait_for_health(&server, |h| h["fits_in_flight"] == 1).await;
-    let took = server.stop().await;
-    // A client that never finishes cannot hold the server past the grace period.
-    assert!(
-        took >= Duration::from_millis(400),
-        "{took:?}: shutdown did not wait for the request"
-    );
-    assert!(took < Duration::from_secs(5), "{took:?}");
+    server.stop().await;
+    // The held request was cut off, not answered: its connection ends (end of file or a
+    // reset) without a byte of response. 20 s is a liveness guard.
+    let closed = tokio::time::timeout(Duration::from_secs(20), async {
+        let mut chunk = [0u8; 1024];
+        loop {
+            if stuck.readable().await.is_err() {
+                return Ok(());
+            }
+            match stuck.try_read(&mut chunk) {
+                Ok(0) => return Ok(()),
+                Ok(n) => return Err(String::from_utf8_lossy(&chunk[..n]).into_owned()),
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+                Err(_) => return Ok(()),
+            }
+        }
+    })
+    .await
+    .expect("the held connection is closed once serve returns");
+    assert_eq!(closed, Ok(()), "the held request was answered");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -801,6 +822,7 @@ async fn the_binary_serves_and_stops_on_sigterm() {
             .status()
             .expect("kill runs");
         assert!(status.success());
+        // A liveness guard: the process must exit, and 10 s bounds a hang.
         let t = Instant::now();
         let code = loop {
             if let Some(code) = child.try_wait().expect("wait") {
@@ -948,12 +970,11 @@ async fn a_render_past_its_deadline_is_503_and_frees_its_slot() {
     let server = TestServer::start(config).await;
     let mut scene = small_scene(512, 512, "exact-lens");
     scene["spp"] = 16.into();
-    let t = Instant::now();
     let r = post_scene(&server, &scene).await;
     assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
+    // Stopped, not finished late: the server words this answer only from the renderer's
+    // `Error::Interrupted`, which a frame that ran to its end never returns.
     assert!(r.error().1.contains("time limit"), "{:?}", r.error());
-    // Stopped, not finished late: a full frame takes far longer than this in any build.
-    assert!(t.elapsed() < Duration::from_secs(10), "{:?}", t.elapsed());
     wait_for_health(&server, |h| h["renders_in_flight"] == 0).await;
     server.assert_healthy().await;
     server.stop().await;

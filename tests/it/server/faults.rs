@@ -35,15 +35,14 @@ fn ply_with_a_huge_empty_element() -> Vec<u8> {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_ply_declaring_a_huge_empty_element_is_answered_at_once() {
+async fn a_ply_declaring_a_huge_empty_element_gets_the_fits_own_422() {
     let server = TestServer::start(test_config()).await;
-    let t = Instant::now();
     let r = server
         .fit("", "model/ply", ply_with_a_huge_empty_element())
         .await;
-    // One flat triangle is read and cannot be fitted: the fit's own 422, not a hang.
+    // One flat triangle is read and cannot be fitted: the fit's own 422. A reader that
+    // walked the 2⁶² empty items would have been answered 503 at the request timeout.
     assert_eq!(r.status, 422, "{}", String::from_utf8_lossy(&r.body));
-    assert!(t.elapsed() < Duration::from_secs(10), "{:?}", t.elapsed());
     both_routes_answer(&server).await;
     server.stop().await;
 }
@@ -278,8 +277,8 @@ async fn tiny_scenes_that_would_take_gigabytes_are_413() {
             "environment texels",
         ),
     ];
+    let limits = lensfit::server::handlers::scene_limits(&test_config().limits);
     for (what, scene, phrase) in cases {
-        let t = Instant::now();
         let r = post_scene(&server, &scene).await;
         assert_eq!(
             r.status,
@@ -288,11 +287,17 @@ async fn tiny_scenes_that_would_take_gigabytes_are_413() {
             String::from_utf8_lossy(&r.body)
         );
         assert!(r.error().1.contains(phrase), "{what}: {:?}", r.error());
-        assert!(
-            t.elapsed() < Duration::from_secs(5),
-            "{what}: {:?}",
-            t.elapsed()
-        );
+        // Refused before anything is built: reading the scene under the server's limits
+        // already fails with the same count, so no tessellation, map or frame is made.
+        let bytes = serde_json::to_vec(&scene).unwrap();
+        let err = lensfit::render::scene::Scene::from_json(
+            &bytes,
+            &limits,
+            &lensfit::render::scene::RefuseFiles,
+        )
+        .err()
+        .unwrap_or_else(|| panic!("{what}: the scene was read"));
+        assert!(err.to_string().contains(phrase), "{what}: {err}");
     }
     both_routes_answer(&server).await;
     server.stop().await;
@@ -496,6 +501,8 @@ fn sigterm_under_load_finishes_what_is_in_flight_and_exits_0() {
         s.write_all(head).expect("the first part");
         open.push((s, rest));
     }
+    // Each 10 s deadline below is a liveness guard against a state that never comes, not
+    // a claim about how soon it comes.
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
         let h = health();
