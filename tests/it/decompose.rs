@@ -438,24 +438,24 @@ fn every_shared_mesh_decomposes() {
     assert!(files.len() >= 10, "{files:?}");
     let budget = Budget::default();
     for path in &files {
-        let what = path.display().to_string();
-        let mesh = lensfit::mesh::load_path(path).unwrap_or_else(|e| panic!("{what}: {e}"));
-        let d = decompose(&mesh, &budget).unwrap_or_else(|e| panic!("{what}: {e}"));
-        assert_partition(&mesh, &d, &what);
-        assert_flags(&d, &budget, &what);
-        assert!(d.domains.len() <= budget.max_domains, "{what}");
+        let file = path.display();
+        let mesh = lensfit::mesh::load_path(path).unwrap_or_else(|e| panic!("{file}: {e}"));
+        let d = decompose(&mesh, &budget).unwrap_or_else(|e| panic!("{file}: {e}"));
         let over = d.domains.iter().filter(|x| !x.meets_budget).count();
         let worst = d
             .domains
             .iter()
             .map(|x| x.error.optical)
             .fold(0.0, f64::max);
-        eprintln!(
-            "{what}: {} triangles, {} domains, {over} over budget (worst {worst:.4} rad), stopped by {}",
+        let what = format!(
+            "{file}: {} triangles, {} domains, {over} over budget (worst {worst:.4} rad), stopped by {}",
             mesh.triangles().len(),
             d.domains.len(),
             d.stopped.name()
         );
+        assert_partition(&mesh, &d, &what);
+        assert_flags(&d, &budget, &what);
+        assert!(d.domains.len() <= budget.max_domains, "{what}");
     }
 }
 
@@ -820,20 +820,17 @@ fn the_lens_models_render_a_mesh_through_its_domains() {
     let exact_split = median_error(&dirs(&scene("exact-lens", split)));
     let paraxial_one = median_error(&dirs(&scene("paraxial-lens", "")));
     let paraxial = median_error(&dirs(&scene("paraxial-lens", split)));
-    eprintln!(
-        "median angle to ray-traced: exact-lens {exact:.2e} (split {exact_split:.2e}), \
+    let medians = format!(
+        "median angle to ray-traced (rad): exact-lens {exact:.2e} (split {exact_split:.2e}), \
          paraxial one lens {paraxial_one:.4}, two domains {paraxial:.4}"
     );
     // exact-lens leaves the glass through the faces its caps lead it to: the mesh
     // itself, to rounding (the ground truth follows every bounce; the z-buffer's entry
     // point is within f32 barycentrics of the tracer's).
-    assert!(exact < 1e-5 && exact_split < 1e-5, "{exact} {exact_split}");
+    assert!(exact < 1e-5 && exact_split < 1e-5, "{medians}");
     // Paraxial through one lens cannot stand for two different ones; through the two
     // domains its own error is left, small for this narrow view.
-    assert!(
-        paraxial < 0.05 && paraxial < paraxial_one,
-        "{paraxial} vs {paraxial_one}"
-    );
+    assert!(paraxial < 0.05 && paraxial < paraxial_one, "{medians}");
     // A budget over the scene's limit is refused, naming the field.
     let json = r#"{"camera": {"position": [0,0,5], "look_at": [0,0,0], "up": [0,1,0], "fov_y_deg": 30, "width": 8, "height": 8},
         "objects": [{"shape": {"mesh": {"obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "domains": {"max_domains": 5000}}}}]}"#;
@@ -878,11 +875,11 @@ fn a_split_mesh_renders_via_reflection_as_directly() {
         let coarse = common::frame_psnr(&direct, &via);
         let (direct, via) = frames(model, 512);
         let fine = common::frame_psnr(&direct, &via);
-        eprintln!(
+        let psnr = format!(
             "{model}, split mesh: via-reflection {coarse:.1} dB at 128², {fine:.1} dB at 512²"
         );
-        assert!(coarse >= 30.0, "{model}: {coarse:.1} dB at 128²");
-        assert!(fine >= coarse + 2.0, "{model}: {coarse:.1} → {fine:.1} dB");
+        assert!(coarse >= 30.0, "{psnr}");
+        assert!(fine >= coarse + 2.0, "{psnr}");
     }
 }
 
