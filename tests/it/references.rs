@@ -361,10 +361,10 @@ fn rounds_to(value: f64, printed: &str) -> bool {
 /// eroded object mask against `*_full.png` with Fresnel and `*_refract_only.png`
 /// without; exit-direction error in degrees on the pixels whose reference path crosses
 /// two surfaces). Asserted:
-/// - every row of README.md's table ([`readme_table`]), each figure to the rounding the README prints it
-///   with: the frames are deterministic (a fixed stratified grid of samples, no random
-///   numbers), so a figure moves only when the renderer does, and then this test's
-///   table is the README's new one;
+/// - every row of README.md's table ([`readme_table`]), each figure to the rounding the
+///   README prints it with: the frames are deterministic (a fixed stratified grid of
+///   samples, no random numbers), so a figure moves only when the renderer does, and
+///   then this test's table is the README's new one;
 /// - `ray-traced` reaches 35 dB in both modes and agrees with `*_dirs.npy` to 0.05° at
 ///   the 95th percentile;
 /// - `paraxial-lens` shows exactly the paraxial model's own error, no more: its mean
@@ -379,7 +379,8 @@ fn rounds_to(value: f64, printed: &str) -> bool {
 ///   drops holds the largest errors); so the quotation, within its rounding, must lie
 ///   between eq. 8's means over those two pixel sets. Measured: 12.35°–13.09°,
 ///   0.982°–1.006° and 0.574°–0.588° (in lensfit's direction-cosine convention the
-///   same pixels give 9.1°, 0.87° and 0.49°, the 24% the quotation once seemed off by).
+///   same pixels give 9.1°, 0.87° and 0.49°: the convention, not the pixels, is why the
+///   quotation stands 24% above lensfit's figure on the sphere).
 #[test]
 fn every_model_against_the_independent_renderer() {
     let mut table = Vec::new();
