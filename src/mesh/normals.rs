@@ -131,146 +131,224 @@ pub fn shading_normals(mesh: &Mesh, options: &NormalOptions) -> Result<Vec<[Vec3
 /// in cache-sized, independent pieces that run in parallel.
 fn smooth(mesh: &Mesh, cos_crease: f64, weighting: NormalWeighting) -> Vec<[Vec3; 3]> {
     let tris = mesh.triangles();
-    let positions = mesh.positions();
     let weld = weld_by_position(mesh);
     let units: Vec<Vec3> = tris
         .par_iter()
         .with_min_len(PAR_MIN_LEN)
         .map(|&t| unit(cross(mesh, t)))
         .collect();
-
-    // Corners by welded vertex: `fan[start[v]..start[v + 1]]`, increasing; `pos[c]` is
-    // where corner `c` sits in `fan`.
-    let nv = weld.len();
-    let mut start = vec![0u32; nv + 1];
-    for t in tris {
-        for &i in t {
-            start[weld[i as usize] as usize + 1] += 1;
-        }
-    }
-    for v in 0..nv {
-        start[v + 1] += start[v];
-    }
-    let mut fill = start.clone();
-    let mut fan = vec![0u32; tris.len() * 3];
-    let mut pos = vec![0u32; tris.len() * 3];
-    for (c, &i) in tris.iter().flatten().enumerate() {
-        let at = &mut fill[weld[i as usize] as usize];
-        fan[*at as usize] = c as u32;
-        pos[c] = *at;
-        *at += 1;
-    }
-    drop(fill);
-
-    let angles: Vec<[f64; 3]> = match weighting {
-        NormalWeighting::Area => Vec::new(),
-        NormalWeighting::Angle => tris
-            .par_iter()
-            .with_min_len(PAR_MIN_LEN)
-            .map(|&t| corner_angles(positions, t))
-            .collect(),
+    let fans = Fans::of(tris, &weld);
+    let smoothing = Smoothing {
+        tris,
+        weld: &weld,
+        units: &units,
+        cos_crease,
+        weights: CornerWeights::new(mesh, &units, weighting),
     };
-    // The weight of corner c = 3t + k.
-    let weight = |c: usize| -> Vec3 {
-        let t = c / 3;
-        match weighting {
-            NormalWeighting::Area => cross(mesh, tris[t]),
-            NormalWeighting::Angle => units[t] * angles.get(t).map_or(0.0, |a| a[c % 3]),
-        }
-    };
-
-    // Per fan position, its corner's normal; fans are cut into runs of vertices, each
-    // run a contiguous share of `fan`.
-    const RUN: usize = 2048;
-    let mut normals = vec![Vec3::zeros(); fan.len()];
-    let mut shares: Vec<(usize, &mut [Vec3])> = Vec::with_capacity(nv.div_ceil(RUN));
-    let mut rest: &mut [Vec3] = &mut normals;
-    for v0 in (0..nv).step_by(RUN) {
-        let v1 = (v0 + RUN).min(nv);
-        let len = (start[v1] - start[v0]) as usize;
-        let (share, tail) = rest.split_at_mut(len);
-        shares.push((v0, share));
-        rest = tail;
-    }
-    let run = |(v0, share): (usize, &mut [Vec3])| {
-        let v1 = (v0 + RUN).min(nv);
-        let base = start[v0] as usize;
-        // Reused per fan: (other vertex, fan index) pairs, union–find parents, sums.
-        let mut ends: Vec<(u32, u32)> = Vec::new();
-        let mut parent: Vec<u32> = Vec::new();
-        let mut sums: Vec<Vec3> = Vec::new();
-        for v in v0..v1 {
-            let (lo, hi) = (start[v] as usize, start[v + 1] as usize);
-            let corners = &fan[lo..hi];
-            let m = corners.len();
-            ends.clear();
-            for (i, &c) in corners.iter().enumerate() {
-                let (t, k) = (c as usize / 3, c as usize % 3);
-                let tri = tris[t];
-                ends.push((weld[tri[(k + 1) % 3] as usize], i as u32));
-                ends.push((weld[tri[(k + 2) % 3] as usize], i as u32));
-            }
-            ends.sort_unstable();
-            parent.clear();
-            parent.extend(0..m as u32);
-            let find = |parent: &mut Vec<u32>, mut x: u32| {
-                while parent[x as usize] != x {
-                    let grand = parent[parent[x as usize] as usize];
-                    parent[x as usize] = grand;
-                    x = grand;
-                }
-                x
-            };
-            let mut j = 0;
-            while j < ends.len() {
-                let x = ends[j].0;
-                let mut e = j + 1;
-                while e < ends.len() && ends[e].0 == x {
-                    e += 1;
-                }
-                // The edge (v, x) is smooth when exactly two triangles share it and
-                // their normals lie within the crease angle.
-                if e - j == 2 {
-                    let (a, b) = (ends[j].1, ends[j + 1].1);
-                    let (ta, tb) = (corners[a as usize] / 3, corners[b as usize] / 3);
-                    if units[ta as usize].dot(&units[tb as usize]) >= cos_crease {
-                        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
-                        if ra != rb {
-                            parent[ra.max(rb) as usize] = ra.min(rb);
-                        }
-                    }
-                }
-                j = e;
-            }
-            sums.clear();
-            sums.resize(m, Vec3::zeros());
-            for (i, &c) in corners.iter().enumerate() {
-                let r = find(&mut parent, i as u32) as usize;
-                sums[r] += weight(c as usize);
-            }
-            for s in sums.iter_mut() {
-                *s = unit(*s);
-            }
-            for (i, &c) in corners.iter().enumerate() {
-                let s = sums[find(&mut parent, i as u32) as usize];
-                // A group whose weights cancel (a needle fan) falls back to the face normal.
-                share[lo - base + i] = if s == Vec3::zeros() {
-                    units[c as usize / 3]
-                } else {
-                    s
-                };
-            }
-        }
-    };
-    if shares.len() == 1 {
-        shares.into_iter().for_each(run);
-    } else {
-        shares.into_par_iter().for_each(run);
-    }
-    pos.par_chunks(3)
+    let normals = smoothing.fan_normals(&fans);
+    fans.pos
+        .par_chunks(3)
         .with_min_len(PAR_MIN_LEN)
         .map(|p| [0, 1, 2].map(|k| normals[p[k] as usize]))
         .collect()
+}
+
+/// Corners by welded vertex: `fan[start[v]..start[v + 1]]`, increasing; `pos[c]` is
+/// where corner `c` sits in `fan`.
+struct Fans {
+    start: Vec<u32>,
+    fan: Vec<u32>,
+    pos: Vec<u32>,
+}
+
+impl Fans {
+    /// The fans of the welded vertices `weld`, by a counting sort of the corners.
+    fn of(tris: &[[u32; 3]], weld: &[u32]) -> Fans {
+        let nv = weld.len();
+        let mut start = vec![0u32; nv + 1];
+        for t in tris {
+            for &i in t {
+                start[weld[i as usize] as usize + 1] += 1;
+            }
+        }
+        for v in 0..nv {
+            start[v + 1] += start[v];
+        }
+        let mut fill = start.clone();
+        let mut fan = vec![0u32; tris.len() * 3];
+        let mut pos = vec![0u32; tris.len() * 3];
+        for (c, &i) in tris.iter().flatten().enumerate() {
+            let at = &mut fill[weld[i as usize] as usize];
+            fan[*at as usize] = c as u32;
+            pos[c] = *at;
+            *at += 1;
+        }
+        Fans { start, fan, pos }
+    }
+
+    /// How many welded vertices there are.
+    fn vertices(&self) -> usize {
+        self.start.len() - 1
+    }
+}
+
+/// The weight of each corner in its group's sum.
+struct CornerWeights<'a> {
+    mesh: &'a Mesh,
+    units: &'a [Vec3],
+    weighting: NormalWeighting,
+    /// Each triangle's interior angles (under [`NormalWeighting::Angle`] only).
+    angles: Vec<[f64; 3]>,
+}
+
+impl<'a> CornerWeights<'a> {
+    fn new(mesh: &'a Mesh, units: &'a [Vec3], weighting: NormalWeighting) -> Self {
+        let angles = match weighting {
+            NormalWeighting::Area => Vec::new(),
+            NormalWeighting::Angle => mesh
+                .triangles()
+                .par_iter()
+                .with_min_len(PAR_MIN_LEN)
+                .map(|&t| corner_angles(mesh.positions(), t))
+                .collect(),
+        };
+        CornerWeights {
+            mesh,
+            units,
+            weighting,
+            angles,
+        }
+    }
+
+    /// The weight of corner `c = 3t + k`.
+    fn of(&self, c: usize) -> Vec3 {
+        let t = c / 3;
+        match self.weighting {
+            NormalWeighting::Area => cross(self.mesh, self.mesh.triangles()[t]),
+            NormalWeighting::Angle => self.units[t] * self.angles.get(t).map_or(0.0, |a| a[c % 3]),
+        }
+    }
+}
+
+/// Per-fan buffers, reused from fan to fan: (other vertex, fan index) pairs, union–find
+/// parents, group sums.
+#[derive(Default)]
+struct FanScratch {
+    ends: Vec<(u32, u32)>,
+    parent: Vec<u32>,
+    sums: Vec<Vec3>,
+}
+
+/// What the smoothing of every fan reads.
+struct Smoothing<'a> {
+    tris: &'a [[u32; 3]],
+    weld: &'a [u32],
+    units: &'a [Vec3],
+    cos_crease: f64,
+    weights: CornerWeights<'a>,
+}
+
+impl Smoothing<'_> {
+    /// Per fan position, its corner's normal; fans are cut into runs of vertices, each
+    /// run a contiguous share of the result, the runs in parallel.
+    fn fan_normals(&self, fans: &Fans) -> Vec<Vec3> {
+        const RUN: usize = 2048;
+        let nv = fans.vertices();
+        let start = &fans.start;
+        let mut normals = vec![Vec3::zeros(); fans.fan.len()];
+        let mut shares: Vec<(usize, &mut [Vec3])> = Vec::with_capacity(nv.div_ceil(RUN));
+        let mut rest: &mut [Vec3] = &mut normals;
+        for v0 in (0..nv).step_by(RUN) {
+            let v1 = (v0 + RUN).min(nv);
+            let len = (start[v1] - start[v0]) as usize;
+            let (share, tail) = rest.split_at_mut(len);
+            shares.push((v0, share));
+            rest = tail;
+        }
+        let run = |(v0, share): (usize, &mut [Vec3])| {
+            let base = start[v0] as usize;
+            let mut scratch = FanScratch::default();
+            for v in v0..(v0 + RUN).min(nv) {
+                let (lo, hi) = (start[v] as usize, start[v + 1] as usize);
+                self.join_fan(
+                    &fans.fan[lo..hi],
+                    &mut scratch,
+                    &mut share[lo - base..hi - base],
+                );
+            }
+        };
+        if shares.len() == 1 {
+            shares.into_iter().for_each(run);
+        } else {
+            shares.into_par_iter().for_each(run);
+        }
+        normals
+    }
+
+    /// The normals of one vertex's fan `corners` into `out`: the corners joined across
+    /// the fan's smooth edges, each group's weights summed in increasing corner order.
+    fn join_fan(&self, corners: &[u32], scratch: &mut FanScratch, out: &mut [Vec3]) {
+        let FanScratch { ends, parent, sums } = scratch;
+        let (tris, weld, units) = (self.tris, self.weld, self.units);
+        let m = corners.len();
+        ends.clear();
+        for (i, &c) in corners.iter().enumerate() {
+            let (t, k) = (c as usize / 3, c as usize % 3);
+            let tri = tris[t];
+            ends.push((weld[tri[(k + 1) % 3] as usize], i as u32));
+            ends.push((weld[tri[(k + 2) % 3] as usize], i as u32));
+        }
+        ends.sort_unstable();
+        parent.clear();
+        parent.extend(0..m as u32);
+        let find = |parent: &mut Vec<u32>, mut x: u32| {
+            while parent[x as usize] != x {
+                let grand = parent[parent[x as usize] as usize];
+                parent[x as usize] = grand;
+                x = grand;
+            }
+            x
+        };
+        let mut j = 0;
+        while j < ends.len() {
+            let x = ends[j].0;
+            let mut e = j + 1;
+            while e < ends.len() && ends[e].0 == x {
+                e += 1;
+            }
+            // The edge (v, x) is smooth when exactly two triangles share it and their
+            // normals lie within the crease angle.
+            if e - j == 2 {
+                let (a, b) = (ends[j].1, ends[j + 1].1);
+                let (ta, tb) = (corners[a as usize] / 3, corners[b as usize] / 3);
+                if units[ta as usize].dot(&units[tb as usize]) >= self.cos_crease {
+                    let (ra, rb) = (find(parent, a), find(parent, b));
+                    if ra != rb {
+                        parent[ra.max(rb) as usize] = ra.min(rb);
+                    }
+                }
+            }
+            j = e;
+        }
+        sums.clear();
+        sums.resize(m, Vec3::zeros());
+        for (i, &c) in corners.iter().enumerate() {
+            let r = find(parent, i as u32) as usize;
+            sums[r] += self.weights.of(c as usize);
+        }
+        for s in sums.iter_mut() {
+            *s = unit(*s);
+        }
+        for (i, &c) in corners.iter().enumerate() {
+            let s = sums[find(parent, i as u32) as usize];
+            // A group whose weights cancel (a needle fan) falls back to the face normal.
+            out[i] = if s == Vec3::zeros() {
+                units[c as usize / 3]
+            } else {
+                s
+            };
+        }
+    }
 }
 
 /// The interior angles of triangle `t` at its three corners: two by the arc cosine of
