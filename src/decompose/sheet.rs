@@ -64,6 +64,30 @@ pub(crate) struct Sheet {
     grid: Grid,
     /// The sheet's triangles.
     tris: Vec<SheetTri>,
+    /// What the exact ray test reads of each, in the same order, packed apart from the
+    /// rest so that a cell's faces are tested from fewer cache lines.
+    tests: Vec<FaceTest>,
+}
+
+/// A sheet triangle as the ray test reads it: a corner, its two edges from it (sheet
+/// frame) and the outward geometric normal (world).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct FaceTest {
+    p0: Vec3,
+    e1: Vec3,
+    e2: Vec3,
+    ng: Vec3,
+}
+
+impl FaceTest {
+    fn of(t: &SheetTri) -> FaceTest {
+        FaceTest {
+            p0: t.p[0],
+            e1: t.p[1] - t.p[0],
+            e2: t.p[2] - t.p[0],
+            ng: t.ng,
+        }
+    }
 }
 
 /// A triangle of a sheet: its corners in the sheet's frame and its shading normals.
@@ -452,19 +476,22 @@ impl Sheet {
         let world = self.rotation.transpose() * u;
         let mut best: Option<Event> = None;
         for &k in items {
-            let Some(tri) = self.tris.get(k as usize) else {
+            let Some(f) = self.tests.get(k as usize) else {
                 continue;
             };
-            if (world.dot(&tri.ng) > 0.0) != leaving {
+            if (world.dot(&f.ng) > 0.0) != leaving {
                 continue;
             }
             let limit = best.map_or(until, |b| b.t);
-            let Some((t, b1, b2)) = ray_triangle(q, u, &tri.p) else {
+            let Some((t, b1, b2)) = ray_triangle(q, u, f) else {
                 continue;
             };
             if !(t >= from && t < limit) {
                 continue;
             }
+            let Some(tri) = self.tris.get(k as usize) else {
+                continue;
+            };
             let n = tri.n[0] * (1.0 - b1 - b2) + tri.n[1] * b1 + tri.n[2] * b2;
             let n = n.try_normalize(0.0).unwrap_or(tri.ng);
             best = Some(Event {
@@ -523,17 +550,16 @@ const WALK: usize = 16;
 const STEPS: usize = 2;
 
 /// Möller–Trumbore in `f64`: `(t, b1, b2)` where the line `q + t·u` crosses the
-/// triangle `p` (barycentrics of its second and third corners), either side.
-fn ray_triangle(q: &Vec3, u: &Vec3, p: &[Vec3; 3]) -> Option<(f64, f64, f64)> {
-    let e1 = p[1] - p[0];
-    let e2 = p[2] - p[0];
+/// triangle `f` (barycentrics of its second and third corners), either side.
+fn ray_triangle(q: &Vec3, u: &Vec3, f: &FaceTest) -> Option<(f64, f64, f64)> {
+    let (e1, e2) = (f.e1, f.e2);
     let pv = u.cross(&e2);
     let det = e1.dot(&pv);
     if det == 0.0 || !det.is_finite() {
         return None;
     }
     let inv = 1.0 / det;
-    let tv = q - p[0];
+    let tv = q - f.p0;
     let b1 = tv.dot(&pv) * inv;
     // A margin of rounding on the edges, so a ray through an edge meets one side.
     let m = -1e-12;
@@ -971,6 +997,7 @@ fn sheet(
         hi: hi + pad,
         cone: normal_cone(&out),
         grid: Grid::new(&out),
+        tests: out.iter().map(FaceTest::of).collect(),
         tris: out,
     })
 }
