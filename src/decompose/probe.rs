@@ -10,7 +10,7 @@
 //! ray out ([`super::sheet::Sheets::leave`]), and the angle between the two final
 //! directions is that probe's error.
 //!
-//! Owns [`View`] and [`Probe`]. Does no IO.
+//! Owns [`View`] and `Probe`. Does no IO.
 
 use rayon::prelude::*;
 

@@ -5,7 +5,7 @@
 //! **sheets**: the faces whose outward normals point against the domain's axis and
 //! those that point along it; a shell has one. A sheet has a cap — the quadric height
 //! field fitted to its faces in the domain's lens frame, a cap with two principal
-//! curvatures ([`Cap`]) — over a grid of its faces across the lens plane. The cap says
+//! curvatures (`Cap`) — over a grid of its faces across the lens plane. The cap says
 //! *where* a ray meets the sheet; the faces listed in the grid cell there (and, a step
 //! or two on, where the plane of the face under the point leads) are tested exactly, so
 //! the ray leaves through a face of the mesh, bent at its interpolated shading normal,

@@ -5,7 +5,7 @@
 //! * [`mirror`]: `M_u = I − 2uuᵀ`, the reflection about the plane with unit normal `u`;
 //!   `M_xy` ([`mirror_xy`]) is the one about the `xy` plane.
 //! * [`euler_zxz`] / [`to_euler_zxz`]: rotations from Euler angles in Goldstein's
-//!   z-x-z convention (the paper's reference [4]) and back, gimbal lock included.
+//!   z-x-z convention (the paper's reference \[4\]) and back, gimbal lock included.
 //!   The matrix is Goldstein's `A = B C D`, which maps world (space) coordinates into
 //!   the rotated (body, here lens) frame; its third row is the lens axis in world
 //!   coordinates. The paper states `R⁻¹_{θ,φ,σ} = R_{−θ,−φ,−σ}`; in z-x-z that holds only

@@ -2,7 +2,7 @@
 //! and pbrt's watertight ray–triangle test in `f64` for the hits themselves.
 //!
 //! The BVH works in `f32` in a normalised frame (mesh bounds centred on the origin,
-//! half-extent 1) on boxes padded by [`BOX_PAD`], and each ray is first clipped to the
+//! half-extent 1) on boxes padded by `BOX_PAD` (10⁻⁴), and each ray is first clipped to the
 //! mesh bounds in `f64`, so the `f32` box tests see numbers of order one whatever
 //! the scene's scale or the ray origin's distance: they can only add candidates,
 //! never lose a hit. Hits, barycentrics, error bounds and the conservative `t > δt`
