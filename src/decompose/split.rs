@@ -108,6 +108,15 @@ struct Outcome {
 }
 
 impl Outcome {
+    /// A probe the caps do not carry (and that followed none of its true path).
+    const UNCARRIED: Outcome = Outcome {
+        angle: CLIP,
+        carried: false,
+        exit: None,
+        reach: 0,
+        blame: None,
+    };
+
     fn clipped(&self) -> f64 {
         if self.carried {
             self.angle.min(CLIP)
@@ -430,13 +439,7 @@ impl Search<'_> {
                     return self.paraxial_outcome(lenses, k);
                 }
                 let Some(p) = self.probes.get(k) else {
-                    return Outcome {
-                        angle: CLIP,
-                        carried: false,
-                        exit: None,
-                        reach: 0,
-                        blame: None,
-                    };
+                    return Outcome::UNCARRIED;
                 };
                 let t = model.leave(&p.entry, &p.inside, MAX_EVENTS as u32 + 1);
                 let got = t.faces.get(..t.events as usize).unwrap_or(&t.faces);
@@ -461,13 +464,7 @@ impl Search<'_> {
     /// error of the domain it enters.
     fn paraxial_outcome(&self, lenses: &DomainLenses, k: usize) -> Outcome {
         let Some(p) = self.probes.get(k) else {
-            return Outcome {
-                angle: CLIP,
-                carried: false,
-                exit: None,
-                reach: 0,
-                blame: None,
-            };
+            return Outcome::UNCARRIED;
         };
         let r = lenses.refract(&p.origin, &p.dir, Model::Paraxial, &TraceOptions::default());
         let carried = r.status == Status::Ok && !r.inside && !r.crossed.is_empty();

@@ -47,6 +47,28 @@ fn run_bounded(args: &[&str], stdout: Stdio) -> (Option<i32>, String) {
     }
 }
 
+/// Renders, from `dir`, an 8 × 8 scene of the one mesh at the relative `path`;
+/// `(exit code, stderr)`.
+fn render_mesh_scene(dir: &Path, path: &str) -> (Option<i32>, String) {
+    let scene = dir.join("scene.json");
+    let json = format!(
+        r#"{{"camera": {{"position": [0, 0, 5], "look_at": [0, 0, 0], "fov_y_deg": 30,
+            "width": 8, "height": 8}},
+            "objects": [{{"shape": {{"mesh": {{"path": "{path}"}}}}}}]}}"#
+    );
+    std::fs::write(&scene, json).unwrap();
+    let out = dir.join("out.png");
+    run_bounded(
+        &[
+            "render",
+            &scene.to_string_lossy(),
+            "-o",
+            &out.to_string_lossy(),
+        ],
+        Stdio::null(),
+    )
+}
+
 #[test]
 fn a_full_disk_on_stdout_is_an_error_not_a_panic() {
     let full = std::fs::OpenOptions::new()
@@ -86,24 +108,7 @@ fn fifos_and_devices_are_refused_without_blocking() {
         assert_eq!(code, Some(65), "{err}");
         assert!(err.contains("not a regular file"), "{err}");
     }
-    let scene = dir.join("scene.json");
-    std::fs::write(
-        &scene,
-        r#"{"camera": {"position": [0,0,5], "look_at": [0,0,0], "fov_y_deg": 30,
-            "width": 8, "height": 8},
-            "objects": [{"shape": {"mesh": {"path": "mesh.obj"}}}]}"#,
-    )
-    .unwrap();
-    let out = dir.join("out.png");
-    let (code, err) = run_bounded(
-        &[
-            "render",
-            &scene.to_string_lossy(),
-            "-o",
-            &out.to_string_lossy(),
-        ],
-        Stdio::null(),
-    );
+    let (code, err) = render_mesh_scene(&dir, "mesh.obj");
     assert_eq!(code, Some(65), "{err}");
     assert!(err.contains("not a regular file"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
@@ -223,26 +228,8 @@ fn an_error_names_its_cause_once() {
     assert_eq!(code, Some(74), "{err}");
     assert_eq!(err.matches("os error 2").count(), 1, "{err}");
     assert_eq!(err.lines().count(), 1, "{err}");
-    let scene = dir.join("scene.json");
-    let bad = dir.join("notes.txt");
-    std::fs::write(&bad, [0xffu8, 0, 1, 2]).unwrap();
-    std::fs::write(
-        &scene,
-        r#"{"camera": {"position": [0, 0, 4], "look_at": [0, 0, 0], "fov_y_deg": 40,
-            "width": 8, "height": 8},
-            "objects": [{"shape": {"mesh": {"path": "notes.txt"}}}]}"#,
-    )
-    .unwrap();
-    let out = dir.join("out.png");
-    let (code, err) = run_bounded(
-        &[
-            "render",
-            &scene.to_string_lossy(),
-            "-o",
-            &out.to_string_lossy(),
-        ],
-        Stdio::null(),
-    );
+    std::fs::write(dir.join("notes.txt"), [0xffu8, 0, 1, 2]).unwrap();
+    let (code, err) = render_mesh_scene(&dir, "notes.txt");
     assert_eq!(code, Some(65), "{err}");
     assert!(err.contains("objects[0].shape.mesh.path"), "{err}");
     assert_eq!(err.matches("unsupported format").count(), 1, "{err}");

@@ -134,23 +134,6 @@ fn nearest<'a>(d: &'a Decomposition, at: &Vec3) -> &'a lensfit::decompose::Domai
         .unwrap()
 }
 
-/// Every domain's curvatures and thickness within 1% of `spec`.
-fn assert_recovers(dom: &lensfit::decompose::Domain, spec: &LensSpec, what: &str) {
-    let l = &dom.fit.lens;
-    assert_eq!(dom.kind, DomainKind::Lens, "{what}");
-    for (name, got, want) in [
-        ("rho1", l.rho1, spec.rho1),
-        ("rho2", l.rho2, spec.rho2),
-        ("thickness", l.thickness, spec.thickness),
-    ] {
-        assert!(
-            rel(got, want) < 0.01,
-            "{what}: {name} = {got}, true {want} (off by {:.3}%)",
-            100.0 * rel(got, want)
-        );
-    }
-}
-
 const LENS_A: LensSpec = LensSpec {
     rho1: 0.5,
     rho2: -0.25,
@@ -208,7 +191,7 @@ fn fused_pair_gives_two_lenses() {
     let a = nearest(&d, &Vec3::new(-1.025, 0.0, 0.0));
     let b = nearest(&d, &Vec3::new(0.825, 0.0, 0.0));
     assert_ne!(a.id, b.id);
-    assert_recovers(a, &LENS_A, "left lens");
+    assert_near(a, &LENS_A, 0.01, "left lens");
     assert_near(b, &LENS_B, 0.15, "right lens");
     assert!(
         d.meets_budget(),
@@ -226,14 +209,14 @@ fn reversed(spec: &LensSpec) -> LensSpec {
     }
 }
 
-/// Like [`assert_recovers`] for a lens whose true axis is `axis` (either sign: the fit
+/// [`assert_near`] within 1% for a lens whose true axis is `axis` (either sign: the fit
 /// orients it by convention), its aperture within 1% too.
 fn assert_recovers_along(dom: &Domain, spec: &LensSpec, axis: &Vec3, what: &str) {
     let l = &dom.fit.lens;
     let along = l.axis().dot(axis);
     assert!(along.abs() > 0.9999, "{what}: axis {:?}", l.axis());
     let want = if along > 0.0 { *spec } else { reversed(spec) };
-    assert_recovers(dom, &want, what);
+    assert_near(dom, &want, 0.01, what);
     assert!(
         rel(l.aperture, spec.aperture) < 0.01,
         "{what}: aperture {} true {}",
@@ -906,6 +889,6 @@ fn a_finely_tessellated_lens_is_one_domain() {
         let what = format!("fine lens at {tolerance}");
         assert_eq!(d.domains.len(), 1, "{what}");
         assert_eq!(d.stopped, Stopped::Budget, "{what}");
-        assert_recovers(&d.domains[0], &spec, &what);
+        assert_near(&d.domains[0], &spec, 0.01, &what);
     }
 }
