@@ -122,6 +122,16 @@ pub fn parse_npy<T: npyz::Deserialize>(bytes: &[u8]) -> std::io::Result<Npy<T>> 
     })
 }
 
+/// A reference's exit directions (`H × W × 3` float32 `.npy`), one `f64` triple a pixel in
+/// row-major order.
+pub fn read_directions(path: &Path) -> Vec<[f64; 3]> {
+    read_npy::<f32>(path)
+        .data
+        .chunks_exact(3)
+        .map(|c| [0, 1, 2].map(|k| f64::from(c[k])))
+        .collect()
+}
+
 /// The `.npy` file at `path`, read through [`parse_npy`]; panics naming the file.
 pub fn read_npy<T: npyz::Deserialize>(path: &Path) -> Npy<T> {
     std::fs::read(path)

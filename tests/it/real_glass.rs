@@ -40,7 +40,6 @@ fn load(name: &str) -> Option<Reference> {
     let read = |p: &Path| std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     let json: serde_json::Value =
         serde_json::from_slice(&read(&dir.join(format!("{name}.json")))).unwrap();
-    let dirs: common::Npy<f32> = common::read_npy(&dir.join(format!("{name}_dirs.npy")));
     let nhits: common::Npy<i16> = common::read_npy(&dir.join(format!("{name}_nhits.npy")));
     let img = image::load_from_memory(&read(&dir.join(format!("{name}_refract_only_mask.png"))))
         .unwrap()
@@ -49,14 +48,11 @@ fn load(name: &str) -> Option<Reference> {
     let mask = Mask::from_luma8(w as usize, h as usize, img.as_raw())
         .unwrap()
         .eroded();
+    let dirs = common::read_directions(&dir.join(format!("{name}_dirs.npy")));
     Some(Reference {
         dir,
         json,
-        dirs: dirs
-            .data
-            .chunks_exact(3)
-            .map(|c| [0, 1, 2].map(|k| f64::from(c[k])))
-            .collect(),
+        dirs,
         nhits: nhits.data,
         mask,
         width: w as usize,

@@ -70,8 +70,8 @@ fn load(name: &'static str) -> Option<Reference> {
     let (w, h, full) = rgb_png(&dir.join(format!("{name}_full.png")));
     let (_, _, refract_only) = rgb_png(&dir.join(format!("{name}_refract_only.png")));
     assert_eq!((w, h), (scene.camera().width, scene.camera().height));
-    let dirs: common::Npy<f32> = common::read_npy(&dir.join(format!("{name}_dirs.npy")));
-    assert_eq!(dirs.shape, vec![h as usize, w as usize, 3]);
+    let dirs = common::read_directions(&dir.join(format!("{name}_dirs.npy")));
+    assert_eq!(dirs.len(), (w * h) as usize);
     let nhits: common::Npy<i16> = common::read_npy(&dir.join(format!("{name}_nhits.npy")));
     assert_eq!(nhits.shape, vec![h as usize, w as usize]);
     Some(Reference {
@@ -81,11 +81,7 @@ fn load(name: &'static str) -> Option<Reference> {
         full_region: eroded_mask(&dir.join(format!("{name}_full_mask.png"))),
         refract_only_region: eroded_mask(&dir.join(format!("{name}_refract_only_mask.png"))),
         refract_only_mask: mask(&dir.join(format!("{name}_refract_only_mask.png"))),
-        dirs: dirs
-            .data
-            .chunks_exact(3)
-            .map(|c| [0, 1, 2].map(|k| f64::from(c[k])))
-            .collect(),
+        dirs,
         nhits: nhits.data,
         scene,
     })

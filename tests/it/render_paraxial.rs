@@ -39,7 +39,6 @@ fn read(path: &Path) -> Vec<u8> {
 /// The reference's exact exit directions and the region the README averages over: the
 /// `refract_only` object mask, not eroded, where the reference path crosses two surfaces.
 fn reference(dir: &Path, name: &str) -> (Vec<[f64; 3]>, Mask) {
-    let dirs: common::Npy<f32> = common::read_npy(&dir.join(format!("{name}_dirs.npy")));
     let nhits: common::Npy<i16> = common::read_npy(&dir.join(format!("{name}_nhits.npy")));
     let img = image::load_from_memory(&read(&dir.join(format!("{name}_refract_only_mask.png"))))
         .unwrap()
@@ -47,11 +46,7 @@ fn reference(dir: &Path, name: &str) -> (Vec<[f64; 3]>, Mask) {
     let (w, h) = (img.width() as usize, img.height() as usize);
     let mask = Mask::from_luma8(w, h, img.as_raw()).unwrap();
     let two = Mask::new(w, h, nhits.data.iter().map(|&n| n == 2).collect()).unwrap();
-    let directions = dirs
-        .data
-        .chunks_exact(3)
-        .map(|c| [0, 1, 2].map(|k| f64::from(c[k])))
-        .collect();
+    let directions = common::read_directions(&dir.join(format!("{name}_dirs.npy")));
     (directions, mask.and(&two).unwrap())
 }
 
