@@ -15,3 +15,4 @@ mod references;
 mod render;
 mod render_paraxial;
 mod server;
+mod web;
