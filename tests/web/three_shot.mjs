@@ -191,7 +191,12 @@ try {
   const problems = [];
   page.on('pageerror', (e) => problems.push(`page error: ${e.message}`));
   page.on('console', (m) => { if (m.type() === 'error') problems.push(`console error: ${m.text()}`); });
-  page.on('requestfailed', (r) => problems.push(`request failed: ${r.url()}`));
+  // A missing file is a 404 (a console error) or a loader error; an aborted duplicate
+  // fetch (net::ERR_ABORTED, as Chromium cancels one the loader no longer needs) is not.
+  page.on('requestfailed', (r) => {
+    const why = r.failure()?.errorText ?? '';
+    if (!why.includes('ERR_ABORTED')) problems.push(`request failed: ${r.url()} (${why})`);
+  });
   await page.goto(`${server.url}/shot.html`);
   await page.waitForFunction(() => window.ready === true, null, { timeout: 30_000 }).catch(() => {
     fail(`the three.js page did not start: ${problems.join('; ') || 'no error reported'}`);
