@@ -488,7 +488,8 @@ fn algebraic_start(s: &Samples, shift: f64, total: f64) -> Result<(f64, f64)> {
     // One pass of raw weighted sums; t and z are of order one and spread over their
     // range, so forming the centred sums from them loses only a digit or so.
     let sums = blocks(s, |us, zs, ws| {
-        let (mut st, mut sz, mut stt, mut stz, mut tmax) = (0.0, 0.0, 0.0, 0.0, 0.0f64);
+        let (mut st, mut sz, mut stt, mut stz, mut szz, mut tmax) =
+            (0.0, 0.0, 0.0, 0.0, 0.0, 0.0f64);
         for ((&u, &z), &w) in us.iter().zip(zs).zip(ws) {
             let z = z - shift;
             let t = u + 0.5 * z * z;
@@ -496,17 +497,19 @@ fn algebraic_start(s: &Samples, shift: f64, total: f64) -> Result<(f64, f64)> {
             sz += w * z;
             stt += w * t * t;
             stz += w * t * z;
+            szz += w * z * z;
             tmax = tmax.max(t.abs());
         }
-        [st, sz, stt, stz, tmax]
+        [st, sz, stt, stz, szz, tmax]
     });
-    let [st, sz, stt, stz, tmax] = sums.iter().fold([0.0; 5], |a, b| {
+    let [st, sz, stt, stz, szz, tmax] = sums.iter().fold([0.0; 6], |a, b| {
         [
             a[0] + b[0],
             a[1] + b[1],
             a[2] + b[2],
             a[3] + b[3],
-            a[4].max(b[4]),
+            a[4] + b[4],
+            a[5].max(b[5]),
         ]
     });
     let (tm, zm) = (st / total, sz / total);
@@ -514,6 +517,14 @@ fn algebraic_start(s: &Samples, shift: f64, total: f64) -> Result<(f64, f64)> {
     let stz = stz - st * zm;
     let limit = 1e-12 * tmax;
     if stt.is_nan() || stt <= limit * limit * total {
+        // One distance from the axis: a ring of points. At one height as well (the
+        // corners of a flat face, square about the axis), the side is that plane: of
+        // the spheres through the ring it is the one its points' plane is, and the
+        // only one a flat face's normals allow.
+        let zvar = (szz / total - zm * zm).max(0.0);
+        if zvar.is_finite() && zvar.sqrt() <= 1e-9 * tmax.sqrt() {
+            return Ok((zm, 0.0));
+        }
         return Err(Error::Unfittable(
             "the points of a side do not determine a sphere (they all lie at one \
              distance from the axis)"
@@ -741,11 +752,29 @@ mod tests {
     }
 
     #[test]
+    fn a_flat_ring_is_a_plane() {
+        // The corners of a square face about the axis (a box's side in a glTF file): all
+        // at one distance from the axis and one height. The triangles between them lie
+        // in their plane, so the side is that plane.
+        let mut ring = Samples::default();
+        for k in 0..4 {
+            let phi = std::f64::consts::FRAC_PI_2 * k as f64 + 0.25;
+            ring.push(&Vec3::new(phi.cos(), phi.sin(), -0.3), 1.0);
+        }
+        let f = fit_side(&ring, &CFG).unwrap();
+        assert_eq!(f.rho, 0.0, "{f:?}");
+        assert!((f.z0 + 0.3).abs() < 1e-15, "{f:?}");
+    }
+
+    #[test]
     fn degenerate_sides_are_typed_errors() {
+        // Two rings of one radius at ±0.5: every sphere through the one misses the other
+        // by the same amount, and no plane holds both.
         let mut ring = Samples::default();
         for k in 0..10 {
             let phi = k as f64;
-            ring.push(&Vec3::new(phi.cos(), phi.sin(), 0.0), 1.0);
+            let z = if k % 2 == 0 { 0.5 } else { -0.5 };
+            ring.push(&Vec3::new(phi.cos(), phi.sin(), z), 1.0);
         }
         assert!(matches!(fit_side(&ring, &CFG), Err(Error::Unfittable(_))));
         let two = cap(0.2, 0.0, 1.0, 2);
