@@ -70,6 +70,34 @@ paths:
             type: string
             pattern: '^\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*,\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*,\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*$'
           example: 0,0,1
+        - name: output
+          in: query
+          description: |
+            What to answer: `json` (the default), the fit JSON; `gltf`, the mesh as a GLB with
+            its lenses written in, as `lensfit fit --write-gltf` writes it (every primitive with a
+            transmissive material gets `KHR_materials_volume.thicknessFactor`, the fitted
+            thickness in the mesh's own coordinates, and its lenses under `extras.lensfit`;
+            `KHR_materials_ior` where the material had none and `ior` is given; an OBJ or PLY mesh
+            becomes clear glass; nothing else of the file changes); `preview`, the lens domains
+            drawn each in its own colour with its axis, as `lensfit fit --preview` draws them
+            (without `tolerance` or `max_domains`, under the default budget).
+          schema:
+            type: string
+            enum: [json, gltf, preview]
+        - name: width
+          in: query
+          description: Width of the preview in pixels (`output=preview` only; default 768). Width × height above the server's `--max-pixels` is a 413.
+          schema:
+            type: integer
+            minimum: 1
+            maximum: 8192
+        - name: height
+          in: query
+          description: Height of the preview in pixels (`output=preview` only; default 576).
+          schema:
+            type: integer
+            minimum: 1
+            maximum: 8192
       requestBody:
         required: true
         description: The mesh file.
@@ -124,6 +152,16 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/FitResponse'
+            model/gltf-binary:
+              schema:
+                type: string
+                format: binary
+              description: '`output=gltf`: the GLB.'
+            image/png:
+              schema:
+                type: string
+                format: binary
+              description: '`output=preview`: the domain preview.'
         '400':
           $ref: '#/components/responses/BadRequest'
         '408':

@@ -253,6 +253,15 @@ struct FitArgs {
     /// with its axis, to this PNG.
     #[arg(long)]
     preview: Option<PathBuf>,
+    /// Also write the mesh with its lenses to this glTF file (`.glb`, or `.gltf` with
+    /// its buffers embedded), and print what was written instead of the whole mesh's
+    /// fit: every transmissive primitive of a glTF input gets
+    /// KHR_materials_volume.thicknessFactor (the fitted thickness, in the mesh's own
+    /// coordinates), its lenses under extras.lensfit, and KHR_materials_ior when the
+    /// file had none and --ior is given; the rest of the file is kept. An OBJ or PLY
+    /// mesh is written as clear glass with those fields.
+    #[arg(long, value_name = "OUT")]
+    write_gltf: Option<PathBuf>,
     /// Largest mesh file read, in bytes.
     #[arg(long, default_value_t = lensfit::files::DEFAULT_MAX_BYTES)]
     max_file_bytes: u64,
@@ -512,28 +521,75 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
         max_domains: args.max_domains,
         assignments: args.assignments,
     };
-    if args.preview.is_some() && request.budget().is_none() {
-        // A preview draws lens domains: split under the default budget.
-        request.max_domains = Some(lensfit::decompose::Budget::DEFAULT_MAX_DOMAINS);
+    if args.preview.is_some() {
+        request = request.with_domains();
     }
     request.validate()?;
-    let (mesh, load_ms) = timed(|| {
+    let container = args
+        .write_gltf
+        .as_deref()
+        .map(lensfit::api::gltf::Container::for_path)
+        .transpose()?;
+    let (loaded, load_ms) = timed(|| {
         let limits = lensfit::mesh::LoadLimits::UNLIMITED;
-        lensfit::mesh::load_path_with(&args.mesh, &limits, args.max_file_bytes)
+        let file = lensfit::mesh::MeshFile::read(&args.mesh, args.max_file_bytes)?;
+        file.load(&limits).map(|mesh| (file, mesh))
     });
-    let mesh = mesh?;
-    let (fitted, fit_ms) = timed(|| request.fit_domains(&mesh));
-    let (response, domains) = fitted?;
-    if let (Some(path), Some(domains)) = (&args.preview, &domains) {
-        let frame = lensfit::render::preview::domain_preview(&mesh, domains, 768, 576)?;
-        std::fs::write(path, frame.png()?)
+    let (file, mesh) = loaded?;
+    if let (Some(path), Some(container)) = (&args.write_gltf, container) {
+        let (written, write_ms) = timed(|| {
+            lensfit::api::gltf::write_file_lenses(
+                &file,
+                &mesh,
+                &request,
+                container,
+                args.max_file_bytes,
+                &lensfit::interrupt::Interrupt::default(),
+            )
+        });
+        let written = written?;
+        std::fs::write(path, &written.bytes)
             .with_context(|| format!("cannot write {}", path.display()))?;
+        let report = &written.report;
+        tracing::info!(
+            path = %path.display(),
+            fitted = report.primitives.len(),
+            skipped = report.skipped.len(),
+            added_materials = report.added_materials,
+            write_ms,
+            "wrote the glTF file"
+        );
+        for s in &report.skipped {
+            tracing::warn!(
+                mesh = s.mesh,
+                primitive = s.primitive,
+                "a transmissive primitive is no lens, left as it was: {}",
+                s.reason
+            );
+        }
+        let mut json = serde_json::to_vec_pretty(report)?;
+        json.push(b'\n');
+        write_stdout(&json)?;
     }
-    let mut json = serde_json::to_vec_pretty(&response)?;
-    json.push(b'\n');
-    write_stdout(&json)?;
+    // The fit of the whole mesh: printed, unless the report of a written file takes
+    // its place, and drawn by --preview.
+    if args.write_gltf.is_none() || args.preview.is_some() {
+        let (fitted, fit_ms) = timed(|| request.fit_domains(&mesh));
+        let (response, domains) = fitted?;
+        if let (Some(path), Some(domains)) = (&args.preview, &domains) {
+            let frame = lensfit::render::preview::domain_preview(&mesh, domains, 768, 576)?;
+            std::fs::write(path, frame.png()?)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+        }
+        if args.write_gltf.is_none() {
+            let mut json = serde_json::to_vec_pretty(&response)?;
+            json.push(b'\n');
+            write_stdout(&json)?;
+        }
+        tracing::debug!(load_ms, fit_ms, "fit timings");
+    }
     let total_ms = start.elapsed().as_secs_f64() * 1e3;
-    tracing::debug!(load_ms, fit_ms, total_ms, "fit timings");
+    tracing::debug!(load_ms, total_ms, "fit done");
     Ok(ExitCode::SUCCESS)
 }
 

@@ -5,5 +5,6 @@
 //! nothing below `api` sees serde.
 
 pub mod fit;
+pub mod gltf;
 pub mod request;
 pub mod trace;

@@ -83,6 +83,18 @@ impl FitRequest {
         })
     }
 
+    /// The request as a domain preview needs it: split into lens domains, under the
+    /// default budget when it names none.
+    pub fn with_domains(self) -> FitRequest {
+        if self.budget().is_some() {
+            return self;
+        }
+        FitRequest {
+            max_domains: Some(Budget::DEFAULT_MAX_DOMAINS),
+            ..self
+        }
+    }
+
     /// The validated fit settings for `mesh` (whose file may name the index).
     pub fn config(&self, mesh: &Mesh) -> Result<FitConfig> {
         self.validate()?;

@@ -66,11 +66,7 @@ fn malformed(message: impl Into<String>) -> Error {
 }
 
 fn load(bytes: &[u8], dir: Option<&Path>, limits: &LoadLimits) -> Result<Mesh> {
-    let (json, blob) = if bytes.starts_with(b"glTF") {
-        split_glb(bytes)?
-    } else {
-        (bytes, None)
-    };
+    let (json, blob) = split_container(bytes)?;
     let root: gl::json::Root =
         gl::json::deserialize::from_slice(json).map_err(|e| malformed(e.to_string()))?;
     check_position_accessors(&root)?;
@@ -139,27 +135,12 @@ fn load(bytes: &[u8], dir: Option<&Path>, limits: &LoadLimits) -> Result<Mesh> {
                 }
                 _ => all_normals = false,
             }
-            let indices: Vec<u32> = match prim.indices() {
-                Some(acc) => read_accessor(&acc, &mut buffers, Dimensions::Scalar, true)?
-                    .into_iter()
-                    .map(|i| i as u32)
-                    .collect(),
-                None => (0..count as u32).collect(),
-            };
             let first_tri = tris.len();
-            push_triangles(&mut tris, &indices, prim.mode(), det < 0.0);
-            for (t, tri) in tris[first_tri..].iter_mut().enumerate() {
-                for i in tri.iter_mut() {
-                    if *i as usize >= count {
-                        return Err(Error::IndexOutOfRange {
-                            triangle: first_tri + t,
-                            index: u64::from(*i),
-                            count,
-                        });
-                    }
-                    *i += base32;
-                }
-            }
+            tris.extend(
+                primitive_triangles(&prim, &mut buffers, count, det < 0.0, first_tri)?
+                    .into_iter()
+                    .map(|t| t.map(|i| i + base32)),
+            );
             if let Some(m) = prim.material().index() {
                 if let Some(slot) = used_materials.get_mut(m) {
                     *slot = true;
@@ -402,6 +383,143 @@ fn push_triangles(out: &mut Vec<[u32; 3]>, idx: &[u32], mode: Mode, flip: bool) 
     }
 }
 
+/// A triangle primitive's triangles, their corners checked against its `count`
+/// vertices (`first` numbers them in errors: the triangles loaded before).
+fn primitive_triangles(
+    prim: &gl::Primitive,
+    buffers: &mut Buffers,
+    count: usize,
+    flip: bool,
+    first: usize,
+) -> Result<Vec<[u32; 3]>> {
+    let indices: Vec<u32> = match prim.indices() {
+        Some(acc) => read_accessor(&acc, buffers, Dimensions::Scalar, true)?
+            .into_iter()
+            .map(|i| i as u32)
+            .collect(),
+        None => (0..count as u32).collect(),
+    };
+    let mut tris = Vec::new();
+    push_triangles(&mut tris, &indices, prim.mode(), flip);
+    for (t, tri) in tris.iter().enumerate() {
+        if let Some(&i) = tri.iter().find(|&&i| i as usize >= count) {
+            return Err(Error::IndexOutOfRange {
+                triangle: first + t,
+                index: u64::from(i),
+                count,
+            });
+        }
+    }
+    Ok(tris)
+}
+
+/// Whether a material lets light through (`KHR_materials_transmission` with a positive
+/// factor, or `KHR_materials_volume`): the materials lensfit fits lenses for.
+fn transmissive(m: &gl::Material) -> bool {
+    m.transmission()
+        .is_some_and(|t| t.transmission_factor() > 0.0)
+        || m.volume().is_some()
+}
+
+/// A glTF file split into its JSON text and its GLB `BIN` chunk (none for `.gltf`
+/// JSON).
+pub fn split_container(bytes: &[u8]) -> Result<(&[u8], Option<&[u8]>)> {
+    if bytes.starts_with(b"glTF") {
+        split_glb(bytes)
+    } else {
+        Ok((bytes, None))
+    }
+}
+
+/// One triangle primitive with a transmissive material, in its mesh's own coordinates
+/// (no node transform: the space `KHR_materials_volume` measures thickness in).
+#[derive(Debug)]
+pub struct TransmissivePrimitive {
+    /// Index of its mesh in the file.
+    pub mesh: usize,
+    /// Index of the primitive in that mesh.
+    pub primitive: usize,
+    /// Index of its material.
+    pub material: usize,
+    /// The material's `KHR_materials_ior`, when it has one.
+    pub ior: Option<f64>,
+    /// Its triangles, untransformed, or why they are not a mesh (all degenerate, say).
+    pub geometry: Result<Mesh>,
+}
+
+/// Every triangle primitive of the file whose material is transmissive
+/// (`KHR_materials_transmission` with a positive factor, or `KHR_materials_volume`), in
+/// mesh order, each in its mesh's own coordinates, whether or not a node uses it.
+/// Buffers are read as [`load_bytes`] reads them (side-car files relative to `dir`
+/// when given); `limits` bound their vertices and triangles together.
+///
+/// Errors: those of [`load_bytes`], but for [`Mesh::new`]'s, which stay with their
+/// primitive.
+pub fn transmissive_primitives(
+    bytes: &[u8],
+    dir: Option<&Path>,
+    limits: &LoadLimits,
+) -> Result<Vec<TransmissivePrimitive>> {
+    let (json, blob) = split_container(bytes)?;
+    let root: gl::json::Root =
+        gl::json::deserialize::from_slice(json).map_err(|e| malformed(e.to_string()))?;
+    check_position_accessors(&root)?;
+    let doc = gl::Document::from_json(root).map_err(|e| malformed(e.to_string()))?;
+    let chosen: Vec<(usize, gl::Primitive, usize)> = doc
+        .meshes()
+        .flat_map(|m| m.primitives().map(move |p| (m.index(), p)))
+        .filter_map(|(m, p)| {
+            let material = p.material();
+            let index = material.index()?;
+            (transmissive(&material) && primitive_counts(&p).is_some()).then_some((m, p, index))
+        })
+        .collect();
+    let (mut vertices, mut triangles) = (0u64, 0u64);
+    for (_, prim, _) in &chosen {
+        if let Some((v, t)) = primitive_counts(prim) {
+            vertices = vertices.saturating_add(v);
+            triangles = triangles.saturating_add(t);
+        }
+    }
+    limits.check_vertices(vertices)?;
+    limits.check_triangles(triangles)?;
+    let mut buffers = Buffers {
+        data: vec![None; doc.buffers().len()],
+        blob,
+        dir,
+        input_len: bytes.len(),
+    };
+    let mut out = Vec::with_capacity(chosen.len());
+    for (mesh_index, prim, material) in chosen {
+        let Some(position_acc) = prim.get(&gl::Semantic::Positions) else {
+            continue;
+        };
+        let raw = read_accessor(&position_acc, &mut buffers, Dimensions::Vec3, false)?;
+        let positions: Vec<Vec3> = raw
+            .chunks_exact(3)
+            .map(|p| Vec3::new(p[0], p[1], p[2]))
+            .collect();
+        let tris = primitive_triangles(&prim, &mut buffers, positions.len(), false, 0)?;
+        let ior = prim.material().ior().map(f64::from);
+        out.push(TransmissivePrimitive {
+            mesh: mesh_index,
+            primitive: prim.index(),
+            material,
+            ior,
+            geometry: Mesh::new(positions, tris).map(|m| m.with_ior(ior)),
+        });
+    }
+    Ok(out)
+}
+
+/// A side-car file of a glTF file in `dir` (a buffer or an image URI), read whole up to
+/// `max_bytes`, under the rules of [`crate::mesh::load_path_with`]: a relative path
+/// inside the folder, links resolved, regular files only.
+pub fn read_sidecar(dir: &Path, uri: &str, max_bytes: u64) -> Result<Vec<u8>> {
+    let path = inside(dir, &sidecar_path(dir, uri)?, uri)?;
+    crate::files::read_regular(&path, max_bytes)
+}
+
 /// The index of refraction the file's materials name (see the module docs). A used
 /// material's `KHR_materials_ior` that is not a finite number of at least 1 is an
 /// [`Error::Parse`] naming it, never silently replaced by the default.
@@ -421,12 +539,7 @@ fn default_ior(doc: &gl::Document, used: &[bool]) -> Result<Option<f64>> {
             )));
         }
     }
-    let transmissive = |m: &&gl::Material| {
-        m.transmission()
-            .is_some_and(|t| t.transmission_factor() > 0.0)
-            || m.volume().is_some()
-    };
-    if let Some(m) = used.iter().find(transmissive) {
+    if let Some(m) = used.iter().find(|m| transmissive(m)) {
         return Ok(Some(m.ior().map_or(1.5, f64::from)));
     }
     Ok(used.iter().find_map(|m| m.ior()).map(f64::from))

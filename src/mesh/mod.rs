@@ -629,22 +629,53 @@ pub fn load_path(path: &Path) -> Result<Mesh> {
 /// at most `max_file_bytes` ([`crate::files::read_regular`]; over it is
 /// [`Error::TooLarge`] of `"file bytes"`).
 pub fn load_path_with(path: &Path, limits: &LoadLimits, max_file_bytes: u64) -> Result<Mesh> {
-    let bytes = crate::files::read_regular(path, max_file_bytes)?;
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
-    let format = Format::from_extension(ext)
-        .or_else(|| Format::sniff(&bytes))
-        .ok_or_else(|| {
-            Error::UnsupportedFormat(format!(
-                "{}: unknown mesh extension {ext:?} and unrecognised contents",
-                path.display()
-            ))
-        })?;
-    match format {
-        Format::Gltf | Format::Glb => {
-            let dir = path.parent().unwrap_or_else(|| Path::new("."));
-            gltf::load_with_dir(&bytes, dir, limits)
+    MeshFile::read(path, max_file_bytes)?.load(limits)
+}
+
+/// A mesh file read into memory, with its format and folder (where a `.gltf` file's
+/// side-car buffers are).
+#[derive(Clone, Debug)]
+pub struct MeshFile {
+    /// The file's bytes.
+    pub bytes: Vec<u8>,
+    /// Its format, by extension, else by [`Format::sniff`].
+    pub format: Format,
+    /// Its folder.
+    pub dir: std::path::PathBuf,
+}
+
+impl MeshFile {
+    /// Reads the file at `path`, at most `max_file_bytes` of it (see [`load_path_with`]).
+    pub fn read(path: &Path, max_file_bytes: u64) -> Result<MeshFile> {
+        let bytes = crate::files::read_regular(path, max_file_bytes)?;
+        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+        let format = Format::from_extension(ext)
+            .or_else(|| Format::sniff(&bytes))
+            .ok_or_else(|| {
+                Error::UnsupportedFormat(format!(
+                    "{}: unknown mesh extension {ext:?} and unrecognised contents",
+                    path.display()
+                ))
+            })?;
+        let dir = path
+            .parent()
+            .unwrap_or_else(|| Path::new("."))
+            .to_path_buf();
+        Ok(MeshFile { bytes, format, dir })
+    }
+
+    /// Whether it is glTF (JSON or GLB).
+    pub fn is_gltf(&self) -> bool {
+        matches!(self.format, Format::Gltf | Format::Glb)
+    }
+
+    /// Parses it under `limits` (see [`load_path_with`]).
+    pub fn load(&self, limits: &LoadLimits) -> Result<Mesh> {
+        if self.is_gltf() {
+            gltf::load_with_dir(&self.bytes, &self.dir, limits)
+        } else {
+            load_bytes_with(&self.bytes, self.format, limits)
         }
-        _ => load_bytes_with(&bytes, format, limits),
     }
 }
 

@@ -1,11 +1,15 @@
 //! Mesh writers: Wavefront OBJ text and binary glTF (GLB), to bytes in memory.
 //!
-//! Owns [`write_glb`] (a minimal valid GLB written by hand: one JSON chunk and one BIN chunk holding
-//! `f32` positions and `u32` indices, `POSITION` with its `min`/`max`, and the mesh's
-//! index of refraction as `KHR_materials_ior` when it has one). Writing files is the
-//! caller's business; nothing here touches the file system. [`write_obj`] (positions
-//! at full `f64` round-trip precision) is the OBJ loader's counterpart in
-//! [`crate::mesh::obj`], re-exported here.
+//! Owns [`write_glb`] and [`write_glass_glb`] (a minimal valid GLB: one JSON chunk,
+//! built with the `gltf` crate's JSON types, and one BIN chunk holding `f32` positions
+//! and `u32` indices, `POSITION` with its `min`/`max`, and the mesh's index of
+//! refraction as `KHR_materials_ior` when it has one), and the GLB container itself
+//! ([`glb_container`]). Writing files is the caller's business; nothing here touches the
+//! file system. [`write_obj`] (positions at full `f64` round-trip precision) is the OBJ
+//! loader's counterpart in [`crate::mesh::obj`], re-exported here.
+
+use ::gltf::json as gj;
+use gj::validation::{Checked, USize64};
 
 use crate::mesh::Mesh;
 
@@ -16,16 +20,14 @@ pub use crate::mesh::obj::write_obj;
 const GLB_MAGIC: u32 = 0x4654_6C67; // "glTF"
 const CHUNK_JSON: u32 = 0x4E4F_534A; // "JSON"
 const CHUNK_BIN: u32 = 0x004E_4942; // "BIN\0"
-const FLOAT: u32 = 5126;
-const UNSIGNED_INT: u32 = 5125;
-const ARRAY_BUFFER: u32 = 34962;
-const ELEMENT_ARRAY_BUFFER: u32 = 34963;
 
 /// The mesh as a binary glTF 2.0 file: one scene, one node, one triangle primitive.
 ///
 /// Positions are stored as `f32` (the only type glTF allows for `POSITION`), so
 /// coordinates keep about 7 significant digits; write OBJ when every digit matters.
-/// The accessor's `min`/`max` are the exact bounds of the stored `f32` values.
+/// The accessor's `min`/`max` are the exact bounds of the stored `f32` values. The
+/// primitive has a material only when the mesh names an index of refraction
+/// (`KHR_materials_ior`, with glTF's default surface otherwise).
 ///
 /// ```
 /// use lensfit::mesh::{r#gen, write::write_glb};
@@ -34,6 +36,51 @@ const ELEMENT_ARRAY_BUFFER: u32 = 34963;
 /// assert_eq!(u32::from_le_bytes([glb[8], glb[9], glb[10], glb[11]]) as usize, glb.len());
 /// ```
 pub fn write_glb(mesh: &Mesh) -> Vec<u8> {
+    let material = mesh.ior().map(|ior| gj::Material {
+        extensions: Some(gj::extensions::material::Material {
+            ior: Some(ior_extension(ior)),
+            ..Default::default()
+        }),
+        ..Default::default()
+    });
+    glb_of(mesh, material)
+}
+
+/// The mesh as a GLB whose one material is clear glass for the glTF transmission
+/// viewers: `KHR_materials_transmission` at 1, metallic 0, roughness 0, and the mesh's
+/// index of refraction (`KHR_materials_ior`) when it has one. The thickness
+/// (`KHR_materials_volume`) is the fit's to write ([`crate::api::gltf`]).
+pub fn write_glass_glb(mesh: &Mesh) -> Vec<u8> {
+    use gj::extensions::material as ext;
+    let material = gj::Material {
+        name: Some("lensfit glass".to_string()),
+        pbr_metallic_roughness: gj::material::PbrMetallicRoughness {
+            metallic_factor: gj::material::StrengthFactor(0.0),
+            roughness_factor: gj::material::StrengthFactor(0.0),
+            ..Default::default()
+        },
+        extensions: Some(ext::Material {
+            transmission: Some(ext::Transmission {
+                transmission_factor: ext::TransmissionFactor(1.0),
+                ..Default::default()
+            }),
+            ior: mesh.ior().map(ior_extension),
+            ..Default::default()
+        }),
+        ..Default::default()
+    };
+    glb_of(mesh, Some(material))
+}
+
+/// `KHR_materials_ior` with the index `ior`.
+pub(crate) fn ior_extension(ior: f64) -> gj::extensions::material::Ior {
+    gj::extensions::material::Ior {
+        ior: gj::extensions::material::IndexOfRefraction(ior as f32),
+        ..Default::default()
+    }
+}
+
+fn glb_of(mesh: &Mesh, material: Option<gj::Material>) -> Vec<u8> {
     let positions: Vec<[f32; 3]> = mesh
         .positions()
         .iter()
@@ -59,52 +106,147 @@ pub fn write_glb(mesh: &Mesh) -> Vec<u8> {
         }
     }
     let index_bytes = bin.len() - position_bytes;
-    let list = |v: [f32; 3]| format!("[{},{},{}]", v[0], v[1], v[2]);
-    let (material, materials) = match mesh.ior() {
-        Some(ior) => (
-            ",\"material\":0".to_string(),
-            format!(
-                ",\"materials\":[{{\"extensions\":{{\"KHR_materials_ior\":{{\"ior\":{ior}}}}}}}],\
-                 \"extensionsUsed\":[\"KHR_materials_ior\"]"
-            ),
-        ),
-        None => (String::new(), String::new()),
+
+    let mut root = gj::Root {
+        asset: gj::Asset {
+            generator: Some("lensfit".to_string()),
+            ..Default::default()
+        },
+        ..Default::default()
     };
-    let json = format!(
-        "{{\"asset\":{{\"version\":\"2.0\",\"generator\":\"lensfit\"}},\
-         \"scene\":0,\"scenes\":[{{\"nodes\":[0]}}],\"nodes\":[{{\"mesh\":0}}],\
-         \"meshes\":[{{\"primitives\":[{{\"attributes\":{{\"POSITION\":0}},\"indices\":1,\"mode\":4{material}}}]}}],\
-         \"buffers\":[{{\"byteLength\":{total}}}],\
-         \"bufferViews\":[\
-         {{\"buffer\":0,\"byteOffset\":0,\"byteLength\":{position_bytes},\"byteStride\":12,\"target\":{ARRAY_BUFFER}}},\
-         {{\"buffer\":0,\"byteOffset\":{position_bytes},\"byteLength\":{index_bytes},\"target\":{ELEMENT_ARRAY_BUFFER}}}],\
-         \"accessors\":[\
-         {{\"bufferView\":0,\"componentType\":{FLOAT},\"count\":{vertices},\"type\":\"VEC3\",\"min\":{min},\"max\":{max}}},\
-         {{\"bufferView\":1,\"componentType\":{UNSIGNED_INT},\"count\":{indices},\"type\":\"SCALAR\"}}]\
-         {materials}}}",
-        total = bin.len(),
-        vertices = positions.len(),
-        indices = mesh.triangles().len() * 3,
-        min = list(min),
-        max = list(max),
+    let buffer = root.push(gj::Buffer {
+        byte_length: USize64::from(bin.len()),
+        name: None,
+        uri: None,
+        extensions: None,
+        extras: Default::default(),
+    });
+    let view = |root: &mut gj::Root, offset: usize, length: usize, stride, target| {
+        root.push(gj::buffer::View {
+            buffer,
+            byte_length: USize64::from(length),
+            byte_offset: Some(USize64::from(offset)),
+            byte_stride: stride,
+            name: None,
+            target: Some(Checked::Valid(target)),
+            extensions: None,
+            extras: Default::default(),
+        })
+    };
+    let position_view = view(
+        &mut root,
+        0,
+        position_bytes,
+        Some(gj::buffer::Stride(12)),
+        gj::buffer::Target::ArrayBuffer,
     );
-    let mut json = json.into_bytes();
-    while json.len() % 4 != 0 {
-        json.push(b' ');
-    }
-    while bin.len() % 4 != 0 {
-        bin.push(0);
-    }
-    let total = 12 + 8 + json.len() + 8 + bin.len();
+    let index_view = view(
+        &mut root,
+        position_bytes,
+        index_bytes,
+        None,
+        gj::buffer::Target::ElementArrayBuffer,
+    );
+    let accessor =
+        |view, count: usize, component, ty, bounds: Option<([f32; 3], [f32; 3])>| gj::Accessor {
+            buffer_view: Some(view),
+            byte_offset: None,
+            count: USize64::from(count),
+            component_type: Checked::Valid(gj::accessor::GenericComponentType(component)),
+            extensions: None,
+            extras: Default::default(),
+            type_: Checked::Valid(ty),
+            min: bounds.map(|(lo, _)| serde_json::json!(lo)),
+            max: bounds.map(|(_, hi)| serde_json::json!(hi)),
+            name: None,
+            normalized: false,
+            sparse: None,
+        };
+    let position = root.push(accessor(
+        position_view,
+        positions.len(),
+        gj::accessor::ComponentType::F32,
+        gj::accessor::Type::Vec3,
+        Some((min, max)),
+    ));
+    let indices = root.push(accessor(
+        index_view,
+        mesh.triangles().len() * 3,
+        gj::accessor::ComponentType::U32,
+        gj::accessor::Type::Scalar,
+        None,
+    ));
+    let material = material.map(|m| {
+        let used: Vec<String> = m
+            .extensions
+            .iter()
+            .flat_map(|e| {
+                let mut names = Vec::new();
+                if e.transmission.is_some() {
+                    names.push("KHR_materials_transmission".to_string());
+                }
+                if e.ior.is_some() {
+                    names.push("KHR_materials_ior".to_string());
+                }
+                names
+            })
+            .collect();
+        root.extensions_used.extend(used);
+        root.push(m)
+    });
+    let primitive = gj::mesh::Primitive {
+        attributes: [(Checked::Valid(gj::mesh::Semantic::Positions), position)].into(),
+        extensions: None,
+        extras: Default::default(),
+        indices: Some(indices),
+        material,
+        mode: Checked::Valid(gj::mesh::Mode::Triangles),
+        targets: None,
+    };
+    let gl_mesh = root.push(gj::Mesh {
+        extensions: None,
+        extras: Default::default(),
+        name: None,
+        primitives: vec![primitive],
+        weights: None,
+    });
+    let node = root.push(gj::Node {
+        mesh: Some(gl_mesh),
+        ..Default::default()
+    });
+    let scene = root.push(gj::Scene {
+        extensions: None,
+        extras: Default::default(),
+        name: None,
+        nodes: vec![node],
+    });
+    root.scene = Some(scene);
+    // Every value above is finite (f32 positions of a validated mesh), which is all
+    // the serialiser can refuse.
+    let json = root.to_vec().unwrap_or_default();
+    glb_container(&json, Some(&bin))
+}
+
+/// A GLB container: the JSON chunk padded with spaces and the optional BIN chunk padded
+/// with zeros to four bytes, as the specification requires.
+pub(crate) fn glb_container(json: &[u8], bin: Option<&[u8]>) -> Vec<u8> {
+    let pad = |n: usize| (4 - n % 4) % 4;
+    let json_len = json.len() + pad(json.len());
+    let bin_len = bin.map(|b| b.len() + pad(b.len()));
+    let total = 12 + 8 + json_len + bin_len.map_or(0, |n| 8 + n);
     let mut out = Vec::with_capacity(total);
-    for word in [GLB_MAGIC, 2, total as u32, json.len() as u32, CHUNK_JSON] {
+    for word in [GLB_MAGIC, 2, total as u32, json_len as u32, CHUNK_JSON] {
         out.extend_from_slice(&word.to_le_bytes());
     }
-    out.extend_from_slice(&json);
-    for word in [bin.len() as u32, CHUNK_BIN] {
-        out.extend_from_slice(&word.to_le_bytes());
+    out.extend_from_slice(json);
+    out.resize(out.len() + pad(json.len()), b' ');
+    if let (Some(bin), Some(bin_len)) = (bin, bin_len) {
+        for word in [bin_len as u32, CHUNK_BIN] {
+            out.extend_from_slice(&word.to_le_bytes());
+        }
+        out.extend_from_slice(bin);
+        out.resize(out.len() + pad(bin.len()), 0);
     }
-    out.extend_from_slice(&bin);
     out
 }
 

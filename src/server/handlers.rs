@@ -36,11 +36,57 @@ struct FitQuery {
     tolerance: Option<f64>,
     max_domains: Option<usize>,
     incident: Option<String>,
+    output: Option<String>,
+    width: Option<u32>,
+    height: Option<u32>,
 }
 
-/// The validated fit parameters of a request.
+/// What `POST /v1/lenses` answers (`?output=`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FitOutput {
+    /// The `fit` JSON (the default).
+    Json,
+    /// The mesh as a GLB with its lenses written in (`lensfit fit --write-gltf`).
+    Gltf,
+    /// The domain preview of `lensfit fit --preview`, a PNG of this size.
+    Preview {
+        /// Width in pixels.
+        width: u32,
+        /// Height in pixels.
+        height: u32,
+    },
+}
+
+impl FitOutput {
+    /// The preview's size when the query gives none (the CLI's).
+    pub const PREVIEW_SIZE: (u32, u32) = (768, 576);
+
+    fn content_type(self) -> &'static str {
+        match self {
+            FitOutput::Json => "application/json",
+            FitOutput::Gltf => "model/gltf-binary",
+            FitOutput::Preview { .. } => "image/png",
+        }
+    }
+
+    /// The bytes that tell outputs apart in the cache key.
+    fn key(self) -> Vec<u8> {
+        match self {
+            FitOutput::Json => vec![b'j'],
+            FitOutput::Gltf => vec![b'g'],
+            FitOutput::Preview { width, height } => {
+                let mut k = vec![b'p'];
+                k.extend_from_slice(&width.to_le_bytes());
+                k.extend_from_slice(&height.to_le_bytes());
+                k
+            }
+        }
+    }
+}
+
+/// The validated fit parameters of a request, and what to answer.
 #[derive(Debug)]
-pub struct FitParams(pub FitRequest);
+pub struct FitParams(pub FitRequest, pub FitOutput);
 
 impl<S: Send + Sync> FromRequestParts<S> for FitParams {
     type Rejection = ApiError;
@@ -56,7 +102,35 @@ impl<S: Send + Sync> FromRequestParts<S> for FitParams {
             ..FitRequest::default()
         };
         request.validate()?;
-        Ok(FitParams(request))
+        let output = match (q.output.as_deref(), q.width, q.height) {
+            (None | Some("json"), None, None) => FitOutput::Json,
+            (Some("gltf"), None, None) => FitOutput::Gltf,
+            (Some("preview"), w, h) => {
+                let (dw, dh) = FitOutput::PREVIEW_SIZE;
+                let (width, height) = (w.unwrap_or(dw), h.unwrap_or(dh));
+                for (name, v) in [("width", width), ("height", height)] {
+                    if v == 0 || v > render::preview::MAX_PREVIEW_SIZE {
+                        return Err(ApiError::bad_request(format!(
+                            "invalid {name}: must be 1..={} pixels, got {v}",
+                            render::preview::MAX_PREVIEW_SIZE
+                        )));
+                    }
+                }
+                FitOutput::Preview { width, height }
+            }
+            (None | Some("json" | "gltf"), _, _) => {
+                return Err(ApiError::bad_request(
+                    "invalid query: width and height are the preview's size; they need \
+                     output=preview",
+                ));
+            }
+            (Some(other), _, _) => {
+                return Err(ApiError::bad_request(format!(
+                    "invalid output: {other:?}; expected json, gltf or preview"
+                )));
+            }
+        };
+        Ok(FitParams(request, output))
     }
 }
 
@@ -143,7 +217,7 @@ where
 pub async fn fit_lenses(
     State(app): State<Arc<AppState>>,
     FitTicket(ticket): FitTicket,
-    FitParams(request): FitParams,
+    FitParams(request, output): FitParams,
     headers: HeaderMap,
     body: Body,
 ) -> Result<Response, ApiError> {
@@ -164,7 +238,18 @@ pub async fn fit_lenses(
     .await?;
     let bytes = body.bytes.clone();
     let format = Format::detect(content_type, &bytes)?;
-    let key = app.cache.key(&[&fit_key_parts(format, &request), &bytes]);
+    if let FitOutput::Preview { width, height } = output
+        && u64::from(width) * u64::from(height) > app.limits.max_pixels
+    {
+        return Err(ApiError::from(Error::TooLarge {
+            what: "pixels",
+            got: u64::from(width) * u64::from(height),
+            limit: app.limits.max_pixels,
+        }));
+    }
+    let key = app
+        .cache
+        .key(&[&fit_key_parts(format, &request), &output.key(), &bytes]);
     let load_limits = LoadLimits {
         max_vertices: app.limits.max_vertices,
         max_triangles: app.limits.max_triangles,
@@ -177,11 +262,7 @@ pub async fn fit_lenses(
             run_blocking(move || {
                 let _held = (slot, ticket, body);
                 interrupt.check()?;
-                let mesh = mesh::load_bytes_with(&bytes, format, &load_limits)?;
-                let (response, _) = request.fit_domains_until(&mesh, &interrupt)?;
-                let json = serde_json::to_vec(&response)
-                    .map_err(|e| ApiError::internal(format!("serialising the fit: {e}")))?;
-                Ok(Bytes::from(json))
+                answer(&bytes, format, request, output, &load_limits, &interrupt).map(Bytes::from)
             })
             .await
         })
@@ -194,7 +275,7 @@ pub async fn fit_lenses(
         [
             (
                 header::CONTENT_TYPE,
-                HeaderValue::from_static("application/json"),
+                HeaderValue::from_static(output.content_type()),
             ),
             (
                 header::HeaderName::from_static(CACHE_HEADER),
@@ -204,6 +285,48 @@ pub async fn fit_lenses(
         json,
     )
         .into_response())
+}
+
+/// The answer of `POST /v1/lenses` for one output, on the blocking pool.
+fn answer(
+    bytes: &[u8],
+    format: Format,
+    request: FitRequest,
+    output: FitOutput,
+    limits: &LoadLimits,
+    stop: &Interrupt,
+) -> Result<Vec<u8>, ApiError> {
+    use crate::api::gltf::{self, Container, Resources};
+    let gltf_input = matches!(format, Format::Gltf | Format::Glb);
+    if output == FitOutput::Gltf && gltf_input {
+        let written = gltf::write_lenses(
+            bytes,
+            Resources::NONE,
+            &request,
+            Container::Glb,
+            limits,
+            stop,
+        )?;
+        return Ok(written.bytes);
+    }
+    let mesh = mesh::load_bytes_with(bytes, format, limits)?;
+    match output {
+        FitOutput::Json => {
+            let (response, _) = request.fit_domains_until(&mesh, stop)?;
+            serde_json::to_vec(&response)
+                .map_err(|e| ApiError::internal(format!("serialising the fit: {e}")))
+        }
+        FitOutput::Gltf => {
+            Ok(gltf::write_mesh_lenses(&mesh, &request, Container::Glb, stop)?.bytes)
+        }
+        FitOutput::Preview { width, height } => {
+            let (_, domains) = request.with_domains().fit_domains_until(&mesh, stop)?;
+            let domains = domains.ok_or_else(|| ApiError::internal("a budget gave no domains"))?;
+            stop.check()?;
+            let frame = render::preview::domain_preview(&mesh, &domains, width, height)?;
+            Ok(frame.png()?)
+        }
+    }
 }
 
 /// What a posted scene may ask for, from the server's limits.

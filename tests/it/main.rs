@@ -7,6 +7,7 @@ mod envmap;
 mod fit;
 mod fit_cli;
 mod fuzz_corpus;
+mod gltf_write;
 mod mesh;
 mod optics;
 mod raytrace;

@@ -1323,3 +1323,92 @@ async fn a_budget_splits_the_mesh_into_lens_domains() {
     assert_eq!(r.status, 400);
     server.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lenses_answer_a_glb_and_a_preview_on_request() {
+    let mut config = test_config();
+    config.limits.max_pixels = 1 << 20;
+    let server = TestServer::start(config).await;
+    let mesh = lens_mesh(8, 16);
+    let obj = write::write_obj(&mesh);
+    // An OBJ becomes clear glass with the fitted thickness: what the library writes.
+    let r = server
+        .fit("?output=gltf&ior=1.6", "model/obj", obj.clone())
+        .await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.header("content-type"), Some("model/gltf-binary"));
+    let request = lensfit::api::request::FitRequest {
+        ior: Some(1.6),
+        ..Default::default()
+    };
+    let loaded = lensfit::mesh::load_bytes(obj.as_bytes(), lensfit::mesh::Format::Obj).unwrap();
+    let expected = lensfit::api::gltf::write_mesh_lenses(
+        &loaded,
+        &request,
+        lensfit::api::gltf::Container::Glb,
+        &lensfit::interrupt::Interrupt::default(),
+    )
+    .unwrap();
+    assert_eq!(&r.body[..], &expected.bytes[..]);
+    // A GLB is written back: its thickness read again by the glTF reader.
+    let glass = r.body.clone();
+    let r = server
+        .fit("?output=gltf", "model/gltf-binary", glass.clone())
+        .await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let (doc, _) = gltf::Gltf::from_slice(&r.body)
+        .map(|g| (g.document, ()))
+        .unwrap();
+    let material = doc.materials().next().unwrap();
+    let thickness = material.volume().unwrap().thickness_factor();
+    assert!(
+        (f64::from(thickness) - LENS.thickness).abs() < 1e-3,
+        "{thickness}"
+    );
+    // A GLB without a transmissive material has no thickness to carry: 422, named.
+    let r = server
+        .fit("?output=gltf", "model/gltf-binary", write::write_glb(&mesh))
+        .await;
+    assert_eq!(r.status, 422);
+    assert!(r.error().1.contains("transmissive"), "{:?}", r.error());
+    // The preview: a PNG of the size asked, the CLI's by default.
+    let r = server
+        .fit(
+            "?output=preview&width=120&height=90",
+            "model/obj",
+            obj.clone(),
+        )
+        .await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.header("content-type"), Some("image/png"));
+    let png = image::load_from_memory(&r.body).unwrap();
+    assert_eq!((png.width(), png.height()), (120, 90));
+    let r = server
+        .fit("?output=preview", "model/obj", obj.clone())
+        .await;
+    let png = image::load_from_memory(&r.body).unwrap();
+    assert_eq!((png.width(), png.height()), (768, 576));
+    // Outputs are told apart by the cache.
+    let r = server.fit("", "model/obj", obj.clone()).await;
+    assert_eq!(r.header("content-type"), Some("application/json"));
+    assert_lens(&r.json());
+    // Bad outputs and sizes are 400s naming the parameter; a preview over the
+    // server's pixel limit is a 413.
+    for (query, named) in [
+        ("?output=svg", "output"),
+        ("?width=10", "output=preview"),
+        ("?output=gltf&height=10", "output=preview"),
+        ("?output=preview&width=0", "width"),
+        ("?output=preview&height=9000", "height"),
+    ] {
+        let r = server.fit(query, "model/obj", obj.clone()).await;
+        assert_eq!(r.status, 400, "{query}");
+        assert!(r.error().1.contains(named), "{query}: {:?}", r.error());
+    }
+    let r = server
+        .fit("?output=preview&width=8192&height=8192", "model/obj", obj)
+        .await;
+    assert_eq!(r.status, 413, "{}", String::from_utf8_lossy(&r.body));
+    server.assert_healthy().await;
+    server.stop().await;
+}
