@@ -173,9 +173,17 @@ fn written_gltf_validates() {
     let dir = scratch("validate");
     // (input, output name, extra flags): a GLB out of each, a .gltf out of two, and
     // `--ior` where the file has no KHR_materials_ior (lensfit adds it).
+    // fixtures/biconvex.glb has no transmissive material (lensfit refuses to write it):
+    // the same file with its material made transmissive.
+    let biconvex = dir.join("biconvex.transmissive.glb");
+    std::fs::write(
+        &biconvex,
+        glb_transmissive(&std::fs::read(fixture("biconvex.glb")).unwrap()),
+    )
+    .unwrap();
     let mut cases: Vec<(PathBuf, &str, Vec<&str>)> = vec![
-        (fixture("biconvex.glb"), "glb", vec![]),
-        (fixture("biconvex.glb"), "gltf", vec![]),
+        (biconvex.clone(), "glb", vec![]),
+        (biconvex, "gltf", vec![]),
         (fixture("biconvex.obj"), "glb", vec!["--ior", "1.5"]),
         (fixture("meniscus.obj"), "glb", vec!["--tolerance", "0.01"]),
     ];
@@ -235,26 +243,15 @@ fn written_gltf_validates() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// `glb` with every transmissive material's `KHR_materials_volume.thicknessFactor` set to
-/// `thickness` (the same file otherwise): a GLB's JSON chunk edited, the BIN chunk kept.
-fn glb_with_thickness(glb: &[u8], thickness: f64) -> Vec<u8> {
+/// `glb` with its JSON chunk passed through `edit` (the BIN chunk kept as it is).
+fn edit_glb(glb: &[u8], edit: impl FnOnce(&mut Value)) -> Vec<u8> {
     let word = |at: usize| u32::from_le_bytes(glb[at..at + 4].try_into().unwrap()) as usize;
     assert_eq!(&glb[..4], b"glTF", "not a GLB");
     let json_len = word(12);
     assert_eq!(word(16), 0x4E4F_534A, "the first chunk is JSON");
     let mut json: Value = serde_json::from_slice(&glb[20..20 + json_len]).expect("GLB JSON");
+    edit(&mut json);
     let rest = &glb[20 + json_len..];
-    let mut edited = 0;
-    for m in json["materials"].as_array_mut().expect("materials") {
-        let Some(ext) = m.get_mut("extensions").and_then(Value::as_object_mut) else {
-            continue;
-        };
-        if let Some(volume) = ext.get_mut("KHR_materials_volume") {
-            volume["thicknessFactor"] = thickness.into();
-            edited += 1;
-        }
-    }
-    assert!(edited > 0, "no material has KHR_materials_volume");
     let mut chunk = serde_json::to_vec(&json).unwrap();
     while chunk.len() % 4 != 0 {
         chunk.push(b' ');
@@ -269,6 +266,41 @@ fn glb_with_thickness(glb: &[u8], thickness: f64) -> Vec<u8> {
     out.extend_from_slice(&chunk);
     out.extend_from_slice(rest);
     out
+}
+
+/// `glb` with every `KHR_materials_volume.thicknessFactor` set to `thickness`.
+fn glb_with_thickness(glb: &[u8], thickness: f64) -> Vec<u8> {
+    edit_glb(glb, |json| {
+        let mut edited = 0;
+        for m in json["materials"].as_array_mut().expect("materials") {
+            if let Some(volume) = m.pointer_mut("/extensions/KHR_materials_volume") {
+                volume["thicknessFactor"] = thickness.into();
+                edited += 1;
+            }
+        }
+        assert!(edited > 0, "no material has KHR_materials_volume");
+    })
+}
+
+/// `glb` with every material made transmissive (`KHR_materials_transmission`, factor 1).
+fn glb_transmissive(glb: &[u8]) -> Vec<u8> {
+    edit_glb(glb, |json| {
+        for m in json["materials"].as_array_mut().expect("materials") {
+            let m = m.as_object_mut().expect("a material object");
+            let ext = m
+                .entry("extensions")
+                .or_insert_with(|| serde_json::json!({}));
+            ext["KHR_materials_transmission"] = serde_json::json!({"transmissionFactor": 1.0});
+        }
+        let used = json
+            .as_object_mut()
+            .unwrap()
+            .entry("extensionsUsed")
+            .or_insert_with(|| serde_json::json!([]));
+        used.as_array_mut()
+            .unwrap()
+            .push("KHR_materials_transmission".into());
+    })
 }
 
 /// Share of the transmissive meshes' pixels that must change when the thickness goes from

@@ -242,15 +242,24 @@ async function fit(file) {
     setStatus('Drawing the domains and writing the glTF …');
     const [preview, glb] = await Promise.all([
       lenses(mesh, mesh.query, { output: 'preview', width: WIDTH, height: HEIGHT }).then((r) => r.blob()),
-      lenses(mesh, mesh.query, { output: 'gltf' }).then((r) => r.blob()),
+      // A glTF file without a transmissive material has no thickness to write: the fit
+      // stands, and the render takes the file as it is.
+      lenses(mesh, mesh.query, { output: 'gltf' }).then((r) => r.blob(), (e) => e),
     ]);
     if (gen !== generation) return;
     el.preview.src = objectUrl(preview);
-    const stem = file.name.replace(/\.[^.]*$/, '') || 'mesh';
-    el.download.href = objectUrl(glb);
-    el.download.download = `${stem}.lensfit.glb`;
-    el.download.setAttribute('aria-disabled', 'false');
-    mesh.glbBase64 = await base64(glb);
+    if (glb instanceof Error) {
+      const gltf = mesh.type === TYPES.gltf || mesh.type === TYPES.glb;
+      if (!gltf || !(glb instanceof ApiError)) throw glb;
+      showError(`No glTF with the fitted thickness: ${glb.message}. The render shows the file as it is.`);
+      mesh.glbBase64 = await base64(new Blob([mesh.bytes]));
+    } else {
+      const stem = file.name.replace(/\.[^.]*$/, '') || 'mesh';
+      el.download.href = objectUrl(glb);
+      el.download.download = `${stem}.lensfit.glb`;
+      el.download.setAttribute('aria-disabled', 'false');
+      mesh.glbBase64 = await base64(glb);
+    }
     await render(gen);
   } catch (e) {
     if (gen !== generation) return;
