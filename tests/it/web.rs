@@ -424,21 +424,38 @@ impl Drop for Server {
 fn web_page_fits_a_dropped_mesh() {
     let Some(tools) = tools(true) else { return };
     let server = Server::start();
-    let shot = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("web_page.png");
-    let _ = std::fs::remove_file(&shot);
-    let report = tools.run(
-        "page_test.mjs",
-        &[
-            Path::new("--url"),
-            Path::new(&server.url),
-            Path::new("--fixture"),
-            &fixture("biconvex.obj"),
-            Path::new("--shot"),
-            &shot,
-        ],
-    );
-    eprintln!("{}", report[0]);
-    assert_eq!(report[0]["domains"], 1, "{}", report[0]);
-    let png = std::fs::read(&shot).expect("the screenshot was written");
-    assert_eq!(&png[1..4], b"PNG", "{} is not a PNG", shot.display());
+    // (mesh, how many domains the API must fit): the biconvex lens is one; the shared
+    // sample's separate blocks and planes are many (and some outside the budget).
+    let mut meshes = vec![(fixture("biconvex.obj"), Some(1))];
+    if let Some(dir) = shared() {
+        meshes.push((
+            dir.join("meshes/gltf/AttenuationTest/AttenuationTest.glb"),
+            None,
+        ));
+    }
+    for (mesh, domains) in meshes {
+        let stem = mesh.file_stem().unwrap().to_string_lossy().into_owned();
+        let shot = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("web_page-{stem}.png"));
+        let _ = std::fs::remove_file(&shot);
+        let report = tools.run(
+            "page_test.mjs",
+            &[
+                Path::new("--url"),
+                Path::new(&server.url),
+                Path::new("--fixture"),
+                &mesh,
+                Path::new("--shot"),
+                &shot,
+            ],
+        );
+        let report = &report[0];
+        eprintln!("{stem}: {report}");
+        let got = report["domains"].as_u64().expect("a domain count");
+        match domains {
+            Some(n) => assert_eq!(got, n, "{stem}: {report}"),
+            None => assert!(got > 1, "{stem}: one domain only: {report}"),
+        }
+        let png = std::fs::read(&shot).expect("the screenshot was written");
+        assert_eq!(&png[1..4], b"PNG", "{} is not a PNG", shot.display());
+    }
 }
