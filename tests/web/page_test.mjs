@@ -7,7 +7,8 @@
 // thickness, meets_budget), that the domain preview and the render load, that the download
 // is a GLB named <stem>.lensfit.glb, that the model selector offers the six refraction
 // models and renders again with another; it saves a full-page screenshot to OUT.png; then it
-// uploads a file that is no mesh and checks the error box shows the API's own message.
+// drops a file that is no mesh on the drop zone and checks the error box shows the API's
+// own message.
 // Prints one JSON line; exits 1 with "FAIL: …" on stderr at the first failed check.
 
 import { readFile } from 'node:fs/promises';
@@ -140,7 +141,14 @@ try {
   check(!bad.ok, `the API accepted the garbage file (${bad.status})`);
   const message = (await bad.json())?.error?.message;
   check(typeof message === 'string' && message.length > 0, 'the API sent no error.message');
-  await page.setInputFiles('#file', { name: 'garbage.bin', mimeType: badType, buffer: GARBAGE });
+  // Dropped on the drop zone this time, as a person drags a file there.
+  const dropped = await page.evaluateHandle(({ b64, type }) => {
+    const dt = new DataTransfer();
+    const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+    dt.items.add(new File([bytes], 'garbage.bin', { type }));
+    return dt;
+  }, { b64: GARBAGE.toString('base64'), type: badType });
+  await page.dispatchEvent('#drop', 'drop', { dataTransfer: dropped });
   await page.waitForSelector('#error:not([hidden])', { timeout });
   const shown = (await page.locator('#error').textContent()).trim();
   check(shown.includes(message), `#error says "${shown}", the API said "${message}"`);
