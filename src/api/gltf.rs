@@ -20,15 +20,20 @@
 //! `extensionsUsed`.
 //!
 //! Everything else in the file survives unchanged: the JSON is edited as a tree
-//! (`serde_json` with its key order kept), not re-serialised through `gltf-json`'s
-//! `Root`, which would write every default explicitly and drop nothing-but-unknown
-//! members' order; the values written are `gltf-json`'s own types
-//! (`ThicknessFactor`, `Ior`). A GLB's `BIN` chunk is copied byte for byte. The one
-//! other change is where the output container requires it: a written file carries its
-//! resources inside, so side-car buffers and images (read from the input's folder
-//! when there is one) become `data:` URIs, and a GLB's `BIN` chunk becomes one when
-//! writing `.gltf`. Without a folder (an upload) an external image URI is left as it
-//! is.
+//! (`serde_json` with its key order and every digit kept), not re-serialised through
+//! `gltf-json`'s `Root`, which would write every default explicitly (and cannot write a
+//! `Volume` whose attenuation distance is its default, infinity); the values written
+//! are `gltf-json`'s own types (`ThicknessFactor`, `Ior`). Two more changes follow from
+//! the specification:
+//! - a material given a non-zero thickness is a volume boundary, on which
+//!   `doubleSided` has no effect: a `true` is turned off (the validator warns
+//!   otherwise);
+//! - a written file carries its resources. As `.gltf`, side-car buffers and images
+//!   (read from the input's folder) and a GLB's `BIN` chunk become `data:` URIs. As a
+//!   GLB, every buffer and image goes into the one `BIN` chunk, the input's own chunk
+//!   first and byte for byte (so a GLB written as a GLB keeps every buffer view), the
+//!   others after it at 4-byte boundaries with their views moved along. Without a
+//!   folder (an upload) an external image URI is left as it is.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -332,11 +337,11 @@ pub fn write_lenses(
         )));
     }
     add_extensions_used(&mut doc, &used)?;
-    embed_resources(&mut doc, resources, container, bin)?;
+    let bin = carry_resources(&mut doc, resources, container, bin)?;
     let bytes = match container {
         Container::Glb => {
             let json = serde_json::to_vec(&doc).map_err(|e| malformed(e.to_string()))?;
-            mesh::write::glb_container(&json, bin)
+            mesh::write::glb_container(&json, bin.as_deref())
         }
         Container::Gltf => {
             let mut json = serde_json::to_vec_pretty(&doc).map_err(|e| malformed(e.to_string()))?;
@@ -499,6 +504,14 @@ fn patch_material(
         );
         used.push("KHR_materials_ior");
     }
+    // A volume boundary is one-sided: `doubleSided` has no effect on it, and the
+    // specification (and its validator) want it off where the thickness is not 0.
+    if thickness.0 > 0.0
+        && let Some(obj) = array_item(doc, "materials", m)?.as_object_mut()
+        && obj.get("doubleSided") == Some(&Value::Bool(true))
+    {
+        obj.insert("doubleSided".into(), Value::Bool(false));
+    }
     Ok(())
 }
 
@@ -562,14 +575,49 @@ fn image_mime(bytes: &[u8]) -> &'static str {
     }
 }
 
-/// Side-car buffers and images into `data:` URIs, and a GLB's `BIN` chunk into one
-/// when the output is `.gltf` (see the module docs).
-fn embed_resources(
+/// The bytes a buffer or image names by its `uri`: a `data:` URI decoded (base64
+/// only), a side-car file read from the input's folder; `None` without a `uri`, for a
+/// URI of another kind, or for a side-car file without a folder (uploads).
+fn uri_bytes(obj: &Map<String, Value>, resources: Resources) -> Result<Option<Vec<u8>>> {
+    let Some(uri) = obj.get("uri").and_then(Value::as_str) else {
+        return Ok(None);
+    };
+    if let Some(rest) = uri.strip_prefix("data:") {
+        let Some((_, payload)) = rest.split_once(";base64,") else {
+            return Ok(None);
+        };
+        return base64::engine::general_purpose::STANDARD
+            .decode(payload)
+            .map(Some)
+            .map_err(|e| malformed(format!("a data: URI is not base64: {e}")));
+    }
+    match resources.dir {
+        Some(dir) => mesh::gltf::read_sidecar(dir, uri, resources.max_bytes).map(Some),
+        None => Ok(None),
+    }
+}
+
+/// The written file carries its resources (see the module docs): for `.gltf`, every
+/// side-car buffer and image and a GLB's `BIN` chunk become `data:` URIs; for a GLB,
+/// every buffer and image with bytes to read goes into the one `BIN` chunk (the
+/// input's own chunk first and unchanged, so a GLB's buffer views keep their
+/// offsets), as the specification wants of a GLB. Answers the `BIN` chunk to write.
+fn carry_resources(
     doc: &mut Value,
     resources: Resources,
     container: Container,
     bin: Option<&[u8]>,
-) -> Result<()> {
+) -> Result<Option<Vec<u8>>> {
+    match container {
+        Container::Gltf => {
+            embed_as_data_uris(doc, resources, bin)?;
+            Ok(None)
+        }
+        Container::Glb => pack_into_bin(doc, resources, bin),
+    }
+}
+
+fn embed_as_data_uris(doc: &mut Value, resources: Resources, bin: Option<&[u8]>) -> Result<()> {
     for (key, is_image) in [("buffers", false), ("images", true)] {
         let Some(items) = doc.get_mut(key).and_then(Value::as_array_mut) else {
             continue;
@@ -578,34 +626,167 @@ fn embed_resources(
             let Some(obj) = item.as_object_mut() else {
                 continue;
             };
-            match obj.get("uri").and_then(Value::as_str) {
-                Some(uri) if uri.starts_with("data:") => {}
-                Some(uri) => {
-                    let Some(dir) = resources.dir else {
-                        continue;
-                    };
-                    let bytes = mesh::gltf::read_sidecar(dir, uri, resources.max_bytes)?;
-                    let mime = if is_image {
-                        image_mime(&bytes)
-                    } else {
-                        "application/octet-stream"
-                    };
-                    obj.insert("uri".into(), data_uri(mime, &bytes));
-                }
-                None if !is_image && i == 0 && container == Container::Gltf => {
-                    if let Some(bin) = bin {
-                        // The chunk may be padded past the buffer's declared length.
-                        let len = obj
-                            .get("byteLength")
-                            .and_then(Value::as_u64)
-                            .map_or(bin.len(), |n| (n as usize).min(bin.len()));
-                        let data = data_uri("application/octet-stream", &bin[..len]);
-                        obj.insert("uri".into(), data);
-                    }
-                }
-                None => {}
+            let bytes = match obj.get("uri").and_then(Value::as_str) {
+                Some(uri) if uri.starts_with("data:") => continue,
+                Some(_) => uri_bytes(obj, resources)?,
+                // The GLB `BIN` chunk, which may be padded past the buffer's length.
+                None if !is_image && i == 0 => bin.map(|bin| {
+                    let len = obj
+                        .get("byteLength")
+                        .and_then(Value::as_u64)
+                        .map_or(bin.len(), |n| (n as usize).min(bin.len()));
+                    bin[..len].to_vec()
+                }),
+                None => None,
+            };
+            if let Some(bytes) = bytes {
+                let mime = if is_image {
+                    image_mime(&bytes)
+                } else {
+                    "application/octet-stream"
+                };
+                obj.insert("uri".into(), data_uri(mime, &bytes));
             }
         }
     }
     Ok(())
+}
+
+/// Appends `bytes` to `out` at a 4-byte boundary (every component type's alignment)
+/// and answers where they start.
+fn append_aligned(out: &mut Vec<u8>, bytes: &[u8]) -> usize {
+    out.resize(out.len().next_multiple_of(4), 0);
+    let at = out.len();
+    out.extend_from_slice(bytes);
+    at
+}
+
+fn pack_into_bin(
+    doc: &mut Value,
+    resources: Resources,
+    bin: Option<&[u8]>,
+) -> Result<Option<Vec<u8>>> {
+    // Each buffer's bytes, or None where it stays as it is (an unread side-car file).
+    let buffers: Vec<Value> = doc
+        .get("buffers")
+        .and_then(Value::as_array)
+        .cloned()
+        .unwrap_or_default();
+    let mut packed: Vec<Option<Vec<u8>>> = Vec::with_capacity(buffers.len());
+    for (i, buffer) in buffers.iter().enumerate() {
+        let Some(obj) = buffer.as_object() else {
+            packed.push(None);
+            continue;
+        };
+        packed.push(match (obj.contains_key("uri"), i, bin) {
+            (false, 0, Some(_)) => None, // the BIN chunk itself, kept in place
+            (false, _, _) => None,
+            (true, _, _) => uri_bytes(obj, resources)?,
+        });
+    }
+    let images_to_pack = doc
+        .get("images")
+        .and_then(Value::as_array)
+        .is_some_and(|a| a.iter().any(|im| im.get("uri").is_some()));
+    if packed.iter().all(Option::is_none) && !images_to_pack {
+        return Ok(bin.map(<[u8]>::to_vec));
+    }
+    let keeps_chunk = bin.is_some() && buffers.first().is_some_and(|b| b.get("uri").is_none());
+    let mut out: Vec<u8> = if keeps_chunk {
+        let declared = buffers
+            .first()
+            .and_then(|b| b.get("byteLength"))
+            .and_then(Value::as_u64)
+            .unwrap_or(0) as usize;
+        bin.map(|b| b[..declared.min(b.len())].to_vec())
+            .unwrap_or_default()
+    } else {
+        Vec::new()
+    };
+    // Old buffer index → (new index, offset added to its views).
+    let mut remap: Vec<Option<(usize, usize)>> = vec![None; buffers.len()];
+    let mut kept: Vec<Value> = Vec::new();
+    let mut chunk_buffer = if keeps_chunk {
+        remap[0] = Some((0, 0));
+        buffers.first().cloned()
+    } else {
+        None
+    };
+    for (i, bytes) in packed.iter().enumerate() {
+        if let Some(bytes) = bytes {
+            let at = append_aligned(&mut out, bytes);
+            remap[i] = Some((0, at));
+            if chunk_buffer.is_none() {
+                // The first buffer packed lends its other members to the chunk's.
+                let mut b = buffers.get(i).cloned().unwrap_or(Value::Object(Map::new()));
+                if let Some(obj) = b.as_object_mut() {
+                    obj.remove("uri");
+                }
+                chunk_buffer = Some(b);
+            }
+        }
+    }
+    for (i, buffer) in buffers.iter().enumerate() {
+        if remap[i].is_none() {
+            kept.push(buffer.clone());
+            remap[i] = Some((kept.len(), 0)); // after the chunk's buffer
+        }
+    }
+    // Images with bytes: into the chunk, each through a new buffer view.
+    let mut new_views = Vec::new();
+    let view_count = doc
+        .get("bufferViews")
+        .and_then(Value::as_array)
+        .map_or(0, Vec::len);
+    if let Some(images) = doc.get_mut("images").and_then(Value::as_array_mut) {
+        for image in images.iter_mut() {
+            let Some(obj) = image.as_object_mut() else {
+                continue;
+            };
+            let Some(bytes) = uri_bytes(obj, resources)? else {
+                continue;
+            };
+            let at = append_aligned(&mut out, &bytes);
+            obj.remove("uri");
+            obj.insert(
+                "bufferView".into(),
+                Value::from(view_count + new_views.len()),
+            );
+            obj.insert("mimeType".into(), Value::from(image_mime(&bytes)));
+            new_views.push(serde_json::json!({
+                "buffer": 0, "byteOffset": at, "byteLength": bytes.len()
+            }));
+        }
+    }
+    if let Some(views) = doc.get_mut("bufferViews").and_then(Value::as_array_mut) {
+        for view in views.iter_mut() {
+            let Some(obj) = view.as_object_mut() else {
+                continue;
+            };
+            let old = obj.get("buffer").and_then(Value::as_u64).unwrap_or(0) as usize;
+            let Some(&Some((index, offset))) = remap.get(old) else {
+                continue;
+            };
+            obj.insert("buffer".into(), Value::from(index));
+            if offset > 0 {
+                let was = obj.get("byteOffset").and_then(Value::as_u64).unwrap_or(0);
+                obj.insert("byteOffset".into(), Value::from(was + offset as u64));
+            }
+        }
+        views.extend(new_views);
+    } else if !new_views.is_empty()
+        && let Value::Object(root) = doc
+    {
+        root.insert("bufferViews".into(), Value::Array(new_views));
+    }
+    let mut chunk_buffer = chunk_buffer.unwrap_or(Value::Object(Map::new()));
+    if let Some(obj) = chunk_buffer.as_object_mut() {
+        obj.insert("byteLength".into(), Value::from(out.len()));
+    }
+    let mut all = vec![chunk_buffer];
+    all.extend(kept);
+    if let Value::Object(root) = doc {
+        root.insert("buffers".into(), Value::Array(all));
+    }
+    Ok(Some(out))
 }

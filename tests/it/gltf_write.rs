@@ -107,11 +107,19 @@ fn gltf_of(meshes: &[&Mesh], materials: &[usize], extras: Option<Value>) -> Vec<
 }
 
 fn write(bytes: &[u8], request: &FitRequest) -> lensfit::api::gltf::Written {
+    write_as(bytes, request, Container::Glb)
+}
+
+fn write_as(
+    bytes: &[u8],
+    request: &FitRequest,
+    container: Container,
+) -> lensfit::api::gltf::Written {
     write_lenses(
         bytes,
         Resources::NONE,
         request,
-        Container::Glb,
+        container,
         &LoadLimits::UNLIMITED,
         &Interrupt::default(),
     )
@@ -244,7 +252,8 @@ fn a_shared_material_is_copied_only_where_thicknesses_differ() {
 fn everything_else_in_the_file_is_kept() {
     let m = lens(0.4, -0.3, 0.6);
     let input = gltf_of(&[&m, &m], &[0, 1], Some(json!({"author": "kept"})));
-    let written = write(&input, &FitRequest::default());
+    // As .gltf: its data-URI buffer stays where it is (a GLB would take it in).
+    let written = write_as(&input, &FitRequest::default(), Container::Gltf);
     let (before, mut after) = (json_of(&input), json_of(&written.bytes));
     // Take out what the round trip adds; the rest must be what it was, exactly.
     for (i, prim) in after["meshes"]
@@ -265,17 +274,56 @@ fn everything_else_in_the_file_is_kept() {
     used.retain(|v| v != "KHR_materials_volume");
     assert_eq!(before, after);
     // The key order of every object is kept too (the text differs only in what was added).
-    let text = String::from_utf8(
-        mesh::gltf::split_container(&written.bytes)
-            .unwrap()
-            .0
-            .to_vec(),
-    )
-    .unwrap();
+    let text = String::from_utf8(written.bytes.clone()).unwrap();
+    let flat: String = text.split_whitespace().collect();
     assert!(
-        text.starts_with("{\"asset\":{\"version\":\"2.0\",\"generator\":\"a test\""),
-        "{text:.80}"
+        flat.starts_with(r#"{"asset":{"version":"2.0","generator":"atest","extras""#),
+        "{flat:.80}"
     );
+}
+
+#[test]
+fn buffers_and_their_views_move_into_one_chunk() {
+    // Two meshes in two data-URI buffers, written as a GLB: one BIN chunk, every view
+    // moved with its buffer, the same triangles read back.
+    let (a, b) = (lens(0.4, -0.3, 0.5), lens(0.2, 0.1, 0.9));
+    let mut doc: Value = serde_json::from_slice(&gltf_of(&[&a, &b], &[0, 1], None)).unwrap();
+    let uri = doc["buffers"][0]["uri"].as_str().unwrap().to_string();
+    let bin = base64::engine::general_purpose::STANDARD
+        .decode(uri.split_once(",").unwrap().1)
+        .unwrap();
+    let split = doc["bufferViews"][2]["byteOffset"].as_u64().unwrap() as usize;
+    let encode = |b: &[u8]| {
+        format!(
+            "data:application/octet-stream;base64,{}",
+            base64::engine::general_purpose::STANDARD.encode(b)
+        )
+    };
+    doc["buffers"] = json!([
+        {"byteLength": split, "uri": encode(&bin[..split])},
+        {"byteLength": bin.len() - split, "uri": encode(&bin[split..]), "name": "second"},
+    ]);
+    for v in 2..4 {
+        let at = doc["bufferViews"][v]["byteOffset"].as_u64().unwrap() as usize;
+        doc["bufferViews"][v]["buffer"] = json!(1);
+        doc["bufferViews"][v]["byteOffset"] = json!(at - split);
+    }
+    let input = serde_json::to_vec(&doc).unwrap();
+    let written = write(&input, &FitRequest::default());
+    let out = json_of(&written.bytes);
+    assert_eq!(
+        out["buffers"].as_array().unwrap().len(),
+        1,
+        "{}",
+        out["buffers"]
+    );
+    assert!(out["buffers"][0].get("uri").is_none());
+    let (before, after) = (
+        mesh::load_bytes(&input, mesh::Format::Gltf).unwrap(),
+        mesh::load_bytes(&written.bytes, mesh::Format::Glb).unwrap(),
+    );
+    assert_eq!(before.positions(), after.positions());
+    assert_eq!(before.triangles(), after.triangles());
 }
 
 #[test]
@@ -375,6 +423,20 @@ fn allowed(path: &str) -> bool {
             | ["", "meshes", _, "primitives", _, "extras"]
             | ["", "extensionsUsed", _]
             | ["", "buffers" | "images", _, "uri"]
+            | ["", "materials", _, "doubleSided"]
+    )
+}
+
+/// What changes besides when a `.gltf` file is written as a GLB: its buffers become the
+/// one `BIN` chunk, their views move into it, and its images are read from it.
+fn moved_into_the_chunk(path: &str) -> bool {
+    let parts: Vec<&str> = path.split('/').collect();
+    matches!(
+        parts.as_slice(),
+        ["", "buffers", ..]
+            | ["", "bufferViews", _, "buffer" | "byteOffset"]
+            | ["", "bufferViews", _]
+            | ["", "images", _, "uri" | "bufferView" | "mimeType"]
     )
 }
 
@@ -411,7 +473,11 @@ fn the_shared_samples_change_only_in_the_written_fields() {
             );
             let mut changed = Vec::new();
             differences(&before, &after, "", &mut changed);
-            let bad: Vec<&String> = changed.iter().filter(|p| !allowed(p)).collect();
+            let repacked = ext == "glb" && sample.extension().is_none_or(|e| e != "glb");
+            let bad: Vec<&String> = changed
+                .iter()
+                .filter(|p| !(allowed(p) || repacked && moved_into_the_chunk(p)))
+                .collect();
             assert!(bad.is_empty(), "{}: {bad:?}", target.display());
             // It reads back (the gltf crate's validation) to the same triangles.
             let (a, b) = (
