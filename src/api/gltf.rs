@@ -9,7 +9,9 @@
 //! request, one lens per separate solid or lens domains under its budget, and writes:
 //! - `KHR_materials_volume.thicknessFactor`: the fitted thickness (`v2 − v1`); with
 //!   several lenses, their mean weighted by aperture², the share of the light each one
-//!   carries. The volume's other fields (attenuation, a thickness texture) are kept.
+//!   carries, or their largest where the material has a thickness texture (which
+//!   scales the factor texel by texel). The volume's other fields (attenuation, the
+//!   texture) are kept.
 //! - `extras.lensfit` on the primitive: the index, the written thickness and each
 //!   domain's lens as the `fit` JSON gives it (see [`LensfitExtras`]).
 //! - `KHR_materials_ior`, where the material has none and the request names an index.
@@ -195,11 +197,15 @@ pub struct ExtrasDomain<'a> {
 }
 
 /// The thickness a fit gives a material: the lenses' thickness, weighted by aperture²
-/// when there are several (and by count when every aperture is zero), never negative.
-pub fn material_thickness(fit: &FitResponse) -> f64 {
+/// when there are several (and by count when every aperture is zero); the largest of
+/// them where the material has a thickness texture, which holds each texel's fraction
+/// of the factor (`thickness = thicknessFactor × G`). Never negative.
+pub fn material_thickness(fit: &FitResponse, textured: bool) -> f64 {
     let lenses = fit.domains.iter().map(|d| &d.lens);
     let weight: f64 = lenses.clone().map(|l| l.aperture * l.aperture).sum();
-    let mean = if weight > 0.0 && weight.is_finite() {
+    let value = if textured {
+        lenses.map(|l| l.thickness).fold(0.0, f64::max)
+    } else if weight > 0.0 && weight.is_finite() {
         lenses
             .map(|l| l.thickness * l.aperture * l.aperture)
             .sum::<f64>()
@@ -208,7 +214,19 @@ pub fn material_thickness(fit: &FitResponse) -> f64 {
         let n = fit.domains.len().max(1) as f64;
         lenses.map(|l| l.thickness).sum::<f64>() / n
     };
-    if mean.is_finite() { mean.max(0.0) } else { 0.0 }
+    if value.is_finite() {
+        value.max(0.0)
+    } else {
+        0.0
+    }
+}
+
+/// Whether material `m` has a `KHR_materials_volume.thicknessTexture`.
+fn has_thickness_texture(doc: &Value, m: usize) -> bool {
+    doc.get("materials")
+        .and_then(|a| a.get(m))
+        .and_then(|mat| mat.pointer("/extensions/KHR_materials_volume/thicknessTexture"))
+        .is_some()
 }
 
 /// Fits every transmissive primitive of the glTF file `bytes` (JSON or GLB) under
@@ -270,7 +288,7 @@ pub fn write_lenses(
                 continue;
             }
         };
-        let thickness = material_thickness(&fit);
+        let thickness = material_thickness(&fit, has_thickness_texture(&doc, prim.material));
         let factor = gj::extensions::material::ThicknessFactor(thickness as f32);
         let bits = factor.0.to_bits();
         let material = match carriers.get(&(prim.material, bits)) {

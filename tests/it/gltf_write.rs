@@ -528,3 +528,33 @@ fn the_cli_writes_an_obj_as_glass_and_refuses_other_extensions() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains(".glb or .gltf"));
     assert!(!out.join("x.png").exists());
 }
+
+#[test]
+fn the_khronos_thicknesses_are_measured_back() {
+    // The Khronos samples' authors typed the thickness of their blocks and spheres by
+    // hand; the fit measures the same, to f32 rounding (1e-6 relative). AttenuationTest's
+    // row of five blocks under a thickness texture gets its thickest (the factor is the
+    // texture's scale).
+    let Some(shared) = shared() else { return };
+    for (rel, fitted) in [
+        ("meshes/gltf/AttenuationTest/AttenuationTest.glb", 11),
+        (
+            "meshes/gltf/TransmissionRoughnessTest/TransmissionRoughnessTest.glb",
+            5,
+        ),
+    ] {
+        let bytes = std::fs::read(shared.join(rel)).unwrap();
+        let written = write(&bytes, &FitRequest::default());
+        assert_eq!(written.report.primitives.len(), fitted, "{rel}");
+        let before = json_of(&bytes);
+        for p in &written.report.primitives {
+            let typed = volume_thickness(&before, p.material);
+            assert!(
+                (p.thickness - typed).abs() <= 1e-6 * typed,
+                "{rel}: material {}: typed {typed}, measured {}",
+                p.material,
+                p.thickness
+            );
+        }
+    }
+}
