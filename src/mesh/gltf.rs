@@ -73,24 +73,11 @@ fn load(bytes: &[u8], dir: Option<&Path>, limits: &LoadLimits) -> Result<Mesh> {
     let doc = gl::Document::from_json(root).map_err(|e| malformed(e.to_string()))?;
 
     let instances = instances(&doc)?;
-    let (mut vertices, mut triangles) = (0u64, 0u64);
-    for (mesh, _) in &instances {
-        for prim in mesh.primitives() {
-            if let Some((v, t)) = primitive_counts(&prim) {
-                vertices = vertices.saturating_add(v);
-                triangles = triangles.saturating_add(t);
-            }
-        }
-    }
-    limits.check_vertices(vertices)?;
-    limits.check_triangles(triangles)?;
-
-    let mut buffers = Buffers {
-        data: vec![None; doc.buffers().len()],
-        blob,
-        dir,
-        input_len: bytes.len(),
-    };
+    check_counts(
+        instances.iter().flat_map(|(mesh, _)| mesh.primitives()),
+        limits,
+    )?;
+    let mut buffers = Buffers::new(&doc, blob, dir, bytes.len());
     let mut positions: Vec<Vec3> = Vec::new();
     let mut normals: Vec<Vec3> = Vec::new();
     let mut all_normals = true;
@@ -474,21 +461,8 @@ pub fn transmissive_primitives(
             (transmissive(&material) && primitive_counts(&p).is_some()).then_some((m, p, index))
         })
         .collect();
-    let (mut vertices, mut triangles) = (0u64, 0u64);
-    for (_, prim, _) in &chosen {
-        if let Some((v, t)) = primitive_counts(prim) {
-            vertices = vertices.saturating_add(v);
-            triangles = triangles.saturating_add(t);
-        }
-    }
-    limits.check_vertices(vertices)?;
-    limits.check_triangles(triangles)?;
-    let mut buffers = Buffers {
-        data: vec![None; doc.buffers().len()],
-        blob,
-        dir,
-        input_len: bytes.len(),
-    };
+    check_counts(chosen.iter().map(|(_, prim, _)| prim.clone()), limits)?;
+    let mut buffers = Buffers::new(&doc, blob, dir, bytes.len());
     let mut out = Vec::with_capacity(chosen.len());
     for (mesh_index, prim, material) in chosen {
         let Some(position_acc) = prim.get(&gl::Semantic::Positions) else {
@@ -545,6 +519,23 @@ fn default_ior(doc: &gl::Document, used: &[bool]) -> Result<Option<f64>> {
     Ok(used.iter().find_map(|m| m.ior()).map(f64::from))
 }
 
+/// The vertices and triangles the primitives declare, against `limits`, before any
+/// is read.
+fn check_counts<'a>(
+    primitives: impl Iterator<Item = gl::Primitive<'a>>,
+    limits: &LoadLimits,
+) -> Result<()> {
+    let (mut vertices, mut triangles) = (0u64, 0u64);
+    for prim in primitives {
+        if let Some((v, t)) = primitive_counts(&prim) {
+            vertices = vertices.saturating_add(v);
+            triangles = triangles.saturating_add(t);
+        }
+    }
+    limits.check_vertices(vertices)?;
+    limits.check_triangles(triangles)
+}
+
 /// Buffer contents, read on first use.
 struct Buffers<'a> {
     data: Vec<Option<Cow<'a, [u8]>>>,
@@ -554,6 +545,20 @@ struct Buffers<'a> {
 }
 
 impl<'a> Buffers<'a> {
+    fn new(
+        doc: &gl::Document,
+        blob: Option<&'a [u8]>,
+        dir: Option<&'a Path>,
+        input_len: usize,
+    ) -> Buffers<'a> {
+        Buffers {
+            data: vec![None; doc.buffers().len()],
+            blob,
+            dir,
+            input_len,
+        }
+    }
+
     fn get(&mut self, buffer: &gl::Buffer) -> Result<&[u8]> {
         let i = buffer.index();
         if self.data.get(i).is_some_and(Option::is_none) {

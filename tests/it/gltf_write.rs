@@ -106,6 +106,17 @@ fn gltf_of(meshes: &[&Mesh], materials: &[usize], extras: Option<Value>) -> Vec<
     serde_json::to_vec(&doc).unwrap()
 }
 
+/// `m` written as a GLB of clear glass with its lens.
+fn glass(m: &Mesh) -> lensfit::api::gltf::Written {
+    write_mesh_lenses(
+        m,
+        &FitRequest::default(),
+        Container::Glb,
+        &Interrupt::default(),
+    )
+    .unwrap()
+}
+
 fn write(bytes: &[u8], request: &FitRequest) -> lensfit::api::gltf::Written {
     write_as(bytes, request, Container::Glb)
 }
@@ -131,13 +142,7 @@ fn an_analytic_lens_gets_its_own_thickness_and_lens() {
     // Thickness 0.6 between the vertices; the fit recovers it to well under 1e-6 (the
     // tessellation's vertices lie on the caps), so the f32 factor holds it to ~1e-7.
     let m = lens(0.4, -0.3, 0.6);
-    let written = write_mesh_lenses(
-        &m,
-        &FitRequest::default(),
-        Container::Glb,
-        &Interrupt::default(),
-    )
-    .unwrap();
+    let written = glass(&m);
     let doc = json_of(&written.bytes);
     assert!((volume_thickness(&doc, 0) - 0.6).abs() < 1e-6, "{doc}");
     let material = &doc["materials"][0];
@@ -330,13 +335,7 @@ fn buffers_and_their_views_move_into_one_chunk() {
 fn the_written_file_is_its_own_fixed_point() {
     // Writing a written file again changes nothing but the extras it rewrites.
     let m = lens(0.25, 0.1, 0.8);
-    let once = write_mesh_lenses(
-        &m,
-        &FitRequest::default(),
-        Container::Glb,
-        &Interrupt::default(),
-    )
-    .unwrap();
+    let once = glass(&m);
     let twice = write(&once.bytes, &FitRequest::default());
     assert_eq!(once.bytes, twice.bytes);
 }
