@@ -42,7 +42,7 @@ try {
   });
 
   const res = await page.goto(`${base}/`);
-  check(res?.ok(), `GET ${base}/ answered ${res?.status()}`);
+  check(res?.ok(), `GET ${base}/ answered ${res?.status()}: this server does not serve the page`);
   check(await page.locator('#file').count() === 1, 'the page has no #file input');
 
   // --- a real mesh ------------------------------------------------------------------
