@@ -16,3 +16,4 @@ mod references;
 mod render;
 mod render_paraxial;
 mod server;
+mod web;
