@@ -212,6 +212,43 @@ paths:
           $ref: '#/components/responses/Internal'
         '503':
           $ref: '#/components/responses/Unavailable'
+  /:
+    get:
+      operationId: page
+      summary: The web page, for a person.
+      description: |
+        Drop a mesh (OBJ, PLY, glTF, GLB) on it to see its lens table, the domain preview, a
+        render of a default scene around it with a model selector, and to download the GLB
+        with the fitted thickness. It loads only `/page.js` and `/page.css` from this server.
+      responses:
+        '200':
+          description: The page.
+          content:
+            text/html:
+              schema:
+                type: string
+  /page.js:
+    get:
+      operationId: pageScript
+      summary: The web page's script.
+      responses:
+        '200':
+          description: A JavaScript module.
+          content:
+            text/javascript:
+              schema:
+                type: string
+  /page.css:
+    get:
+      operationId: pageStyle
+      summary: The web page's style sheet.
+      responses:
+        '200':
+          description: CSS.
+          content:
+            text/css:
+              schema:
+                type: string
   /healthz:
     get:
       operationId: health

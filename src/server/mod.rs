@@ -2,8 +2,9 @@
 //! serialises its answers.
 //!
 //! Routes (documented by the repository's `openapi.yaml`, served at `/openapi.yaml`):
-//! `POST /v1/lenses` (a mesh → the `fit` JSON), `POST /v1/render` (a scene → PNG),
-//! `GET /healthz`, `GET /openapi.yaml`.
+//! `POST /v1/lenses` (a mesh → the `fit` JSON, the GLB with its lenses, or the domain
+//! preview), `POST /v1/render` (a scene → PNG), `GET /healthz`, `GET /openapi.yaml`, and
+//! `GET /` (with `/page.js`, `/page.css`): the web page for a person, embedded.
 //!
 //! Owns: the router and its layers ([`app`]), the error shape ([`error`]), the body
 //! and query extractors ([`extract`]), the limits and load-shedding gates
@@ -53,6 +54,12 @@ pub use limits::{Gate, Limits};
 
 /// The OpenAPI 3.1 description of this service, as committed in the repository.
 pub const OPENAPI_YAML: &str = include_str!("../../openapi.yaml");
+
+/// The web page at `/` (`src/server/page/`), embedded: the service needs no other file
+/// and the page loads nothing from elsewhere.
+const PAGE_HTML: &str = include_str!("page/index.html");
+const PAGE_JS: &str = include_str!("page/page.js");
+const PAGE_CSS: &str = include_str!("page/page.css");
 
 /// Everything the service is configured with. `Default` gives the built-in defaults.
 #[derive(Clone, Debug, PartialEq)]
@@ -122,6 +129,15 @@ pub fn app(config: &ServerConfig) -> Router {
     let routes = Router::new()
         .route("/healthz", get(healthz))
         .route("/openapi.yaml", get(openapi))
+        .route("/", get(|| page(PAGE_HTML, "text/html; charset=utf-8")))
+        .route(
+            "/page.js",
+            get(|| page(PAGE_JS, "text/javascript; charset=utf-8")),
+        )
+        .route(
+            "/page.css",
+            get(|| page(PAGE_CSS, "text/css; charset=utf-8")),
+        )
         .route("/v1/lenses", post(handlers::fit_lenses))
         .route("/v1/render", post(handlers::render_scene))
         .fallback(not_found)
@@ -266,6 +282,19 @@ async fn healthz(State(app): State<Shared>) -> Response {
         },
     };
     axum::Json(body).into_response()
+}
+
+/// One of the page's files. `no-cache`: a browser asks again (a 200 of a few KiB), so
+/// a new binary's page is never mixed with an old one's script.
+async fn page(body: &'static str, content_type: &'static str) -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, HeaderValue::from_static(content_type)),
+            (header::CACHE_CONTROL, HeaderValue::from_static("no-cache")),
+        ],
+        body,
+    )
+        .into_response()
 }
 
 async fn openapi() -> Response {

@@ -1236,7 +1236,7 @@ async fn the_readme_curl_lines_work_as_pasted() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let readme = std::fs::read_to_string(root.join("README.md")).expect("README.md");
     let lines: Vec<&str> = readme.lines().filter(|l| l.starts_with("curl ")).collect();
-    assert_eq!(lines.len(), 3, "{lines:?}");
+    assert_eq!(lines.len(), 4, "{lines:?}");
     let server = TestServer::start(test_config()).await;
     let between = |line: &str, start: &str, end: char| -> String {
         let from = line.find(start).map(|i| i + start.len()).expect(start);
@@ -1246,7 +1246,7 @@ async fn the_readme_curl_lines_work_as_pasted() {
             .unwrap_or_default()
             .to_string()
     };
-    for (line, status) in lines.iter().zip([200, 200, 400]) {
+    for (line, status) in lines.iter().zip([200, 200, 400, 200]) {
         let content_type = between(line, "Content-Type: ", '\'');
         let file = between(line, "--data-binary @", ' ');
         let path = between(line, "http://127.0.0.1:8080", '\'');
@@ -1410,5 +1410,35 @@ async fn lenses_answer_a_glb_and_a_preview_on_request() {
         .await;
     assert_eq!(r.status, 413, "{}", String::from_utf8_lossy(&r.body));
     server.assert_healthy().await;
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_is_served_whole_from_the_binary() {
+    let server = TestServer::start(test_config()).await;
+    let page = server.call(Method::GET, "/", None, Bytes::new()).await;
+    assert_eq!(page.status, 200);
+    assert_eq!(
+        page.header("content-type"),
+        Some("text/html; charset=utf-8")
+    );
+    let html = String::from_utf8(page.body.to_vec()).unwrap();
+    for (path, kind) in [("/page.js", "text/javascript"), ("/page.css", "text/css")] {
+        assert!(html.contains(path), "the page does not load {path}");
+        let r = server.call(Method::GET, path, None, Bytes::new()).await;
+        assert_eq!(r.status, 200, "{path}");
+        assert!(
+            r.header("content-type").unwrap().starts_with(kind),
+            "{path}"
+        );
+        // Nothing from elsewhere: no CDN, no absolute URL to load.
+        let text = String::from_utf8(r.body.to_vec()).unwrap();
+        for file in [&html, &text] {
+            assert!(
+                !file.contains("http://") && !file.contains("https://"),
+                "{path}"
+            );
+        }
+    }
     server.stop().await;
 }
