@@ -11,6 +11,7 @@
 
 use std::time::{Duration, Instant};
 
+use lensfit::api::gltf as gltf_out;
 use lensfit::api::request::FitRequest;
 use lensfit::api::trace;
 use lensfit::interrupt::Interrupt;
@@ -80,6 +81,10 @@ pub fn ply(data: &[u8]) {
 
 /// The glTF and GLB loader (it tells the containers apart by their bytes) on any bytes,
 /// also through format detection as an `application/octet-stream` upload.
+///
+/// Then the round trip (`?output=gltf`): the file written from an input that loads must
+/// load too, each thickness written must be finite and not negative, and writing the
+/// written file again must give the same bytes.
 pub fn gltf(data: &[u8]) {
     load(data, Format::Glb);
     if let Ok(format) = Format::detect(Some("application/octet-stream"), data) {
@@ -87,6 +92,37 @@ pub fn gltf(data: &[u8]) {
             format != Format::Glb || data.starts_with(b"glTF"),
             "GLB detected without its magic"
         );
+    }
+    let write = |bytes: &[u8]| {
+        let stop = Interrupt::new(Some(Instant::now() + Duration::from_secs(5)), None);
+        gltf_out::write_lenses(
+            bytes,
+            gltf_out::Resources::NONE,
+            &FitRequest::default(),
+            gltf_out::Container::Glb,
+            &LOAD_LIMITS,
+            &stop,
+        )
+    };
+    if let Ok(written) = write(data) {
+        for p in &written.report.primitives {
+            assert!(
+                p.thickness.is_finite() && p.thickness >= 0.0,
+                "thickness {}",
+                p.thickness
+            );
+        }
+        if mesh::gltf::load_bytes(data, &LOAD_LIMITS).is_ok()
+            && let Err(e) = mesh::gltf::load_bytes(&written.bytes, &LOAD_LIMITS)
+        {
+            panic!("the input loads, the file written from it does not: {e}");
+        }
+        if let Ok(again) = write(&written.bytes) {
+            assert!(
+                again.bytes == written.bytes,
+                "writing a written file changed it"
+            );
+        }
     }
 }
 

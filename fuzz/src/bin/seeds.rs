@@ -73,6 +73,12 @@ fn main() {
         let glb = write::write_glb(&p);
         seeds.add("gltf", &format!("{name}.gltf"), glb_as_gltf(&glb));
         seeds.add("gltf", &format!("{name}.glb"), glb);
+        // Clear glass: the round trip writes its thickness back.
+        seeds.add(
+            "gltf",
+            &format!("{name}-glass.glb"),
+            write::write_glass_glb(&p),
+        );
         for encoding in [Ply::Ascii, Ply::Little, Ply::Big] {
             seeds.add(
                 "ply",
