@@ -237,7 +237,8 @@ fn has_thickness_texture(doc: &Value, m: usize) -> bool {
 ///
 /// Errors: those of [`mesh::gltf::transmissive_primitives`] and of the fit;
 /// [`Error::NoTriangles`] when no triangle primitive is transmissive and
-/// [`Error::Unfittable`] when none is a lens (there is no thickness to write); [`Error::Parse`] for a primitive whose `extras` is not an object;
+/// [`Error::Unfittable`] when none is a lens (there is no thickness to write; with one
+/// transmissive primitive, its own fit error); [`Error::Parse`] for a primitive whose `extras` is not an object;
 /// [`Error::Interrupted`] soon after `stop` fires.
 pub fn write_lenses(
     bytes: &[u8],
@@ -265,26 +266,28 @@ pub fn write_lenses(
     let mut carriers: HashMap<(usize, u32), usize> = HashMap::new();
     let mut claimed: HashMap<usize, u32> = HashMap::new();
     let mut added_materials = 0;
+    let mut first_refusal: Option<Error> = None;
     for prim in &primitives {
         stop.check()?;
         let fitted = match &prim.geometry {
             Ok(geometry) => match request.fit_domains_until(geometry, stop) {
                 Ok((fit, _)) => Ok(fit),
-                Err(e) if no_lens(&e) => Err(e.to_string()),
+                Err(e) if no_lens(&e) => Err(e),
                 Err(e) => return Err(e),
             },
             // The triangles are not a mesh: nothing of the primitive to fit.
-            Err(e) => Err(e.to_string()),
+            Err(e) => Err(Error::Unfittable(e.to_string())),
         };
         let fit = match fitted {
             Ok(fit) => fit,
-            Err(reason) => {
+            Err(e) => {
                 skipped.push(SkippedPrimitive {
                     mesh: prim.mesh,
                     primitive: prim.primitive,
                     material: prim.material,
-                    reason,
+                    reason: e.to_string(),
                 });
+                first_refusal.get_or_insert(e);
                 continue;
             }
         };
@@ -340,6 +343,10 @@ pub fn write_lenses(
         });
     }
     if written.is_empty() {
+        // One primitive (an OBJ or PLY mesh written as glass, say): its own error.
+        if let (1, Some(e)) = (skipped.len(), first_refusal) {
+            return Err(e);
+        }
         let why: Vec<String> = skipped
             .iter()
             .map(|s| {

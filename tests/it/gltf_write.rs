@@ -383,6 +383,17 @@ fn files_it_cannot_write_are_refused_by_name() {
     .unwrap_err();
     assert!(matches!(err, lensfit::Error::Interrupted(_)), "{err}");
     assert!(Container::for_path(Path::new("out.png")).is_err());
+    // A mesh that is no lens answers what its fit answers.
+    let flat = mesh::load_path(&fixture("coplanar.obj")).unwrap();
+    let plain = FitRequest::default().fit(&flat).unwrap_err().to_string();
+    let err = write_mesh_lenses(
+        &flat,
+        &FitRequest::default(),
+        Container::Glb,
+        &Interrupt::default(),
+    )
+    .unwrap_err();
+    assert_eq!(err.to_string(), plain);
 }
 
 /// The JSON paths (as `/a/0/b`) at which two documents differ.
