@@ -4,7 +4,7 @@
 //! built with the `gltf` crate's JSON types, and one BIN chunk holding `f32` positions
 //! and `u32` indices, `POSITION` with its `min`/`max`, and the mesh's index of
 //! refraction as `KHR_materials_ior` when it has one), and the GLB container itself
-//! ([`glb_container`]). Writing files is the caller's business; nothing here touches the
+//! (`glb_container`). Writing files is the caller's business; nothing here touches the
 //! file system. [`write_obj`] (positions at full `f64` round-trip precision) is the OBJ
 //! loader's counterpart in [`crate::mesh::obj`], re-exported here.
 
