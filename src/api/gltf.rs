@@ -238,8 +238,8 @@ fn has_thickness_texture(doc: &Value, m: usize) -> bool {
 /// Errors: those of [`mesh::gltf::transmissive_primitives`] and of the fit;
 /// [`Error::NoTriangles`] when no triangle primitive is transmissive and
 /// [`Error::Unfittable`] when none is a lens (there is no thickness to write; with one
-/// transmissive primitive, its own fit error); [`Error::Parse`] for a primitive whose `extras` is not an object;
-/// [`Error::Interrupted`] soon after `stop` fires.
+/// transmissive primitive, its own fit error); [`Error::Parse`] for a primitive whose
+/// `extras` is not an object; [`Error::Interrupted`] soon after `stop` fires.
 pub fn write_lenses(
     bytes: &[u8],
     resources: Resources,
@@ -504,21 +504,17 @@ fn patch_material(
     let what = format!("materials[{m}]");
     let material = array_item(doc, "materials", m)?;
     let extensions = object_at(material, "extensions", &what)?;
-    let mut volume = Value::Object(std::mem::take(
-        extensions
-            .entry("KHR_materials_volume")
-            .or_insert_with(|| Value::Object(Map::new()))
-            .as_object_mut()
-            .ok_or_else(|| {
-                malformed(format!(
-                    "{what}.extensions.KHR_materials_volume is not an object"
-                ))
-            })?,
-    ));
-    if let Value::Object(v) = &mut volume {
-        v.insert("thicknessFactor".into(), to_value(&thickness)?);
-    }
-    extensions.insert("KHR_materials_volume".into(), volume);
+    let factor = to_value(&thickness)?;
+    extensions
+        .entry("KHR_materials_volume")
+        .or_insert_with(|| Value::Object(Map::new()))
+        .as_object_mut()
+        .ok_or_else(|| {
+            malformed(format!(
+                "{what}.extensions.KHR_materials_volume is not an object"
+            ))
+        })?
+        .insert("thicknessFactor".into(), factor);
     used.push("KHR_materials_volume");
     if let Some(ior) = ior
         && !extensions.contains_key("KHR_materials_ior")
