@@ -577,7 +577,8 @@ fn fit(args: &FitArgs) -> Result<ExitCode> {
         let (fitted, fit_ms) = timed(|| request.fit_domains(&mesh));
         let (response, domains) = fitted?;
         if let (Some(path), Some(domains)) = (&args.preview, &domains) {
-            let frame = lensfit::render::preview::domain_preview(&mesh, domains, 768, 576)?;
+            let (width, height) = lensfit::render::preview::DEFAULT_PREVIEW_SIZE;
+            let frame = lensfit::render::preview::domain_preview(&mesh, domains, width, height)?;
             std::fs::write(path, frame.png()?)
                 .with_context(|| format!("cannot write {}", path.display()))?;
         }

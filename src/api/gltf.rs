@@ -694,15 +694,16 @@ fn pack_into_bin(
         .cloned()
         .unwrap_or_default();
     let mut packed: Vec<Option<Vec<u8>>> = Vec::with_capacity(buffers.len());
-    for (i, buffer) in buffers.iter().enumerate() {
+    for buffer in &buffers {
         let Some(obj) = buffer.as_object() else {
             packed.push(None);
             continue;
         };
-        packed.push(match (obj.contains_key("uri"), i, bin) {
-            (false, 0, Some(_)) => None, // the BIN chunk itself, kept in place
-            (false, _, _) => None,
-            (true, _, _) => uri_bytes(obj, resources)?,
+        // Without a `uri`: the BIN chunk itself (kept in place) or nothing to read.
+        packed.push(if obj.contains_key("uri") {
+            uri_bytes(obj, resources)?
+        } else {
+            None
         });
     }
     let images_to_pack = doc

@@ -20,6 +20,10 @@ use crate::render::raster::{Geometry, RasterOptions, rasterize};
 /// The largest preview edge, pixels.
 pub const MAX_PREVIEW_SIZE: u32 = 8192;
 
+/// The preview's size, width × height, when none is asked for (`lensfit fit --preview`,
+/// `POST /v1/lenses?output=preview`).
+pub const DEFAULT_PREVIEW_SIZE: (u32, u32) = (768, 576);
+
 /// The colour of domain `id` (linear RGB): hues spread by the golden angle, so that
 /// neighbouring ids differ clearly, at two alternating lightnesses.
 pub fn domain_color(id: u32) -> [f32; 3] {

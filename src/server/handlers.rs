@@ -58,9 +58,6 @@ pub enum FitOutput {
 }
 
 impl FitOutput {
-    /// The preview's size when the query gives none (the CLI's).
-    pub const PREVIEW_SIZE: (u32, u32) = (768, 576);
-
     fn content_type(self) -> &'static str {
         match self {
             FitOutput::Json => "application/json",
@@ -106,7 +103,7 @@ impl<S: Send + Sync> FromRequestParts<S> for FitParams {
             (None | Some("json"), None, None) => FitOutput::Json,
             (Some("gltf"), None, None) => FitOutput::Gltf,
             (Some("preview"), w, h) => {
-                let (dw, dh) = FitOutput::PREVIEW_SIZE;
+                let (dw, dh) = render::preview::DEFAULT_PREVIEW_SIZE;
                 let (width, height) = (w.unwrap_or(dw), h.unwrap_or(dh));
                 for (name, v) in [("width", width), ("height", height)] {
                     if v == 0 || v > render::preview::MAX_PREVIEW_SIZE {

@@ -343,44 +343,34 @@ fn the_written_file_is_its_own_fixed_point() {
 #[test]
 fn files_it_cannot_write_are_refused_by_name() {
     let m = lens(0.4, -0.3, 0.6);
+    let refused = |bytes: &[u8], stop: &Interrupt| {
+        write_lenses(
+            bytes,
+            Resources::NONE,
+            &FitRequest::default(),
+            Container::Glb,
+            &LoadLimits::UNLIMITED,
+            stop,
+        )
+        .unwrap_err()
+    };
     // No transmissive material: nothing to write.
-    let err = write_lenses(
-        &mesh::write::write_glb(&m),
-        Resources::NONE,
-        &FitRequest::default(),
-        Container::Glb,
-        &LoadLimits::UNLIMITED,
-        &Interrupt::default(),
-    )
-    .unwrap_err();
+    let err = refused(&mesh::write::write_glb(&m), &Interrupt::default());
     assert!(err.to_string().contains("transmissive"), "{err}");
     // extras that is not an object cannot take `lensfit` (the reader refuses it).
-    let err = write_lenses(
+    let err = refused(
         &gltf_of(&[&m], &[0], Some(json!("a string"))),
-        Resources::NONE,
-        &FitRequest::default(),
-        Container::Glb,
-        &LoadLimits::UNLIMITED,
         &Interrupt::default(),
-    )
-    .unwrap_err();
+    );
     assert!(matches!(err, lensfit::Error::Parse { .. }), "{err}");
     // A cancelled request stops.
-    let stop = Interrupt::new(
+    let cancelled = Interrupt::new(
         None,
         Some(std::sync::Arc::new(std::sync::atomic::AtomicBool::new(
             true,
         ))),
     );
-    let err = write_lenses(
-        &gltf_of(&[&m], &[0], None),
-        Resources::NONE,
-        &FitRequest::default(),
-        Container::Glb,
-        &LoadLimits::UNLIMITED,
-        &stop,
-    )
-    .unwrap_err();
+    let err = refused(&gltf_of(&[&m], &[0], None), &cancelled);
     assert!(matches!(err, lensfit::Error::Interrupted(_)), "{err}");
     assert!(Container::for_path(Path::new("out.png")).is_err());
     // A mesh that is no lens answers what its fit answers.
