@@ -55,7 +55,7 @@ struct RenderArgs {
     #[arg(short, long)]
     output: PathBuf,
     /// Refraction model, overriding the scene's: none, kay-greenberg, single-interface,
-    /// paraxial-lens, exact-lens, ray-traced.
+    /// paraxial-lens, exact-lens, ray-traced, auto.
     #[arg(long, value_parser = parse_model)]
     refraction: Option<lensfit::render::scene::RefractionModel>,
     /// Samples per pixel (stratified, deterministic), overriding the scene's.
@@ -71,6 +71,10 @@ struct RenderArgs {
     /// Image size of the demo scene, `WIDTHxHEIGHT`.
     #[arg(long, default_value = "960x600", value_parser = parse_size)]
     demo_size: (u32, u32),
+    /// Print what was rendered as JSON on stdout: the model, the stages' times and, under
+    /// `auto`, what it chose per lens domain and the share of samples traced exactly.
+    #[arg(long)]
+    json: bool,
     #[command(flatten)]
     limits: RenderLimits,
 }
@@ -457,6 +461,12 @@ fn render(args: &RenderArgs) -> Result<ExitCode> {
     let (frame, frame_ms) = timed(|| prepared.render(&options));
     let frame = frame?;
     bar.finish_and_clear();
+    let auto = prepared
+        .auto_plan()
+        .map(|plan| lensfit::api::auto::AutoReport::new(plan, frame.samples));
+    for line in auto.iter().flat_map(|a| a.lines()) {
+        eprintln!("{line}");
+    }
     let (png, png_ms) = timed(|| frame.png());
     std::fs::write(&args.output, png?)
         .with_context(|| format!("cannot write {}", args.output.display()))?;
@@ -472,6 +482,22 @@ fn render(args: &RenderArgs) -> Result<ExitCode> {
         total_ms,
         "render timings"
     );
+    if args.json {
+        let report = serde_json::json!({
+            "refraction": scene.settings().refraction.name(),
+            "width": frame.width,
+            "height": frame.height,
+            "spp": scene.settings().spp,
+            "times_ms": {
+                "load": load_ms, "prepare": prepare_ms, "frame": frame_ms, "png": png_ms,
+                "total": total_ms,
+            },
+            "auto": auto,
+        });
+        let mut json = serde_json::to_vec_pretty(&report)?;
+        json.push(b'\n');
+        write_stdout(&json)?;
+    }
     // The process ends here: its memory goes back to the system at exit, so the tens of
     // megabytes of geometry, maps and pixels are not freed piece by piece first.
     std::mem::forget(prepared);

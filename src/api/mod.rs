@@ -4,6 +4,7 @@
 //! their validation into the library's plain math types, and the conversion back;
 //! nothing below `api` sees serde.
 
+pub mod auto;
 pub mod fit;
 pub mod gltf;
 pub mod request;

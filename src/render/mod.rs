@@ -26,6 +26,7 @@
 //! Contact points: the CLI and the HTTP server parse a scene and call [`render`]; the
 //! ground-truth tracer reads [`scene::Scene::objects`].
 
+pub mod auto;
 pub mod camera;
 pub mod cubecam;
 pub mod demo;
@@ -137,6 +138,32 @@ pub struct Frame {
     /// Unit world direction in which each pixel-centre ray finally leaves toward the
     /// environment (the camera ray where no translucent object is hit).
     pub directions: Option<Vec<[f32; 3]>>,
+    /// How the samples that met glass were refracted (`None` for `ray-traced`, whose
+    /// every sample is traced).
+    pub samples: Option<SampleCounts>,
+}
+
+/// A rasterized frame's samples that met glass, and those of them traced exactly
+/// (`auto`'s fallback: a domain no model carries within the budget, or a ray its model
+/// cannot carry). Every sample the frame shades counts, the pixel-centre one added for
+/// the exit directions included.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SampleCounts {
+    /// Samples whose first surface is glass.
+    pub glass: u64,
+    /// Of those, the samples traced exactly.
+    pub traced: u64,
+}
+
+impl SampleCounts {
+    /// The share of the glass samples traced exactly (0 without glass samples).
+    pub fn traced_share(&self) -> f64 {
+        if self.glass == 0 {
+            0.0
+        } else {
+            self.traced as f64 / self.glass as f64
+        }
+    }
 }
 
 impl Frame {
@@ -275,10 +302,22 @@ pub struct Prepared {
     environment: Arc<Environment>,
     lighting: Lighting,
     near: f64,
+    /// The ground truth's scene: `ray-traced` traces every sample through it, `auto` its
+    /// probes and the samples it hands over.
     trace: Option<raytrace::TraceScene>,
+    /// `auto`'s choice per glass object and lens domain.
+    auto: Option<auto::SharedPlan>,
+    /// Per object, its first triangle in the geometry (a fragment's triangle in the
+    /// object's own mesh, for the tracer).
+    first_triangle: Vec<u32>,
 }
 
 impl Prepared {
+    /// What `auto` chose, per glass object and lens domain (`None` under a fixed model).
+    pub fn auto_plan(&self) -> Option<&auto::Plan> {
+        self.auto.as_deref()
+    }
+
     /// The z-buffer's geometry of every object (empty under `ray-traced`, which traces
     /// the scene itself).
     pub fn geometry(&self) -> &Geometry {
@@ -309,7 +348,7 @@ impl Prepared {
 
     /// Renders a frame.
     pub fn render(&self, options: &RenderOptions) -> Result<Frame> {
-        if let Some(trace) = &self.trace {
+        if let (Some(trace), RefractionModel::RayTraced) = (&self.trace, self.model) {
             let stop = Stop::new(options);
             stop.check()?;
             let frame = self.render_traced(trace, options, &stop);
@@ -333,11 +372,13 @@ impl Prepared {
         };
         let stop = Stop::new(options);
         stop.check()?;
+        let counts = Counts::default();
         let pass = FramePass {
             offsets: &offsets,
             spp,
             centre,
             stop: &stop,
+            counts: &counts,
         };
         // Colour alone unless the exit directions are asked for: the frame's pixels are
         // then the colours the `Frame` returns, with no second buffer to fill and copy.
@@ -357,6 +398,10 @@ impl Prepared {
             height: self.camera.height,
             color,
             directions,
+            samples: Some(SampleCounts {
+                glass: counts.glass.load(Ordering::Relaxed),
+                traced: counts.traced.load(Ordering::Relaxed),
+            }),
         })
     }
 
@@ -490,6 +535,17 @@ impl Prepared {
                 refracted.push(self.refract_sample(dir, frag.as_ref(), &sh.frame_domains));
             }
         });
+        let (glass, traced) = refracted
+            .iter()
+            .fold((0u64, 0u64), |(g, t), r| match r.surface {
+                Surface::Glass { .. } => (g + 1, t),
+                Surface::Traced => (g + 1, t + 1),
+                Surface::Background | Surface::Opaque => (g, t),
+            });
+        if glass > 0 {
+            sh.pass.counts.glass.fetch_add(glass, Ordering::Relaxed);
+            sh.pass.counts.traced.fetch_add(traced, Ordering::Relaxed);
+        }
         refracted
     }
 
@@ -599,7 +655,19 @@ impl Prepared {
             entry: &entry,
             ior: glass.ior,
         };
-        let (exit, status) = models::exit_direction(self.model, domain, &inc, self.max_depth);
+        let (exit, status) = match &self.auto {
+            None => models::exit_direction(self.model, domain, &inc, self.max_depth),
+            Some(plan) => match plan.carrier(f.object, f.domain) {
+                auto::Carrier::Model(m) => {
+                    let (exit, status) = models::exit_direction(m, domain, &inc, self.max_depth);
+                    if !auto::carried(status) {
+                        return self.traced_sample(dir, f, background);
+                    }
+                    (exit, status)
+                }
+                auto::Carrier::Traced => return self.traced_sample(dir, f, background),
+            },
+        };
         Refracted {
             surface: Surface::Glass {
                 object: f.object,
@@ -617,12 +685,50 @@ impl Prepared {
         }
     }
 
+    /// The camera ray `dir` traced exactly, as `ray-traced` traces it (`auto`'s fallback),
+    /// from the surface the z-buffer found (`f`: the traversal to it is skipped, unless the
+    /// exact test misses that triangle): its colour, and the direction its path finally
+    /// leaves in.
+    fn traced_sample(&self, dir: V3, f: &Fragment, background: Refracted) -> Refracted {
+        let Some(trace) = &self.trace else {
+            return background;
+        };
+        let options = raytrace::TraceOptions {
+            max_depth: self.max_depth,
+            fresnel: self.fresnel,
+            ..raytrace::TraceOptions::default()
+        };
+        let (origin, d) = (self.camera.origin, to_f64(dir));
+        let triangle = self
+            .first_triangle
+            .get(f.object as usize)
+            .and_then(|first| f.triangle.checked_sub(*first));
+        let path = triangle
+            .and_then(|t| {
+                raytrace::trace_entered(
+                    trace,
+                    &self.environment,
+                    origin,
+                    d,
+                    (f.object as usize, t),
+                    &options,
+                )
+            })
+            .unwrap_or_else(|| raytrace::trace(trace, &self.environment, origin, d, &options));
+        Refracted {
+            surface: Surface::Traced,
+            exit: to_v3(&path.final_direction),
+            color: path.color,
+            ..background
+        }
+    }
+
     /// The colour of a refracted sample, its look-ups filtered over cones of half-angles
     /// `cones` (transmitted, reflected; 0: unfiltered).
     fn finish_sample(&self, r: &Refracted, cones: [f32; 2], via_reflection: bool) -> V3 {
         let (object, domain) = match r.surface {
             Surface::Background => return self.environment.sample_cone(r.dir, cones[0]),
-            Surface::Opaque => return r.color,
+            Surface::Opaque | Surface::Traced => return r.color,
             Surface::Glass { object, domain } => (object, domain),
         };
         let Some(obj) = self.objects.get(object as usize) else {
@@ -739,6 +845,7 @@ impl Prepared {
             directions: options
                 .directions
                 .then(|| img.directions.iter().map(|d| to_v3(d).to_array()).collect()),
+            samples: None,
         }
     }
 }
@@ -769,6 +876,9 @@ enum Surface {
     Background,
     /// An opaque surface (its colour needs no look-up).
     Opaque,
+    /// A sample traced exactly through the scene (`auto`'s fallback): its colour is the
+    /// tracer's.
+    Traced,
     /// Glass: the object and the lens domain the sample entered.
     Glass { object: u32, domain: u32 },
 }
@@ -833,7 +943,7 @@ impl SampleGrid<'_> {
             return [0.0; 2];
         };
         match here.surface {
-            Surface::Opaque => return [0.0; 2],
+            Surface::Opaque | Surface::Traced => return [0.0; 2],
             Surface::Background if !background => return [0.0; 2],
             _ => {}
         }
@@ -874,6 +984,14 @@ struct FramePass<'a> {
     /// The offset whose exit directions are kept, if they are asked for.
     centre: Option<usize>,
     stop: &'a Stop,
+    counts: &'a Counts,
+}
+
+/// A frame's [`SampleCounts`] as its tiles add to them.
+#[derive(Default)]
+struct Counts {
+    glass: std::sync::atomic::AtomicU64,
+    traced: std::sync::atomic::AtomicU64,
 }
 
 /// How a frame's look-ups are filtered.

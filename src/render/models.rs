@@ -314,12 +314,15 @@ impl FrameDomain {
 }
 
 /// The smallest squared distance from the axis of the line `(ax, ay) + (vx, vy)·z` for
-/// `z ∈ [0, thickness]` (a convex function of `z`: the clamped stationary point).
+/// `z` between 0 and `thickness` (a convex function of `z`: the clamped stationary
+/// point). A fitted lens may come out with its vertices crossed (a thin wall's two
+/// sides), so the slab is taken either way round; a NaN bound counts as 0.
 #[inline]
 fn closest_approach2(ax: f32, ay: f32, vx: f32, vy: f32, thickness: f32) -> f32 {
     let v2 = vx * vx + vy * vy;
+    let (lo, hi) = (thickness.min(0.0), thickness.max(0.0));
     let z = if v2 > 0.0 {
-        (-(ax * vx + ay * vy) / v2).clamp(0.0, thickness)
+        (-(ax * vx + ay * vy) / v2).clamp(lo, hi)
     } else {
         0.0
     };
@@ -481,6 +484,9 @@ pub fn exit_direction(
         RefractionModel::None | RefractionModel::KayGreenberg | RefractionModel::RayTraced => {
             (inc.dir, ExitStatus::Ok)
         }
+        // `auto` chooses one of the models above per lens domain (`render::auto`): on its
+        // own it carries nothing, and the ray goes to the tracer.
+        RefractionModel::Auto => (inc.dir, ExitStatus::Miss),
         RefractionModel::SingleInterface => {
             let d = to_f64(inc.dir);
             let n = to_f64((inc.normal)());
@@ -561,6 +567,20 @@ mod tests {
 
     fn angle(a: &Vec3, b: &Vec3) -> f64 {
         2.0 * ((a - b).norm() / 2.0).asin()
+    }
+
+    /// The slab between the vertex planes is taken either way round: a fitted lens with
+    /// crossed vertices (negative thickness) gives the same closest approach as its
+    /// mirror, and a NaN thickness does not panic.
+    #[test]
+    fn closest_approach_over_a_crossed_slab() {
+        // The line (1, 0) + (−1, 0)·z is on the axis at z = 1.
+        assert_eq!(closest_approach2(1.0, 0.0, -1.0, 0.0, 2.0), 0.0);
+        assert_eq!(closest_approach2(-1.0, 0.0, -1.0, 0.0, -2.0), 0.0);
+        // Out of reach of a slab of 0.5: the nearest end.
+        assert_eq!(closest_approach2(1.0, 0.0, -1.0, 0.0, 0.5), 0.25);
+        assert_eq!(closest_approach2(-1.0, 0.0, -1.0, 0.0, -0.5), 0.25);
+        assert_eq!(closest_approach2(1.0, 0.0, -1.0, 0.0, f32::NAN), 1.0);
     }
 
     /// Camera rays from both sides of a lens: the reversed lens is used for rays against

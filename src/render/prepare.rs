@@ -38,6 +38,7 @@ impl Prepared {
         // The ground truth traces the scene itself (its own BVH, the background map
         // directly): no z-buffer geometry, closures or `scene` maps are built for it.
         let traced = model == RefractionModel::RayTraced;
+        let auto = model == RefractionModel::Auto;
         let built = build_in_parallel(scene, &camera, options, &background, traced);
         stop.check()?;
         let environment = Arc::new(built.environment?);
@@ -45,6 +46,8 @@ impl Prepared {
             geometry,
             mut objects,
             mesh_normals,
+            assignments,
+            first_triangle,
         } = assemble(scene, built.objects, built.closures, traced)?;
         let near = near_plane(&camera, geometry.bounds());
         if let Some(res) = background.scene_resolution.filter(|_| !traced) {
@@ -62,10 +65,35 @@ impl Prepared {
             invert_environments(&mut objects, &environment, &camera, &stop)?;
         }
         stop.check()?;
-        let trace = if traced {
+        let trace = if traced || auto {
             Some(raytrace::TraceScene::with_normals(scene, mesh_normals)?)
         } else {
             None
+        };
+        stop.check()?;
+        let plan = match (&trace, auto) {
+            (Some(trace), true) => {
+                let seen: Vec<super::auto::PlanObject<'_>> = objects
+                    .iter()
+                    .zip(&assignments)
+                    .map(|(o, a)| super::auto::PlanObject {
+                        material: &o.material,
+                        domains: &o.domains,
+                        assignment: a,
+                    })
+                    .collect();
+                let plan = super::auto::plan(&super::auto::PlanInput {
+                    camera: &camera,
+                    trace,
+                    environment: &environment,
+                    objects: &seen,
+                    max_depth: settings.max_depth,
+                    budget_deg: settings.max_error_deg,
+                    stop: &stop,
+                })?;
+                Some(Arc::new(plan))
+            }
+            _ => None,
         };
 
         Ok(Prepared {
@@ -82,6 +110,8 @@ impl Prepared {
             lighting,
             near,
             trace,
+            auto: plan,
+            first_triangle,
         })
     }
 }
@@ -138,7 +168,7 @@ struct Built {
     closures: Vec<Option<raster::Closure>>,
     environment: Result<Environment>,
     /// Per object, its tessellation and lens domains.
-    objects: Vec<Result<(Tessellation, Vec<Domain>)>>,
+    objects: Vec<Result<ObjectParts>>,
 }
 
 /// The environment, and per object its tessellation, lens fit and closure (for the
@@ -206,27 +236,46 @@ fn build_background(background: &Background<'_>, camera: &Camera) -> Result<Envi
     Ok(env)
 }
 
-/// The objects put together: the z-buffer's geometry, the prepared objects and, under
-/// `ray-traced`, the meshes' shading normals.
+/// One object's per-scene work but its closure.
+struct ObjectParts {
+    tessellation: Tessellation,
+    /// Its lens domains by id.
+    domains: Vec<Domain>,
+    /// For a mesh split into lens domains the z-buffer tells apart (`auto`'s separate
+    /// solids), the domain of each triangle; empty otherwise.
+    assignment: Vec<u32>,
+}
+
+/// The objects put together: the z-buffer's geometry, the prepared objects and, when
+/// the ground truth traces the scene (`ray-traced`, `auto`), the meshes' shading normals.
 struct Assembled {
     geometry: Geometry,
     objects: Vec<PreparedObject>,
     /// The ground truth shades meshes with the same normals: kept for it, not redone.
     mesh_normals: Vec<Option<Vec<[Vec3; 3]>>>,
+    /// Per object, [`ObjectParts::assignment`].
+    assignments: Vec<Vec<u32>>,
+    /// Per object, its first triangle in the geometry.
+    first_triangle: Vec<u32>,
 }
 
 /// Adds each object's tessellation to the geometry (or keeps its normals for the ground
 /// truth) in object order, so the first bad object is the one reported.
 fn assemble(
     scene: &Scene,
-    prepared: Vec<Result<(Tessellation, Vec<Domain>)>>,
+    prepared: Vec<Result<ObjectParts>>,
     closures: Vec<Option<raster::Closure>>,
     traced: bool,
 ) -> Result<Assembled> {
     let settings = scene.settings();
+    let rasterized = !traced;
+    let keep_normals = traced || settings.refraction == RefractionModel::Auto;
+    let n = scene.objects().len();
     let mut geometry = Geometry::new();
-    let mut objects = Vec::with_capacity(scene.objects().len());
-    let mut mesh_normals = Vec::with_capacity(if traced { scene.objects().len() } else { 0 });
+    let mut objects = Vec::with_capacity(n);
+    let mut mesh_normals = Vec::with_capacity(if keep_normals { n } else { 0 });
+    let mut assignments = Vec::with_capacity(n);
+    let mut first_triangle = Vec::with_capacity(n);
     for (i, ((obj, prepared), closure)) in scene
         .objects()
         .iter()
@@ -234,12 +283,18 @@ fn assemble(
         .zip(closures)
         .enumerate()
     {
-        let (tess, domains) = prepared?;
+        let ObjectParts {
+            tessellation,
+            domains,
+            assignment,
+        } = prepared?;
         let id = u32::try_from(i).map_err(|_| Error::invalid("objects", "too many"))?;
-        let (positions, triangles, normals) = tess;
-        if traced {
-            mesh_normals.push(matches!(obj.shape, Shape::Mesh(_)).then_some(normals));
-        } else {
+        let (positions, triangles, normals) = tessellation;
+        first_triangle.push(
+            u32::try_from(geometry.triangle_count())
+                .map_err(|_| Error::invalid("objects", "too many triangles"))?,
+        );
+        if rasterized {
             match (
                 deferred_normals(obj, settings.refraction, settings.fresnel),
                 &obj.shape,
@@ -248,12 +303,16 @@ fn assemble(
                     let m = &ms.mesh;
                     geometry.add_deferred(m.positions(), m.triangles(), &opts, id, &[])?;
                 }
-                _ => geometry.add(&positions, &triangles, &normals, id, &[])?,
+                _ => geometry.add(&positions, &triangles, &normals, id, &assignment)?,
             }
             if let Some(closure) = closure {
                 geometry.set_closure(id, closure);
             }
         }
+        if keep_normals {
+            mesh_normals.push(matches!(obj.shape, Shape::Mesh(_)).then_some(normals));
+        }
+        assignments.push(assignment);
         objects.push(PreparedObject {
             material: obj.material,
             center: obj.center(),
@@ -266,6 +325,8 @@ fn assemble(
         geometry,
         objects,
         mesh_normals,
+        assignments,
+        first_triangle,
     })
 }
 
@@ -373,78 +434,30 @@ fn prepare_object(
     options: &RenderOptions,
     model: RefractionModel,
     deferred: bool,
-) -> Result<(Tessellation, Vec<Domain>)> {
+) -> Result<ObjectParts> {
     let needs_lens = matches!(
         model,
-        RefractionModel::ParaxialLens | RefractionModel::ExactLens
+        RefractionModel::ParaxialLens | RefractionModel::ExactLens | RefractionModel::Auto
     );
-    let exact = model == RefractionModel::ExactLens;
     let field = |what: &str| format!("objects[{i}].{what}");
-    let domains = || -> Result<Vec<Domain>> {
+    let domains = || -> Result<(Vec<Domain>, Vec<u32>)> {
         let (Material::Glass(g), true) = (&obj.material, needs_lens) else {
-            return Ok(Vec::new());
+            return Ok((Vec::new(), Vec::new()));
         };
-        Ok(vec![match &obj.shape {
-            Shape::Sphere(s) => Domain::Ball(BallLens::new(s, g.ior)),
-            Shape::Lens(l) => Domain::Fixed(FixedLens::from_shape(l, g.ior)),
+        Ok(match &obj.shape {
+            Shape::Sphere(s) => (vec![Domain::Ball(BallLens::new(s, g.ior))], Vec::new()),
+            Shape::Lens(l) => (
+                vec![Domain::Fixed(FixedLens::from_shape(l, g.ior))],
+                Vec::new(),
+            ),
             Shape::Mesh(m) => {
-                let stop = options.interrupt();
-                let incident = obj.center() - camera.origin;
-                let cfg = FitConfig::new(g.ior, Some(incident).filter(|v| v.norm() > 0.0))?;
                 let wrap = |e: Error| Error::SceneResource {
                     field: field("shape.mesh"),
                     source: Box::new(e),
                 };
-                if exact {
-                    // Enters at the z-buffer's point, leaves through the domains' caps:
-                    // one lens per separate solid unless the scene sets a budget.
-                    let budget = m.domains.unwrap_or_else(Budget::per_solid);
-                    let opts = NormalOptions {
-                        mode: m.normals,
-                        ..NormalOptions::default()
-                    };
-                    let normals = mesh::shading_normals(&m.mesh, &opts).map_err(wrap)?;
-                    let seen = decompose::Seen {
-                        eye: Some(camera.origin),
-                        facing: true,
-                        normals: Some(&normals),
-                        paraxial: false,
-                        stop: Some(&stop),
-                        unjudged: true,
-                    };
-                    let d =
-                        decompose::decompose_seen(&m.mesh, &budget, &cfg, &seen).map_err(wrap)?;
-                    return Ok(vec![Domain::Sheets(Arc::new(Sheets::new(
-                        &m.mesh, &d, &normals, g.ior,
-                    )))]);
-                }
-                match &m.domains {
-                    None => {
-                        let fitted = fit::fit_lens(&m.mesh, &cfg).map_err(wrap)?;
-                        Domain::Fixed(FixedLens::new(fitted.lens))
-                    }
-                    Some(budget) => {
-                        // Split for the paraxial model, as the camera sees the mesh.
-                        let seen = decompose::Seen {
-                            eye: Some(camera.origin),
-                            paraxial: true,
-                            stop: Some(&stop),
-                            ..decompose::Seen::default()
-                        };
-                        let d = decompose::decompose_seen(&m.mesh, budget, &cfg, &seen)
-                            .map_err(wrap)?;
-                        match d.domains.as_slice() {
-                            [one] if one.kind == decompose::DomainKind::Lens => {
-                                Domain::Fixed(FixedLens::new(one.fit.lens))
-                            }
-                            _ => {
-                                Domain::Split(Arc::new(DomainLenses::with_footprints(&d, &m.mesh)))
-                            }
-                        }
-                    }
-                }
+                mesh_domains(m, g.ior, obj.center(), camera, options, model).map_err(wrap)?
             }
-        }])
+        })
     };
     let (tess, domains) = rayon::join(
         || {
@@ -458,7 +471,91 @@ fn prepare_object(
         },
         domains,
     );
-    Ok((tess?, domains?))
+    let (domains, assignment) = domains?;
+    Ok(ObjectParts {
+        tessellation: tess?,
+        domains,
+        assignment,
+    })
+}
+
+/// A glass mesh's lens domains under a lens model or `auto`, and (for `auto`) the domain
+/// of each of its triangles.
+fn mesh_domains(
+    m: &scene::MeshShape,
+    ior: f64,
+    center: Vec3,
+    camera: &Camera,
+    options: &RenderOptions,
+    model: RefractionModel,
+) -> Result<(Vec<Domain>, Vec<u32>)> {
+    let stop = options.interrupt();
+    let incident = center - camera.origin;
+    let cfg = FitConfig::new(ior, Some(incident).filter(|v| v.norm() > 0.0))?;
+    let shading = || {
+        let opts = NormalOptions {
+            mode: m.normals,
+            ..NormalOptions::default()
+        };
+        mesh::shading_normals(&m.mesh, &opts)
+    };
+    match (model, &m.domains) {
+        (RefractionModel::Auto, Some(budget)) => {
+            // The scene's lens domains, each its own domain in the z-buffer: `auto`
+            // chooses per domain.
+            let seen = decompose::Seen {
+                eye: Some(camera.origin),
+                paraxial: true,
+                stop: Some(&stop),
+                ..decompose::Seen::default()
+            };
+            let d = decompose::decompose_seen(&m.mesh, budget, &cfg, &seen)?;
+            let lenses = d
+                .domains
+                .iter()
+                .map(|one| Domain::Fixed(FixedLens::new(one.fit.lens)))
+                .collect();
+            Ok((lenses, d.assignment))
+        }
+        (RefractionModel::ExactLens, _) => {
+            // Enters at the z-buffer's point, leaves through the domains' caps: one lens
+            // per separate solid unless the scene sets a budget.
+            let budget = m.domains.unwrap_or_else(Budget::per_solid);
+            let normals = shading()?;
+            let seen = decompose::Seen {
+                eye: Some(camera.origin),
+                facing: true,
+                normals: Some(&normals),
+                paraxial: false,
+                stop: Some(&stop),
+                unjudged: true,
+            };
+            let d = decompose::decompose_seen(&m.mesh, &budget, &cfg, &seen)?;
+            let sheets = Sheets::new(&m.mesh, &d, &normals, ior);
+            Ok((vec![Domain::Sheets(Arc::new(sheets))], Vec::new()))
+        }
+        (RefractionModel::Auto, None) | (_, None) => {
+            let fitted = fit::fit_lens(&m.mesh, &cfg)?;
+            Ok((vec![Domain::Fixed(FixedLens::new(fitted.lens))], Vec::new()))
+        }
+        (_, Some(budget)) => {
+            // Split for the paraxial model, as the camera sees the mesh.
+            let seen = decompose::Seen {
+                eye: Some(camera.origin),
+                paraxial: true,
+                stop: Some(&stop),
+                ..decompose::Seen::default()
+            };
+            let d = decompose::decompose_seen(&m.mesh, budget, &cfg, &seen)?;
+            let domain = match d.domains.as_slice() {
+                [one] if one.kind == decompose::DomainKind::Lens => {
+                    Domain::Fixed(FixedLens::new(one.fit.lens))
+                }
+                _ => Domain::Split(Arc::new(DomainLenses::with_footprints(&d, &m.mesh))),
+            };
+            Ok((vec![domain], Vec::new()))
+        }
+    }
 }
 
 /// Decodes or builds an environment (not `scene`, which [`Prepared::new`] renders).

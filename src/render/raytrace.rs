@@ -59,6 +59,15 @@ impl TraceShape {
             TraceShape::Mesh(m) => m.intersect(ray, t_max),
         }
     }
+
+    /// The hit on a mesh's triangle `triangle` alone; an analytic shape's nearest hit
+    /// (as cheap as the one surface).
+    fn intersect_at(&self, ray: &Ray, triangle: u32) -> Option<SurfaceHit> {
+        match self {
+            TraceShape::Mesh(m) => m.intersect_triangle_at(ray, triangle as usize, f64::INFINITY),
+            other => other.intersect(ray, f64::INFINITY),
+        }
+    }
 }
 
 /// What a traced object is made of.
@@ -319,6 +328,29 @@ impl TraceScene {
         )
     }
 
+    /// The hit on object `object` where a z-buffer says the ray meets it first: on its
+    /// triangle `triangle` for a mesh, its nearest hit for an analytic shape. `None`
+    /// where the exact test misses it (the z-buffer's edges are not the tracer's).
+    fn intersect_known(
+        &self,
+        ray: &Ray,
+        object: usize,
+        triangle: u32,
+    ) -> Option<(Intersection, Material)> {
+        let obj = self.objects.get(object)?;
+        let h = obj.shape.intersect_at(ray, triangle)?;
+        let hit = Intersection {
+            object,
+            part: h.part,
+            t: h.t,
+            point: h.p,
+            point_error: h.p_err,
+            normal: h.ng,
+            shading_normal: h.ns,
+        };
+        Some((hit, obj.material))
+    }
+
     /// The nearest hit and the material of the object hit.
     fn intersect_material(&self, ray: &Ray) -> Option<(Intersection, Material)> {
         let mut best: Option<(usize, SurfaceHit, Material)> = None;
@@ -477,11 +509,44 @@ pub fn trace(
         };
     }
     let ray = Ray::new(origin, dir / len);
-    let path = reference_path(scene, env, ray, options.max_depth);
+    traced_from(scene, env, ray, None, options)
+}
+
+/// [`trace`] for a ray whose first surface is known, as a z-buffer knows it: object
+/// `object`, and for a mesh its triangle `triangle`. The traversal to that surface is
+/// skipped; the rest of the path is [`trace`]'s. `None` when the exact test misses that
+/// surface (at the z-buffer's edges), or `dir` or `origin` is not finite: the caller
+/// then traces the ray whole.
+pub fn trace_entered(
+    scene: &TraceScene,
+    env: &Environment,
+    origin: Vec3,
+    dir: Vec3,
+    (object, triangle): (usize, u32),
+    options: &TraceOptions,
+) -> Option<PathResult> {
+    let len = dir.norm();
+    if !(len.is_finite() && len > 0.0 && origin.iter().all(|c| c.is_finite())) {
+        return None;
+    }
+    let ray = Ray::new(origin, dir / len);
+    let first = scene.intersect_known(&ray, object, triangle)?;
+    Some(traced_from(scene, env, ray, Some(first), options))
+}
+
+/// The path of `ray`, its first hit `first` when known.
+fn traced_from(
+    scene: &TraceScene,
+    env: &Environment,
+    ray: Ray,
+    first: Option<(Intersection, Material)>,
+    options: &TraceOptions,
+) -> PathResult {
+    let path = reference_path(scene, env, ray, first, options.max_depth);
     if !options.fresnel {
         return path;
     }
-    let color = fresnel_radiance(scene, env, ray, 0, 1.0, options);
+    let color = fresnel_radiance(scene, env, ray, first, 0, 1.0, options);
     PathResult { color, ..path }
 }
 
@@ -490,12 +555,14 @@ fn reference_path(
     scene: &TraceScene,
     env: &Environment,
     mut ray: Ray,
+    mut first: Option<(Intersection, Material)>,
     max_depth: u32,
 ) -> PathResult {
     let mut throughput = glam::Vec3::ONE;
     let mut interactions = 0u32;
     loop {
-        let Some((hit, material)) = scene.intersect_material(&ray) else {
+        let found = first.take().or_else(|| scene.intersect_material(&ray));
+        let Some((hit, material)) = found else {
             return PathResult {
                 color: throughput * env.sample(to_glam(&ray.dir)),
                 final_direction: ray.dir,
@@ -530,16 +597,18 @@ fn reference_path(
 }
 
 /// Radiance with Fresnel splitting: `weight` is the path weight so far (for pruning),
-/// `interactions` the surface interactions already made.
+/// `interactions` the surface interactions already made, `first` the ray's first hit
+/// when known.
 fn fresnel_radiance(
     scene: &TraceScene,
     env: &Environment,
     ray: Ray,
+    first: Option<(Intersection, Material)>,
     interactions: u32,
     weight: f32,
     options: &TraceOptions,
 ) -> glam::Vec3 {
-    let Some((hit, material)) = scene.intersect_material(&ray) else {
+    let Some((hit, material)) = first.or_else(|| scene.intersect_material(&ray)) else {
         return env.sample(to_glam(&ray.dir));
     };
     let (ior, tint) = match material {
@@ -552,7 +621,16 @@ fn fresnel_radiance(
     let next = interactions + 1;
     let split = interface(&hit, &ray.dir, ior, tint);
     let follow = |s: &Scatter, w: f32| {
-        s.filter * fresnel_radiance(scene, env, Ray::new(s.origin, s.dir), next, w, options)
+        s.filter
+            * fresnel_radiance(
+                scene,
+                env,
+                Ray::new(s.origin, s.dir),
+                None,
+                next,
+                w,
+                options,
+            )
     };
     match split.reflected {
         None => follow(&split.refracted, weight),

@@ -243,12 +243,30 @@ impl TriangleMesh {
             }
         });
         let (t, tri, b) = best?;
-        let [i0, i1, i2] = self.triangles[tri].map(|i| i as usize);
-        let (p0, p1, p2) = (self.positions[i0], self.positions[i1], self.positions[i2]);
+        self.surface_hit(t, tri, b)
+    }
+
+    /// The hit of the ray on triangle `tri` alone, with `0 < t < t_max`, if it meets it:
+    /// the hit [`TriangleMesh::intersect`] gives when that triangle is the nearest (a
+    /// renderer that knows the triangle from its z-buffer skips the traversal).
+    pub fn intersect_triangle_at(&self, ray: &Ray, tri: usize, t_max: f64) -> Option<SurfaceHit> {
+        let (t, b) = self.intersect_triangle(ray, tri, t_max)?;
+        self.surface_hit(t, tri, b)
+    }
+
+    /// The hit at `t` on triangle `tri` with barycentrics `b`: the point, its error bound,
+    /// and the normals.
+    fn surface_hit(&self, t: f64, tri: usize, b: [f64; 3]) -> Option<SurfaceHit> {
+        let [i0, i1, i2] = self.triangles.get(tri)?.map(|i| i as usize);
+        let (p0, p1, p2) = (
+            *self.positions.get(i0)?,
+            *self.positions.get(i1)?,
+            *self.positions.get(i2)?,
+        );
         let p = p0 * b[0] + p1 * b[1] + p2 * b[2];
         let p_err = ((p0 * b[0]).abs() + (p1 * b[1]).abs() + (p2 * b[2]).abs()) * gamma(7);
-        let ng = self.face_normals[tri];
-        let [n0, n1, n2] = self.corner_normals[tri];
+        let ng = *self.face_normals.get(tri)?;
+        let [n0, n1, n2] = *self.corner_normals.get(tri)?;
         let mut ns = n0 * b[0] + n1 * b[1] + n2 * b[2];
         let len = ns.norm();
         ns = if len > 0.0 && len.is_finite() {

@@ -17,7 +17,7 @@ pub struct SceneDto {
     #[serde(default)]
     pub objects: Vec<ObjectDto>,
     /// The refraction model's name (`none`, `kay-greenberg`, `single-interface`,
-    /// `paraxial-lens`, `exact-lens`, `ray-traced`); `paraxial-lens` when absent.
+    /// `paraxial-lens`, `exact-lens`, `ray-traced`, `auto`); `paraxial-lens` when absent.
     #[serde(default, deserialize_with = "present")]
     pub refraction: Option<String>,
     /// Fresnel reflection at the glass (`false`: always refract, reflect only under total
@@ -40,6 +40,10 @@ pub struct SceneDto {
     /// Bound on the surface interactions of a `ray-traced` path; 16 when absent.
     #[serde(default, deserialize_with = "present")]
     pub max_depth: Option<i64>,
+    /// `auto`'s error budget in degrees (95th percentile of the exit-direction error);
+    /// the angle one pixel subtends when absent. Other models ignore it.
+    #[serde(default, deserialize_with = "present")]
+    pub max_error_deg: Option<f64>,
 }
 
 /// An optional field's value: absent is `None` (by `#[serde(default)]`), and a present

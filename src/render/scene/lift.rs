@@ -325,10 +325,12 @@ fn lift_settings(dto: &SceneDto) -> Result<SceneSettings> {
     let refraction = match &dto.refraction {
         None => RefractionModel::ParaxialLens,
         Some(name) => RefractionModel::from_name(name).map_err(|_| {
-            let known: Vec<&str> = RefractionModel::ALL.iter().map(|m| m.name()).collect();
             field_err(
                 "refraction",
-                format!("unknown model {name:?}; known models: {}", known.join(", ")),
+                format!(
+                    "unknown model {name:?}; known models: {}",
+                    RefractionModel::names().join(", ")
+                ),
             )
         })?,
     };
@@ -363,6 +365,7 @@ fn lift_settings(dto: &SceneDto) -> Result<SceneSettings> {
         lights,
         ambient,
         max_depth,
+        max_error_deg: dto.max_error_deg,
     })
 }
 
@@ -385,6 +388,14 @@ fn check_settings(s: &SceneSettings, c: &CameraSpec, limits: &SceneLimits) -> Re
         return Err(field_err(
             "max_depth",
             format!("must be in [1, {}], got {}", limits.max_depth, s.max_depth),
+        ));
+    }
+    if let Some(e) = s.max_error_deg
+        && !(e.is_finite() && e > 0.0 && e <= 180.0)
+    {
+        return Err(field_err(
+            "max_error_deg",
+            format!("must be an angle in (0, 180] degrees, got {e}"),
         ));
     }
     for (i, l) in s.lights.iter().enumerate() {

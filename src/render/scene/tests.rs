@@ -75,7 +75,16 @@ fn every_bad_field_is_named() {
         "objects[0].material.glass.ior",
     );
     check_field_error("\"paraxial-lens\"", "\"fast\"", "refraction");
-    check_field_error("\"paraxial-lens\"", "\"auto\"", "refraction");
+    check_field_error(
+        "\"fresnel\": false",
+        "\"fresnel\": false, \"max_error_deg\": 0",
+        "max_error_deg",
+    );
+    check_field_error(
+        "\"fresnel\": false",
+        "\"fresnel\": false, \"max_error_deg\": 181",
+        "max_error_deg",
+    );
     check_field_error("\"fresnel\": false", "\"spp\": 0", "spp");
     check_field_error(
         "\"ior\": 1.5",

@@ -24,10 +24,16 @@ pub enum RefractionModel {
     ExactLens,
     /// Exact Snell through the object itself, with bounces and TIR: the ground truth.
     RayTraced,
+    /// Per object and per lens domain the cheapest of the models above whose error,
+    /// measured on probe rays against the ground truth before the frame, stays within the
+    /// scene's `max_error_deg`; the rays that model cannot carry (total internal
+    /// reflection, a miss of the caps) and the domains no model carries within the budget
+    /// are traced exactly ([`crate::render::auto`]).
+    Auto,
 }
 
 impl RefractionModel {
-    /// Every model, cheapest first.
+    /// Every fixed model, cheapest first (`auto` chooses among them).
     pub const ALL: [RefractionModel; 6] = [
         RefractionModel::None,
         RefractionModel::KayGreenberg,
@@ -46,7 +52,17 @@ impl RefractionModel {
             RefractionModel::ParaxialLens => "paraxial-lens",
             RefractionModel::ExactLens => "exact-lens",
             RefractionModel::RayTraced => "ray-traced",
+            RefractionModel::Auto => "auto",
         }
+    }
+
+    /// Every name [`RefractionModel::from_name`] knows: the fixed models, then `auto`.
+    pub fn names() -> Vec<&'static str> {
+        RefractionModel::ALL
+            .iter()
+            .chain([&RefractionModel::Auto])
+            .map(|m| m.name())
+            .collect()
     }
 
     /// The model a name denotes.
@@ -54,23 +70,22 @@ impl RefractionModel {
     /// ```
     /// use lensfit::render::scene::RefractionModel;
     /// assert_eq!(RefractionModel::from_name("exact-lens").unwrap(), RefractionModel::ExactLens);
+    /// assert_eq!(RefractionModel::from_name("auto").unwrap(), RefractionModel::Auto);
     /// assert!(RefractionModel::from_name("fast").is_err());
     /// ```
     pub fn from_name(name: &str) -> Result<RefractionModel> {
-        if let Some(m) = RefractionModel::ALL.iter().find(|m| m.name() == name) {
+        if let Some(m) = RefractionModel::ALL
+            .iter()
+            .chain([&RefractionModel::Auto])
+            .find(|m| m.name() == name)
+        {
             return Ok(*m);
         }
-        let known: Vec<&str> = RefractionModel::ALL.iter().map(|m| m.name()).collect();
-        let hint = if name == "auto" {
-            " (`auto`, the cheapest model within a measured error budget, is not available: name a model)"
-        } else {
-            ""
-        };
         Err(Error::invalid(
             "refraction",
             format!(
-                "unknown model {name:?}{hint}; known models: {}",
-                known.join(", ")
+                "unknown model {name:?}; known models: {}",
+                RefractionModel::names().join(", ")
             ),
         ))
     }
@@ -353,6 +368,10 @@ pub struct SceneSettings {
     pub ambient: [f64; 3],
     /// Interaction bound of a `ray-traced` path, ≥ 1.
     pub max_depth: u32,
+    /// `auto`'s error budget: the exit-direction error (degrees, in (0, 180]) its choice
+    /// may make at the 95th percentile. `None`: the angle one pixel subtends at the
+    /// centre of the film ([`crate::render::auto::pixel_angle_deg`]).
+    pub max_error_deg: Option<f64>,
 }
 
 impl Default for SceneSettings {
@@ -365,6 +384,7 @@ impl Default for SceneSettings {
             lights: Vec::new(),
             ambient: [0.1; 3],
             max_depth: 16,
+            max_error_deg: None,
         }
     }
 }

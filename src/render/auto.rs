@@ -1,0 +1,453 @@
+//! `auto`: per object and per lens domain, the cheapest refraction model whose error,
+//! measured before the frame, stays within the scene's budget; exact tracing where no
+//! model does, and for the rays the chosen model cannot carry.
+//!
+//! Owns: the budget's default ([`pixel_angle_deg`]), the probes and the choice
+//! ([`Plan`], built by `Prepared::new` under `auto`), and what a frame under it reports
+//! ([`Carrier`], [`DomainChoice`]). No IO, no serde: the JSON of a plan is `api::auto`'s.
+//!
+//! **The estimate.** Probe rays through pixel centres — a grid over the whole film (at
+//! most [`COARSE`]² of them), refined over each glass object's pixels until it has about
+//! [`TARGET`] probes or every one of its pixels is a probe — are traced exactly through
+//! the scene by the ground truth ([`super::raytrace`]: the same tracer, normals and depth
+//! bound as `ray-traced`). Each probe that enters a glass object first is then refracted
+//! by every candidate model from the exact entry point and shading normal, as the frame
+//! will refract it from the z-buffer's, and the angle between the model's exit direction
+//! and the traced one is its error there. A probe the model cannot carry (total internal
+//! reflection, a miss of the lens's caps) is traced exactly in the frame, so it counts as
+//! no error and as traced. A domain's estimate for a model is the 95th percentile (NumPy's
+//! linear rule) over its probes; the model is accepted when that is within
+//! [`ACCEPT`] of the budget (the margin covers the probes' sampling of the domain).
+//!
+//! **The candidates**, cheapest first: `none`, `single-interface`, `paraxial-lens` and
+//! `exact-lens` (through the domain's lens: a sphere's ball lens, a `lens` shape's own
+//! caps, or for a mesh the one lens fitted to each separate solid, facing the camera).
+//! `kay-greenberg` bends no ray (its directions are `none`'s, for more work) and is not
+//! a candidate. When none is within the budget the domain is traced exactly
+//! ([`Carrier::Traced`]): every sample that enters it follows `ray-traced`'s path.
+//!
+//! **What is built.** The ground truth's scene (a BVH per glass mesh; spheres and lens
+//! shapes stay analytic), one lens per separate solid of a glass mesh, and nothing the
+//! frame's candidates do not need: no lens-domain search, no sheets.
+
+use std::sync::Arc;
+
+use glam::Vec3 as V3;
+
+use super::camera::Camera;
+use super::models::{self, Domain, ExitStatus, FrameDomain, Incidence, to_v3};
+use super::raytrace::{self, PathEnd, TraceScene};
+use super::scene::{Material, RefractionModel};
+use crate::envmap::Environment;
+use crate::error::Result;
+use crate::interrupt::Interrupt;
+use crate::math::Vec3;
+
+/// Probe rays along each side of the whole film, at most.
+pub const COARSE: u32 = 64;
+
+/// Probes an object is refined to, about (every pixel of a smaller object).
+pub const TARGET: usize = 2048;
+
+/// The share of the budget a model's estimate must stay within to be chosen.
+pub const ACCEPT: f64 = 0.8;
+
+/// A sample's cost under each candidate, in units of an exact trace of it (measured on
+/// the reference scenes: the lens models cost a tenth of a trace or less). A model is
+/// worth choosing while its own cost and that of the rays it hands to the tracer stay
+/// below a trace.
+const COST: [f64; CANDIDATES.len()] = [0.02, 0.05, 0.05, 0.15];
+
+/// The candidates, cheapest first.
+pub const CANDIDATES: [RefractionModel; 4] = [
+    RefractionModel::None,
+    RefractionModel::SingleInterface,
+    RefractionModel::ParaxialLens,
+    RefractionModel::ExactLens,
+];
+
+/// The angle (degrees) one pixel subtends at the centre of the film: `auto`'s default
+/// budget.
+///
+/// ```
+/// use lensfit::render::{auto::pixel_angle_deg, camera::Camera, scene::CameraSpec};
+/// use nalgebra::Vector3;
+/// let spec = CameraSpec {
+///     position: Vector3::new(0.0, 0.0, 5.0), look_at: Vector3::zeros(),
+///     up: Vector3::y(), fov_y_deg: 30.0, width: 256, height: 256,
+/// };
+/// // 2·atan(tan 15° / 128): 0.1172°, as renders/README.md quotes.
+/// assert!((pixel_angle_deg(&Camera::new(&spec)) - 0.1172).abs() < 1e-4);
+/// ```
+pub fn pixel_angle_deg(camera: &Camera) -> f64 {
+    (2.0 * (camera.tan_half_y / f64::from(camera.height.max(1))).atan()).to_degrees()
+}
+
+/// How the samples that enter one lens domain leave it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Carrier {
+    /// Refracted by this model; the rays it cannot carry are traced exactly.
+    Model(RefractionModel),
+    /// Traced exactly, as `ray-traced` traces them.
+    Traced,
+}
+
+impl Carrier {
+    /// The model's name, or `ray-traced`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Carrier::Model(m) => m.name(),
+            Carrier::Traced => RefractionModel::RayTraced.name(),
+        }
+    }
+}
+
+/// One candidate's measured estimate on a domain's probes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Estimate {
+    /// The model.
+    pub model: RefractionModel,
+    /// 95th percentile of its exit-direction error over the probes (degrees), the
+    /// probes it cannot carry counting as exact.
+    pub p95_deg: f64,
+    /// Mean of the same (degrees).
+    pub mean_deg: f64,
+    /// The share of the probes it cannot carry (traced exactly in the frame).
+    pub traced_share: f64,
+}
+
+/// What `auto` chose for one lens domain of one glass object, and why.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DomainChoice {
+    /// The object's index in the scene.
+    pub object: usize,
+    /// The lens domain's index in the object (a mesh's separate solid; 0 otherwise).
+    pub domain: usize,
+    /// What carries its samples.
+    pub carrier: Carrier,
+    /// Probe rays that entered it.
+    pub probes: usize,
+    /// Every candidate's estimate, cheapest first (empty without probes: a domain no
+    /// probe saw is traced exactly).
+    pub estimates: Vec<Estimate>,
+}
+
+impl DomainChoice {
+    /// The chosen model's estimate (`None` when traced exactly).
+    pub fn chosen(&self) -> Option<&Estimate> {
+        match self.carrier {
+            Carrier::Model(m) => self.estimates.iter().find(|e| e.model == m),
+            Carrier::Traced => None,
+        }
+    }
+}
+
+/// `auto`'s choice for a frame: per glass object and lens domain, its carrier.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    /// The budget (degrees).
+    pub budget_deg: f64,
+    /// Whether the budget is the default (one pixel's angle) rather than the scene's.
+    pub default_budget: bool,
+    /// Probe rays traced.
+    pub probes: usize,
+    /// One entry per lens domain of every glass object, in object then domain order.
+    pub choices: Vec<DomainChoice>,
+    /// `carriers[object][domain]`.
+    carriers: Vec<Vec<Carrier>>,
+}
+
+impl Plan {
+    /// What carries the samples of `object`'s lens domain `domain` (traced exactly when
+    /// the plan does not know it).
+    #[inline]
+    pub fn carrier(&self, object: u32, domain: u32) -> Carrier {
+        self.carriers
+            .get(object as usize)
+            .and_then(|d| d.get(domain as usize))
+            .copied()
+            .unwrap_or(Carrier::Traced)
+    }
+}
+
+/// One glass object as the plan sees it.
+pub(super) struct PlanObject<'a> {
+    pub material: &'a Material,
+    /// Its lens domains by id (empty: no lens to refract through).
+    pub domains: &'a [Domain],
+    /// For a mesh, the lens domain of each triangle (empty: every hit is domain 0).
+    pub assignment: &'a [u32],
+}
+
+/// What the probes need of the frame.
+pub(super) struct PlanInput<'a> {
+    pub camera: &'a Camera,
+    pub trace: &'a TraceScene,
+    pub environment: &'a Environment,
+    pub objects: &'a [PlanObject<'a>],
+    pub max_depth: u32,
+    pub budget_deg: Option<f64>,
+    pub stop: &'a Interrupt,
+}
+
+/// One probe ray: a pixel centre, the object and domain it entered, and the errors.
+struct Probe {
+    object: usize,
+    domain: usize,
+    /// Per candidate: `Some(error in degrees)`, or `None` where the model hands the ray
+    /// to the tracer.
+    errors: [Option<f64>; CANDIDATES.len()],
+}
+
+/// Probes the frame and chooses each domain's carrier.
+pub(super) fn plan(input: &PlanInput<'_>) -> Result<Plan> {
+    let camera = input.camera;
+    let budget_deg = input.budget_deg.unwrap_or_else(|| pixel_angle_deg(camera));
+    let pixels = probe_pixels(input)?;
+    input.stop.check()?;
+    let frames: Vec<Vec<FrameDomain>> = input
+        .objects
+        .iter()
+        .map(|o| {
+            o.domains
+                .iter()
+                .map(|d| FrameDomain::new(d, &camera.origin))
+                .collect()
+        })
+        .collect();
+    let probes: Vec<Probe> = {
+        use rayon::prelude::*;
+        pixels
+            .par_iter()
+            .filter_map(|&(x, y)| probe(input, &frames, x, y))
+            .collect()
+    };
+    input.stop.check()?;
+    let mut choices = Vec::new();
+    let mut carriers = Vec::with_capacity(input.objects.len());
+    for (i, obj) in input.objects.iter().enumerate() {
+        let Material::Glass(_) = obj.material else {
+            carriers.push(Vec::new());
+            continue;
+        };
+        let n = obj.domains.len().max(1);
+        let mut row = Vec::with_capacity(n);
+        for d in 0..n {
+            let mine: Vec<&Probe> = probes
+                .iter()
+                .filter(|p| p.object == i && p.domain == d)
+                .collect();
+            let has_lens = obj.domains.get(d).is_some();
+            let estimates: Vec<Estimate> = if mine.is_empty() {
+                Vec::new()
+            } else {
+                CANDIDATES
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, m)| has_lens || !is_lens_model(**m))
+                    .map(|(k, &model)| estimate(model, mine.iter().map(|p| p.errors[k])))
+                    .collect()
+            };
+            let carrier = estimates
+                .iter()
+                .filter(|e| e.p95_deg <= ACCEPT * budget_deg)
+                .map(|e| (cost(e), e.model))
+                .filter(|(c, _)| *c < 1.0)
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .map_or(Carrier::Traced, |(_, m)| Carrier::Model(m));
+            row.push(carrier);
+            choices.push(DomainChoice {
+                object: i,
+                domain: d,
+                carrier,
+                probes: mine.len(),
+                estimates,
+            });
+        }
+        carriers.push(row);
+    }
+    Ok(Plan {
+        budget_deg,
+        default_budget: input.budget_deg.is_none(),
+        probes: probes.len(),
+        choices,
+        carriers,
+    })
+}
+
+/// A sample's expected cost under an estimate's model, the rays it hands over included
+/// (a trace is 1).
+fn cost(e: &Estimate) -> f64 {
+    let own = CANDIDATES
+        .iter()
+        .position(|&m| m == e.model)
+        .and_then(|k| COST.get(k))
+        .copied()
+        .unwrap_or(1.0);
+    own + e.traced_share
+}
+
+fn is_lens_model(m: RefractionModel) -> bool {
+    matches!(
+        m,
+        RefractionModel::ParaxialLens | RefractionModel::ExactLens
+    )
+}
+
+/// A candidate's estimate over its errors (`None`: traced exactly, no error).
+fn estimate(model: RefractionModel, errors: impl Iterator<Item = Option<f64>>) -> Estimate {
+    let mut traced = 0usize;
+    let mut angles: Vec<f64> = errors
+        .map(|e| match e {
+            Some(a) => a,
+            None => {
+                traced += 1;
+                0.0
+            }
+        })
+        .collect();
+    angles.sort_by(f64::total_cmp);
+    let n = angles.len().max(1) as f64;
+    Estimate {
+        model,
+        p95_deg: super::score::percentile_sorted(&angles, 95.0),
+        mean_deg: angles.iter().sum::<f64>() / n,
+        traced_share: traced as f64 / n,
+    }
+}
+
+/// The pixels probed: a grid over the film of at most [`COARSE`] a side, then, for each
+/// glass object the grid met fewer than [`TARGET`] times, a finer grid over the box of
+/// the pixels where it did (every pixel of it, at the finest), sorted and without
+/// repeats.
+fn probe_pixels(input: &PlanInput<'_>) -> Result<Vec<(u32, u32)>> {
+    use rayon::prelude::*;
+    let camera = input.camera;
+    let (w, h) = (camera.width, camera.height);
+    let stride = w.max(h).div_ceil(COARSE).max(1);
+    let coarse: Vec<(u32, u32)> = (0..h)
+        .step_by(stride as usize)
+        .flat_map(|y| (0..w).step_by(stride as usize).map(move |x| (x, y)))
+        .collect();
+    let first: Vec<Option<usize>> = coarse
+        .par_iter()
+        .map(|&(x, y)| first_glass(input, x, y))
+        .collect();
+    let mut out = coarse.clone();
+    if stride > 1 {
+        for i in 0..input.objects.len() {
+            let hits: Vec<(u32, u32)> = coarse
+                .iter()
+                .zip(&first)
+                .filter(|(_, o)| **o == Some(i))
+                .map(|(p, _)| *p)
+                .collect();
+            if hits.len() >= TARGET {
+                continue;
+            }
+            // The box of the hits, grown by one coarse step (a small object may lie
+            // between the coarse probes, or show in a single one of them).
+            let (x0, x1, y0, y1) = match hits.first() {
+                Some(&(x, y)) => hits.iter().fold((x, x, y, y), |(a, b, c, d), &(x, y)| {
+                    (a.min(x), b.max(x), c.min(y), d.max(y))
+                }),
+                None => continue,
+            };
+            let x0 = x0.saturating_sub(stride);
+            let y0 = y0.saturating_sub(stride);
+            let x1 = (x1 + stride).min(w - 1);
+            let y1 = (y1 + stride).min(h - 1);
+            let area = f64::from(x1 - x0 + 1) * f64::from(y1 - y0 + 1);
+            // Enough probes over the box that the object's share of it yields TARGET.
+            let share = (hits.len() as f64 * f64::from(stride * stride) / area).clamp(1e-3, 1.0);
+            let fine = ((area * share / TARGET as f64).sqrt().floor() as u32).clamp(1, stride);
+            for y in (y0..=y1).step_by(fine as usize) {
+                for x in (x0..=x1).step_by(fine as usize) {
+                    out.push((x, y));
+                }
+            }
+            input.stop.check()?;
+        }
+    }
+    out.sort_unstable_by_key(|&(x, y)| (y, x));
+    out.dedup();
+    Ok(out)
+}
+
+/// The glass object the centre ray of pixel `(x, y)` meets first, if any.
+fn first_glass(input: &PlanInput<'_>, x: u32, y: u32) -> Option<usize> {
+    let c = input.camera;
+    let dir = c.pixel_direction(f64::from(x) + 0.5, f64::from(y) + 0.5);
+    let hit = input.trace.intersect(&c.origin, &dir)?;
+    let obj = input.objects.get(hit.object)?;
+    matches!(obj.material, Material::Glass(_)).then_some(hit.object)
+}
+
+/// The probe through the centre of pixel `(x, y)`: `None` unless it enters glass first.
+fn probe(input: &PlanInput<'_>, frames: &[Vec<FrameDomain>], x: u32, y: u32) -> Option<Probe> {
+    let c = input.camera;
+    let dir = c.pixel_direction(f64::from(x) + 0.5, f64::from(y) + 0.5);
+    let hit = input.trace.intersect(&c.origin, &dir)?;
+    let obj = input.objects.get(hit.object)?;
+    let Material::Glass(glass) = obj.material else {
+        return None;
+    };
+    let options = raytrace::TraceOptions {
+        max_depth: input.max_depth,
+        fresnel: false,
+        ..raytrace::TraceOptions::default()
+    };
+    let truth = raytrace::trace(input.trace, input.environment, c.origin, dir, &options);
+    if truth.end == PathEnd::DepthLimit {
+        // No direction to compare with: the path never left.
+        return None;
+    }
+    let domain = if obj.assignment.is_empty() {
+        0
+    } else {
+        obj.assignment.get(hit.part as usize).copied()? as usize
+    };
+    let d32 = to_v3(&dir);
+    let n = to_v3(&hit.shading_normal);
+    let n = if n.dot(d32) > 0.0 { -n } else { n };
+    let normal = || n;
+    let entry = || hit.point;
+    let inc = Incidence {
+        origin: &c.origin,
+        dir: d32,
+        normal: &normal,
+        entry: &entry,
+        ior: glass.ior,
+    };
+    let placed = obj.domains.get(domain).zip(
+        frames
+            .get(hit.object)
+            .and_then(|f: &Vec<FrameDomain>| f.get(domain)),
+    );
+    let truth_dir = truth.final_direction;
+    let mut errors = [None; CANDIDATES.len()];
+    for (e, &model) in errors.iter_mut().zip(&CANDIDATES) {
+        let (exit, status) = models::exit_direction(model, placed, &inc, input.max_depth);
+        *e = carried(status).then(|| angle_deg(exit, &truth_dir));
+    }
+    Some(Probe {
+        object: hit.object,
+        domain,
+        errors,
+    })
+}
+
+/// Whether a model's status lets its direction stand under `auto` (`false`: total
+/// internal reflection or a miss of the caps, and the ray is traced exactly).
+#[inline]
+pub(super) fn carried(status: ExitStatus) -> bool {
+    status == ExitStatus::Ok
+}
+
+fn angle_deg(a: V3, b: &Vec3) -> f64 {
+    let a = models::to_f64(a);
+    super::score::angle_between([a.x, a.y, a.z], [b.x, b.y, b.z]).map_or(180.0, f64::to_degrees)
+}
+
+/// Shared handle on a plan, as a frame reads it.
+pub(super) type SharedPlan = Arc<Plan>;
