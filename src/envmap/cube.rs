@@ -440,6 +440,15 @@ fn area_weights(n: usize, m: usize) -> Vec<Vec<(usize, f64)>> {
         .collect()
 }
 
+/// What part of a cube map has been built ([`CubeMap::built`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Built {
+    /// Faces of level 0 (of 6).
+    pub faces: usize,
+    /// Mip levels below level 0.
+    pub mip_levels: usize,
+}
+
 /// A cube map: six square faces (`px nx py ny pz nz`, OpenGL table) of linear RGB, with
 /// a mip chain down to 1×1 per face (built on first use, see [`CubeMap::prepare`]).
 ///
@@ -473,6 +482,16 @@ impl Default for CubeMap {
 }
 
 impl CubeMap {
+    /// What has been built so far: level 0's faces (a procedural grid builds a face on
+    /// its first look-up) and the mip levels below it (built on the first filtered
+    /// look-up, all at once).
+    pub fn built(&self) -> Built {
+        Built {
+            faces: self.base.faces.iter().filter(|f| f.get().is_some()).count(),
+            mip_levels: self.mips.get().map_or(0, Vec::len),
+        }
+    }
+
     /// A cube map from six faces in the order `px nx py ny pz nz` (linear RGB), with the
     /// default [`Limits`].
     ///

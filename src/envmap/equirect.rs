@@ -1,5 +1,6 @@
 //! Equirectangular (latitude–longitude) environment maps.
 
+use super::cube::Built;
 use std::f32::consts::{PI, TAU};
 use std::sync::OnceLock;
 
@@ -35,6 +36,14 @@ pub struct Equirect {
 }
 
 impl Equirect {
+    /// What of its filtering cube has been built ([`CubeMap::built`]; nothing before the
+    /// first filtered look-up).
+    pub fn prefiltered_built(&self) -> Built {
+        self.prefiltered
+            .get()
+            .map_or_else(Built::default, CubeMap::built)
+    }
+
     /// An equirectangular map from a linear image, with the default [`Limits`].
     ///
     /// Errors: [`Error::Image`] for a height below 2 (the rows span pole to pole),

@@ -36,7 +36,7 @@ mod fastmath;
 mod grid;
 mod load;
 
-pub use cube::{CubeMap, Face, face_coords, face_direction};
+pub use cube::{Built, CubeMap, Face, face_coords, face_direction};
 pub use equirect::Equirect;
 pub use load::{
     decode_image, image_size, load_cube_images, load_cube_images_with, load_equirect_image,
@@ -308,6 +308,16 @@ impl Default for Environment {
 }
 
 impl Environment {
+    /// What of its cube has been built so far ([`CubeMap::built`]): the cube map's own,
+    /// or the filtering cube of an equirectangular image (nothing until the first
+    /// filtered look-up).
+    pub fn built(&self) -> Built {
+        match self {
+            Environment::Cube(c) => c.built(),
+            Environment::Equirect(e) => e.prefiltered_built(),
+        }
+    }
+
     /// Bilinear look-up at the finest level: the linear RGB radiance arriving from
     /// direction `dir` (any length; a zero or non-finite direction gives some texel's
     /// value, never NaN). Allocation-free.

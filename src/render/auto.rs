@@ -6,9 +6,10 @@
 //! ([`Plan`], built by `Prepared::new` under `auto`), and what a frame under it reports
 //! ([`Carrier`], [`DomainChoice`]). No IO, no serde: the JSON of a plan is `api::auto`'s.
 //!
-//! **The estimate.** Probe rays through pixel centres — a grid over the whole film (at
-//! most [`COARSE`]² of them), refined over each glass object's pixels until it has about
-//! [`TARGET`] probes or every one of its pixels is a probe — are traced exactly through
+//! **The estimate.** Probe rays — through the pixel centres of a grid over the whole film
+//! (at most [`COARSE`]² of them), refined over each glass object's part of the film until
+//! it has about [`TARGET`] probes (between pixel centres, down to an eighth of a pixel,
+//! for a small object) — are traced exactly through
 //! the scene by the ground truth ([`super::raytrace`]: the same tracer, normals and depth
 //! bound as `ray-traced`). Each probe that enters a glass object first is then refracted
 //! by every candidate model from the exact entry point and shading normal, as the frame
@@ -76,8 +77,9 @@ pub const CANDIDATES: [RefractionModel; 4] = [
 ///     position: Vector3::new(0.0, 0.0, 5.0), look_at: Vector3::zeros(),
 ///     up: Vector3::y(), fov_y_deg: 30.0, width: 256, height: 256,
 /// };
-/// // 2·atan(tan 15° / 128): 0.1172°, as renders/README.md quotes.
-/// assert!((pixel_angle_deg(&Camera::new(&spec)) - 0.1172).abs() < 1e-4);
+/// // 2·atan(tan 15° / 256) = 0.11994° (renders/README.md rounds it to fov / height,
+/// // 0.117°).
+/// assert!((pixel_angle_deg(&Camera::new(&spec)) - 0.11994).abs() < 1e-5);
 /// ```
 pub fn pixel_angle_deg(camera: &Camera) -> f64 {
     (2.0 * (camera.tan_half_y / f64::from(camera.height.max(1))).atan()).to_degrees()
@@ -173,6 +175,8 @@ impl Plan {
 /// One glass object as the plan sees it.
 pub(super) struct PlanObject<'a> {
     pub material: &'a Material,
+    /// A point standing for its centre (where a small object is looked for).
+    pub center: Vec3,
     /// Its lens domains by id (empty: no lens to refract through).
     pub domains: &'a [Domain],
     /// For a mesh, the lens domain of each triangle (empty: every hit is domain 0).
@@ -203,7 +207,7 @@ struct Probe {
 pub(super) fn plan(input: &PlanInput<'_>) -> Result<Plan> {
     let camera = input.camera;
     let budget_deg = input.budget_deg.unwrap_or_else(|| pixel_angle_deg(camera));
-    let pixels = probe_pixels(input)?;
+    let positions = probe_positions(input)?;
     input.stop.check()?;
     let frames: Vec<Vec<FrameDomain>> = input
         .objects
@@ -217,9 +221,9 @@ pub(super) fn plan(input: &PlanInput<'_>) -> Result<Plan> {
         .collect();
     let probes: Vec<Probe> = {
         use rayon::prelude::*;
-        pixels
+        positions
             .par_iter()
-            .filter_map(|&(x, y)| probe(input, &frames, x, y))
+            .filter_map(|&at| probe(input, &frames, at))
             .collect()
     };
     input.stop.check()?;
@@ -316,77 +320,97 @@ fn estimate(model: RefractionModel, errors: impl Iterator<Item = Option<f64>>) -
     }
 }
 
-/// The pixels probed: a grid over the film of at most [`COARSE`] a side, then, for each
-/// glass object the grid met fewer than [`TARGET`] times, a finer grid over the box of
-/// the pixels where it did (every pixel of it, at the finest), sorted and without
-/// repeats.
-fn probe_pixels(input: &PlanInput<'_>) -> Result<Vec<(u32, u32)>> {
+/// The film positions probed (pixels from the top-left corner): the centres of a grid
+/// of pixels over the film, at most [`COARSE`] a side; then, for each glass object met
+/// fewer than [`TARGET`] times, a finer grid over the box of its hits (grown by a coarse
+/// step, and around its projected centre, so that an object between the coarse probes
+/// is found) spaced for about [`TARGET`] hits on it, down to an eighth of a pixel (a
+/// small object is probed between the pixel centres, where a frame's samples fall).
+/// Sorted, without repeats.
+fn probe_positions(input: &PlanInput<'_>) -> Result<Vec<(f64, f64)>> {
     use rayon::prelude::*;
     let camera = input.camera;
-    let (w, h) = (camera.width, camera.height);
-    let stride = w.max(h).div_ceil(COARSE).max(1);
-    let coarse: Vec<(u32, u32)> = (0..h)
+    let (w, h) = (f64::from(camera.width), f64::from(camera.height));
+    let stride = camera.width.max(camera.height).div_ceil(COARSE).max(1);
+    let step = f64::from(stride);
+    let coarse: Vec<(f64, f64)> = (0..camera.height)
         .step_by(stride as usize)
-        .flat_map(|y| (0..w).step_by(stride as usize).map(move |x| (x, y)))
+        .flat_map(|y| {
+            (0..camera.width)
+                .step_by(stride as usize)
+                .map(move |x| (f64::from(x) + 0.5, f64::from(y) + 0.5))
+        })
         .collect();
     let first: Vec<Option<usize>> = coarse
         .par_iter()
-        .map(|&(x, y)| first_glass(input, x, y))
+        .map(|&at| first_glass(input, at))
         .collect();
     let mut out = coarse.clone();
-    if stride > 1 {
-        for i in 0..input.objects.len() {
-            let hits: Vec<(u32, u32)> = coarse
-                .iter()
-                .zip(&first)
-                .filter(|(_, o)| **o == Some(i))
-                .map(|(p, _)| *p)
-                .collect();
-            if hits.len() >= TARGET {
-                continue;
-            }
-            // The box of the hits, grown by one coarse step (a small object may lie
-            // between the coarse probes, or show in a single one of them).
-            let (x0, x1, y0, y1) = match hits.first() {
-                Some(&(x, y)) => hits.iter().fold((x, x, y, y), |(a, b, c, d), &(x, y)| {
-                    (a.min(x), b.max(x), c.min(y), d.max(y))
-                }),
-                None => continue,
-            };
-            let x0 = x0.saturating_sub(stride);
-            let y0 = y0.saturating_sub(stride);
-            let x1 = (x1 + stride).min(w - 1);
-            let y1 = (y1 + stride).min(h - 1);
-            let area = f64::from(x1 - x0 + 1) * f64::from(y1 - y0 + 1);
-            // Enough probes over the box that the object's share of it yields TARGET.
-            let share = (hits.len() as f64 * f64::from(stride * stride) / area).clamp(1e-3, 1.0);
-            let fine = ((area * share / TARGET as f64).sqrt().floor() as u32).clamp(1, stride);
-            for y in (y0..=y1).step_by(fine as usize) {
-                for x in (x0..=x1).step_by(fine as usize) {
-                    out.push((x, y));
-                }
-            }
-            input.stop.check()?;
+    for (i, obj) in input.objects.iter().enumerate() {
+        if !matches!(obj.material, Material::Glass(_)) {
+            continue;
         }
+        let hits: Vec<(f64, f64)> = coarse
+            .iter()
+            .zip(&first)
+            .filter(|(_, o)| **o == Some(i))
+            .map(|(p, _)| *p)
+            .collect();
+        if hits.len() >= TARGET {
+            continue;
+        }
+        let centre = camera.to_camera(&obj.center);
+        let seen = (centre.z > 0.0).then(|| camera.project(&centre));
+        let Some((x0, x1, y0, y1)) = hits.iter().chain(seen.iter()).fold(None, |b, &(x, y)| {
+            Some(match b {
+                None => (x, x, y, y),
+                Some((a, b, c, d)) => (
+                    f64::min(a, x),
+                    f64::max(b, x),
+                    f64::min(c, y),
+                    f64::max(d, y),
+                ),
+            })
+        }) else {
+            continue;
+        };
+        let (x0, x1) = ((x0 - step).max(0.0), (x1 + step).min(w));
+        let (y0, y1) = ((y0 - step).max(0.0), (y1 + step).min(h));
+        if !(x1 > x0 && y1 > y0) {
+            continue;
+        }
+        // The object's share of the box, from the coarse hits (a quarter when it was
+        // found between them), and the spacing that gives it about TARGET probes.
+        let area = (x1 - x0) * (y1 - y0);
+        let share = (hits.len() as f64 * step * step / area).clamp(0.25, 1.0);
+        let fine = (area * share / TARGET as f64).sqrt().clamp(0.125, step);
+        let (nx, ny) = (((x1 - x0) / fine) as usize, ((y1 - y0) / fine) as usize);
+        for j in 0..ny.max(1) {
+            for k in 0..nx.max(1) {
+                out.push((x0 + (k as f64 + 0.5) * fine, y0 + (j as f64 + 0.5) * fine));
+            }
+        }
+        input.stop.check()?;
     }
-    out.sort_unstable_by_key(|&(x, y)| (y, x));
+    out.sort_unstable_by(|a, b| a.1.total_cmp(&b.1).then(a.0.total_cmp(&b.0)));
     out.dedup();
     Ok(out)
 }
 
-/// The glass object the centre ray of pixel `(x, y)` meets first, if any.
-fn first_glass(input: &PlanInput<'_>, x: u32, y: u32) -> Option<usize> {
+/// The glass object the camera ray through film position `at` meets first, if any.
+fn first_glass(input: &PlanInput<'_>, at: (f64, f64)) -> Option<usize> {
     let c = input.camera;
-    let dir = c.pixel_direction(f64::from(x) + 0.5, f64::from(y) + 0.5);
-    let hit = input.trace.intersect(&c.origin, &dir)?;
+    let hit = input
+        .trace
+        .intersect(&c.origin, &c.pixel_direction(at.0, at.1))?;
     let obj = input.objects.get(hit.object)?;
     matches!(obj.material, Material::Glass(_)).then_some(hit.object)
 }
 
-/// The probe through the centre of pixel `(x, y)`: `None` unless it enters glass first.
-fn probe(input: &PlanInput<'_>, frames: &[Vec<FrameDomain>], x: u32, y: u32) -> Option<Probe> {
+/// The probe through film position `at`: `None` unless it enters glass first.
+fn probe(input: &PlanInput<'_>, frames: &[Vec<FrameDomain>], at: (f64, f64)) -> Option<Probe> {
     let c = input.camera;
-    let dir = c.pixel_direction(f64::from(x) + 0.5, f64::from(y) + 0.5);
+    let dir = c.pixel_direction(at.0, at.1);
     let hit = input.trace.intersect(&c.origin, &dir)?;
     let obj = input.objects.get(hit.object)?;
     let Material::Glass(glass) = obj.material else {

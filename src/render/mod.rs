@@ -138,6 +138,9 @@ pub struct Frame {
     /// Unit world direction in which each pixel-centre ray finally leaves toward the
     /// environment (the camera ray where no translucent object is hit).
     pub directions: Option<Vec<[f32; 3]>>,
+    /// Under `auto`, with the exit directions: whether each pixel-centre ray was traced
+    /// exactly (its domain is traced, or its model could not carry it).
+    pub traced: Option<Vec<bool>>,
     /// How the samples that met glass were refracted (`None` for `ray-traced`, whose
     /// every sample is traced).
     pub samples: Option<SampleCounts>,
@@ -312,7 +315,51 @@ pub struct Prepared {
     first_triangle: Vec<u32>,
 }
 
+/// What a preparation built, and what its frames have built of the background map so far
+/// ([`Prepared::built`]): the counters behind "nothing that no pixel uses is built".
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Built {
+    /// Lens domains over all objects (a mesh's sheets count one a sheet).
+    pub lens_domains: usize,
+    /// Nodes of the ground truth's BVHs (`ray-traced`, and `auto`'s probes: a mesh's
+    /// triangles; spheres and `lens` shapes are traced analytically).
+    pub bvh_nodes: usize,
+    /// Triangles in the z-buffer's geometry.
+    pub z_buffer_triangles: usize,
+    /// The background map's faces and mip levels built so far.
+    pub environment: envmap::Built,
+}
+
 impl Prepared {
+    /// What this preparation built (see [`Built`]).
+    pub fn built(&self) -> Built {
+        let lens_domains = self
+            .objects
+            .iter()
+            .flat_map(|o| &o.domains)
+            .map(|d| match d {
+                Domain::Fixed(_) | Domain::Ball(_) => 1,
+                Domain::Split(d) => d.placed().len(),
+                Domain::Sheets(s) => s.len(),
+            })
+            .sum();
+        let bvh_nodes = self.trace.as_ref().map_or(0, |t| {
+            t.objects
+                .iter()
+                .map(|o| match &o.shape {
+                    raytrace::TraceShape::Mesh(m) => m.bvh_nodes(),
+                    raytrace::TraceShape::Sphere(_) | raytrace::TraceShape::Lens(_) => 0,
+                })
+                .sum()
+        });
+        Built {
+            lens_domains,
+            bvh_nodes,
+            z_buffer_triangles: self.geometry.triangle_count(),
+            environment: self.environment.built(),
+        }
+    }
+
     /// What `auto` chose, per glass object and lens domain (`None` under a fixed model).
     pub fn auto_plan(&self) -> Option<&auto::Plan> {
         self.auto.as_deref()
@@ -382,15 +429,24 @@ impl Prepared {
         };
         // Colour alone unless the exit directions are asked for: the frame's pixels are
         // then the colours the `Frame` returns, with no second buffer to fill and copy.
-        let (color, directions) = if centre.is_some() {
-            let mut px = written(w * h, ([0f32; 3], [0f32; 3]));
+        let (color, directions, traced) = if centre.is_some() {
+            let mut px = written(w * h, ([0f32; 3], [0f32; 3], false));
             self.frame_pass(&pass, options, &mut px)?;
-            let (c, d): (Vec<[f32; 3]>, Vec<[f32; 3]>) = px.into_iter().unzip();
-            (c, Some(d))
+            let mut c = Vec::with_capacity(px.len());
+            let mut d = Vec::with_capacity(px.len());
+            let mut t = Vec::with_capacity(if self.auto.is_some() { px.len() } else { 0 });
+            for (color, dir, traced) in px {
+                c.push(color);
+                d.push(dir);
+                if self.auto.is_some() {
+                    t.push(traced);
+                }
+            }
+            (c, Some(d), self.auto.is_some().then_some(t))
         } else {
             let mut px = written(w * h, [0f32; 3]);
             self.frame_pass(&pass, options, &mut px)?;
-            (px, None)
+            (px, None, None)
         };
         stop.finish()?;
         Ok(Frame {
@@ -398,6 +454,7 @@ impl Prepared {
             height: self.camera.height,
             color,
             directions,
+            traced,
             samples: Some(SampleCounts {
                 glass: counts.glass.load(Ordering::Relaxed),
                 traced: counts.traced.load(Ordering::Relaxed),
@@ -597,7 +654,7 @@ impl Prepared {
             acc.add(self.finish_sample(r, cones, sh.via_reflection) * sh.weight);
         }
         if Some(sample) == sh.pass.centre {
-            acc.set_direction(r.exit);
+            acc.set_direction(r.exit, r.surface == Surface::Traced);
         }
     }
 
@@ -845,6 +902,7 @@ impl Prepared {
             directions: options
                 .directions
                 .then(|| img.directions.iter().map(|d| to_v3(d).to_array()).collect()),
+            traced: None,
             samples: None,
         }
     }
@@ -1041,8 +1099,9 @@ impl RowProgress {
 trait PixelAcc: Send {
     /// Adds a weighted sample colour.
     fn add(&mut self, c: V3);
-    /// Keeps the exit direction of the pixel-centre sample.
-    fn set_direction(&mut self, d: V3);
+    /// Keeps the exit direction of the pixel-centre sample, and whether it was traced
+    /// exactly.
+    fn set_direction(&mut self, d: V3, traced: bool);
 }
 
 impl PixelAcc for [f32; 3] {
@@ -1052,18 +1111,19 @@ impl PixelAcc for [f32; 3] {
     }
 
     #[inline]
-    fn set_direction(&mut self, _: V3) {}
+    fn set_direction(&mut self, _: V3, _: bool) {}
 }
 
-impl PixelAcc for ([f32; 3], [f32; 3]) {
+impl PixelAcc for ([f32; 3], [f32; 3], bool) {
     #[inline]
     fn add(&mut self, c: V3) {
         self.0.add(c);
     }
 
     #[inline]
-    fn set_direction(&mut self, d: V3) {
+    fn set_direction(&mut self, d: V3, traced: bool) {
         self.1 = d.to_array();
+        self.2 = traced;
     }
 }
 

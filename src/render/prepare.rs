@@ -78,6 +78,7 @@ impl Prepared {
                     .zip(&assignments)
                     .map(|(o, a)| super::auto::PlanObject {
                         material: &o.material,
+                        center: o.center,
                         domains: &o.domains,
                         assignment: a,
                     })

@@ -239,6 +239,7 @@ pub fn domain_preview(mesh: &Mesh, d: &Decomposition, width: u32, height: u32) -
         height,
         color,
         directions: None,
+        traced: None,
         samples: None,
     })
 }

@@ -1,5 +1,6 @@
 //! lensfit's one integration-test binary (one binary links once).
 
+mod auto;
 mod cli_faults;
 mod common;
 mod decompose;

@@ -26,16 +26,18 @@ use lensfit::render::{RenderOptions, render};
 use crate::common;
 
 /// A reference scene's directions and which pixels count.
-struct Reference {
-    dir: PathBuf,
-    json: serde_json::Value,
-    dirs: Vec<[f64; 3]>,
+pub(crate) struct Reference {
+    pub(crate) dir: PathBuf,
+    pub(crate) json: serde_json::Value,
+    pub(crate) dirs: Vec<[f64; 3]>,
     nhits: Vec<i16>,
-    mask: Mask,
+    /// The object mask of the `refract_only` render, eroded by one pixel.
+    pub(crate) mask: Mask,
     width: usize,
 }
 
-fn load(name: &str) -> Option<Reference> {
+/// Reference `name` of `renders/` (`None` where `../shared` is absent outside CI).
+pub(crate) fn load(name: &str) -> Option<Reference> {
     let dir = common::shared_file("renders")?;
     let read = |p: &Path| std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     let json: serde_json::Value =
@@ -79,7 +81,7 @@ impl Reference {
     }
 
     /// The pixels the score counts: eroded mask, reference path of `lo..=hi` surfaces.
-    fn region(&self, lo: i16, hi: i16) -> Mask {
+    pub(crate) fn region(&self, lo: i16, hi: i16) -> Mask {
         let paths: Vec<bool> = self.nhits.iter().map(|&n| n >= lo && n <= hi).collect();
         let m = Mask::new(self.mask.width(), self.mask.height(), paths).unwrap();
         self.mask.and(&m).unwrap()

@@ -203,6 +203,11 @@ impl TriangleMesh {
         self.triangles.is_empty()
     }
 
+    /// Nodes of its BVH (each holds up to eight children).
+    pub fn bvh_nodes(&self) -> usize {
+        self.bvh.nodes.len()
+    }
+
     /// Whether construction re-wound the triangles to make normals point outward.
     pub fn was_flipped(&self) -> bool {
         self.flipped
