@@ -193,6 +193,11 @@ paths:
       responses:
         '200':
           description: The image, 8-bit sRGB.
+          headers:
+            x-lensfit-auto:
+              description: 'Under `"refraction": "auto"` only: compact JSON of its budget (`budget_deg`, `default_budget`), the share of glass samples it traced exactly (`traced_share`), and per lens domain (the first 32; `domains_omitted` counts the rest) its `object`, `domain`, `model` and estimated `p95_deg` (`null` where traced).'
+              schema:
+                type: string
           content:
             image/png:
               schema:
@@ -709,8 +714,14 @@ components:
             $ref: '#/components/schemas/Object'
         refraction:
           type: string
-          enum: [none, kay-greenberg, single-interface, paraxial-lens, exact-lens, ray-traced]
+          enum: [none, kay-greenberg, single-interface, paraxial-lens, exact-lens, ray-traced, auto]
           default: paraxial-lens
+          description: The refraction model. `auto` chooses, per glass object and lens domain, the cheapest model whose error measured on probe rays against the ground truth stays within `max_error_deg`, and traces exactly the rays that model cannot carry and the domains no model carries (the response's `x-lensfit-auto` header says what it chose).
+        max_error_deg:
+          type: number
+          exclusiveMinimum: 0
+          maximum: 180
+          description: '`auto`''s error budget: the 95th percentile of the exit-direction error, in degrees; the angle one pixel subtends at the centre of the film when absent. Other models ignore it.'
         fresnel:
           type: boolean
           default: false

@@ -16,6 +16,9 @@ use serde::{Deserialize, Serialize};
 use crate::render::SampleCounts;
 use crate::render::auto::{Estimate, Plan};
 
+/// The domains the `x-lensfit-auto` header lists, at most ([`AutoReport::header_value`]).
+pub const HEADER_DOMAINS: usize = 32;
+
 /// `auto`'s choice and the frame's fallback share.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AutoReport {
@@ -117,6 +120,32 @@ impl AutoReport {
                 })
                 .collect(),
         }
+    }
+
+    /// The `x-lensfit-auto` header of `POST /v1/render`: compact JSON of the budget, the
+    /// frame's share of samples traced exactly and, for the first
+    /// [`HEADER_DOMAINS`] domains, the model and its estimated p95 (`null` where traced),
+    /// with `domains_omitted` counting the rest. ASCII only, as a header must be.
+    pub fn header_value(&self) -> String {
+        let domains: Vec<serde_json::Value> = self
+            .domains
+            .iter()
+            .take(HEADER_DOMAINS)
+            .map(|d| {
+                serde_json::json!({
+                    "object": d.object, "domain": d.domain, "model": d.model,
+                    "p95_deg": d.estimate.map(|e| e.p95_deg),
+                })
+            })
+            .collect();
+        serde_json::json!({
+            "budget_deg": self.budget_deg,
+            "default_budget": self.default_budget,
+            "traced_share": self.traced_share,
+            "domains": domains,
+            "domains_omitted": self.domains.len().saturating_sub(HEADER_DOMAINS),
+        })
+        .to_string()
     }
 
     /// One line per domain for a person: `object 0 domain 0: exact-lens (p95 0.031° on

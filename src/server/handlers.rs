@@ -416,28 +416,43 @@ pub async fn render_scene(
         };
         let draw = || {
             let scene = Scene::from_json(&bytes, &limits, &RefuseFiles)?;
-            render::render(&scene, &options)
+            let prepared = render::Prepared::new(&scene, &options)?;
+            let frame = prepared.render(&options)?;
+            let auto = prepared
+                .auto_plan()
+                .map(|plan| crate::api::auto::AutoReport::new(plan, frame.samples));
+            Ok::<_, Error>((frame, auto))
         };
         let frame = match &app.render_pool {
             Some(pool) => pool.install(draw),
             None => draw(),
         };
-        let frame = frame.map_err(|e| match e {
+        let (frame, auto) = frame.map_err(|e| match e {
             Error::Interrupted(_) => ApiError::unavailable(format!(
                 "the render did not finish within its time limit of {} ms",
                 budget.as_millis()
             )),
             e => e.into(),
         })?;
-        Ok(frame.png()?)
+        Ok((frame.png()?, auto))
     })
     .await?;
-    Ok((
+    let (png, auto) = png;
+    let mut response = (
         [(header::CONTENT_TYPE, HeaderValue::from_static("image/png"))],
         png,
     )
-        .into_response())
+        .into_response();
+    if let Some(value) = auto.and_then(|a| HeaderValue::from_str(&a.header_value()).ok()) {
+        response.headers_mut().insert(AUTO_HEADER, value);
+    }
+    Ok(response)
 }
+
+/// The response header of `POST /v1/render` under `"refraction": "auto"`: what it chose
+/// per lens domain and the share of samples it traced exactly
+/// ([`crate::api::auto::AutoReport::header_value`]).
+pub const AUTO_HEADER: header::HeaderName = header::HeaderName::from_static("x-lensfit-auto");
 
 #[cfg(test)]
 mod tests {

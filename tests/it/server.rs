@@ -893,7 +893,41 @@ async fn renders_exactly_what_the_library_renders() {
         let parsed = Scene::from_json(&bytes, &SceneLimits::default(), &RefuseFiles).unwrap();
         let frame = lensfit::render::render(&parsed, &Default::default()).unwrap();
         assert_eq!(r.body, frame.png().unwrap(), "{model}");
+        assert_eq!(r.header("x-lensfit-auto"), None, "{model}");
     }
+    server.stop().await;
+}
+
+/// Under `auto` the image is the library's, and the `x-lensfit-auto` header says what it
+/// chose: the budget, the traced share, and per lens domain the model and its estimate.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auto_says_what_it_chose_in_a_header() {
+    use lensfit::render::scene::{RefuseFiles, Scene, SceneLimits};
+    let server = TestServer::start(test_config()).await;
+    let mut scene = small_scene(64, 48, "auto");
+    scene["max_error_deg"] = 0.5.into();
+    let r = post_scene(&server, &scene).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let bytes = serde_json::to_vec(&scene).unwrap();
+    let parsed = Scene::from_json(&bytes, &SceneLimits::default(), &RefuseFiles).unwrap();
+    let frame = lensfit::render::render(&parsed, &Default::default()).unwrap();
+    assert_eq!(r.body, frame.png().unwrap());
+    let header: Value =
+        serde_json::from_str(r.header("x-lensfit-auto").expect("the header")).expect("JSON");
+    assert_eq!(header["budget_deg"], 0.5);
+    assert_eq!(header["default_budget"], false);
+    assert!(header["traced_share"].as_f64().is_some());
+    let domains = header["domains"].as_array().unwrap();
+    assert!(!domains.is_empty());
+    for d in domains {
+        let model = d["model"].as_str().unwrap();
+        assert!(
+            lensfit::render::scene::RefractionModel::from_name(model).is_ok(),
+            "{model}"
+        );
+        assert_eq!(d["p95_deg"].is_null(), model == "ray-traced", "{d}");
+    }
+    assert_eq!(header["domains_omitted"], 0);
     server.stop().await;
 }
 
