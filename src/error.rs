@@ -142,6 +142,9 @@ pub enum Error {
     /// cancelled it (what stopped it is the message).
     #[error("stopped before finishing: {0}")]
     Interrupted(&'static str),
+    /// A chart could not be drawn (`lensfit trade`'s PNGs): a bug, not bad input.
+    #[error("cannot draw the chart: {0}")]
+    Chart(String),
 }
 
 /// Coarse classes of [`Error`], for mapping to exit codes ([`Error::exit_code`]) and HTTP
@@ -183,6 +186,7 @@ impl Error {
             | Error::Unfittable(_)
             | Error::NoConvergence { .. } => ErrorClass::Unprocessable,
             Error::Interrupted(_) => ErrorClass::Unavailable,
+            Error::Chart(_) => ErrorClass::Internal,
         }
     }
 

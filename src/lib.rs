@@ -28,5 +28,6 @@ pub mod optics;
 pub mod render;
 #[cfg(feature = "server")]
 pub mod server;
+pub mod trade;
 
 pub use error::{Error, ErrorClass, Result};

@@ -45,6 +45,31 @@ enum Command {
     /// Render a scene (JSON: the `Scene` schema of openapi.yaml) to an sRGB PNG; without
     /// a scene, a built-in demo of what lensfit does.
     Render(RenderArgs),
+    /// Measure the speed/accuracy trade of a scene: every refraction model, smaller
+    /// environment maps and lens-domain budgets, each timed and scored against
+    /// ray-traced; writes DIR/report.json, report.md, tradeoff.png and sheet.png, and
+    /// prints the report JSON.
+    Trade(TradeArgs),
+}
+
+#[derive(Args)]
+struct TradeArgs {
+    /// The scene file; file paths in it are relative to it. Omit for the demo scene.
+    scene: Option<PathBuf>,
+    /// Output folder (created if missing).
+    #[arg(short, long, default_value = "trade")]
+    output: PathBuf,
+    /// Timed runs of each configuration (interleaved; the median is reported).
+    #[arg(long, default_value_t = lensfit::trade::DEFAULT_RUNS)]
+    runs: u32,
+    /// Samples per pixel of the ray-traced reference.
+    #[arg(long, default_value_t = lensfit::trade::DEFAULT_REFERENCE_SPP)]
+    reference_spp: u32,
+    /// Image size, `WIDTHxHEIGHT`, overriding the scene's [demo scene: 320x200].
+    #[arg(long, value_parser = parse_size)]
+    size: Option<(u32, u32)>,
+    #[command(flatten)]
+    limits: RenderLimits,
 }
 
 #[derive(Args)]
@@ -342,7 +367,7 @@ impl Command {
     /// it has one (the server's are named in its answers).
     fn limit_flag(&self) -> fn(&str) -> Option<&'static str> {
         match self {
-            Command::Render(_) => RenderLimits::flag,
+            Command::Render(_) | Command::Trade(_) => RenderLimits::flag,
             Command::Fit(_) => |what| (what == "file bytes").then_some("--max-file-bytes"),
             Command::Gen(_) => {
                 |what| (what == "triangles of the tessellated lens").then_some("--max-triangles")
@@ -413,7 +438,104 @@ fn run(command: Command) -> Result<ExitCode> {
         Command::Gen(cmd) => generate(cmd),
         Command::Trace => trace(),
         Command::Render(args) => render(&args),
+        Command::Trade(args) => trade(&args),
     }
+}
+
+/// Peak memory from `/proc` (Linux): writing `5` to `/proc/self/clear_refs` resets the
+/// peak resident set to the present one, `VmHWM` in `/proc/self/status` reads it.
+struct ProcMemory;
+
+impl lensfit::trade::MemoryProbe for ProcMemory {
+    fn reset_peak(&self) -> bool {
+        std::fs::write("/proc/self/clear_refs", "5").is_ok()
+    }
+
+    fn peak_bytes(&self) -> Option<u64> {
+        let status = std::fs::read_to_string("/proc/self/status").ok()?;
+        let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+        let kb: u64 = line
+            .trim_start_matches("VmHWM:")
+            .trim()
+            .trim_end_matches("kB")
+            .trim()
+            .parse()
+            .ok()?;
+        kb.checked_mul(1024)
+    }
+}
+
+fn trade(args: &TradeArgs) -> Result<ExitCode> {
+    use lensfit::render::{self, scene};
+    use lensfit::trade::{self, MemoryProbe};
+    use std::io::IsTerminal;
+    let limits = args.limits.scene_limits();
+    let mut scene = match &args.scene {
+        Some(path) => scene::Scene::load_path_with(path, &limits, &DirResolver::for_scene(path))?,
+        None => {
+            let (w, h) = args.size.unwrap_or((320, 200));
+            render::demo::scene(w, h, &limits)?
+        }
+    };
+    if let Some((w, h)) = args.size {
+        scene = scene.with_size(w, h, &limits)?;
+    }
+    let bar = if std::io::stderr().is_terminal() {
+        indicatif::ProgressBar::new(1)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} renders {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_message("trade");
+    let progress_bar = bar.clone();
+    let probe = ProcMemory;
+    let memory: Option<std::sync::Arc<dyn MemoryProbe>> =
+        (probe.reset_peak() && probe.peak_bytes().is_some()).then(|| {
+            let m: std::sync::Arc<dyn MemoryProbe> = std::sync::Arc::new(ProcMemory);
+            m
+        });
+    let options = trade::TradeOptions {
+        runs: args.runs,
+        reference_spp: args.reference_spp,
+        memory,
+        progress: Some(std::sync::Arc::new(move |done, total| {
+            progress_bar.set_length(total);
+            progress_bar.set_position(done);
+        })),
+        ..trade::TradeOptions::default()
+    };
+    let result = trade::run(&scene, &limits, &options)?;
+    bar.finish_and_clear();
+    let tradeoff = trade::plot::tradeoff_png(&result.report)?;
+    let sheet = trade::plot::sheet_png(&result.report, &result.images)?;
+    let dto = lensfit::api::trade::TradeReport::from(&result.report);
+    let mut json = serde_json::to_vec_pretty(&dto)?;
+    json.push(b'\n');
+    let dir = &args.output;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let md = lensfit::api::trade::markdown(&dto);
+    let files: [(&str, &[u8]); 4] = [
+        ("report.json", &json),
+        ("report.md", md.as_bytes()),
+        ("tradeoff.png", &tradeoff),
+        ("sheet.png", &sheet),
+    ];
+    for (name, bytes) in files {
+        let path = dir.join(name);
+        std::fs::write(&path, bytes).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let _ = writeln!(
+        std::io::stderr(),
+        "lensfit: {} configurations, {} on the Pareto front; wrote {}",
+        dto.configurations.len(),
+        dto.pareto_front.len(),
+        dir.display()
+    );
+    write_stdout(&json)?;
+    Ok(ExitCode::SUCCESS)
 }
 
 fn render(args: &RenderArgs) -> Result<ExitCode> {

@@ -8,3 +8,4 @@ pub mod fit;
 pub mod gltf;
 pub mod request;
 pub mod trace;
+pub mod trade;

@@ -4,7 +4,8 @@
 //!
 //! Owns: the object [`Mask`] and its one-pixel erosion (the 4-neighbour cross of
 //! `scipy.ndimage.binary_erosion`, pixels outside the image counting as background),
-//! [`psnr`] on sRGB values in `[0, 1]` over all three channels, [`angle_between`] as
+//! [`psnr`] on sRGB values in `[0, 1]` over all three channels, [`ssim`] (Wang et al.
+//! 2004) on the same values, [`angle_between`] as
 //! `2·asin(|a − b|/2)` of the normalised vectors in `f64` (an `acos` of a rounded dot
 //! product has a false floor near 0.03°), and [`AngleStats`] with NumPy's linear
 //! percentile. No IO: callers decode PNG and `.npy` themselves.
@@ -184,6 +185,101 @@ pub fn psnr(reference: &[[f64; 3]], got: &[[f64; 3]], region: &Mask) -> Result<P
         10.0 * (1.0 / mse).log10()
     };
     Ok(Psnr { db, mse, pixels })
+}
+
+/// The SSIM window: an 11-tap Gaussian of σ = 1.5 (Wang et al. 2004), normalised.
+fn ssim_window() -> [f64; 11] {
+    let mut w = [0.0; 11];
+    for (i, v) in w.iter_mut().enumerate() {
+        let x = i as f64 - 5.0;
+        *v = (-x * x / (2.0 * 1.5 * 1.5)).exp();
+    }
+    let sum: f64 = w.iter().sum();
+    w.map(|v| v / sum)
+}
+
+/// `img` (one value per pixel, row-major, `w × h`) filtered by the separable window, the
+/// window cut at the image's edges and renormalised over the pixels inside.
+fn gaussian_blur(img: &[f64], w: usize, h: usize, win: &[f64; 11]) -> Vec<f64> {
+    let pass = |src: &[f64], horizontal: bool| -> Vec<f64> {
+        let mut out = vec![0.0; src.len()];
+        for y in 0..h {
+            for x in 0..w {
+                let (mut acc, mut norm) = (0.0, 0.0);
+                for (k, wk) in win.iter().enumerate() {
+                    let (xx, yy) = if horizontal {
+                        ((x + k).checked_sub(5), Some(y))
+                    } else {
+                        (Some(x), (y + k).checked_sub(5))
+                    };
+                    if let (Some(xx), Some(yy)) = (xx, yy)
+                        && xx < w
+                        && yy < h
+                    {
+                        acc += wk * src[yy * w + xx];
+                        norm += wk;
+                    }
+                }
+                out[y * w + x] = acc / norm;
+            }
+        }
+        out
+    };
+    pass(&pass(img, true), false)
+}
+
+/// Mean structural similarity (SSIM, Wang et al. 2004) of `got` against `reference`
+/// (both sRGB in `[0, 1]`, row-major, one `[r, g, b]` per pixel) over the set pixels of
+/// `region`: each channel's SSIM map with local statistics weighted by an 11-tap
+/// Gaussian window of σ = 1.5 (cut at the image's edges and renormalised), `K1 = 0.01`,
+/// `K2 = 0.03`, `L = 1`; the mean over the three channels at each pixel, averaged over
+/// the region. 1 for identical images.
+///
+/// ```
+/// use lensfit::render::score::{ssim, Mask};
+/// let mask = Mask::new(2, 2, vec![true; 4]).unwrap();
+/// let img = [[0.2, 0.4, 0.6], [0.3, 0.5, 0.7], [0.1, 0.1, 0.1], [0.9, 0.8, 0.7]];
+/// assert!((ssim(&img, &img, &mask).unwrap() - 1.0).abs() < 1e-12);
+/// ```
+///
+/// Errors: [`Error::InvalidParameter`] when a length does not match the mask or the
+/// region is empty.
+pub fn ssim(reference: &[[f64; 3]], got: &[[f64; 3]], region: &Mask) -> Result<f64> {
+    region.check_len(reference.len(), "reference image")?;
+    region.check_len(got.len(), "image")?;
+    let pixels = region.count();
+    if pixels == 0 {
+        return Err(Error::invalid("mask", "the scored region is empty"));
+    }
+    const C1: f64 = 0.01 * 0.01;
+    const C2: f64 = 0.03 * 0.03;
+    let (w, h) = (region.width, region.height);
+    let win = ssim_window();
+    let mut map = vec![0.0f64; w * h];
+    for c in 0..3 {
+        let x: Vec<f64> = reference.iter().map(|p| p[c]).collect();
+        let y: Vec<f64> = got.iter().map(|p| p[c]).collect();
+        let xx: Vec<f64> = x.iter().map(|v| v * v).collect();
+        let yy: Vec<f64> = y.iter().map(|v| v * v).collect();
+        let xy: Vec<f64> = x.iter().zip(&y).map(|(a, b)| a * b).collect();
+        let [mx, my, sxx, syy, sxy] = [&x, &y, &xx, &yy, &xy].map(|v| gaussian_blur(v, w, h, &win));
+        for (i, m) in map.iter_mut().enumerate() {
+            let (ux, uy) = (mx[i], my[i]);
+            let vx = (sxx[i] - ux * ux).max(0.0);
+            let vy = (syy[i] - uy * uy).max(0.0);
+            let cov = sxy[i] - ux * uy;
+            *m += ((2.0 * ux * uy + C1) * (2.0 * cov + C2))
+                / ((ux * ux + uy * uy + C1) * (vx + vy + C2))
+                / 3.0;
+        }
+    }
+    let sum: f64 = map
+        .iter()
+        .zip(&region.data)
+        .filter(|(_, inside)| **inside)
+        .map(|(v, _)| v)
+        .sum();
+    Ok(sum / pixels as f64)
 }
 
 /// 8-bit RGB bytes (`[r, g, b, r, g, b, …]`) as values in `[0, 1]`, `v / 255`.
@@ -386,6 +482,36 @@ mod tests {
         let all = Mask::new(2, 1, vec![true, true]).unwrap();
         let err = angular_error(&a, &b, &all).unwrap_err().to_string();
         assert!(err.contains("(1, 0)"), "{err}");
+    }
+
+    #[test]
+    fn ssim_of_identical_and_offset_images() {
+        // A textured 13×9 image against itself: 1 everywhere.
+        let (w, h) = (13, 9);
+        let img: Vec<[f64; 3]> = (0..w * h)
+            .map(|i| {
+                let v = ((i * 37) % 17) as f64 / 16.0;
+                [v, 1.0 - v, 0.5 * v]
+            })
+            .collect();
+        let all = Mask::new(w, h, vec![true; w * h]).unwrap();
+        assert!((ssim(&img, &img, &all).unwrap() - 1.0).abs() < 1e-12);
+        // Constant images a and a + c: σ = 0 and μ exact, so SSIM is the luminance term
+        // (2a(a+c) + C1) / (a² + (a+c)² + C1), the same at every pixel.
+        let (a, c) = (0.3, 0.1);
+        let x = vec![[a; 3]; w * h];
+        let y = vec![[a + c; 3]; w * h];
+        let c1 = 0.01f64.powi(2);
+        let expected = (2.0 * a * (a + c) + c1) / (a * a + (a + c) * (a + c) + c1);
+        let got = ssim(&x, &y, &all).unwrap();
+        assert!((got - expected).abs() < 1e-9, "{got} vs {expected}");
+        // Only the region counts, and an empty one is an error.
+        let mut left = vec![false; w * h];
+        left[0] = true;
+        let one = Mask::new(w, h, left).unwrap();
+        assert!((ssim(&x, &y, &one).unwrap() - expected).abs() < 1e-9);
+        assert!(ssim(&x, &y, &Mask::new(w, h, vec![false; w * h]).unwrap()).is_err());
+        assert!(ssim(&x[..3], &y, &all).is_err());
     }
 
     #[test]
