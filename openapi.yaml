@@ -212,6 +212,63 @@ paths:
           $ref: '#/components/responses/Internal'
         '503':
           $ref: '#/components/responses/Unavailable'
+  /v1/trade:
+    post:
+      operationId: trade
+      summary: Measure a scene's speed/accuracy trade (`lensfit trade`).
+      description: |
+        The body is the scene JSON of `/v1/render`. The scene is rendered under every
+        refraction model, through cube maps of 50, 100, 200 and 400 texels a face and, for a
+        glass mesh, under several lens-domain budgets; each configuration is timed and scored
+        against one `ray-traced` reference (the README's `lensfit trade` section). Admitted,
+        timed and shed as a render (the render queue, the render timeout, 503); the samples of
+        all its renders together (`width × height × spp` over every configuration and run,
+        and the reference) are held to one render's sample limit (413 naming it). Peak memory
+        is not measured by the service (`peak_memory_bytes` is `null`).
+      parameters:
+        - name: runs
+          in: query
+          description: Timed runs of each configuration.
+          schema:
+            type: integer
+            minimum: 1
+            maximum: 3
+            default: 1
+        - name: reference_spp
+          in: query
+          description: Samples per pixel of the `ray-traced` reference.
+          schema:
+            type: integer
+            minimum: 1
+            maximum: 64
+            default: 16
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/Scene'
+      responses:
+        '200':
+          description: The report, its two charts base64 in it.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/TradeReport'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '415':
+          $ref: '#/components/responses/UnsupportedMediaType'
+        '422':
+          $ref: '#/components/responses/Unprocessable'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /:
     get:
       operationId: page
@@ -410,6 +467,113 @@ components:
                 is computing (they share its one computation).
               type: integer
               minimum: 0
+    TradeReport:
+      description: The `lensfit trade` report (`report.json`); the README's `lensfit trade` section says what each field measures.
+      type: object
+      additionalProperties: false
+      required: [scene, reference, runs, memory_measured, configurations, pareto_front, notes]
+      properties:
+        scene:
+          type: object
+          additionalProperties: false
+          required: [width, height, spp, objects, glass_objects, glass_meshes, environment, map_resolution]
+          properties:
+            width: {type: integer, minimum: 1}
+            height: {type: integer, minimum: 1}
+            spp: {type: integer, minimum: 1}
+            objects: {type: integer, minimum: 0}
+            glass_objects: {type: integer, minimum: 0}
+            glass_meshes: {type: integer, minimum: 0}
+            environment:
+              enum: [grid, cube, equirect, scene]
+            map_resolution: {type: integer, minimum: 1}
+        reference:
+          type: object
+          additionalProperties: false
+          required: [model, spp, object_pixels, eroded_pixels, time_s]
+          properties:
+            model: {const: ray-traced}
+            spp: {type: integer, minimum: 1}
+            object_pixels: {type: integer, minimum: 1}
+            eroded_pixels: {type: integer, minimum: 0}
+            time_s: {type: number, minimum: 0}
+        runs: {type: integer, minimum: 1}
+        memory_measured: {type: boolean}
+        configurations:
+          type: array
+          minItems: 1
+          items:
+            $ref: '#/components/schemas/TradeConfiguration'
+        pareto_front:
+          description: Labels of the configurations on the Pareto front, fastest first.
+          type: array
+          minItems: 1
+          items: {type: string}
+        notes:
+          type: array
+          items: {type: string}
+        tradeoff_png:
+          description: tradeoff.png (p95 error against median time, log axes), base64.
+          type: string
+          contentEncoding: base64
+        sheet_png:
+          description: sheet.png (images and error heat maps), base64.
+          type: string
+          contentEncoding: base64
+    TradeConfiguration:
+      type: object
+      additionalProperties: false
+      required: [label, model, map_texels, budget, lens_domains, time, peak_memory_bytes, error, pareto]
+      properties:
+        label: {type: string}
+        model:
+          enum: [none, kay-greenberg, single-interface, paraxial-lens, exact-lens, ray-traced]
+        map_texels:
+          description: Texels a face of the cube map looked up; null for the scene's own map.
+          type: [integer, "null"]
+          minimum: 1
+        budget:
+          type: object
+          additionalProperties: false
+          required: [kind, max_domains]
+          properties:
+            kind:
+              enum: [scene, per-solid, max-domains, default]
+            max_domains:
+              type: [integer, "null"]
+              minimum: 1
+        lens_domains: {type: integer, minimum: 0}
+        time:
+          type: object
+          additionalProperties: false
+          required: [median_s, min_s, max_s, runs_s]
+          properties:
+            median_s: {type: number, minimum: 0}
+            min_s: {type: number, minimum: 0}
+            max_s: {type: number, minimum: 0}
+            runs_s:
+              type: array
+              minItems: 1
+              items: {type: number, minimum: 0}
+        peak_memory_bytes:
+          type: [integer, "null"]
+          minimum: 0
+        error:
+          type: object
+          additionalProperties: false
+          required: [pixels, mean_deg, p50_deg, p95_deg, max_deg, psnr_db, ssim]
+          properties:
+            pixels: {type: integer, minimum: 1}
+            mean_deg: {type: number, minimum: 0}
+            p50_deg: {type: number, minimum: 0}
+            p95_deg: {type: number, minimum: 0}
+            max_deg: {type: number, minimum: 0, maximum: 180}
+            psnr_db:
+              description: null when the eroded region is empty or the images agree exactly on it.
+              type: [number, "null"]
+            ssim:
+              type: [number, "null"]
+        pareto: {type: boolean}
     Vec3:
       type: array
       items:

@@ -31,7 +31,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Serve the HTTP API (the default): POST /v1/lenses, POST /v1/render, GET /healthz.
+    /// Serve the HTTP API (the default): POST /v1/lenses, POST /v1/render, POST
+    /// /v1/trade, GET /healthz.
     Serve(ServeArgs),
     /// Fit a thick spherical lens (or, with a budget, lens domains) to a mesh and print it
     /// as JSON (the `FitResponse` schema of openapi.yaml).

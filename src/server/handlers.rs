@@ -439,6 +439,137 @@ pub async fn render_scene(
         .into_response())
 }
 
+/// `POST /v1/trade` query parameters.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TradeQuery {
+    runs: Option<u32>,
+    reference_spp: Option<u32>,
+}
+
+/// The most timed runs a configuration may ask for over HTTP.
+pub const MAX_TRADE_RUNS: u32 = 3;
+/// The most samples per pixel the reference of a trade may ask for over HTTP.
+pub const MAX_TRADE_REFERENCE_SPP: u32 = 64;
+/// The reference's samples per pixel over HTTP unless the query says otherwise.
+pub const DEFAULT_TRADE_REFERENCE_SPP: u32 = 16;
+
+/// The validated `POST /v1/trade` query: `runs` (1 to [`MAX_TRADE_RUNS`], default 1) and
+/// `reference_spp` (1 to [`MAX_TRADE_REFERENCE_SPP`], default
+/// [`DEFAULT_TRADE_REFERENCE_SPP`]).
+#[derive(Debug)]
+pub struct TradeParams {
+    runs: u32,
+    reference_spp: u32,
+}
+
+impl<S: Send + Sync> FromRequestParts<S> for TradeParams {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<TradeParams, ApiError> {
+        let Query(q) = Query::<TradeQuery>::try_from_uri(&parts.uri)
+            .map_err(|e| ApiError::bad_request(format!("invalid query: {}", e.body_text())))?;
+        let bounded = |name: &str, v: Option<u32>, default: u32, max: u32| match v {
+            None => Ok(default),
+            Some(v) if (1..=max).contains(&v) => Ok(v),
+            Some(v) => Err(ApiError::bad_request(format!(
+                "invalid {name}: must be 1..={max}, got {v}"
+            ))),
+        };
+        Ok(TradeParams {
+            runs: bounded("runs", q.runs, 1, MAX_TRADE_RUNS)?,
+            reference_spp: bounded(
+                "reference_spp",
+                q.reference_spp,
+                DEFAULT_TRADE_REFERENCE_SPP,
+                MAX_TRADE_REFERENCE_SPP,
+            )?,
+        })
+    }
+}
+
+/// What a limit on a trade's samples is called in its 413.
+pub const TRADE_SAMPLES: &str = "samples of the trade (width × height × spp over every configuration and run, and the reference)";
+
+/// `POST /v1/trade`: the scene JSON → the `lensfit trade` report, its two PNGs base64 in
+/// it. Admitted, timed and shed as a render (the same gate, the render timeout, 503s);
+/// the samples of all its renders together are held to one render's sample limit (413).
+pub async fn trade_scene(
+    State(app): State<Arc<AppState>>,
+    RenderTicket(ticket): RenderTicket,
+    params: TradeParams,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, ApiError> {
+    use base64::Engine as _;
+    require_json(&headers)?;
+    let body = read_body(
+        body,
+        app.limits.max_body_bytes,
+        app.limits.body_timeout,
+        &app.bodies,
+    )
+    .await?;
+    let (slot, ticket) = ticket.run().await?;
+    let budget = app.limits.render_timeout;
+    let stop = RequestStop::new(budget);
+    let limits = scene_limits(&app.limits);
+    let state = app.clone();
+    let (deadline, cancel) = (stop.deadline, stop.cancel.clone());
+    let json = run_blocking(move || {
+        let app = state;
+        let _held = (slot, ticket);
+        let bytes = body.bytes;
+        let options = crate::trade::TradeOptions {
+            runs: params.runs,
+            reference_spp: params.reference_spp,
+            deadline: Some(deadline),
+            cancel: Some(cancel),
+            ..crate::trade::TradeOptions::default()
+        };
+        let work = || -> Result<Vec<u8>, ApiError> {
+            let scene = Scene::from_json(&bytes, &limits, &RefuseFiles)?;
+            let samples = crate::trade::samples(&scene, &options);
+            if samples > limits.max_samples {
+                return Err(Error::TooLarge {
+                    what: TRADE_SAMPLES,
+                    got: samples,
+                    limit: limits.max_samples,
+                }
+                .into());
+            }
+            let trade = crate::trade::run(&scene, &limits, &options).map_err(|e| match e {
+                Error::Interrupted(_) => ApiError::unavailable(format!(
+                    "the trade did not finish within its time limit of {} ms",
+                    budget.as_millis()
+                )),
+                e => e.into(),
+            })?;
+            let b64 = base64::engine::general_purpose::STANDARD;
+            let mut report = crate::api::trade::TradeReport::from(&trade.report);
+            report.tradeoff_png =
+                Some(b64.encode(crate::trade::plot::tradeoff_png(&trade.report)?));
+            report.sheet_png =
+                Some(b64.encode(crate::trade::plot::sheet_png(&trade.report, &trade.images)?));
+            serde_json::to_vec(&report)
+                .map_err(|e| ApiError::internal(format!("serialising the trade: {e}")))
+        };
+        match &app.render_pool {
+            Some(pool) => pool.install(work),
+            None => work(),
+        }
+    })
+    .await?;
+    Ok((
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/json"),
+        )],
+        json,
+    )
+        .into_response())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -3,7 +3,8 @@
 //!
 //! Routes (documented by the repository's `openapi.yaml`, served at `/openapi.yaml`):
 //! `POST /v1/lenses` (a mesh → the `fit` JSON, the GLB with its lenses, or the domain
-//! preview), `POST /v1/render` (a scene → PNG), `GET /healthz`, `GET /openapi.yaml`, and
+//! preview), `POST /v1/render` (a scene → PNG), `POST /v1/trade` (a scene → the `lensfit trade`
+//! report), `GET /healthz`, `GET /openapi.yaml`, and
 //! `GET /` (with `/page.js`, `/page.css`): the web page for a person, embedded.
 //!
 //! Owns: the router and its layers ([`app`]), the error shape ([`error`]), the body
@@ -140,6 +141,7 @@ pub fn app(config: &ServerConfig) -> Router {
         )
         .route("/v1/lenses", post(handlers::fit_lenses))
         .route("/v1/render", post(handlers::render_scene))
+        .route("/v1/trade", post(handlers::trade_scene))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .with_state(state);
