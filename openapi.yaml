@@ -523,7 +523,7 @@ components:
     TradeConfiguration:
       type: object
       additionalProperties: false
-      required: [label, model, map_texels, budget, lens_domains, time, peak_memory_bytes, error, pareto]
+      required: [label, model, map_texels, budget, lenses, time, peak_memory_bytes, error, pareto]
       properties:
         label: {type: string}
         model:
@@ -542,7 +542,10 @@ components:
             max_domains:
               type: [integer, "null"]
               minimum: 1
-        lens_domains: {type: integer, minimum: 0}
+        lenses:
+          description: The lenses the frame refracts through over the glass objects (each cap sheet of a mesh under exact-lens).
+          type: integer
+          minimum: 0
         time:
           type: object
           additionalProperties: false

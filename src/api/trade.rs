@@ -83,8 +83,10 @@ pub struct ConfigurationDto {
     pub map_texels: Option<usize>,
     /// The glass meshes' lens-domain budget.
     pub budget: BudgetDto,
-    /// Lens domains over the glass objects as prepared (0 for models without lenses).
-    pub lens_domains: usize,
+    /// The lenses the frame refracts through, over the glass objects: one per fitted or
+    /// ball lens, each lens of a split mesh (`paraxial-lens`), each cap sheet of a mesh
+    /// under `exact-lens` (one or two a lens domain); 0 for the models without lenses.
+    pub lenses: usize,
     /// Wall time of a whole job (preparation and frame).
     pub time: TimeDto,
     /// The process's peak resident memory during the runs, bytes; `null` where it
@@ -163,7 +165,7 @@ impl From<&Row> for ConfigurationDto {
                 kind: kind.to_string(),
                 max_domains,
             },
-            lens_domains: r.lens_domains,
+            lenses: r.lenses,
             time: TimeDto {
                 median_s: r.time.median_s,
                 min_s: r.time.min_s,
@@ -239,7 +241,7 @@ pub fn markdown(r: &TradeReport) -> String {
         if r.runs == 1 { "" } else { "s" },
     );
     s.push_str(
-        "| configuration | domains | time median (min–max) | peak RSS | mean° | p95° | PSNR dB | SSIM | front |\n",
+        "| configuration | lenses | time median (min–max) | peak RSS | mean° | p95° | PSNR dB | SSIM | front |\n",
     );
     s.push_str("|---|--:|--:|--:|--:|--:|--:|--:|:-:|\n");
     for c in &r.configurations {
@@ -248,15 +250,15 @@ pub fn markdown(r: &TradeReport) -> String {
             .map_or("–".to_string(), |b| format!("{:.0} MB", b as f64 / 1e6));
         let _ = writeln!(
             s,
-            "| {} | {} | {} ({}–{}) | {} | {:.3} | {:.3} | {} | {} | {} |",
+            "| {} | {} | {} ({}–{}) | {} | {} | {} | {} | {} | {} |",
             c.label,
-            c.lens_domains,
+            c.lenses,
             seconds(c.time.median_s),
             seconds(c.time.min_s),
             seconds(c.time.max_s),
             mem,
-            c.error.mean_deg,
-            c.error.p95_deg,
+            degrees(c.error.mean_deg),
+            degrees(c.error.p95_deg),
             c.error
                 .psnr_db
                 .map_or("–".to_string(), |v| format!("{v:.1}")),
@@ -268,6 +270,15 @@ pub fn markdown(r: &TradeReport) -> String {
         let _ = writeln!(s, "\n- {n}");
     }
     s
+}
+
+/// An angle in three significant digits (`0.000123`, `1.23`, `123`).
+fn degrees(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let digits = (2 - v.abs().log10().floor() as i32).max(0) as usize;
+    format!("{v:.digits$}")
 }
 
 fn seconds(v: f64) -> String {

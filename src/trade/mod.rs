@@ -28,6 +28,7 @@ use crate::envmap::{Environment, FIG4_RESOLUTIONS};
 use crate::error::{Error, Result};
 use crate::interrupt::Interrupt;
 use crate::render::camera::Camera;
+use crate::render::models::Domain;
 use crate::render::scene::{EnvironmentSpec, Object, RefractionModel, Scene, SceneLimits, Shape};
 use crate::render::score::{self, AngleStats, Mask};
 use crate::render::{Frame, Prepared, Progress, RenderOptions, raytrace};
@@ -173,15 +174,23 @@ pub fn configurations(scene: &Scene) -> (Vec<Config>, Vec<String>) {
                 .to_string(),
         );
     }
-    let meshes: Vec<Option<Budget>> = scene
+    let glass_meshes: Vec<_> = scene
         .objects()
         .iter()
         .filter(|o| o.is_translucent())
         .filter_map(|o| match &o.shape {
-            Shape::Mesh(m) => Some(m.domains),
+            Shape::Mesh(m) => Some(m),
             _ => None,
         })
         .collect();
+    let meshes: Vec<Option<Budget>> = glass_meshes.iter().map(|m| m.domains).collect();
+    // A domain never spans two separate parts: a cap below a mesh's part count is no
+    // budget it can be split under.
+    let parts = glass_meshes
+        .iter()
+        .map(|m| crate::mesh::components(&m.mesh).len())
+        .max()
+        .unwrap_or(0);
     if meshes.is_empty() {
         notes.push(
             "no glass mesh in the scene: spheres and analytic lenses have no lens-domain \
@@ -195,7 +204,12 @@ pub fn configurations(scene: &Scene) -> (Vec<Config>, Vec<String>) {
             budgets.push(DomainBudget::PerSolid);
         }
         for k in BUDGET_DOMAINS {
-            if !same(Some(max_domains_budget(k))) {
+            if k < parts {
+                notes.push(format!(
+                    "≤{k} domains left out: a glass mesh has {parts} separate parts, and a \
+                     domain cannot span two"
+                ));
+            } else if !same(Some(max_domains_budget(k))) {
                 budgets.push(DomainBudget::MaxDomains(k));
             }
         }
@@ -308,8 +322,11 @@ pub struct Row {
     pub config: Config,
     /// Its [`Config::label`].
     pub label: String,
-    /// Lens domains over the glass objects as prepared (0 for models without lenses).
-    pub lens_domains: usize,
+    /// The lenses the frame refracts through, over the glass objects as prepared: one
+    /// per fitted or ball lens, each lens of a split mesh under `paraxial-lens`, each cap
+    /// sheet (one or two a lens domain) of a mesh under `exact-lens`; 0 for the models
+    /// without lenses.
+    pub lenses: usize,
     /// Wall time of `Prepared::new` and the frame.
     pub time: TimeStats,
     /// The process's peak resident memory over the runs, bytes; `None` where unknown.
@@ -444,7 +461,8 @@ pub fn run(scene: &Scene, limits: &SceneLimits, options: &TradeOptions) -> Resul
         .with_refraction(RefractionModel::RayTraced)
         .with_spp(options.reference_spp, limits)?;
     let prepared = Prepared::new(&reference_scene, &render_options)?;
-    let reference = trace_reference(&reference_scene, &prepared, stop)?;
+    let tracer = raytrace::TraceScene::from_scene(&reference_scene)?;
+    let reference = trace_reference(&reference_scene, &tracer, &prepared, stop)?;
     let reference_time = t0.elapsed().as_secs_f64();
     let full_map = prepared.environment().clone();
     drop(prepared);
@@ -452,6 +470,7 @@ pub fn run(scene: &Scene, limits: &SceneLimits, options: &TradeOptions) -> Resul
     let (w, h) = (reference.width as usize, reference.height as usize);
     let mask = glass_mask(
         &reference_scene,
+        &tracer,
         &Camera::new(reference_scene.camera()),
         stop,
     )?;
@@ -501,10 +520,10 @@ pub fn run(scene: &Scene, limits: &SceneLimits, options: &TradeOptions) -> Resul
             };
             times[i].push(elapsed);
             if run == 0 {
-                let domains = (0..s.objects().len())
-                    .map(|k| prepared.domains(k).len())
+                let lenses = (0..s.objects().len())
+                    .map(|k| lens_count(prepared.domains(k)))
                     .sum();
-                frames[i] = Some((frame, domains));
+                frames[i] = Some((frame, lenses));
             }
             report(2 + run as u64 * configs.len() as u64 + i as u64);
         }
@@ -522,8 +541,7 @@ pub fn run(scene: &Scene, limits: &SceneLimits, options: &TradeOptions) -> Resul
         errors: Vec::new(),
     };
     for (((config, frame), t), peak) in configs.iter().zip(frames).zip(times).zip(peaks) {
-        let (frame, lens_domains) =
-            frame.ok_or(Error::Interrupted("a configuration did not run"))?;
+        let (frame, lenses) = frame.ok_or(Error::Interrupted("a configuration did not run"))?;
         let (angle, per_pixel) = angle_errors(&frame, &reference.directions, &mask)?;
         let srgb = frame.srgb8();
         let unit = score::unit_rgb8(&srgb)?;
@@ -537,7 +555,7 @@ pub fn run(scene: &Scene, limits: &SceneLimits, options: &TradeOptions) -> Resul
         rows.push(Row {
             config: *config,
             label: config.label(),
-            lens_domains,
+            lenses,
             time: TimeStats::of(t),
             peak_memory_bytes: peak,
             error: ErrorFigures {
@@ -594,6 +612,20 @@ pub fn run(scene: &Scene, limits: &SceneLimits, options: &TradeOptions) -> Resul
     Ok(Trade { report, images })
 }
 
+/// The lenses an object's domains refract through: 1 for a fitted or ball lens, each
+/// lens of a split mesh, each cap sheet of a mesh under `exact-lens` (one or two a
+/// domain).
+fn lens_count(domains: &[Domain]) -> usize {
+    domains
+        .iter()
+        .map(|d| match d {
+            Domain::Fixed(_) | Domain::Ball(_) => 1,
+            Domain::Split(lenses) => lenses.placed().len(),
+            Domain::Sheets(sheets) => sheets.len(),
+        })
+        .sum()
+}
+
 /// The error of a configuration, saying which.
 fn in_config(config: &Config, e: Error) -> Error {
     match e {
@@ -647,8 +679,12 @@ struct Traced {
     directions: Vec<[f64; 3]>,
 }
 
-fn trace_reference(scene: &Scene, prepared: &Prepared, stop: &Interrupt) -> Result<Traced> {
-    let trace = raytrace::TraceScene::from_scene(scene)?;
+fn trace_reference(
+    scene: &Scene,
+    trace: &raytrace::TraceScene,
+    prepared: &Prepared,
+    stop: &Interrupt,
+) -> Result<Traced> {
     let settings = scene.settings();
     let render = raytrace::RenderSettings {
         spp: settings.spp,
@@ -659,7 +695,7 @@ fn trace_reference(scene: &Scene, prepared: &Prepared, stop: &Interrupt) -> Resu
         },
     };
     let img = raytrace::render_until(
-        &trace,
+        trace,
         prepared.environment(),
         prepared.camera(),
         &render,
@@ -682,9 +718,13 @@ fn trace_reference(scene: &Scene, prepared: &Prepared, stop: &Interrupt) -> Resu
 }
 
 /// The pixels whose centre ray first meets a glass object.
-fn glass_mask(scene: &Scene, camera: &Camera, stop: &Interrupt) -> Result<Mask> {
+fn glass_mask(
+    scene: &Scene,
+    trace: &raytrace::TraceScene,
+    camera: &Camera,
+    stop: &Interrupt,
+) -> Result<Mask> {
     use rayon::prelude::*;
-    let trace = raytrace::TraceScene::from_scene(scene)?;
     let (w, h) = (camera.width, camera.height);
     let (fw, fh) = (f64::from(w), f64::from(h));
     let data: Vec<bool> = (0..u64::from(w) * u64::from(h))

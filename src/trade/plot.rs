@@ -99,15 +99,19 @@ pub fn tradeoff_png(report: &Report) -> Result<Vec<u8>> {
         root.fill(&WHITE).map_err(chart_err)?;
         let (t_lo, t_hi) = span(points.iter().map(|p| p.0));
         let (e_lo, e_hi) = span(points.iter().map(|p| p.1));
+        let zero = if report.rows.iter().any(|r| r.error.angle.p95_deg <= 0.0) {
+            format!("; p95 = 0 drawn at {}°", short(floor))
+        } else {
+            String::new()
+        };
         let caption = format!(
-            "{}×{} px, {} spp, {} run{} each; reference ray-traced at {} spp; p95 = 0 drawn at {}°",
+            "{}×{} px, {} spp, {} run{} each; reference ray-traced at {} spp{zero}",
             report.scene.width,
             report.scene.height,
             report.scene.spp,
             report.runs,
             if report.runs == 1 { "" } else { "s" },
             report.reference.spp,
-            short(floor)
         );
         let mut chart = ChartBuilder::on(&root)
             .caption(caption, text(16))

@@ -16,4 +16,5 @@ mod references;
 mod render;
 mod render_paraxial;
 mod server;
+mod trade;
 mod web;

@@ -898,6 +898,59 @@ async fn renders_exactly_what_the_library_renders() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn trade_answers_the_report_and_refuses_over_the_limit() {
+    use base64::Engine as _;
+    let server = TestServer::start(test_config()).await;
+    let post = |query: &'static str, scene: Value| {
+        let api = server.api.clone();
+        async move {
+            api.call(
+                Method::POST,
+                &format!("/v1/trade{query}"),
+                Some("application/json"),
+                serde_json::to_vec(&scene).unwrap(),
+            )
+            .await
+        }
+    };
+    // The spec check in `call` holds the whole report to the TradeReport schema.
+    let r = post("?reference_spp=4", small_scene(32, 24, "paraxial-lens")).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.header("content-type"), Some("application/json"));
+    let v = r.json();
+    assert_eq!(v["runs"], 1);
+    assert_eq!(v["reference"]["spp"], 4);
+    assert_eq!(v["memory_measured"], false);
+    // Two analytic shapes: every model, three of them through four maps, no budgets.
+    assert_eq!(v["configurations"].as_array().map(Vec::len), Some(18));
+    for key in ["tradeoff_png", "sheet_png"] {
+        let b64 = v[key].as_str().unwrap_or_else(|| panic!("no {key}"));
+        let png = base64::engine::general_purpose::STANDARD
+            .decode(b64)
+            .expect("base64");
+        assert!(png.starts_with(b"\x89PNG"), "{key}");
+    }
+    // Every render of the trade counts against one render's sample limit (512² × 16 in
+    // the test config): 18 configurations of 512² pixels are over it.
+    let r = post("", small_scene(512, 512, "paraxial-lens")).await;
+    let (_, message) = r.error();
+    assert_eq!(r.status, 413, "{message}");
+    assert!(message.contains("samples of the trade"), "{message}");
+    for (query, needle) in [
+        ("?runs=9", "runs"),
+        ("?reference_spp=0", "reference_spp"),
+        ("?spp=3", "spp"),
+    ] {
+        let r = post(query, small_scene(16, 16, "paraxial-lens")).await;
+        let (_, message) = r.error();
+        assert_eq!(r.status, 400, "{query}: {message}");
+        assert!(message.contains(needle), "{query}: {message}");
+    }
+    server.assert_healthy().await;
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_scenes_are_4xx_naming_the_field() {
     let server = TestServer::start(test_config()).await;
     let mut with_path = small_scene(32, 32, "paraxial-lens");
