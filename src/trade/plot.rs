@@ -400,9 +400,7 @@ pub fn sheet_png(report: &Report, images: &Images) -> Result<Vec<u8>> {
         root.draw(&Rectangle::new([(bx, by), (bx + bw, by + bh)], BLACK))
             .map_err(chart_err)?;
         root.draw(&Text::new(
-            format!(
-                "exit-direction error against the reference (°), log scale; grey: not the object"
-            ),
+            "exit-direction error against the reference (°), log scale; grey: not the object",
             (bx, by - 20),
             text(13),
         ))
