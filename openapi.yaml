@@ -527,7 +527,7 @@ components:
       properties:
         label: {type: string}
         model:
-          enum: [none, kay-greenberg, single-interface, paraxial-lens, exact-lens, ray-traced]
+          enum: [none, kay-greenberg, single-interface, paraxial-lens, exact-lens, ray-traced, auto]
         map_texels:
           description: Texels a face of the cube map looked up; null for the scene's own map.
           type: [integer, "null"]

@@ -143,15 +143,22 @@ impl Config {
     }
 }
 
+/// Every model a trade measures at the full map: the fixed ones cheapest first, then
+/// `auto` (which picks among them per lens domain within the scene's error budget).
+pub fn models() -> impl Iterator<Item = RefractionModel> {
+    RefractionModel::ALL
+        .into_iter()
+        .chain([RefractionModel::Auto])
+}
+
 /// The configurations measured on `scene`, and notes on what was left out: every model
-/// at the full map; [`MAP_MODELS`] through cube maps of [`FIG4_RESOLUTIONS`] texels a
+/// ([`models`]) at the full map; [`MAP_MODELS`] through cube maps of [`FIG4_RESOLUTIONS`] texels a
 /// face; [`BUDGET_MODELS`] under one lens per solid, [`BUDGET_DOMAINS`] and the default
 /// budget, when the scene has a glass mesh (a budget equal to the scene's own is its
 /// model row already).
 pub fn configurations(scene: &Scene) -> (Vec<Config>, Vec<String>) {
-    let mut configs: Vec<Config> = RefractionModel::ALL
-        .iter()
-        .map(|&model| Config {
+    let mut configs: Vec<Config> = models()
+        .map(|model| Config {
             model,
             map: MapLevel::Full,
             domains: DomainBudget::Scene,
@@ -708,6 +715,7 @@ fn trace_reference(
         height: img.height,
         color: img.color.iter().map(|c| c.to_array()).collect(),
         directions: None,
+        samples: None,
     };
     Ok(Traced {
         width: img.width,

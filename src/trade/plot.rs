@@ -42,10 +42,7 @@ fn text(size: u32) -> TextStyle<'static> {
 
 /// The colour of a model's points and tiles.
 fn model_color(model: RefractionModel) -> RGBColor {
-    let i = RefractionModel::ALL
-        .iter()
-        .position(|m| *m == model)
-        .unwrap_or(0);
+    let i = super::models().position(|m| m == model).unwrap_or(0);
     const PALETTE: [RGBColor; 8] = [
         RGBColor(120, 120, 120),
         RGBColor(148, 103, 189),
@@ -144,7 +141,7 @@ pub fn tradeoff_png(report: &Report) -> Result<Vec<u8>> {
             .map_err(chart_err)?
             .label("Pareto front")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(2)));
-        for model in RefractionModel::ALL {
+        for model in super::models() {
             let color = model_color(model);
             let of_model: Vec<_> = points
                 .iter()

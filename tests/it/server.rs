@@ -921,8 +921,9 @@ async fn trade_answers_the_report_and_refuses_over_the_limit() {
     assert_eq!(v["runs"], 1);
     assert_eq!(v["reference"]["spp"], 4);
     assert_eq!(v["memory_measured"], false);
-    // Two analytic shapes: every model, three of them through four maps, no budgets.
-    assert_eq!(v["configurations"].as_array().map(Vec::len), Some(18));
+    // Two analytic shapes: every model and `auto`, three models through four maps, no
+    // budgets.
+    assert_eq!(v["configurations"].as_array().map(Vec::len), Some(19));
     for key in ["tradeoff_png", "sheet_png"] {
         let b64 = v[key].as_str().unwrap_or_else(|| panic!("no {key}"));
         let png = base64::engine::general_purpose::STANDARD
@@ -931,7 +932,7 @@ async fn trade_answers_the_report_and_refuses_over_the_limit() {
         assert!(png.starts_with(b"\x89PNG"), "{key}");
     }
     // Every render of the trade counts against one render's sample limit (512² × 16 in
-    // the test config): 18 configurations of 512² pixels are over it.
+    // the test config): 19 configurations of 512² pixels are over it.
     let r = post("", small_scene(512, 512, "paraxial-lens")).await;
     let (_, message) = r.error();
     assert_eq!(r.status, 413, "{message}");

@@ -155,9 +155,9 @@ fn readme_paths() -> BTreeSet<String> {
 fn report_schema_is_complete_typed_and_documented() {
     let t = trade::run(&sphere_scene(), &SceneLimits::default(), &quick()).expect("trade");
     let mut dto = TradeReport::from(&t.report);
-    // Analytic shapes only: every model at the full map, three models through four maps,
-    // no budgets (said in a note).
-    assert_eq!(dto.configurations.len(), 6 + 3 * 4);
+    // Analytic shapes only: every model and `auto` at the full map, three models through
+    // four maps, no budgets (said in a note).
+    assert_eq!(dto.configurations.len(), 7 + 3 * 4);
     assert!(
         dto.notes.iter().any(|n| n.contains("no glass mesh")),
         "{:?}",
@@ -223,7 +223,7 @@ fn two_trades_agree_on_every_error_figure() {
     assert_eq!(a.report.rows.len(), b.report.rows.len());
     // A glass mesh: the budgets ≤4, ≤16 and the default under two models (one lens per
     // solid is the scene's own row).
-    assert_eq!(a.report.rows.len(), 6 + 3 * 4 + 2 * 3);
+    assert_eq!(a.report.rows.len(), 7 + 3 * 4 + 2 * 3);
     for (x, y) in a.report.rows.iter().zip(&b.report.rows) {
         assert_eq!(x.label, y.label);
         assert_eq!(x.error, y.error, "{}", x.label);
