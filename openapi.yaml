@@ -223,7 +223,9 @@ paths:
         against one `ray-traced` reference (the README's `lensfit trade` section). Admitted,
         timed and shed as a render (the render queue, the render timeout, 503); the samples of
         all its renders together (`width × height × spp` over every configuration and run,
-        and the reference) are held to one render's sample limit (413 naming it). Peak memory
+        and the reference) are held to one render's sample limit, and the pixels of the
+        images it keeps (`width × height` over every configuration and the reference) to
+        one render's pixel limit (413 naming the limit). Peak memory
         is not measured by the service (`peak_memory_bytes` is `null`).
       parameters:
         - name: runs

@@ -491,9 +491,14 @@ impl<S: Send + Sync> FromRequestParts<S> for TradeParams {
 /// What a limit on a trade's samples is called in its 413.
 pub const TRADE_SAMPLES: &str = "samples of the trade (width × height × spp over every configuration and run, and the reference)";
 
+/// What a limit on the pixels a trade keeps is called in its 413.
+pub const TRADE_PIXELS: &str =
+    "pixels of the trade (width × height over every configuration and the reference)";
+
 /// `POST /v1/trade`: the scene JSON → the `lensfit trade` report, its two PNGs base64 in
 /// it. Admitted, timed and shed as a render (the same gate, the render timeout, 503s);
-/// the samples of all its renders together are held to one render's sample limit (413).
+/// the samples of all its renders together are held to one render's sample limit, and
+/// the pixels of the images it keeps to one render's pixel limit (413).
 pub async fn trade_scene(
     State(app): State<Arc<AppState>>,
     RenderTicket(ticket): RenderTicket,
@@ -535,6 +540,20 @@ pub async fn trade_scene(
                     what: TRADE_SAMPLES,
                     got: samples,
                     limit: limits.max_samples,
+                }
+                .into());
+            }
+            // The trade keeps every configuration's image and error map for its sheet:
+            // together they may hold no more pixels than one render may have.
+            let (configs, _) = crate::trade::configurations(&scene);
+            let held = u64::from(scene.camera().width)
+                .saturating_mul(u64::from(scene.camera().height))
+                .saturating_mul(configs.len() as u64 + 1);
+            if held > limits.max_pixels {
+                return Err(Error::TooLarge {
+                    what: TRADE_PIXELS,
+                    got: held,
+                    limit: limits.max_pixels,
                 }
                 .into());
             }

@@ -495,7 +495,9 @@ pub fn run(scene: &Scene, limits: &SceneLimits, options: &TradeOptions) -> Resul
     // The timed runs, interleaved: run 1 of every configuration, then run 2, ...
     let mut times: Vec<Vec<f64>> = vec![Vec::new(); configs.len()];
     let mut peaks: Vec<Option<u64>> = vec![None; configs.len()];
-    let mut frames: Vec<Option<(Frame, usize)>> = vec![None; configs.len()];
+    // Each configuration is scored from its first run's frame, which is dropped then:
+    // only its 8-bit image and its error map are kept for the sheet.
+    let mut scored: Vec<Option<Scored>> = vec![None; configs.len()];
     let memory = options.memory.as_deref();
     let mut memory_measured = memory.is_some();
     for run in 0..options.runs {
@@ -530,7 +532,14 @@ pub fn run(scene: &Scene, limits: &SceneLimits, options: &TradeOptions) -> Resul
                 let lenses = (0..s.objects().len())
                     .map(|k| lens_count(prepared.domains(k)))
                     .sum();
-                frames[i] = Some((frame, lenses));
+                drop(prepared);
+                let against = Against {
+                    directions: &reference.directions,
+                    unit: &reference_unit,
+                    mask: &mask,
+                    eroded: &eroded,
+                };
+                scored[i] = Some(score_frame(&frame, &against, lenses)?);
             }
             report(2 + run as u64 * configs.len() as u64 + i as u64);
         }
@@ -547,33 +556,19 @@ pub fn run(scene: &Scene, limits: &SceneLimits, options: &TradeOptions) -> Resul
         rows: Vec::new(),
         errors: Vec::new(),
     };
-    for (((config, frame), t), peak) in configs.iter().zip(frames).zip(times).zip(peaks) {
-        let (frame, lenses) = frame.ok_or(Error::Interrupted("a configuration did not run"))?;
-        let (angle, per_pixel) = angle_errors(&frame, &reference.directions, &mask)?;
-        let srgb = frame.srgb8();
-        let unit = score::unit_rgb8(&srgb)?;
-        let (psnr_db, ssim) = if eroded.count() == 0 {
-            (None, None)
-        } else {
-            let p = score::psnr(&reference_unit, &unit, &eroded)?;
-            let s = score::ssim(&reference_unit, &unit, &eroded)?;
-            (p.db.is_finite().then_some(p.db), Some(s))
-        };
+    for (((config, scored), t), peak) in configs.iter().zip(scored).zip(times).zip(peaks) {
+        let scored = scored.ok_or(Error::Interrupted("a configuration did not run"))?;
         rows.push(Row {
             config: *config,
             label: config.label(),
-            lenses,
+            lenses: scored.lenses,
             time: TimeStats::of(t),
             peak_memory_bytes: peak,
-            error: ErrorFigures {
-                angle,
-                psnr_db,
-                ssim,
-            },
+            error: scored.error,
             pareto: false,
         });
-        images.rows.push(srgb);
-        images.errors.push(per_pixel);
+        images.rows.push(scored.srgb);
+        images.errors.push(scored.per_pixel);
     }
     let points: Vec<(f64, Option<f64>)> = rows
         .iter()
@@ -617,6 +612,47 @@ pub fn run(scene: &Scene, limits: &SceneLimits, options: &TradeOptions) -> Resul
         notes,
     };
     Ok(Trade { report, images })
+}
+
+/// A configuration's figures and images, from its first run's frame.
+#[derive(Clone)]
+struct Scored {
+    lenses: usize,
+    error: ErrorFigures,
+    srgb: Vec<u8>,
+    per_pixel: Vec<f32>,
+}
+
+/// What a frame is scored against: the reference's directions and image, the object
+/// region and its erosion.
+struct Against<'a> {
+    directions: &'a [[f64; 3]],
+    unit: &'a [[f64; 3]],
+    mask: &'a Mask,
+    eroded: &'a Mask,
+}
+
+fn score_frame(frame: &Frame, against: &Against<'_>, lenses: usize) -> Result<Scored> {
+    let (angle, per_pixel) = angle_errors(frame, against.directions, against.mask)?;
+    let srgb = frame.srgb8();
+    let unit = score::unit_rgb8(&srgb)?;
+    let (psnr_db, ssim) = if against.eroded.count() == 0 {
+        (None, None)
+    } else {
+        let p = score::psnr(against.unit, &unit, against.eroded)?;
+        let s = score::ssim(against.unit, &unit, against.eroded)?;
+        (p.db.is_finite().then_some(p.db), Some(s))
+    };
+    Ok(Scored {
+        lenses,
+        error: ErrorFigures {
+            angle,
+            psnr_db,
+            ssim,
+        },
+        srgb,
+        per_pixel,
+    })
 }
 
 /// The lenses an object's domains refract through: 1 for a fitted or ball lens, each

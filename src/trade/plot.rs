@@ -280,19 +280,27 @@ impl Canvas<'_> {
 pub fn sheet_png(report: &Report, images: &Images) -> Result<Vec<u8>> {
     font_ready()?;
     let (iw, ih) = (images.width as usize, images.height as usize);
-    if iw == 0 || ih == 0 || images.reference.len() != iw * ih * 3 {
+    if iw == 0
+        || ih == 0
+        || images.reference.len() != iw * ih * 3
+        || images.rows.len() != report.rows.len()
+        || images.errors.len() != report.rows.len()
+    {
         return Err(Error::invalid(
             "images",
-            "the reference image has the wrong size",
+            "the images do not match the report's rows and size",
         ));
     }
-    let tile_w = iw.clamp(170, 220);
-    let tile_h = (ih * tile_w).div_ceil(iw).max(1);
+    // Tiles at most 220 px on a side (small images enlarged, large ones shrunk), in
+    // cells at least 170 px wide for their labels.
+    let fit = 220.0 / iw.max(ih) as f64;
+    let tile_w = ((iw as f64 * fit).round() as usize).max(1);
+    let tile_h = ((ih as f64 * fit).round() as usize).max(1);
     let n = images.rows.len() + 1;
     let cols = n.min(6);
     let grid_rows = n.div_ceil(cols);
     let (pad, label_h, stats_h) = (10usize, 34usize, 18usize);
-    let cell_w = tile_w + pad;
+    let cell_w = tile_w.max(170) + pad;
     let cell_h = label_h + 2 * tile_h + 4 + stats_h + pad;
     let bar_h = 90usize;
     let width = (cols * cell_w + pad).max(520);
@@ -302,7 +310,6 @@ pub fn sheet_png(report: &Report, images: &Images) -> Result<Vec<u8>> {
     // Each tile: nearest-neighbour samples of the image.
     let sample = |x: usize, y: usize| ((x * iw) / tile_w, (y * ih) / tile_h);
     let mut labels: Vec<(String, (i32, i32), u32)> = Vec::new();
-    let tile_w = tile_w.max(1);
     {
         let mut canvas = Canvas {
             buf: &mut buf,
@@ -313,7 +320,10 @@ pub fn sheet_png(report: &Report, images: &Images) -> Result<Vec<u8>> {
             let (rgb, errors) = if cell == 0 {
                 (&images.reference, None)
             } else {
-                (&images.rows[cell - 1], images.errors.get(cell - 1))
+                match images.rows.get(cell - 1) {
+                    Some(rgb) => (rgb, images.errors.get(cell - 1)),
+                    None => continue,
+                }
             };
             for y in 0..tile_h {
                 for x in 0..tile_w {
@@ -350,7 +360,9 @@ pub fn sheet_png(report: &Report, images: &Images) -> Result<Vec<u8>> {
                     format!("{} object pixels", report.reference.object_pixels),
                 )
             } else {
-                let r = &report.rows[cell - 1];
+                let Some(r) = report.rows.get(cell - 1) else {
+                    continue;
+                };
                 let label = r.label.clone();
                 let (title, rest) = match label.split_once(", ") {
                     Some((a, b)) => (a.to_string(), b.to_string()),

@@ -937,6 +937,14 @@ async fn trade_answers_the_report_and_refuses_over_the_limit() {
     let (_, message) = r.error();
     assert_eq!(r.status, 413, "{message}");
     assert!(message.contains("samples of the trade"), "{message}");
+    // At 1 spp its samples fit, but the 20 images it keeps (19 and the reference) hold
+    // 20 × 256² pixels, more than one 512² render may have.
+    let mut one_spp = small_scene(256, 256, "paraxial-lens");
+    one_spp["spp"] = 1.into();
+    let r = post("?reference_spp=1", one_spp).await;
+    let (_, message) = r.error();
+    assert_eq!(r.status, 413, "{message}");
+    assert!(message.contains("pixels of the trade"), "{message}");
     for (query, needle) in [
         ("?runs=9", "runs"),
         ("?reference_spp=0", "reference_spp"),
