@@ -17,4 +17,5 @@ mod references;
 mod render;
 mod render_paraxial;
 mod server;
+mod trade;
 mod web;
