@@ -170,6 +170,14 @@ impl Plan {
             .copied()
             .unwrap_or(Carrier::Traced)
     }
+
+    /// Whether any lens domain of `object` is carried by a model (and so looks up the
+    /// object's environment map): an object traced throughout needs no map of its own.
+    pub fn models_any(&self, object: usize) -> bool {
+        self.carriers
+            .get(object)
+            .is_some_and(|d| d.iter().any(|c| matches!(c, Carrier::Model(_))))
+    }
 }
 
 /// One glass object as the plan sees it.

@@ -326,6 +326,9 @@ pub struct Built {
     pub bvh_nodes: usize,
     /// Triangles in the z-buffer's geometry.
     pub z_buffer_triangles: usize,
+    /// Glass objects with a `scene` map of their own (six views rendered from the
+    /// object's centre): those a model looks up, none under `ray-traced`.
+    pub object_maps: usize,
     /// The background map's faces and mip levels built so far.
     pub environment: envmap::Built,
 }
@@ -356,6 +359,7 @@ impl Prepared {
             lens_domains,
             bvh_nodes,
             z_buffer_triangles: self.geometry.triangle_count(),
+            object_maps: self.objects.iter().filter(|o| o.env.is_some()).count(),
             environment: self.environment.built(),
         }
     }

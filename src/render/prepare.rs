@@ -50,21 +50,6 @@ impl Prepared {
             first_triangle,
         } = assemble(scene, built.objects, built.closures, traced)?;
         let near = near_plane(&camera, geometry.bounds());
-        if let Some(res) = background.scene_resolution.filter(|_| !traced) {
-            let materials: Vec<Material> = objects.iter().map(|o| o.material).collect();
-            let cube = cubecam::CubeScene {
-                geometry: &geometry,
-                materials: &materials,
-                lighting: &lighting,
-                background: &environment,
-                near,
-            };
-            attach_scene_maps(&mut objects, &cube, res, &stop)?;
-        }
-        if options.via_reflection {
-            invert_environments(&mut objects, &environment, &camera, &stop)?;
-        }
-        stop.check()?;
         let trace = if traced || auto {
             Some(raytrace::TraceScene::with_normals(scene, mesh_normals)?)
         } else {
@@ -96,6 +81,24 @@ impl Prepared {
             }
             _ => None,
         };
+        // Each glass object's `scene` map, where a model looks it up: not for the ground
+        // truth, nor for an object `auto` traces throughout.
+        if let Some(res) = background.scene_resolution.filter(|_| !traced) {
+            let materials: Vec<Material> = objects.iter().map(|o| o.material).collect();
+            let cube = cubecam::CubeScene {
+                geometry: &geometry,
+                materials: &materials,
+                lighting: &lighting,
+                background: &environment,
+                near,
+            };
+            let looked_up = |i: usize| plan.as_ref().is_none_or(|p| p.models_any(i));
+            attach_scene_maps(&mut objects, &cube, res, looked_up, &stop)?;
+        }
+        if options.via_reflection {
+            invert_environments(&mut objects, &environment, &camera, &stop)?;
+        }
+        stop.check()?;
 
         Ok(Prepared {
             ray: RayGen::new(&camera),
@@ -331,21 +334,24 @@ fn assemble(
     })
 }
 
-/// Gives each glass object its own `scene` map: six views of `cube` from its centre
-/// without it, `res` texels a face.
+/// Gives each glass object for which `looked_up(index)` holds its own `scene` map: six
+/// views of `cube` from its centre without it, `res` texels a face.
 fn attach_scene_maps(
     objects: &mut [PreparedObject],
     cube: &cubecam::CubeScene<'_>,
     res: u32,
+    looked_up: impl Fn(usize) -> bool,
     stop: &Interrupt,
 ) -> Result<()> {
     let maps: Vec<Option<Arc<Environment>>> = objects
         .iter()
         .enumerate()
         .map(|(i, o)| match o.material {
-            Material::Glass(_) => cubecam::scene_cube_map(cube, o.center, i as u32, res, stop)
-                .map(|m| Some(Arc::new(Environment::Cube(m)))),
-            Material::Opaque(_) => Ok(None),
+            Material::Glass(_) if looked_up(i) => {
+                cubecam::scene_cube_map(cube, o.center, i as u32, res, stop)
+                    .map(|m| Some(Arc::new(Environment::Cube(m))))
+            }
+            Material::Glass(_) | Material::Opaque(_) => Ok(None),
         })
         .collect::<Result<_>>()?;
     for (o, m) in objects.iter_mut().zip(maps) {

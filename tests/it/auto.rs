@@ -6,7 +6,7 @@
 use lensfit::render::camera::Camera;
 use lensfit::render::models::{BallLens, Domain, ExitStatus, FixedLens, exact};
 use lensfit::render::raytrace::TraceScene;
-use lensfit::render::scene::{Material, RefuseFiles, Scene, SceneLimits, Shape};
+use lensfit::render::scene::{Material, RefractionModel, RefuseFiles, Scene, SceneLimits, Shape};
 use lensfit::render::score::{angular_error, psnr, unit_rgb8};
 use lensfit::render::{Frame, Prepared, RenderOptions};
 
@@ -255,6 +255,20 @@ fn nothing_expensive_is_built_for_a_scene_that_asks_for_none() {
     let plan = p.auto_plan().unwrap();
     assert!(plan.choices[0].probes > 0, "{plan:?}");
     assert_ne!(plan.choices[0].carrier.name(), "ray-traced", "{plan:?}");
+    // The demo's `scene` environment: a map per glass object under a lens model; under
+    // `auto` only for the objects a model carries (its squashed lens mesh is traced).
+    let demo = lensfit::render::demo::scene(96, 60, &SceneLimits::default()).unwrap();
+    let (b, _) = built(&demo);
+    assert_eq!(b.object_maps, 2, "{b:?}");
+    let (b, p) = built(&demo.clone().with_refraction(RefractionModel::Auto));
+    let plan = p.auto_plan().unwrap();
+    let carried = (0..demo.objects().len())
+        .filter(|&i| plan.models_any(i))
+        .count();
+    assert_eq!(b.object_maps, carried, "{b:?} {plan:?}");
+    assert_eq!(b.object_maps, 1, "{plan:?}");
+    let (b, _) = built(&demo.with_refraction(RefractionModel::RayTraced));
+    assert_eq!(b.object_maps, 0, "{b:?}");
 }
 
 /// A budget set in the scene is the one used; absent, the default is one pixel's angle;
