@@ -67,7 +67,10 @@ fn noisy_sphere_obj() -> String {
 async fn a_fit_past_its_time_stops_and_frees_its_slot() {
     let mut config = test_config();
     config.limits.max_fits = 1;
-    config.limits.request_timeout = Duration::from_millis(300);
+    // Far below what reading, checking and fitting the 28k-triangle mesh take (about
+    // 0.2 s on the 2-core build machine; the domain search itself now stops early, at
+    // the mesh's resolution, so a long search cannot be counted on to outlast it).
+    config.limits.request_timeout = Duration::from_millis(30);
     let server = TestServer::start(config).await;
     let r = server
         .fit(
