@@ -195,7 +195,7 @@ paths:
           description: The image, 8-bit sRGB.
           headers:
             x-lensfit-auto:
-              description: 'Under `"refraction": "auto"` only: compact JSON of its budget (`budget_deg`, `default_budget`), the share of glass samples it traced exactly (`traced_share`), and per lens domain (the first 32; `domains_omitted` counts the rest) its `object`, `domain`, `model` and estimated `p95_deg` (`null` where traced).'
+              description: 'Under `"refraction": "auto"` only: compact JSON of its budget (`budget_deg`, `default_budget`), the share of glass samples it traced exactly (`traced_share`), and per lens domain (the first 32; `domains_omitted` counts the rest) its `object`, `domain`, `model`, `sheets` (whether `exact-lens` goes through the mesh''s cap sheets) and estimated `p95_deg` (`null` where traced).'
               schema:
                 type: string
           content:
@@ -620,18 +620,22 @@ components:
                 type: array
                 items:
                   type: object
-                  required: [model, p95_deg, mean_deg, traced_share]
+                  required: [model, p95_deg, mean_deg, traced_share, sheets]
                   properties:
                     model:
                       enum: [none, kay-greenberg, single-interface, paraxial-lens, exact-lens]
                     p95_deg: {type: number, minimum: 0}
                     mean_deg: {type: number, minimum: 0}
                     traced_share: {type: number, minimum: 0, maximum: 1}
+                    sheets: {type: boolean}
     AutoEstimate:
       description: A model's error on the probe rays against the ground truth.
       type: object
-      required: [p95_deg, mean_deg, traced_share]
+      required: [p95_deg, mean_deg, traced_share, sheets]
       properties:
+        sheets:
+          description: '`exact-lens` through the mesh''s cap sheets (one lens domain per separate solid, leaving through the mesh''s own faces) rather than its one fitted lens.'
+          type: boolean
         p95_deg: {type: number, minimum: 0}
         mean_deg: {type: number, minimum: 0}
         traced_share:

@@ -6,9 +6,10 @@
 //! { "budget_deg": 0.1172, "default_budget": true, "probes": 2911,
 //!   "glass_samples": 108000, "traced_samples": 1210, "traced_share": 0.0112,
 //!   "domains": [ { "object": 0, "domain": 0, "model": "exact-lens", "probes": 2048,
-//!                  "estimate": { "p95_deg": 0.03, "mean_deg": 0.01, "traced_share": 0.01 },
+//!                  "estimate": { "p95_deg": 0.03, "mean_deg": 0.01, "traced_share": 0.01,
+//!                                "sheets": false },
 //!                  "candidates": [ { "model": "none", "p95_deg": 35.1, "mean_deg": 20.3,
-//!                                    "traced_share": 0.0 } ] } ] }
+//!                                    "traced_share": 0.0, "sheets": false } ] } ] }
 //! ```
 
 use serde::{Deserialize, Serialize};
@@ -68,6 +69,8 @@ pub struct EstimateReport {
     pub mean_deg: f64,
     /// The share of the probes the model cannot carry, traced exactly.
     pub traced_share: f64,
+    /// `exact-lens` through the mesh's cap sheets rather than its one fitted lens.
+    pub sheets: bool,
 }
 
 /// A candidate model's estimate.
@@ -86,6 +89,7 @@ impl From<&Estimate> for EstimateReport {
             p95_deg: e.p95_deg,
             mean_deg: e.mean_deg,
             traced_share: e.traced_share,
+            sheets: e.sheets,
         }
     }
 }
@@ -134,6 +138,7 @@ impl AutoReport {
             .map(|d| {
                 serde_json::json!({
                     "object": d.object, "domain": d.domain, "model": d.model,
+                    "sheets": d.estimate.is_some_and(|e| e.sheets),
                     "p95_deg": d.estimate.map(|e| e.p95_deg),
                 })
             })
@@ -166,7 +171,12 @@ impl AutoReport {
         for d in &self.domains {
             let why = match &d.estimate {
                 Some(e) => format!(
-                    "estimated p95 {:.4}° on {} probes, {:.1}% of them traced",
+                    "{}estimated p95 {:.4}° on {} probes, {:.1}% of them traced",
+                    if e.sheets {
+                        "through its cap sheets, "
+                    } else {
+                        ""
+                    },
                     e.p95_deg,
                     d.probes,
                     100.0 * e.traced_share
@@ -179,8 +189,13 @@ impl AutoReport {
                         .min_by(|a, b| a.estimate.p95_deg.total_cmp(&b.estimate.p95_deg));
                     let best = best.map_or(String::new(), |c| {
                         format!(
-                            "; closest: {} at p95 {:.3}° with {:.1}% of its rays traced",
+                            "; closest: {}{} at p95 {:.3}° with {:.1}% of its rays traced",
                             c.model,
+                            if c.estimate.sheets {
+                                " through its cap sheets"
+                            } else {
+                                ""
+                            },
                             c.estimate.p95_deg,
                             100.0 * c.estimate.traced_share
                         )

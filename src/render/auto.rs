@@ -22,14 +22,20 @@
 //!
 //! **The candidates**, cheapest first: `none`, `single-interface`, `paraxial-lens` and
 //! `exact-lens` (through the domain's lens: a sphere's ball lens, a `lens` shape's own
-//! caps, or for a mesh the one lens fitted to each separate solid, facing the camera).
-//! `kay-greenberg` bends no ray (its directions are `none`'s, for more work) and is not
-//! a candidate. When none is within the budget the domain is traced exactly
-//! ([`Carrier::Traced`]): every sample that enters it follows `ray-traced`'s path.
+//! caps, or for a mesh the one lens fitted to it, facing the camera). When none of them
+//! carries a glass mesh without a budget of its own, and at least
+//! [`SHEETS_ONE_ENTRY`] of its probes' exact paths enter glass once, one more:
+//! `exact-lens` through the cap sheets of its separate solids (the fixed `exact-lens`
+//! model's way through a mesh, dearer: it leaves through the mesh's own faces), built
+//! then and kept only if chosen. `kay-greenberg` bends no ray (its directions are
+//! `none`'s, for more work) and is not a candidate. When none is within the budget the
+//! domain is traced exactly ([`Carrier::Traced`]): every sample that enters it follows
+//! `ray-traced`'s path.
 //!
 //! **What is built.** The ground truth's scene (a BVH per glass mesh; spheres and lens
-//! shapes stay analytic), one lens per separate solid of a glass mesh, and nothing the
-//! frame's candidates do not need: no lens-domain search, no sheets.
+//! shapes stay analytic), one lens fitted to a glass mesh (or the lens domains its
+//! budget asks for), the cap sheets only as above, and nothing else the frame's
+//! candidates do not need.
 
 use std::sync::Arc;
 
@@ -58,6 +64,18 @@ pub const ACCEPT: f64 = 0.8;
 /// worth choosing while its own cost and that of the rays it hands to the tracer stay
 /// below a trace.
 const COST: [f64; CANDIDATES.len()] = [0.02, 0.05, 0.05, 0.15];
+
+/// A sample's cost under `exact-lens` through a mesh's cap sheets (it leaves through
+/// the mesh's own back faces), in units of an exact trace: the render benchmark's
+/// 108k-triangle lens measured 113 ms against `ray-traced`'s 187 ms a frame.
+const SHEETS_COST: f64 = 0.6;
+
+/// The share of an object's probes whose exact path enters glass once, at least, before
+/// its cap sheets are built and tried: the sheets carry a ray from its entry to where
+/// it leaves (reflecting inside on the way), never into the glass again, so an object
+/// that many rays leave and enter again (a thin wall, a cow's legs) is not worth
+/// building them for.
+pub const SHEETS_ONE_ENTRY: f64 = 0.95;
 
 /// The candidates, cheapest first.
 pub const CANDIDATES: [RefractionModel; 4] = [
@@ -116,6 +134,8 @@ pub struct Estimate {
     pub mean_deg: f64,
     /// The share of the probes it cannot carry (traced exactly in the frame).
     pub traced_share: f64,
+    /// `exact-lens` through the mesh's cap sheets rather than its one fitted lens.
+    pub sheets: bool,
 }
 
 /// What `auto` chose for one lens domain of one glass object, and why.
@@ -130,17 +150,17 @@ pub struct DomainChoice {
     /// Probe rays that entered it.
     pub probes: usize,
     /// Every candidate's estimate, cheapest first (empty without probes: a domain no
-    /// probe saw is traced exactly).
+    /// probe saw is traced exactly); for a mesh whose one lens no model carries, last,
+    /// `exact-lens` through its cap sheets where its probes entered it once.
     pub estimates: Vec<Estimate>,
+    /// The index in `estimates` of the chosen model's (`None` when traced exactly).
+    pub pick: Option<usize>,
 }
 
 impl DomainChoice {
     /// The chosen model's estimate (`None` when traced exactly).
     pub fn chosen(&self) -> Option<&Estimate> {
-        match self.carrier {
-            Carrier::Model(m) => self.estimates.iter().find(|e| e.model == m),
-            Carrier::Traced => None,
-        }
+        self.pick.and_then(|k| self.estimates.get(k))
     }
 }
 
@@ -189,6 +209,8 @@ pub(super) struct PlanObject<'a> {
     pub domains: &'a [Domain],
     /// For a mesh, the lens domain of each triangle (empty: every hit is domain 0).
     pub assignment: &'a [u32],
+    /// For a glass mesh of one lens: builds its cap sheets, when its probes ask for them.
+    pub sheets: Option<&'a (dyn Fn() -> Result<Domain> + Sync)>,
 }
 
 /// What the probes need of the frame.
@@ -202,17 +224,22 @@ pub(super) struct PlanInput<'a> {
     pub stop: &'a Interrupt,
 }
 
-/// One probe ray: a pixel centre, the object and domain it entered, and the errors.
+/// One probe ray: a film position, the object and domain it entered, the exact path's
+/// direction and surfaces, and the candidates' errors.
 struct Probe {
+    at: (f64, f64),
     object: usize,
     domain: usize,
+    truth: Vec3,
+    entries: u32,
     /// Per candidate: `Some(error in degrees)`, or `None` where the model hands the ray
     /// to the tracer.
     errors: [Option<f64>; CANDIDATES.len()],
 }
 
-/// Probes the frame and chooses each domain's carrier.
-pub(super) fn plan(input: &PlanInput<'_>) -> Result<Plan> {
+/// Probes the frame and chooses each domain's carrier; with the plan, the cap sheets
+/// that replace the one lens of the objects they were chosen for.
+pub(super) fn plan(input: &PlanInput<'_>) -> Result<(Plan, Vec<(usize, Domain)>)> {
     let camera = input.camera;
     let budget_deg = input.budget_deg.unwrap_or_else(|| pixel_angle_deg(camera));
     let positions = probe_positions(input)?;
@@ -236,6 +263,7 @@ pub(super) fn plan(input: &PlanInput<'_>) -> Result<Plan> {
     };
     input.stop.check()?;
     let mut choices = Vec::new();
+    let mut replaced = Vec::new();
     let mut carriers = Vec::with_capacity(input.objects.len());
     for (i, obj) in input.objects.iter().enumerate() {
         let Material::Glass(_) = obj.material else {
@@ -250,7 +278,7 @@ pub(super) fn plan(input: &PlanInput<'_>) -> Result<Plan> {
                 .filter(|p| p.object == i && p.domain == d)
                 .collect();
             let has_lens = obj.domains.get(d).is_some();
-            let estimates: Vec<Estimate> = if mine.is_empty() {
+            let mut estimates: Vec<Estimate> = if mine.is_empty() {
                 Vec::new()
             } else {
                 CANDIDATES
@@ -260,13 +288,25 @@ pub(super) fn plan(input: &PlanInput<'_>) -> Result<Plan> {
                     .map(|(k, &model)| estimate(model, mine.iter().map(|p| p.errors[k])))
                     .collect()
             };
-            let carrier = estimates
-                .iter()
-                .filter(|e| e.p95_deg <= ACCEPT * budget_deg)
-                .map(|e| (cost(e), e.model))
-                .filter(|(c, _)| *c < 1.0)
-                .min_by(|a, b| a.0.total_cmp(&b.0))
-                .map_or(Carrier::Traced, |(_, m)| Carrier::Model(m));
+            let mut pick = cheapest(&estimates, budget_deg);
+            let once = mine.iter().filter(|p| p.entries == 1).count();
+            if let Some(build) = obj.sheets.filter(|_| {
+                pick.is_none()
+                    && n == 1
+                    && !mine.is_empty()
+                    && once as f64 >= SHEETS_ONE_ENTRY * mine.len() as f64
+            }) {
+                let sheets = build()?;
+                input.stop.check()?;
+                estimates.push(through_sheets(input, &sheets, &mine));
+                pick = cheapest(&estimates, budget_deg);
+                if pick.is_some() {
+                    replaced.push((i, sheets));
+                }
+            }
+            let carrier = pick
+                .and_then(|k| estimates.get(k))
+                .map_or(Carrier::Traced, |e| Carrier::Model(e.model));
             row.push(carrier);
             choices.push(DomainChoice {
                 object: i,
@@ -274,29 +314,70 @@ pub(super) fn plan(input: &PlanInput<'_>) -> Result<Plan> {
                 carrier,
                 probes: mine.len(),
                 estimates,
+                pick,
             });
         }
         carriers.push(row);
     }
-    Ok(Plan {
+    let plan = Plan {
         budget_deg,
         default_budget: input.budget_deg.is_none(),
         probes: probes.len(),
         choices,
         carriers,
-    })
+    };
+    Ok((plan, replaced))
+}
+
+/// The index of the cheapest estimate within the budget that costs less than a trace.
+fn cheapest(estimates: &[Estimate], budget_deg: f64) -> Option<usize> {
+    estimates
+        .iter()
+        .enumerate()
+        .filter(|(_, e)| e.p95_deg <= ACCEPT * budget_deg)
+        .map(|(k, e)| (k, cost(e)))
+        .filter(|(_, c)| *c < 1.0)
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(k, _)| k)
 }
 
 /// A sample's expected cost under an estimate's model, the rays it hands over included
 /// (a trace is 1).
 fn cost(e: &Estimate) -> f64 {
-    let own = CANDIDATES
-        .iter()
-        .position(|&m| m == e.model)
-        .and_then(|k| COST.get(k))
-        .copied()
-        .unwrap_or(1.0);
+    let own = if e.sheets {
+        SHEETS_COST
+    } else {
+        CANDIDATES
+            .iter()
+            .position(|&m| m == e.model)
+            .and_then(|k| COST.get(k))
+            .copied()
+            .unwrap_or(1.0)
+    };
     own + e.traced_share
+}
+
+/// `exact-lens`'s estimate through `sheets` on an object's probes: each refracted
+/// again from its exact entry, and compared with its exact path.
+fn through_sheets(input: &PlanInput<'_>, sheets: &Domain, mine: &[&Probe]) -> Estimate {
+    use rayon::prelude::*;
+    let frame = FrameDomain::new(sheets, &input.camera.origin);
+    let errors: Vec<Option<f64>> = mine
+        .par_iter()
+        .map(|p| {
+            at_entry(input, p.at, |_, inc| {
+                let model = RefractionModel::ExactLens;
+                let (exit, status) =
+                    models::exit_direction(model, Some((sheets, &frame)), inc, input.max_depth);
+                carried(status).then(|| angle_deg(exit, &p.truth))
+            })
+            .flatten()
+        })
+        .collect();
+    Estimate {
+        sheets: true,
+        ..estimate(RefractionModel::ExactLens, errors.into_iter())
+    }
 }
 
 fn is_lens_model(m: RefractionModel) -> bool {
@@ -325,6 +406,7 @@ fn estimate(model: RefractionModel, errors: impl Iterator<Item = Option<f64>>) -
         p95_deg: super::score::percentile_sorted(&angles, 95.0),
         mean_deg: angles.iter().sum::<f64>() / n,
         traced_share: traced as f64 / n,
+        sheets: false,
     }
 }
 
@@ -418,26 +500,67 @@ fn first_glass(input: &PlanInput<'_>, at: (f64, f64)) -> Option<usize> {
 /// The probe through film position `at`: `None` unless it enters glass first.
 fn probe(input: &PlanInput<'_>, frames: &[Vec<FrameDomain>], at: (f64, f64)) -> Option<Probe> {
     let c = input.camera;
-    let dir = c.pixel_direction(at.0, at.1);
-    let hit = input.trace.intersect(&c.origin, &dir)?;
-    let obj = input.objects.get(hit.object)?;
-    let Material::Glass(glass) = obj.material else {
-        return None;
-    };
     let options = raytrace::TraceOptions {
         max_depth: input.max_depth,
         fresnel: false,
         ..raytrace::TraceOptions::default()
     };
-    let truth = raytrace::trace(input.trace, input.environment, c.origin, dir, &options);
-    if truth.end == PathEnd::DepthLimit {
-        // No direction to compare with: the path never left.
+    at_entry(input, at, |entered, inc| {
+        let dir = c.pixel_direction(at.0, at.1);
+        let truth = raytrace::trace(input.trace, input.environment, c.origin, dir, &options);
+        if truth.end == PathEnd::DepthLimit {
+            // No direction to compare with: the path never left.
+            return None;
+        }
+        let obj = input.objects.get(entered.object)?;
+        let domain = if obj.assignment.is_empty() {
+            0
+        } else {
+            obj.assignment.get(entered.part).copied()? as usize
+        };
+        let placed = obj.domains.get(domain).zip(
+            frames
+                .get(entered.object)
+                .and_then(|f: &Vec<FrameDomain>| f.get(domain)),
+        );
+        let mut errors = [None; CANDIDATES.len()];
+        for (e, &model) in errors.iter_mut().zip(&CANDIDATES) {
+            let (exit, status) = models::exit_direction(model, placed, inc, input.max_depth);
+            *e = carried(status).then(|| angle_deg(exit, &truth.final_direction));
+        }
+        Some(Probe {
+            at,
+            object: entered.object,
+            domain,
+            truth: truth.final_direction,
+            entries: truth.entries,
+            errors,
+        })
+    })
+    .flatten()
+}
+
+/// Where the camera ray through a film position enters glass first.
+struct Entered {
+    /// The object's index.
+    object: usize,
+    /// The triangle's index in its mesh (0 for an analytic shape).
+    part: usize,
+}
+
+/// `f` of the incidence of the camera ray through film position `at` at the glass it
+/// meets first, as a frame's z-buffer gives it (`None` unless that is glass): the exact
+/// entry point and the shading normal, facing the ray.
+fn at_entry<R>(
+    input: &PlanInput<'_>,
+    at: (f64, f64),
+    f: impl FnOnce(&Entered, &Incidence<'_>) -> R,
+) -> Option<R> {
+    let c = input.camera;
+    let dir = c.pixel_direction(at.0, at.1);
+    let hit = input.trace.intersect(&c.origin, &dir)?;
+    let Material::Glass(glass) = input.objects.get(hit.object)?.material else {
         return None;
-    }
-    let domain = if obj.assignment.is_empty() {
-        0
-    } else {
-        obj.assignment.get(hit.part as usize).copied()? as usize
     };
     let d32 = to_v3(&dir);
     let n = to_v3(&hit.shading_normal);
@@ -451,22 +574,11 @@ fn probe(input: &PlanInput<'_>, frames: &[Vec<FrameDomain>], at: (f64, f64)) -> 
         entry: &entry,
         ior: glass.ior,
     };
-    let placed = obj.domains.get(domain).zip(
-        frames
-            .get(hit.object)
-            .and_then(|f: &Vec<FrameDomain>| f.get(domain)),
-    );
-    let truth_dir = truth.final_direction;
-    let mut errors = [None; CANDIDATES.len()];
-    for (e, &model) in errors.iter_mut().zip(&CANDIDATES) {
-        let (exit, status) = models::exit_direction(model, placed, &inc, input.max_depth);
-        *e = carried(status).then(|| angle_deg(exit, &truth_dir));
-    }
-    Some(Probe {
+    let entered = Entered {
         object: hit.object,
-        domain,
-        errors,
-    })
+        part: hit.part as usize,
+    };
+    Some(f(&entered, &inc))
 }
 
 /// Whether a model's status lets its direction stand under `auto` (`false`: total

@@ -58,17 +58,24 @@ impl Prepared {
         stop.check()?;
         let plan = match (&trace, auto) {
             (Some(trace), true) => {
+                let builders: Vec<_> = (0..objects.len())
+                    .map(|i| sheets_builder(scene, i, &camera, &stop))
+                    .collect();
                 let seen: Vec<super::auto::PlanObject<'_>> = objects
                     .iter()
                     .zip(&assignments)
-                    .map(|(o, a)| super::auto::PlanObject {
+                    .zip(&builders)
+                    .map(|((o, a), b)| super::auto::PlanObject {
                         material: &o.material,
                         center: o.center,
                         domains: &o.domains,
                         assignment: a,
+                        sheets: b
+                            .as_ref()
+                            .map(|b| b as &(dyn Fn() -> Result<Domain> + Sync)),
                     })
                     .collect();
-                let plan = super::auto::plan(&super::auto::PlanInput {
+                let (plan, replaced) = super::auto::plan(&super::auto::PlanInput {
                     camera: &camera,
                     trace,
                     environment: &environment,
@@ -77,6 +84,12 @@ impl Prepared {
                     budget_deg: settings.max_error_deg,
                     stop: &stop,
                 })?;
+                drop(seen);
+                for (i, sheets) in replaced {
+                    if let Some(o) = objects.get_mut(i) {
+                        o.domains = vec![sheets];
+                    }
+                }
                 Some(Arc::new(plan))
             }
             _ => None,
@@ -497,15 +510,7 @@ fn mesh_domains(
     model: RefractionModel,
 ) -> Result<(Vec<Domain>, Vec<u32>)> {
     let stop = options.interrupt();
-    let incident = center - camera.origin;
-    let cfg = FitConfig::new(ior, Some(incident).filter(|v| v.norm() > 0.0))?;
-    let shading = || {
-        let opts = NormalOptions {
-            mode: m.normals,
-            ..NormalOptions::default()
-        };
-        mesh::shading_normals(&m.mesh, &opts)
-    };
+    let cfg = facing_config(ior, center, camera)?;
     match (model, &m.domains) {
         (RefractionModel::Auto, Some(budget)) => {
             // The scene's lens domains, each its own domain in the z-buffer: `auto`
@@ -525,21 +530,7 @@ fn mesh_domains(
             Ok((lenses, d.assignment))
         }
         (RefractionModel::ExactLens, _) => {
-            // Enters at the z-buffer's point, leaves through the domains' caps: one lens
-            // per separate solid unless the scene sets a budget.
-            let budget = m.domains.unwrap_or_else(Budget::per_solid);
-            let normals = shading()?;
-            let seen = decompose::Seen {
-                eye: Some(camera.origin),
-                facing: true,
-                normals: Some(&normals),
-                paraxial: false,
-                stop: Some(&stop),
-                unjudged: true,
-            };
-            let d = decompose::decompose_seen(&m.mesh, &budget, &cfg, &seen)?;
-            let sheets = Sheets::new(&m.mesh, &d, &normals, ior);
-            Ok((vec![Domain::Sheets(Arc::new(sheets))], Vec::new()))
+            Ok((vec![cap_sheets(m, ior, &cfg, camera, &stop)?], Vec::new()))
         }
         (RefractionModel::Auto, None) | (_, None) => {
             let fitted = fit::fit_lens(&m.mesh, &cfg)?;
@@ -563,6 +554,68 @@ fn mesh_domains(
             Ok((vec![domain], Vec::new()))
         }
     }
+}
+
+/// `exact-lens`'s way through a glass mesh: it enters at the z-buffer's point and leaves
+/// through the cap sheets of its lens domains, one lens per separate solid unless the
+/// scene sets a budget.
+fn cap_sheets(
+    m: &scene::MeshShape,
+    ior: f64,
+    cfg: &FitConfig,
+    camera: &Camera,
+    stop: &Interrupt,
+) -> Result<Domain> {
+    let budget = m.domains.unwrap_or_else(Budget::per_solid);
+    let opts = NormalOptions {
+        mode: m.normals,
+        ..NormalOptions::default()
+    };
+    let normals = mesh::shading_normals(&m.mesh, &opts)?;
+    let seen = decompose::Seen {
+        eye: Some(camera.origin),
+        facing: true,
+        normals: Some(&normals),
+        paraxial: false,
+        stop: Some(stop),
+        unjudged: true,
+    };
+    let d = decompose::decompose_seen(&m.mesh, &budget, cfg, &seen)?;
+    let sheets = Sheets::new(&m.mesh, &d, &normals, ior);
+    Ok(Domain::Sheets(Arc::new(sheets)))
+}
+
+/// `auto`'s way to build the cap sheets of object `i` when its probes ask for them
+/// (a glass mesh without a budget of its own); `None` for any other object.
+fn sheets_builder<'a>(
+    scene: &'a Scene,
+    i: usize,
+    camera: &'a Camera,
+    stop: &'a Interrupt,
+) -> Option<impl Fn() -> Result<Domain> + Sync + 'a> {
+    let obj = scene.objects().get(i)?;
+    let (Shape::Mesh(m), Material::Glass(g)) = (&obj.shape, &obj.material) else {
+        return None;
+    };
+    if m.domains.is_some() {
+        return None;
+    }
+    let center = obj.center();
+    Some(move || {
+        cap_sheets(
+            m,
+            g.ior,
+            &facing_config(g.ior, center, camera)?,
+            camera,
+            stop,
+        )
+    })
+}
+
+/// The fit of a glass mesh at index `ior`, its lenses facing the camera from `center`.
+fn facing_config(ior: f64, center: Vec3, camera: &Camera) -> Result<FitConfig> {
+    let incident = center - camera.origin;
+    FitConfig::new(ior, Some(incident).filter(|v| v.norm() > 0.0))
 }
 
 /// Decodes or builds an environment (not `scene`, which [`Prepared::new`] renders).

@@ -430,6 +430,10 @@ pub struct PathResult {
     pub final_direction: Vec3,
     /// Surface interactions along that path.
     pub interactions: u32,
+    /// Of those, the refractions into glass: 1 for a path that enters one solid once
+    /// and leaves it (internal reflections and all); more where it leaves and enters
+    /// again (a thin wall, another part of the mesh, another object).
+    pub entries: u32,
     /// How that path ended.
     pub end: PathEnd,
 }
@@ -505,6 +509,7 @@ pub fn trace(
             color: glam::Vec3::ZERO,
             final_direction: dir,
             interactions: 0,
+            entries: 0,
             end: PathEnd::DepthLimit,
         };
     }
@@ -560,6 +565,7 @@ fn reference_path(
 ) -> PathResult {
     let mut throughput = glam::Vec3::ONE;
     let mut interactions = 0u32;
+    let mut entries = 0u32;
     loop {
         let found = first.take().or_else(|| scene.intersect_material(&ray));
         let Some((hit, material)) = found else {
@@ -567,6 +573,7 @@ fn reference_path(
                 color: throughput * env.sample(to_glam(&ray.dir)),
                 final_direction: ray.dir,
                 interactions,
+                entries,
                 end: PathEnd::Environment,
             };
         };
@@ -577,6 +584,7 @@ fn reference_path(
                     color: throughput * scene.shade_opaque(&m, &hit, &ray.dir),
                     final_direction: ray.dir,
                     interactions: interactions + 1,
+                    entries,
                     end: PathEnd::Opaque(hit.object),
                 };
             }
@@ -586,11 +594,16 @@ fn reference_path(
                 color: glam::Vec3::ZERO,
                 final_direction: ray.dir,
                 interactions,
+                entries,
                 end: PathEnd::DepthLimit,
             };
         }
         interactions += 1;
-        let next = interface(&hit, &ray.dir, ior, tint).refracted;
+        let split = interface(&hit, &ray.dir, ior, tint);
+        if split.reflected.is_some() && hit.entering(&ray.dir) {
+            entries += 1;
+        }
+        let next = split.refracted;
         throughput *= next.filter;
         ray = Ray::new(next.origin, next.dir);
     }

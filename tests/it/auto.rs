@@ -237,11 +237,40 @@ fn nothing_expensive_is_built_for_a_scene_that_asks_for_none() {
     // `ray-traced`: a BVH and no z-buffer, no lens.
     let (b, _) = built(&mesh_scene("ray-traced", true));
     assert!(b.bvh_nodes > 0 && b.z_buffer_triangles == 0 && b.lens_domains == 0);
-    // `auto` of a mesh: its one lens and the BVH its probes and fallbacks trace.
+    // `auto` of a mesh: the BVH its probes and fallbacks trace, and its one fitted lens
+    // or, where that is off by more than the budget, the cap sheets (one a side) it
+    // chose instead.
     let (b, p) = built(&mesh_scene("auto", true));
-    assert_eq!(b.lens_domains, 1, "{b:?}");
     assert!(b.bvh_nodes > 0 && b.z_buffer_triangles > 0);
-    assert_eq!(p.auto_plan().unwrap().choices.len(), 1);
+    let plan = p.auto_plan().unwrap();
+    assert_eq!(plan.choices.len(), 1);
+    let sheets = plan.choices[0].chosen().is_some_and(|e| e.sheets);
+    assert_eq!(b.lens_domains, if sheets { 2 } else { 1 }, "{b:?} {plan:?}");
+    // Under a budget the fitted lens meets, no sheets are built.
+    let loose = {
+        let mut json = serde_json::to_value(&lens_obj).unwrap();
+        json = serde_json::json!({
+            "camera": {"position": [0, 0, 40], "look_at": [0, 0, 0], "up": [0, 1, 0],
+                       "fov_y_deg": 30, "width": 64, "height": 64},
+            "environment": {"kind": "grid"},
+            "objects": [{"shape": {"mesh": {"obj": json}},
+                         "material": {"glass": {"ior": 1.5}}}],
+            "refraction": "auto", "fresnel": false, "max_error_deg": 20,
+        });
+        Scene::from_json(
+            json.to_string().as_bytes(),
+            &SceneLimits::default(),
+            &RefuseFiles,
+        )
+        .unwrap()
+    };
+    let (b, p) = built(&loose);
+    let plan = p.auto_plan().unwrap();
+    assert!(
+        plan.choices[0].chosen().is_some_and(|e| !e.sheets),
+        "{plan:?}"
+    );
+    assert_eq!(b.lens_domains, 1, "{b:?}");
     // `auto` of a small, distant analytic ball: one ball lens, no BVH (the tracer's
     // sphere is analytic), and it is carried by a lens model, none of it traced.
     let json = br#"{ "camera": {"position": [0,0,200], "look_at": [0,0,0], "up": [0,1,0],
@@ -255,18 +284,31 @@ fn nothing_expensive_is_built_for_a_scene_that_asks_for_none() {
     let plan = p.auto_plan().unwrap();
     assert!(plan.choices[0].probes > 0, "{plan:?}");
     assert_ne!(plan.choices[0].carrier.name(), "ray-traced", "{plan:?}");
-    // The demo's `scene` environment: a map per glass object under a lens model; under
-    // `auto` only for the objects a model carries (its squashed lens mesh is traced).
-    let demo = lensfit::render::demo::scene(96, 60, &SceneLimits::default()).unwrap();
+    // The demo's `scene` environment: a map per glass object under a lens model and
+    // none under `ray-traced`; under `auto`, a map for each object a model carries (at
+    // one pixel's angle both are, the lens mesh through its cap sheets) and none for
+    // one it traces throughout (both, under a budget no model meets).
+    let limits = SceneLimits::default();
+    let demo = lensfit::render::demo::scene(96, 60, &limits).unwrap();
     let (b, _) = built(&demo);
     assert_eq!(b.object_maps, 2, "{b:?}");
-    let (b, p) = built(&demo.clone().with_refraction(RefractionModel::Auto));
-    let plan = p.auto_plan().unwrap();
-    let carried = (0..demo.objects().len())
-        .filter(|&i| plan.models_any(i))
-        .count();
-    assert_eq!(b.object_maps, carried, "{b:?} {plan:?}");
-    assert_eq!(b.object_maps, 1, "{plan:?}");
+    for (budget, carried) in [(None, 2), (Some(1e-9), 0)] {
+        let scene = demo
+            .clone()
+            .with_refraction(RefractionModel::Auto)
+            .with_max_error_deg(budget, &limits)
+            .unwrap();
+        let (b, p) = built(&scene);
+        let plan = p.auto_plan().unwrap();
+        let models = (0..demo.objects().len())
+            .filter(|&i| plan.models_any(i))
+            .count();
+        assert_eq!(
+            (b.object_maps, models),
+            (carried, carried),
+            "{b:?} {plan:?}"
+        );
+    }
     let (b, _) = built(&demo.with_refraction(RefractionModel::RayTraced));
     assert_eq!(b.object_maps, 0, "{b:?}");
 }
@@ -371,4 +413,56 @@ fn tempfile_dir() -> std::path::PathBuf {
     ));
     std::fs::create_dir_all(&dir).unwrap();
     dir
+}
+
+/// A tessellated lens squashed 15% across (the demo's): no spherical lens carries it
+/// within one pixel's angle, so `auto` builds its cap sheets and refracts through them;
+/// against `ray-traced`'s own directions its p95 on the lens's pixels stays within the
+/// budget, and it traces exactly only the few rays the sheets cannot carry.
+#[test]
+fn a_squashed_lens_goes_through_its_cap_sheets() {
+    let limits = SceneLimits::default();
+    let demo = lensfit::render::demo::scene(160, 100, &limits).unwrap();
+    let scene = |model| demo.clone().with_refraction(model).with_fresnel(false);
+    let (auto, prepared) = frame(&scene(RefractionModel::Auto));
+    let (traced, _) = frame(&scene(RefractionModel::RayTraced));
+    let plan = prepared.auto_plan().unwrap();
+    let lens = plan
+        .choices
+        .iter()
+        .find(|c| c.object == 0)
+        .expect("the lens mesh's choice");
+    let chosen = lens.chosen().expect("a model carries the lens");
+    assert!(
+        chosen.sheets && chosen.model == RefractionModel::ExactLens,
+        "{lens:?}"
+    );
+    // The fitted lens is far off: that is why the sheets were built.
+    assert!(
+        lens.estimates.iter().all(|e| e.sheets || e.p95_deg > 10.0),
+        "{lens:?}"
+    );
+    // The lens's pixels: where the exact path is bent and the lens is the object seen.
+    let camera = Camera::new(demo.camera());
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let truth = directions(&traced);
+    let on_lens: Vec<bool> = (0..w * h)
+        .map(|i| {
+            let d = camera.pixel_direction((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+            let d = d / d.norm();
+            let bent = 1.0 - d.dot(&nalgebra::Vector3::from(truth[i])) > 1e-9;
+            bent && (i % w) < w / 2
+        })
+        .collect();
+    let region = lensfit::render::score::Mask::new(w, h, on_lens).unwrap();
+    assert!(region.count() > 500, "{} lens pixels", region.count());
+    let got = angular_error(&directions(&auto), &truth, &region).unwrap();
+    assert!(
+        got.p95_deg <= plan.budget_deg,
+        "p95 {}° over the budget {}°",
+        got.p95_deg,
+        plan.budget_deg
+    );
+    let counts = auto.samples.unwrap();
+    assert!(counts.traced_share() < 0.05, "{counts:?}");
 }

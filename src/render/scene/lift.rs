@@ -141,6 +141,16 @@ impl Scene {
         Ok(self)
     }
 
+    /// The same scene with another error budget for `auto` (`None`: one pixel's angle),
+    /// checked against `limits`.
+    pub fn with_max_error_deg(mut self, deg: Option<f64>, limits: &SceneLimits) -> Result<Scene> {
+        let mut settings = self.settings.clone();
+        settings.max_error_deg = deg;
+        check_settings(&settings, &self.camera, limits)?;
+        self.settings = settings;
+        Ok(self)
+    }
+
     /// The same scene with another image size, checked against `limits`.
     pub fn with_size(mut self, width: u32, height: u32, limits: &SceneLimits) -> Result<Scene> {
         let mut camera = self.camera;
