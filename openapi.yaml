@@ -606,10 +606,15 @@ components:
           type: array
           items:
             type: object
-            required: [object, domain, model, probes, candidates]
+            required: [object, domain, model, probes, reflected_share, candidates]
             properties:
               object: {type: integer, minimum: 0}
               domain: {type: integer, minimum: 0}
+              reflected_share:
+                description: 'Under `"fresnel": true`, the share of its probes whose exact path reflects more than 1/255 of its light back inside the glass, which only a trace follows (0 without Fresnel).'
+                type: number
+                minimum: 0
+                maximum: 1
               model:
                 description: The model chosen, or `ray-traced` where none carries the domain within the budget for less than a trace.
                 enum: [none, kay-greenberg, single-interface, paraxial-lens, exact-lens, ray-traced]

@@ -6,6 +6,7 @@
 //! { "budget_deg": 0.1172, "default_budget": true, "probes": 2911,
 //!   "glass_samples": 108000, "traced_samples": 1210, "traced_share": 0.0112,
 //!   "domains": [ { "object": 0, "domain": 0, "model": "exact-lens", "probes": 2048,
+//!                  "reflected_share": 0.0,
 //!                  "estimate": { "p95_deg": 0.03, "mean_deg": 0.01, "traced_share": 0.01,
 //!                                "sheets": false },
 //!                  "candidates": [ { "model": "none", "p95_deg": 35.1, "mean_deg": 20.3,
@@ -53,6 +54,9 @@ pub struct DomainReport {
     pub model: String,
     /// Probe rays that entered the domain.
     pub probes: usize,
+    /// Under Fresnel, the share of those whose exact path reflects more than 1/255 of
+    /// its light back inside, which no candidate follows (0 without Fresnel).
+    pub reflected_share: f64,
     /// The chosen model's estimate (absent when traced exactly).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub estimate: Option<EstimateReport>,
@@ -112,6 +116,7 @@ impl AutoReport {
                     domain: c.domain,
                     model: c.carrier.name().to_string(),
                     probes: c.probes,
+                    reflected_share: c.reflected_share,
                     estimate: c.chosen().map(EstimateReport::from),
                     candidates: c
                         .estimates
@@ -200,9 +205,18 @@ impl AutoReport {
                             100.0 * c.estimate.traced_share
                         )
                     });
+                    let reflected = if d.reflected_share > 0.0 {
+                        format!(
+                            "; {:.1}% of its probes reflect more than 1/255 of their light \
+                             inside, which only a trace follows",
+                            100.0 * d.reflected_share
+                        )
+                    } else {
+                        String::new()
+                    };
                     format!(
                         "no model carries it within the budget for less than a trace, on {} \
-                         probes{best}",
+                         probes{best}{reflected}",
                         d.probes
                     )
                 }

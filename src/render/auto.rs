@@ -32,6 +32,14 @@
 //! domain is traced exactly ([`Carrier::Traced`]): every sample that enters it follows
 //! `ray-traced`'s path.
 //!
+//! **Fresnel.** Under `"fresnel": true` the frame's images hold the light that the
+//! glass reflects back inside at each interface after the entry, which the ground truth
+//! follows and no candidate does (each reflects only at the entry, from the
+//! environment). A probe whose exact path turns more than [`REFLECTED_MAX`] of its light
+//! that way counts as 180° off under every candidate that carries it: for glass of
+//! index 1.5, whose exit alone reflects 4% inside, that leaves tracing, and the
+//! candidates stand where the index is close to 1 or the scene turns Fresnel off.
+//!
 //! **What is built.** The ground truth's scene (a BVH per glass mesh; spheres and lens
 //! shapes stay analytic), one lens fitted to a glass mesh (or the lens domains its
 //! budget asks for), the cap sheets only as above, and nothing else the frame's
@@ -76,6 +84,13 @@ const SHEETS_COST: f64 = 0.6;
 /// that many rays leave and enter again (a thin wall, a cow's legs) is not worth
 /// building them for.
 pub const SHEETS_ONE_ENTRY: f64 = 0.95;
+
+/// Under Fresnel, the most light a probe's exact path may reflect back inside the glass
+/// (at the interfaces after its entry: [`raytrace::PathResult::reflected_inside`]) for
+/// a candidate's image there to stand: about an 8-bit code value of a white
+/// environment. No candidate follows internal reflections, so where a path reflects
+/// more, every candidate that carries it counts as 180° off there.
+pub const REFLECTED_MAX: f64 = 1.0 / 255.0;
 
 /// The candidates, cheapest first.
 pub const CANDIDATES: [RefractionModel; 4] = [
@@ -155,6 +170,9 @@ pub struct DomainChoice {
     pub estimates: Vec<Estimate>,
     /// The index in `estimates` of the chosen model's (`None` when traced exactly).
     pub pick: Option<usize>,
+    /// Under Fresnel, the share of its probes whose exact path reflects more than
+    /// [`REFLECTED_MAX`] of its light back inside (0 without Fresnel).
+    pub reflected_share: f64,
 }
 
 impl DomainChoice {
@@ -220,6 +238,8 @@ pub(super) struct PlanInput<'a> {
     pub environment: &'a Environment,
     pub objects: &'a [PlanObject<'a>],
     pub max_depth: u32,
+    /// Whether the frame weighs by Fresnel (its images then hold internal reflections).
+    pub fresnel: bool,
     pub budget_deg: Option<f64>,
     pub stop: &'a Interrupt,
 }
@@ -232,6 +252,8 @@ struct Probe {
     domain: usize,
     truth: Vec3,
     entries: u32,
+    /// Under Fresnel, whether the exact path reflects more than [`REFLECTED_MAX`] inside.
+    reflects: bool,
     /// Per candidate: `Some(error in degrees)`, or `None` where the model hands the ray
     /// to the tracer.
     errors: [Option<f64>; CANDIDATES.len()],
@@ -289,12 +311,12 @@ pub(super) fn plan(input: &PlanInput<'_>) -> Result<(Plan, Vec<(usize, Domain)>)
                     .collect()
             };
             let mut pick = cheapest(&estimates, budget_deg);
-            let once = mine.iter().filter(|p| p.entries == 1).count();
+            let once = share(mine.iter().filter(|p| p.entries == 1).count(), mine.len());
+            let reflected_share = share(mine.iter().filter(|p| p.reflects).count(), mine.len());
+            // The sheets follow no internal reflection either: not worth building where
+            // more than 5% of the probes would count as 180° off through them.
             if let Some(build) = obj.sheets.filter(|_| {
-                pick.is_none()
-                    && n == 1
-                    && !mine.is_empty()
-                    && once as f64 >= SHEETS_ONE_ENTRY * mine.len() as f64
+                pick.is_none() && n == 1 && once >= SHEETS_ONE_ENTRY && reflected_share <= 0.05
             }) {
                 let sheets = build()?;
                 input.stop.check()?;
@@ -315,6 +337,7 @@ pub(super) fn plan(input: &PlanInput<'_>) -> Result<(Plan, Vec<(usize, Domain)>)
                 probes: mine.len(),
                 estimates,
                 pick,
+                reflected_share,
             });
         }
         carriers.push(row);
@@ -327,6 +350,11 @@ pub(super) fn plan(input: &PlanInput<'_>) -> Result<(Plan, Vec<(usize, Domain)>)
         carriers,
     };
     Ok((plan, replaced))
+}
+
+/// `k / n`, 0 for none.
+fn share(k: usize, n: usize) -> f64 {
+    if n == 0 { 0.0 } else { k as f64 / n as f64 }
 }
 
 /// The index of the cheapest estimate within the budget that costs less than a trace.
@@ -369,7 +397,13 @@ fn through_sheets(input: &PlanInput<'_>, sheets: &Domain, mine: &[&Probe]) -> Es
                 let model = RefractionModel::ExactLens;
                 let (exit, status) =
                     models::exit_direction(model, Some((sheets, &frame)), inc, input.max_depth);
-                carried(status).then(|| angle_deg(exit, &p.truth))
+                carried(status).then(|| {
+                    if p.reflects {
+                        180.0
+                    } else {
+                        angle_deg(exit, &p.truth)
+                    }
+                })
             })
             .flatten()
         })
@@ -523,10 +557,17 @@ fn probe(input: &PlanInput<'_>, frames: &[Vec<FrameDomain>], at: (f64, f64)) -> 
                 .get(entered.object)
                 .and_then(|f: &Vec<FrameDomain>| f.get(domain)),
         );
+        let reflects = input.fresnel && truth.reflected_inside > REFLECTED_MAX;
         let mut errors = [None; CANDIDATES.len()];
         for (e, &model) in errors.iter_mut().zip(&CANDIDATES) {
             let (exit, status) = models::exit_direction(model, placed, inc, input.max_depth);
-            *e = carried(status).then(|| angle_deg(exit, &truth.final_direction));
+            *e = carried(status).then(|| {
+                if reflects {
+                    180.0
+                } else {
+                    angle_deg(exit, &truth.final_direction)
+                }
+            });
         }
         Some(Probe {
             at,
@@ -534,6 +575,7 @@ fn probe(input: &PlanInput<'_>, frames: &[Vec<FrameDomain>], at: (f64, f64)) -> 
             domain,
             truth: truth.final_direction,
             entries: truth.entries,
+            reflects,
             errors,
         })
     })

@@ -81,6 +81,7 @@ impl Prepared {
                     environment: &environment,
                     objects: &seen,
                     max_depth: settings.max_depth,
+                    fresnel: settings.fresnel,
                     budget_deg: settings.max_error_deg,
                     stop: &stop,
                 })?;

@@ -434,6 +434,11 @@ pub struct PathResult {
     /// and leaves it (internal reflections and all); more where it leaves and enters
     /// again (a thin wall, another part of the mesh, another object).
     pub entries: u32,
+    /// The share of the light on the path that Fresnel reflection turns away from it at
+    /// the glass interfaces after the first, `1 − Π (1 − R)` over those it refracts at:
+    /// the light of the internal reflections, which a model that follows one
+    /// refraction in and one out (and reflects only at the entry) puts nowhere.
+    pub reflected_inside: f64,
     /// How that path ended.
     pub end: PathEnd,
 }
@@ -510,6 +515,7 @@ pub fn trace(
             final_direction: dir,
             interactions: 0,
             entries: 0,
+            reflected_inside: 0.0,
             end: PathEnd::DepthLimit,
         };
     }
@@ -566,6 +572,8 @@ fn reference_path(
     let mut throughput = glam::Vec3::ONE;
     let mut interactions = 0u32;
     let mut entries = 0u32;
+    // The share of the path's light still on it past the first interface.
+    let mut kept = 1.0f64;
     loop {
         let found = first.take().or_else(|| scene.intersect_material(&ray));
         let Some((hit, material)) = found else {
@@ -574,6 +582,7 @@ fn reference_path(
                 final_direction: ray.dir,
                 interactions,
                 entries,
+                reflected_inside: 1.0 - kept,
                 end: PathEnd::Environment,
             };
         };
@@ -585,6 +594,7 @@ fn reference_path(
                     final_direction: ray.dir,
                     interactions: interactions + 1,
                     entries,
+                    reflected_inside: 1.0 - kept,
                     end: PathEnd::Opaque(hit.object),
                 };
             }
@@ -595,13 +605,17 @@ fn reference_path(
                 final_direction: ray.dir,
                 interactions,
                 entries,
+                reflected_inside: 1.0 - kept,
                 end: PathEnd::DepthLimit,
             };
         }
         interactions += 1;
         let split = interface(&hit, &ray.dir, ior, tint);
-        if split.reflected.is_some() && hit.entering(&ray.dir) {
-            entries += 1;
+        if let Some((r, _)) = &split.reflected {
+            entries += u32::from(hit.entering(&ray.dir));
+            if interactions > 1 {
+                kept *= 1.0 - r;
+            }
         }
         let next = split.refracted;
         throughput *= next.filter;

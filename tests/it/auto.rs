@@ -40,21 +40,22 @@ fn directions(f: &Frame) -> Vec<[f64; 3]> {
         .collect()
 }
 
-/// The issue's bars, at the default budget (one pixel's angle), 4 spp: the p95 exit-
-/// direction error on the pixels whose reference path crosses two surfaces within the
-/// budget, or within 1.25× of `ray-traced`'s own p95 where that is larger; the
-/// `refract_only` PSNR on the eroded mask within 1 dB of `ray-traced`'s. Prints each
-/// scene's estimate against the measurement (the README's table).
+/// The bars, at the default budget (one pixel's angle), 4 spp, with Fresnel off and on:
+/// the p95 exit-direction error on the pixels whose reference path crosses two surfaces
+/// within the budget, or within 1.25× of `ray-traced`'s own p95 where that is larger;
+/// the PSNR on the eroded mask (against `refract_only` without Fresnel, `full` with it)
+/// within 1 dB of `ray-traced`'s. Prints each scene's estimate against the measurement
+/// (the README's table).
 #[test]
 fn auto_meets_its_budget_on_every_reference() {
-    for name in SCENES {
+    for (name, fresnel) in SCENES.iter().flat_map(|n| [(*n, false), (*n, true)]) {
         let Some(r) = real_glass::load(name) else {
             return;
         };
         let scene = |model: &str| {
             let mut json = r.json.clone();
             json["refraction"] = model.into();
-            json["fresnel"] = false.into();
+            json["fresnel"] = fresnel.into();
             json["spp"] = 4.into();
             Scene::from_json(
                 json.to_string().as_bytes(),
@@ -70,12 +71,14 @@ fn auto_meets_its_budget_on_every_reference() {
         let got = angular_error(&directions(&auto), &r.dirs, &region).unwrap();
         let truth = angular_error(&directions(&traced), &r.dirs, &region).unwrap();
         let bar = plan.budget_deg.max(1.25 * truth.p95_deg);
-        let png = image::open(r.dir.join(format!("{name}_refract_only.png")))
+        let mode = if fresnel { "full" } else { "refract_only" };
+        let png = image::open(r.dir.join(format!("{name}_{mode}.png")))
             .unwrap()
             .to_rgb8();
         let reference = unit_rgb8(png.as_raw()).unwrap();
+        let mask = if fresnel { &r.full_mask } else { &r.mask };
         let db = |f: &Frame| {
-            psnr(&reference, &unit_rgb8(&f.srgb8()).unwrap(), &r.mask)
+            psnr(&reference, &unit_rgb8(&f.srgb8()).unwrap(), mask)
                 .unwrap()
                 .db
         };
@@ -83,9 +86,9 @@ fn auto_meets_its_budget_on_every_reference() {
         for c in &plan.choices {
             let estimate = c.chosen().map_or(0.0, |e| e.p95_deg);
             eprintln!(
-                "{name}: object {} domain {}: {} (estimated p95 {estimate:.4}°), measured p95 \
-                 {:.4}° (ray-traced {:.4}°), budget {:.4}°, {:.1} dB (ray-traced {:.1} dB), \
-                 {:.2}% of glass samples traced",
+                "{name} ({mode}): object {} domain {}: {} (estimated p95 {estimate:.4}°), \
+                 measured p95 {:.4}° (ray-traced {:.4}°), budget {:.4}°, {:.1} dB \
+                 (ray-traced {:.1} dB), {:.2}% of glass samples traced",
                 c.object,
                 c.domain,
                 c.carrier.name(),
@@ -99,12 +102,12 @@ fn auto_meets_its_budget_on_every_reference() {
         }
         assert!(
             got.p95_deg <= bar,
-            "{name}: p95 {}° over the bar {bar}°",
+            "{name} ({mode}): p95 {}° over the bar {bar}°",
             got.p95_deg
         );
         assert!(
             auto_db >= traced_db - 1.0,
-            "{name}: {auto_db} dB against ray-traced's {traced_db} dB"
+            "{name} ({mode}): {auto_db} dB against ray-traced's {traced_db} dB"
         );
     }
 }
@@ -285,17 +288,20 @@ fn nothing_expensive_is_built_for_a_scene_that_asks_for_none() {
     assert!(plan.choices[0].probes > 0, "{plan:?}");
     assert_ne!(plan.choices[0].carrier.name(), "ray-traced", "{plan:?}");
     // The demo's `scene` environment: a map per glass object under a lens model and
-    // none under `ray-traced`; under `auto`, a map for each object a model carries (at
-    // one pixel's angle both are, the lens mesh through its cap sheets) and none for
-    // one it traces throughout (both, under a budget no model meets).
+    // none under `ray-traced`; under `auto`, a map for each object a model carries and
+    // none for one it traces throughout. Without Fresnel both are carried at one
+    // pixel's angle (the lens mesh through its cap sheets); under a budget no model
+    // meets, or with Fresnel (the glass reflects 4% inside at each exit, which only a
+    // trace follows), neither is.
     let limits = SceneLimits::default();
     let demo = lensfit::render::demo::scene(96, 60, &limits).unwrap();
     let (b, _) = built(&demo);
     assert_eq!(b.object_maps, 2, "{b:?}");
-    for (budget, carried) in [(None, 2), (Some(1e-9), 0)] {
+    for (fresnel, budget, carried) in [(false, None, 2), (false, Some(1e-9), 0), (true, None, 0)] {
         let scene = demo
             .clone()
             .with_refraction(RefractionModel::Auto)
+            .with_fresnel(fresnel)
             .with_max_error_deg(budget, &limits)
             .unwrap();
         let (b, p) = built(&scene);
@@ -465,4 +471,31 @@ fn a_squashed_lens_goes_through_its_cap_sheets() {
     );
     let counts = auto.samples.unwrap();
     assert!(counts.traced_share() < 0.05, "{counts:?}");
+}
+
+/// With Fresnel, the light a glass reflects back inside after its entry is in the
+/// image, and only a trace follows it: a ball of index 1.5 (4% at the exit alone) is
+/// traced throughout; one of index 1.005 (6e-6 a face, more only near its rim) is
+/// still carried by a lens model. (At 1.02, 12% of the probes, along the rim, reflect
+/// more than 1/255 inside: traced too.)
+#[test]
+fn with_fresnel_a_lens_stands_only_where_little_reflects_inside() {
+    let plan = |ior: f64| {
+        let json = format!(
+            r#"{{ "camera": {{"position": [0,0,5], "look_at": [0,0,0], "up": [0,1,0],
+                 "fov_y_deg": 30, "width": 64, "height": 64}},
+              "objects": [ {{"shape": {{"sphere": {{"center": [0,0,0], "radius": 1}}}},
+                            "material": {{"glass": {{"ior": {ior}}}}}}} ],
+              "refraction": "auto", "fresnel": true, "max_error_deg": 5 }}"#
+        );
+        let s = Scene::from_json(json.as_bytes(), &SceneLimits::default(), &RefuseFiles).unwrap();
+        let p = Prepared::new(&s, &RenderOptions::default()).unwrap();
+        p.auto_plan().unwrap().choices[0].clone()
+    };
+    let dense = plan(1.5);
+    assert_eq!(dense.carrier.name(), "ray-traced", "{dense:?}");
+    assert!(dense.reflected_share > 0.99, "{dense:?}");
+    let thin = plan(1.005);
+    assert_ne!(thin.carrier.name(), "ray-traced", "{thin:?}");
+    assert!(thin.reflected_share < 0.05, "{thin:?}");
 }

@@ -33,6 +33,8 @@ pub(crate) struct Reference {
     nhits: Vec<i16>,
     /// The object mask of the `refract_only` render, eroded by one pixel.
     pub(crate) mask: Mask,
+    /// The same of the `full` render.
+    pub(crate) full_mask: Mask,
     width: usize,
 }
 
@@ -43,13 +45,18 @@ pub(crate) fn load(name: &str) -> Option<Reference> {
     let json: serde_json::Value =
         serde_json::from_slice(&read(&dir.join(format!("{name}.json")))).unwrap();
     let nhits: common::Npy<i16> = common::read_npy(&dir.join(format!("{name}_nhits.npy")));
-    let img = image::load_from_memory(&read(&dir.join(format!("{name}_refract_only_mask.png"))))
-        .unwrap()
-        .to_luma8();
-    let (w, h) = img.dimensions();
-    let mask = Mask::from_luma8(w as usize, h as usize, img.as_raw())
-        .unwrap()
-        .eroded();
+    let eroded_mask = |mode: &str| {
+        let img = image::load_from_memory(&read(&dir.join(format!("{name}_{mode}_mask.png"))))
+            .unwrap()
+            .to_luma8();
+        let (w, h) = img.dimensions();
+        let mask = Mask::from_luma8(w as usize, h as usize, img.as_raw())
+            .unwrap()
+            .eroded();
+        (mask, w)
+    };
+    let (mask, w) = eroded_mask("refract_only");
+    let (full_mask, _) = eroded_mask("full");
     let dirs = common::read_directions(&dir.join(format!("{name}_dirs.npy")));
     Some(Reference {
         dir,
@@ -57,6 +64,7 @@ pub(crate) fn load(name: &str) -> Option<Reference> {
         dirs,
         nhits: nhits.data,
         mask,
+        full_mask,
         width: w as usize,
     })
 }

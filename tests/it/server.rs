@@ -740,7 +740,9 @@ async fn a_full_queue_answers_503_at_once() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_request_over_its_time_is_503_json() {
     let mut config = test_config();
-    config.limits.request_timeout = Duration::from_millis(300);
+    // The stuck request never sends its body, so it outlasts any limit; the limit is
+    // long enough for the good fit after it, with the other tests' renders running.
+    config.limits.request_timeout = Duration::from_secs(2);
     let server = TestServer::start(config).await;
     let stuck = stuck_fit(server.addr).await;
     let (status, body) = read_raw(&stuck).await;
