@@ -186,6 +186,12 @@ impl AutoReport {
                     d.probes,
                     100.0 * e.traced_share
                 ),
+                None if d.probes == 0 && d.reflected_share > 0.0 => {
+                    "with Fresnel, at this index every exit reflects more than 1/255 of its \
+                     light inside, which only a trace follows: the frame is ray-traced's, not \
+                     probed"
+                        .to_string()
+                }
                 None if d.probes == 0 => "no probe entered it".to_string(),
                 None => {
                     let best = d

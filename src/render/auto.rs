@@ -40,6 +40,11 @@
 //! index 1.5, whose exit alone reflects 4% inside, that leaves tracing, and the
 //! candidates stand where the index is close to 1 or the scene turns Fresnel off.
 //!
+//! When every glass object of the scene is so ([`surely_traced`]: under Fresnel, an
+//! index above 1.134), nothing is probed and the frame is `ray-traced`'s own, built as
+//! it is built (no z-buffer, no lens): the plan then says each object is traced, with
+//! no probes.
+//!
 //! **What is built.** The ground truth's scene (a BVH per glass mesh; spheres and lens
 //! shapes stay analytic), one lens fitted to a glass mesh (or the lens domains its
 //! budget asks for), the cap sheets only as above, and nothing else the frame's
@@ -91,6 +96,21 @@ pub const SHEETS_ONE_ENTRY: f64 = 0.95;
 /// environment. No candidate follows internal reflections, so where a path reflects
 /// more, every candidate that carries it counts as 180° off there.
 pub const REFLECTED_MAX: f64 = 1.0 / 255.0;
+
+/// Whether every probe of a glass of this material would reflect more than
+/// [`REFLECTED_MAX`] inside, so that `auto` traces it without probing: under Fresnel,
+/// every path that leaves the glass reflects at least the normal-incidence reflectance
+/// `((n − 1)/(n + 1))²` at its exit (unpolarised reflectance only grows with the angle),
+/// and that is over [`REFLECTED_MAX`] for any index above 1.134 (below 0.882): glass,
+/// water, every common solid.
+pub fn surely_traced(material: &Material, fresnel: bool) -> bool {
+    match material {
+        Material::Glass(g) => {
+            fresnel && crate::optics::snell::fresnel_dielectric(1.0, g.ior, 1.0) > REFLECTED_MAX
+        }
+        Material::Opaque(_) => false,
+    }
+}
 
 /// The candidates, cheapest first.
 pub const CANDIDATES: [RefractionModel; 4] = [
@@ -350,6 +370,38 @@ pub(super) fn plan(input: &PlanInput<'_>) -> Result<(Plan, Vec<(usize, Domain)>)
         carriers,
     };
     Ok((plan, replaced))
+}
+
+/// The plan when every glass object is [`surely_traced`]: each traced throughout, without
+/// probes (its `reflected_share` 1: every probe would reflect too much inside).
+pub(super) fn traced_plan(materials: &[&Material], budget_deg: f64, default_budget: bool) -> Plan {
+    let mut choices = Vec::new();
+    let carriers = materials
+        .iter()
+        .enumerate()
+        .map(|(i, m)| match m {
+            Material::Glass(_) => {
+                choices.push(DomainChoice {
+                    object: i,
+                    domain: 0,
+                    carrier: Carrier::Traced,
+                    probes: 0,
+                    estimates: Vec::new(),
+                    pick: None,
+                    reflected_share: 1.0,
+                });
+                vec![Carrier::Traced]
+            }
+            Material::Opaque(_) => Vec::new(),
+        })
+        .collect();
+    Plan {
+        budget_deg,
+        default_budget,
+        probes: 0,
+        choices,
+        carriers,
+    }
 }
 
 /// `k / n`, 0 for none.

@@ -139,10 +139,11 @@ pub struct Frame {
     /// environment (the camera ray where no translucent object is hit).
     pub directions: Option<Vec<[f32; 3]>>,
     /// Under `auto`, with the exit directions: whether each pixel-centre ray was traced
-    /// exactly (its domain is traced, or its model could not carry it).
+    /// exactly (its domain is traced, or its model could not carry it). `None` where
+    /// `auto` renders `ray-traced`'s frame (every glass object surely traced).
     pub traced: Option<Vec<bool>>,
     /// How the samples that met glass were refracted (`None` for `ray-traced`, whose
-    /// every sample is traced).
+    /// every sample is traced; under `auto` always counted).
     pub samples: Option<SampleCounts>,
 }
 
@@ -310,6 +311,9 @@ pub struct Prepared {
     trace: Option<raytrace::TraceScene>,
     /// `auto`'s choice per glass object and lens domain.
     auto: Option<auto::SharedPlan>,
+    /// Under `auto`, that every glass object is traced and the frame is `ray-traced`'s
+    /// ([`auto::surely_traced`]).
+    whole_trace: bool,
     /// Per object, its first triangle in the geometry (a fragment's triangle in the
     /// object's own mesh, for the tracer).
     first_triangle: Vec<u32>,
@@ -399,7 +403,10 @@ impl Prepared {
 
     /// Renders a frame.
     pub fn render(&self, options: &RenderOptions) -> Result<Frame> {
-        if let (Some(trace), RefractionModel::RayTraced) = (&self.trace, self.model) {
+        if let (Some(trace), true) = (
+            &self.trace,
+            self.model == RefractionModel::RayTraced || self.whole_trace,
+        ) {
             let stop = Stop::new(options);
             stop.check()?;
             let frame = self.render_traced(trace, options, &stop);
@@ -590,10 +597,14 @@ impl Prepared {
         let w = tile.width as usize;
         let mut refracted = TILE_SAMPLES.take();
         refracted.clear();
+        // The pixel-centre sample added for the exit directions alone: its colour is not
+        // kept, so a ray traced for it follows its one path, without Fresnel's branches.
+        let colour = tile.sample < sh.pass.spp;
         self.ray.tile_rays(tile, |k, i0, dirs| {
             let row = frags.get(k as usize * w..).unwrap_or(&[]);
             for (frag, &dir) in row.iter().skip(i0).zip(dirs) {
-                refracted.push(self.refract_sample(dir, frag.as_ref(), &sh.frame_domains));
+                let r = self.refract_sample(dir, frag.as_ref(), &sh.frame_domains, colour);
+                refracted.push(r);
             }
         });
         let (glass, traced) = refracted
@@ -662,12 +673,14 @@ impl Prepared {
         }
     }
 
-    /// One sample seen along the unit camera ray `dir`, refracted but not yet looked up.
+    /// One sample seen along the unit camera ray `dir`, refracted but not yet looked up
+    /// (`colour`: whether its colour is kept, or only its exit direction).
     fn refract_sample(
         &self,
         dir: V3,
         frag: Option<&Fragment>,
         frame_domains: &[Vec<FrameDomain>],
+        colour: bool,
     ) -> Refracted {
         let background = Refracted::background(dir);
         let Some(f) = frag else {
@@ -722,11 +735,11 @@ impl Prepared {
                 auto::Carrier::Model(m) => {
                     let (exit, status) = models::exit_direction(m, domain, &inc, self.max_depth);
                     if !auto::carried(status) {
-                        return self.traced_sample(dir, f, background);
+                        return self.traced_sample(dir, f, background, colour);
                     }
                     (exit, status)
                 }
-                auto::Carrier::Traced => return self.traced_sample(dir, f, background),
+                auto::Carrier::Traced => return self.traced_sample(dir, f, background, colour),
             },
         };
         Refracted {
@@ -749,14 +762,20 @@ impl Prepared {
     /// The camera ray `dir` traced exactly, as `ray-traced` traces it (`auto`'s fallback),
     /// from the surface the z-buffer found (`f`: the traversal to it is skipped, unless the
     /// exact test misses that triangle): its colour, and the direction its path finally
-    /// leaves in.
-    fn traced_sample(&self, dir: V3, f: &Fragment, background: Refracted) -> Refracted {
+    /// leaves in (without `colour`, the direction alone: the colour of its one path).
+    fn traced_sample(
+        &self,
+        dir: V3,
+        f: &Fragment,
+        background: Refracted,
+        colour: bool,
+    ) -> Refracted {
         let Some(trace) = &self.trace else {
             return background;
         };
         let options = raytrace::TraceOptions {
             max_depth: self.max_depth,
-            fresnel: self.fresnel,
+            fresnel: self.fresnel && colour,
             ..raytrace::TraceOptions::default()
         };
         let (origin, d) = (self.camera.origin, to_f64(dir));
@@ -907,7 +926,11 @@ impl Prepared {
                 .directions
                 .then(|| img.directions.iter().map(|d| to_v3(d).to_array()).collect()),
             traced: None,
-            samples: None,
+            // Under `auto`, every sample that met glass first was traced.
+            samples: self.auto.is_some().then_some(SampleCounts {
+                glass: img.glass_samples,
+                traced: img.glass_samples,
+            }),
         }
     }
 }

@@ -36,10 +36,23 @@ impl Prepared {
         let background = Background::of(scene.environment());
         let lighting = Lighting::new(&settings.lights, settings.ambient);
         // The ground truth traces the scene itself (its own BVH, the background map
-        // directly): no z-buffer geometry, closures or `scene` maps are built for it.
-        let traced = model == RefractionModel::RayTraced;
+        // directly): no z-buffer geometry, closures or `scene` maps are built for it; nor
+        // under `auto` when it would trace every glass object whatever it probed.
         let auto = model == RefractionModel::Auto;
-        let built = build_in_parallel(scene, &camera, options, &background, traced);
+        let whole_trace = auto && {
+            let glass = scene.objects().iter().filter(|o| o.is_translucent());
+            glass.clone().count() > 0
+                && glass
+                    .clone()
+                    .all(|o| super::auto::surely_traced(&o.material, settings.fresnel))
+        };
+        let traced = model == RefractionModel::RayTraced || whole_trace;
+        let build_for = if traced {
+            RefractionModel::RayTraced
+        } else {
+            model
+        };
+        let built = build_in_parallel(scene, &camera, options, &background, build_for);
         stop.check()?;
         let environment = Arc::new(built.environment?);
         let Assembled {
@@ -57,6 +70,17 @@ impl Prepared {
         };
         stop.check()?;
         let plan = match (&trace, auto) {
+            _ if whole_trace => {
+                let materials: Vec<&Material> =
+                    scene.objects().iter().map(|o| &o.material).collect();
+                let budget = settings
+                    .max_error_deg
+                    .unwrap_or_else(|| super::auto::pixel_angle_deg(&camera));
+                let default = settings.max_error_deg.is_none();
+                Some(Arc::new(super::auto::traced_plan(
+                    &materials, budget, default,
+                )))
+            }
             (Some(trace), true) => {
                 let builders: Vec<_> = (0..objects.len())
                     .map(|i| sheets_builder(scene, i, &camera, &stop))
@@ -119,7 +143,7 @@ impl Prepared {
             camera,
             model,
             fresnel: settings.fresnel,
-            prefilter: settings.prefilter && model != RefractionModel::RayTraced,
+            prefilter: settings.prefilter && !traced,
             spp: settings.spp,
             max_depth: settings.max_depth,
             geometry,
@@ -129,6 +153,7 @@ impl Prepared {
             near,
             trace,
             auto: plan,
+            whole_trace,
             first_triangle,
         })
     }
@@ -190,7 +215,7 @@ struct Built {
 }
 
 /// The environment, and per object its tessellation, lens fit and closure (for the
-/// z-buffer), are independent: built all at once on the pool. The closures (a serial edge
+/// z-buffer), as `model` needs them, are independent: built all at once on the pool. The closures (a serial edge
 /// census per mesh) start first, so that the environment and the fits, which split their
 /// own work, fill the other core around them.
 fn build_in_parallel(
@@ -198,11 +223,11 @@ fn build_in_parallel(
     camera: &Camera,
     options: &RenderOptions,
     background: &Background<'_>,
-    traced: bool,
+    model: RefractionModel,
 ) -> Built {
     use rayon::prelude::*;
     let settings = scene.settings();
-    let model = settings.refraction;
+    let traced = model == RefractionModel::RayTraced;
     let (closures, (environment, objects)) = rayon::join(
         || {
             scene

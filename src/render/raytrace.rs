@@ -710,6 +710,8 @@ pub struct TracedImage {
     pub directions: Vec<Vec3>,
     /// The pixel-centre ray's [`PathResult::interactions`] (0: it met no object).
     pub interactions: Vec<u32>,
+    /// The samples (of `spp` a pixel) whose camera ray met glass first.
+    pub glass_samples: u64,
 }
 
 /// Edge of the square tiles the frame is split into for the worker threads.
@@ -755,7 +757,7 @@ pub fn render_until(
     let offsets = sample_offsets(settings.spp.max(1));
     let tiles_x = w.div_ceil(TILE);
     let tiles_y = h.div_ceil(TILE);
-    let tiles: Vec<Vec<(glam::Vec3, PathResult)>> = (0..tiles_x * tiles_y)
+    let tiles: Vec<Vec<(glam::Vec3, PathResult, u32)>> = (0..tiles_x * tiles_y)
         .into_par_iter()
         .map(|tile| {
             let (x0, y0) = ((tile % tiles_x) * TILE, (tile / tiles_x) * TILE);
@@ -780,14 +782,16 @@ pub fn render_until(
         color: vec![glam::Vec3::ZERO; n],
         directions: vec![Vec3::zeros(); n],
         interactions: vec![0; n],
+        glass_samples: 0,
     };
     for (tile, pixels) in tiles.into_iter().enumerate() {
         let tile = tile as u32;
         let (x0, y0) = ((tile % tiles_x) * TILE, (tile / tiles_x) * TILE);
         let x1 = (x0 + TILE).min(w);
         let tw = x1 - x0;
-        for (k, (color, centre)) in pixels.into_iter().enumerate() {
+        for (k, (color, centre, glass)) in pixels.into_iter().enumerate() {
             let k = k as u32;
+            image.glass_samples += u64::from(glass);
             let i = ((y0 + k / tw) * w + x0 + k % tw) as usize;
             image.color[i] = color;
             image.directions[i] = centre.final_direction;
@@ -797,7 +801,8 @@ pub fn render_until(
     image
 }
 
-/// One pixel: the mean colour of its samples and the pixel-centre ray's path.
+/// One pixel: the mean colour of its samples, the pixel-centre ray's path, and how many
+/// of its samples met glass first.
 fn render_pixel(
     scene: &TraceScene,
     env: &Environment,
@@ -806,15 +811,19 @@ fn render_pixel(
     offsets: &[(f64, f64)],
     x: u32,
     y: u32,
-) -> (glam::Vec3, PathResult) {
+) -> (glam::Vec3, PathResult, u32) {
     let (fw, fh) = (f64::from(camera.width), f64::from(camera.height));
     let ray_at =
         |ox: f64, oy: f64| camera.direction((f64::from(x) + ox) / fw, (f64::from(y) + oy) / fh);
     let mut sum = glam::Vec3::ZERO;
+    let mut glass = 0u32;
     let mut centre = None;
     for &(ox, oy) in offsets {
         let r = trace(scene, env, camera.origin, ray_at(ox, oy), &settings.trace);
         sum += r.color;
+        // Glass first: an interaction that is not one opaque hit.
+        let opaque_first = r.interactions == 1 && matches!(r.end, PathEnd::Opaque(_));
+        glass += u32::from(r.interactions > 0 && !opaque_first);
         // Without Fresnel a centre sample already is the reference-rule path.
         if !settings.trace.fresnel && (ox, oy) == (0.5, 0.5) {
             centre = Some(r);
@@ -827,5 +836,5 @@ fn render_pixel(
         };
         trace(scene, env, camera.origin, ray_at(0.5, 0.5), &options)
     });
-    (sum / offsets.len().max(1) as f32, centre)
+    (sum / offsets.len().max(1) as f32, centre, glass)
 }

@@ -314,6 +314,12 @@ fn nothing_expensive_is_built_for_a_scene_that_asks_for_none() {
             (carried, carried),
             "{b:?} {plan:?}"
         );
+        if fresnel {
+            // Both objects are glass of index 1.45–1.5: traced whatever the probes
+            // said, so none is probed and the frame is `ray-traced`'s, built as it is.
+            assert_eq!(plan.probes, 0, "{plan:?}");
+            assert_eq!((b.z_buffer_triangles, b.lens_domains), (0, 0), "{b:?}");
+        }
     }
     let (b, _) = built(&demo.with_refraction(RefractionModel::RayTraced));
     assert_eq!(b.object_maps, 0, "{b:?}");
