@@ -5,7 +5,7 @@
 //! ```json
 //! { "budget_deg": 0.1172, "default_budget": true, "probes": 2911,
 //!   "glass_samples": 108000, "traced_samples": 1210, "traced_share": 0.0112,
-//!   "domains": [ { "object": 0, "domain": 0, "model": "exact-lens", "probes": 2048,
+//!   "domains": [ { "object": 0, "domain": 0, "model": "exact-lens", "probes": 1024,
 //!                  "reflected_share": 0.0,
 //!                  "estimate": { "p95_deg": 0.03, "mean_deg": 0.01, "traced_share": 0.01,
 //!                                "sheets": false },
@@ -159,7 +159,7 @@ impl AutoReport {
     }
 
     /// One line per domain for a person: `object 0 domain 0: exact-lens (p95 0.031° on
-    /// 2048 probes, 1.1% traced)`, after a line with the budget and the frame's share.
+    /// 1024 probes, 1.1% traced)`, after a line with the budget and the frame's share.
     pub fn lines(&self) -> Vec<String> {
         let budget = if self.default_budget {
             format!("{:.4}° (one pixel)", self.budget_deg)

@@ -67,7 +67,7 @@ use crate::math::Vec3;
 pub const COARSE: u32 = 64;
 
 /// Probes an object is refined to, about (every pixel of a smaller object).
-pub const TARGET: usize = 2048;
+pub const TARGET: usize = 1024;
 
 /// The share of the budget a model's estimate must stay within to be chosen.
 pub const ACCEPT: f64 = 0.8;

@@ -84,9 +84,11 @@ fn auto_meets_its_budget_on_every_reference() {
         };
         let (auto_db, traced_db) = (db(&auto), db(&traced));
         for c in &plan.choices {
-            let estimate = c.chosen().map_or(0.0, |e| e.p95_deg);
+            let estimate = c
+                .chosen()
+                .map_or("–".to_string(), |e| format!("{:.1e}°", e.p95_deg));
             eprintln!(
-                "{name} ({mode}): object {} domain {}: {} (estimated p95 {estimate:.4}°), \
+                "{name} ({mode}): object {} domain {}: {} (estimated p95 {estimate}), \
                  measured p95 {:.4}° (ray-traced {:.4}°), budget {:.4}°, {:.1} dB \
                  (ray-traced {:.1} dB), {:.2}% of glass samples traced",
                 c.object,
