@@ -69,6 +69,18 @@ pub const COARSE: u32 = 64;
 /// Probes an object is refined to, about (every pixel of a smaller object).
 pub const TARGET: usize = 1024;
 
+/// The refined probes of a frame, over all its glass objects, at most: a quarter of its
+/// pixels, or 4 × [`TARGET`] where that is more. A scene of many glass objects shares
+/// them, at least [`MIN_PER_OBJECT`] each: the probes never cost more than a share of
+/// the frame they plan.
+fn probe_cap(camera: &Camera) -> usize {
+    let pixels = camera.width as usize * camera.height as usize;
+    (pixels / 4).max(4 * TARGET)
+}
+
+/// The fewest refined probes an object is given (see [`probe_cap`]).
+pub const MIN_PER_OBJECT: usize = 64;
+
 /// The share of the budget a model's estimate must stay within to be chosen.
 pub const ACCEPT: f64 = 0.8;
 
@@ -300,7 +312,12 @@ pub(super) fn plan(input: &PlanInput<'_>) -> Result<(Plan, Vec<(usize, Domain)>)
         use rayon::prelude::*;
         positions
             .par_iter()
-            .filter_map(|&at| probe(input, &frames, at))
+            .filter_map(|&at| {
+                if input.stop.fired() {
+                    return None;
+                }
+                probe(input, &frames, at)
+            })
             .collect()
     };
     input.stop.check()?;
@@ -498,9 +515,10 @@ fn estimate(model: RefractionModel, errors: impl Iterator<Item = Option<f64>>) -
 
 /// The film positions probed (pixels from the top-left corner): the centres of a grid
 /// of pixels over the film, at most [`COARSE`] a side; then, for each glass object met
-/// fewer than [`TARGET`] times, a finer grid over the box of its hits (grown by a coarse
-/// step, and around its projected centre, so that an object between the coarse probes
-/// is found) spaced for about [`TARGET`] hits on it, down to an eighth of a pixel (a
+/// fewer than [`TARGET`] times (fewer where many share [`probe_cap`]), a finer grid over
+/// the box of its hits (grown by a coarse step, and around its projected centre, so
+/// that an object between the coarse probes is found) spaced for about that many hits
+/// on it, down to an eighth of a pixel (a
 /// small object is probed between the pixel centres, where a frame's samples fall).
 /// Sorted, without repeats.
 fn probe_positions(input: &PlanInput<'_>) -> Result<Vec<(f64, f64)>> {
@@ -522,6 +540,12 @@ fn probe_positions(input: &PlanInput<'_>) -> Result<Vec<(f64, f64)>> {
         .map(|&at| first_glass(input, at))
         .collect();
     let mut out = coarse.clone();
+    let glass = input
+        .objects
+        .iter()
+        .filter(|o| matches!(o.material, Material::Glass(_)))
+        .count();
+    let target = (probe_cap(camera) / glass.max(1)).clamp(MIN_PER_OBJECT, TARGET);
     for (i, obj) in input.objects.iter().enumerate() {
         if !matches!(obj.material, Material::Glass(_)) {
             continue;
@@ -532,7 +556,7 @@ fn probe_positions(input: &PlanInput<'_>) -> Result<Vec<(f64, f64)>> {
             .filter(|(_, o)| **o == Some(i))
             .map(|(p, _)| *p)
             .collect();
-        if hits.len() >= TARGET {
+        if hits.len() >= target {
             continue;
         }
         let centre = camera.to_camera(&obj.center);
@@ -556,10 +580,10 @@ fn probe_positions(input: &PlanInput<'_>) -> Result<Vec<(f64, f64)>> {
             continue;
         }
         // The object's share of the box, from the coarse hits (a quarter when it was
-        // found between them), and the spacing that gives it about TARGET probes.
+        // found between them), and the spacing that gives it about `target` probes.
         let area = (x1 - x0) * (y1 - y0);
         let share = (hits.len() as f64 * step * step / area).clamp(0.25, 1.0);
-        let fine = (area * share / TARGET as f64).sqrt().clamp(0.125, step);
+        let fine = (area * share / target as f64).sqrt().clamp(0.125, step);
         let (nx, ny) = (((x1 - x0) / fine) as usize, ((y1 - y0) / fine) as usize);
         for j in 0..ny.max(1) {
             for k in 0..nx.max(1) {

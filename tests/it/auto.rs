@@ -507,3 +507,39 @@ fn with_fresnel_a_lens_stands_only_where_little_reflects_inside() {
     assert_ne!(thin.carrier.name(), "ray-traced", "{thin:?}");
     assert!(thin.reflected_share < 0.05, "{thin:?}");
 }
+
+/// Many glass objects share the probes: 144 small balls at 96² are probed at most a
+/// quarter of the pixels or 4 × TARGET over them all, beside the coarse grid (every
+/// pixel here), and each still gets a choice made on its own probes.
+#[test]
+fn many_objects_share_the_probes() {
+    let mut objects = Vec::new();
+    for i in 0..12 {
+        for j in 0..12 {
+            objects.push(serde_json::json!({
+                "shape": {"sphere": {"center": [i as f64 - 5.5, j as f64 - 5.5, 0], "radius": 0.3}},
+                "material": {"glass": {"ior": 1.5}}}));
+        }
+    }
+    let json = serde_json::json!({
+        "camera": {"position": [0, 0, 30], "look_at": [0, 0, 0], "up": [0, 1, 0],
+                   "fov_y_deg": 30, "width": 96, "height": 96},
+        "objects": objects, "refraction": "auto", "fresnel": false,
+    });
+    let scene = Scene::from_json(
+        json.to_string().as_bytes(),
+        &SceneLimits::default(),
+        &RefuseFiles,
+    )
+    .unwrap();
+    let (_, p) = frame(&scene);
+    let plan = p.auto_plan().unwrap();
+    assert_eq!(plan.choices.len(), 144);
+    let refined_cap = (96 * 96 / 4).max(4 * lensfit::render::auto::TARGET);
+    assert!(
+        plan.probes <= 96 * 96 + refined_cap,
+        "{} probes",
+        plan.probes
+    );
+    assert!(plan.choices.iter().all(|c| c.probes > 0), "{plan:?}");
+}
