@@ -73,7 +73,7 @@ pub const TARGET: usize = 1024;
 /// pixels, or 4 × [`TARGET`] where that is more. A scene of many glass objects shares
 /// them, at least [`MIN_PER_OBJECT`] each: the probes never cost more than a share of
 /// the frame they plan.
-fn probe_cap(camera: &Camera) -> usize {
+pub fn probe_cap(camera: &Camera) -> usize {
     let pixels = camera.width as usize * camera.height as usize;
     (pixels / 4).max(4 * TARGET)
 }

@@ -541,13 +541,8 @@ fn mesh_domains(
         (RefractionModel::Auto, Some(budget)) => {
             // The scene's lens domains, each its own domain in the z-buffer: `auto`
             // chooses per domain.
-            let seen = decompose::Seen {
-                eye: Some(camera.origin),
-                paraxial: true,
-                stop: Some(&stop),
-                ..decompose::Seen::default()
-            };
-            let d = decompose::decompose_seen(&m.mesh, budget, &cfg, &seen)?;
+            let d =
+                decompose::decompose_seen(&m.mesh, budget, &cfg, &paraxial_seen(camera, &stop))?;
             let lenses = d
                 .domains
                 .iter()
@@ -564,13 +559,8 @@ fn mesh_domains(
         }
         (_, Some(budget)) => {
             // Split for the paraxial model, as the camera sees the mesh.
-            let seen = decompose::Seen {
-                eye: Some(camera.origin),
-                paraxial: true,
-                stop: Some(&stop),
-                ..decompose::Seen::default()
-            };
-            let d = decompose::decompose_seen(&m.mesh, budget, &cfg, &seen)?;
+            let d =
+                decompose::decompose_seen(&m.mesh, budget, &cfg, &paraxial_seen(camera, &stop))?;
             let domain = match d.domains.as_slice() {
                 [one] if one.kind == decompose::DomainKind::Lens => {
                     Domain::Fixed(FixedLens::new(one.fit.lens))
@@ -579,6 +569,16 @@ fn mesh_domains(
             };
             Ok((vec![domain], Vec::new()))
         }
+    }
+}
+
+/// The lens-domain search for the paraxial lenses, as the camera sees the mesh.
+fn paraxial_seen<'a>(camera: &Camera, stop: &'a Interrupt) -> decompose::Seen<'a> {
+    decompose::Seen {
+        eye: Some(camera.origin),
+        paraxial: true,
+        stop: Some(stop),
+        ..decompose::Seen::default()
     }
 }
 

@@ -248,6 +248,19 @@ pub struct Intersection {
 }
 
 impl Intersection {
+    /// Object `object`'s surface hit `h`.
+    fn of(object: usize, h: &SurfaceHit) -> Intersection {
+        Intersection {
+            object,
+            part: h.part,
+            t: h.t,
+            point: h.p,
+            point_error: h.p_err,
+            normal: h.ng,
+            shading_normal: h.ns,
+        }
+    }
+
     /// Where a ray leaving this hit in direction `dir` must start: the point pushed
     /// along the geometric normal, to the side `dir` points into, by the point's error
     /// bound (pbrt's `OffsetRayOrigin`), so it can neither re-hit this surface
@@ -339,16 +352,7 @@ impl TraceScene {
     ) -> Option<(Intersection, Material)> {
         let obj = self.objects.get(object)?;
         let h = obj.shape.intersect_at(ray, triangle)?;
-        let hit = Intersection {
-            object,
-            part: h.part,
-            t: h.t,
-            point: h.p,
-            point_error: h.p_err,
-            normal: h.ng,
-            shading_normal: h.ns,
-        };
-        Some((hit, obj.material))
+        Some((Intersection::of(object, &h), obj.material))
     }
 
     /// The nearest hit and the material of the object hit.
@@ -360,18 +364,7 @@ impl TraceScene {
                 best = Some((i, hit, obj.material));
             }
         }
-        best.map(|(object, h, material)| {
-            let hit = Intersection {
-                object,
-                part: h.part,
-                t: h.t,
-                point: h.p,
-                point_error: h.p_err,
-                normal: h.ng,
-                shading_normal: h.ns,
-            };
-            (hit, material)
-        })
+        best.map(|(object, h, material)| (Intersection::of(object, &h), material))
     }
 }
 

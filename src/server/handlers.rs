@@ -381,17 +381,33 @@ impl Drop for RequestStop {
     }
 }
 
-/// `POST /v1/render`: the scene JSON → PNG. File references in the scene are refused.
-///
-/// The whole render, parsing and preparation included, runs under the render timeout
-/// and stops when the request goes away, holding its admission and slot until then.
-pub async fn render_scene(
-    State(app): State<Arc<AppState>>,
-    RenderTicket(ticket): RenderTicket,
-    headers: HeaderMap,
+/// What a render-class job is given: the request's body, the server's scene limits, and
+/// the deadline and cancel flag its work stops on.
+struct RenderJob {
+    bytes: Bytes,
+    limits: SceneLimits,
+    deadline: std::time::Instant,
+    cancel: Arc<std::sync::atomic::AtomicBool>,
+}
+
+/// A render-class job (`POST /v1/render`, `POST /v1/trade`): the JSON body read, a render
+/// slot taken, then `work` run on the render pool under the render timeout, holding its
+/// admission and slot until it ends, and stopped when the request goes away. An
+/// [`Error::Interrupted`] from it is the 503 saying that the `what` did not finish in
+/// time.
+async fn render_job<T, F>(
+    app: Arc<AppState>,
+    ticket: Ticket,
+    headers: &HeaderMap,
     body: Body,
-) -> Result<Response, ApiError> {
-    require_json(&headers)?;
+    what: &'static str,
+    work: F,
+) -> Result<T, ApiError>
+where
+    F: FnOnce(RenderJob) -> Result<T, Error> + Send + 'static,
+    T: Send + 'static,
+{
+    require_json(headers)?;
     let body = read_body(
         body,
         app.limits.max_body_bytes,
@@ -402,42 +418,56 @@ pub async fn render_scene(
     let (slot, ticket) = ticket.run().await?;
     let budget = app.limits.render_timeout;
     let stop = RequestStop::new(budget);
-    let limits = scene_limits(&app.limits);
-    let state = app.clone();
-    let (deadline, cancel) = (stop.deadline, stop.cancel.clone());
-    let png = run_blocking(move || {
-        let app = state;
+    let job = RenderJob {
+        bytes: body.bytes,
+        limits: scene_limits(&app.limits),
+        deadline: stop.deadline,
+        cancel: stop.cancel.clone(),
+    };
+    let result = run_blocking(move || {
         let _held = (slot, ticket);
-        let bytes = body.bytes;
-        let options = RenderOptions {
-            deadline: Some(deadline),
-            cancel: Some(cancel),
-            ..RenderOptions::default()
+        let done = match &app.render_pool {
+            Some(pool) => pool.install(|| work(job)),
+            None => work(job),
         };
-        let draw = || {
-            let scene = Scene::from_json(&bytes, &limits, &RefuseFiles)?;
-            let prepared = render::Prepared::new(&scene, &options)?;
-            let frame = prepared.render(&options)?;
-            let auto = prepared
-                .auto_plan()
-                .map(|plan| crate::api::auto::AutoReport::new(plan, frame.samples));
-            Ok::<_, Error>((frame, auto))
-        };
-        let frame = match &app.render_pool {
-            Some(pool) => pool.install(draw),
-            None => draw(),
-        };
-        let (frame, auto) = frame.map_err(|e| match e {
+        done.map_err(|e| match e {
             Error::Interrupted(_) => ApiError::unavailable(format!(
-                "the render did not finish within its time limit of {} ms",
+                "the {what} did not finish within its time limit of {} ms",
                 budget.as_millis()
             )),
             e => e.into(),
-        })?;
+        })
+    })
+    .await;
+    drop(stop);
+    result
+}
+
+/// `POST /v1/render`: the scene JSON → PNG. File references in the scene are refused.
+///
+/// The whole render, parsing and preparation included, runs under the render timeout
+/// and stops when the request goes away, holding its admission and slot until then.
+pub async fn render_scene(
+    State(app): State<Arc<AppState>>,
+    RenderTicket(ticket): RenderTicket,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, ApiError> {
+    let (png, auto) = render_job(app, ticket, &headers, body, "render", |job| {
+        let options = RenderOptions {
+            deadline: Some(job.deadline),
+            cancel: Some(job.cancel),
+            ..RenderOptions::default()
+        };
+        let scene = Scene::from_json(&job.bytes, &job.limits, &RefuseFiles)?;
+        let prepared = render::Prepared::new(&scene, &options)?;
+        let frame = prepared.render(&options)?;
+        let auto = prepared
+            .auto_plan()
+            .map(|plan| crate::api::auto::AutoReport::new(plan, frame.samples));
         Ok((frame.png()?, auto))
     })
     .await?;
-    let (png, auto) = png;
     let mut response = (
         [(header::CONTENT_TYPE, HeaderValue::from_static("image/png"))],
         png,
@@ -522,78 +552,48 @@ pub async fn trade_scene(
     body: Body,
 ) -> Result<Response, ApiError> {
     use base64::Engine as _;
-    require_json(&headers)?;
-    let body = read_body(
-        body,
-        app.limits.max_body_bytes,
-        app.limits.body_timeout,
-        &app.bodies,
-    )
-    .await?;
-    let (slot, ticket) = ticket.run().await?;
-    let budget = app.limits.render_timeout;
-    let stop = RequestStop::new(budget);
-    let limits = scene_limits(&app.limits);
-    let state = app.clone();
-    let (deadline, cancel) = (stop.deadline, stop.cancel.clone());
-    let json = run_blocking(move || {
-        let app = state;
-        let _held = (slot, ticket);
-        let bytes = body.bytes;
+    let report = render_job(app, ticket, &headers, body, "trade", move |job| {
+        let limits = &job.limits;
         let options = crate::trade::TradeOptions {
             runs: params.runs,
             reference_spp: params.reference_spp,
-            deadline: Some(deadline),
-            cancel: Some(cancel),
+            deadline: Some(job.deadline),
+            cancel: Some(job.cancel),
             ..crate::trade::TradeOptions::default()
         };
-        let work = || -> Result<Vec<u8>, ApiError> {
-            let scene = Scene::from_json(&bytes, &limits, &RefuseFiles)?;
-            let samples = crate::trade::samples(&scene, &options);
-            if samples > limits.max_samples {
-                return Err(Error::TooLarge {
-                    what: TRADE_SAMPLES,
-                    got: samples,
-                    limit: limits.max_samples,
-                }
-                .into());
-            }
-            // The trade keeps every configuration's image and error map for its sheet:
-            // together they may hold no more pixels than one render may have.
-            let (configs, _) = crate::trade::configurations(&scene);
-            let held = u64::from(scene.camera().width)
-                .saturating_mul(u64::from(scene.camera().height))
-                .saturating_mul(configs.len() as u64 + 1);
-            if held > limits.max_pixels {
-                return Err(Error::TooLarge {
-                    what: TRADE_PIXELS,
-                    got: held,
-                    limit: limits.max_pixels,
-                }
-                .into());
-            }
-            let trade = crate::trade::run(&scene, &limits, &options).map_err(|e| match e {
-                Error::Interrupted(_) => ApiError::unavailable(format!(
-                    "the trade did not finish within its time limit of {} ms",
-                    budget.as_millis()
-                )),
-                e => e.into(),
-            })?;
-            let b64 = base64::engine::general_purpose::STANDARD;
-            let mut report = crate::api::trade::TradeReport::from(&trade.report);
-            report.tradeoff_png =
-                Some(b64.encode(crate::trade::plot::tradeoff_png(&trade.report)?));
-            report.sheet_png =
-                Some(b64.encode(crate::trade::plot::sheet_png(&trade.report, &trade.images)?));
-            serde_json::to_vec(&report)
-                .map_err(|e| ApiError::internal(format!("serialising the trade: {e}")))
-        };
-        match &app.render_pool {
-            Some(pool) => pool.install(work),
-            None => work(),
+        let scene = Scene::from_json(&job.bytes, limits, &RefuseFiles)?;
+        let samples = crate::trade::samples(&scene, &options);
+        if samples > limits.max_samples {
+            return Err(Error::TooLarge {
+                what: TRADE_SAMPLES,
+                got: samples,
+                limit: limits.max_samples,
+            });
         }
+        // The trade keeps every configuration's image and error map for its sheet:
+        // together they may hold no more pixels than one render may have.
+        let (configs, _) = crate::trade::configurations(&scene);
+        let held = u64::from(scene.camera().width)
+            .saturating_mul(u64::from(scene.camera().height))
+            .saturating_mul(configs.len() as u64 + 1);
+        if held > limits.max_pixels {
+            return Err(Error::TooLarge {
+                what: TRADE_PIXELS,
+                got: held,
+                limit: limits.max_pixels,
+            });
+        }
+        let trade = crate::trade::run(&scene, limits, &options)?;
+        let b64 = base64::engine::general_purpose::STANDARD;
+        let mut report = crate::api::trade::TradeReport::from(&trade.report);
+        report.tradeoff_png = Some(b64.encode(crate::trade::plot::tradeoff_png(&trade.report)?));
+        report.sheet_png =
+            Some(b64.encode(crate::trade::plot::sheet_png(&trade.report, &trade.images)?));
+        Ok(report)
     })
     .await?;
+    let json = serde_json::to_vec(&report)
+        .map_err(|e| ApiError::internal(format!("serialising the trade: {e}")))?;
     Ok((
         [(
             header::CONTENT_TYPE,
