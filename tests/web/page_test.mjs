@@ -106,8 +106,23 @@ try {
   const render = await loaded('#render');
   // Every refraction model is offered; switching renders again with the one chosen.
   const models = await page.$$eval('#model option', (os) => os.map((o) => o.value));
-  const want = ['none', 'kay-greenberg', 'single-interface', 'paraxial-lens', 'exact-lens', 'ray-traced'];
+  const want = ['none', 'kay-greenberg', 'single-interface', 'paraxial-lens', 'exact-lens', 'ray-traced', 'auto'];
   check(want.every((m) => models.includes(m)), `the model selector offers ${models}, want ${want}`);
+  // `auto` renders too, and the status line says what it chose (its response header).
+  await page.selectOption('#model', 'auto');
+  await page.waitForFunction(
+    () => {
+      const status = document.querySelector('#status');
+      const err = document.querySelector('#error');
+      return (status && status.textContent.startsWith('Auto chose')) || (err && !err.hidden);
+    },
+    null, { timeout },
+  );
+  if (await page.locator('#error').isVisible()) {
+    fail(`after choosing auto the page showed an error: ${await page.locator('#error').textContent()}`);
+  }
+  const said = await page.$eval('#status', (s) => s.textContent);
+  check(/Auto chose (exact-lens|paraxial-lens|single-interface|none|ray-traced)/.test(said), `auto's status line: ${said}`);
   const first = await page.$eval('#render', (img) => img.src);
   await page.selectOption('#model', 'paraxial-lens');
   await page.waitForFunction(

@@ -9,7 +9,21 @@ const MODELS = [
   ['kay-greenberg', 'Kay–Greenberg'],
   ['ray-traced', 'Ray traced'],
   ['none', 'None (no refraction)'],
+  ['auto', 'Auto (the cheapest within a pixel)'],
 ];
+
+/** What `auto` chose, from the `x-lensfit-auto` header of a render: one line. */
+function autoSummary(header) {
+  let a;
+  try {
+    a = JSON.parse(header);
+  } catch {
+    return '';
+  }
+  const chosen = (a.domains || []).map((d) => `${d.model}${d.sheets ? ' (cap sheets)' : ''}`);
+  const share = typeof a.traced_share === 'number' ? `; ${(100 * a.traced_share).toFixed(1)}% of the glass samples traced exactly` : '';
+  return `Auto chose ${chosen.join(', ') || 'nothing'} within ${Number(a.budget_deg).toFixed(3)}°${share}.`;
+}
 
 /** Size of the preview and the render, in pixels. */
 const WIDTH = 480;
@@ -210,7 +224,8 @@ async function render(gen) {
   const png = await res.blob();
   if (gen !== generation) return;
   el.render.src = objectUrl(png);
-  setStatus('');
+  const auto = res.headers.get('x-lensfit-auto');
+  setStatus(auto ? autoSummary(auto) : '');
 }
 
 async function fit(file) {
