@@ -8,10 +8,10 @@
 //!
 //! **The estimate.** Probe rays — through the pixel centres of a grid over the whole film
 //! (at most [`COARSE`]² of them), refined over each glass object's part of the film until
-//! it has about [`TARGET`] probes (between pixel centres, down to an eighth of a pixel,
-//! for a small object) — are traced exactly through
-//! the scene by the ground truth ([`super::raytrace`]: the same tracer, normals and depth
-//! bound as `ray-traced`). Each probe that enters a glass object first is then refracted
+//! it has about [`TARGET`] probes (fewer where many objects share [`probe_cap`]; between
+//! pixel centres, down to an eighth of a pixel, for a small object) — are traced exactly
+//! through the scene by the ground truth ([`super::raytrace`]: the same tracer, normals
+//! and depth bound as `ray-traced`). Each probe that enters a glass object first is then refracted
 //! by every candidate model from the exact entry point and shading normal, as the frame
 //! will refract it from the z-buffer's, and the angle between the model's exit direction
 //! and the traced one is its error there. A probe the model cannot carry (total internal
