@@ -91,9 +91,10 @@ pub const ACCEPT: f64 = 0.8;
 const COST: [f64; CANDIDATES.len()] = [0.02, 0.05, 0.05, 0.15];
 
 /// A sample's cost under `exact-lens` through a mesh's cap sheets (it leaves through
-/// the mesh's own back faces), in units of an exact trace: the render benchmark's
-/// 108k-triangle lens measured 113 ms against `ray-traced`'s 187 ms a frame.
-const SHEETS_COST: f64 = 0.6;
+/// the mesh's own back faces), in units of an exact trace from the z-buffer's surface
+/// (the fallback's): on the render benchmark's 108k-triangle lens, 512², 4 spp, the
+/// frame through its sheets took 265–290 ms, traced throughout 333–345 ms.
+const SHEETS_COST: f64 = 0.8;
 
 /// The share of an object's probes whose exact path enters glass once, at least, before
 /// its cap sheets are built and tried: the sheets carry a ray from its entry to where
