@@ -467,13 +467,7 @@ fn through_sheets(input: &PlanInput<'_>, sheets: &Domain, mine: &[&Probe]) -> Es
                 let model = RefractionModel::ExactLens;
                 let (exit, status) =
                     models::exit_direction(model, Some((sheets, &frame)), inc, input.max_depth);
-                carried(status).then(|| {
-                    if p.reflects {
-                        180.0
-                    } else {
-                        angle_deg(exit, &p.truth)
-                    }
-                })
+                carried(status).then(|| error_deg(exit, &p.truth, p.reflects))
             })
             .flatten()
         })
@@ -638,13 +632,7 @@ fn probe(input: &PlanInput<'_>, frames: &[Vec<FrameDomain>], at: (f64, f64)) -> 
         let mut errors = [None; CANDIDATES.len()];
         for (e, &model) in errors.iter_mut().zip(&CANDIDATES) {
             let (exit, status) = models::exit_direction(model, placed, inc, input.max_depth);
-            *e = carried(status).then(|| {
-                if reflects {
-                    180.0
-                } else {
-                    angle_deg(exit, &truth.final_direction)
-                }
-            });
+            *e = carried(status).then(|| error_deg(exit, &truth.final_direction, reflects));
         }
         Some(Probe {
             at,
@@ -705,6 +693,16 @@ fn at_entry<R>(
 #[inline]
 pub(super) fn carried(status: ExitStatus) -> bool {
     status == ExitStatus::Ok
+}
+
+/// A candidate's error on a probe it carries: the angle from its exit direction to the
+/// exact one, or 180° where the exact path reflects too much light inside (`reflects`).
+fn error_deg(exit: V3, truth: &Vec3, reflects: bool) -> f64 {
+    if reflects {
+        180.0
+    } else {
+        angle_deg(exit, truth)
+    }
 }
 
 fn angle_deg(a: V3, b: &Vec3) -> f64 {

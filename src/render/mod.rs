@@ -142,8 +142,8 @@ pub struct Frame {
     /// exactly (its domain is traced, or its model could not carry it). `None` where
     /// `auto` renders `ray-traced`'s frame (every glass object surely traced).
     pub traced: Option<Vec<bool>>,
-    /// How the samples that met glass were refracted (`None` for `ray-traced`, whose
-    /// every sample is traced; under `auto` always counted).
+    /// Under `auto`, how many samples met glass and how many of those were traced
+    /// exactly (`None` under a fixed model).
     pub samples: Option<SampleCounts>,
 }
 
@@ -389,6 +389,11 @@ impl Prepared {
         &self.camera
     }
 
+    /// The ground truth's scene, where one was built (`ray-traced`, `auto`).
+    pub fn trace_scene(&self) -> Option<&raytrace::TraceScene> {
+        self.trace.as_ref()
+    }
+
     /// The background environment (for a `scene` environment, its background).
     pub fn environment(&self) -> &Environment {
         &self.environment
@@ -466,7 +471,7 @@ impl Prepared {
             color,
             directions,
             traced,
-            samples: Some(SampleCounts {
+            samples: self.auto.is_some().then(|| SampleCounts {
                 glass: counts.glass.load(Ordering::Relaxed),
                 traced: counts.traced.load(Ordering::Relaxed),
             }),
@@ -607,14 +612,15 @@ impl Prepared {
                 refracted.push(r);
             }
         });
-        let (glass, traced) = refracted
-            .iter()
-            .fold((0u64, 0u64), |(g, t), r| match r.surface {
-                Surface::Glass { .. } => (g + 1, t),
-                Surface::Traced => (g + 1, t + 1),
-                Surface::Background | Surface::Opaque => (g, t),
-            });
-        if glass > 0 {
+        if self.auto.is_some() {
+            let (glass, traced) =
+                refracted
+                    .iter()
+                    .fold((0u64, 0u64), |(g, t), r| match r.surface {
+                        Surface::Glass { .. } => (g + 1, t),
+                        Surface::Traced => (g + 1, t + 1),
+                        Surface::Background | Surface::Opaque => (g, t),
+                    });
             sh.pass.counts.glass.fetch_add(glass, Ordering::Relaxed);
             sh.pass.counts.traced.fetch_add(traced, Ordering::Relaxed);
         }

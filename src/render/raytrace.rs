@@ -448,6 +448,8 @@ struct Scatter {
 /// direction and the spawn origin, plus the Fresnel reflectance of the interface and
 /// the reflected branch when the ray does refract.
 struct Interface {
+    /// Whether the ray meets the surface from outside the glass.
+    entering: bool,
     refracted: Scatter,
     /// `Some((R, reflected))` when the ray refracts; `None` under TIR (`refracted` then
     /// holds the mirror direction).
@@ -473,11 +475,13 @@ fn interface(hit: &Intersection, dir: &Vec3, ior: f64, tint: [f32; 3]) -> Interf
             };
             let r = snell::fresnel_dielectric(dir.dot(n), eta_from, eta_to);
             Interface {
+                entering,
                 refracted: scatter(t, filter),
                 reflected: Some((r, scatter(snell::reflect(dir, n), white))),
             }
         }
         Refraction::TotalInternalReflection(m) => Interface {
+            entering,
             refracted: scatter(m, white),
             reflected: None,
         },
@@ -605,7 +609,7 @@ fn reference_path(
         interactions += 1;
         let split = interface(&hit, &ray.dir, ior, tint);
         if let Some((r, _)) = &split.reflected {
-            entries += u32::from(hit.entering(&ray.dir));
+            entries += u32::from(split.entering);
             if interactions > 1 {
                 kept *= 1.0 - r;
             }

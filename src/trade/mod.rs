@@ -481,19 +481,27 @@ pub fn run(scene: &Scene, limits: &SceneLimits, options: &TradeOptions) -> Resul
         .with_refraction(RefractionModel::RayTraced)
         .with_spp(options.reference_spp, limits)?;
     let prepared = Prepared::new(&reference_scene, &render_options)?;
-    let tracer = raytrace::TraceScene::from_scene(&reference_scene)?;
-    let reference = trace_reference(&reference_scene, &tracer, &prepared, stop)?;
+    // `ray-traced` prepares the tracer's scene: it is not built a second time.
+    let built;
+    let tracer = match prepared.trace_scene() {
+        Some(t) => t,
+        None => {
+            built = raytrace::TraceScene::from_scene(&reference_scene)?;
+            &built
+        }
+    };
+    let reference = trace_reference(&reference_scene, tracer, &prepared, stop)?;
     let reference_time = t0.elapsed().as_secs_f64();
     let full_map = prepared.environment().clone();
-    drop(prepared);
     report(1);
     let (w, h) = (reference.width as usize, reference.height as usize);
     let mask = glass_mask(
         &reference_scene,
-        &tracer,
+        tracer,
         &Camera::new(reference_scene.camera()),
         stop,
     )?;
+    drop(prepared);
     if mask.count() == 0 {
         return Err(Error::invalid(
             "scene",
