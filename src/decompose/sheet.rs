@@ -69,23 +69,53 @@ pub(crate) struct Sheet {
     tests: Vec<FaceTest>,
 }
 
-/// A sheet triangle as the ray test reads it: a corner, its two edges from it (sheet
-/// frame) and the outward geometric normal (world).
+/// A sheet triangle as the ray test reads it (Baldwin & Weber, "Fast ray-triangle
+/// intersections by coordinate transformation", JCGT 2016): the rows of the affine map
+/// taking the sheet frame to the triangle's own, where its corners are `(0,0,0)`,
+/// `(1,0,0)` and `(0,1,0)` and its plane is `z = 0`. A ray's `z` there gives the ray
+/// parameter at the plane, so a face behind the ray or beyond the best hit is dropped
+/// before its barycentrics are worked out; the `z` row is signed so that `z` grows
+/// along the face's outward geometric normal.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct FaceTest {
-    p0: Vec3,
-    e1: Vec3,
-    e2: Vec3,
-    ng: Vec3,
+    /// Rows for the barycentrics of the second and third corners, and for `z` (up to
+    /// a positive factor); each `[a, b, c, d]` reads `a·x + b·y + c·z + d`.
+    rows: [[f64; 4]; 3],
 }
 
 impl FaceTest {
-    fn of(t: &SheetTri) -> FaceTest {
+    /// The test of `t`, whose outward geometric normal (world) `rotation` takes into the
+    /// sheet's frame. A degenerate face gets all-zero rows, which no ray crosses.
+    fn of(t: &SheetTri, rotation: &Mat3) -> FaceTest {
+        let [p0, p1, p2] = t.p;
+        let degenerate = FaceTest {
+            rows: [[0.0; 4]; 3],
+        };
+        // The edges scaled to about one, so that nothing underflows at tiny sizes.
+        let s = (p1 - p0).amax().max((p2 - p0).amax());
+        if !(s > 0.0 && s.is_finite()) {
+            return degenerate;
+        }
+        let (e1, e2) = ((p1 - p0) / s, (p2 - p0) / s);
+        let n = e1.cross(&e2);
+        let nn = n.norm_squared();
+        if !(nn > 0.0 && nn.is_finite()) {
+            return degenerate;
+        }
+        let row = |r: Vec3| [r.x, r.y, r.z, -r.dot(&p0)];
+        // The barycentric rows are exact; the `z` row only needs its sign and the ratio
+        // of the ray's origin to its direction.
+        let side = if n.dot(&(rotation * t.ng)) < 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
         FaceTest {
-            p0: t.p[0],
-            e1: t.p[1] - t.p[0],
-            e2: t.p[2] - t.p[0],
-            ng: t.ng,
+            rows: [
+                row(e2.cross(&n) / (s * nn)),
+                row(n.cross(&e1) / (s * nn)),
+                row(n * side),
+            ],
         }
     }
 }
@@ -430,8 +460,25 @@ impl Sheet {
     fn event(&self, a: &Approach, leaving: bool, from: f64, until: f64) -> Option<Event> {
         let (q, u) = (&a.q, &a.u);
         let g = &self.grid;
+        // The cells tested so far: a cell that let nothing out once lets nothing out again.
+        let mut tested = [usize::MAX; 1 + 2 * STEPS];
+        let mut count = 0;
+        let mut test = |x: &Vec3| -> Option<Event> {
+            if !g.covers(x.x, x.y) {
+                return None;
+            }
+            let c = g.cell(x.x, x.y);
+            if tested[..count].contains(&c) {
+                return None;
+            }
+            if let Some(slot) = tested.get_mut(count) {
+                *slot = c;
+                count += 1;
+            }
+            self.cross_cell(g.items_of(c), q, u, leaving, from, until)
+        };
         if a.near {
-            if let Some(hit) = self.cross_cell(g.at(q.x, q.y), q, u, leaving, from, until) {
+            if let Some(hit) = test(q) {
                 return Some(hit);
             }
         }
@@ -441,7 +488,7 @@ impl Sheet {
             }
             let mut x = q + u * t0;
             for _ in 0..STEPS {
-                if let Some(hit) = self.cross_cell(g.at(x.x, x.y), q, u, leaving, from, until) {
+                if let Some(hit) = test(&x) {
                     return Some(hit);
                 }
                 let Some(tri) = self.look_up(&x).and_then(|k| self.tris.get(k)) else {
@@ -473,35 +520,27 @@ impl Sheet {
         from: f64,
         until: f64,
     ) -> Option<Event> {
-        let world = self.rotation.transpose() * u;
-        let mut best: Option<Event> = None;
+        let mut best: Option<(f64, f64, f64, usize)> = None;
         for &k in items {
             let Some(f) = self.tests.get(k as usize) else {
                 continue;
             };
-            if (world.dot(&f.ng) > 0.0) != leaving {
-                continue;
-            }
-            let limit = best.map_or(until, |b| b.t);
-            let Some((t, b1, b2)) = ray_triangle(q, u, f) else {
+            let limit = best.map_or(until, |b| b.0);
+            let Some((t, b1, b2)) = ray_triangle(q, u, f, leaving, from, limit) else {
                 continue;
             };
-            if !(t >= from && t < limit) {
-                continue;
-            }
-            let Some(tri) = self.tris.get(k as usize) else {
-                continue;
-            };
-            let n = tri.n[0] * (1.0 - b1 - b2) + tri.n[1] * b1 + tri.n[2] * b2;
-            let n = n.try_normalize(0.0).unwrap_or(tri.ng);
-            best = Some(Event {
-                t,
-                normal: if n.dot(&tri.ng) < 0.0 { -n } else { n },
-                face: tri.face,
-                domain: self.domain,
-            });
+            best = Some((t, b1, b2, k as usize));
         }
-        best
+        let (t, b1, b2, k) = best?;
+        let tri = self.tris.get(k)?;
+        let n = tri.n[0] * (1.0 - b1 - b2) + tri.n[1] * b1 + tri.n[2] * b2;
+        let n = n.try_normalize(0.0).unwrap_or(tri.ng);
+        Some(Event {
+            t,
+            normal: if n.dot(&tri.ng) < 0.0 { -n } else { n },
+            face: tri.face,
+            domain: self.domain,
+        })
     }
 }
 
@@ -549,29 +588,39 @@ const WALK: usize = 16;
 /// that lies close to its faces brings the ray to them at once; a coarse one may not.
 const STEPS: usize = 2;
 
-/// Möller–Trumbore in `f64`: `(t, b1, b2)` where the line `q + t·u` crosses the
-/// triangle `f` (barycentrics of its second and third corners), either side.
-fn ray_triangle(q: &Vec3, u: &Vec3, f: &FaceTest) -> Option<(f64, f64, f64)> {
-    let (e1, e2) = (f.e1, f.e2);
-    let pv = u.cross(&e2);
-    let det = e1.dot(&pv);
-    if det == 0.0 || !det.is_finite() {
+/// Where the ray `q + t·u` (sheet frame) crosses face `f` the right way (out of the
+/// glass when `leaving`: along its outward geometric normal) with `from ≤ t < until`:
+/// `(t, b1, b2)`, the barycentrics of its second and third corners. In `f64`, with a
+/// margin of rounding on the edges so that a ray through an edge meets one side.
+#[inline]
+fn ray_triangle(
+    q: &Vec3,
+    u: &Vec3,
+    f: &FaceTest,
+    leaving: bool,
+    from: f64,
+    until: f64,
+) -> Option<(f64, f64, f64)> {
+    let [r1, r2, r3] = &f.rows;
+    let dot = |r: &[f64; 4], v: &Vec3| r[0] * v.x + r[1] * v.y + r[2] * v.z;
+    let dz = dot(r3, u);
+    if dz == 0.0 || (dz > 0.0) != leaving {
         return None;
     }
-    let inv = 1.0 / det;
-    let tv = q - f.p0;
-    let b1 = tv.dot(&pv) * inv;
-    // A margin of rounding on the edges, so a ray through an edge meets one side.
+    let t = -(dot(r3, q) + r3[3]) / dz;
+    if !(t >= from && t < until) {
+        return None;
+    }
     let m = -1e-12;
+    let b1 = dot(r1, q) + r1[3] + t * dot(r1, u);
     if !(b1 >= m && b1 <= 1.0 - m) {
         return None;
     }
-    let qv = tv.cross(&e1);
-    let b2 = u.dot(&qv) * inv;
+    let b2 = dot(r2, q) + r2[3] + t * dot(r2, u);
     if !(b2 >= m && b1 + b2 <= 1.0 - m) {
         return None;
     }
-    Some((e2.dot(&qv) * inv, b1, b2))
+    Some((t, b1, b2))
 }
 
 /// The caps of every domain of a decomposition as sheets, ready to let rays out.
@@ -997,7 +1046,10 @@ fn sheet(
         hi: hi + pad,
         cone: normal_cone(&out),
         grid: Grid::new(&out),
-        tests: out.iter().map(FaceTest::of).collect(),
+        tests: out
+            .iter()
+            .map(|t| FaceTest::of(t, &lens.rotation))
+            .collect(),
         tris: out,
     })
 }

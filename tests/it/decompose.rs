@@ -4,12 +4,15 @@
 use std::path::PathBuf;
 
 use lensfit::decompose::refract::DomainLenses;
+use lensfit::decompose::sheet::{Carried, Sheets};
 use lensfit::decompose::{Budget, Decomposition, Domain, DomainKind, Stopped, decompose};
 use lensfit::fit::Lens;
 use lensfit::math::{Mat3, Vec3};
+use lensfit::mesh::bvh::{Ray, TriangleMesh};
 use lensfit::mesh::r#gen::{self, LensSpec};
-use lensfit::mesh::{Mesh, adjacency, triangle_normals};
+use lensfit::mesh::{Mesh, NormalOptions, adjacency, shading_normals, triangle_normals};
 use lensfit::optics::mirror::{PlacedLens, procedure1_chain};
+use lensfit::optics::snell::{Refraction, refract};
 use lensfit::optics::trace::{Model, Status, TraceOptions};
 
 use crate::common;
@@ -490,6 +493,51 @@ fn a_ray_crosses_the_domains_it_meets_in_order() {
             x == 0.0 && y == 0.0 || bend > 10.0 * angle,
             "({x}, {y}): bend {bend}, error {angle}"
         );
+    }
+}
+
+/// The way out through the sheets is the same from 1e-60 to 1e60 units, far from the
+/// origin, as at one: every ray the caps carry at scale one leaves in the same
+/// direction, to 1e-9 rad.
+#[test]
+fn the_way_out_through_the_sheets_does_not_depend_on_the_scale() {
+    let base = lens_at(&LENS_A, Vec3::zeros(), 24, 64);
+    let exits = |scale: f64| -> Vec<Option<Vec3>> {
+        let offset = Vec3::new(12.5, -3.0, 7.0) * scale;
+        let mesh = base.transformed(&Mat3::identity(), &offset, scale).unwrap();
+        let d = decompose(&mesh, &Budget::default()).unwrap();
+        let normals = shading_normals(&mesh, &NormalOptions::default()).unwrap();
+        let sheets = Sheets::new(&mesh, &d, &normals, 1.5);
+        let tm = TriangleMesh::new(&mesh, Some(normals)).unwrap();
+        let eye = offset + Vec3::new(0.3, -0.2, -3.0) * scale;
+        (0..16 * 16)
+            .map(|k| {
+                let target = offset
+                    + Vec3::new(
+                        (k % 16) as f64 / 16.0 - 0.47,
+                        (k / 16) as f64 / 16.0 - 0.47,
+                        0.0,
+                    ) * scale;
+                let dir = (target - eye).normalize();
+                let hit = tm.intersect(&Ray::new(eye, dir), f64::INFINITY)?;
+                let Refraction::Refracted(inside) = refract(&dir, &hit.ns, 1.0, 1.5) else {
+                    return None;
+                };
+                let out = sheets.leave(&hit.p, &inside.normalize(), 17);
+                (out.carried == Carried::Yes).then_some(out.direction)
+            })
+            .collect()
+    };
+    let one = exits(1.0);
+    let carried = one.iter().flatten().count();
+    assert!(carried > 150, "{carried} of 256 rays carried at scale one");
+    for scale in [1e-60, 1e-9, 1e9, 1e60] {
+        for (k, (a, b)) in one.iter().zip(exits(scale)).enumerate() {
+            let Some(a) = a else { continue };
+            let b = b.unwrap_or_else(|| panic!("ray {k} not carried at scale {scale}"));
+            let angle = 2.0 * ((a - b).norm() / 2.0).asin();
+            assert!(angle < 1e-9, "ray {k} at scale {scale}: {angle} rad off");
+        }
     }
 }
 
