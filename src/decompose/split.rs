@@ -283,7 +283,9 @@ impl Search<'_> {
         let mut shaped: Option<(f64, Candidate)> = None;
         for ((a, b), refine) in self.divisions(region, over_shape) {
             let own = over_shape;
-            let (Ok(ra), Ok(rb)) = (self.child(region, a, own), self.child(region, b, own)) else {
+            let (ra, rb) =
+                rayon::join(|| self.child(region, a, own), || self.child(region, b, own));
+            let (Ok(ra), Ok(rb)) = (ra, rb) else {
                 continue;
             };
             // A cut for the shape follows the lenses' seam (the waist is one already).
@@ -348,10 +350,8 @@ impl Search<'_> {
             l.set(e as usize, self.lens_of(&rb));
             (at.model.clone(), l)
         } else {
-            let sheets = at.model.with(vec![
-                (d as u32, self.sheets_of(d as u32, &ra)),
-                (e, self.sheets_of(e, &rb)),
-            ]);
+            let (a, b) = rayon::join(|| self.sheets_of(d as u32, &ra), || self.sheets_of(e, &rb));
+            let sheets = at.model.with(vec![(d as u32, a), (e, b)]);
             (sheets, at.lenses.clone())
         };
         let after_out = self.evaluate(&trial, &trial_lenses, affected.iter().map(|&k| k as usize));
