@@ -54,7 +54,7 @@ pub(crate) struct Probe {
 /// Probe rays across each side of the grid.
 pub(crate) const GRID: usize = 128;
 /// Surface interactions a probe may take after its entry; longer paths are dropped.
-pub(crate) const MAX_EVENTS: usize = 16;
+pub(crate) const MAX_EVENTS: usize = 8;
 
 /// The probes of `mesh` (traced as `tm`, glass of index `ior`) seen from `view`: grids
 /// of rays (about [`GRID`]² in all) over the disc that bounds the mesh (or the ball of

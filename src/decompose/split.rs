@@ -269,7 +269,8 @@ impl Search<'_> {
     /// the divisions whose halves follow their faces more closely (its waist, and the
     /// others refined over their lenses), the one whose halves follow them best.
     /// Otherwise the first division (of the weightings, in order) that lowers the
-    /// `affected` probes' error by at least one probe's clipped error and a twentieth.
+    /// `affected` probes' error by at least one probe's clipped error and a twentieth;
+    /// failing that, the one that lowers it most, by at least one probe's clipped error.
     fn best_split(&self, at: &Progress, d: usize, affected: &[u32]) -> Option<Candidate> {
         let region = &at.regions[d];
         let before: f64 = affected
@@ -280,7 +281,9 @@ impl Search<'_> {
             .budget
             .geometric
             .is_some_and(|g| at.errors[d].geometric > g);
-        let mut shaped: Option<(f64, Candidate)> = None;
+        // The best fallback so far and its measure: the halves' geometric error (for
+        // the shape), or the probes' error after the split.
+        let mut fallback: Option<(f64, Candidate)> = None;
         for ((a, b), refine) in self.divisions(region, over_shape) {
             let own = over_shape;
             let (ra, rb) =
@@ -299,14 +302,16 @@ impl Search<'_> {
             let after: f64 = candidate.4.iter().map(Outcome::clipped).sum();
             if over_shape {
                 let closer = halves < 0.9 * at.errors[d].geometric;
-                if closer && shaped.as_ref().is_none_or(|(h, _)| halves < *h) {
-                    shaped = Some((halves, candidate));
+                if closer && fallback.as_ref().is_none_or(|(h, _)| halves < *h) {
+                    fallback = Some((halves, candidate));
                 }
             } else if after < before - CLIP.max(0.05 * before) || affected.is_empty() {
                 return Some(candidate);
+            } else if after < before - CLIP && fallback.as_ref().is_none_or(|(a, _)| after < *a) {
+                fallback = Some((after, candidate));
             }
         }
-        shaped.map(|(_, c)| c)
+        fallback.map(|(_, c)| c)
     }
 
     /// The divisions of `region` to try, each with whether a cut for the shape should

@@ -18,4 +18,5 @@ mod render;
 mod render_paraxial;
 mod server;
 mod trade;
+mod unseen_shapes;
 mod web;
