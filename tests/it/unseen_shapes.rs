@@ -222,7 +222,6 @@ fn exits(mesh: &Mesh, eye: Vec3, budget: &Budget) -> Exits {
             _ => {}
         }
     }
-    eprintln!("domains {} two {} p95 {:.4} walls {} p95 {:.3} none {:.3} all>5 {:.3}", out.domains, out.two.len(), quantile(&out.two, 0.95), out.walls.len(), quantile(&out.walls, 0.95), quantile(&out.walls_none, 0.95), above(&out.all, 5.0));
     out
 }
 
