@@ -17,6 +17,7 @@ use lensfit::math::Vec3;
 use lensfit::mesh::bvh::{Ray, TriangleMesh};
 use lensfit::mesh::{Mesh, NormalOptions, shading_normals};
 use lensfit::optics::snell::{Refraction, refract};
+use lensfit::render::score::{angle_between, percentile_sorted};
 
 use crate::common;
 
@@ -145,11 +146,9 @@ fn tumbler(seg: usize) -> Mesh {
     Mesh::new(positions, triangles).unwrap()
 }
 
-/// Exit-direction errors (degrees) of a 128² grid of camera rays from `eye`, through
-/// the domains `budget` gives as a render decomposes (probes from the eye, each
-/// solid's lens facing it), by the exact path's surfaces: two (in and out), three to
-/// four (out and back in: a wall, a bore), and every ray; `none` gives the error of
-/// not refracting at all (the camera ray's own direction) on the same rays.
+/// Exit-direction errors (degrees) by the exact path's surfaces: two (in and out),
+/// three to four (out and back in: a wall, a bore), and every ray; `walls_none` is the
+/// error of not refracting at all (the camera ray's own direction) on the wall rays.
 struct Exits {
     two: Vec<f64>,
     walls: Vec<f64>,
@@ -158,6 +157,9 @@ struct Exits {
     domains: usize,
 }
 
+/// The errors of a 128² grid of camera rays from `eye` through the domains `budget`
+/// gives, decomposed as a render decomposes (probes from the eye, each solid's lens
+/// facing it).
 fn exits(mesh: &Mesh, eye: Vec3, budget: &Budget) -> Exits {
     let (lo, hi) = mesh.bounds();
     let centre = (lo + hi) * 0.5;
@@ -172,7 +174,9 @@ fn exits(mesh: &Mesh, eye: Vec3, budget: &Budget) -> Exits {
     let d = decompose_seen(mesh, budget, &cfg, &seen).unwrap();
     let sheets = Sheets::new(mesh, &d, &normals, 1.5);
     let tm = TriangleMesh::new(mesh, Some(normals)).unwrap();
-    let degrees = |a: &Vec3, b: &Vec3| (2.0 * ((a - b).norm() / 2.0).min(1.0).asin()).to_degrees();
+    let degrees = |a: &Vec3, b: &Vec3| {
+        angle_between([a.x, a.y, a.z], [b.x, b.y, b.z]).map_or(180.0, f64::to_degrees)
+    };
     let forward = (centre - eye).normalize();
     let right = forward.cross(&Vec3::y()).normalize();
     let up = right.cross(&forward);
@@ -228,13 +232,11 @@ fn exits(mesh: &Mesh, eye: Vec3, budget: &Budget) -> Exits {
     out
 }
 
-/// The `q` quantile of `v` (nearest rank).
+/// The `q`-th percentile of `v` (NumPy's linear rule, as `bench/score_render.py`).
 fn quantile(v: &[f64], q: f64) -> f64 {
     let mut v = v.to_vec();
     v.sort_by(f64::total_cmp);
-    v.get(((v.len() as f64 - 1.0) * q).round() as usize)
-        .copied()
-        .unwrap_or(f64::NAN)
+    percentile_sorted(&v, q)
 }
 
 /// The share of `v` above `x`.
@@ -272,7 +274,7 @@ fn a_machined_part_converges_as_domains_are_added() {
             "K={k}: {} two-surface rays",
             x.two.len()
         );
-        let now = (quantile(&x.two, 0.5), quantile(&x.two, 0.95));
+        let now = (quantile(&x.two, 50.0), quantile(&x.two, 95.0));
         if let Some((p50, p95)) = last {
             for (what, before, after) in [("p50", p50, now.0), ("p95", p95, now.1)] {
                 assert!(
@@ -288,11 +290,11 @@ fn a_machined_part_converges_as_domains_are_added() {
     let default = exits(&mesh, eye, &Budget::default());
     assert!(default.domains > 1, "{} domains", default.domains);
     assert!(
-        quantile(&default.two, 0.95) <= 0.01,
+        quantile(&default.two, 95.0) <= 0.01,
         "two-surface p95 {:.4}°",
-        quantile(&default.two, 0.95)
+        quantile(&default.two, 95.0)
     );
-    let (bore, bore_one) = (quantile(&default.walls, 0.95), quantile(&one.walls, 0.95));
+    let (bore, bore_one) = (quantile(&default.walls, 95.0), quantile(&one.walls, 95.0));
     assert!(
         bore <= 1.0 && bore_one > 10.0,
         "bore paths p95 {bore:.2}° against {bore_one:.2}° for one lens"
@@ -316,16 +318,16 @@ fn thin_walls_of_a_tumbler_are_no_worse_than_none() {
     let mesh = tumbler(96);
     let x = exits(&mesh, Vec3::from(EYE), &Budget::default());
     assert!(x.walls.len() > 2000, "{} wall rays", x.walls.len());
-    let (walls, none) = (quantile(&x.walls, 0.95), quantile(&x.walls_none, 0.95));
+    let (walls, none) = (quantile(&x.walls, 95.0), quantile(&x.walls_none, 95.0));
     assert!(
         walls <= none,
         "walls p95 {walls:.3}° against {none:.3}° without refraction"
     );
     assert!(walls <= 1.0, "walls p95 {walls:.3}°");
     assert!(
-        quantile(&x.two, 0.95) <= 0.01,
+        quantile(&x.two, 95.0) <= 0.01,
         "two-surface p95 {:.4}°",
-        quantile(&x.two, 0.95)
+        quantile(&x.two, 95.0)
     );
     assert!(
         above(&x.all, 5.0) <= 0.08,
@@ -357,10 +359,10 @@ fn a_glass_teapot_through_its_walls() {
         x.two.len(),
         x.walls.len()
     );
-    let (two, walls) = (quantile(&x.two, 0.95), quantile(&x.walls, 0.95));
+    let (two, walls) = (quantile(&x.two, 95.0), quantile(&x.walls, 95.0));
     assert!(two <= 0.01, "two-surface p95 {two:.4}°");
     assert!(walls <= 1.0, "walls p95 {walls:.3}°");
-    assert!(walls <= quantile(&x.walls_none, 0.95));
+    assert!(walls <= quantile(&x.walls_none, 95.0));
     assert!(
         above(&x.all, 5.0) <= 0.2,
         "{:.1}% of rays over 5°",
